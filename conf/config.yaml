@@ -1,0 +1,18 @@
+# graspnet-affordance: the main job's configuration. Override any key on the command line,
+# e.g. `graspnet-affordance task=describe data=directory data.root=/path/to/set`.
+defaults:
+  - base_config
+  - data: synthetic
+  - task: pipeline
+  - _self_
+
+seed: 0
+
+hydra:
+  run:
+    dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}
+  sweep:
+    dir: outputs/multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
+    subdir: ${hydra.job.num}
+  job:
+    chdir: false

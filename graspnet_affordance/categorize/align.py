@@ -1,0 +1,378 @@
+"""Alignment of one object's grasps to another object's affordance model (§5.2).
+
+Eq. 5.1 of the seed scores how well the grasp model ``M1`` of object 1 explains
+the grasps ``g2_j`` of object 2 after a rigid transform ``T12`` and an
+anisotropic scaling ``R12^T S12 R12``:
+
+    L12 = mean_j log p(R12^T S12 R12 . T12 . g2_j | M1).
+
+The seed sums over j; here the MEAN per sample is used so that objects with
+different sample counts give comparable scores (the sum is ``J2 * L12``).
+
+Exactly what is applied to a grasp ``g2 = (p, q)`` of object 2 (position p in
+object 2's frame, hand orientation q, unit quaternion (w, x, y, z)):
+
+1. the rigid transform ``T12 = (q12, p12)`` in the pose convention of
+   ``geometry`` (``x' = R(q12) x + p12``, which is the seed's Algorithm 5
+   ``Q . Trans(p)`` with ``p12 = R(q12) p_seed``): ``p' = R(q12) p + p12`` and
+   ``q' = q12 * q``;
+2. the scaling, about the ORIGIN of object 1's frame and on positions only:
+   ``p'' = R(r)^T diag(s) R(r) p'``, ``q'' = q'``, with ``s`` in [0.5, 2]^3.
+
+The model is then evaluated at the full pose ``(p'', q'')``, so a model that
+places its grasp centre at ``p + R(q) offset`` (Palmer-Fagg hand-frame offsets)
+sees the offset rotated along with the hand, as it should.
+
+The search (Algorithms 2 to 4) runs every start of every object pair as one
+batch: a tensor of problems advanced by Adam for a fixed number of steps, the
+unit-norm and box constraints of Algorithm 3 replaced by reparameterisation.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor, nn
+
+from ..geometry import quat_conjugate, quat_multiply, quat_normalize, quat_rotate, quat_to_matrix, rotation_grid
+
+__all__ = ["Alignment", "ObjectAligner", "apply_alignment", "align_to_mixture", "stack_mixtures"]
+
+LogProbFn = Callable[[Tensor, Tensor], Tensor]
+
+
+def _check_poses(p: Tensor, q: Tensor, mask: Tensor | None) -> None:
+    if p.dim() < 2 or p.shape[-1] != 3:
+        raise ValueError(f"p: expected shape (..., N, 3), got {tuple(p.shape)}")
+    if q.shape[:-1] != p.shape[:-1] or q.shape[-1] != 4:
+        raise ValueError(f"q: expected shape {tuple(p.shape[:-1]) + (4,)} to match p, got {tuple(q.shape)}")
+    if mask is not None and mask.shape != p.shape[:-1]:
+        raise ValueError(f"mask: expected shape {tuple(p.shape[:-1])}, got {tuple(mask.shape)}")
+
+
+def apply_alignment(
+    p: Tensor, q: Tensor, rotation: Tensor, translation: Tensor, scale_axes: Tensor, scales: Tensor
+) -> tuple[Tensor, Tensor]:
+    """Map grasps of object 2 into object 1's frame: ``R^T S R . T12 . g`` (Eq. 5.1).
+
+    Args:
+        p: (..., N, 3) hand positions in object 2's frame.
+        q: (..., N, 4) hand orientations, unit quaternions (w, x, y, z).
+        rotation: (..., 4) unit quaternion q12 of T12.
+        translation: (..., 3) translation p12 of T12 (``x' = R(q12) x + p12``).
+        scale_axes: (..., 4) unit quaternion r of R12 (the scaling axes).
+        scales: (..., 3) diagonal of S12.
+    Returns:
+        (p'', q''): (..., N, 3), (..., N, 4), the poses in object 1's frame.
+    """
+    rot, r = rotation.unsqueeze(-2), scale_axes.unsqueeze(-2)
+    x = quat_rotate(rot, p) + translation.unsqueeze(-2)
+    x = quat_rotate(quat_conjugate(r), scales.unsqueeze(-2) * quat_rotate(r, x))
+    return x, quat_multiply(rot, q)
+
+
+@dataclass
+class Alignment:
+    """Best alignment per problem (batch shape ``(...)``).
+
+    Attributes:
+        rotation: (..., 4) q12, unit quaternion of T12.
+        translation: (..., 3) p12 of T12, metres (``x' = R(q12) x + p12``).
+        scale_axes: (..., 4) r, unit quaternion of R12.
+        scales: (..., 3) s, diagonal of S12, in the scale bounds.
+        log_likelihood: (...) L12, mean log-density per matched sample.
+    """
+
+    rotation: Tensor
+    translation: Tensor
+    scale_axes: Tensor
+    scales: Tensor
+    log_likelihood: Tensor
+
+    def apply(self, p: Tensor, q: Tensor) -> tuple[Tensor, Tensor]:
+        """``apply_alignment`` with these parameters; p (..., N, 3), q (..., N, 4)."""
+        return apply_alignment(p, q, self.rotation, self.translation, self.scale_axes, self.scales)
+
+    def matrices(self) -> tuple[Tensor, Tensor, Tensor]:
+        """Homogeneous 4x4 matrices (Algorithm 5): T12, R12, S12, each (..., 4, 4).
+
+        ``R12^T S12 R12 T12`` applied to homogeneous hand positions gives the
+        positions that ``apply`` returns.
+        """
+
+        def homogeneous(m: Tensor, t: Tensor | None = None) -> Tensor:
+            out = torch.zeros(m.shape[:-2] + (4, 4), dtype=m.dtype, device=m.device)
+            out[..., :3, :3] = m
+            if t is not None:
+                out[..., :3, 3] = t
+            out[..., 3, 3] = 1.0
+            return out
+
+        T = homogeneous(quat_to_matrix(self.rotation), self.translation)
+        R = homogeneous(quat_to_matrix(self.scale_axes))
+        S = homogeneous(torch.diag_embed(self.scales))
+        return T, R, S
+
+    def select(self, index: Tensor, dim: int = 0) -> Alignment:
+        """Gather along a batch dimension (used to pick the best start)."""
+        return Alignment(*(_take(v, index, dim) for v in self.__dict__.values()))
+
+
+def _take(v: Tensor, index: Tensor, dim: int) -> Tensor:
+    extra = v.dim() - index.dim()
+    idx = index.reshape(index.shape + (1,) * extra).expand(index.shape + v.shape[index.dim():])
+    return torch.gather(v, dim, idx).squeeze(dim)
+
+
+def _masked_mean(x: Tensor, w: Tensor, n: Tensor) -> Tensor:
+    """Mean over the sample axis: x (..., N, D), w (..., N, 1), n (..., 1) -> (..., D)."""
+    return (x * w).sum(-2) / n
+
+
+class ObjectAligner(nn.Module):
+    """Batched multi-start maximisation of Eq. 5.1 (Algorithms 2 to 5).
+
+    Parameters of one search, all unconstrained (Algorithm 3's constraints by
+    reparameterisation): raw 4-vectors for q12 and r (normalised before use),
+    a translation in units of the sample spread, and ``z`` with
+    ``s = s_min * (s_max / s_min) ** sigmoid(z)`` (``z = 0`` is ``s = 1`` for
+    the default bounds [0.5, 2], as in the seed's start ``s^ = 1``).
+
+    Starts follow Algorithm 2: q^ runs over ``rotation_grid(n_starts)``, r^ is
+    the identity, s^ = 1. The seed's p^ = 0 assumes object frames that nearly
+    coincide; since the pose sensor sits anywhere on an object, the default is
+    instead to place the rotated centroid of object 2's samples on the centroid
+    of object 1's samples (``target_centroid``), p^ = c1 - R(q^) c2. Internally
+    the scaling pivots about c1, which decouples scale from translation; the
+    returned translation is converted back to the origin pivot of Eq. 5.1.
+
+    Adam is elementwise, so summing the independent objectives of all starts
+    and pairs advances each one exactly as if it were optimised alone. A cosine
+    decay of the step size lets the last steps settle to well below a
+    millimetre and a degree.
+
+    Args:
+        n_starts: number of grid rotations q^ (Algorithm 2's ``qs``).
+        steps: Adam steps per start.
+        lr: initial step size (quaternion components and translation in units
+            of the sample spread, ``z`` as is).
+        scale_bounds: (s_min, s_max), the seed's [0.5, 2].
+        max_elements: memory bound: starts are processed in chunks so that one
+            chunk holds at most this many (start x problem x sample) poses.
+    """
+
+    def __init__(
+        self,
+        n_starts: int = 24,
+        steps: int = 120,
+        lr: float = 0.08,
+        scale_bounds: tuple[float, float] = (0.5, 2.0),
+        max_elements: int = 2**22,
+    ) -> None:
+        super().__init__()
+        if n_starts < 1 or steps < 0:
+            raise ValueError(f"n_starts must be >= 1 and steps >= 0, got {n_starts}, {steps}")
+        lo, hi = scale_bounds
+        if not 0.0 < lo <= 1.0 <= hi:
+            raise ValueError(f"scale_bounds must satisfy 0 < s_min <= 1 <= s_max, got {scale_bounds}")
+        self.n_starts, self.steps, self.lr = n_starts, steps, lr
+        self.scale_bounds = (float(lo), float(hi))
+        self.max_elements = max_elements
+
+    def scales_from_logits(self, z: Tensor) -> Tensor:
+        """Bounded scales: z (..., 3) -> s (..., 3) in [s_min, s_max]."""
+        lo, hi = self.scale_bounds
+        return lo * (hi / lo) ** torch.sigmoid(z)
+
+    def _logit_of_one(self) -> float:
+        lo, hi = self.scale_bounds
+        if lo == hi:
+            return 0.0
+        u = math.log(1.0 / lo) / math.log(hi / lo)
+        u = min(max(u, 1e-6), 1 - 1e-6)
+        return math.log(u / (1.0 - u))
+
+    def forward(
+        self,
+        log_prob_fn: LogProbFn,
+        p: Tensor,
+        q: Tensor,
+        mask: Tensor | None = None,
+        target_centroid: Tensor | None = None,
+    ) -> Alignment:
+        """Align each problem's grasps of object 2 to its model of object 1.
+
+        Args:
+            log_prob_fn: log-density of object 1's model; called with poses of
+                shape (S, ..., N, 3) and (S, ..., N, 4), S starts leading, and
+                returning (S, ..., N), differentiable w.r.t. both (a
+                PoseMixture whose batch shape broadcasts against ``(...)`` does).
+            p: (..., N, 3) hand positions of object 2 (problem batch ``(...)``).
+            q: (..., N, 4) hand orientations of object 2, unit quaternions.
+            mask: optional (..., N) bool, True for real samples (padding False).
+            target_centroid: optional (..., 3) centroid of object 1's samples;
+                None starts from p^ = 0 as in the seed.
+        Returns:
+            Alignment with batch shape ``(...)``: the best start per problem.
+        """
+        _check_poses(p, q, mask)
+        batch = p.shape[:-2]
+        if target_centroid is not None and target_centroid.shape != batch + (3,):
+            raise ValueError(f"target_centroid: expected shape {tuple(batch) + (3,)}, got {tuple(target_centroid.shape)}")
+        if mask is None:
+            mask = torch.ones(p.shape[:-1], dtype=torch.bool, device=p.device)
+        if not bool(mask.any(-1).all()):
+            raise ValueError("mask: every problem needs at least one sample")
+        w = mask.unsqueeze(-1).to(p.dtype)  # (..., N, 1)
+        n = w.sum(-2)  # (..., 1)
+        c2 = _masked_mean(p, w, n)  # (..., 3)
+        # Padding is replaced by the centroid so the model never sees garbage.
+        p = torch.where(mask.unsqueeze(-1), p, c2.unsqueeze(-2))
+        q = torch.where(mask.unsqueeze(-1), q, q.new_tensor([1.0, 0.0, 0.0, 0.0]))
+        spread = _masked_mean((p - c2.unsqueeze(-2)).square().sum(-1, keepdim=True), w, n).sqrt()
+        spread = spread.clamp_min(1e-3 * spread.max().clamp_min(torch.finfo(p.dtype).tiny))  # (..., 1)
+        pivot = torch.zeros_like(c2) if target_centroid is None else target_centroid.to(p)
+
+        grid = rotation_grid(self.n_starts, dtype=p.dtype, device=p.device)
+        per_start = max(1, math.prod(batch) * p.shape[-2])
+        chunk = max(1, min(self.n_starts, self.max_elements // per_start))
+        best: Alignment | None = None
+        # Chunks of starts only bound memory; each chunk is one batched search.
+        for k in range(0, self.n_starts, chunk):
+            found = self._search(log_prob_fn, p, q, w, n, c2, spread, pivot, grid[k : k + chunk], target_centroid)
+            if best is None:
+                best = found
+            else:
+                better = found.log_likelihood > best.log_likelihood
+                best = Alignment(
+                    *(torch.where(better.reshape(better.shape + (1,) * (a.dim() - better.dim())), a, b)
+                      for a, b in zip(found.__dict__.values(), best.__dict__.values(), strict=True))
+                )
+        return best
+
+    def _search(self, log_prob_fn, p, q, w, n, c2, spread, pivot, starts, target_centroid) -> Alignment:
+        S, batch = starts.shape[0], p.shape[:-2]
+        shape = (S,) + batch
+        q0 = starts.reshape((S,) + (1,) * len(batch) + (4,)).expand(shape + (4,))
+        if target_centroid is None:
+            t0 = torch.zeros(shape + (3,), dtype=p.dtype, device=p.device)
+        else:
+            t0 = pivot - quat_rotate(q0, c2)  # p^ = c1 - R(q^) c2
+        q_raw = q0.clone().requires_grad_(True)
+        r_raw = p.new_tensor([1.0, 0.0, 0.0, 0.0]).expand(shape + (4,)).clone().requires_grad_(True)
+        delta = torch.zeros(shape + (3,), dtype=p.dtype, device=p.device, requires_grad=True)
+        z = torch.full(shape + (3,), self._logit_of_one(), dtype=p.dtype, device=p.device, requires_grad=True)
+        params = [q_raw, r_raw, delta, z]
+
+        def mean_log_likelihood() -> tuple[Tensor, tuple[Tensor, ...]]:
+            rot, r = quat_normalize(q_raw), quat_normalize(r_raw)
+            t, s = t0 + spread * delta, self.scales_from_logits(z)
+            # y = c + A (R p + t - c) with A = R(r)^T diag(s) R(r): the scaling pivots
+            # about c = pivot. One composed 3x3 matrix per start keeps the per-sample
+            # work to a single batched matmul.
+            Rr = quat_to_matrix(r)
+            A = Rr.transpose(-1, -2) @ (s.unsqueeze(-1) * Rr)
+            M = A @ quat_to_matrix(rot)
+            b = (A @ (t - pivot).unsqueeze(-1)).squeeze(-1) + pivot
+            y = p @ M.transpose(-1, -2) + b.unsqueeze(-2)
+            lp = log_prob_fn(y, quat_multiply(rot.unsqueeze(-2), q))  # (S, ..., N)
+            if lp.shape != shape + p.shape[-2:-1]:
+                raise ValueError(f"log_prob_fn: expected output shape {tuple(shape) + (p.shape[-2],)}, got {tuple(lp.shape)}")
+            return (lp * w.squeeze(-1)).sum(-1) / n.squeeze(-1), (rot, r, t, s)
+
+        if self.steps > 0:
+            opt = torch.optim.Adam(params, lr=self.lr)
+            sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=self.steps, eta_min=self.lr * 0.01)
+            for _ in range(self.steps):
+                opt.zero_grad(set_to_none=True)
+                L, _ = mean_log_likelihood()
+                # NaN/-inf starts are dropped from the sum; they lose the final selection anyway.
+                (-torch.where(torch.isfinite(L), L, torch.zeros_like(L)).sum()).backward()
+                opt.step()
+                sched.step()
+                with torch.no_grad():  # keep the raw quaternions near unit norm for conditioning
+                    q_raw.copy_(quat_normalize(q_raw))
+                    r_raw.copy_(quat_normalize(r_raw))
+        with torch.no_grad():
+            L, (rot, r, t, s) = mean_log_likelihood()
+            # Eq. 5.1 scales about the origin: y = A (R p + p12) with p12 = t - c + A^-1 c.
+            a_inv_c = quat_rotate(quat_conjugate(r), quat_rotate(r, pivot.expand_as(t)) / s)
+            p12 = t - pivot + a_inv_c
+            L = torch.where(torch.isnan(L), torch.full_like(L, -math.inf), L)
+            found = Alignment(rot, p12, r, s, L)
+            return found.select(L.argmax(0, keepdim=True), dim=0)
+
+
+def align_to_mixture(
+    model: nn.Module,
+    p: Tensor,
+    q: Tensor,
+    mask: Tensor | None = None,
+    target_centroid: Tensor | None = None,
+    aligner: ObjectAligner | None = None,
+) -> Alignment:
+    """Align grasps to a batched ``PoseMixture`` (its ``log_prob`` is Eq. 5.1's density).
+
+    Args:
+        model: PoseMixture whose batch shape broadcasts against ``(...)``.
+        p: (..., N, 3), q: (..., N, 4) grasps of object 2; mask (..., N) optional.
+        target_centroid: optional (..., 3) centroid of object 1's samples.
+        aligner: the search to run; default ``ObjectAligner()``.
+    Returns:
+        Alignment with batch shape ``(...)``.
+    """
+    aligner = aligner or ObjectAligner()
+    return aligner(model.log_prob, p, q, mask=mask, target_centroid=target_centroid)
+
+
+def stack_mixtures(models: list) -> nn.Module:
+    """Stack PoseMixtures of different K into one batch, padding with weight -inf.
+
+    Args:
+        models: PoseMixture modules or their state dicts, each with batch shape
+            () and K_b components.
+    Returns:
+        PoseMixture with batch shape (B,) and K = max K_b components; padded
+        components have log weight -inf (and harmless finite parameters).
+    """
+    from ..mixtures import PoseMixture  # the mixtures layer sits below categorize
+
+    if not models:
+        raise ValueError("models: need at least one mixture")
+    states = [m.state_dict() if isinstance(m, nn.Module) else dict(m) for m in models]
+    K = max(s["log_weights"].shape[-1] for s in states)
+    stacked = {}
+    for key in states[0]:
+        parts = []
+        for s in states:
+            v = s[key]
+            if v.dim() == 0 or key not in _COMPONENT_KEYS:
+                parts.append(v)
+                continue
+            pad = K - v.shape[0]
+            if pad:
+                fill = _padding(key, v, pad)
+                v = torch.cat((v, fill), dim=0)
+            parts.append(v)
+        stacked[key] = torch.stack(parts)
+    return PoseMixture.from_state_dict(stacked) if hasattr(PoseMixture, "from_state_dict") else _build(PoseMixture, stacked)
+
+
+_COMPONENT_KEYS = ("log_weights", "mean", "scale_tril", "offset", "girdle", "axes", "kappa")
+
+
+def _padding(key: str, v: Tensor, pad: int) -> Tensor:
+    if key == "log_weights":
+        return v.new_full((pad,), -math.inf)
+    if key == "scale_tril":
+        return torch.eye(3, dtype=v.dtype, device=v.device).expand(pad, 3, 3).clone()
+    if key == "axes":
+        return torch.eye(4, 2, dtype=v.dtype, device=v.device).expand(pad, 4, 2).clone()
+    return v.new_zeros((pad,) + v.shape[1:])
+
+
+def _build(cls, state: dict) -> nn.Module:
+    return cls(**{k: state[k] for k in _COMPONENT_KEYS})

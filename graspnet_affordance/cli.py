@@ -1,0 +1,39 @@
+"""Command line: ``graspnet-affordance [task=NAME] [overrides...]`` (Hydra)."""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+import hydra
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig
+
+from graspnet_affordance.config import register_configs
+from graspnet_affordance.errors import UserError
+
+CONF_DIR = os.environ.get("GRASPNET_CONF", str(Path(__file__).resolve().parent.parent / "conf"))
+
+
+@hydra.main(config_path=CONF_DIR, config_name="config", version_base="1.3")
+def _main(cfg: DictConfig) -> None:
+    from graspnet_affordance.tasks import TASKS, RunContext
+
+    ctx = RunContext(cfg, HydraConfig.get().runtime.output_dir)
+    try:
+        TASKS[cfg.task.name](ctx)
+    except UserError as err:
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(2)
+    finally:
+        ctx.close()
+
+
+def main() -> None:
+    register_configs()
+    _main()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,72 @@
+"""Typed configuration schema, registered with Hydra's ConfigStore.
+
+The YAML files under ``conf/`` fill these dataclasses; a misspelt key or a
+value of the wrong type fails at start with Hydra's own message.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Optional
+
+from hydra.core.config_store import ConfigStore
+
+from graspnet_affordance.data.objects import CATEGORIES
+
+
+@dataclass
+class SyntheticConfig:
+    categories: list[str] = field(default_factory=lambda: list(CATEGORIES))
+    objects_per_category: int = 5
+    samples_per_type: int = 120
+    position_noise: float = 0.008
+    orientation_noise_deg: float = 7.0
+    girdle_jitter_deg: float = 10.0
+    sensor_offset: float = 0.04
+    image_width: int = 320
+    image_height: int = 240
+    seed: int = 0
+    cache_dir: Optional[str] = None  # default: $GRASPNET_CACHE or ~/.cache/graspnet_affordance
+
+
+@dataclass
+class DataConfig:
+    source: str = "synthetic"  # synthetic | directory
+    root: Optional[str] = None  # format-v1 directory when source=directory
+    synthetic: SyntheticConfig = field(default_factory=SyntheticConfig)
+    fold: int = 0  # held-out fold of the per-object 10-fold cross-validation
+    n_folds: int = 10
+    n_train_folds: int = 9
+    test_object: int = 0  # leave-one-object-out experiment (Ch. 8)
+    split_seed: int = 0
+
+
+@dataclass
+class TaskConfig:
+    name: str = "pipeline"
+    stages: list[str] = field(default_factory=list)  # for name=pipeline: the stages, in order
+
+
+@dataclass
+class ProtoGraspConfig:
+    max_components: int = 10
+    restarts: int = 40
+    steps: int = 20
+    zeta: float = 5.0
+    kmeanspp_fraction: float = 0.5  # share of restarts seeded k-means++-style
+    figures: bool = True
+
+
+@dataclass
+class Config:
+    data: DataConfig = field(default_factory=DataConfig)
+    task: TaskConfig = field(default_factory=TaskConfig)
+    protograsps: ProtoGraspConfig = field(default_factory=ProtoGraspConfig)
+    seed: int = 0
+    from_run: Optional[str] = None  # read earlier stages' artefacts from this run directory
+    progress: bool = True
+
+
+def register_configs() -> None:
+    cs = ConfigStore.instance()
+    cs.store(name="base_config", node=Config)

@@ -1,0 +1,97 @@
+"""Tasks ``generate`` (write the synthetic data set) and ``describe`` (validate and summarise)."""
+
+from __future__ import annotations
+
+import shutil
+import time
+from collections import Counter
+
+from graspnet_affordance.data.format import GraspDataset, read_dataset
+from graspnet_affordance.data.synthetic import default_cache_dir, load_or_generate
+from graspnet_affordance.errors import UserError
+from graspnet_affordance.io import atomic_write_json, atomic_write_text
+from graspnet_affordance.tasks.base import RunContext, log
+
+
+def summarise(data: GraspDataset) -> dict:
+    """Objects, samples per object, categories and grasp labels when present, image columns."""
+    per_object = Counter(data.object_id.tolist())
+    summary = {
+        "name": data.name,
+        "root": str(data.root) if data.root is not None else None,
+        "samples": len(data),
+        "objects": len(per_object),
+        "samples_per_object": {o: per_object[o] for o in data.objects},
+        "has_object_poses": data.obj_p is not None,
+        "image_columns": sorted(data.images),
+        "camera": data.camera.to_yaml() if data.camera is not None else None,
+        "extra_columns": sorted(data.extra_columns),
+    }
+    if data.category is not None:
+        cats: dict[str, set] = {}
+        for o, c in zip(data.object_id, data.category):
+            cats.setdefault(str(c), set()).add(str(o))
+        summary["categories"] = {c: sorted(v) for c, v in sorted(cats.items())}
+    if data.grasp_label is not None:
+        by_object: dict[str, Counter] = {}
+        for o, g in zip(data.object_id, data.grasp_label):
+            by_object.setdefault(str(o), Counter())[str(g)] += 1
+        summary["grasp_labels_per_object"] = {o: dict(sorted(c.items())) for o, c in by_object.items()}
+    return summary
+
+
+def format_summary(s: dict) -> str:
+    counts = list(s["samples_per_object"].values())
+    lines = [
+        f"data set {s['name']!r}" + (f" at {s['root']}" if s["root"] else ""),
+        f"  {s['samples']} samples, {s['objects']} objects "
+        f"({min(counts)} to {max(counts)} samples per object)",
+    ]
+    if "categories" in s:
+        lines.append(f"  {len(s['categories'])} categories:")
+        for c, objs in s["categories"].items():
+            n_types = len(s.get("grasp_labels_per_object", {}).get(objs[0], {}))
+            lines.append(f"    {c}: {len(objs)} objects" + (f", {n_types} grasp labels" if n_types else ""))
+    else:
+        lines.append("  no ground-truth categories (column 'category' absent)")
+    if "grasp_labels_per_object" not in s:
+        lines.append("  no ground-truth grasp labels (column 'grasp_label' absent)")
+    lines.append(f"  object poses: {'yes' if s['has_object_poses'] else 'no'}; "
+                 f"images: {', '.join(s['image_columns']) if s['image_columns'] else 'none'}; "
+                 f"camera: {'yes' if s['camera'] else 'no'}")
+    return "\n".join(lines)
+
+
+def run_describe(ctx: RunContext) -> dict:
+    data = ctx.dataset()
+    s = summarise(data)
+    out = ctx.run_dir / "describe"
+    atomic_write_json(out / "summary.json", s)
+    text = format_summary(s)
+    atomic_write_text(out / "summary.txt", text + "\n")
+    print(text)
+    ctx.writer.add_text("data/summary", "    " + text.replace("\n", "\n    "))
+    return s
+
+
+def run_generate(ctx: RunContext) -> dict:
+    """Generate (or take from the cache) the synthetic data set and copy it into the run directory."""
+    started = time.time()
+    if ctx.cfg.data.source != "synthetic":
+        raise UserError("task=generate needs data=synthetic")
+    spec = ctx.synthetic_spec()
+    cached = load_or_generate(spec, ctx.cfg.data.synthetic.cache_dir)
+    target = ctx.run_dir / "dataset"
+    if not (target / "done.json").is_file():
+        tmp = ctx.run_dir / ".dataset.tmp"
+        shutil.rmtree(tmp, ignore_errors=True)
+        shutil.copytree(cached.root, tmp)
+        shutil.rmtree(target, ignore_errors=True)
+        tmp.rename(target)
+    data = read_dataset(target)
+    s = summarise(data)
+    cache = ctx.cfg.data.synthetic.cache_dir or default_cache_dir()
+    log.info("synthetic data set %s (cache %s) written to %s", spec.digest(), cache, target)
+    print(format_summary(s))
+    ctx.mark_done("dataset", {"digest": spec.digest(), "samples": len(data)}, started)
+    return s

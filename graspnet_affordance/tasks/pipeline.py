@@ -1,0 +1,54 @@
+"""The main job: every stage in order, skipping stages already finished in the run directory."""
+
+from __future__ import annotations
+
+import time
+
+from graspnet_affordance.data.format import read_dataset
+from graspnet_affordance.tasks.base import RunContext, log
+from graspnet_affordance.tasks.dataset import format_summary, run_describe, run_generate, summarise
+
+
+def _dataset_stage(ctx: RunContext) -> dict:
+    """Synthetic data: generate into the run directory; a directory data set: validate it."""
+    if ctx.cfg.data.source == "synthetic":
+        if not ctx.is_done("dataset"):
+            run_generate(ctx)
+        ctx._dataset = read_dataset(ctx.stage_dir("dataset"))
+        return summarise(ctx._dataset)
+    started = time.time()
+    s = summarise(ctx.dataset())
+    print(format_summary(s))
+    ctx.mark_done("dataset", {"samples": s["samples"], "root": s["root"]}, started)
+    return s
+
+
+# Stage name -> function; the pipeline runs them in this order.
+STAGES = {
+    "dataset": _dataset_stage,
+}
+
+
+def run_pipeline(ctx: RunContext) -> dict:
+    names = list(ctx.cfg.task.stages) or list(STAGES)
+    unknown = [n for n in names if n not in STAGES]
+    if unknown:
+        from graspnet_affordance.errors import UserError
+
+        raise UserError(f"task.stages: unknown stage(s) {unknown}; known: {', '.join(STAGES)}")
+    results = {}
+    for name in names:
+        if name != "dataset" and ctx.is_done(name):
+            log.info("stage %s: already done in %s, skipped", name, ctx.stage_dir(name))
+            continue
+        log.info("stage %s", name)
+        results[name] = STAGES[name](ctx)
+    print(f"run directory: {ctx.run_dir}")
+    return results
+
+
+TASKS = {
+    "pipeline": run_pipeline,
+    "generate": run_generate,
+    "describe": run_describe,
+}
