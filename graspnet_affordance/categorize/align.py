@@ -127,11 +127,6 @@ def _take(v: Tensor, index: Tensor, dim: int) -> Tensor:
     return torch.gather(v, dim, idx).squeeze(dim)
 
 
-def _masked_mean(x: Tensor, w: Tensor, n: Tensor) -> Tensor:
-    """Mean over the sample axis: x (..., N, D), w (..., N, 1), n (..., 1) -> (..., D)."""
-    return (x * w).sum(-2) / n
-
-
 class ObjectAligner(nn.Module):
     """Batched multi-start maximisation of Eq. 5.1 (Algorithms 2 to 5).
 
@@ -149,14 +144,20 @@ class ObjectAligner(nn.Module):
     the scaling pivots about c1, which decouples scale from translation; the
     returned translation is converted back to the origin pivot of Eq. 5.1.
 
-    Adam is elementwise, so summing the independent objectives of all starts
-    and pairs advances each one exactly as if it were optimised alone. A cosine
-    decay of the step size lets the last steps settle to well below a
-    millimetre and a degree.
+    Algorithm 2 runs every start to convergence. Here all starts first take
+    ``explore_steps`` Adam steps, then only the ``keep`` best per problem are
+    refined for ``steps`` more with a cosine-decayed step size: most grid starts
+    sit in a poor basin after a few dozen steps, and dropping them early is what
+    makes the 50 x 50 matrix affordable. Adam is elementwise, so summing the
+    independent objectives of all starts and pairs advances each one exactly
+    as if it were optimised alone.
 
     Args:
         n_starts: number of grid rotations q^ (Algorithm 2's ``qs``).
-        steps: Adam steps per start.
+        steps: refinement steps of the kept starts.
+        explore_steps: steps every start takes before pruning (0: no pruning,
+            every start is refined).
+        keep: starts per problem that survive pruning.
         lr: initial step size (quaternion components and translation in units
             of the sample spread, ``z`` as is).
         scale_bounds: (s_min, s_max), the seed's [0.5, 2].
@@ -166,19 +167,24 @@ class ObjectAligner(nn.Module):
 
     def __init__(
         self,
-        n_starts: int = 24,
-        steps: int = 120,
+        n_starts: int = 32,
+        steps: int = 100,
+        explore_steps: int = 30,
+        keep: int = 4,
         lr: float = 0.08,
         scale_bounds: tuple[float, float] = (0.5, 2.0),
         max_elements: int = 2**22,
     ) -> None:
         super().__init__()
-        if n_starts < 1 or steps < 0:
-            raise ValueError(f"n_starts must be >= 1 and steps >= 0, got {n_starts}, {steps}")
+        if n_starts < 1 or steps < 0 or explore_steps < 0 or keep < 1:
+            raise ValueError(
+                f"need n_starts >= 1, keep >= 1, steps >= 0, explore_steps >= 0; got {n_starts}, {keep}, {steps}, "
+                f"{explore_steps}"
+            )
         lo, hi = scale_bounds
         if not 0.0 < lo <= 1.0 <= hi:
             raise ValueError(f"scale_bounds must satisfy 0 < s_min <= 1 <= s_max, got {scale_bounds}")
-        self.n_starts, self.steps, self.lr = n_starts, steps, lr
+        self.n_starts, self.steps, self.explore_steps, self.keep, self.lr = n_starts, steps, explore_steps, keep, lr
         self.scale_bounds = (float(lo), float(hi))
         self.max_elements = max_elements
 
@@ -226,84 +232,92 @@ class ObjectAligner(nn.Module):
             mask = torch.ones(p.shape[:-1], dtype=torch.bool, device=p.device)
         if not bool(mask.any(-1).all()):
             raise ValueError("mask: every problem needs at least one sample")
-        w = mask.unsqueeze(-1).to(p.dtype)  # (..., N, 1)
-        n = w.sum(-2)  # (..., 1)
-        c2 = _masked_mean(p, w, n)  # (..., 3)
+        w = mask.to(p.dtype)  # (..., N)
+        n = w.sum(-1)  # (...)
+        c2 = (p * w.unsqueeze(-1)).sum(-2) / n.unsqueeze(-1)  # (..., 3)
         # Padding is replaced by the centroid so the model never sees garbage.
         p = torch.where(mask.unsqueeze(-1), p, c2.unsqueeze(-2))
         q = torch.where(mask.unsqueeze(-1), q, q.new_tensor([1.0, 0.0, 0.0, 0.0]))
-        spread = _masked_mean((p - c2.unsqueeze(-2)).square().sum(-1, keepdim=True), w, n).sqrt()
+        spread = (((p - c2.unsqueeze(-2)).square().sum(-1) * w).sum(-1) / n).sqrt().unsqueeze(-1)
         spread = spread.clamp_min(1e-3 * spread.max().clamp_min(torch.finfo(p.dtype).tiny))  # (..., 1)
         pivot = torch.zeros_like(c2) if target_centroid is None else target_centroid.to(p)
+        data = (p, q, w, n, spread, pivot)
 
-        grid = rotation_grid(self.n_starts, dtype=p.dtype, device=p.device)
-        per_start = max(1, math.prod(batch) * p.shape[-2])
-        chunk = max(1, min(self.n_starts, self.max_elements // per_start))
-        best: Alignment | None = None
-        # Chunks of starts only bound memory; each chunk is one batched search.
-        for k in range(0, self.n_starts, chunk):
-            found = self._search(log_prob_fn, p, q, w, n, c2, spread, pivot, grid[k : k + chunk], target_centroid)
-            if best is None:
-                best = found
-            else:
-                better = found.log_likelihood > best.log_likelihood
-                best = Alignment(
-                    *(torch.where(better.reshape(better.shape + (1,) * (a.dim() - better.dim())), a, b)
-                      for a, b in zip(found.__dict__.values(), best.__dict__.values(), strict=True))
-                )
-        return best
-
-    def _search(self, log_prob_fn, p, q, w, n, c2, spread, pivot, starts, target_centroid) -> Alignment:
-        S, batch = starts.shape[0], p.shape[:-2]
-        shape = (S,) + batch
-        q0 = starts.reshape((S,) + (1,) * len(batch) + (4,)).expand(shape + (4,))
-        if target_centroid is None:
-            t0 = torch.zeros(shape + (3,), dtype=p.dtype, device=p.device)
-        else:
-            t0 = pivot - quat_rotate(q0, c2)  # p^ = c1 - R(q^) c2
-        q_raw = q0.clone().requires_grad_(True)
-        r_raw = p.new_tensor([1.0, 0.0, 0.0, 0.0]).expand(shape + (4,)).clone().requires_grad_(True)
-        delta = torch.zeros(shape + (3,), dtype=p.dtype, device=p.device, requires_grad=True)
-        z = torch.full(shape + (3,), self._logit_of_one(), dtype=p.dtype, device=p.device, requires_grad=True)
-        params = [q_raw, r_raw, delta, z]
-
-        def mean_log_likelihood() -> tuple[Tensor, tuple[Tensor, ...]]:
-            rot, r = quat_normalize(q_raw), quat_normalize(r_raw)
-            t, s = t0 + spread * delta, self.scales_from_logits(z)
-            # y = c + A (R p + t - c) with A = R(r)^T diag(s) R(r): the scaling pivots
-            # about c = pivot. One composed 3x3 matrix per start keeps the per-sample
-            # work to a single batched matmul.
-            Rr = quat_to_matrix(r)
-            A = Rr.transpose(-1, -2) @ (s.unsqueeze(-1) * Rr)
-            M = A @ quat_to_matrix(rot)
-            b = (A @ (t - pivot).unsqueeze(-1)).squeeze(-1) + pivot
-            y = p @ M.transpose(-1, -2) + b.unsqueeze(-2)
-            lp = log_prob_fn(y, quat_multiply(rot.unsqueeze(-2), q))  # (S, ..., N)
-            if lp.shape != shape + p.shape[-2:-1]:
-                raise ValueError(f"log_prob_fn: expected output shape {tuple(shape) + (p.shape[-2],)}, got {tuple(lp.shape)}")
-            return (lp * w.squeeze(-1)).sum(-1) / n.squeeze(-1), (rot, r, t, s)
-
-        if self.steps > 0:
-            opt = torch.optim.Adam(params, lr=self.lr)
-            sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=self.steps, eta_min=self.lr * 0.01)
-            for _ in range(self.steps):
-                opt.zero_grad(set_to_none=True)
-                L, _ = mean_log_likelihood()
-                # NaN/-inf starts are dropped from the sum; they lose the final selection anyway.
-                (-torch.where(torch.isfinite(L), L, torch.zeros_like(L)).sum()).backward()
-                opt.step()
-                sched.step()
-                with torch.no_grad():  # keep the raw quaternions near unit norm for conditioning
-                    q_raw.copy_(quat_normalize(q_raw))
-                    r_raw.copy_(quat_normalize(r_raw))
+        q0 = rotation_grid(self.n_starts, dtype=p.dtype, device=p.device)
+        q0 = q0.reshape((-1,) + (1,) * len(batch) + (4,)).expand((-1,) + batch + (4,))
+        state = {
+            "q": q0,
+            "r": p.new_tensor([1.0, 0.0, 0.0, 0.0]).expand(q0.shape),
+            "delta": p.new_zeros(q0.shape[:-1] + (3,)),
+            "z": p.new_full(q0.shape[:-1] + (3,), self._logit_of_one()),
+            # p^ = c1 - R(q^) c2 (or the seed's 0): a fixed offset of each start's translation.
+            "t0": (pivot - quat_rotate(q0, c2)) if target_centroid is not None else p.new_zeros(q0.shape[:-1] + (3,)),
+        }
+        if self.explore_steps > 0 and self.keep < self.n_starts:
+            state, L = self._optimise(log_prob_fn, data, state, self.explore_steps, decay=False)
+            top = L.topk(self.keep, dim=0).indices  # (keep, ...)
+            state = {k: torch.gather(v, 0, top.unsqueeze(-1).expand(top.shape + v.shape[-1:])) for k, v in state.items()}
+        state, L = self._optimise(log_prob_fn, data, state, self.steps, decay=True)
         with torch.no_grad():
-            L, (rot, r, t, s) = mean_log_likelihood()
+            rot, r = quat_normalize(state["q"]), quat_normalize(state["r"])
+            t, s = state["t0"] + spread * state["delta"], self.scales_from_logits(state["z"])
             # Eq. 5.1 scales about the origin: y = A (R p + p12) with p12 = t - c + A^-1 c.
             a_inv_c = quat_rotate(quat_conjugate(r), quat_rotate(r, pivot.expand_as(t)) / s)
-            p12 = t - pivot + a_inv_c
-            L = torch.where(torch.isnan(L), torch.full_like(L, -math.inf), L)
-            found = Alignment(rot, p12, r, s, L)
+            found = Alignment(rot, t - pivot + a_inv_c, r, s, L)
             return found.select(L.argmax(0, keepdim=True), dim=0)
+
+    def _optimise(self, log_prob_fn, data, state, steps, decay) -> tuple[dict[str, Tensor], Tensor]:
+        """Run ``steps`` Adam steps on every start, in memory-bounded chunks of starts.
+
+        Returns the final state (each (S, ..., d)) and the final L (S, ...),
+        NaN replaced by -inf so that a broken start never wins.
+        """
+        p = data[0]
+        S = state["q"].shape[0]
+        chunk = max(1, min(S, self.max_elements // max(1, p[..., 0].numel())))
+        out_states, out_L = [], []
+        # Chunks of starts only bound memory; each chunk is one batched search.
+        for k in range(0, S, chunk):
+            part = {key: v[k : k + chunk].clone() for key, v in state.items()}
+            params = [part[key].requires_grad_(True) for key in ("q", "r", "delta", "z")]
+            if steps > 0:
+                opt = torch.optim.Adam(params, lr=self.lr)
+                eta = self.lr * 0.01 if decay else self.lr
+                sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=steps, eta_min=eta)
+                for _ in range(steps):
+                    opt.zero_grad(set_to_none=True)
+                    L = self._mean_log_likelihood(log_prob_fn, data, part)
+                    # Non-finite starts are dropped from the sum; they lose the selection anyway.
+                    (-torch.where(torch.isfinite(L), L, torch.zeros_like(L)).sum()).backward()
+                    opt.step()
+                    sched.step()
+                    with torch.no_grad():  # keep the raw quaternions at unit norm for conditioning
+                        part["q"].copy_(quat_normalize(part["q"]))
+                        part["r"].copy_(quat_normalize(part["r"]))
+            with torch.no_grad():
+                L = self._mean_log_likelihood(log_prob_fn, data, part)
+            out_states.append({key: v.detach() for key, v in part.items()})
+            out_L.append(torch.where(torch.isnan(L), torch.full_like(L, -math.inf), L))
+        merged = {key: torch.cat([st[key] for st in out_states]) for key in state}
+        return merged, torch.cat(out_L)
+
+    def _mean_log_likelihood(self, log_prob_fn, data, state) -> Tensor:
+        """Eq. 5.1 per start and problem: (S, ...) mean log-density of the mapped samples."""
+        p, q, w, n, spread, pivot = data
+        rot, r = quat_normalize(state["q"]), quat_normalize(state["r"])
+        t, s = state["t0"] + spread * state["delta"], self.scales_from_logits(state["z"])
+        # y = c + A (R p + t - c) with A = R(r)^T diag(s) R(r): the scaling pivots about
+        # c = pivot. One composed 3x3 matrix per start keeps the per-sample work to a
+        # single batched matmul.
+        Rr = quat_to_matrix(r)
+        A = Rr.transpose(-1, -2) @ (s.unsqueeze(-1) * Rr)
+        M = A @ quat_to_matrix(rot)
+        b = (A @ (t - pivot).unsqueeze(-1)).squeeze(-1) + pivot
+        y = p @ M.transpose(-1, -2) + b.unsqueeze(-2)
+        lp = log_prob_fn(y, quat_multiply(rot.unsqueeze(-2), q))  # (S, ..., N)
+        if lp.shape != y.shape[:-1]:
+            raise ValueError(f"log_prob_fn: expected output shape {tuple(y.shape[:-1])}, got {tuple(lp.shape)}")
+        return (lp * w).sum(-1) / n
 
 
 def align_to_mixture(

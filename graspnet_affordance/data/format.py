@@ -50,6 +50,7 @@ class DatasetFormatError(UserError, ValueError):
 
     def __init__(self, file: str | os.PathLike, message: str, row: str | None = None, column: str | None = None):
         self.file = str(file)
+        row = None if row is None else str(row)
         self.row = row
         self.column = column
         where = self.file

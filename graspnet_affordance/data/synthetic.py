@@ -159,6 +159,16 @@ def _object_samples(obj: ObjectModel, spec: SyntheticSpec, rng: np.random.Genera
     return out
 
 
+def _grasp_type_meta(g) -> dict:
+    """The ground truth of a grasp type, in the canonical frame (for tests and renderers)."""
+    meta = {"symmetric": g.symmetric, "placement": g.placement, "centre": [float(v) for v in g.centre],
+            "reach": float(g.reach)}
+    if g.symmetric:
+        meta["axis"] = [float(v) for v in g.axis]
+        meta["axis_point"] = [float(v) for v in g.axis_point]
+    return meta
+
+
 def _object_centre(obj: ObjectModel) -> np.ndarray:
     pts = np.array([g.centre for g in obj.grasp_types])
     return 0.5 * (pts.min(0) + pts.max(0))
@@ -179,8 +189,7 @@ def generate(spec: SyntheticSpec) -> GraspDataset:
             sensor_p = _t(_object_centre(obj) + rng.uniform(-spec.sensor_offset, spec.sensor_offset, 3))
             meta = obj.to_yaml()
             meta["sensor_in_canonical"] = {"p": sensor_p.tolist(), "q": sensor_q.tolist()}
-            meta["grasp_types"] = {g.label: {"symmetric": g.symmetric, "placement": g.placement}
-                                   for g in obj.grasp_types}
+            meta["grasp_types"] = {g.label: _grasp_type_meta(g) for g in obj.grasp_types}
             objects_meta[object_id] = meta
             for gt, hp, hq, op, oq, tilt, turn in _object_samples(obj, spec, rng, sensor_p, sensor_q):
                 n = len(hp)

@@ -162,15 +162,42 @@ def solve_concentration(target: Tensor, girdle: Tensor, iterations: int = 30) ->
     return k.to(target.dtype)
 
 
-def top_axes(scatter: Tensor, start: Tensor, squarings: int = 6) -> Tensor:
+def _orthonormal_pair(V: Tensor, M: Tensor) -> Tensor:
+    """Gram-Schmidt of two columns, with fallbacks that keep every output defined.
+
+    Args:
+        V: (..., 4, 2) columns; M: (..., 4, 4) the matrix whose range they should span.
+    Returns:
+        (..., 4, 2) orthonormal columns.
+    """
+    # A start orthogonal to the dominant subspace would be lost: fall back on
+    # the largest column of M, which lies in its range.
+    col = M.norm(dim=-2)  # (..., 4)
+    best = torch.gather(M, -1, col.argmax(-1)[..., None, None].expand(M.shape[:-1] + (1,)))[..., 0]
+    v1 = V[..., 0]
+    n1 = v1.norm(dim=-1, keepdim=True)
+    v1 = torch.where(n1 > 1e-9 * col.amax(-1, keepdim=True), v1, best)
+    n1 = v1.norm(dim=-1, keepdim=True)
+    fixed = torch.zeros_like(v1)
+    fixed[..., 0] = 1.0
+    v1 = torch.where(n1 > 1e-30, v1 / n1.clamp_min(1e-30), fixed)
+    v2 = V[..., 1] - (V[..., 1] * v1).sum(-1, keepdim=True) * v1
+    n2 = v2.norm(dim=-1, keepdim=True)
+    # Degenerate second column: a vector orthogonal to v1 (v1 times the unit i).
+    perp = torch.stack((-v1[..., 1], v1[..., 0], -v1[..., 3], v1[..., 2]), dim=-1)
+    v2 = torch.where(n2 > 1e-9 * col.amax(-1, keepdim=True), v2 / n2.clamp_min(1e-30), perp)
+    return torch.stack((v1, v2), dim=-1)
+
+
+def top_axes(scatter: Tensor, start: Tensor, squarings: int = 3, sweeps: int = 4) -> Tensor:
     """Top two eigenvectors of 4x4 PSD scatter matrices, warm-started.
 
     Batched LAPACK ``eigh`` on thousands of 4x4 matrices dominates an EM step,
-    so the dominant 2-D subspace is found by one application of ``S^(2^m)``
-    (repeated squaring, trace-normalised) to the previous axes, followed by a
-    closed-form 2x2 Rayleigh-Ritz rotation. Power steps never lower the
-    Rayleigh quotient of a PSD matrix, so warm-starting keeps EM monotone
-    (the M-step then uses the achieved quotient, not an eigenvalue).
+    so the dominant 2-D subspace is found by orthogonal iteration with
+    ``S^(2^squarings)`` (repeated squaring, trace-normalised), followed by a
+    closed-form 2x2 Rayleigh-Ritz rotation. Power steps never lower the Ritz
+    values of a PSD matrix, so warm-starting from the previous axes keeps EM
+    monotone (the M-step then uses the achieved quotient, not an eigenvalue).
 
     Args:
         scatter: (..., 4, 4) symmetric PSD matrices.
@@ -182,23 +209,10 @@ def top_axes(scatter: Tensor, start: Tensor, squarings: int = 6) -> Tensor:
     for _ in range(squarings):
         M = M @ M
         M = M / M.diagonal(dim1=-2, dim2=-1).sum(-1)[..., None, None].clamp_min(1e-30)
-    V = M @ start
-    # A start orthogonal to the dominant subspace would be lost: fall back on
-    # the largest columns of M (which span its range).
-    col = M.norm(dim=-2)  # (..., 4)
-    order = col.argsort(dim=-1, descending=True)[..., :2]
-    fallback = torch.gather(M, -1, order[..., None, :].expand(M.shape[:-1] + (2,)))
-    eps = 1e-6 * col.amax(-1)[..., None].clamp_min(1e-30)
-    V = torch.where((V.norm(dim=-2) < eps)[..., None, :], fallback, V)
-    fixed = torch.eye(4, 2, dtype=V.dtype, device=V.device)
-    v1 = V[..., 0]
-    n1 = v1.norm(dim=-1, keepdim=True)
-    v1 = torch.where(n1 > 1e-30, v1 / n1.clamp_min(1e-30), fixed[..., 0])
-    v2 = V[..., 1] - (V[..., 1] * v1).sum(-1, keepdim=True) * v1
-    n2 = v2.norm(dim=-1, keepdim=True)
-    # Degenerate second column: any vector orthogonal to v1 (quaternion i·v1).
-    perp = torch.stack((-v1[..., 1], v1[..., 0], -v1[..., 3], v1[..., 2]), dim=-1)
-    v2 = torch.where(n2 > 1e-6 * n1.clamp_min(1e-30), v2 / n2.clamp_min(1e-30), perp)
+    V = _orthonormal_pair(start, M)
+    for _ in range(sweeps):
+        V = _orthonormal_pair(M @ V, M)
+    v1, v2 = V[..., 0], V[..., 1]
     # Rayleigh-Ritz in span(v1, v2): rotate so that v1 is the top Ritz vector.
     Sv1, Sv2 = (scatter @ v1[..., None])[..., 0], (scatter @ v2[..., None])[..., 0]
     a, b, c = (v1 * Sv1).sum(-1), (v1 * Sv2).sum(-1), (v2 * Sv2).sum(-1)
@@ -249,7 +263,8 @@ def sample_axial(
         y = along[..., 0] + shrink[..., None] * (z - along[..., 0])
         x = y / y.norm(dim=-1, keepdim=True)
         gap = (1.0 - ((U.mT @ x[..., None])[..., 0] ** 2).sum(-1)).clamp_min(0.0)  # 1 − s
-        log_accept = -kappa * gap + 2.0 * torch.log1p(2.0 * kappa * gap / b) + 0.5 * (4.0 - b) + 2.0 * torch.log(b / 4.0)
+        log_bound = 0.5 * (4.0 - b) + 2.0 * torch.log(b / 4.0)
+        log_accept = -kappa * gap + 2.0 * torch.log1p(2.0 * kappa * gap / b) + log_bound
         u = torch.rand(shape, generator=generator, dtype=axes.dtype, device=axes.device)
         take = pending & (torch.log(u) < log_accept)
         out = torch.where(take[..., None], x, out)

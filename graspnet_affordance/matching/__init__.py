@@ -1,0 +1,21 @@
+"""Shape matching: thin-plate splines, TPS-RPM and its stereo variant (seed §2.4.2, §7.3.1)."""
+
+from .score import ScoreWeights, matching_score
+from .tps import ThinPlateSystem, bending_energy, tps_fit, tps_kernel, tps_solve, tps_system, tps_warp
+from .tps_rpm import TPSRPM, TPSRPMConfig, TPSRPMResult, tps_rpm
+
+__all__ = [
+    "ScoreWeights",
+    "matching_score",
+    "ThinPlateSystem",
+    "bending_energy",
+    "tps_fit",
+    "tps_kernel",
+    "tps_solve",
+    "tps_system",
+    "tps_warp",
+    "TPSRPM",
+    "TPSRPMConfig",
+    "TPSRPMResult",
+    "tps_rpm",
+]

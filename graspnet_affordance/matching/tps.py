@@ -1,0 +1,239 @@
+"""Thin-plate splines in 2-D, batched over problems with padding masks.
+
+A TPS maps a point ``x`` (row vector) to
+
+    f(x) = [1, x] d + sum_a w_a phi(|x - c_a|),      phi(r) = r^2 log r,
+
+with control points ``c_a`` (the model points), an affine part ``d`` (3, 2)
+whose first row is the translation, and a non-rigid warp ``w`` (K, 2) with
+``[1, c]^T w = 0``. The fit minimises (Chui and Rangarajan, 2003)
+
+    |Y - X d - Phi w|^2 + lambda1 tr(w^T Phi w) + lambda2 |A - I|^2,
+
+``X = [1, c]`` (K, 3), ``A = d[1:]`` the linear part. ``w`` has the QR closed
+form ``w = Q2 (Q2^T Phi Q2 + lambda1 I)^-1 Q2^T Y`` (``Q2`` spans the null space
+of ``X^T``), which is exactly scipy's ``RBFInterpolator`` with ``smoothing =
+lambda1``. ``lambda2`` then ridges the affine part toward the identity, as in
+Chui's code; we leave the translation unpenalised so the fit does not depend
+on where the coordinate origin is.
+
+TPS-RPM solves this system hundreds of times for the same control points and a
+changing ``lambda1``, so :func:`tps_system` diagonalises ``Q2^T Phi Q2`` once and
+:func:`tps_solve` is then a few matrix products. The eigendecomposition is
+taken without autograd (its backward is undefined for repeated eigenvalues,
+e.g. grid-like models); exact first derivatives are restored by the identity
+``d(M^-1) b = -M^-1 (dM) M^-1 b`` applied to a differentiable ``M``.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+from torch import Tensor
+
+__all__ = ["ThinPlateSystem", "tps_kernel", "tps_system", "tps_solve", "tps_fit", "tps_warp", "bending_energy"]
+
+
+def _check_points(x: Tensor, name: str) -> None:
+    if x.dim() != 3 or x.shape[-1] != 2:
+        raise ValueError(f"{name}: expected (B, K, 2), got {tuple(x.shape)}")
+    if not x.is_floating_point():
+        raise ValueError(f"{name}: expected a floating dtype, got {x.dtype}")
+
+
+def _check_mask(mask: Tensor | None, x: Tensor, name: str) -> Tensor:
+    if mask is None:
+        return torch.ones(x.shape[:2], dtype=torch.bool, device=x.device)
+    if mask.shape != x.shape[:2]:
+        raise ValueError(f"{name}: expected {tuple(x.shape[:2])}, got {tuple(mask.shape)}")
+    return mask.to(torch.bool)
+
+
+def tps_kernel(a: Tensor, b: Tensor) -> Tensor:
+    """TPS radial basis ``phi(r) = r^2 log r = 0.5 r^2 log r^2`` between two point sets.
+
+    Args:
+        a: (B, P, 2) points.
+        b: (B, K, 2) control points.
+    Returns:
+        (B, P, K) kernel values, 0 where the points coincide (the limit).
+    """
+    r2 = (a.unsqueeze(-2) - b.unsqueeze(-3)).square().sum(-1)
+    # log of a safe argument keeps the gradient finite at r = 0, where phi -> 0.
+    positive = r2 > torch.finfo(r2.dtype).tiny
+    return torch.where(positive, 0.5 * r2 * torch.log(torch.where(positive, r2, torch.ones_like(r2))), 0.0)
+
+
+def _homogeneous(x: Tensor, mask: Tensor) -> Tensor:
+    ones = torch.ones_like(x[..., :1])
+    return torch.cat([ones, x], dim=-1) * mask.unsqueeze(-1).to(x.dtype)
+
+
+class ThinPlateSystem(NamedTuple):
+    """Everything about a TPS that depends on its control points only.
+
+    Shapes (B problems, K control points, padded entries decoupled):
+        control: (B, K, 2); mask: (B, K) bool; hom: (B, K, 3) ``[1, c]`` (0 on padding);
+        kernel: (B, K, K) ``Phi`` (padding rows/cols 0, diagonal 1);
+        basis: (B, K, K-3) ``Q2``; reduced: (B, K-3, K-3) ``Q2^T Phi Q2``;
+        gram: (B, K-3, K-3) ``Q2^T Q2`` (identity in value, kept for gradients);
+        eigval: (B, K-3), eigvec: (B, K-3, K-3) of ``reduced`` (no autograd).
+    """
+
+    control: Tensor
+    mask: Tensor
+    hom: Tensor
+    kernel: Tensor
+    basis: Tensor
+    reduced: Tensor
+    gram: Tensor
+    eigval: Tensor
+    eigvec: Tensor
+
+
+def tps_system(control: Tensor, mask: Tensor | None = None) -> ThinPlateSystem:
+    """Precompute the TPS system of a batch of control-point sets.
+
+    Args:
+        control: (B, K, 2) control points (the model points).
+        mask: (B, K) bool, True for real points; padded points are ignored.
+    Returns:
+        A :class:`ThinPlateSystem`.
+    Raises:
+        ValueError: on bad shapes, fewer than 3 real points, or collinear points
+            (the affine part is then undetermined).
+    """
+    _check_points(control, "control")
+    mask = _check_mask(mask, control, "mask")
+    n = mask.sum(-1)
+    if control.shape[1] < 4 or bool((n < 3).any()):
+        raise ValueError(f"control: every problem needs at least 3 points (and K >= 4), got counts {n.tolist()}")
+    m = mask.unsqueeze(-1).to(control.dtype)
+    control = control * m  # padded coordinates may hold anything; make them inert
+    centred = (control - (control.sum(1, keepdim=True) / n[:, None, None])) * m
+    cov = centred.transpose(1, 2) @ centred
+    ev = torch.linalg.eigvalsh(cov.detach())
+    if bool((ev[:, 0] <= 1e3 * torch.finfo(control.dtype).eps * ev[:, 1].clamp_min(torch.finfo(control.dtype).tiny)).any()):
+        raise ValueError("control: collinear (or coincident) control points; the affine part is undetermined")
+
+    hom = _homogeneous(control, mask)
+    pad = (~mask).to(control.dtype)
+    eye = torch.eye(control.shape[1], dtype=control.dtype, device=control.device)
+    kernel = tps_kernel(control, control) * (m * m.transpose(1, 2)) + eye * pad.unsqueeze(-1)
+    # Q2 from a complete QR is not differentiable, but P Q2 (P the projector onto
+    # null(X^T), differentiable) has the same value and follows X to first order.
+    q_full, _ = torch.linalg.qr(hom.detach(), mode="complete")
+    q2 = q_full[..., 3:]
+    xtx = hom.transpose(1, 2) @ hom
+    basis = q2 - hom @ torch.linalg.solve(xtx, hom.transpose(1, 2) @ q2)
+    reduced = basis.transpose(1, 2) @ kernel @ basis
+    gram = basis.transpose(1, 2) @ basis
+    with torch.no_grad():
+        sym = 0.5 * (reduced + reduced.transpose(1, 2))
+        eigval, eigvec = torch.linalg.eigh(sym)
+    return ThinPlateSystem(control, mask, hom, kernel, basis, reduced, gram, eigval, eigvec)
+
+
+def _as_batch(value: float | Tensor, like: Tensor) -> Tensor:
+    v = torch.as_tensor(value, dtype=like.dtype, device=like.device)
+    return v.expand(like.shape[0]) if v.dim() == 0 else v
+
+
+def tps_solve(
+    system: ThinPlateSystem, target: Tensor, lambda1: float | Tensor = 0.0, lambda2: float | Tensor = 0.0
+) -> tuple[Tensor, Tensor]:
+    """Regularised TPS from the control points of ``system`` to ``target``.
+
+    Args:
+        system: from :func:`tps_system`, B problems of K control points.
+        target: (B, K, 2) where each control point should go (padding ignored).
+        lambda1: float or (B,) weight of the bending energy (scipy's ``smoothing``).
+        lambda2: float or (B,) weight pulling the linear part of ``d`` to identity.
+    Returns:
+        affine: (B, 3, 2) ``d`` (row 0 translation, rows 1-2 the linear part).
+        warp: (B, K, 2) ``w``, zero on padding.
+    """
+    if target.shape != system.control.shape:
+        raise ValueError(f"target: expected {tuple(system.control.shape)}, got {tuple(target.shape)}")
+    lam1 = _as_batch(lambda1, target)
+    lam2 = _as_batch(lambda2, target)
+    target = target * system.mask.unsqueeze(-1).to(target.dtype)
+    rhs = system.basis.transpose(1, 2) @ target  # (B, K-3, 2)
+    vec = system.eigvec
+    inv_diag = 1.0 / (system.eigval + lam1.detach()[:, None])
+
+    def apply_inverse(x: Tensor) -> Tensor:  # (B, K-3, 2) -> (A + lambda1 I)^-1 x
+        return vec @ (inv_diag.unsqueeze(-1) * (vec.transpose(1, 2) @ x))
+
+    gamma = apply_inverse(rhs)
+    if torch.is_grad_enabled() and (system.reduced.requires_grad or lam1.requires_grad):
+        # First-order correction: zero in value, exact derivative of the inverse.
+        matrix = system.reduced + lam1[:, None, None] * system.gram
+        gamma = gamma - apply_inverse((matrix - matrix.detach()) @ gamma)
+    warp = system.basis @ gamma
+    residual = target - system.kernel @ warp
+    xtx = system.hom.transpose(1, 2) @ system.hom
+    select = torch.diag(torch.tensor([0.0, 1.0, 1.0], dtype=target.dtype, device=target.device))
+    identity = torch.eye(3, dtype=target.dtype, device=target.device)[:, 1:]  # (3, 2): zero translation, I
+    lhs = xtx + lam2[:, None, None] * select
+    affine = torch.linalg.solve(lhs, system.hom.transpose(1, 2) @ residual + lam2[:, None, None] * identity)
+    return affine, warp * system.mask.unsqueeze(-1).to(warp.dtype)
+
+
+def tps_fit(
+    control: Tensor,
+    target: Tensor,
+    lambda1: float | Tensor = 0.0,
+    lambda2: float | Tensor = 0.0,
+    mask: Tensor | None = None,
+) -> tuple[Tensor, Tensor]:
+    """Fit a TPS taking ``control`` onto ``target`` (see :func:`tps_solve`).
+
+    Args:
+        control: (B, K, 2) control points; target: (B, K, 2); mask: (B, K) bool.
+        lambda1, lambda2: floats or (B,) tensors, >= 0.
+    Returns:
+        affine (B, 3, 2), warp (B, K, 2).
+    Raises:
+        ValueError: duplicate control points with ``lambda1 == 0`` (no interpolant exists).
+    """
+    _check_points(target, "target")
+    system = tps_system(control, mask)
+    lam1 = _as_batch(lambda1, control)
+    if bool((lam1 < 0).any()) or bool((_as_batch(lambda2, control) < 0).any()):
+        raise ValueError("lambda1 and lambda2 must be >= 0")
+    smallest = (system.eigval + lam1.detach()[:, None]).min(-1).values
+    if bool((smallest <= 1e3 * torch.finfo(control.dtype).eps * system.eigval.abs().amax(-1)).any()):
+        raise ValueError("control: duplicate control points make the kernel singular; use lambda1 > 0")
+    return tps_solve(system, target, lam1, lambda2)
+
+
+def tps_warp(points: Tensor, control: Tensor, affine: Tensor, warp: Tensor) -> Tensor:
+    """Apply a TPS to arbitrary points.
+
+    Args:
+        points: (B, P, 2) points to map; control: (B, K, 2) control points;
+        affine: (B, 3, 2); warp: (B, K, 2) (zero rows for padded control points).
+    Returns:
+        (B, P, 2) mapped points.
+    """
+    _check_points(points, "points")
+    _check_points(control, "control")
+    if affine.shape != (points.shape[0], 3, 2) or warp.shape != control.shape:
+        raise ValueError(f"affine/warp: expected (B, 3, 2)/(B, K, 2), got {tuple(affine.shape)}/{tuple(warp.shape)}")
+    return affine[:, :1] + points @ affine[:, 1:] + tps_kernel(points, control) @ warp
+
+
+def bending_energy(control: Tensor, warp: Tensor, mask: Tensor | None = None) -> Tensor:
+    """Bending energy ``trace(w^T Phi w)`` of a TPS (zero exactly for affine maps).
+
+    Args:
+        control: (B, K, 2) control points; warp: (B, K, 2); mask: (B, K) bool.
+    Returns:
+        (B,) energies (>= 0 for warps with ``[1, c]^T w = 0``).
+    """
+    _check_points(control, "control")
+    mask = _check_mask(mask, control, "mask")
+    w = warp * mask.unsqueeze(-1).to(warp.dtype)
+    return (w * (tps_kernel(control, control) @ w)).sum((-2, -1))

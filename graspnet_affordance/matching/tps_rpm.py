@@ -1,0 +1,351 @@
+"""TPS-RPM (Chui and Rangarajan, 2003; seed §2.4.2, Eq. 2.1), all problems annealed together.
+
+A model point set V (B, K, 2) is matched to a scene S (B, N, 2) by alternating
+
+1. the soft-assign ``m_ai ∝ (1/Γ) exp(-(|s_i - f(v_a)|^2 + orientation + strength) / (2Γ))``
+   (Eq. 2.1), with an outlier row and column of constant entries, normalised
+   by Sinkhorn so that model rows and scene columns sum to one;
+2. a TPS fit of V onto ``u_a = sum_i m_ai s_i / sum_i m_ai`` with
+   ``lambda1 = lambda1_rel K Γ`` and ``lambda2 = lambda2_rel K Γ``,
+
+while the temperature Γ decays geometrically (deterministic annealing).
+
+Scale: temperatures are given relative to ``r0^2``, the mean squared radius of
+the model once placed in the scene, so one configuration serves edgels in
+pixels and points in unit boxes alike. The defaults are Chui's demo settings
+(T 0.5 -> 0.001 in ``exp(-d^2 / T)``, rate 0.93, 5 iterations per T,
+lambda1 = K T, lambda2 = 0.01 K T) translated to Γ = T / 2 on his fish
+(``r0^2 = 0.055``).
+
+Sinkhorn runs on log-domain potentials (f, g) that are carried from one
+iteration to the next: each iteration forms the kernel ``exp(log k + f + g)``
+once, which is then close to balanced, and a few multiplicative sweeps on it
+are absorbed back into (f, g). That keeps the numerics of log-space Sinkhorn
+(no under- or overflow at small Γ) at the price of one ``exp`` per iteration
+instead of one per sweep. The log kernel itself is a single batched product of
+per-point features, because ``|s - v|^2``, the orientation term
+``sin^2(θ_a - θ_i) = 1 - (n_a . n_i)^2`` and the strength term are all
+bilinear in them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import NamedTuple
+
+import torch
+from torch import Tensor, nn
+
+from .score import ScoreWeights, matching_score
+from .tps import tps_solve, tps_system
+
+__all__ = ["TPSRPMConfig", "TPSRPMResult", "TPSRPM", "tps_rpm", "anneal"]
+
+
+@dataclass(frozen=True)
+class TPSRPMConfig:
+    """Plain-number settings of TPS-RPM (temperatures relative to the model's ``r0^2``)."""
+
+    t_init: float = 4.5
+    t_final: float = 0.009
+    anneal_rate: float = 0.93
+    iters_per_temperature: int = 5
+    sinkhorn_iters: int = 3
+    lambda1: float = 2.0
+    lambda2: float = 0.02
+    outlier_temperature: float = 4.5
+    orientation_weight: float = 0.0
+    strength_weight: float = 0.0
+    deformation_strength: float = 1.0
+    stereo_coupling: float = 0.5
+    w_matched: float = 1.0
+    w_distance: float = 1.0
+    w_affine: float = 1.0
+    w_bending: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not (self.t_init > self.t_final > 0):
+            raise ValueError(f"need t_init > t_final > 0, got {self.t_init}, {self.t_final}")
+        if not 0 < self.anneal_rate < 1:
+            raise ValueError(f"anneal_rate must be in (0, 1), got {self.anneal_rate}")
+        if self.iters_per_temperature < 1 or self.sinkhorn_iters < 1:
+            raise ValueError("iters_per_temperature and sinkhorn_iters must be >= 1")
+        if self.lambda1 <= 0 or self.lambda2 < 0 or self.outlier_temperature <= 0:
+            raise ValueError("need lambda1 > 0 (duplicates otherwise break the fit), lambda2 >= 0, outlier_temperature > 0")
+        if not 0 <= self.deformation_strength <= 1 or not 0 <= self.stereo_coupling <= 0.5:
+            raise ValueError("deformation_strength must be in [0, 1] and stereo_coupling in [0, 0.5]")
+
+    @property
+    def temperatures(self) -> list[float]:
+        n = math.ceil(math.log(self.t_final / self.t_init) / math.log(self.anneal_rate))
+        return [self.t_init * self.anneal_rate**k for k in range(max(n, 1))]
+
+    @property
+    def score_weights(self) -> ScoreWeights:
+        return ScoreWeights(self.w_matched, self.w_distance, self.w_affine, self.w_bending)
+
+
+class TPSRPMResult(NamedTuple):
+    """Output of TPS-RPM for B problems (K model points, N scene points).
+
+    warped: (B, K, 2) model points mapped by the final TPS.
+    assignment: (B, K, N) soft-assign ``m_ai`` (outlier row/column dropped).
+    outlier: (B, K) mass of each model point in the outlier column.
+    target: (B, K, 2) ``u_a``, the assignment-weighted scene points.
+    control: (B, K, 2) the model placed by the initial similarity (TPS control points).
+    affine: (B, 3, 2), warp: (B, K, 2): the TPS, ``tps_warp(x, control, affine, warp)``.
+    parameters: (B, 6 + 2K) ``[affine, warp]`` in the frame centred on the placed
+        model's centroid (translation-free; what a deformation model is learned on).
+    score: (B,) matching score; terms: its terms, each (B,).
+    """
+
+    warped: Tensor
+    assignment: Tensor
+    outlier: Tensor
+    target: Tensor
+    control: Tensor
+    affine: Tensor
+    warp: Tensor
+    parameters: Tensor
+    score: Tensor
+    terms: dict[str, Tensor]
+
+
+def _check(x: Tensor | None, shape: tuple[int, ...], name: str) -> None:
+    if x is not None and tuple(x.shape) != shape:
+        raise ValueError(f"{name}: expected {shape}, got {tuple(x.shape)}")
+
+
+def _place(model: Tensor, mask: Tensor, init: tuple[Tensor, Tensor] | None) -> Tensor:
+    """Superimpose the model on the scene: ``l + s (v - centroid)`` (seed §2.4.2)."""
+    if init is None:
+        return model
+    centre, scale = init
+    B = model.shape[0]
+    _check(centre, (B, 2), "init centre")
+    scale = scale.reshape(-1)
+    _check(scale, (B,), "init scale")
+    m = mask.unsqueeze(-1).to(model.dtype)
+    centroid = (model * m).sum(1, keepdim=True) / m.sum(1, keepdim=True)
+    return centre.unsqueeze(1) + scale[:, None, None] * (model - centroid)
+
+
+def _unit_pairs(theta: Tensor) -> Tensor:
+    """(..., P) angles -> (..., P, 3) ``(c^2, 2cs, s^2)``: ``(n_a . n_i)^2`` is their dot product."""
+    c, s = torch.cos(theta), torch.sin(theta)
+    return torch.stack([c * c, 2 * c * s, s * s], dim=-1)
+
+
+def anneal(
+    control: Tensor,
+    scene: Tensor,
+    model_mask: Tensor,
+    scene_mask: Tensor,
+    cfg: TPSRPMConfig,
+    model_orientation: Tensor | None = None,
+    scene_orientation: Tensor | None = None,
+    scene_strength: Tensor | None = None,
+    deformation: tuple[Tensor, Tensor] | None = None,
+    stereo: bool = False,
+) -> TPSRPMResult:
+    """The annealing loop on placed model points; see :func:`tps_rpm` for the arguments.
+
+    With ``stereo=True`` the batch holds left problems then right problems
+    (2B in all) and, after every TPS update, the linear part and warp of each
+    pair are pulled toward each other (Algorithm 8, lines 20-23).
+    """
+    B, K, _ = control.shape
+    N = scene.shape[1]
+    dtype = control.dtype
+    rm = model_mask.to(dtype)  # (B, K)
+    cm = scene_mask.to(dtype)  # (B, N)
+    n_model = rm.sum(-1)
+    # Work centred on the placed model: TPS is translation-covariant and the
+    # expanded |v|^2 + |s|^2 - 2 v.s then loses no precision to the origin.
+    centre = ((control * rm.unsqueeze(-1)).sum(1) / n_model.unsqueeze(-1)).unsqueeze(1)  # (B, 1, 2)
+    v0 = (control - centre) * rm.unsqueeze(-1)
+    s = (scene - centre) * cm.unsqueeze(-1)
+    r0_sq = v0.square().sum((-2, -1)) / n_model  # (B,)
+    system = tps_system(v0, model_mask)
+    log_out = -torch.log(cfg.outlier_temperature * r0_sq) - 1.0  # (B,) outlier entries, kept fixed
+
+    s_sq = s.square().sum(-1)  # (B, N)
+    col_static = torch.zeros_like(s_sq)
+    if scene_strength is not None:
+        # A cost inversely proportional to edgel strength (seed §2.4.2, term 4).
+        col_static = cfg.strength_weight * r0_sq[:, None] / scene_strength.clamp_min(torch.finfo(dtype).eps)
+    use_orient = model_orientation is not None and scene_orientation is not None and cfg.orientation_weight > 0
+    if use_orient:
+        model_dir = torch.stack([torch.cos(model_orientation), torch.sin(model_orientation)], -1)  # (B, K, 2)
+        scene_pairs = _unit_pairs(scene_orientation)  # (B, N, 3)
+    if deformation is not None:
+        mean, basis = deformation
+        P = 6 + 2 * K
+        mean = mean.expand(B, P) if mean.dim() == 1 else mean
+        basis = basis.expand(B, *basis.shape[-2:]) if basis.dim() == 2 else basis
+        _check(mean, (B, P), "deformation mean")
+        if basis.shape[:2] != (B, P):
+            raise ValueError(f"deformation basis: expected (P={P}, q) or (B, P, q), got {tuple(basis.shape)}")
+        projector = basis @ torch.linalg.pinv(basis)  # (B, P, P)
+
+    f = torch.zeros_like(rm)
+    g = torch.zeros_like(cm)
+    warped = v0
+    affine = torch.eye(3, dtype=dtype, device=control.device)[:, 1:].expand(B, 3, 2)
+    warp = torch.zeros_like(v0)
+    eps = 1e-6
+    for t in cfg.temperatures:
+        gamma = t * r0_sq  # (B,)
+        inv2g = 0.5 / gamma
+        lam1 = cfg.lambda1 * n_model * gamma
+        lam2 = cfg.lambda2 * n_model * gamma
+        for _ in range(cfg.iters_per_temperature):
+            # log k_ai + f_a + g_i = row_a . col_i  (Eq. 2.1 expanded)
+            row_const = -warped.square().sum(-1) * inv2g[:, None] - torch.log(gamma)[:, None] + f
+            row = [2 * inv2g[:, None, None] * warped, row_const.unsqueeze(-1), torch.ones_like(f).unsqueeze(-1)]
+            col = [s, torch.ones_like(g).unsqueeze(-1), (-(s_sq + col_static) * inv2g[:, None] + g).unsqueeze(-1)]
+            if use_orient:
+                # Model edgel directions follow the current linear part of the TPS.
+                n_a = model_dir @ affine[:, 1:]
+                n_a = n_a / n_a.norm(dim=-1, keepdim=True).clamp_min(torch.finfo(dtype).tiny)
+                c_o = cfg.orientation_weight * r0_sq * inv2g  # sin^2 = 1 - (n_a . n_i)^2
+                row[1] = row[1] - c_o[:, None, None]
+                row.append(c_o[:, None, None] * _unit_pairs(torch.atan2(n_a[..., 1], n_a[..., 0])))
+                col.append(scene_pairs)
+            kern = torch.exp(torch.cat(row, -1) @ torch.cat(col, -1).transpose(1, 2))  # (B, K, N)
+            out_row = torch.exp(log_out[:, None] + f)  # outlier-column entry of each model row
+            out_col = torch.exp(log_out[:, None] + g)  # outlier-row entry of each scene column
+            v = cm
+            for _ in range(cfg.sinkhorn_iters):
+                u = rm / (torch.bmm(kern, v.unsqueeze(-1)).squeeze(-1) + out_row)
+                v = cm / (torch.bmm(u.unsqueeze(1), kern).squeeze(1) + out_col)
+            sums = torch.bmm(kern, torch.cat([v.unsqueeze(-1) * s, v.unsqueeze(-1)], -1))  # (B, K, 3)
+            mass = u * sums[..., 2]
+            # A row that went entirely to the outlier keeps its current position.
+            target = (u.unsqueeze(-1) * sums[..., :2] + eps * warped) / (mass + eps).unsqueeze(-1)
+            f = torch.where(model_mask, f + torch.log(u.clamp_min(torch.finfo(dtype).tiny)), 0.0)
+            g = torch.where(scene_mask, g + torch.log(v.clamp_min(torch.finfo(dtype).tiny)), 0.0)
+
+            affine, warp = tps_solve(system, target, lam1, lam2)
+            if deformation is not None:
+                theta = torch.cat([affine.flatten(1), warp.flatten(1)], -1)
+                proj = mean + ((theta - mean).unsqueeze(1) @ projector.transpose(1, 2)).squeeze(1)
+                theta = theta + cfg.deformation_strength * (proj - theta)
+                affine, warp = theta[:, :6].reshape(B, 3, 2), theta[:, 6:].reshape(B, K, 2)
+            if stereo:
+                # Γ as a pull strength needs to live in [0, 1/2]: use Γ / Γ_init.
+                rho = cfg.stereo_coupling * t / cfg.t_init
+                affine, warp = _couple(affine, warp, rho)
+            warped = (affine[:, :1] + v0 @ affine[:, 1:] + system.kernel @ warp) * rm.unsqueeze(-1)
+
+    assignment = u.unsqueeze(-1) * kern * v.unsqueeze(1)
+    c = centre.squeeze(1)
+    affine_abs = torch.cat([affine[:, :1] + c.unsqueeze(1) - c.unsqueeze(1) @ affine[:, 1:], affine[:, 1:]], 1)
+    warped_abs = (warped + centre) * rm.unsqueeze(-1)
+    target_abs = (target + centre) * rm.unsqueeze(-1)
+    score, terms = matching_score(
+        assignment, warped_abs, target_abs, affine_abs, warp, system.control, model_mask, scene_mask,
+        cfg.score_weights,
+    )
+    return TPSRPMResult(
+        warped_abs, assignment, u * out_row, target_abs, control, affine_abs, warp,
+        torch.cat([affine.flatten(1), warp.flatten(1)], -1), score, terms,
+    )
+
+
+def _couple(affine: Tensor, warp: Tensor, rho: float) -> tuple[Tensor, Tensor]:
+    """Pull left (first half) and right (second half) TPS toward each other.
+
+    The translation stays free: the horizontal disparity between the views lives there.
+    """
+    B = affine.shape[0] // 2
+    lin_l, lin_r = affine[:B, 1:], affine[B:, 1:]
+    w_l, w_r = warp[:B], warp[B:]
+    lin = torch.cat([lin_l + rho * (lin_r - lin_l), lin_r + rho * (lin_l - lin_r)], 0)
+    warp = torch.cat([w_l + rho * (w_r - w_l), w_r + rho * (w_l - w_r)], 0)
+    return torch.cat([affine[:, :1], lin], 1), warp
+
+
+def _prepare(model, scene, model_mask, scene_mask, model_orientation, scene_orientation, scene_strength):
+    for x, name in ((model, "model"), (scene, "scene")):
+        if x.dim() != 3 or x.shape[-1] != 2 or not x.is_floating_point():
+            raise ValueError(f"{name}: expected floating (B, P, 2), got {tuple(x.shape)} {x.dtype}")
+    B, K, _ = model.shape
+    N = scene.shape[1]
+    if scene.shape[0] != B:
+        raise ValueError(f"scene: batch {scene.shape[0]} != model batch {B}")
+    _check(model_mask, (B, K), "model_mask")
+    _check(scene_mask, (B, N), "scene_mask")
+    _check(model_orientation, (B, K), "model_orientation")
+    _check(scene_orientation, (B, N), "scene_orientation")
+    _check(scene_strength, (B, N), "scene_strength")
+    mm = torch.ones(B, K, dtype=torch.bool, device=model.device) if model_mask is None else model_mask.bool()
+    sm = torch.ones(B, N, dtype=torch.bool, device=model.device) if scene_mask is None else scene_mask.bool()
+    return mm, sm
+
+
+def tps_rpm(
+    model: Tensor,
+    scene: Tensor,
+    model_mask: Tensor | None = None,
+    scene_mask: Tensor | None = None,
+    init: tuple[Tensor, Tensor] | None = None,
+    *,
+    model_orientation: Tensor | None = None,
+    scene_orientation: Tensor | None = None,
+    scene_strength: Tensor | None = None,
+    deformation: tuple[Tensor, Tensor] | None = None,
+    **config: float,
+) -> TPSRPMResult:
+    """Match B model point sets to B scenes with TPS-RPM.
+
+    Args:
+        model: (B, K, 2) model points (e.g. shape-model edgels).
+        scene: (B, N, 2) scene points (image edgels, outliers allowed).
+        model_mask: (B, K) bool, True for real points (padding otherwise).
+        scene_mask: (B, N) bool; a fully masked scene gives the identity match.
+        init: optional ``(centre (B, 2), scale (B,))`` hypothesis (Hough or
+            sliding window): the model is placed at ``centre + scale (v - centroid)``.
+        model_orientation: (B, K) edgel orientations in radians (mod pi).
+        scene_orientation: (B, N) likewise; both are needed for the orientation term.
+        scene_strength: (B, N) edgel strengths > 0 for the strength term.
+        deformation: ``(mean (P,) or (B, P), basis (P, q) or (B, P, q))``, P = 6 + 2K, a
+            subspace of :attr:`TPSRPMResult.parameters` the TPS is projected into.
+        **config: fields of :class:`TPSRPMConfig`.
+    Returns:
+        :class:`TPSRPMResult`.
+
+    Example:
+        >>> res = tps_rpm(model, scene, t_final=0.01)
+        >>> res.warped.shape, res.assignment.shape, res.score.shape
+    """
+    cfg = TPSRPMConfig(**config)
+    mm, sm = _prepare(model, scene, model_mask, scene_mask, model_orientation, scene_orientation, scene_strength)
+    control = _place(model, mm, init)
+    return anneal(control, scene, mm, sm, cfg, model_orientation, scene_orientation, scene_strength, deformation)
+
+
+class TPSRPM(nn.Module):
+    """TPS-RPM as a module; the constructor takes the plain numbers of :class:`TPSRPMConfig`.
+
+    ``TPSRPM(**config)(model, scene, model_mask, scene_mask, init, ...)`` is :func:`tps_rpm`.
+    """
+
+    def __init__(self, **config: float) -> None:
+        super().__init__()
+        self.config = TPSRPMConfig(**config)
+
+    def extra_repr(self) -> str:
+        return ", ".join(f"{k}={v}" for k, v in asdict(self.config).items())
+
+    def forward(
+        self,
+        model: Tensor,
+        scene: Tensor,
+        model_mask: Tensor | None = None,
+        scene_mask: Tensor | None = None,
+        init: tuple[Tensor, Tensor] | None = None,
+        **extra: Tensor,
+    ) -> TPSRPMResult:
+        return tps_rpm(model, scene, model_mask, scene_mask, init, **extra, **asdict(self.config))

@@ -1,0 +1,348 @@
+"""Batched EM for ``PoseMixture``: all restarts and candidate sizes in one tensor program.
+
+Every restart and every candidate number of components is one element of the
+mixture's batch (padded to ``B`` components, unused ones with log weight
+``-inf``), so the 40 restarts x 10 sizes of Table 6.1 advance together.
+
+Both steps go through per-sample features ``F_n = [1, p, R, p⊗p, R⊗p, R⊗R,
+q⊗q]`` (146 numbers, ``R = R(q_n)``): the component log density of the pose
+model is linear in them (the Mahalanobis distance of ``p + R o − μ`` and
+``κ qᵀAq`` are quadratic forms), and so are the M-step's sufficient
+statistics. Each step is therefore one (N x 146) x (146 x batch·K) matrix
+product instead of (batch, N, K, 3) elementwise work.
+
+The M-step is a conditional maximisation (ECM): weights; then mean and
+offset given the previous covariance (generalised least squares with a
+Gaussian prior on the offset); then the covariance; then per family the
+axes (warm-started power iteration) and κ; then the family. Each part
+cannot lower the expected complete log-likelihood, so EM is monotone in the
+training log-likelihood up to the offset prior, the covariance floor and the
+family penalty (all three documented below, all switchable off).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+from ..geometry import quat_to_matrix
+from .mixture import PoseMixture
+from .orientation import KAPPA_MAX, girdle_log_normalizer, solve_concentration, top_axes, watson_log_normalizer
+
+__all__ = ["pose_features", "e_step", "m_step", "run_em", "initial_mixtures", "NUM_FEATURES"]
+
+NUM_FEATURES = 146
+_LOG_2PI = math.log(2.0 * math.pi)
+_S = {"one": slice(0, 1), "p": slice(1, 4), "R": slice(4, 13), "pp": slice(13, 22), "Rp": slice(22, 49),
+      "RR": slice(49, 130), "qq": slice(130, 146)}  # fmt: skip
+
+
+def pose_features(p: Tensor, q: Tensor) -> Tensor:
+    """Per-sample features in which the pose log density and the M-step statistics are linear.
+
+    Args:
+        p: (N, 3) wrist positions; q: (N, 4) unit quaternions.
+    Returns:
+        (N, 146) ``[1, p, R(q) (row-major), p pᵀ, R_ab p_c, R_ab R_cd, q qᵀ]``.
+    """
+    if p.dim() != 2 or p.shape[-1] != 3 or q.dim() != 2 or q.shape[-1] != 4 or p.shape[0] != q.shape[0]:
+        raise ValueError(f"p, q: expected (N, 3) and (N, 4), got {tuple(p.shape)} and {tuple(q.shape)}")
+    N = p.shape[0]
+    R = quat_to_matrix(q)
+    cols = (
+        torch.ones(N, 1, dtype=p.dtype, device=p.device),
+        p,
+        R.reshape(N, 9),
+        (p[:, :, None] * p[:, None, :]).reshape(N, 9),
+        (R[:, :, :, None] * p[:, None, None, :]).reshape(N, 27),
+        (R[:, :, :, None, None] * R[:, None, None, :, :]).reshape(N, 81),
+        (q[:, :, None] * q[:, None, :]).reshape(N, 16),
+    )
+    return torch.cat(cols, dim=1)
+
+
+def _coefficients(m: PoseMixture) -> tuple[Tensor, Tensor]:
+    """Coefficients ``G`` (S, K, 146) and constants ``c`` (S, K) with ``log π_k f_k = F·G_k + c_k``."""
+    K = m.num_components
+    L = m.scale_tril.reshape(-1, K, 3, 3)
+    mu, o = m.mean.reshape(-1, K, 3), m.offset.reshape(-1, K, 3)
+    P = torch.cholesky_inverse(L)  # (S, K, 3, 3) precision
+    Pmu = (P @ mu[..., None])[..., 0]
+    if not m.offsets:
+        o = torch.zeros_like(o)
+    G = [
+        torch.zeros_like(mu[..., :1]),
+        Pmu,
+        (Pmu[..., :, None] * o[..., None, :]).flatten(-2),
+        -0.5 * P.flatten(-2),
+        -(P[..., :, None, :] * o[..., None, :, None]).flatten(-3),  # [a, b, c] = -P_ac o_b
+        -0.5 * (P[..., :, None, :, None] * o[..., None, :, None, None] * o[..., None, None, None, :]).flatten(-4),
+    ]
+    log_det = 2.0 * torch.log(L.diagonal(dim1=-2, dim2=-1)).sum(-1)
+    const = -0.5 * (mu * Pmu).sum(-1) - 0.5 * log_det - 1.5 * _LOG_2PI + m.log_weights.reshape(-1, K)
+    if m.orientation:
+        ax = m.axes.reshape(-1, K, 4, 2)
+        g = m.girdle.reshape(-1, K).to(mu.dtype)
+        kap = m.kappa.reshape(-1, K)
+        A = ax[..., 0, None] * ax[..., None, :, 0] + g[..., None, None] * ax[..., 1, None] * ax[..., None, :, 1]
+        G.append((kap[..., None, None] * A).flatten(-2))
+        const = const - torch.where(m.girdle.reshape(-1, K), girdle_log_normalizer(kap), watson_log_normalizer(kap))
+    else:
+        G.append(torch.zeros_like(mu[..., :1]).expand(-1, K, 16))
+    return torch.cat(G, dim=-1), const
+
+
+def e_step(mixture: PoseMixture, features: Tensor) -> tuple[Tensor, Tensor]:
+    """Responsibilities and log-likelihood of every batch element.
+
+    Args:
+        mixture: PoseMixture with batch shape (...) and K components.
+        features: (N, 146) from ``pose_features``.
+    Returns:
+        resp: (..., N, K) responsibilities (a view of an (N, ..., K) tensor);
+        log_lik: (...) total log-likelihood Σₙ log Σₖ πₖ fₖ(xₙ).
+    """
+    log_joint = _log_joint(mixture, features)  # (N, S, K)
+    ll_n = torch.logsumexp(log_joint, dim=-1)
+    resp = torch.exp(log_joint - ll_n[..., None])
+    batch, K = mixture.batch_shape, mixture.num_components
+    return resp.reshape((features.shape[0],) + batch + (K,)).movedim(0, -2), ll_n.sum(0).reshape(batch)
+
+
+def _log_joint(mixture: PoseMixture, features: Tensor) -> Tensor:
+    """(N, S, K) ``log π_k + log f_k(x_n)`` for the flattened batch S."""
+    G, c = _coefficients(mixture)
+    S, K = c.shape
+    return (features @ G.reshape(S * K, -1).T).reshape(-1, S, K) + c
+
+
+def m_step(
+    mixture: PoseMixture,
+    features: Tensor,
+    resp: Tensor,
+    *,
+    covariance_floor: float = 1e-6,
+    offset_prior_scale: float = 0.25,
+    family_penalty: float = 0.0,
+    families: str = "both",
+    min_support: float = 1.0,
+) -> PoseMixture:
+    """One conditional-maximisation M-step, batched over all mixtures.
+
+    Args:
+        mixture: current PoseMixture (batch (...), K); its covariance is used
+            for the mean/offset step and its axes warm-start the eigen-solver.
+        features: (N, 146) from ``pose_features``.
+        resp: (..., N, K) responsibilities (from ``e_step``).
+        covariance_floor: added to the covariance diagonal [m²] (1e-6 m²: σ ≥ 1 mm),
+            as scikit-learn's ``reg_covar``, keeping singular clusters defined.
+        offset_prior_scale: τ [m] of the prior o ~ N(0, τ² I) that makes the offset
+            defined when all R(qᵢ) are equal (it is not identifiable then and
+            shrinks to 0); ``inf`` gives the plain least-squares offset.
+        family_penalty: nats the girdle (one more parameter) must gain over the
+            Watson fit to be chosen; ``run_em`` passes ½ log N (BIC's price).
+        families: "both", "watson" or "girdle" (force one family).
+        min_support: components whose effective sample count Σₙ rₙₖ falls below
+            this keep their parameters (only their weight follows the data), so
+            a component that loses its support never produces NaN.
+    Returns:
+        A new PoseMixture of the same shape.
+    """
+    batch, K = mixture.batch_shape, mixture.num_components
+    N = features.shape[0]
+    r = resp.movedim(-2, 0).reshape(N, -1)
+    T = (features.T @ r).T.reshape(-1, K, NUM_FEATURES)  # (S, K, 146) weighted sums
+    S = T.shape[0]
+    W = T[..., 0]
+    upd = W >= min_support
+    Ws = torch.where(upd, W, torch.ones_like(W))[..., None]
+    Sp, SR = T[..., _S["p"]], T[..., _S["R"]].reshape(S, K, 3, 3)
+    Spp = T[..., _S["pp"]].reshape(S, K, 3, 3)
+    SRp = T[..., _S["Rp"]].reshape(S, K, 3, 3, 3)
+    SRR = T[..., _S["RR"]].reshape(S, K, 3, 3, 3, 3)
+    eye3 = torch.eye(3, dtype=T.dtype, device=T.device)
+
+    old_L = mixture.scale_tril.reshape(S, K, 3, 3)
+    old_mu, old_o = mixture.mean.reshape(S, K, 3), mixture.offset.reshape(S, K, 3)
+    if mixture.offsets:
+        # argmin Σ r |p + R o − μ|²_P + |o|²/τ²: μ = p̄ + R̄ o, then normal equations in o.
+        P = torch.cholesky_inverse(old_L)
+        H = torch.einsum("skac,skabcd->skbd", P, SRR) - SR.mT @ P @ SR / Ws[..., None]
+        g = torch.einsum("skac,skabc->skb", P, SRp) - (SR.mT @ P @ Sp[..., None])[..., 0] / Ws
+        lam = 0.0 if math.isinf(offset_prior_scale) else 1.0 / offset_prior_scale**2
+        H = 0.5 * (H + H.mT) + lam * eye3 + 1e-12 * H.diagonal(dim1=-2, dim2=-1).sum(-1)[..., None, None] * eye3
+        o = -torch.linalg.solve(torch.where(upd[..., None, None], H, eye3), g)
+    else:
+        o = torch.zeros_like(old_o)
+    mu = (Sp + (SR @ o[..., None])[..., 0]) / Ws
+    cross = torch.einsum("skcda,skd->skac", SRp, o)
+    Scc = Spp + cross + cross.mT + torch.einsum("skabcd,skb,skd->skac", SRR, o, o)
+    cov = Scc / Ws[..., None] - mu[..., :, None] * mu[..., None, :]
+    cov = 0.5 * (cov + cov.mT) + covariance_floor * eye3
+    cov = torch.where(upd[..., None, None], cov, eye3)
+    L, info = torch.linalg.cholesky_ex(cov)
+    bad = info > 0  # float32 round-off on a singular cluster: fall back to its diagonal
+    if bool(bad.any()):
+        diag = torch.diag_embed(cov.diagonal(dim1=-2, dim2=-1).clamp_min(covariance_floor).sqrt())
+        L = torch.where(bad[..., None, None], diag, L)
+    keep = upd[..., None]
+    mu = torch.where(keep, mu, old_mu)
+    o = torch.where(keep, o, old_o)
+    L = torch.where(keep[..., None], L, old_L)
+
+    old_axes = mixture.axes.reshape(S, K, 4, 2)
+    old_kappa, old_girdle = mixture.kappa.reshape(S, K), mixture.girdle.reshape(S, K)
+    if mixture.orientation:
+        Tq = T[..., _S["qq"]].reshape(S, K, 4, 4) / Ws[..., None]
+        axes = top_axes(0.5 * (Tq + Tq.mT), old_axes)
+        r1 = torch.einsum("ski,skij,skj->sk", axes[..., 0], Tq, axes[..., 0])
+        r2 = r1 + torch.einsum("ski,skij,skj->sk", axes[..., 1], Tq, axes[..., 1])
+        k_w = solve_concentration(r1, torch.zeros_like(upd)).clamp(0.0, KAPPA_MAX)
+        k_g = solve_concentration(r2, torch.ones_like(upd)).clamp(0.0, KAPPA_MAX)
+        ll_w = W * (k_w * r1 - watson_log_normalizer(k_w))
+        ll_g = W * (k_g * r2 - girdle_log_normalizer(k_g))
+        if families == "both":
+            girdle = ll_g - ll_w > family_penalty
+        elif families in ("watson", "girdle"):
+            girdle = torch.full_like(upd, families == "girdle")
+        else:
+            raise ValueError(f"families: expected 'both', 'watson' or 'girdle', got {families!r}")
+        kappa = torch.where(girdle, k_g, k_w)
+        axes = torch.where(upd[..., None, None], axes, old_axes)
+        kappa = torch.where(upd, kappa, old_kappa)
+        girdle = torch.where(upd, girdle, old_girdle)
+    else:
+        axes, kappa, girdle = old_axes, old_kappa, old_girdle
+
+    log_w = torch.log(W / N)  # padded components have W = 0 exactly: -inf
+    return PoseMixture(
+        log_w.reshape(batch + (K,)),
+        mu.reshape(batch + (K, 3)),
+        L.reshape(batch + (K, 3, 3)),
+        o.reshape(batch + (K, 3)),
+        girdle.reshape(batch + (K,)),
+        axes.reshape(batch + (K, 4, 2)),
+        kappa.reshape(batch + (K,)),
+        orientation=mixture.orientation,
+        offsets=mixture.offsets,
+        validate=False,
+    )
+
+
+def run_em(
+    p: Tensor,
+    q: Tensor,
+    init: PoseMixture,
+    steps: int = 20,
+    *,
+    family_penalty: float | None = None,
+    **m_step_options,
+) -> tuple[PoseMixture, Tensor]:
+    """Run a fixed number of EM steps on every mixture of a batch at once.
+
+    Positions are centred on their mean internally (the feature expansion then
+    loses no float32 precision to the object's distance from the origin).
+
+    Args:
+        p: (N, 3) training wrist positions [m]; q: (N, 4) unit quaternions.
+        init: PoseMixture with any batch shape (...), e.g. (restarts, B).
+        steps: number of EM steps (Table 6.1: 20).
+        family_penalty: nats a girdle must gain over a Watson fit; default
+            ½ log N, the BIC price of its extra parameter.
+        **m_step_options: passed to ``m_step``.
+    Returns:
+        (mixture, history): the fitted mixtures and (steps + 1, ...) training
+        log-likelihoods, ``history[t]`` after t M-steps.
+    """
+    if steps < 0:
+        raise ValueError(f"steps: expected >= 0, got {steps}")
+    shift = p.mean(0)
+    F = pose_features(p - shift, q)
+    if family_penalty is None:
+        family_penalty = 0.5 * math.log(max(p.shape[0], 1))
+    m = _shifted(init, -shift)
+    history = []
+    for _ in range(steps):
+        resp, ll = e_step(m, F)
+        history.append(ll)
+        m = m_step(m, F, resp, family_penalty=family_penalty, **m_step_options)
+    history.append(e_step(m, F)[1])
+    return _shifted(m, shift), torch.stack(history)
+
+
+def _shifted(m: PoseMixture, shift: Tensor) -> PoseMixture:
+    return PoseMixture(m.log_weights, m.mean + shift, m.scale_tril, m.offset, m.girdle, m.axes, m.kappa,
+                       orientation=m.orientation, offsets=m.offsets, validate=False)  # fmt: skip
+
+
+def initial_mixtures(
+    p: Tensor,
+    q: Tensor,
+    restarts: int = 40,
+    max_components: int = 10,
+    generator: torch.Generator | None = None,
+    *,
+    seeded_fraction: float = 0.5,
+    orientation: bool = True,
+    offsets: bool = True,
+    **m_step_options,
+) -> PoseMixture:
+    """Random starting mixtures for every restart and candidate size.
+
+    Element ``(r, b)`` has ``b + 1`` components (padded to ``max_components``)
+    fitted by one M-step to hard assignments: for the first ``seeded_fraction``
+    of the restarts the assignment to the nearest of k-means++ seeds, drawn with
+    a pose distance ``|Δp|²/tr Σ_p + 1 − (qᵢ·qⱼ)²`` that treats q and −q alike
+    and is largest for a half turn about any axis (two grasp types that differ
+    only by such a turn are then seeded apart); for the others uniformly random
+    labels.
+
+    Args:
+        p: (N, 3) positions; q: (N, 4) unit quaternions.
+    Returns:
+        PoseMixture with batch shape (restarts, max_components), K = max_components.
+    """
+    N, B = p.shape[0], max_components
+    if N < 1 or restarts < 1 or B < 1:
+        raise ValueError(f"initial_mixtures: need N, restarts, max_components >= 1, got {N}, {restarts}, {B}")
+    dd = {"dtype": p.dtype, "device": p.device}
+    S = restarts * B
+    size = torch.arange(1, B + 1, device=p.device).repeat(restarts)  # (S,) components of each element
+    labels = (torch.rand(S, N, generator=generator, **dd) * size[:, None]).long().clamp_max(B - 1)
+    n_seeded = int(round(seeded_fraction * restarts)) * B
+    if n_seeded > 0:
+        scale = p.var(0, unbiased=False).sum().clamp_min(1e-12)
+        dist = ((p[:, None] - p[None]) ** 2).sum(-1) / scale + 1.0 - (q @ q.T) ** 2  # (N, N)
+        dist = dist.clamp_min(0.0)
+        seeds = torch.empty(n_seeded, B, dtype=torch.long, device=p.device)
+        seeds[:, 0] = torch.randint(N, (n_seeded,), generator=generator, device=p.device)
+        nearest = dist[seeds[:, 0]]
+        for j in range(1, B):  # k-means++ is sequential in the seeds; restarts stay batched
+            seeds[:, j] = torch.multinomial(nearest + 1e-12, 1, generator=generator)[:, 0]
+            nearest = torch.minimum(nearest, dist[seeds[:, j]])
+        d = dist[seeds]  # (n_seeded, B, N)
+        d = d.masked_fill(torch.arange(B, device=p.device)[None, :, None] >= size[:n_seeded, None, None], math.inf)
+        labels[:n_seeded] = d.argmin(1)
+    resp = torch.nn.functional.one_hot(labels, B).to(p.dtype).reshape(restarts, B, N, B)
+    cov = torch.cov(p.T, correction=0).reshape(3, 3) + 1e-6 * torch.eye(3, **dd)
+    scatter = (q.T @ q) / N
+    axes0 = torch.linalg.eigh(scatter)[1][:, [3, 2]]
+    shape = (restarts, B, B)
+    neutral = PoseMixture(
+        torch.zeros(shape, **dd),
+        p.mean(0).expand(shape + (3,)),
+        torch.linalg.cholesky(cov).expand(shape + (3, 3)),
+        torch.zeros(shape + (3,), **dd),
+        torch.zeros(shape, dtype=torch.bool, device=p.device),
+        axes0.expand(shape + (4, 2)),
+        torch.zeros(shape, **dd),
+        orientation=orientation,
+        offsets=offsets,
+        validate=False,
+    )
+    shift = p.mean(0)
+    F = pose_features(p - shift, q)
+    m_step_options.setdefault("family_penalty", 0.5 * math.log(N))
+    return _shifted(m_step(_shifted(neutral, -shift), F, resp, **m_step_options), shift)

@@ -1,0 +1,246 @@
+"""``PoseMixture``: the grasp affordance model of one object (seed §5.1).
+
+Each component (a proto-grasp) is a 3-D Gaussian on the grasp centre times an
+antipodally symmetric orientation law (Dimroth-Watson or girdle, a flag per
+component). After Palmer and Fagg (2009) the Gaussian is not on the wrist
+sensor position ``p`` but on the grasp centre ``p + R(q) o_k``, with ``o_k`` a
+per-component offset in the hand frame: the wrist positions of a grasp that
+turns about an axis lie on a circle, their centres on one point (Fig. 6.1).
+
+Density convention: orientation densities w.r.t. the normalised uniform
+measure on S³ (uniform density 1); positions in metres with an ordinary
+Gaussian density in m⁻³. So ``log_prob`` is in log(m⁻³) and comparable
+across objects.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor, nn
+
+from ..geometry import quat_to_matrix
+from .orientation import axial_log_normalizer, sample_axial
+
+__all__ = ["PoseMixture"]
+
+_LOG_2PI = math.log(2.0 * math.pi)
+# Free parameters per component: mean 3, covariance 6, offset 3, Watson axis
+# (a unit 4-vector up to sign) 3 + κ, girdle plane (Grassmannian G(2, 4)) 4 + κ.
+_GAUSS, _OFFSET, _WATSON, _GIRDLE = 9, 3, 4, 5
+_BUFFERS = ("log_weights", "mean", "scale_tril", "offset", "girdle", "axes", "kappa")
+
+
+class PoseMixture(nn.Module):
+    """Mixture of (Gaussian on the grasp centre) x (Watson or girdle orientation).
+
+    Buffers, with a common leading batch shape ``(...)`` and ``K`` components:
+        log_weights: (..., K) log mixing weights, ``-inf`` for unused / padded components.
+        mean: (..., K, 3) grasp-centre means [m].
+        scale_tril: (..., K, 3, 3) lower Cholesky factors of the centre covariances [m].
+        offset: (..., K, 3) grasp centre in the hand frame, relative to the wrist sensor [m].
+        girdle: (..., K) bool, True for a girdle, False for Dimroth-Watson.
+        axes: (..., K, 4, 2) orthonormal axes (Watson uses ``axes[..., 0]``).
+        kappa: (..., K) concentrations ≥ 0.
+
+    Flags (kept in the state dict as extra state): ``orientation`` (False: the
+    orientation factor is the uniform density 1 and is not counted in the
+    parameters) and ``offsets`` (False: offsets are fixed at 0, not counted).
+    """
+
+    def __init__(
+        self,
+        log_weights: Tensor,
+        mean: Tensor,
+        scale_tril: Tensor,
+        offset: Tensor | None = None,
+        girdle: Tensor | None = None,
+        axes: Tensor | None = None,
+        kappa: Tensor | None = None,
+        *,
+        orientation: bool = True,
+        offsets: bool = True,
+        validate: bool = True,
+    ):
+        super().__init__()
+        K = log_weights.shape[-1:]
+        batch = log_weights.shape[:-1]
+        dd = {"dtype": mean.dtype, "device": mean.device}
+        if offset is None:
+            offset = torch.zeros(batch + K + (3,), **dd)
+        if girdle is None:
+            girdle = torch.zeros(batch + K, dtype=torch.bool, device=mean.device)
+        if axes is None:
+            axes = torch.eye(4, 2, **dd).expand(batch + K + (4, 2)).clone()
+        if kappa is None:
+            kappa = torch.zeros(batch + K, **dd)
+        if validate:
+            expect = {
+                "mean": (mean, batch + K + (3,)),
+                "scale_tril": (scale_tril, batch + K + (3, 3)),
+                "offset": (offset, batch + K + (3,)),
+                "girdle": (girdle, batch + K),
+                "axes": (axes, batch + K + (4, 2)),
+                "kappa": (kappa, batch + K),
+            }
+            for name, (x, shape) in expect.items():
+                if tuple(x.shape) != tuple(shape):
+                    raise ValueError(f"{name}: expected shape {tuple(shape)} (from log_weights), got {tuple(x.shape)}")
+            if bool((kappa < 0).any()):
+                raise ValueError("kappa: concentrations must be >= 0")
+            if bool((scale_tril.diagonal(dim1=-2, dim2=-1) <= 0).any()):
+                raise ValueError("scale_tril: diagonal must be positive")
+        self.register_buffer("log_weights", log_weights)
+        self.register_buffer("mean", mean)
+        self.register_buffer("scale_tril", scale_tril)
+        self.register_buffer("offset", offset)
+        self.register_buffer("girdle", girdle.to(torch.bool))
+        self.register_buffer("axes", axes)
+        self.register_buffer("kappa", kappa)
+        self.orientation = orientation
+        self.offsets = offsets
+
+    # --- persistence -----------------------------------------------------------------
+    def get_extra_state(self) -> dict:
+        return {"orientation": bool(self.orientation), "offsets": bool(self.offsets)}
+
+    def set_extra_state(self, state: dict) -> None:
+        self.orientation = bool(state["orientation"])
+        self.offsets = bool(state["offsets"])
+
+    @classmethod
+    def from_state_dict(cls, state: dict) -> PoseMixture:
+        """Rebuild a mixture of any shape from ``state_dict()`` (e.g. after ``torch.load(weights_only=True)``)."""
+        extra = state.get("_extra_state", {"orientation": True, "offsets": True})
+        return cls(*(state[n] for n in _BUFFERS), orientation=extra["orientation"], offsets=extra["offsets"])
+
+    # --- shapes ---------------------------------------------------------------------
+    @property
+    def batch_shape(self) -> torch.Size:
+        return self.log_weights.shape[:-1]
+
+    @property
+    def num_components(self) -> int:
+        """K, padded components included."""
+        return self.log_weights.shape[-1]
+
+    def active(self) -> Tensor:
+        """(..., K) bool, components with a finite log weight."""
+        return torch.isfinite(self.log_weights)
+
+    def select(self, index) -> PoseMixture:
+        """Index into the batch dimensions (``index`` as for ``log_weights[index]``)."""
+        picked = [getattr(self, n)[index] for n in _BUFFERS]
+        return PoseMixture(*picked, orientation=self.orientation, offsets=self.offsets, validate=False)
+
+    def compact(self) -> PoseMixture:
+        """Drop the inactive components of a mixture with batch shape ()."""
+        if self.log_weights.dim() != 1:
+            raise ValueError("compact: only for a mixture with batch shape ()")
+        keep = self.active()
+        picked = [getattr(self, n)[keep] for n in _BUFFERS]
+        return PoseMixture(*picked, orientation=self.orientation, offsets=self.offsets, validate=False)
+
+    # --- densities ------------------------------------------------------------------
+    def _check_points(self, p: Tensor, q: Tensor) -> None:
+        if p.shape[-1:] != (3,) or p.dim() < 2:
+            raise ValueError(f"p: expected shape (..., N, 3), got {tuple(p.shape)}")
+        if q.shape[-1:] != (4,) or q.dim() < 2:
+            raise ValueError(f"q: expected shape (..., N, 4), got {tuple(q.shape)}")
+        if p.shape[-2] != q.shape[-2]:
+            raise ValueError(f"p and q: sample counts differ ({p.shape[-2]} vs {q.shape[-2]})")
+
+    def component_log_prob(self, p: Tensor, q: Tensor) -> Tensor:
+        """Per-component log densities ``log f_k(p, q)`` (without the weights).
+
+        Args:
+            p: (..., N, 3) wrist-sensor positions [m].
+            q: (..., N, 4) unit hand orientations (w, x, y, z); q and −q alike.
+        Returns:
+            (..., N, K) log densities [log m⁻³], batch dims broadcast against the mixture's.
+        """
+        self._check_points(p, q)
+        R = quat_to_matrix(q)  # (..., N, 3, 3)
+        centre = p[..., :, None, :]
+        if self.offsets:
+            centre = centre + (R[..., :, None, :, :] @ self.offset[..., None, :, :, None])[..., 0]  # (..., N, K, 3)
+        d = centre - self.mean[..., None, :, :]
+        L = self.scale_tril[..., None, :, :, :]
+        L, d = torch.broadcast_tensors(L, d[..., None])
+        z = torch.linalg.solve_triangular(L, d, upper=False)[..., 0]
+        log_det = torch.log(self.scale_tril.diagonal(dim1=-2, dim2=-1)).sum(-1)[..., None, :]
+        out = -0.5 * (z * z).sum(-1) - log_det - 1.5 * _LOG_2PI
+        if self.orientation:
+            dots = (q[..., :, None, None, :] @ self.axes[..., None, :, :, :])[..., 0, :]  # (..., N, K, 2)
+            s = dots[..., 0] ** 2 + self.girdle[..., None, :] * dots[..., 1] ** 2
+            log_c = axial_log_normalizer(self.kappa, self.girdle)[..., None, :]
+            out = out + self.kappa[..., None, :] * s - log_c
+        return out
+
+    def log_joint(self, p: Tensor, q: Tensor) -> Tensor:
+        """(..., N, K) ``log π_k + log f_k(p, q)`` (see ``component_log_prob``)."""
+        return self.log_weights[..., None, :] + self.component_log_prob(p, q)
+
+    def log_prob(self, p: Tensor, q: Tensor) -> Tensor:
+        """Mixture log density, differentiable w.r.t. ``p`` and ``q``.
+
+        Args:
+            p: (..., N, 3) positions [m]; q: (..., N, 4) unit quaternions.
+        Returns:
+            (..., N) log densities [log m⁻³].
+        """
+        return torch.logsumexp(self.log_joint(p, q), dim=-1)
+
+    def responsibilities(self, p: Tensor, q: Tensor) -> Tensor:
+        """(..., N, K) posterior component probabilities (0 for inactive components)."""
+        return torch.softmax(self.log_joint(p, q), dim=-1)
+
+    # --- sampling and counting --------------------------------------------------------
+    def sample(self, n: int, generator: torch.Generator | None = None) -> tuple[Tensor, Tensor]:
+        """Draw ``n`` wrist poses per batch element.
+
+        Returns:
+            p: (..., n, 3) wrist positions; q: (..., n, 4) unit quaternions.
+        """
+        batch, K = self.batch_shape, self.num_components
+        with torch.no_grad():
+            w = torch.softmax(self.log_weights.reshape(-1, K), dim=-1)
+            k = torch.multinomial(w, n, replacement=True, generator=generator).reshape(batch + (n,))
+
+            def pick(x: Tensor) -> Tensor:  # (..., K, *e) -> (..., n, *e)
+                extra = x.shape[len(batch) + 1 :]
+                idx = k.reshape(batch + (n,) + (1,) * len(extra)).expand(batch + (n,) + extra)
+                return torch.gather(x, len(batch), idx)
+
+            dd = {"dtype": self.mean.dtype, "device": self.mean.device}
+            if self.orientation:
+                q = sample_axial(pick(self.axes), pick(self.kappa), pick(self.girdle), generator)
+            else:
+                g = torch.randn(batch + (n, 4), generator=generator, **dd)
+                q = g / g.norm(dim=-1, keepdim=True)
+            z = torch.randn(batch + (n, 3), generator=generator, **dd)
+            centre = pick(self.mean) + (pick(self.scale_tril) @ z[..., None])[..., 0]
+            p = centre - (quat_to_matrix(q) @ pick(self.offset)[..., None])[..., 0]
+        return p, q
+
+    def num_parameters(self) -> Tensor:
+        """(...) number ν of free parameters, counting active components only.
+
+        Per component: mean 3 + covariance 6, offset 3 (if estimated), Watson 4 or
+        girdle 5 (if orientation is modelled); plus K_active − 1 weights.
+        """
+        active = self.active()
+        per = torch.full(active.shape, float(_GAUSS), dtype=self.mean.dtype, device=self.mean.device)
+        if self.offsets:
+            per = per + _OFFSET
+        if self.orientation:
+            per = per + torch.where(self.girdle, float(_GIRDLE), float(_WATSON)).to(per.dtype)
+        n_active = active.sum(-1).to(per.dtype)
+        return (per * active).sum(-1) + n_active - 1.0
+
+    def extra_repr(self) -> str:
+        return (
+            f"batch_shape={tuple(self.batch_shape)}, K={self.num_components}, "
+            f"orientation={self.orientation}, offsets={self.offsets}"
+        )

@@ -1,0 +1,180 @@
+"""Format v1: round trip and every validation the spec lists."""
+
+import csv
+import shutil
+
+import cv2
+import numpy as np
+import pytest
+import yaml
+
+from graspnet_affordance.data.format import DatasetFormatError, GraspDataset, read_dataset, write_dataset
+from graspnet_affordance.data.synthetic import stereo_rig
+
+
+def small_dataset(n=6, seed=0) -> GraspDataset:
+    rng = np.random.default_rng(seed)
+    q = rng.normal(size=(n, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    return GraspDataset(
+        root=None, name="tiny", units="metres",
+        sample_id=np.array([f"s{i}" for i in range(n)]), object_id=np.array(["a", "a", "a", "b", "b", "b"][:n]),
+        hand_p=rng.normal(size=(n, 3)), hand_q=q, category=np.array(["x"] * n), grasp_label=np.array(["g"] * n),
+        camera=stereo_rig(), extra_columns={"note": np.array([f"n{i}" for i in range(n)])},
+    )
+
+
+@pytest.fixture
+def written(tmp_path):
+    root = tmp_path / "set"
+    write_dataset(small_dataset(), root)
+    return root
+
+
+def edit_csv(root, fn):
+    path = root / "samples.csv"
+    with open(path, newline="") as fh:
+        rows = list(csv.reader(fh))
+    rows = fn(rows)
+    with open(path, "w", newline="") as fh:
+        csv.writer(fh).writerows(rows)
+
+
+def set_cell(root, row, column, value):
+    def fn(rows):
+        rows[row + 1][rows[0].index(column)] = value
+        return rows
+
+    edit_csv(root, fn)
+
+
+def test_round_trip_is_exact(written):
+    ref = small_dataset()
+    got = read_dataset(written)
+    assert (got.sample_id == ref.sample_id).all() and (got.object_id == ref.object_id).all()
+    np.testing.assert_array_equal(got.hand_p, ref.hand_p)
+    np.testing.assert_allclose(got.hand_q, ref.hand_q, rtol=0, atol=1e-15)
+    assert (got.category == ref.category).all() and (got.grasp_label == ref.grasp_label).all()
+    np.testing.assert_array_equal(got.camera.P_right, ref.camera.P_right)
+    assert got.camera.image_size == (320, 240)
+    assert (got.extra_columns["note"] == ref.extra_columns["note"]).all()
+    assert got.obj_p is None and got.images == {}
+    assert got.objects == ["a", "b"]
+
+
+def test_column_order_free_and_optional_absent(written):
+    def fn(rows):
+        keep = [i for i, c in enumerate(rows[0]) if c not in ("category", "grasp_label", "note")]
+        rows = [[r[i] for i in keep] for r in rows]
+        return [list(reversed(r)) for r in rows]
+
+    edit_csv(written, fn)
+    got = read_dataset(written)
+    assert got.category is None and got.grasp_label is None
+    np.testing.assert_array_equal(got.hand_p, small_dataset().hand_p)
+
+
+def test_quaternion_renormalised_within_tolerance(written):
+    q = small_dataset().hand_q[2] * (1 + 5e-4)
+    for c, v in zip(("hand_qw", "hand_qx", "hand_qy", "hand_qz"), q):
+        set_cell(written, 2, c, repr(float(v)))
+    got = read_dataset(written)
+    assert abs(np.linalg.norm(got.hand_q[2]) - 1) < 1e-12
+
+
+@pytest.mark.parametrize(
+    "mutate, match",
+    [
+        (lambda r: set_cell(r, 1, "hand_px", "abc"), r"row sample_id='s1', column 'hand_px': not a number"),
+        (lambda r: set_cell(r, 3, "hand_qy", "nan"), r"row sample_id='s3', column 'hand_qy': not a finite"),
+        (lambda r: set_cell(r, 0, "hand_pz", "inf"), r"column 'hand_pz': not a finite"),
+        (lambda r: set_cell(r, 4, "hand_pz", ""), r"row sample_id='s4', column 'hand_pz': empty cell"),
+        (lambda r: set_cell(r, 2, "hand_qw", "7"), r"row sample_id='s2'.*quaternion norm"),
+        (lambda r: set_cell(r, 5, "sample_id", "s1"), r"row sample_id='s1', column 'sample_id': duplicate"),
+        (lambda r: set_cell(r, 5, "object_id", ""), r"row sample_id='s5', column 'object_id'"),
+    ],
+)
+def test_cell_errors_name_file_row_column(written, mutate, match):
+    mutate(written)
+    with pytest.raises(DatasetFormatError, match=match) as err:
+        read_dataset(written)
+    assert "samples.csv" in str(err.value)
+
+
+@pytest.mark.parametrize("column", ["sample_id", "object_id", "hand_px", "hand_qz"])
+def test_missing_required_column(written, column):
+    def fn(rows):
+        i = rows[0].index(column)
+        return [r[:i] + r[i + 1:] for r in rows]
+
+    edit_csv(written, fn)
+    with pytest.raises(DatasetFormatError, match=f"column '{column}': missing required column"):
+        read_dataset(written)
+
+
+@pytest.mark.parametrize(
+    "change, match",
+    [
+        ({"format": "graspnet-affordance/v2"}, "format must be"),
+        ({"units": "millimetres"}, "units must be 'metres'"),
+        ({"camera": {"image_size": [320, 240], "P_left": [[1, 0, 0]], "P_right": [[1]]}}, "3x4"),
+    ],
+)
+def test_yaml_errors(written, change, match):
+    meta = yaml.safe_load((written / "dataset.yaml").read_text())
+    meta.update(change)
+    (written / "dataset.yaml").write_text(yaml.safe_dump(meta))
+    with pytest.raises(DatasetFormatError, match=match):
+        read_dataset(written)
+
+
+def test_missing_files(tmp_path, written):
+    with pytest.raises(DatasetFormatError, match="does not exist"):
+        read_dataset(tmp_path / "nowhere")
+    (written / "samples.csv").unlink()
+    with pytest.raises(DatasetFormatError, match="samples.csv: file not found"):
+        read_dataset(written)
+    shutil.rmtree(written)
+    written.mkdir()
+    with pytest.raises(DatasetFormatError, match="dataset.yaml: file not found"):
+        read_dataset(written)
+
+
+def with_images(root, left_size=(32, 24), right_size=(32, 24), right_path=None):
+    (root / "images").mkdir(exist_ok=True)
+    cv2.imwrite(str(root / "images" / "l.png"), np.zeros(left_size[::-1] + (3,), np.uint8))
+    cv2.imwrite(str(root / "images" / "r.png"), np.zeros(right_size[::-1] + (3,), np.uint8))
+
+    def fn(rows):
+        rows[0] += ["img_obj_left", "img_obj_right"]
+        for r in rows[1:]:
+            r += ["images/l.png", right_path or "images/r.png"]
+        return rows
+
+    edit_csv(root, fn)
+
+
+def test_images_valid(written):
+    with_images(written)
+    got = read_dataset(written)
+    assert got.images["img_obj_left"][0] == "images/l.png"
+    assert got.image_path("img_obj_right", 0).is_file()
+
+
+def test_image_missing(written):
+    with_images(written, right_path="images/none.png")
+    with pytest.raises(DatasetFormatError, match="column 'img_obj_right': image file does not exist"):
+        read_dataset(written)
+
+
+def test_image_escape_rejected(written, tmp_path):
+    cv2.imwrite(str(tmp_path / "outside.png"), np.zeros((24, 32, 3), np.uint8))
+    with_images(written, right_path="../outside.png")
+    with pytest.raises(DatasetFormatError, match="escapes the data root"):
+        read_dataset(written)
+
+
+def test_stereo_sizes_disagree(written):
+    with_images(written, right_size=(40, 24))
+    with pytest.raises(DatasetFormatError, match=r"row sample_id='s0', column 'img_obj_right': stereo pair sizes"):
+        read_dataset(written)

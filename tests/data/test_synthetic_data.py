@@ -1,0 +1,129 @@
+"""The synthetic generator: determinism, caching, and that its ground truth is what it claims."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from graspnet_affordance import geometry as G
+from graspnet_affordance.data.format import DatasetFormatError
+from graspnet_affordance.data.objects import CATEGORIES
+from graspnet_affordance.data.synthetic import SyntheticSpec, generate, load_or_generate
+
+SMALL = dict(objects_per_category=2, samples_per_type=40)
+
+
+@pytest.fixture(scope="module")
+def data():
+    return generate(SyntheticSpec(**SMALL))
+
+
+def to_canonical(data, rows, obj):
+    s = data.meta["synthetic"]["objects"][obj]["sensor_in_canonical"]
+    p_cs, q_cs = torch.tensor(s["p"], dtype=torch.float64), torch.tensor(s["q"], dtype=torch.float64)
+    p = torch.as_tensor(data.hand_p[rows])
+    q = torch.as_tensor(data.hand_q[rows])
+    return G.se3_compose(p_cs, q_cs, p, q)
+
+
+def test_deterministic_for_a_seed():
+    a = generate(SyntheticSpec(**SMALL, seed=3))
+    b = generate(SyntheticSpec(**SMALL, seed=3))
+    c = generate(SyntheticSpec(**SMALL, seed=4))
+    np.testing.assert_array_equal(a.hand_p, b.hand_p)
+    np.testing.assert_array_equal(a.obj_q, b.obj_q)
+    assert (a.sample_id == b.sample_id).all()
+    assert np.abs(a.hand_p - c.hand_p).max() > 1e-3
+
+
+def test_counts_and_ground_truth_columns(data):
+    n_types = {o: len(m["grasp_types"]) for o, m in data.meta["synthetic"]["objects"].items()}
+    assert len(data.objects) == 2 * len(CATEGORIES)
+    assert len(data) == 40 * sum(n_types.values())
+    # Table 4.1: seven grasp types on the spray bottle, one on the ball.
+    assert n_types["spray_bottle_1"] == 7 and n_types["ball_1"] == 1 and n_types["mug_1"] == 2
+    for obj in data.objects:
+        rows = data.rows_of(obj)
+        assert len(set(data.category[rows])) == 1
+        assert len(set(data.grasp_label[rows])) == n_types[obj]
+
+
+def test_sensor_frames_differ_between_objects(data):
+    qs = torch.tensor([m["sensor_in_canonical"]["q"] for m in data.meta["synthetic"]["objects"].values()])
+    angles = G.quat_angle(qs[:, None], qs[None])
+    off_diag = angles[~torch.eye(len(qs), dtype=bool)]
+    assert off_diag.min() > np.radians(1.0)
+
+
+def test_symmetric_types_spread_about_axis_unidirectional_compact(data):
+    checked = {"girdle": 0, "watson": 0}
+    for obj in data.objects:
+        meta = data.meta["synthetic"]["objects"][obj]["grasp_types"]
+        rows = data.rows_of(obj)
+        for label, gt in meta.items():
+            sel = rows[data.grasp_label[rows] == label]
+            p, q = to_canonical(data, sel, obj)
+            if gt["symmetric"]:
+                axis = torch.tensor(gt["axis"], dtype=p.dtype)
+                d = p - torch.tensor(gt["axis_point"], dtype=p.dtype)
+                radial = d - (d @ axis)[:, None] * axis
+                # Wrist positions circle the axis: a spread of angles about it, ~constant radius.
+                e1 = torch.linalg.svd(radial - radial.mean(0)).Vh[0]
+                e2 = torch.linalg.cross(axis, e1)
+                ang = torch.atan2(radial @ e2, radial @ e1)
+                resultant = torch.stack([ang.cos().mean(), ang.sin().mean()]).norm()
+                assert resultant < 0.5, (obj, label)
+                assert radial.norm(dim=1).std() < 0.02, (obj, label)
+                # The hand's approach axis always points at the symmetry axis (the same
+                # point after the hand turns), so orientations are spread, not clustered.
+                spread = G.quat_angle(q[:, None], q[None]).max()
+                assert spread > np.radians(120), (obj, label)
+                checked["girdle"] += 1
+            else:
+                assert (p - p.mean(0)).norm(dim=1).median() < 0.03, (obj, label)
+                qm = q[0]
+                assert G.quat_angle(q, qm).median() < np.radians(25), (obj, label)
+                checked["watson"] += 1
+    assert checked["girdle"] > 10 and checked["watson"] > 10
+
+
+def test_grasp_centre_is_fixed_under_the_turn(data):
+    # Palmer-Fagg: wrist + R(q) (0, 0, reach) is the grasp centre, the same for every sample.
+    obj = "glass_1"
+    meta = data.meta["synthetic"]["objects"][obj]["grasp_types"]["side"]
+    rows = data.rows_of(obj)
+    sel = rows[data.grasp_label[rows] == "side"]
+    p, q = to_canonical(data, sel, obj)
+    centre = p + G.quat_rotate(q, torch.tensor([0.0, 0.0, meta["reach"]], dtype=p.dtype))
+    assert (centre - torch.tensor(meta["centre"], dtype=p.dtype)).norm(dim=1).median() < 0.025
+
+
+def test_object_in_view(data):
+    P = torch.as_tensor(data.camera.P_left)
+    uv = G.project(P, torch.as_tensor(data.obj_p))
+    w, h = data.camera.image_size
+    assert (uv[:, 0] > 0).all() and (uv[:, 0] < w).all() and (uv[:, 1] > 0).all() and (uv[:, 1] < h).all()
+    assert (data.obj_p[:, 2] > 0.3).all()
+
+
+def test_cache_generates_once_and_detects_tampering(tmp_path):
+    spec = SyntheticSpec(categories=["mug", "ball"], objects_per_category=1, samples_per_type=5)
+    a = load_or_generate(spec, tmp_path)
+    root = tmp_path / spec.digest()
+    assert a.root == root and json.loads((root / "manifest.json").read_text())["digest"] == spec.digest()
+    mtime = (root / "samples.csv").stat().st_mtime_ns
+    b = load_or_generate(spec, tmp_path)
+    assert (root / "samples.csv").stat().st_mtime_ns == mtime
+    np.testing.assert_array_equal(a.hand_p, b.hand_p)
+    other = SyntheticSpec(categories=["mug", "ball"], objects_per_category=1, samples_per_type=6)
+    assert other.digest() != spec.digest()
+    with open(root / "samples.csv", "a") as fh:
+        fh.write("\n")
+    with pytest.raises(DatasetFormatError, match="differs from its manifest"):
+        load_or_generate(spec, tmp_path)
+
+
+def test_bad_spec():
+    with pytest.raises(ValueError, match="unknown categories"):
+        generate(SyntheticSpec(categories=["teapot"]))

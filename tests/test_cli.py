@@ -1,0 +1,110 @@
+"""The command line: typed configs, clear errors, every task on data it did not generate."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from hydra import compose, initialize_config_dir
+
+from graspnet_affordance.cli import CONF_DIR
+from graspnet_affordance.config import register_configs
+from graspnet_affordance.data.format import GraspDataset, read_dataset, write_dataset
+
+TINY = ["data.synthetic.categories=[mug,ball]", "data.synthetic.objects_per_category=2",
+        "data.synthetic.samples_per_type=20"]
+
+
+def run_cli(args, env, cwd):
+    return subprocess.run([sys.executable, "-m", "graspnet_affordance.cli", *args], capture_output=True, text=True,
+                          env=env, cwd=cwd, timeout=600)
+
+
+def foreign_dataset(root):
+    """A data set no generator of ours wrote: other categories, labels, sizes and units of spread."""
+    rng = np.random.default_rng(7)
+    ids, objs, cats, labels, ps, qs = [], [], [], [], [], []
+    for cat, n_obj, n_types in (("pliers", 3, 3), ("kettle", 2, 2)):
+        for k in range(n_obj):
+            for t in range(n_types):
+                n = 30 + 7 * t
+                centre = rng.normal(0, 0.1, 3)
+                q0 = rng.normal(size=4)
+                q = q0 + rng.normal(0, 0.05, (n, 4))
+                ids += [f"{cat}{k}-{t}-{i}" for i in range(n)]
+                objs += [f"{cat}-{k}"] * n
+                cats += [cat] * n
+                labels += [f"type{t}"] * n
+                ps.append(centre + rng.normal(0, 0.02, (n, 3)))
+                qs.append(q / np.linalg.norm(q, axis=1, keepdims=True))
+    data = GraspDataset(root=None, name="foreign", units="metres", sample_id=np.array(ids), object_id=np.array(objs),
+                        hand_p=np.concatenate(ps), hand_q=np.concatenate(qs), category=np.array(cats),
+                        grasp_label=np.array(labels))
+    write_dataset(data, root)
+    return root
+
+
+def test_configs_compose_with_types():
+    register_configs()
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        cfg = compose(config_name="config")
+        assert cfg.task.name == "pipeline" and cfg.data.source == "synthetic" and cfg.data.n_train_folds == 9
+        for task in ("generate", "describe", "pipeline"):
+            assert compose(config_name="config", overrides=[f"task={task}"]).task.name == task
+        cfg = compose(config_name="config", overrides=["data=directory", "data.root=/x"])
+        assert cfg.data.root == "/x"
+        with pytest.raises(Exception, match="fodl"):
+            compose(config_name="config", overrides=["data.fodl=3"])
+        with pytest.raises(Exception, match="fold"):
+            compose(config_name="config", overrides=["data.fold=abc"])
+
+
+@pytest.mark.slow
+def test_generate_then_describe_the_written_set(tmp_path, cli_env):
+    run = tmp_path / "run"
+    r = run_cli(["task=generate", f"hydra.run.dir={run}", *TINY], cli_env, tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "4 objects" in r.stdout and "2 categories" in r.stdout
+    data = read_dataset(run / "dataset")
+    assert len(data) == 2 * 20 * (2 + 1)
+    r = run_cli(["task=describe", "data=directory", f"data.root={run / 'dataset'}", f"hydra.run.dir={tmp_path / 'd'}"],
+                cli_env, tmp_path)
+    assert r.returncode == 0, r.stderr
+    summary = json.loads((tmp_path / "d" / "describe" / "summary.json").read_text())
+    assert summary["objects"] == 4 and summary["categories"]["mug"] == ["mug_1", "mug_2"]
+    assert list((tmp_path / "d" / "tensorboard").glob("events.*"))
+
+
+@pytest.mark.slow
+def test_broken_data_set_one_line_no_traceback(tmp_path, cli_env):
+    root = foreign_dataset(tmp_path / "set")
+    text = (root / "samples.csv").read_text().splitlines()
+    cells = text[3].split(",")
+    cells[text[0].split(",").index("hand_qx")] = "oops"
+    text[3] = ",".join(cells)
+    (root / "samples.csv").write_text("\n".join(text) + "\n")
+    r = run_cli(["task=describe", "data=directory", f"data.root={root}", f"hydra.run.dir={tmp_path / 'r'}"],
+                cli_env, tmp_path)
+    assert r.returncode != 0
+    assert "Traceback" not in r.stderr
+    errors = [line for line in r.stderr.splitlines() if line.startswith("error:")]
+    assert len(errors) == 1 and "samples.csv" in errors[0] and "hand_qx" in errors[0] and "pliers0-0-2" in errors[0]
+
+
+@pytest.mark.slow
+def test_pipeline_runs_on_foreign_data(tmp_path, cli_env):
+    root = foreign_dataset(tmp_path / "set")
+    r = run_cli(["data=directory", f"data.root={root}", f"hydra.run.dir={tmp_path / 'r'}"], cli_env, tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "r" / "dataset" / "done.json").is_file()
+    assert "5 objects" in r.stdout
+
+
+@pytest.mark.slow
+def test_multirun_sweep(tmp_path, cli_env):
+    r = run_cli(["-m", "task=describe", "data.fold=0,1", *TINY, f"hydra.sweep.dir={tmp_path / 'm'}"], cli_env,
+                tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert sorted(p.name for p in (tmp_path / "m").iterdir() if p.is_dir()) == ["0", "1"]
+    assert (tmp_path / "m" / "1" / "describe" / "summary.json").is_file()
