@@ -12,7 +12,7 @@ import tempfile
 from pathlib import Path
 from typing import Any, Callable
 
-__all__ = ["atomic_write", "atomic_write_text", "atomic_write_json", "atomic_torch_save"]
+__all__ = ["atomic_write", "atomic_write_text", "atomic_write_json", "atomic_torch_save", "atomic_json_and_torch"]
 
 
 def atomic_write(path: str | os.PathLike, write: Callable[[Any], None], mode: str = "wb") -> Path:
@@ -47,6 +47,12 @@ def atomic_torch_save(path: str | os.PathLike, obj: Any) -> Path:
     import torch
 
     return atomic_write(path, lambda fh: torch.save(obj, fh))
+
+
+def atomic_json_and_torch(json_path, obj, torch_path, tensors) -> None:
+    """A JSON summary and its tensors: tensors first, so a JSON on disk always has its tensors."""
+    atomic_torch_save(torch_path, tensors)
+    atomic_write_json(json_path, obj)
 
 
 def _json_default(obj):

@@ -53,6 +53,23 @@ class _Objects(Dataset):
         return {"object_id": o.object_id, "p": p, "q": q}
 
 
+class _ObjectSplits(Dataset):
+    """Every split of each object at once: what a per-object model fit needs."""
+
+    def __init__(self, objects: list[ObjectSamples]):
+        self.objects = objects
+
+    def __len__(self):
+        return len(self.objects)
+
+    def __getitem__(self, i):
+        o = self.objects[i]
+        out = {"object_id": o.object_id}
+        for part in ("em_train", "em_val", "em_test", "train", "test"):
+            out[f"p_{part}"], out[f"q_{part}"] = o.part(part)
+        return out
+
+
 class GraspDataModule(pl.LightningDataModule):
     """Serves each object's grasp poses with the seed's splits.
 
@@ -64,7 +81,8 @@ class GraspDataModule(pl.LightningDataModule):
         split_seed: seed of every split.
         dtype: dtype of the pose tensors.
     Batches: one object per batch, ``{"object_id", "p": (S, 3), "q": (S, 4)}``; the train
-    loader serves the EM training half, val the ICL quarter, test the held-out fold.
+    loader serves the EM training half, val the ICL quarter, test the held-out fold; the
+    predict loader serves every split of an object in one batch (``p_em_train``, ``q_em_val``, ...).
     """
 
     def __init__(self, load: Callable[[], GraspDataset], fold: int = 0, n_train_folds: int = 9, n_folds: int = 10,
@@ -115,3 +133,6 @@ class GraspDataModule(pl.LightningDataModule):
 
     def test_dataloader(self):
         return DataLoader(_Objects(self.objects, "test"), batch_size=None, shuffle=False)
+
+    def predict_dataloader(self):
+        return DataLoader(_ObjectSplits(self.objects), batch_size=None, shuffle=False)

@@ -7,6 +7,7 @@ import time
 from graspnet_affordance.data.format import read_dataset
 from graspnet_affordance.tasks.base import RunContext, log
 from graspnet_affordance.tasks.dataset import format_summary, run_describe, run_generate, summarise
+from graspnet_affordance.tasks.protograsps import run_protograsps
 
 
 def _dataset_stage(ctx: RunContext) -> dict:
@@ -26,6 +27,7 @@ def _dataset_stage(ctx: RunContext) -> dict:
 # Stage name -> function; the pipeline runs them in this order.
 STAGES = {
     "dataset": _dataset_stage,
+    "protograsps": run_protograsps,
 }
 
 
@@ -51,4 +53,5 @@ TASKS = {
     "pipeline": run_pipeline,
     "generate": run_generate,
     "describe": run_describe,
+    "protograsps": lambda ctx: run_protograsps(ctx),
 }

@@ -1,0 +1,88 @@
+"""Matplotlib figures of the models (Agg backend; returned as Figure objects for TensorBoard/PNG)."""
+
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from graspnet_affordance import geometry as G  # noqa: E402
+
+_COLOURS = plt.cm.tab10.colors
+
+
+def pose_mixture_figure(model, p: torch.Tensor, q: torch.Tensor, title: str = ""):
+    """Fig. 6.1-style view of one object's model in its frame.
+
+    Samples' wrist positions (dots) and grasp centres (wrist + R(q) offset, crosses)
+    coloured by MAP component; per component its 2-sigma centre ellipsoid, and the
+    approach directions of its orientation model: one arrow along the Watson axis,
+    or a fan of arrows around the girdle's great circle.
+    """
+    model = model.compact() if hasattr(model, "compact") else model
+    fig = plt.figure(figsize=(6.4, 5.2))
+    ax = fig.add_subplot(111, projection="3d")
+    with torch.no_grad():
+        z = model.responsibilities(p, q).argmax(-1).numpy()
+        centres = (p + G.quat_rotate(q, model.offset[z])).numpy()
+    pn = p.numpy()
+    for k in range(model.num_components):
+        c = _COLOURS[k % 10]
+        sel = z == k
+        ax.scatter(*pn[sel].T, s=4, color=c, alpha=0.35)
+        ax.scatter(*centres[sel].T, s=6, color=c, marker="x", alpha=0.5)
+        mu = model.mean[k].numpy()
+        L = model.scale_tril[k].numpy()
+        u, v = np.mgrid[0:2 * np.pi:16j, 0:np.pi:9j]
+        sphere = np.stack([np.cos(u) * np.sin(v), np.sin(u) * np.sin(v), np.cos(v)], -1)
+        ell = mu + 2.0 * sphere @ L.T
+        ax.plot_wireframe(ell[..., 0], ell[..., 1], ell[..., 2], color=c, linewidth=0.5, alpha=0.6)
+        if bool(model.girdle[k]):
+            t = torch.linspace(0, np.pi, 12, dtype=model.axes.dtype)
+            qs = torch.cos(t)[:, None] * model.axes[k, :, 0] + torch.sin(t)[:, None] * model.axes[k, :, 1]
+        else:
+            qs = model.axes[k, :, 0][None]
+        approach = G.quat_rotate(qs, torch.tensor([0.0, 0.0, 1.0], dtype=qs.dtype)).numpy()
+        length = 0.05
+        for a in approach:
+            ax.quiver(*mu, *(a * length), color=c, linewidth=1.0, arrow_length_ratio=0.2)
+        family = "girdle" if bool(model.girdle[k]) else "Watson"
+        ax.text(*mu, f"{k}: {family} κ={float(model.kappa[k]):.0f}", fontsize=7, color=c)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_zlabel("z [m]")
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
+def line_figure(x, ys: dict, xlabel: str, ylabel: str, title: str = "", marker="o", vline=None):
+    fig, ax = plt.subplots(figsize=(5, 3.4))
+    for name, y in ys.items():
+        ax.plot(x, y, marker=marker, label=name)
+    if vline is not None:
+        ax.axvline(vline, color="grey", linestyle="--", linewidth=1)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    if title:
+        ax.set_title(title, fontsize=9)
+    if len(ys) > 1:
+        ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+def save(fig, path) -> None:
+    """Write a figure as PNG atomically, then close it."""
+    import io
+
+    from graspnet_affordance.io import atomic_write
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    atomic_write(path, lambda fh: fh.write(buf.getvalue()))
