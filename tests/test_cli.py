@@ -102,9 +102,18 @@ def test_pipeline_runs_on_foreign_data(tmp_path, cli_env):
 
 
 @pytest.mark.slow
-def test_multirun_sweep(tmp_path, cli_env):
-    r = run_cli(["-m", "task=describe", "data.fold=0,1", *TINY, f"hydra.sweep.dir={tmp_path / 'm'}"], cli_env,
-                tmp_path)
+@pytest.mark.parametrize("launcher", ["local", "parallel"])
+def test_multirun_sweep(tmp_path, cli_env, launcher):
+    r = run_cli(["-m", f"hydra/launcher={launcher}", "task=describe", "data.fold=0,1", *TINY,
+                 f"hydra.sweep.dir={tmp_path / 'm'}"], cli_env, tmp_path)
     assert r.returncode == 0, r.stderr
     assert sorted(p.name for p in (tmp_path / "m").iterdir() if p.is_dir()) == ["0", "1"]
     assert (tmp_path / "m" / "1" / "describe" / "summary.json").is_file()
+
+
+def test_slurm_launcher_config_composes():
+    pytest.importorskip("hydra_plugins.hydra_submitit_launcher")
+    register_configs()
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        cfg = compose(config_name="config", overrides=["hydra/launcher=slurm"], return_hydra_config=True)
+        assert cfg.hydra.launcher._target_.endswith("SlurmLauncher") and cfg.hydra.launcher.cpus_per_task == 2
