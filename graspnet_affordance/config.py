@@ -58,10 +58,23 @@ class ProtoGraspConfig:
 
 
 @dataclass
+class CategorizeConfig:
+    normalisation: str = "relative"  # relative | raw | gap (see tasks/categorize.py)
+    threshold: float = 0.0  # on the normalised similarity (nats per sample)
+    n_starts: int = 32  # rotation-grid starts per pair (Algorithm 2)
+    explore_steps: int = 20
+    keep: int = 4
+    steps: int = 80
+    lr: float = 0.08
+    unified_zeta: float = 13.0
+
+
+@dataclass
 class Config:
     data: DataConfig = field(default_factory=DataConfig)
     task: TaskConfig = field(default_factory=TaskConfig)
     protograsps: ProtoGraspConfig = field(default_factory=ProtoGraspConfig)
+    categorize: CategorizeConfig = field(default_factory=CategorizeConfig)
     seed: int = 0
     from_run: Optional[str] = None  # read earlier stages' artefacts from this run directory
     progress: bool = True

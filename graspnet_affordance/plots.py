@@ -86,3 +86,46 @@ def save(fig, path) -> None:
     fig.savefig(buf, format="png", dpi=110)
     plt.close(fig)
     atomic_write(path, lambda fh: fh.write(buf.getvalue()))
+
+
+def adjacency_figure(m: np.ndarray, names: list[str], groups):
+    """Fig. 5.1: the weighted adjacency as an image, objects ordered and ticked by group."""
+    groups = np.asarray(groups).astype(str)
+    order = np.lexsort((np.asarray(names), groups))
+    fig, ax = plt.subplots(figsize=(6, 5.4))
+    im = ax.imshow(m[np.ix_(order, order)], cmap="viridis", vmin=0, vmax=max(float(m.max()), 1e-9))
+    g = groups[order]
+    starts = [0] + [i for i in range(1, len(g)) if g[i] != g[i - 1]]
+    ends = starts[1:] + [len(g)]
+    centres = [(a + b - 1) / 2 for a, b in zip(starts, ends)]
+    ax.set_xticks(centres)
+    ax.set_xticklabels([g[a] for a in starts], rotation=60, ha="right", fontsize=7)
+    ax.set_yticks(centres)
+    ax.set_yticklabels([g[a] for a in starts], fontsize=7)
+    for a in starts[1:]:
+        ax.axhline(a - 0.5, color="w", linewidth=0.5)
+        ax.axvline(a - 0.5, color="w", linewidth=0.5)
+    fig.colorbar(im, ax=ax, fraction=0.046)
+    ax.set_title("weighted adjacency m_ij", fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
+def hcs_graph_figure(m: np.ndarray, step, labels, names: list[str]):
+    """Fig. 6.11 to 6.14: the similarity graph of one HCS step on a circle, nodes coloured by final cluster."""
+    n = len(names)
+    ang = 2 * np.pi * np.arange(n) / n
+    order = np.argsort(labels, kind="stable")
+    pos = np.zeros((n, 2))
+    pos[order] = np.stack([np.cos(ang), np.sin(ang)], 1)
+    fig, ax = plt.subplots(figsize=(5.2, 5.2))
+    for i, j in np.asarray(step.edges).reshape(-1, 2):
+        ax.plot(*pos[[i, j]].T, color="grey", linewidth=0.3 + 1.5 * float(m[i, j]), alpha=0.6)
+    ax.scatter(*pos.T, c=[_COLOURS[int(c) % 10] for c in labels], s=30, zorder=3)
+    for i in range(n):
+        ax.text(*(pos[i] * 1.08), names[i], fontsize=5, ha="center", va="center")
+    ax.set_title(f"HCS: {step.event} ({len(step.edges)} edges)", fontsize=9)
+    ax.set_axis_off()
+    ax.set_aspect("equal")
+    fig.tight_layout()
+    return fig

@@ -16,3 +16,11 @@ def cli_env(tmp_path_factory):
     env["GRASPNET_CACHE"] = str(tmp_path_factory.getbasetemp() / "cache")
     env.pop("HYDRA_FULL_ERROR", None)
     return env
+
+
+def pytest_configure(config):
+    # The suite's tensors are small: one intra-op thread avoids oversubscription when
+    # pytest shares the 2 cores with anything else, and keeps timings stable.
+    import torch
+
+    torch.set_num_threads(1)

@@ -39,7 +39,14 @@ from torch import Tensor, nn
 
 from ..geometry import quat_conjugate, quat_multiply, quat_normalize, quat_rotate, quat_to_matrix, rotation_grid
 
-__all__ = ["Alignment", "ObjectAligner", "apply_alignment", "align_to_mixture", "stack_mixtures"]
+__all__ = [
+    "Alignment",
+    "ObjectAligner",
+    "align_to_mixture",
+    "apply_alignment",
+    "mixture_log_prob_fn",
+    "stack_mixtures",
+]
 
 LogProbFn = Callable[[Tensor, Tensor], Tensor]
 
@@ -168,8 +175,8 @@ class ObjectAligner(nn.Module):
     def __init__(
         self,
         n_starts: int = 32,
-        steps: int = 100,
-        explore_steps: int = 30,
+        steps: int = 80,
+        explore_steps: int = 20,
         keep: int = 4,
         lr: float = 0.08,
         scale_bounds: tuple[float, float] = (0.5, 2.0),
@@ -227,7 +234,8 @@ class ObjectAligner(nn.Module):
         _check_poses(p, q, mask)
         batch = p.shape[:-2]
         if target_centroid is not None and target_centroid.shape != batch + (3,):
-            raise ValueError(f"target_centroid: expected shape {tuple(batch) + (3,)}, got {tuple(target_centroid.shape)}")
+            expect, got = tuple(batch) + (3,), tuple(target_centroid.shape)
+            raise ValueError(f"target_centroid: expected shape {expect}, got {got}")
         if mask is None:
             mask = torch.ones(p.shape[:-1], dtype=torch.bool, device=p.device)
         if not bool(mask.any(-1).all()):
@@ -241,7 +249,7 @@ class ObjectAligner(nn.Module):
         spread = (((p - c2.unsqueeze(-2)).square().sum(-1) * w).sum(-1) / n).sqrt().unsqueeze(-1)
         spread = spread.clamp_min(1e-3 * spread.max().clamp_min(torch.finfo(p.dtype).tiny))  # (..., 1)
         pivot = torch.zeros_like(c2) if target_centroid is None else target_centroid.to(p)
-        data = (p, q, w, n, spread, pivot)
+        data = (p - c2.unsqueeze(-2), q, w, n, spread, pivot)
 
         q0 = rotation_grid(self.n_starts, dtype=p.dtype, device=p.device)
         q0 = q0.reshape((-1,) + (1,) * len(batch) + (4,)).expand((-1,) + batch + (4,))
@@ -250,20 +258,22 @@ class ObjectAligner(nn.Module):
             "r": p.new_tensor([1.0, 0.0, 0.0, 0.0]).expand(q0.shape),
             "delta": p.new_zeros(q0.shape[:-1] + (3,)),
             "z": p.new_full(q0.shape[:-1] + (3,), self._logit_of_one()),
-            # p^ = c1 - R(q^) c2 (or the seed's 0): a fixed offset of each start's translation.
-            "t0": (pivot - quat_rotate(q0, c2)) if target_centroid is not None else p.new_zeros(q0.shape[:-1] + (3,)),
+            # Offset of each start's translation t: p^ = c1 - R(q^) c2 is t = 0; the seed's p^ = 0 (with
+            # pivot 0) is t = R(q^) c2.
+            "t0": p.new_zeros(q0.shape[:-1] + (3,)) if target_centroid is not None else quat_rotate(q0, c2),
         }
         if self.explore_steps > 0 and self.keep < self.n_starts:
             state, L = self._optimise(log_prob_fn, data, state, self.explore_steps, decay=False)
             top = L.topk(self.keep, dim=0).indices  # (keep, ...)
-            state = {k: torch.gather(v, 0, top.unsqueeze(-1).expand(top.shape + v.shape[-1:])) for k, v in state.items()}
+            state = {k: torch.gather(v, 0, top.unsqueeze(-1).expand(top.shape + v.shape[-1:]))
+                     for k, v in state.items()}  # fmt: skip
         state, L = self._optimise(log_prob_fn, data, state, self.steps, decay=True)
         with torch.no_grad():
             rot, r = quat_normalize(state["q"]), quat_normalize(state["r"])
             t, s = state["t0"] + spread * state["delta"], self.scales_from_logits(state["z"])
-            # Eq. 5.1 scales about the origin: y = A (R p + p12) with p12 = t - c + A^-1 c.
+            # Eq. 5.1 scales about the origin: y = A (R p + p12) with p12 = t - R c2 + A^-1 c.
             a_inv_c = quat_rotate(quat_conjugate(r), quat_rotate(r, pivot.expand_as(t)) / s)
-            found = Alignment(rot, t - pivot + a_inv_c, r, s, L)
+            found = Alignment(rot, t - quat_rotate(rot, c2) + a_inv_c, r, s, L)
             return found.select(L.argmax(0, keepdim=True), dim=0)
 
     def _optimise(self, log_prob_fn, data, state, steps, decay) -> tuple[dict[str, Tensor], Tensor]:
@@ -306,18 +316,100 @@ class ObjectAligner(nn.Module):
         p, q, w, n, spread, pivot = data
         rot, r = quat_normalize(state["q"]), quat_normalize(state["r"])
         t, s = state["t0"] + spread * state["delta"], self.scales_from_logits(state["z"])
-        # y = c + A (R p + t - c) with A = R(r)^T diag(s) R(r): the scaling pivots about
-        # c = pivot. One composed 3x3 matrix per start keeps the per-sample work to a
-        # single batched matmul.
+        # p here is centred on object 2's centroid c2, and y = c + A (R (p - c2) + t) with
+        # A = R(r)^T diag(s) R(r): rotation about c2 and scaling about c = pivot. Rotating
+        # about the frame origin instead couples q with t by the (arbitrary) distance of
+        # the samples from the origin, which Adam's diagonal steps handle badly. One
+        # composed 3x3 matrix per start keeps the per-sample work to one batched matmul.
         Rr = quat_to_matrix(r)
         A = Rr.transpose(-1, -2) @ (s.unsqueeze(-1) * Rr)
         M = A @ quat_to_matrix(rot)
-        b = (A @ (t - pivot).unsqueeze(-1)).squeeze(-1) + pivot
+        b = (A @ t.unsqueeze(-1)).squeeze(-1) + pivot
         y = p @ M.transpose(-1, -2) + b.unsqueeze(-2)
         lp = log_prob_fn(y, quat_multiply(rot.unsqueeze(-2), q))  # (S, ..., N)
         if lp.shape != y.shape[:-1]:
             raise ValueError(f"log_prob_fn: expected output shape {tuple(y.shape[:-1])}, got {tuple(lp.shape)}")
         return (lp * w).sum(-1) / n
+
+
+# R(q) of quat_to_matrix is I + sum_i m_i E_i over the quadratic monomials
+# m = (ww, xx, yy, zz, wx, wy, wz, xy, xz, yz) of q; E_i as (row, col, coefficient).
+_MONOMIAL_TERMS = (
+    (), ((1, 1, -2.0), (2, 2, -2.0)), ((0, 0, -2.0), (2, 2, -2.0)), ((0, 0, -2.0), (1, 1, -2.0)),
+    ((1, 2, -2.0), (2, 1, 2.0)), ((0, 2, 2.0), (2, 0, -2.0)), ((0, 1, -2.0), (1, 0, 2.0)),
+    ((0, 1, 2.0), (1, 0, 2.0)), ((0, 2, 2.0), (2, 0, 2.0)), ((1, 2, 2.0), (2, 1, 2.0)),
+)  # fmt: skip
+_PAIRS = ((0, 0), (1, 1), (2, 2), (3, 3), (0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3))
+
+
+def _monomials(q: Tensor) -> Tensor:
+    """(..., 4) -> (..., 10) products q_a q_b in the order of ``_PAIRS``."""
+    w, x, y, z = q.unbind(-1)  # explicit products: indexing would cost an index_put in backward
+    return torch.stack((w * w, x * x, y * y, z * z, w * x, w * y, w * z, x * y, x * z, y * z), dim=-1)
+
+
+def mixture_log_prob_fn(model: nn.Module) -> LogProbFn:
+    """A fast evaluator of ``PoseMixture.log_prob`` for the alignment search.
+
+    Every term of a component's log-density is linear in the features
+    ``f = (p, 1, monomials of q)`` (14 numbers): the whitened centre
+    ``L_k^-1 (p + R(q) o_k - mu_k)`` because R(q) is quadratic in q, and the
+    axial statistic ``q^T (a1 a1^T + [girdle] a2 a2^T) q``. So one matmul of f
+    with a per-model (14, 4K) matrix replaces the per-sample triangular solves,
+    which matters when the search evaluates millions of poses per step. The
+    density (convention included) is the model's own; tests hold the two equal.
+
+    Args:
+        model: PoseMixture with batch shape ``(...)`` and K components.
+    Returns:
+        log_prob_fn(p (..., N, 3), q (..., N, 4)) -> (..., N), batch dims
+        broadcast against the model's, differentiable w.r.t. p and q.
+    """
+    from ..mixtures import girdle_log_normalizer, watson_log_normalizer
+
+    mean, tril, offset = model.mean, model.scale_tril, model.offset  # (..., K, 3), (..., K, 3, 3), (..., K, 3)
+    dd = {"dtype": mean.dtype, "device": mean.device}
+    eye = torch.eye(3, **dd)
+    W = torch.linalg.solve_triangular(tril, eye.expand(tril.shape), upper=False)  # L_k^-1
+    if not model.offsets:
+        offset = torch.zeros_like(offset)
+    E = torch.zeros(10, 3, 3, **dd)
+    for i, terms in enumerate(_MONOMIAL_TERMS):
+        for r, c, v in terms:
+            E[i, r, c] = v
+    # Rows of the (14, 3) block of component k: p -> W_k^T, 1 -> W_k (o_k - mu_k), m_i -> (W_k E_i o_k)^T.
+    rows_p = W.transpose(-1, -2)  # (..., K, 3, 3)
+    row_1 = (W @ (offset - mean).unsqueeze(-1)).transpose(-1, -2)  # (..., K, 1, 3)
+    Eo = torch.einsum("irc,...kc->...kir", E, offset)  # (..., K, 10, 3)
+    rows_m = Eo @ W.transpose(-1, -2)
+    C = torch.cat((rows_p, row_1, rows_m), dim=-2)  # (..., K, 14, 3)
+    K = C.shape[-3]
+    C = C.movedim(-3, -2).reshape(C.shape[:-3] + (14, 3 * K))  # columns ordered (k, j)
+    log_det = torch.log(tril.diagonal(dim1=-2, dim2=-1)).sum(-1)  # (..., K)
+    const = model.log_weights - log_det - 1.5 * math.log(2.0 * math.pi)
+    if model.orientation:
+        a1, a2 = model.axes[..., 0], model.axes[..., 1]
+        A = a1.unsqueeze(-1) * a1.unsqueeze(-2) + model.girdle[..., None, None] * a2.unsqueeze(-1) * a2.unsqueeze(-2)
+        a, b = zip(*_PAIRS, strict=True)
+        coef = A[..., list(a), list(b)] * A.new_tensor([1.0] * 4 + [2.0] * 6)  # (..., K, 10)
+        kappa = model.kappa
+        lognorm = torch.where(model.girdle, girdle_log_normalizer(kappa), watson_log_normalizer(kappa))
+        const = const - lognorm
+        O = torch.cat((torch.zeros(coef.shape[:-1] + (4,), **dd), coef * kappa.unsqueeze(-1)), dim=-1)
+        C = torch.cat((C, O.transpose(-1, -2)), dim=-1)  # (..., 14, 4K)
+    const = const.unsqueeze(-2)  # (..., 1, K), broadcast over the sample axis
+    orientation = bool(model.orientation)
+
+    def log_prob(p: Tensor, q: Tensor) -> Tensor:
+        f = torch.cat((p, torch.ones_like(p[..., :1]), _monomials(q)), dim=-1)  # (..., N, 14)
+        out = f @ C  # (..., N, 3K or 4K)
+        z = out[..., : 3 * K].unflatten(-1, (K, 3))
+        val = const - 0.5 * z.square().sum(-1)
+        if orientation:
+            val = val + out[..., 3 * K :]
+        return torch.logsumexp(val, dim=-1)
+
+    return log_prob
 
 
 def align_to_mixture(
@@ -328,7 +420,7 @@ def align_to_mixture(
     target_centroid: Tensor | None = None,
     aligner: ObjectAligner | None = None,
 ) -> Alignment:
-    """Align grasps to a batched ``PoseMixture`` (its ``log_prob`` is Eq. 5.1's density).
+    """Align grasps to a batched ``PoseMixture`` (its density is Eq. 5.1's ``p(. | M1)``).
 
     Args:
         model: PoseMixture whose batch shape broadcasts against ``(...)``.
@@ -339,54 +431,49 @@ def align_to_mixture(
         Alignment with batch shape ``(...)``.
     """
     aligner = aligner or ObjectAligner()
-    return aligner(model.log_prob, p, q, mask=mask, target_centroid=target_centroid)
+    return aligner(mixture_log_prob_fn(model), p, q, mask=mask, target_centroid=target_centroid)
 
 
 def stack_mixtures(models: list) -> nn.Module:
-    """Stack PoseMixtures of different K into one batch, padding with weight -inf.
+    """Stack PoseMixtures of different K into one batch, padding with log weight -inf.
 
     Args:
-        models: PoseMixture modules or their state dicts, each with batch shape
-            () and K_b components.
+        models: PoseMixture modules (batch shape (), K_b components) or their
+            ``state_dict()``s.
     Returns:
-        PoseMixture with batch shape (B,) and K = max K_b components; padded
-        components have log weight -inf (and harmless finite parameters).
+        PoseMixture with batch shape (B,) and K = max K_b; a padded component
+        has log weight -inf and harmless finite parameters (identity Cholesky
+        factor, zero offset, kappa 0), so it contributes exp(-inf) = 0.
     """
     from ..mixtures import PoseMixture  # the mixtures layer sits below categorize
 
     if not models:
         raise ValueError("models: need at least one mixture")
-    states = [m.state_dict() if isinstance(m, nn.Module) else dict(m) for m in models]
-    K = max(s["log_weights"].shape[-1] for s in states)
-    stacked = {}
-    for key in states[0]:
-        parts = []
-        for s in states:
-            v = s[key]
-            if v.dim() == 0 or key not in _COMPONENT_KEYS:
-                parts.append(v)
-                continue
-            pad = K - v.shape[0]
-            if pad:
-                fill = _padding(key, v, pad)
-                v = torch.cat((v, fill), dim=0)
-            parts.append(v)
-        stacked[key] = torch.stack(parts)
-    return PoseMixture.from_state_dict(stacked) if hasattr(PoseMixture, "from_state_dict") else _build(PoseMixture, stacked)
+    mixtures = [m if isinstance(m, nn.Module) else PoseMixture.from_state_dict(m) for m in models]
+    for b, m in enumerate(mixtures):
+        if m.log_weights.dim() != 1:
+            raise ValueError(f"models[{b}]: expected batch shape (), got {tuple(m.log_weights.shape[:-1])}")
+    flags = {(bool(m.orientation), bool(m.offsets)) for m in mixtures}
+    if len(flags) != 1:
+        raise ValueError("models: all mixtures must agree on the orientation and offsets flags")
+    K = max(m.log_weights.shape[-1] for m in mixtures)
+    ref = mixtures[0].mean
+    dd = {"dtype": ref.dtype, "device": ref.device}
 
+    def padded(m: nn.Module) -> list[Tensor]:
+        pad = K - m.log_weights.shape[-1]
+        fills = (
+            torch.full((pad,), -math.inf, **dd),
+            torch.zeros(pad, 3, **dd),
+            torch.eye(3, **dd).expand(pad, 3, 3),
+            torch.zeros(pad, 3, **dd),
+            torch.zeros(pad, dtype=torch.bool, device=ref.device),
+            torch.eye(4, 2, **dd).expand(pad, 4, 2),
+            torch.zeros(pad, **dd),
+        )
+        own = (m.log_weights, m.mean, m.scale_tril, m.offset, m.girdle, m.axes, m.kappa)
+        return [torch.cat((a.to(f.dtype), f)) for a, f in zip(own, fills, strict=True)]
 
-_COMPONENT_KEYS = ("log_weights", "mean", "scale_tril", "offset", "girdle", "axes", "kappa")
-
-
-def _padding(key: str, v: Tensor, pad: int) -> Tensor:
-    if key == "log_weights":
-        return v.new_full((pad,), -math.inf)
-    if key == "scale_tril":
-        return torch.eye(3, dtype=v.dtype, device=v.device).expand(pad, 3, 3).clone()
-    if key == "axes":
-        return torch.eye(4, 2, dtype=v.dtype, device=v.device).expand(pad, 4, 2).clone()
-    return v.new_zeros((pad,) + v.shape[1:])
-
-
-def _build(cls, state: dict) -> nn.Module:
-    return cls(**{k: state[k] for k in _COMPONENT_KEYS})
+    columns = zip(*(padded(m) for m in mixtures), strict=True)
+    orientation, offsets = flags.pop()
+    return PoseMixture(*(torch.stack(c) for c in columns), orientation=orientation, offsets=offsets)

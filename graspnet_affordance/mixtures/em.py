@@ -5,10 +5,10 @@ mixture's batch (padded to ``B`` components, unused ones with log weight
 ``-inf``), so the 40 restarts x 10 sizes of Table 6.1 advance together.
 
 Both steps go through per-sample features ``F_n = [1, p, R, p⊗p, R⊗p, R⊗R,
-q⊗q]`` (146 numbers, ``R = R(q_n)``): the component log density of the pose
+q⊗q]`` (146 numbers, 101 distinct, ``R = R(q_n)``): the component log density of the pose
 model is linear in them (the Mahalanobis distance of ``p + R o − μ`` and
 ``κ qᵀAq`` are quadratic forms), and so are the M-step's sufficient
-statistics. Each step is therefore one (N x 146) x (146 x batch·K) matrix
+statistics. Each step is therefore one (N x 101) x (101 x batch·K) matrix
 product instead of (batch, N, K, 3) elementwise work.
 
 The M-step is a conditional maximisation (ECM): weights; then mean and
@@ -33,10 +33,29 @@ from .orientation import KAPPA_MAX, girdle_log_normalizer, solve_concentration, 
 
 __all__ = ["pose_features", "e_step", "m_step", "run_em", "initial_mixtures", "NUM_FEATURES"]
 
-NUM_FEATURES = 146
+_FULL = 146
 _LOG_2PI = math.log(2.0 * math.pi)
 _S = {"one": slice(0, 1), "p": slice(1, 4), "R": slice(4, 13), "pp": slice(13, 22), "Rp": slice(22, 49),
       "RR": slice(49, 130), "qq": slice(130, 146)}  # fmt: skip
+
+
+def _symmetry_map() -> tuple[Tensor, Tensor]:
+    """Column ``j`` of the full features equals column ``expand[j]`` of the stored ones.
+
+    p⊗p, R⊗R and q⊗q are symmetric, so only their upper triangles are stored
+    (101 of 146 columns), which is a third less work in both matrix products.
+    """
+    expand = torch.arange(_FULL)
+    for name, n in (("pp", 3), ("RR", 9), ("qq", 4)):
+        i, j = torch.meshgrid(torch.arange(n), torch.arange(n), indexing="ij")
+        lo, hi = torch.minimum(i, j), torch.maximum(i, j)
+        expand[_S[name]] = _S[name].start + (lo * n + hi).reshape(-1)
+    keep, expand = torch.unique(expand, return_inverse=True)
+    return keep, expand
+
+
+_KEEP, _EXPAND = _symmetry_map()
+NUM_FEATURES = int(_KEEP.numel())
 
 
 def pose_features(p: Tensor, q: Tensor) -> Tensor:
@@ -45,7 +64,7 @@ def pose_features(p: Tensor, q: Tensor) -> Tensor:
     Args:
         p: (N, 3) wrist positions; q: (N, 4) unit quaternions.
     Returns:
-        (N, 146) ``[1, p, R(q) (row-major), p pᵀ, R_ab p_c, R_ab R_cd, q qᵀ]``.
+        (N, 101) the distinct entries of ``[1, p, R(q) (row-major), p pᵀ, R_ab p_c, R_ab R_cd, q qᵀ]``.
     """
     if p.dim() != 2 or p.shape[-1] != 3 or q.dim() != 2 or q.shape[-1] != 4 or p.shape[0] != q.shape[0]:
         raise ValueError(f"p, q: expected (N, 3) and (N, 4), got {tuple(p.shape)} and {tuple(q.shape)}")
@@ -60,11 +79,11 @@ def pose_features(p: Tensor, q: Tensor) -> Tensor:
         (R[:, :, :, None, None] * R[:, None, None, :, :]).reshape(N, 81),
         (q[:, :, None] * q[:, None, :]).reshape(N, 16),
     )
-    return torch.cat(cols, dim=1)
+    return torch.cat(cols, dim=1)[:, _KEEP.to(p.device)]
 
 
 def _coefficients(m: PoseMixture) -> tuple[Tensor, Tensor]:
-    """Coefficients ``G`` (S, K, 146) and constants ``c`` (S, K) with ``log π_k f_k = F·G_k + c_k``."""
+    """Coefficients ``G`` (S, K, 101) and constants ``c`` (S, K) with ``log π_k f_k = F·G_k + c_k``."""
     K = m.num_components
     L = m.scale_tril.reshape(-1, K, 3, 3)
     mu, o = m.mean.reshape(-1, K, 3), m.offset.reshape(-1, K, 3)
@@ -91,7 +110,9 @@ def _coefficients(m: PoseMixture) -> tuple[Tensor, Tensor]:
         const = const - torch.where(m.girdle.reshape(-1, K), girdle_log_normalizer(kap), watson_log_normalizer(kap))
     else:
         G.append(torch.zeros_like(mu[..., :1]).expand(-1, K, 16))
-    return torch.cat(G, dim=-1), const
+    G = torch.cat(G, dim=-1)
+    folded = G.new_zeros(G.shape[:-1] + (NUM_FEATURES,)).index_add_(-1, _EXPAND.to(G.device), G)
+    return folded, const
 
 
 def e_step(mixture: PoseMixture, features: Tensor) -> tuple[Tensor, Tensor]:
@@ -99,7 +120,7 @@ def e_step(mixture: PoseMixture, features: Tensor) -> tuple[Tensor, Tensor]:
 
     Args:
         mixture: PoseMixture with batch shape (...) and K components.
-        features: (N, 146) from ``pose_features``.
+        features: (N, 101) from ``pose_features``.
     Returns:
         resp: (..., N, K) responsibilities (a view of an (N, ..., K) tensor);
         log_lik: (...) total log-likelihood Σₙ log Σₖ πₖ fₖ(xₙ).
@@ -134,7 +155,7 @@ def m_step(
     Args:
         mixture: current PoseMixture (batch (...), K); its covariance is used
             for the mean/offset step and its axes warm-start the eigen-solver.
-        features: (N, 146) from ``pose_features``.
+        features: (N, 101) from ``pose_features``.
         resp: (..., N, K) responsibilities (from ``e_step``).
         covariance_floor: added to the covariance diagonal [m²] (1e-6 m²: σ ≥ 1 mm),
             as scikit-learn's ``reg_covar``, keeping singular clusters defined.
@@ -150,10 +171,12 @@ def m_step(
     Returns:
         A new PoseMixture of the same shape.
     """
+    if min_support <= 0:
+        raise ValueError(f"min_support: expected > 0 effective samples, got {min_support}")
     batch, K = mixture.batch_shape, mixture.num_components
     N = features.shape[0]
     r = resp.movedim(-2, 0).reshape(N, -1)
-    T = (features.T @ r).T.reshape(-1, K, NUM_FEATURES)  # (S, K, 146) weighted sums
+    T = (features.T @ r).T.reshape(-1, K, NUM_FEATURES)[..., _EXPAND.to(r.device)]  # (S, K, 146) weighted sums
     S = T.shape[0]
     W = T[..., 0]
     upd = W >= min_support
@@ -242,8 +265,10 @@ def run_em(
 ) -> tuple[PoseMixture, Tensor]:
     """Run a fixed number of EM steps on every mixture of a batch at once.
 
-    Positions are centred on their mean internally (the feature expansion then
-    loses no float32 precision to the object's distance from the origin).
+    The expanded quadratic forms of the feature products cancel (a component
+    with σ = 1 mm has precisions of 1e6 m⁻²), so EM runs in float64 on
+    positions centred on their mean whatever the input dtype; the result is
+    cast back to the dtype of ``p``.
 
     Args:
         p: (N, 3) training wrist positions [m]; q: (N, 4) unit quaternions.
@@ -258,6 +283,8 @@ def run_em(
     """
     if steps < 0:
         raise ValueError(f"steps: expected >= 0, got {steps}")
+    dtype = p.dtype
+    p, q, init = p.double(), q.double(), init.cast(torch.float64)
     shift = p.mean(0)
     F = pose_features(p - shift, q)
     if family_penalty is None:
@@ -269,7 +296,7 @@ def run_em(
         history.append(ll)
         m = m_step(m, F, resp, family_penalty=family_penalty, **m_step_options)
     history.append(e_step(m, F)[1])
-    return _shifted(m, shift), torch.stack(history)
+    return _shifted(m, shift).cast(dtype), torch.stack(history)
 
 
 def _shifted(m: PoseMixture, shift: Tensor) -> PoseMixture:
@@ -304,6 +331,8 @@ def initial_mixtures(
     Returns:
         PoseMixture with batch shape (restarts, max_components), K = max_components.
     """
+    dtype = p.dtype
+    p, q = p.double(), q.double()
     N, B = p.shape[0], max_components
     if N < 1 or restarts < 1 or B < 1:
         raise ValueError(f"initial_mixtures: need N, restarts, max_components >= 1, got {N}, {restarts}, {B}")
@@ -345,4 +374,4 @@ def initial_mixtures(
     shift = p.mean(0)
     F = pose_features(p - shift, q)
     m_step_options.setdefault("family_penalty", 0.5 * math.log(N))
-    return _shifted(m_step(_shifted(neutral, -shift), F, resp, **m_step_options), shift)
+    return _shifted(m_step(_shifted(neutral, -shift), F, resp, **m_step_options), shift).cast(dtype)

@@ -134,6 +134,12 @@ class PoseMixture(nn.Module):
         picked = [getattr(self, n)[index] for n in _BUFFERS]
         return PoseMixture(*picked, orientation=self.orientation, offsets=self.offsets, validate=False)
 
+    def cast(self, dtype: torch.dtype) -> PoseMixture:
+        """A copy with floating buffers in ``dtype`` (unlike ``nn.Module.to``, ``self`` is untouched)."""
+        picked = [getattr(self, n) for n in _BUFFERS]
+        picked = [x if x.dtype == torch.bool else x.to(dtype) for x in picked]
+        return PoseMixture(*picked, orientation=self.orientation, offsets=self.offsets, validate=False)
+
     def compact(self) -> PoseMixture:
         """Drop the inactive components of a mixture with batch shape ()."""
         if self.log_weights.dim() != 1:

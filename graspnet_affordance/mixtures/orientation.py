@@ -124,7 +124,7 @@ def girdle_mean_resultant(kappa: Tensor) -> tuple[Tensor, Tensor]:
     return r, dr.clamp_min(1e-300)
 
 
-def solve_concentration(target: Tensor, girdle: Tensor, iterations: int = 30) -> Tensor:
+def solve_concentration(target: Tensor, girdle: Tensor, iterations: int = 8) -> Tensor:
     """Maximum-likelihood κ: solve ``r(κ) = target`` on [0, KAPPA_MAX].
 
     ``r`` is increasing, so a bracketed Newton iteration (bisection whenever
@@ -144,39 +144,47 @@ def solve_concentration(target: Tensor, girdle: Tensor, iterations: int = 30) ->
     g = girdle.expand_as(t)
     lo = torch.zeros_like(t)
     hi = torch.full_like(t, KAPPA_MAX)
-    # Large-κ asymptotes 1 − r ≈ 3/(2κ) (Watson) and 1/κ (girdle) as start.
-    gap = (1.0 - t).clamp_min(1.0 / KAPPA_MAX)
-    k = torch.where(g, 1.0 / gap, 1.5 / gap).clamp(0.0, KAPPA_MAX)
+    # Starts: Sra and Karp's (2013) approximation for Watson,
+    # (c r − a)/(r (1 − r)) + r/(2c (1 − r)) with a = ½, c = 2; for the girdle
+    # the small-κ series r ≈ ½ + κ/12 or the large-κ asymptote 1 − r ≈ 1/κ.
+    tc = t.clamp(1e-6, 1.0 - 1.0 / KAPPA_MAX)
+    k_w = (2.0 * tc - 0.5) / (tc * (1.0 - tc)) + tc / (4.0 * (1.0 - tc))
+    k_g = torch.where(tc < 0.6, 12.0 * (tc - 0.5), 1.0 / (1.0 - tc))
+    k = torch.where(g, k_g, k_w).clamp(0.0, KAPPA_MAX)
+    only = bool(g.all()) if g.numel() else True
+    none = not bool(g.any())
     for _ in range(iterations):
-        rw, dw = watson_mean_resultant(k)
-        rg, dg = girdle_mean_resultant(k)
-        r, dr = torch.where(g, rg, rw), torch.where(g, dg, dw)
+        if only or none:  # one family for all elements: evaluate only its functions
+            r, dr = (girdle_mean_resultant if only else watson_mean_resultant)(k)
+        else:
+            rw, dw = watson_mean_resultant(k)
+            rg, dg = girdle_mean_resultant(k)
+            r, dr = torch.where(g, rg, rw), torch.where(g, dg, dw)
         f = r - t
         lo = torch.where(f < 0, k, lo)
         hi = torch.where(f >= 0, k, hi)
         step = k - f / dr
-        inside = (step > lo) & (step < hi)
+        inside = (step >= lo) & (step <= hi)
         k = torch.where(inside, step, 0.5 * (lo + hi))
     r0 = torch.where(g, 0.5, 0.25)
     k = torch.where(t <= r0, torch.zeros_like(k), k)
     return k.to(target.dtype)
 
 
-def _orthonormal_pair(V: Tensor, M: Tensor) -> Tensor:
+def _orthonormal_pair(V: Tensor, M: Tensor, col: Tensor, best: Tensor) -> Tensor:
     """Gram-Schmidt of two columns, with fallbacks that keep every output defined.
 
     Args:
-        V: (..., 4, 2) columns; M: (..., 4, 4) the matrix whose range they should span.
+        V: (..., 4, 2) columns; M: (..., 4, 4) the matrix whose range they should span;
+        col: (..., 4) column norms of M; best: (..., 4) its largest column.
     Returns:
         (..., 4, 2) orthonormal columns.
     """
     # A start orthogonal to the dominant subspace would be lost: fall back on
     # the largest column of M, which lies in its range.
-    col = M.norm(dim=-2)  # (..., 4)
-    best = torch.gather(M, -1, col.argmax(-1)[..., None, None].expand(M.shape[:-1] + (1,)))[..., 0]
     v1 = V[..., 0]
     n1 = v1.norm(dim=-1, keepdim=True)
-    v1 = torch.where(n1 > 1e-9 * col.amax(-1, keepdim=True), v1, best)
+    v1 = torch.where(n1 > 1e-12 * col.amax(-1, keepdim=True), v1, best)
     n1 = v1.norm(dim=-1, keepdim=True)
     fixed = torch.zeros_like(v1)
     fixed[..., 0] = 1.0
@@ -185,16 +193,18 @@ def _orthonormal_pair(V: Tensor, M: Tensor) -> Tensor:
     n2 = v2.norm(dim=-1, keepdim=True)
     # Degenerate second column: a vector orthogonal to v1 (v1 times the unit i).
     perp = torch.stack((-v1[..., 1], v1[..., 0], -v1[..., 3], v1[..., 2]), dim=-1)
-    v2 = torch.where(n2 > 1e-9 * col.amax(-1, keepdim=True), v2 / n2.clamp_min(1e-30), perp)
+    v2 = torch.where(n2 > 1e-12 * col.amax(-1, keepdim=True), v2 / n2.clamp_min(1e-30), perp)
     return torch.stack((v1, v2), dim=-1)
 
 
-def top_axes(scatter: Tensor, start: Tensor, squarings: int = 3, sweeps: int = 4) -> Tensor:
+def top_axes(scatter: Tensor, start: Tensor, squarings: int = 1, sweeps: int = 5) -> Tensor:
     """Top two eigenvectors of 4x4 PSD scatter matrices, warm-started.
 
     Batched LAPACK ``eigh`` on thousands of 4x4 matrices dominates an EM step,
     so the dominant 2-D subspace is found by orthogonal iteration with
-    ``S^(2^squarings)`` (repeated squaring, trace-normalised), followed by a
+    ``S^(2^squarings)`` (repeated squaring, trace-normalised; a low power, as a
+    high one would bury the second axis under the round-off of the first
+    before each re-orthogonalisation), followed by a
     closed-form 2x2 Rayleigh-Ritz rotation. Power steps never lower the Ritz
     values of a PSD matrix, so warm-starting from the previous axes keeps EM
     monotone (the M-step then uses the achieved quotient, not an eigenvalue).
@@ -209,9 +219,11 @@ def top_axes(scatter: Tensor, start: Tensor, squarings: int = 3, sweeps: int = 4
     for _ in range(squarings):
         M = M @ M
         M = M / M.diagonal(dim1=-2, dim2=-1).sum(-1)[..., None, None].clamp_min(1e-30)
-    V = _orthonormal_pair(start, M)
+    col = M.norm(dim=-2)  # (..., 4)
+    best = torch.gather(M, -1, col.argmax(-1)[..., None, None].expand(M.shape[:-1] + (1,)))[..., 0]
+    V = _orthonormal_pair(start, M, col, best)
     for _ in range(sweeps):
-        V = _orthonormal_pair(M @ V, M)
+        V = _orthonormal_pair(M @ V, M, col, best)
     v1, v2 = V[..., 0], V[..., 1]
     # Rayleigh-Ritz in span(v1, v2): rotate so that v1 is the top Ritz vector.
     Sv1, Sv2 = (scatter @ v1[..., None])[..., 0], (scatter @ v2[..., None])[..., 0]

@@ -7,6 +7,7 @@ import time
 from graspnet_affordance.data.format import read_dataset
 from graspnet_affordance.tasks.base import RunContext, log
 from graspnet_affordance.tasks.dataset import format_summary, run_describe, run_generate, summarise
+from graspnet_affordance.tasks.categorize import run_categorize
 from graspnet_affordance.tasks.protograsps import run_protograsps
 
 
@@ -28,6 +29,7 @@ def _dataset_stage(ctx: RunContext) -> dict:
 STAGES = {
     "dataset": _dataset_stage,
     "protograsps": run_protograsps,
+    "categorize": run_categorize,
 }
 
 
@@ -53,5 +55,6 @@ TASKS = {
     "pipeline": run_pipeline,
     "generate": run_generate,
     "describe": run_describe,
-    "protograsps": lambda ctx: run_protograsps(ctx),
+    "protograsps": run_protograsps,
+    "categorize": run_categorize,
 }

@@ -106,7 +106,7 @@ class ProtoGraspTask(pl.LightningModule):
             from graspnet_affordance.plots import pose_mixture_figure
 
             title = f"{obj}: {record['n_components']} proto-grasps"
-            fig = pose_mixture_figure(PoseMixture.from_state_dict(model), batch["p_em_train"], batch["q_em_train"],
+            fig = pose_mixture_figure(model, batch["p_em_train"], batch["q_em_train"],
                                       title)
             self.writer.add_figure(f"protograsps_model/{obj}", fig, 0)
 

@@ -1,0 +1,57 @@
+"""Categorise objects by how they are grasped (seed §5.2 to §5.4).
+
+* ``align``: Eq. 5.1, batched multi-start alignment of one object's grasps to
+  another object's affordance model (Algorithms 2 to 5).
+* ``similarity``: L for all ordered pairs, s = min(L, L^T) (Eq. 5.2), the
+  weighted adjacency and unit-free normalisations.
+* ``hcs``: the modified Highly Connected Subgraphs clustering (Algorithms 6, 7).
+* ``metrics``: Rand and adjusted Rand index.
+* ``unified``: one model per found category, grasp types per sample (§5.4).
+"""
+
+from .align import Alignment, ObjectAligner, align_to_mixture, apply_alignment, mixture_log_prob_fn, stack_mixtures
+from .hcs import HCSResult, HCSStep, edge_connectivity, edge_cut, modified_hcs
+from .metrics import adjusted_rand_index, contingency_table, rand_index
+from .similarity import (
+    gap_adjacency,
+    log_likelihood_gap,
+    pad_samples,
+    pairwise_log_likelihood,
+    reference_log_density,
+    relative_log_likelihood,
+    sample_centroids,
+    similarity_matrix,
+    threshold_sweep,
+    weighted_adjacency,
+)
+from .unified import UnifiedCategoryModel, grasp_type_agreement, unified_category_model
+
+__all__ = [
+    "Alignment",
+    "HCSResult",
+    "HCSStep",
+    "UnifiedCategoryModel",
+    "ObjectAligner",
+    "adjusted_rand_index",
+    "align_to_mixture",
+    "apply_alignment",
+    "contingency_table",
+    "edge_connectivity",
+    "edge_cut",
+    "gap_adjacency",
+    "grasp_type_agreement",
+    "log_likelihood_gap",
+    "mixture_log_prob_fn",
+    "modified_hcs",
+    "pad_samples",
+    "pairwise_log_likelihood",
+    "rand_index",
+    "reference_log_density",
+    "relative_log_likelihood",
+    "sample_centroids",
+    "similarity_matrix",
+    "stack_mixtures",
+    "threshold_sweep",
+    "unified_category_model",
+    "weighted_adjacency",
+]
