@@ -93,8 +93,10 @@ def main():
     for label, objs in (("synthetic default", synth), ("planted mixtures", planted)):
         fits = fit_all(objs, args.restarts, label)
         results[label] = {"validation": shares(fits, "validation"), "train": shares(fits, "train")}
-        wrong = {n: f.n_components for n, f, k in fits if f.n_components != k}
-        results[label]["wrong_at_default"] = {n: [f.n_components, k] for n, f, k in fits if n in wrong}
+        # Objects whose count differs, as [selected, true], at the project default and the seed's value.
+        for z in (1.0, 5.0):
+            results[label][f"wrong_at_zeta_{z:g}"] = {
+                n: [f.reselect(z)[1], k] for n, f, k in fits if f.reselect(z)[1] != k}
     print("\nshare of objects with #components == #grasp types")
     print("zeta      " + " ".join(f"{z:>6}" for z in ZETAS))
     for label, r in results.items():
@@ -119,6 +121,9 @@ def main():
     fig.savefig(args.out, dpi=120)
     with open(args.out.replace(".png", ".json"), "w") as fh:
         json.dump({"zetas": ZETAS, **results}, fh, indent=1)
+    for label, r in results.items():
+        for z in ("1", "5"):
+            print(f"{label}, zeta={z}: differ {r[f'wrong_at_zeta_{z}']}")
     print(f"wrote {args.out}")
 
 

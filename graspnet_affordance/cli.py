@@ -18,7 +18,16 @@ CONF_DIR = os.environ.get("GRASPNET_CONF", str(Path(__file__).resolve().parent.p
 
 @hydra.main(config_path=CONF_DIR, config_name="config", version_base="1.3")
 def _main(cfg: DictConfig) -> None:
+    import logging
+    import warnings
+
     from graspnet_affordance.tasks import TASKS, RunContext
+
+    # Lightning's banners (GPU/TPU availability, tips) say nothing about this run.
+    for name in ("pytorch_lightning", "lightning_fabric", "lightning.pytorch"):
+        logging.getLogger(name).setLevel(logging.WARNING)
+    warnings.filterwarnings("ignore", message=".*LeafSpec.*")
+    warnings.filterwarnings("ignore", message=".*does not have many workers.*")
 
     ctx = RunContext(cfg, HydraConfig.get().runtime.output_dir)
     try:

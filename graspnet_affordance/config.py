@@ -52,7 +52,7 @@ class ProtoGraspConfig:
     max_components: int = 10
     restarts: int = 40
     steps: int = 20
-    zeta: float = 5.0
+    zeta: float = 1.0  # ICL punishment; the seed's 5 merges types in this form (docs/mixtures.md)
     kmeanspp_fraction: float = 0.5  # share of restarts seeded k-means++-style
     figures: bool = True
 
@@ -66,7 +66,12 @@ class CategorizeConfig:
     keep: int = 4
     steps: int = 80
     lr: float = 0.08
-    unified_zeta: float = 13.0
+    unified_zeta: float = 2.6  # the seed's 13/5 ratio over the single-object zeta
+
+
+@dataclass
+class SummarizeConfig:
+    sweep_dir: Optional[str] = None  # a multirun directory to aggregate
 
 
 @dataclass
@@ -75,6 +80,7 @@ class Config:
     task: TaskConfig = field(default_factory=TaskConfig)
     protograsps: ProtoGraspConfig = field(default_factory=ProtoGraspConfig)
     categorize: CategorizeConfig = field(default_factory=CategorizeConfig)
+    summarize: SummarizeConfig = field(default_factory=SummarizeConfig)
     seed: int = 0
     from_run: Optional[str] = None  # read earlier stages' artefacts from this run directory
     progress: bool = True

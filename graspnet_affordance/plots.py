@@ -129,3 +129,17 @@ def hcs_graph_figure(m: np.ndarray, step, labels, names: list[str]):
     ax.set_aspect("equal")
     fig.tight_layout()
     return fig
+
+
+def errorbar_figure(x, series: dict, xlabel: str, ylabel: str, title: str = ""):
+    """Lines with error bars: series name -> (means, stds)."""
+    fig, ax = plt.subplots(figsize=(5, 3.4))
+    for name, (m, s) in series.items():
+        ax.errorbar(x, m, yerr=s, marker="o", capsize=3, label=name)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig

@@ -3,7 +3,8 @@
 Per category, every object is aligned to the first one (arbitrarily chosen, as
 in the seed), its samples are mapped into the first object's frame with that
 alignment (Eq. 5.1's transform), one PoseMixture is fitted to all mapped
-samples with the ICL punishment zeta = 13 (Table 6.1), and each sample is
+samples with the unified ICL punishment (the seed's Table 6.1 uses 13 in its
+form; ``ZETA_UNIFIED`` = 2.6 here, see ``mixtures.icl``), and each sample is
 assigned to its maximum-a-posteriori component, its grasp type.
 """
 
@@ -45,7 +46,7 @@ def unified_category_model(
     p_list: list[Tensor],
     q_list: list[Tensor],
     members,
-    zeta: float = 13.0,
+    zeta: float = 2.6,
     aligner: ObjectAligner | None = None,
     generator: torch.Generator | None = None,
     **fit_options,
@@ -56,7 +57,7 @@ def unified_category_model(
         models: per-object PoseMixtures (batch shape ()).
         p_list, q_list: per-object samples, (N_j, 3) and (N_j, 4).
         members: object indices of the category; the first is the reference.
-        zeta: ICL punishment factor (13 for unified models in the seed).
+        zeta: ICL punishment factor (``mixtures.ZETA_UNIFIED``).
         aligner: the alignment search; default ``ObjectAligner()``.
         generator: for the train/validation split and the EM restarts.
         **fit_options: passed on to ``fit_pose_mixture`` (max_components, restarts, ...).

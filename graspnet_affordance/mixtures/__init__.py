@@ -7,7 +7,7 @@ positions are in metres with an ordinary Gaussian density in m⁻³.
 
 from .em import e_step, initial_mixtures, m_step, pose_features, run_em
 from .girdle import Girdle, fit_girdle
-from .icl import PoseMixtureFit, fit_pose_mixture, icl_score, split_samples
+from .icl import ZETA_SINGLE, ZETA_UNIFIED, PoseMixtureFit, fit_pose_mixture, icl_score, split_samples
 from .mixture import PoseMixture
 from .orientation import (
     KAPPA_MAX,
@@ -22,6 +22,8 @@ from .watson import DimrothWatson, fit_watson
 
 __all__ = [
     "KAPPA_MAX",
+    "ZETA_SINGLE",
+    "ZETA_UNIFIED",
     "DimrothWatson",
     "Girdle",
     "PoseMixture",

@@ -11,6 +11,13 @@ parameter: the validation count (default; the sum runs over the validation
 samples) or the training count. ζ = 1 with the validation count is BIC's
 penalty on the completed likelihood.
 
+Defaults: ζ = 1 for single objects and ζ = 2.6 (the seed's ratio 13/5) for
+unified models. In this form the seed's ζ = 5 merges distinct grasp types:
+``experiments/zeta_sweep.py`` measured the share of objects whose selected
+count equals their number of grasp types as 0.92 (synthetic default) and 0.96
+(randomly planted mixtures of another shape) at ζ = 1, against 0.20 and 0.20
+at ζ = 5; both sets stay on their plateau for ζ <= 1.5 (docs/mixtures.md).
+
 EM runs on the training half of an object's samples, ICL on the validation
 quarter picks the restart and the number of components, and the last quarter
 gives a held-out log-likelihood (the 2:1:1 split of §6.2, ``split_samples``).
@@ -27,17 +34,20 @@ from torch import Tensor
 from .em import _log_joint, initial_mixtures, pose_features, run_em
 from .mixture import PoseMixture
 
-__all__ = ["icl_score", "split_samples", "PoseMixtureFit", "fit_pose_mixture"]
+__all__ = ["icl_score", "split_samples", "PoseMixtureFit", "fit_pose_mixture", "ZETA_SINGLE", "ZETA_UNIFIED"]
+
+ZETA_SINGLE = 1.0
+ZETA_UNIFIED = 2.6
 
 
-def icl_score(complete_log_lik: Tensor, num_parameters: Tensor, n: int | float, zeta: float = 5.0) -> Tensor:
+def icl_score(complete_log_lik: Tensor, num_parameters: Tensor, n: int | float, zeta: float = ZETA_SINGLE) -> Tensor:
     """``ICL_ζ = −2 · complete_log_lik + ζ ν log n``.
 
     Args:
         complete_log_lik: (...) Σᵢ max_k log(π_k f_k(xᵢ)).
         num_parameters: (...) ν.
         n: the N of the penalty (validation or training count).
-        zeta: punishment factor ζ (5 single objects, 13 unified models).
+        zeta: punishment factor ζ (defaults: 1 single objects, 2.6 unified models).
     Returns:
         (...) ICL values, lower is better.
     """
@@ -90,14 +100,14 @@ class PoseMixtureFit:
     n_val: int
     history: Tensor
 
-    def icl_table(self, zeta: float = 5.0, penalty_n: str | int = "validation") -> Tensor:
+    def icl_table(self, zeta: float = ZETA_SINGLE, penalty_n: str | int = "validation") -> Tensor:
         """(restarts, max_components) ICL of every candidate for another ζ or N."""
         n = {"validation": self.n_val, "train": self.n_train}.get(penalty_n, penalty_n)
         if isinstance(n, str):
             raise ValueError(f"penalty_n: expected 'validation', 'train' or a count, got {penalty_n!r}")
         return icl_score(self.val_complete_log_lik, self.num_parameters, n, zeta)
 
-    def reselect(self, zeta: float = 5.0, penalty_n: str | int = "validation") -> tuple[PoseMixture, int]:
+    def reselect(self, zeta: float = ZETA_SINGLE, penalty_n: str | int = "validation") -> tuple[PoseMixture, int]:
         """Selected model and its component count for another ζ (cheap: no EM, no E-step)."""
         table = self.icl_table(zeta, penalty_n)
         flat = int(table.reshape(-1).argmin())
@@ -114,7 +124,7 @@ def fit_pose_mixture(
     max_components: int = 10,
     restarts: int = 40,
     steps: int = 20,
-    zeta: float = 5.0,
+    zeta: float = ZETA_SINGLE,
     generator: torch.Generator | None = None,
     *,
     p_test: Tensor | None = None,

@@ -118,7 +118,7 @@ def run_categorize(ctx: RunContext) -> dict:
     unified_rows, unified_states, type_agreement = [], {}, {}
     for c in range(int(labels.max()) + 1):
         members = [int(i) for i in np.flatnonzero(labels == c)]
-        u = unified_category_model([models[objects[i]] for i in members], [a for a, _ in parts],
+        u = unified_category_model([models[o] for o in objects], [a for a, _ in parts],
                                    [b for _, b in parts], members, zeta=cfg.unified_zeta, aligner=aligner,
                                    generator=g, max_components=ctx.cfg.protograsps.max_components,
                                    restarts=ctx.cfg.protograsps.restarts, steps=ctx.cfg.protograsps.steps)

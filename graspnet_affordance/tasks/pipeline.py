@@ -9,6 +9,7 @@ from graspnet_affordance.tasks.base import RunContext, log
 from graspnet_affordance.tasks.dataset import format_summary, run_describe, run_generate, summarise
 from graspnet_affordance.tasks.categorize import run_categorize
 from graspnet_affordance.tasks.protograsps import run_protograsps
+from graspnet_affordance.tasks.summarize import run_summarize
 
 
 def _dataset_stage(ctx: RunContext) -> dict:
@@ -57,4 +58,5 @@ TASKS = {
     "describe": run_describe,
     "protograsps": run_protograsps,
     "categorize": run_categorize,
+    "summarize": run_summarize,
 }

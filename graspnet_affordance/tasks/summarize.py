@@ -1,0 +1,84 @@
+"""Aggregate a Hydra multirun: every job's ``categorize/metrics.json`` into mean and std.
+
+    graspnet-affordance -m task=categorize data.fold='range(10)' data.n_train_folds=3,6,9
+    graspnet-affordance task=summarize summarize.sweep_dir=outputs/multirun/DATE/TIME
+
+Jobs are grouped by ``data.n_train_folds`` (from each job's ``.hydra/config.yaml``);
+the summary goes to ``<sweep_dir>/summary.json`` and ``summary.md`` and a plot of the
+Rand and adjusted Rand index against the number of training folds (Fig. 6.17) to
+``summary.png`` and TensorBoard.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from graspnet_affordance.errors import UserError
+from graspnet_affordance.io import atomic_write_json, atomic_write_text
+from graspnet_affordance.tasks.base import RunContext
+
+KEYS = ("rand_index", "adjusted_rand_index", "categories_found", "grasp_type_ari_mean", "align_seconds")
+
+
+def collect(sweep_dir: Path) -> list[dict]:
+    jobs = []
+    for metrics in sorted(Path(sweep_dir).glob("*/categorize/metrics.json")):
+        job = metrics.parent.parent
+        cfg_path = job / ".hydra" / "config.yaml"
+        cfg = yaml.safe_load(cfg_path.read_text()) if cfg_path.is_file() else {}
+        data = cfg.get("data", {})
+        jobs.append({"job": job.name, "fold": data.get("fold"), "n_train_folds": data.get("n_train_folds"),
+                     **json.loads(metrics.read_text())})
+    return jobs
+
+
+def summarise_jobs(jobs: list[dict]) -> dict:
+    groups: dict = {}
+    for j in jobs:
+        groups.setdefault(j["n_train_folds"], []).append(j)
+    out = {}
+    for n, js in sorted(groups.items(), key=lambda kv: (kv[0] is None, kv[0])):
+        row = {"jobs": len(js), "folds": sorted(j["fold"] for j in js if j["fold"] is not None)}
+        for k in KEYS:
+            v = [j[k] for j in js if isinstance(j.get(k), (int, float))]
+            if v:
+                row[k] = {"mean": float(np.mean(v)), "std": float(np.std(v)), "min": float(np.min(v))}
+        out[str(n)] = row
+    return out
+
+
+def run_summarize(ctx: RunContext) -> dict:
+    sweep = ctx.cfg.summarize.sweep_dir
+    if not sweep:
+        raise UserError("task=summarize needs summarize.sweep_dir=PATH (a multirun directory)")
+    sweep = Path(sweep)
+    jobs = collect(sweep)
+    if not jobs:
+        raise UserError(f"{sweep}: no */categorize/metrics.json found (is it a multirun of task=categorize?)")
+    summary = summarise_jobs(jobs)
+    atomic_write_json(sweep / "summary.json", {"groups": summary, "jobs": jobs})
+    lines = ["| training folds | jobs | Rand index | adjusted Rand index | categories found |", "|---|---|---|---|---|"]
+    for n, r in summary.items():
+        def cell(k, r=r):
+            return f"{r[k]['mean']:.3f} ± {r[k]['std']:.3f}" if k in r else "-"
+        lines.append(f"| {n} | {r['jobs']} | {cell('rand_index')} | {cell('adjusted_rand_index')} | "
+                     f"{cell('categories_found')} |")
+    text = "\n".join(lines)
+    atomic_write_text(sweep / "summary.md", text + "\n")
+    print(text)
+    numeric = [(int(n), r) for n, r in summary.items() if n != "None" and "rand_index" in r]
+    if numeric:
+        from graspnet_affordance.plots import errorbar_figure, save
+
+        xs = [n for n, _ in numeric]
+        series = {k: ([r[k]["mean"] for _, r in numeric], [r[k]["std"] for _, r in numeric])
+                  for k in ("rand_index", "adjusted_rand_index") if all(k in r for _, r in numeric)}
+        fig = errorbar_figure(xs, series, "training folds", "index", "categorisation vs training folds")
+        ctx.writer.add_figure("summary/categorisation_vs_training_folds", fig, 0)
+        fig = errorbar_figure(xs, series, "training folds", "index", "categorisation vs training folds")
+        save(fig, sweep / "summary.png")
+    return summary

@@ -1,0 +1,88 @@
+"""Protograsps and categorize stages end to end on small data, and the multirun summary."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+from graspnet_affordance.cli import CONF_DIR
+from graspnet_affordance.config import register_configs
+from graspnet_affordance.mixtures import PoseMixture
+from graspnet_affordance.tasks import RunContext
+from graspnet_affordance.tasks.categorize import run_categorize
+from graspnet_affordance.tasks.protograsps import load_models, run_protograsps
+from graspnet_affordance.tasks.summarize import run_summarize
+
+SMALL = ["data.synthetic.categories=[mug,hammer]", "data.synthetic.objects_per_category=3",
+         "data.synthetic.samples_per_type=60", "protograsps.restarts=12", "protograsps.max_components=5",
+         "protograsps.figures=false", "categorize.n_starts=12", "categorize.steps=40", "progress=false"]
+
+
+def config(overrides):
+    register_configs()
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        return compose(config_name="config", overrides=overrides)
+
+
+@pytest.mark.slow
+def test_protograsps_then_categorize(tmp_path):
+    ctx = RunContext(config(SMALL), tmp_path)
+    summary = run_protograsps(ctx)
+    assert summary["objects"] == 6
+    out = tmp_path / "protograsps"
+    records = json.loads((out / "proto_grasps.json").read_text())["objects"]
+    for r in records:
+        assert len(r["icl"]) == 5 and len(r["components"]) == r["n_components"]
+        assert abs(sum(c["weight"] for c in r["components"]) - 1) < 1e-6
+        assert all(np.isfinite(r[k]) for k in ("train_log_likelihood", "val_log_likelihood", "test_log_likelihood"))
+    # Mugs have a rotationally symmetric top grasp and a unidirectional handle grasp.
+    mug = next(r for r in records if r["object_id"] == "mug_1")
+    assert sorted(c["family"] for c in mug["components"]) == ["girdle", "watson"]
+    models = load_models(out)
+    assert isinstance(models["mug_1"], PoseMixture)
+    state = torch.load(out / "models.pt", weights_only=True)
+    assert set(state) == {f"{c}_{k}" for c in ("mug", "hammer") for k in (1, 2, 3)}
+
+    # A second call resumes from the per-object files: same results, nothing refitted.
+    stamp = {p.name: p.stat().st_mtime_ns for p in (out / "objects").iterdir()}
+    again = run_protograsps(RunContext(config(SMALL), tmp_path))
+    assert again["mean_components"] == summary["mean_components"]
+    assert {p.name: p.stat().st_mtime_ns for p in (out / "objects").iterdir()} == stamp
+
+    metrics = run_categorize(ctx)
+    ctx.close()
+    out = tmp_path / "categorize"
+    assert metrics["rand_index"] == 1.0 and metrics["categories_found"] == 2
+    with open(out / "categories.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    found = {r["object_id"]: r["category"] for r in rows}
+    assert len({found[f"mug_{k}"] for k in (1, 2, 3)}) == 1 and found["mug_1"] != found["hammer_1"]
+    with open(out / "similarity.csv") as fh:
+        sim = list(csv.reader(fh))
+    assert len(sim) == 7 and len(sim[0]) == 7
+    L = np.array([[float(v) for v in row[1:]] for row in sim[1:]])
+    assert np.isfinite(L).all()
+    align = torch.load(out / "alignments.pt", weights_only=True)
+    assert align["T"].shape == (6, 6, 4, 4) and align["S"].shape == (6, 6, 4, 4)
+    with open(out / "grasp_types.csv") as fh:
+        assert len(list(csv.DictReader(fh))) > 0
+    assert (out / "metrics.json").is_file() and list((tmp_path / "tensorboard").glob("events.*"))
+
+
+def test_summarize_aggregates_jobs(tmp_path):
+    for job, (n, fold, ari) in enumerate([(3, 0, 0.7), (3, 1, 0.9), (9, 0, 1.0), (9, 1, 1.0)]):
+        d = tmp_path / "sweep" / str(job)
+        (d / "categorize").mkdir(parents=True)
+        (d / ".hydra").mkdir()
+        (d / ".hydra" / "config.yaml").write_text(f"data:\n  fold: {fold}\n  n_train_folds: {n}\n")
+        (d / "categorize" / "metrics.json").write_text(json.dumps({"rand_index": ari, "adjusted_rand_index": ari}))
+    ctx = RunContext(config([f"summarize.sweep_dir={tmp_path / 'sweep'}", "task=summarize"]), tmp_path / "run")
+    summary = run_summarize(ctx)
+    ctx.close()
+    assert summary["3"]["adjusted_rand_index"]["mean"] == pytest.approx(0.8)
+    assert summary["3"]["adjusted_rand_index"]["std"] == pytest.approx(0.1)
+    assert summary["9"]["rand_index"]["mean"] == 1.0 and summary["9"]["folds"] == [0, 1]
+    assert (tmp_path / "sweep" / "summary.png").is_file() and (tmp_path / "sweep" / "summary.md").is_file()
