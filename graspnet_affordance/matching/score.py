@@ -46,7 +46,7 @@ def matching_score(
     control: Tensor,
     model_mask: Tensor | None = None,
     scene_mask: Tensor | None = None,
-    weights: ScoreWeights = ScoreWeights(),
+    weights: ScoreWeights | None = None,
 ) -> tuple[Tensor, dict[str, Tensor]]:
     """The seed's four-term matching score, and each term on its own.
 
@@ -56,11 +56,12 @@ def matching_score(
         target: (B, K, 2) their corresponding scene points ``u_a``.
         affine: (B, 3, 2) TPS affine part; warp: (B, K, 2); control: (B, K, 2).
         model_mask: (B, K) bool; scene_mask: (B, N) bool (N counts only real points).
-        weights: :class:`ScoreWeights`.
+        weights: :class:`ScoreWeights` (default all ones).
     Returns:
         score (B,), and a dict of (B,) tensors ``matched`` (count), ``matched_fraction``,
         ``distance``, ``affine``, ``bending``, ``radius``.
     """
+    weights = ScoreWeights() if weights is None else weights
     B, K, N = assignment.shape
     if warped.shape != (B, K, 2) or target.shape != (B, K, 2) or affine.shape != (B, 3, 2):
         raise ValueError(

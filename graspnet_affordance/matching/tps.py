@@ -78,7 +78,9 @@ class ThinPlateSystem(NamedTuple):
         kernel: (B, K, K) ``Phi`` (padding rows/cols 0, diagonal 1);
         basis: (B, K, K-3) ``Q2``; reduced: (B, K-3, K-3) ``Q2^T Phi Q2``;
         gram: (B, K-3, K-3) ``Q2^T Q2`` (identity in value, kept for gradients);
-        eigval: (B, K-3), eigvec: (B, K-3, K-3) of ``reduced`` (no autograd).
+        eigval: (B, K-3), eigvec: (B, K-3, K-3) of ``reduced`` (no autograd);
+        modes: (B, K, K-3) ``Q2 V`` and kernel_modes: (B, K, K-3) ``Phi Q2 V``, so that a
+        solve is three thin products.
     """
 
     control: Tensor
@@ -90,6 +92,8 @@ class ThinPlateSystem(NamedTuple):
     gram: Tensor
     eigval: Tensor
     eigvec: Tensor
+    modes: Tensor
+    kernel_modes: Tensor
 
 
 def tps_system(control: Tensor, mask: Tensor | None = None) -> ThinPlateSystem:
@@ -114,7 +118,8 @@ def tps_system(control: Tensor, mask: Tensor | None = None) -> ThinPlateSystem:
     centred = (control - (control.sum(1, keepdim=True) / n[:, None, None])) * m
     cov = centred.transpose(1, 2) @ centred
     ev = torch.linalg.eigvalsh(cov.detach())
-    if bool((ev[:, 0] <= 1e3 * torch.finfo(control.dtype).eps * ev[:, 1].clamp_min(torch.finfo(control.dtype).tiny)).any()):
+    info = torch.finfo(control.dtype)
+    if bool((ev[:, 0] <= 1e3 * info.eps * ev[:, 1].clamp_min(info.tiny)).any()):
         raise ValueError("control: collinear (or coincident) control points; the affine part is undetermined")
 
     hom = _homogeneous(control, mask)
@@ -132,7 +137,8 @@ def tps_system(control: Tensor, mask: Tensor | None = None) -> ThinPlateSystem:
     with torch.no_grad():
         sym = 0.5 * (reduced + reduced.transpose(1, 2))
         eigval, eigvec = torch.linalg.eigh(sym)
-    return ThinPlateSystem(control, mask, hom, kernel, basis, reduced, gram, eigval, eigvec)
+    modes = basis @ eigvec
+    return ThinPlateSystem(control, mask, hom, kernel, basis, reduced, gram, eigval, eigvec, modes, kernel @ modes)
 
 
 def _as_batch(value: float | Tensor, like: Tensor) -> Tensor:
@@ -159,20 +165,16 @@ def tps_solve(
     lam1 = _as_batch(lambda1, target)
     lam2 = _as_batch(lambda2, target)
     target = target * system.mask.unsqueeze(-1).to(target.dtype)
-    rhs = system.basis.transpose(1, 2) @ target  # (B, K-3, 2)
-    vec = system.eigvec
-    inv_diag = 1.0 / (system.eigval + lam1.detach()[:, None])
-
-    def apply_inverse(x: Tensor) -> Tensor:  # (B, K-3, 2) -> (A + lambda1 I)^-1 x
-        return vec @ (inv_diag.unsqueeze(-1) * (vec.transpose(1, 2) @ x))
-
-    gamma = apply_inverse(rhs)
+    inv_diag = (1.0 / (system.eigval + lam1.detach()[:, None])).unsqueeze(-1)
+    # In the eigenbasis of Q2^T Phi Q2: coefficients z = (diag + lambda1)^-1 (Q2 V)^T Y.
+    z = inv_diag * (system.modes.transpose(1, 2) @ target)  # (B, K-3, 2)
     if torch.is_grad_enabled() and (system.reduced.requires_grad or lam1.requires_grad):
         # First-order correction: zero in value, exact derivative of the inverse.
+        vec = system.eigvec
         matrix = system.reduced + lam1[:, None, None] * system.gram
-        gamma = gamma - apply_inverse((matrix - matrix.detach()) @ gamma)
-    warp = system.basis @ gamma
-    residual = target - system.kernel @ warp
+        z = z - inv_diag * (vec.transpose(1, 2) @ ((matrix - matrix.detach()) @ (vec @ z)))
+    warp = system.modes @ z
+    residual = target - system.kernel_modes @ z
     xtx = system.hom.transpose(1, 2) @ system.hom
     select = torch.diag(torch.tensor([0.0, 1.0, 1.0], dtype=target.dtype, device=target.device))
     identity = torch.eye(3, dtype=target.dtype, device=target.device)[:, 1:]  # (3, 2): zero translation, I

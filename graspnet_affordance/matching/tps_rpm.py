@@ -13,9 +13,11 @@ while the temperature Γ decays geometrically (deterministic annealing).
 Scale: temperatures are given relative to ``r0^2``, the mean squared radius of
 the model once placed in the scene, so one configuration serves edgels in
 pixels and points in unit boxes alike. The defaults are Chui's demo settings
-(T 0.5 -> 0.001 in ``exp(-d^2 / T)``, rate 0.93, 5 iterations per T,
-lambda1 = K T, lambda2 = 0.01 K T) translated to Γ = T / 2 on his fish
-(``r0^2 = 0.055``).
+(T 0.5 -> 0.001 in ``exp(-d^2 / T)``, rate 0.93, lambda1 = K T,
+lambda2 = 0.01 K T) translated to Γ = T / 2 on his fish (``r0^2 = 0.055``),
+with 3 instead of 5 iterations per temperature and 2 warm-started Sinkhorn
+sweeps (Chui: up to 10 from scratch), which cost nothing in accuracy on his
+synthetic tests and save 40% of the time.
 
 Sinkhorn runs on log-domain potentials (f, g) that are carried from one
 iteration to the next: each iteration forms the kernel ``exp(log k + f + g)``
@@ -50,8 +52,8 @@ class TPSRPMConfig:
     t_init: float = 4.5
     t_final: float = 0.009
     anneal_rate: float = 0.93
-    iters_per_temperature: int = 5
-    sinkhorn_iters: int = 3
+    iters_per_temperature: int = 3
+    sinkhorn_iters: int = 2
     lambda1: float = 2.0
     lambda2: float = 0.02
     outlier_temperature: float = 4.5
@@ -72,7 +74,8 @@ class TPSRPMConfig:
         if self.iters_per_temperature < 1 or self.sinkhorn_iters < 1:
             raise ValueError("iters_per_temperature and sinkhorn_iters must be >= 1")
         if self.lambda1 <= 0 or self.lambda2 < 0 or self.outlier_temperature <= 0:
-            raise ValueError("need lambda1 > 0 (duplicates otherwise break the fit), lambda2 >= 0, outlier_temperature > 0")
+            raise ValueError("need lambda1 > 0 (duplicate points break the fit otherwise), lambda2 >= 0, "
+                             "outlier_temperature > 0")
         if not 0 <= self.deformation_strength <= 1 or not 0 <= self.stereo_coupling <= 0.5:
             raise ValueError("deformation_strength must be in [0, 1] and stereo_coupling in [0, 0.5]")
 
@@ -156,7 +159,6 @@ def anneal(
     pair are pulled toward each other (Algorithm 8, lines 20-23).
     """
     B, K, _ = control.shape
-    N = scene.shape[1]
     dtype = control.dtype
     rm = model_mask.to(dtype)  # (B, K)
     cm = scene_mask.to(dtype)  # (B, N)

@@ -1,0 +1,227 @@
+"""VisualLearningTask (seed §7.2): a PAS shape model per (grasp type, aspect cluster), filtered in two steps.
+
+Training objects (leave-one-object-out, ``data.test_object``) learn the models from
+the grasp-region fragments of both stereo images; the validation object filters
+them (step I: mean energy top-k; step II: kappa threshold on validation matches
+labelled by the Appendix B assessment); the test object is left for evaluation.
+Artefacts in ``<run_dir>/visual_learning``: ``bank.pt`` (plain tensors and lists,
+``torch.load(weights_only=True)``) and ``bank.json`` (summary).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import torch
+
+from graspnet_affordance import geometry as G
+from graspnet_affordance.assessment import CORRECT, WRONG, assess_matches
+from graspnet_affordance.data.folds import leave_one_object_out
+from graspnet_affordance.errors import UserError
+from graspnet_affordance.io import atomic_json_and_torch
+from graspnet_affordance.matching.hough import HoughGrid, hough_hypotheses
+from graspnet_affordance.matching.tps_rpm import tps_rpm
+from graspnet_affordance.tasks.base import RunContext, log
+from graspnet_affordance.vision.codebook import learn_codebook, soft_assign
+from graspnet_affordance.vision.contact import read_rgb
+from graspnet_affordance.vision.filtering import energy_filter, sweep_thresholds
+from graspnet_affordance.vision.pas import extract_pas
+from graspnet_affordance.vision.shape_model import (
+    ShapeModelParams,
+    deformation_at_scale,
+    fragment_from_contours,
+    learn_shape_models,
+    sample_segments,
+)
+
+STAGE = "visual_learning"
+DEFAULTS = dict(codebook_threshold=1.0, max_types=30, kappa_threshold=0.1, measure="kappa", hypotheses=3,
+                min_fragments=3, max_validation_images=40)
+DETECT = dict(t_init=0.05, t_final=0.002, anneal_rate=0.85, orientation_weight=1.0)
+
+
+def _camera_hand(d, rows):
+    return G.quat_multiply(torch.as_tensor(d.obj_q[rows]), torch.as_tensor(d.hand_q[rows]))
+
+
+def match_bank(models: list[dict], contours, book, hypotheses: int = 3):
+    """Best match of every model in one image: Hough seeds, then TPS-RPM for all (model, seed) pairs at once.
+
+    Returns: score (M,) (-inf without a hypothesis), box (M, 4), warped points (M, K, 2) of the best seed.
+    """
+    M = len(models)
+    pas = contours.pas
+    dt = torch.float64
+    K = max(len(m["points"]) for m in models)
+    Q = max(len(m["part_type"]) for m in models)
+    pts = torch.zeros(M, K, 2, dtype=dt)
+    ori = torch.zeros(M, K, dtype=dt)
+    pmask = torch.zeros(M, K, dtype=torch.bool)
+    ppos, pscale = torch.zeros(M, Q, 2, dtype=dt), torch.ones(M, Q, dtype=dt)
+    ptype, pw, qmask = torch.zeros(M, Q, dtype=torch.long), torch.zeros(M, Q, dtype=dt), torch.zeros(M, Q, dtype=bool)
+    P = 6 + 2 * K
+    qd = max(m["deformation_basis"].shape[1] for m in models)
+    dmean, dbasis = torch.zeros(M, P, dtype=dt), torch.zeros(M, P, qd, dtype=dt)
+    for i, m in enumerate(models):  # padding ragged models into one batch
+        k, q = len(m["points"]), len(m["part_type"])
+        pts[i, :k], ori[i, :k], pmask[i, :k] = m["points"], m["orientation"], True
+        ppos[i, :q], pscale[i, :q], ptype[i, :q], pw[i, :q], qmask[i, :q] = (m["part_pos"], m["part_scale"],
+                                                                             m["part_type"], m["part_weight"], True)
+        idx = torch.cat([torch.arange(6), 6 + torch.arange(2 * k)])
+        dmean[i, idx] = m["deformation_mean"]
+        dbasis[i, idx, : m["deformation_basis"].shape[1]] = m["deformation_basis"]
+    if len(pas) == 0:
+        return torch.full((M,), -np.inf, dtype=dt), torch.zeros(M, 4, dtype=dt), pts
+    h, w = contours.edges.mask.shape
+    hyp = hough_hypotheses(ppos, pscale, ptype, torch.as_tensor(pas.location), torch.as_tensor(pas.scale),
+                           soft_assign(book, pas.descriptor).to(dt), HoughGrid(w, h, bin_xy=8.0, scale_min=8.0,
+                                                                               scale_max=400.0),
+                           image_strength=torch.as_tensor(pas.strength), model_weight=pw, model_mask=qmask,
+                           top_k=hypotheses)
+    seg_pts, seg_ori = sample_segments(contours.segments.back, contours.segments.front, 4)
+    scene = torch.as_tensor(seg_pts.reshape(-1, 2))
+    sori = torch.as_tensor(np.repeat(seg_ori, 4))
+    H = hypotheses
+    centre, scale = hyp.centre.reshape(-1, 2), hyp.scale.reshape(-1)
+    model_of = torch.arange(M).repeat_interleave(H)
+    # Scene per seed: the edgel points inside the seed's box enlarged by 30 %, at most 300 of them.
+    lo = centre - 0.5 * scale[:, None]
+    inside = ((scene[None] >= lo[:, None]) & (scene[None] <= (lo + scale[:, None])[:, None])).all(-1)
+    rank = torch.rand(inside.shape, generator=torch.Generator().manual_seed(0)) + inside.to(dt)
+    sel = rank.topk(min(300, len(scene)), dim=1).indices
+    smask = inside.gather(1, sel) & hyp.valid.reshape(-1, 1)
+    smask[:, 0] |= ~smask.any(1)  # an empty scene still needs one (outlier) point
+    placed_centre = centre + scale[:, None] * (pts[model_of] * pmask[model_of, :, None]).sum(1) / pmask[
+        model_of].sum(1, keepdim=True)
+    dm, db = deformation_at_scale(dmean[model_of], dbasis[model_of], scale)
+    res = tps_rpm(pts[model_of], scene[sel], pmask[model_of], smask, (placed_centre, scale),
+                  model_orientation=ori[model_of], scene_orientation=sori[sel], deformation=(dm, db), **DETECT)
+    score = torch.where(hyp.valid.reshape(-1), res.score, torch.full_like(res.score, -np.inf)).view(M, H)
+    best = score.argmax(1)
+    b = torch.arange(M) * H + best
+    good = pmask[model_of[b]] & (res.outlier[b] < 0.5)
+    good = torch.where(good.any(1, keepdim=True), good, pmask[model_of[b]])
+    wp = res.warped[b]
+    big = torch.tensor(1e9, dtype=dt)
+    box = torch.cat([torch.where(good[..., None], wp, big).amin(1), torch.where(good[..., None], wp, -big).amax(1)], 1)
+    return score.max(1).values, box, wp
+
+
+def run_visual_learning(ctx: RunContext, **overrides) -> dict:
+    """Learn, filter and save the shape-model bank; returns the summary (also in done.json)."""
+    from graspnet_affordance.data.images import ImageDataModule
+
+    started = time.time()
+    opts = {**DEFAULTS, **dict(ctx.cfg.get("visual_learning", {}) or {}), **overrides}
+    d = ctx.dataset()
+    if "img_obj_left" not in d.images or not (np.asarray(d.images["img_obj_left"]) != "").any():
+        raise UserError("visual_learning needs an imaged data set (run add_images / data with images)")
+    dm = ImageDataModule(d)
+    dm.setup()
+    cats = {}
+    for o, c in zip(d.object_id, d.category, strict=True):
+        cats.setdefault(str(c), set()).add(str(o))
+    split = leave_one_object_out({c: sorted(v) for c, v in cats.items()}, int(ctx.cfg.data.get("test_object", 0)))
+    train = {o for s in split.values() for o in s["train"]}
+    val = {o for s in split.values() for o in s["val"]}
+    cache: dict = {}
+
+    def contours(col, i):
+        if (col, i) not in cache:
+            cache[(col, i)] = extract_pas(read_rgb(d.image_path(col, i), d.sample_id[i], col))
+        return cache[(col, i)]
+
+    clusters, frags = [], []
+    for c in dm.clusters:
+        rows = [r for r in c["rows"] if d.object_id[r] in train]
+        if len(rows) < opts["min_fragments"]:
+            continue
+        fs = [fragment_from_contours(contours(f"img_obj_{s}", r), dm.region_boxes[r, v])
+              for r in rows for v, s in enumerate(("left", "right")) if np.isfinite(dm.region_boxes[r, v]).all()]
+        clusters.append({**c, "rows": np.asarray(rows)})
+        frags.append(fs)
+    models, meta = [], []
+    params = ShapeModelParams()
+    books = {}
+    for cat in sorted({c["group"].partition("/")[0] for c in clusters}):
+        idx = [k for k, c in enumerate(clusters) if c["group"].startswith(cat + "/")]
+        desc = torch.cat([f.pas_descriptor for k in idx for f in frags[k]])
+        strength = torch.cat([f.pas_strength for k in idx for f in frags[k]])
+        books[cat] = learn_codebook(desc, strength, threshold=opts["codebook_threshold"], max_types=opts["max_types"])
+        learned = learn_shape_models([frags[k] for k in idx], books[cat], params)
+        for k, m in zip(idx, learned, strict=True):
+            if m is not None:
+                models.append(m)
+                meta.append({"group": clusters[k]["group"], "cluster": clusters[k]["cluster"], "category": cat,
+                             "rows": clusters[k]["rows"].tolist()})
+    groups = sorted({m["group"] for m in meta})
+    gidx = torch.tensor([groups.index(m["group"]) for m in meta])
+    obj_meta = (d.meta.get("synthetic") or {}).get("objects", {})
+    girdle = torch.tensor([bool(obj_meta.get(str(d.object_id[m["rows"][0]]), {}).get("grasp_types", {})
+                                .get(m["group"].partition("/")[2], {}).get("symmetric", False)) for m in meta])
+    energy = torch.tensor([m["mean_energy"] for m in models])
+    keep1 = energy_filter(energy, gidx, girdle) if len(models) else torch.zeros(0, dtype=torch.bool)
+
+    # Step II: match the step-I survivors to the validation object's images of their category.
+    vocab = list(dm.vocabulary)
+    test_index = {int(r): k for k, r in enumerate(dm.test_rows)}
+    M = len(models)
+    n_val = opts["max_validation_images"]
+    val_rows = {cat: [r for r in dm.test_rows if d.object_id[r] in val and str(d.category[r]) == cat][:n_val]
+                for cat in books}
+    V = max([len(v) for v in val_rows.values()] + [1])
+    score = torch.full((M, V), -np.inf, dtype=torch.float64)
+    label = torch.full((M, V), -1, dtype=torch.long)
+    for cat, rows in val_rows.items():
+        ids = [i for i in range(M) if meta[i]["category"] == cat and bool(keep1[i])]
+        if not ids:
+            continue
+        q_est = [_camera_hand(d, meta[i]["rows"]) for i in ids]
+        S = max(len(q) for q in q_est)
+        qe = torch.zeros(len(ids), S, 4, dtype=torch.float64)
+        qm = torch.zeros(len(ids), S, dtype=torch.bool)
+        for j, q in enumerate(q_est):
+            qe[j, : len(q)], qm[j, : len(q)] = q, True
+        for v, r in enumerate(rows):  # one image at a time: all its models in one batched match
+            s, box, _ = match_bank([models[i] for i in ids], contours("img_obj_left", r), books[cat],
+                                   opts["hypotheses"])
+            k = test_index[int(r)]
+            nb = dm.gt_neighbour[k, :, 0]
+            gq = torch.zeros(len(vocab), 4, dtype=torch.float64)
+            gq[torch.as_tensor(nb >= 0)] = _camera_hand(d, nb[nb >= 0])
+            verdict = assess_matches(s.numpy(), -np.inf, box.numpy(), qe.numpy(),
+                                     np.repeat(dm.gt_boxes[k][None, :, 0], len(ids), 0),
+                                     np.repeat(gq.numpy()[None], len(ids), 0), q_mask=qm.numpy())
+            score[ids, v] = s
+            label[ids, v] = torch.as_tensor(np.where(verdict == CORRECT, 1, np.where(verdict == WRONG, 0, -1)))
+    sweep = sweep_thresholds(score, label, opts["measure"])
+    keep2 = keep1 & (sweep.value >= opts["kappa_threshold"])
+    mean_kappa = lambda keep: float(sweep.value[keep].mean()) if bool(keep.any()) else float("nan")  # noqa: E731
+    counts = {g: {"learned": int((gidx == n).sum()), "after_energy": int((keep1 & (gidx == n)).sum()),
+                  "after_kappa": int((keep2 & (gidx == n)).sum())} for n, g in enumerate(groups)}
+    summary = {"models_learned": M, "after_energy": int(keep1.sum()), "after_kappa": int(keep2.sum()),
+               "mean_validation_kappa": {"learned": mean_kappa(torch.ones(M, dtype=torch.bool)),
+                                         "after_energy": mean_kappa(keep1), "after_kappa": mean_kappa(keep2)},
+               "per_grasp_type": counts, "options": opts, "split": split}
+    bank = {"models": [{**{k: v for k, v in m.items() if torch.is_tensor(v)}, "mean_energy": m["mean_energy"],
+                        "box_diagonal": m["box_diagonal"], "threshold": float(sweep.threshold[i]),
+                        "kappa": float(sweep.value[i]), "kept_energy": bool(keep1[i]), "kept": bool(keep2[i]),
+                        "hand_q": _camera_hand(d, meta[i]["rows"]), **meta[i]} for i, m in enumerate(models)],
+            "codebooks": {c: b.types for c, b in books.items()}, "codebook_threshold": opts["codebook_threshold"]}
+    out = ctx.run_dir / STAGE
+    atomic_json_and_torch(out / "bank.json", summary, out / "bank.pt", bank)
+    w = ctx.writer
+    for g in groups:
+        for step, key in enumerate(("learned", "after_energy", "after_kappa")):
+            w.add_scalar(f"visual_learning_models/{g}", counts[g][key], step)
+    for i in range(M):
+        for t in range(sweep.kappa.shape[1]):
+            if torch.isfinite(sweep.thresholds[i, t]):
+                w.add_scalar(f"visual_learning_kappa/model_{i}", float(sweep.kappa[i, t]), t)
+    log.info("visual learning: %s", {k: summary[k] for k in ("models_learned", "after_energy", "after_kappa")})
+    ctx.mark_done(STAGE, summary, started)
+    return summary
+
+
+__all__ = ["run_visual_learning", "match_bank", "STAGE", "DEFAULTS"]

@@ -1,0 +1,178 @@
+"""Ground-truth grasp boxes synthesised from aspect neighbours (seed §4.3, Fig. 4.3).
+
+A triplet shows one demonstrated grasp, so image differencing gives one grasp
+region per image; a test image affords the object's other grasps too. For every
+image and every other grasp type of its object, the seed takes the sample of that
+type with the nearest viewing angle on the aspect sphere; if it is within
+alpha = 10 degrees of viewing angle and beta = 25 degrees of camera in-plane
+rotation, its box is moved by the projected sensor positions and scaled by the
+depth ratio s = Z1 / Z2:
+
+    2B = p2 + s (1B - p1)
+
+(the seed's "translate into p1's frame, back into image 2's frame, scale"; the
+scaling is taken about p2, the point the box is attached to, so that a change of
+distance does not move the box). Otherwise the type gets no box in that image.
+Samples of an upside-down object are never neighbours of samples of an upright
+one; types whose two hand orientations share one grasp region (the seed's list)
+lend each other their boxes where one is missing.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from graspnet_affordance import geometry as G
+from graspnet_affordance.vision.aspects import camera_in_object
+
+__all__ = ["box_from_mask", "box_iou", "in_plane_rotation", "synthesize_boxes", "SynthesizedBoxes",
+           "SEED_SHARED_REGIONS", "shared_partners"]
+
+# Seed §4.3, "special cases": the two hand orientations of these types share grasp regions.
+SEED_SHARED_REGIONS = {"spray_bottle": ("nozzle", "bottom"), "detergent_bottle": ("bottom",), "bowl": ("rim",),
+                       "spatula": ("handle",), "hammer": ("top",)}
+_ORIENTATION_SUFFIXES = (("_overhand", "_underhand"), ("_thumb_in", "_thumb_out"))
+
+
+def box_from_mask(mask: np.ndarray) -> np.ndarray | None:
+    """(4,) [x0, y0, x1, y1] bounding box of a (H, W) mask (x1, y1 exclusive), None if empty."""
+    ys = np.flatnonzero(mask.any(1))
+    xs = np.flatnonzero(mask.any(0))
+    if len(xs) == 0:
+        return None
+    return np.array([xs[0], ys[0], xs[-1] + 1, ys[-1] + 1], float)
+
+
+def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(...,) intersection over union of boxes a, b (..., 4) [x0, y0, x1, y1]; NaN where either is NaN."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    if a.shape[-1] != 4 or b.shape[-1] != 4:
+        raise ValueError(f"expected boxes (..., 4), got {a.shape}, {b.shape}")
+    iw = np.clip(np.minimum(a[..., 2], b[..., 2]) - np.maximum(a[..., 0], b[..., 0]), 0, None)
+    ih = np.clip(np.minimum(a[..., 3], b[..., 3]) - np.maximum(a[..., 1], b[..., 1]), 0, None)
+    inter = iw * ih
+    area = lambda x: np.clip(x[..., 2] - x[..., 0], 0, None) * np.clip(x[..., 3] - x[..., 1], 0, None)  # noqa: E731
+    union = area(a) + area(b) - inter
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(union > 0, inter / union, 0.0) + 0.0 * (a.sum(-1) + b.sum(-1))  # NaN propagates
+
+
+def shared_partners(categories: np.ndarray, labels: np.ndarray, vocabulary: list[str]) -> np.ndarray:
+    """(G,) index of the type sharing its grasp region with each vocabulary entry (-1 for none).
+
+    ``vocabulary`` entries are "category/label"; pairs follow :data:`SEED_SHARED_REGIONS` with the
+    generator's orientation suffixes (overhand/underhand, thumb in/out).
+    """
+    index = {v: k for k, v in enumerate(vocabulary)}
+    out = np.full(len(vocabulary), -1)
+    for v, k in index.items():
+        cat, _, label = v.partition("/")
+        for a, b in _ORIENTATION_SUFFIXES:
+            for x, y in ((a, b), (b, a)):
+                if label.endswith(x) and label[: -len(x)] in SEED_SHARED_REGIONS.get(cat, ()):
+                    out[k] = index.get(f"{cat}/{label[: -len(x)]}{y}", -1)
+    return out
+
+
+def in_plane_rotation(q_a: torch.Tensor, q_b: torch.Tensor) -> torch.Tensor:
+    """(...,) camera in-plane rotation (radians, in [0, pi]) between two views of one object.
+
+    Args:
+        q_a, q_b: (..., 4) object orientations in the camera frame (x_cam = R(q) x_obj + p).
+    The relative camera rotation R_a R_b^T is split into swing and twist about the optical axis;
+    the twist angle is the in-plane rotation.
+    """
+    rel = G.quat_multiply(q_a, G.quat_conjugate(q_b))
+    twist = 2.0 * torch.atan2(rel[..., 3], rel[..., 0])
+    return torch.remainder(twist + torch.pi, 2 * torch.pi).sub(torch.pi).abs()
+
+
+@dataclass
+class SynthesizedBoxes:
+    """``boxes`` (T, G, 2, 4) per target row, vocabulary type and camera (NaN where none);
+    ``neighbour`` (T, G, 2) source row (-1 where none)."""
+
+    boxes: np.ndarray
+    neighbour: np.ndarray
+
+
+def synthesize_boxes(boxes: np.ndarray, object_id: np.ndarray, type_index: np.ndarray, obj_p: np.ndarray,
+                     obj_q: np.ndarray, P: np.ndarray, upside_down: np.ndarray, targets: np.ndarray | None = None,
+                     n_types: int | None = None, alpha_deg: float = 10.0, beta_deg: float = 25.0,
+                     partners: np.ndarray | None = None, exclude_self: bool = False,
+                     chunk: int = 1024) -> SynthesizedBoxes:
+    """Ground-truth boxes of every type in every target image from its nearest aspect neighbour.
+
+    Args:
+        boxes: (S, 2, 4) extracted grasp-region boxes [left, right] per sample (NaN where none).
+        object_id: (S,) object of each sample; type_index: (S,) long type (vocabulary index).
+        obj_p, obj_q: (S, 3), (S, 4) object (sensor) pose in the left camera frame.
+        P: (2, 3, 4) projection matrices of the left and right cameras.
+        upside_down: (S,) bool, True where the object was presented upside down.
+        targets: (T,) rows to synthesise boxes for (default all rows).
+        n_types: vocabulary size G (default ``type_index.max() + 1``).
+        alpha_deg, beta_deg: viewing-angle and in-plane-rotation thresholds.
+        partners: (G,) type sharing its grasp region with each type (-1 none), see :func:`shared_partners`.
+        exclude_self: never use a target as its own neighbour (for checking synthesis against extraction).
+    Returns:
+        :class:`SynthesizedBoxes`.
+    """
+    S = len(object_id)
+    boxes = np.asarray(boxes, float)
+    if boxes.shape != (S, 2, 4) or obj_p.shape != (S, 3) or obj_q.shape != (S, 4) or len(type_index) != S:
+        raise ValueError(f"expected boxes (S, 2, 4), obj_p (S, 3), obj_q (S, 4), type_index (S,) with S={S}; got "
+                         f"{boxes.shape}, {obj_p.shape}, {obj_q.shape}, {np.shape(type_index)}")
+    P = np.asarray(P, float)
+    if P.shape != (2, 3, 4):
+        raise ValueError(f"expected P of shape (2, 3, 4), got {P.shape}")
+    targets = np.arange(S) if targets is None else np.asarray(targets)
+    G_ = int(n_types if n_types is not None else np.max(type_index) + 1)
+    _, obj_idx = np.unique(object_id, return_inverse=True)
+    t = lambda a: torch.as_tensor(np.asarray(a, float))  # noqa: E731
+    direction, _ = camera_in_object(t(obj_p), t(obj_q))
+    q = t(obj_q)
+    # Homogeneous projections of every sensor origin: pixel position and depth per camera.
+    h = np.einsum("vij,sj->svi", P, np.concatenate([obj_p, np.ones((S, 1))], 1))  # (S, 2, 3)
+    pix, depth = h[..., :2] / h[..., 2:], h[..., 2]
+    cos_a, beta = np.cos(np.radians(alpha_deg)), np.radians(beta_deg)
+    types = torch.as_tensor(np.asarray(type_index), dtype=torch.long)
+    # Columns sorted by type once; within a row, the nearest neighbour of type g is the first
+    # column of g's block after sorting that row by (type, viewing angle).
+    counts = torch.bincount(types, minlength=G_)
+    start = torch.cumsum(counts, 0) - counts
+    out = np.full((len(targets), G_, 2, 4), np.nan)
+    nb = np.full((len(targets), G_, 2), -1)
+    for c0 in range(0, len(targets), chunk):
+        rows = torch.as_tensor(targets[c0:c0 + chunk], dtype=torch.long)
+        cos = (direction[rows] @ direction.T).clamp(-1.0, 1.0)  # (R, S)
+        same = torch.as_tensor(obj_idx)[rows][:, None] == torch.as_tensor(obj_idx)[None]
+        if exclude_self:
+            same &= rows[:, None] != torch.arange(S)[None]
+        for v in range(2):
+            ok = same & torch.as_tensor(np.isfinite(boxes[:, v]).all(-1))[None]
+            key = torch.where(ok, 1.0 - cos, torch.full_like(cos, 3.0)) + 4.0 * types[None].to(cos.dtype)
+            order = torch.argsort(key, dim=1, stable=True)
+            j = order[:, start.clamp_max(S - 1)]  # (R, G) nearest candidate of each type
+            found = (counts > 0)[None] & ok.gather(1, j)
+            close = found & (cos.gather(1, j) >= cos_a)
+            close &= in_plane_rotation(q[rows][:, None].expand(-1, G_, -1), q[j]) <= beta
+            close &= torch.as_tensor(upside_down)[rows][:, None] == torch.as_tensor(upside_down)[j]
+            jr, rr = j.numpy(), rows.numpy()
+            s = (depth[jr, v] / depth[rr, v][:, None])[..., None]  # (R, G, 1) Z1 / Z2
+            p1, p2 = np.tile(pix[jr, v], 2), np.tile(pix[rr, v], 2)[:, None]
+            moved = p2 + s * (boxes[jr, v] - p1)
+            cl = close.numpy()
+            out[c0:c0 + len(rr), :, v][cl] = moved[cl]
+            nb[c0:c0 + len(rr), :, v][cl] = jr[cl]
+    if partners is not None:
+        partners = np.asarray(partners)
+        has = partners >= 0
+        borrowed = out[:, np.where(has, partners, 0)]
+        nb_borrowed = nb[:, np.where(has, partners, 0)]
+        take = has[None, :, None] & np.isnan(out).any(-1) & np.isfinite(borrowed).all(-1)
+        out[take] = borrowed[take]
+        nb[take] = nb_borrowed[take]
+    return SynthesizedBoxes(out, nb)

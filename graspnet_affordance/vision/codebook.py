@@ -1,0 +1,189 @@
+"""Codebook of PAS types: threshold clustering under the PAS dissimilarity, medoids as types (seed §2.4.2).
+
+Ferrari et al. (2008, 2010) group PAS descriptors with a dissimilarity threshold
+and represent each group by its most central member; those members are the PAS
+types, and the seed's codebook C is the set of them. D is not Euclidean (angles
+wrap, lengths compare by log ratio), so centres are medoids, never means.
+
+Clustering here is leader clustering refined by medoid reassignment: visit the
+PAS from strongest to weakest; each PAS not yet taken starts a cluster and takes
+every untaken PAS with D < ``threshold``; then alternate "medoid of every
+cluster" and "every PAS to its nearest medoid within the threshold" a few
+times; drop clusters smaller than ``min_size``. The leader pass is sequential by
+nature (a loop over clusters, each step one vector operation over all PAS); the
+refinement is fully vectorised. The seed's settings (Table 8.1) are a difference
+threshold of 4.0 and 30 PAS types, which ``threshold`` and ``max_types`` set.
+
+Test-time assignment is soft: a PAS matches every type with D < ``tau`` with
+weight ``1 - D / tau``, the weighting used for Hough votes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from graspnet_affordance.vision.pas import pas_distance
+
+__all__ = ["PASCodebook", "learn_codebook", "cluster_medoids", "assign_types", "soft_assign"]
+
+
+@dataclass
+class PASCodebook:
+    """PAS types.
+
+    Attributes:
+        types: (T, 6) medoid descriptors, largest cluster first.
+        size: (T,) int, members per cluster.
+        medoid: (T,) int, index of each type's medoid in the descriptors the codebook was learnt from.
+        threshold: the clustering threshold on D.
+        rotation_invariant: descriptor variant; w_r, w_theta: distance weights.
+    """
+
+    types: Tensor
+    size: Tensor
+    medoid: Tensor
+    threshold: float
+    rotation_invariant: bool = False
+    w_r: float = 4.0
+    w_theta: float = 2.0
+
+    def __len__(self) -> int:
+        return int(self.types.shape[0])
+
+    def distance(self, descriptors: Tensor | np.ndarray) -> Tensor:
+        """(N, 6) descriptors -> (N, T) dissimilarities to the types."""
+        d = torch.as_tensor(descriptors, dtype=self.types.dtype, device=self.types.device)
+        return pas_distance(d, self.types, self.w_r, self.w_theta, rotation_invariant=self.rotation_invariant)
+
+
+def cluster_medoids(dist: Tensor, labels: Tensor, n_clusters: int) -> Tensor:
+    """Medoid of each cluster: the member with the smallest summed dissimilarity to its cluster.
+
+    Args:
+        dist: (N, N) dissimilarities; labels: (N,) int in [0, n_clusters) or -1 (no cluster).
+    Returns:
+        (n_clusters,) int medoid indices (-1 for an empty cluster).
+    """
+    same = (labels[:, None] == labels[None, :]) & (labels[:, None] >= 0)
+    cost = torch.where(same, dist, torch.zeros_like(dist)).sum(1)  # (N,)
+    cost = torch.where(labels >= 0, cost, torch.full_like(cost, float("inf")))
+    best = torch.full((n_clusters,), float("inf"), dtype=cost.dtype, device=cost.device)
+    lab = labels.clamp_min(0)
+    best = best.scatter_reduce(0, lab, cost, reduce="amin")
+    # Ties go to the lowest index: among members at their cluster's minimum cost, take the smallest index.
+    at_min = (labels >= 0) & (cost == best[lab])
+    n = dist.shape[0]
+    idx = torch.where(at_min, torch.arange(n, device=dist.device), torch.full_like(labels, n))
+    med = torch.full((n_clusters,), n, dtype=labels.dtype, device=labels.device).scatter_reduce(
+        0, lab, idx, reduce="amin"
+    )
+    return torch.where(med < n, med, torch.full_like(med, -1))
+
+
+def learn_codebook(
+    descriptors: Tensor | np.ndarray,
+    strength: Tensor | np.ndarray | None = None,
+    threshold: float = 1.5,
+    iterations: int = 3,
+    min_size: int = 2,
+    max_types: int | None = None,
+    rotation_invariant: bool = False,
+    w_r: float = 4.0,
+    w_theta: float = 2.0,
+) -> PASCodebook:
+    """Cluster PAS descriptors into types (leader clustering + medoid refinement).
+
+    Args:
+        descriptors: (N, 6) PAS descriptors (float32 or float64, any device).
+        strength: (N,) PAS strengths; stronger PAS lead clusters first (default: input order).
+        threshold: D below which a PAS joins a cluster (the seed used 4.0; Ferrari's notes suggest 1-1.5).
+        iterations: medoid / reassignment rounds after the leader pass.
+        min_size: smaller clusters are dropped.
+        max_types: keep at most this many types, largest clusters first (the seed: 30).
+    Returns:
+        :class:`PASCodebook`.
+    """
+    d = torch.as_tensor(descriptors)
+    if not d.is_floating_point():
+        d = d.double()
+    if d.dim() != 2 or d.shape[1] != 6:
+        raise ValueError(f"descriptors: expected (N, 6), got {tuple(d.shape)}")
+    if threshold <= 0:
+        raise ValueError(f"threshold must be positive, got {threshold}")
+    n = d.shape[0]
+    if n == 0:
+        raise ValueError("descriptors: need at least one PAS to learn a codebook")
+    if strength is None:
+        order = torch.arange(n, device=d.device)
+    else:
+        s = torch.as_tensor(strength, device=d.device)
+        if s.shape != (n,):
+            raise ValueError(f"strength: expected ({n},), got {tuple(s.shape)}")
+        order = torch.sort(-s.to(d.dtype), stable=True).indices
+    dist = pas_distance(d, d, w_r, w_theta, rotation_invariant=rotation_invariant)  # (N, N)
+    dist = torch.minimum(dist, dist.T)  # the order-ambiguity fallback can break exact symmetry
+
+    labels = torch.full((n,), -1, dtype=torch.long, device=d.device)
+    leaders = []
+    close = dist < threshold
+    taken = torch.zeros(n, dtype=torch.bool, device=d.device)
+    while not bool(taken.all()):  # one step per cluster: the leader takes every untaken PAS within the threshold
+        i = int(order[~taken[order]][0])
+        members = close[i] & ~taken
+        members[i] = True
+        labels[members] = len(leaders)
+        taken |= members
+        leaders.append(i)
+    k = len(leaders)
+    medoid = torch.tensor(leaders, dtype=torch.long, device=d.device)
+    for _ in range(iterations):
+        to_medoid = dist[:, medoid]  # (N, K)
+        nearest, lab = to_medoid.min(1)
+        labels = torch.where(nearest < threshold, lab, torch.full_like(lab, -1))
+        labels[medoid] = torch.arange(k, device=d.device)  # a medoid always stays in its own cluster
+        medoid = cluster_medoids(dist, labels, k)
+    size = torch.bincount(labels[labels >= 0], minlength=k)
+    keep = torch.nonzero(size >= min_size).flatten()
+    keep = keep[torch.sort(-size[keep], stable=True).indices]
+    if max_types is not None:
+        keep = keep[:max_types]
+    return PASCodebook(
+        types=d[medoid[keep]].clone(),
+        size=size[keep],
+        medoid=medoid[keep],
+        threshold=float(threshold),
+        rotation_invariant=rotation_invariant,
+        w_r=w_r,
+        w_theta=w_theta,
+    )
+
+
+def assign_types(codebook: PASCodebook, descriptors: Tensor | np.ndarray) -> tuple[Tensor, Tensor]:
+    """Nearest type of each PAS under D.
+
+    Args:
+        descriptors: (N, 6).
+    Returns:
+        index (N,) int nearest type, distance (N,) its D.
+    """
+    dist, index = codebook.distance(descriptors).min(1)
+    return index, dist
+
+
+def soft_assign(codebook: PASCodebook, descriptors: Tensor | np.ndarray, tau: float | None = None) -> Tensor:
+    """Soft assignment weights ``max(0, 1 - D / tau)`` of each PAS to every type.
+
+    Args:
+        descriptors: (N, 6).
+        tau: assignment radius; default 1.2 x the clustering threshold (slightly above it, as suggested).
+    Returns:
+        (N, T) weights in [0, 1].
+    """
+    tau = 1.2 * codebook.threshold if tau is None else tau
+    if tau <= 0:
+        raise ValueError(f"tau must be positive, got {tau}")
+    return (1.0 - codebook.distance(descriptors) / tau).clamp_min(0.0)

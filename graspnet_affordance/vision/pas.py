@@ -1,0 +1,342 @@
+"""Pairs of Adjacent Segments (PAS): network, detection, descriptor and dissimilarity (seed §2.4.2, App. A).
+
+A PAS is a pair of contour segments that are adjacent in the contour segment
+network of Ferrari et al. (2006, 2008): successive on one edgel chain, or linked
+because the end of one chain points at the other chain. It has a location (mean of
+the two segment centres), a scale ``N_d`` (distance between the centres), a
+strength (mean of the two segment strengths) and the 6-D descriptor of the seed
+
+    d = (r_x / N_d, r_y / N_d, theta_1, theta_2, l_1 / N_d, l_2 / N_d),
+
+with ``r`` from the first segment's centre to the second's, ``theta_i`` the
+segment orientations mod pi and ``l_i`` their lengths. The first segment is the
+left one if ``|r_x| / N_d > 0.2``, else the top one (the seed's ordering).
+
+The rotation-invariant variant (seed Appendix A) orders the segments by length,
+shorter first, takes the centre-to-centre vector as the x axis of the PAS frame
+and measures both orientations in that frame. Its ``r`` is then (1, 0) for every
+PAS: we keep the 6-D layout so that one distance serves both variants (the
+position term vanishes), and keep the angle of ``r`` in the image as the PAS's
+canonical orientation, for 4-D Hough voting.
+
+The dissimilarity is that of Ferrari et al. (2008),
+
+    D(a, b) = w_r |r^a - r^b| + w_theta sum_i D_theta(theta_i^a, theta_i^b) + sum_i |log(l_i^a / l_i^b)|,
+
+with ``D_theta`` the undirected angle difference in [0, pi/2] and ``w_r = 4``,
+``w_theta = 2``. When a descriptor's segment order sits near its rule's boundary
+the order is unstable under noise, so both orders are tried and the smaller D kept.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from scipy.spatial import cKDTree
+from torch import Tensor
+
+from graspnet_affordance.vision.edges import EdgelChains, EdgeMap, Segments, chain_edgels, chain_segments, edge_map
+
+__all__ = ["PASFeatures", "ImageContours", "segment_network", "describe_pas", "extract_pas", "pas_distance",
+           "ORDER_THRESHOLD"]
+
+ORDER_THRESHOLD = 0.2  # |r_x| / N_d above which the left segment comes first (the seed's ordering rule)
+
+
+@dataclass
+class PASFeatures:
+    """PAS of one image.
+
+    Attributes:
+        pairs: (P, 2) int, indices into the :class:`Segments` of (first, second) segment in descriptor order.
+        location: (P, 2) float, mean of the two segment centres (x, y).
+        scale: (P,) float, distance between the centres, ``N_d`` > 0.
+        strength: (P,) float, mean of the two segments' strengths.
+        descriptor: (P, 6) float, ``(r_x, r_y, theta_1, theta_2, l_1, l_2)`` normalised by ``N_d``;
+            ``theta`` in [0, pi), and in the rotation-invariant variant relative to ``r`` (so r = (1, 0)).
+        angle: (P,) float in [0, 2 pi), image angle of the centre-to-centre vector first -> second.
+        rotation_invariant: which variant the descriptors are.
+    """
+
+    pairs: np.ndarray
+    location: np.ndarray
+    scale: np.ndarray
+    strength: np.ndarray
+    descriptor: np.ndarray
+    angle: np.ndarray
+    rotation_invariant: bool = False
+
+    def __len__(self) -> int:
+        return int(self.scale.shape[0])
+
+
+@dataclass
+class ImageContours:
+    """Everything :func:`extract_pas` computes on the way: edge map, chains, segments, network, PAS.
+
+    Attributes:
+        edges: :class:`EdgeMap`; chains: :class:`EdgelChains`; segments: :class:`Segments` (S of them);
+        network: (A, 2) int adjacent segment pairs, i < j; pas: :class:`PASFeatures`.
+    """
+
+    edges: EdgeMap
+    chains: EdgelChains
+    segments: Segments
+    network: np.ndarray
+    pas: PASFeatures
+
+
+def _segment_cover(chains: EdgelChains, segments: Segments, offsets: np.ndarray) -> np.ndarray:
+    """(E,) index of the segment covering each edgel of the concatenated chains, -1 where none does."""
+    n_c = np.diff(offsets)[segments.chain]
+    span = segments.last - segments.first
+    span = np.where(span >= 0, span, span + n_c)  # a segment across a closed chain's start wraps
+    count = span + 1
+    seg = np.repeat(np.arange(len(segments)), count)
+    step = np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)
+    local = (segments.first[seg] + step) % n_c[seg]  # closed chains wrap
+    cover = np.full(offsets[-1], -1, dtype=np.int64)
+    cover[offsets[segments.chain[seg]] + local] = seg
+    return cover
+
+
+def _window_cover(cover, offsets, chain, local, closed, half):
+    """(L, 2*half+1) covering segments of the edgels within +-half of each (chain, local index)."""
+    n = np.diff(offsets)[chain][:, None]
+    idx = local[:, None] + np.arange(-half, half + 1)[None, :]
+    wrap = closed[chain][:, None]
+    inside = wrap | ((idx >= 0) & (idx < n))
+    idx = np.where(wrap, idx % n, np.clip(idx, 0, n - 1))
+    return np.where(inside, cover[offsets[chain][:, None] + idx], -1)
+
+
+def segment_network(
+    chains: EdgelChains,
+    segments: Segments,
+    reach: float = 12.0,
+    near_width: float = 2.0,
+    far_width: float = 6.0,
+    min_link_edgels: int = 30,
+    slack: int = 6,
+) -> np.ndarray:
+    """Adjacent segment pairs of the contour segment network (Ferrari et al. 2006; kAS ``BuildMainLinesNetwork``).
+
+    Two segments are adjacent when they are successive on a chain (a closed chain also joins its last
+    segment to its first), or when the end of one chain points at another chain: an edgel of the other
+    chain lies in the trapezoid ``near_width`` wide at the endpoint, ``far_width`` wide ``reach`` pixels out
+    along the end tangent. The chain's end segment is then joined to the other chain's segments within
+    ``slack`` edgels of the link point: its end segment for an endpoint-to-endpoint link, the segment under a
+    T-junction, and its neighbour too when the junction falls at a segment boundary. As in kAS, a link is
+    dropped when both chains have fewer than ``min_link_edgels`` edgels. (kAS's segments bridging a link
+    across two chains are not built.)
+
+    Args:
+        chains: C edgel chains; segments: S segments on them (from :func:`chain_segments`).
+    Returns:
+        (A, 2) int array of adjacent segment index pairs, i < j, sorted, unique.
+    """
+    s = len(segments)
+    if s == 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    pairs = []
+    same = segments.chain[1:] == segments.chain[:-1]  # segments come ordered along their chains
+    pairs.append(np.stack([np.arange(s - 1)[same], np.arange(1, s)[same]], axis=1))
+    seg_ids = np.arange(s)
+    first_of = np.full(len(chains), -1)
+    last_of = np.full(len(chains), -1)
+    np.maximum.at(last_of, segments.chain, seg_ids)
+    first_of[segments.chain[::-1]] = seg_ids[::-1]  # reversed, so the smallest index is written last
+    wrap = chains.closed & (last_of > first_of) & (first_of >= 0)
+    pairs.append(np.stack([first_of[wrap], last_of[wrap]], axis=1))
+
+    lengths = np.array([len(p) for p in chains.points], dtype=np.int64)
+    offsets = np.concatenate([[0], np.cumsum(lengths)])
+    allxy = np.concatenate(chains.points).astype(np.float64)
+    owner = np.repeat(np.arange(len(chains)), lengths)
+    local = np.arange(offsets[-1]) - offsets[owner]
+    cover = _segment_cover(chains, segments, offsets)
+
+    # Endpoints of open chains with their outward tangents (over a few edgels, pixel staircases are noisy).
+    open_c = np.nonzero(~chains.closed)[0]
+    k = np.minimum(4, lengths[open_c] - 1)
+    ends = np.concatenate([offsets[open_c], offsets[open_c + 1] - 1])
+    inner = np.concatenate([offsets[open_c] + k, offsets[open_c + 1] - 1 - k])
+    end_chain = np.concatenate([open_c, open_c])
+    t = allxy[ends] - allxy[inner]
+    t /= np.linalg.norm(t, axis=1, keepdims=True).clip(1e-9)
+    hits = cKDTree(allxy).query_ball_point(allxy[ends], r=reach + 0.5)
+    n_hits = np.array([len(h) for h in hits], dtype=np.int64)
+    if n_hits.sum():
+        e_idx = np.repeat(np.arange(ends.size), n_hits)
+        g = np.concatenate([np.asarray(h, dtype=np.int64) for h in hits if h])
+        d = allxy[g] - allxy[ends[e_idx]]
+        u = (d * t[e_idx]).sum(1)
+        v = np.abs(d[:, 0] * t[e_idx, 1] - d[:, 1] * t[e_idx, 0])
+        ok = (u > 0) & (u <= reach) & (v <= near_width / 2 + (far_width - near_width) / 2 * u / reach)
+        ok &= owner[g] != end_chain[e_idx]
+        ok &= np.maximum(lengths[owner[g]], lengths[end_chain[e_idx]]) >= min_link_edgels
+        e_idx, g = e_idx[ok], g[ok]
+    else:
+        e_idx = g = np.zeros(0, dtype=np.int64)
+    if g.size:
+        # One link per (endpoint, other chain): to the other chain's endpoint if it is inside the trapezoid,
+        # else the median inside edgel along that chain (a T-junction).
+        other = owner[g]
+        is_end = (local[g] == 0) | (local[g] == lengths[other] - 1)
+        order = np.lexsort((local[g], ~is_end, other, e_idx))
+        e_idx, g, other, is_end = e_idx[order], g[order], other[order], is_end[order]
+        key = e_idx * len(chains) + other
+        start = np.nonzero(np.r_[True, key[1:] != key[:-1]])[0]
+        count = np.diff(np.r_[start, key.size])
+        pick = np.where(is_end[start], start, start + count // 2)
+        e_sel, g_sel = e_idx[pick], g[pick]
+        # Source: the chain's end segment, the first covered edgel going inward from the endpoint.
+        src_local = np.where(np.arange(ends.size) < open_c.size, 0, lengths[end_chain] - 1)[e_sel]
+        src_dir = np.where(np.arange(ends.size) < open_c.size, 1, -1)[e_sel]
+        walk = src_local[:, None] + src_dir[:, None] * np.arange(2 * slack + 1)[None, :]
+        walk = np.clip(walk, 0, lengths[end_chain[e_sel]][:, None] - 1)
+        walk_cover = cover[offsets[end_chain[e_sel]][:, None] + walk]
+        has = (walk_cover >= 0).any(1)
+        src = walk_cover[np.arange(walk.shape[0]), np.argmax(walk_cover >= 0, axis=1)]
+        tgt = _window_cover(cover, offsets, owner[g_sel], local[g_sel], chains.closed, slack)
+        src_b = np.broadcast_to(src[:, None], tgt.shape)
+        ok = has[:, None] & (tgt >= 0)
+        pairs.append(np.stack([src_b[ok], tgt[ok]], axis=1))
+    net = np.concatenate(pairs).astype(np.int64)
+    net = np.sort(net, axis=1)
+    net = net[net[:, 0] != net[:, 1]]
+    return np.unique(net, axis=0).reshape(-1, 2)
+
+
+def describe_pas(segments: Segments, network: np.ndarray, rotation_invariant: bool = False) -> PASFeatures:
+    """PAS descriptors for the adjacent segment pairs; pairs with coincident centres are dropped.
+
+    Args:
+        segments: S segments (centre, orientation, length, strength).
+        network: (A, 2) int adjacent segment pairs.
+        rotation_invariant: Appendix A variant (length order, orientations relative to r).
+    Returns:
+        :class:`PASFeatures` with P <= A features.
+    """
+    network = np.asarray(network, dtype=np.int64).reshape(-1, 2)
+    i, j = network[:, 0], network[:, 1]
+    r = segments.centre[j] - segments.centre[i]
+    n = np.hypot(r[:, 0], r[:, 1])
+    keep = n > 1e-9
+    i, j, r, n = i[keep], j[keep], r[keep], n[keep]
+    if rotation_invariant:
+        # Shorter segment first; equal lengths fall back to the index order, which rotation does not change.
+        swap = segments.length[j] < segments.length[i]
+    else:
+        left_right = np.abs(r[:, 0]) / n > ORDER_THRESHOLD
+        swap = np.where(left_right, r[:, 0] < 0, r[:, 1] < 0)
+    first, second = np.where(swap, j, i), np.where(swap, i, j)
+    r = np.where(swap[:, None], -r, r)
+    angle = np.mod(np.arctan2(r[:, 1], r[:, 0]), 2 * np.pi)
+    theta = segments.orientation[np.stack([first, second], 1)]
+    if rotation_invariant:
+        theta = theta - angle[:, None]
+        unit = np.broadcast_to(np.array([1.0, 0.0]), r.shape)
+    else:
+        unit = r / n[:, None]
+    lengths = segments.length[np.stack([first, second], 1)] / n[:, None]
+    desc = np.concatenate([unit, np.mod(theta, np.pi), lengths], axis=1)
+    return PASFeatures(
+        pairs=np.stack([first, second], axis=1),
+        location=(segments.centre[first] + segments.centre[second]) / 2,
+        scale=n,
+        strength=(segments.strength[first] + segments.strength[second]) / 2,
+        descriptor=desc,
+        angle=angle,
+        rotation_invariant=rotation_invariant,
+    )
+
+
+def extract_pas(
+    image: np.ndarray,
+    rotation_invariant: bool = False,
+    sigma: float = 1.0,
+    low: float = 0.04,
+    high: float = 0.1,
+    tol: float = 2.0,
+    max_turn: float = math.pi / 6,
+    min_length: float = 10.0,
+    reach: float = 12.0,
+    min_link_edgels: int = 30,
+) -> ImageContours:
+    """Image -> edge map -> chains -> segments -> network -> PAS (parameters as in the functions called).
+
+    Args:
+        image: (H, W) grey or (H, W, 3) RGB, uint8 or float in [0, 1].
+    Returns:
+        :class:`ImageContours`.
+    """
+    edges = edge_map(image, sigma=sigma, low=low, high=high)
+    chains = chain_edgels(edges)
+    segments = chain_segments(chains, edges.strength, tol=tol, max_turn=max_turn, min_length=min_length)
+    network = segment_network(chains, segments, reach=reach, min_link_edgels=min_link_edgels)
+    pas = describe_pas(segments, network, rotation_invariant=rotation_invariant)
+    return ImageContours(edges=edges, chains=chains, segments=segments, network=network, pas=pas)
+
+
+def _ambiguous(d: Tensor, rotation_invariant: bool, margin: float) -> Tensor:
+    if rotation_invariant:
+        return (d[..., 4] - d[..., 5]).abs() < margin * (d[..., 4] + d[..., 5])
+    return (d[..., 0].abs() - ORDER_THRESHOLD).abs() < margin
+
+
+def _swap_order(d: Tensor, rotation_invariant: bool) -> Tensor:
+    # Swapping the segments reverses r; in the rotation-invariant frame the axis flips with it, so r stays (1, 0)
+    # and the orientations, being mod pi, are unchanged: only the segment slots trade places.
+    r = d[..., :2] if rotation_invariant else -d[..., :2]
+    return torch.cat([r, d[..., 3:4], d[..., 2:3], d[..., 5:6], d[..., 4:5]], dim=-1)
+
+
+def _raw_distance(a: Tensor, b: Tensor, w_r: float, w_theta: float) -> Tensor:
+    a, b = a.unsqueeze(-2), b.unsqueeze(-3)  # (..., Na, 1, 6), (..., 1, Nb, 6)
+    pos = (a[..., :2] - b[..., :2]).norm(dim=-1)
+    dth = (a[..., 2:4] - b[..., 2:4]).abs().remainder(math.pi)
+    ori = torch.minimum(dth, math.pi - dth).sum(-1)
+    tiny = torch.finfo(a.dtype).tiny
+    length = (a[..., 4:6].clamp_min(tiny).log() - b[..., 4:6].clamp_min(tiny).log()).abs().sum(-1)
+    return w_r * pos + w_theta * ori + length
+
+
+def pas_distance(
+    a: Tensor | np.ndarray,
+    b: Tensor | np.ndarray,
+    w_r: float = 4.0,
+    w_theta: float = 2.0,
+    order_margin: float = 0.05,
+    rotation_invariant: bool = False,
+) -> Tensor:
+    """Pairwise PAS dissimilarity D of Ferrari et al. (2008).
+
+    Args:
+        a: (..., Na, 6) descriptors; b: (..., Nb, 6) descriptors (same variant, batch dims broadcast).
+        w_r, w_theta: weights of the position and orientation terms (4 and 2 in the paper).
+        order_margin: a descriptor whose segment order is within this of its rule's boundary (``| |r_x| - 0.2 |``,
+            or relative length difference in the rotation-invariant variant) is also compared in the other
+            order, keeping the smaller D; 0 disables.
+        rotation_invariant: the descriptors are the Appendix A variant (decides the order rule above).
+    Returns:
+        (..., Na, Nb) dissimilarities >= 0, in the dtype and on the device of ``a``.
+    """
+    a = torch.as_tensor(a)
+    b = torch.as_tensor(b, dtype=a.dtype, device=a.device)
+    if a.shape[-1] != 6 or b.shape[-1] != 6 or a.dim() < 2 or b.dim() < 2:
+        raise ValueError(f"descriptors: expected (..., N, 6), got a {tuple(a.shape)}, b {tuple(b.shape)}")
+    if not a.is_floating_point():
+        raise ValueError(f"descriptors: expected a floating dtype, got {a.dtype}")
+    dist = _raw_distance(a, b, w_r, w_theta)
+    if order_margin > 0:
+        amb = _ambiguous(a, rotation_invariant, order_margin).unsqueeze(-1) | _ambiguous(
+            b, rotation_invariant, order_margin
+        ).unsqueeze(-2)
+        if bool(amb.any()):
+            swapped = _raw_distance(a, _swap_order(b, rotation_invariant), w_r, w_theta)
+            dist = torch.where(amb, torch.minimum(dist, swapped), dist)
+    return dist

@@ -1,0 +1,384 @@
+"""PAS shape models learnt from grasp-region fragments, and their deformation model (seed §7.2; FJS10 §4).
+
+One model per (grasp type, aspect cluster), from the fragments inside the grasp-region
+boxes of both stereo images. All models are learnt together, as padded tensors:
+
+1. **Frame.** Each fragment is normalised by its box: origin at the box centre, unit
+   = box diagonal (a similarity, so shapes are not stretched).
+2. **Parts.** Every PAS votes, with weight ``soft type weight x strength``, for its
+   (type, x, y, log s) cell and the cells one bin above (a 2x2x2 block: "about the same
+   place"); each fragment counts once per cell (max over its PAS), so a cell's height
+   is the number of fragments that have such a PAS. Local maxima present in at least
+   ``min_repeat`` of the fragments are model parts; parts that share most of their
+   occurrences (same PAS) are suppressed in favour of the stronger (fixed-point NMS).
+3. **Initial model.** Each part's most central occurrence contributes its two segments;
+   the connected component of parts (segment ends within ``link_radius``) with the
+   largest total strength is kept; its segments are sampled into edgel points with
+   orientations and near-duplicates merged on a grid.
+4. **Refinement.** The model is matched back to every training fragment with TPS-RPM
+   (every fragment of every model in one batched call); the corresponding points
+   are aligned by generalised Procrustes (similarity) and their mean is the refined
+   model; points far from the fragments' edgels in most fragments are dropped.
+5. **Deformation model.** A second back-matching gives each fragment's TPS parameters
+   ``[affine, warp]`` (``TPSRPMResult.parameters``). PCA of the warp part keeps the
+   modes holding ``variance_kept`` of the variance; the basis for
+   :func:`~graspnet_affordance.matching.tps_rpm` is ``[free affine | relaxation x sqrt(lambda)
+   x modes]``: the affine part stays free because a Hough / window hypothesis is only
+   approximate in position and scale, and the columns carry the ``relaxation sqrt(lambda)``
+   bound (FJS10 use 3) for a bounded projection (TPS-RPM itself projects onto the span).
+   The mean matching energy (distance + affine + bending terms) is step I's quality.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from graspnet_affordance.matching.tps_rpm import tps_rpm
+from graspnet_affordance.vision.codebook import PASCodebook, soft_assign
+from graspnet_affordance.vision.pas import ImageContours
+
+__all__ = ["Fragment", "ShapeModelParams", "fragment_from_contours", "sample_segments", "learn_shape_models",
+           "deformation_at_scale", "back_match", "BACK_MATCH"]
+
+# Back-matching starts from the box placement, so annealing starts colder than Chui's generic setting.
+BACK_MATCH = dict(t_init=0.02, t_final=0.001, anneal_rate=0.85, orientation_weight=1.0)
+
+
+@dataclass
+class Fragment:
+    """One training fragment in its box frame (origin = box centre, unit = box diagonal).
+
+    points: (E, 2) edgel points sampled along the segments; orientation: (E,) radians mod pi.
+    pas_location: (P, 2); pas_scale: (P,); pas_strength: (P,); pas_descriptor: (P, 6);
+    pas_points: (P, 2 n, 2) and pas_orientation: (P, 2 n) the sampled points of the PAS's two segments.
+    diagonal: the box diagonal in pixels.
+    """
+
+    points: Tensor
+    orientation: Tensor
+    pas_location: Tensor
+    pas_scale: Tensor
+    pas_strength: Tensor
+    pas_descriptor: Tensor
+    pas_points: Tensor
+    pas_orientation: Tensor
+    diagonal: float
+
+
+@dataclass(frozen=True)
+class ShapeModelParams:
+    """Settings of model learning (FJS10 §4; inferred defaults marked in docs/shape_models.md)."""
+
+    bin_xy: float = 0.06  # of the box diagonal
+    bin_log_scale: float = 0.3
+    min_repeat: float = 0.3  # share of fragments a part must recur in
+    max_parts: int = 12
+    occurrence_overlap: float = 0.5  # parts sharing more occurrences than this are duplicates
+    link_radius: float = 0.06  # segment ends closer than this connect two parts
+    point_spacing: float = 0.02  # grid on which near-duplicate model points merge
+    drop_distance: float = 0.035  # model points farther than this from edgels in most fragments go
+    procrustes_iters: int = 3
+    variance_kept: float = 0.95
+    relaxation: float = 3.0
+    max_scene_points: int = 400
+
+
+def sample_segments(back: np.ndarray, front: np.ndarray, n: int = 6) -> tuple[np.ndarray, np.ndarray]:
+    """(S, 2) ends -> points (S, n, 2) evenly along each segment and orientations (S,) mod pi."""
+    t = (np.arange(n) + 0.5) / n
+    pts = back[:, None, :] + t[None, :, None] * (front - back)[:, None, :]
+    d = front - back
+    return pts, np.mod(np.arctan2(d[:, 1], d[:, 0]), np.pi)
+
+
+def fragment_from_contours(c: ImageContours, box: np.ndarray, margin: float = 0.1,
+                           per_segment: int = 6, dtype=torch.float64) -> Fragment:
+    """The PAS and edgel points of an image inside ``box`` (enlarged by ``margin``), in the box frame.
+
+    Args:
+        c: contours of the image (or of a crop: then ``box`` is in crop coordinates).
+        box: (4,) [x0, y0, x1, y1] pixels.
+    """
+    box = np.asarray(box, float)
+    centre = (box[:2] + box[2:]) / 2
+    size = box[2:] - box[:2]
+    diag = float(np.hypot(*size))
+    if not diag > 0:
+        raise ValueError(f"box must have positive size, got {box}")
+    half = size / 2 * (1 + margin)
+    seg = c.segments
+    pts, ori = sample_segments(seg.back, seg.front, per_segment)  # (S, n, 2), (S,)
+    inside = (np.abs(pts - centre) <= half).all(-1)  # (S, n)
+    flat = pts[inside]
+    flat_o = np.broadcast_to(ori[:, None], inside.shape)[inside]
+    pas = c.pas
+    keep = (np.abs(pas.location - centre) <= half).all(-1)
+    pairs = pas.pairs[keep]
+    pp = pts[pairs].reshape(len(pairs), 2 * per_segment, 2)
+    po = np.repeat(ori[pairs], per_segment, axis=1)
+    t = lambda a: torch.as_tensor(np.asarray(a, float), dtype=dtype)  # noqa: E731
+    return Fragment(t((flat - centre) / diag), t(flat_o), t((pas.location[keep] - centre) / diag),
+                    t(pas.scale[keep] / diag), t(pas.strength[keep]), t(pas.descriptor[keep]),
+                    t((pp - centre) / diag), t(po), diag)
+
+
+def _pad(seqs: list[Tensor], fill=0.0) -> tuple[Tensor, Tensor]:
+    """List of (n_i, ...) -> padded (B, n_max, ...) and mask (B, n_max)."""
+    n = max([len(s) for s in seqs] + [1])
+    out = seqs[0].new_full((len(seqs), n, *seqs[0].shape[1:]), fill)
+    mask = torch.zeros(len(seqs), n, dtype=torch.bool, device=seqs[0].device)
+    for i, s in enumerate(seqs):  # copying ragged inputs into one tensor; the work below is batched
+        out[i, : len(s)] = s
+        mask[i, : len(s)] = True
+    return out, mask
+
+
+def _subsample(points: Tensor, orient: Tensor, k: int, seed: int) -> tuple[Tensor, Tensor]:
+    if len(points) <= k:
+        return points, orient
+    idx = torch.randperm(len(points), generator=torch.Generator().manual_seed(seed))[:k]
+    return points[idx], orient[idx]
+
+
+def back_match(points: Tensor, orient: Tensor, mask: Tensor, owner: Tensor, fragments: list[Fragment],
+               params: ShapeModelParams, deformation=None, **config):
+    """TPS-RPM of model ``owner[b]`` onto fragment b, all B pairs in one call (box frame, no placement).
+
+    Args:
+        points: (M, K, 2), orient: (M, K), mask: (M, K) models; owner: (B,) model of each fragment.
+    Returns:
+        :class:`~graspnet_affordance.matching.tps_rpm.TPSRPMResult` for the B pairs, and the scene mask.
+    """
+    scenes = [_subsample(f.points, f.orientation, params.max_scene_points, i) for i, f in enumerate(fragments)]
+    scene, smask = _pad([s[0] for s in scenes])
+    sori, _ = _pad([s[1] for s in scenes])
+    res = tps_rpm(points[owner], scene, mask[owner], smask, model_orientation=orient[owner],
+                  scene_orientation=sori, deformation=deformation, **{**BACK_MATCH, **config})
+    return res, scene, smask
+
+
+def _parts(frags: list[Fragment], owner: Tensor, n_models: int, book: PASCodebook, p: ShapeModelParams):
+    """Model parts: (Q,) model, type, cell centre (Q, 3) = (x, y, log s), strength, and each part's central PAS."""
+    dt = frags[0].points.dtype
+    loc = torch.cat([f.pas_location for f in frags])
+    logs = torch.cat([f.pas_scale for f in frags]).clamp_min(1e-9).log()
+    strength = torch.cat([f.pas_strength for f in frags])
+    frag_of = torch.cat([torch.full((len(f.pas_scale),), i) for i, f in enumerate(frags)])
+    w = soft_assign(book, torch.cat([f.pas_descriptor for f in frags]).to(book.types.dtype)).to(dt)  # (N, T)
+    T = w.shape[1]
+    lo = torch.tensor([-0.75, -0.75, math.log(1e-3)], dtype=dt)
+    bins = torch.tensor([p.bin_xy, p.bin_xy, p.bin_log_scale], dtype=dt)
+    nb = ((torch.tensor([0.75, 0.75, math.log(2.0)], dtype=dt) - lo) / bins).ceil().long()
+    u = (torch.cat([loc, logs[:, None]], 1) - lo) / bins  # (N, 3) continuous cell coordinates
+    base = u.floor().long()
+    n_frag = torch.bincount(owner, minlength=n_models).to(dt)
+    F = len(frags)
+    # Per (fragment, type, cell): the best PAS weight; the 2x2x2 block around each PAS counts as "same place".
+    key_all, val_all = [], []
+    for corner in range(8):  # the fixed 8 corners of the block
+        off = torch.tensor([(corner >> d) & 1 for d in range(3)])
+        cell = (base + off).clamp(torch.zeros(3, dtype=torch.long), nb - 1)
+        lin = (cell[:, 0] * nb[1] + cell[:, 1]) * nb[2] + cell[:, 2]  # (N,)
+        n_i, t_i = torch.nonzero(w > 0, as_tuple=True)
+        key_all.append((frag_of[n_i] * T + t_i) * int(nb.prod()) + lin[n_i])
+        val_all.append(w[n_i, t_i] * strength[n_i])
+    key, val = torch.cat(key_all), torch.cat(val_all)
+    uniq, inv = torch.unique(key, return_inverse=True)
+    best = torch.zeros(len(uniq), dtype=dt).scatter_reduce(0, inv, val, reduce="amax")
+    present = (best > 0).to(dt)
+    C = int(nb.prod())
+    frag_u, rest = uniq // (T * C), uniq % (T * C)
+    acc = torch.zeros(n_models * T * C, dtype=dt).index_add_(0, owner[frag_u] * T * C + rest, present)
+    vol = acc.view(n_models * T, 1, *nb.tolist())
+    peak = (vol == torch.nn.functional.max_pool3d(vol, 3, 1, 1)) & (vol >= p.min_repeat * n_frag.repeat_interleave(
+        T).view(-1, 1, 1, 1, 1)) & (vol >= 2)
+    mt, _, cx, cy, cs = torch.nonzero(peak, as_tuple=True)
+    height = vol[mt, 0, cx, cy, cs] / n_frag[mt // T]
+    centre = lo + (torch.stack([cx, cy, cs], 1).to(dt) + 0.5) * bins  # (Q, 3)
+    q_model, q_type = mt // T, mt % T
+    # Occurrences: in each fragment of the part's model, the PAS of the part's type nearest the cell centre.
+    dist = ((u[None, :, :] - ((centre - lo) / bins)[:, None, :]).abs()).amax(-1)  # (Q, N) in bins
+    ok = (w[:, q_type].T > 0) & (owner[frag_of][None, :] == q_model[:, None]) & (dist <= 1.0)
+    cost = torch.where(ok, dist, torch.full_like(dist, math.inf))
+    per_frag = torch.full((len(q_model), F), math.inf, dtype=dt).scatter_reduce(
+        1, frag_of.expand(len(q_model), -1), cost, reduce="amin")
+    chosen = ok & (cost == per_frag.gather(1, frag_of.expand(len(q_model), -1)))  # (Q, N)
+    # Duplicate parts (same PAS in most fragments): suppress the weaker, iterating to a fixed point.
+    shared = chosen.to(dt) @ chosen.to(dt).T / n_frag[q_model][:, None]
+    stronger = (height[None, :] > height[:, None]) | ((height[None, :] == height[:, None])
+                                                      & (torch.arange(len(height))[None, :]
+                                                         < torch.arange(len(height))[:, None]))
+    dup = (shared > p.occurrence_overlap) & stronger & (q_model[:, None] == q_model[None, :])
+    keep = torch.ones(len(height), dtype=torch.bool)
+    for _ in range(len(height) + 1):  # converges in a few rounds; bounded for safety
+        new = ~(dup & keep[None, :]).any(1)
+        if bool((new == keep).all()):
+            break
+        keep = new
+    # At most max_parts per model, strongest first.
+    order = torch.sort(height, descending=True, stable=True).indices
+    order = order[keep[order]]
+    order = order[torch.sort(q_model[order], stable=True).indices]
+    first = torch.searchsorted(q_model[order], q_model[order])
+    order = order[(torch.arange(len(order)) - first) < p.max_parts]
+    central = torch.where(chosen[order], cost[order], torch.full_like(cost[order], math.inf)).argmin(1)
+    pas_points = torch.cat([f.pas_points for f in frags])[central]  # (Q, 2n, 2)
+    pas_orient = torch.cat([f.pas_orientation for f in frags])[central]
+    return q_model[order], q_type[order], centre[order], height[order], pas_points, pas_orient
+
+
+def _connected(q_model: Tensor, pts: Tensor, strength: Tensor, radius: float) -> Tensor:
+    """(Q,) bool: parts in the strongest connected component of their model (segment points within radius)."""
+    Q = len(q_model)
+    ends = pts  # (Q, P, 2)
+    dmin = torch.cdist(ends.reshape(1, -1, 2), ends.reshape(1, -1, 2))[0].view(Q, ends.shape[1], Q, ends.shape[1])
+    adj = (dmin.amin((1, 3)) < radius) & (q_model[:, None] == q_model[None, :])
+    reach = adj | torch.eye(Q, dtype=torch.bool)
+    for _ in range(max(1, math.ceil(math.log2(max(Q, 2))))):  # transitive closure by squaring
+        reach = (reach.to(torch.float32) @ reach.to(torch.float32)) > 0
+    comp_strength = reach.to(strength.dtype) @ strength  # (Q,) total strength of each part's component
+    best = torch.full((int(q_model.max()) + 1,), -math.inf, dtype=strength.dtype).scatter_reduce(
+        0, q_model, comp_strength, reduce="amax")
+    # the first part (lowest index) reaching the best total names the component
+    is_best = comp_strength >= best[q_model] - 1e-12
+    leader = torch.where(is_best, torch.arange(Q), Q)
+    lead = torch.full_like(best, Q, dtype=torch.long).scatter_reduce(0, q_model, leader, reduce="amin")
+    return reach[lead[q_model], torch.arange(Q)]
+
+
+def _merge_points(model_of: Tensor, pts: Tensor, ori: Tensor, spacing: float):
+    """Average points that fall into one grid cell of their model; orientations by doubled-angle mean."""
+    cell = torch.floor(pts / spacing).long()
+    key = (model_of * 100_003 + cell[:, 0] + 50_000) * 100_003 + cell[:, 1] + 50_000
+    uniq, inv = torch.unique(key, return_inverse=True)
+    n = torch.zeros(len(uniq), dtype=pts.dtype).index_add_(0, inv, torch.ones_like(ori))
+    mean = torch.zeros(len(uniq), 2, dtype=pts.dtype).index_add_(0, inv, pts) / n[:, None]
+    dbl = torch.stack([torch.cos(2 * ori), torch.sin(2 * ori)], -1)
+    v = torch.zeros(len(uniq), 2, dtype=pts.dtype).index_add_(0, inv, dbl)
+    m = torch.zeros(len(uniq), dtype=torch.long).scatter_reduce(0, inv, model_of, reduce="amax")
+    return m, mean, torch.remainder(torch.atan2(v[:, 1], v[:, 0]) / 2, math.pi)
+
+
+def _procrustes(shapes: Tensor, weight: Tensor, iters: int) -> Tensor:
+    """Generalised Procrustes (similarity) of (B, K, 2) shapes with (B, K) weights -> (K, 2) mean."""
+    mean = (shapes * weight[..., None]).sum(0) / weight.sum(0).clamp_min(1e-9)[:, None]
+    centre0 = mean.mean(0)
+    rms0 = (mean - centre0).square().sum(-1).mean().sqrt()
+    for _ in range(iters):
+        w = weight[..., None]
+        mu_x = (shapes * w).sum(1, keepdim=True) / w.sum(1, keepdim=True).clamp_min(1e-9)
+        mu_m = (mean * w).sum(1, keepdim=True) / w.sum(1, keepdim=True).clamp_min(1e-9)
+        x, y = shapes - mu_x, mean - mu_m
+        a = (w * (x * y)).sum((1, 2))  # complex-number form of the 2-D similarity
+        b = (w[..., 0] * (x[..., 0] * y[..., 1] - x[..., 1] * y[..., 0])).sum(1)
+        den = (w * x.square()).sum((1, 2)).clamp_min(1e-12)
+        sa, sb = a / den, b / den
+        rot = torch.stack([torch.stack([sa, sb], -1), torch.stack([-sb, sa], -1)], -2)  # row-vector form
+        aligned = x @ rot + mu_m
+        mean = (aligned * w).sum(0) / weight.sum(0).clamp_min(1e-9)[:, None]
+        # GPA leaves the mean's scale free and it shrinks; keep the box-frame size and place.
+        c = mean.mean(0)
+        mean = centre0 + (mean - c) * rms0 / (mean - c).square().sum(-1).mean().sqrt().clamp_min(1e-12)
+    return mean
+
+
+def deformation_at_scale(mean: Tensor, basis: Tensor, scale: Tensor) -> tuple[Tensor, Tensor]:
+    """A deformation model learnt in box units, for a model placed at ``scale`` pixels per unit.
+
+    Under x -> s x the TPS kernel r^2 log r becomes s^2 (r^2 log r) plus an affine term, so warp
+    coefficients scale by 1/s while the linear part is unchanged; the translation (free here) absorbs
+    the rest.
+
+    Args:
+        mean: (P,) or (B, P); basis: (P, q) or (B, P, q); scale: (B,). Returns (B, P), (B, P, q).
+    """
+    s = torch.as_tensor(scale, dtype=mean.dtype).reshape(-1)
+    B = s.shape[0]
+    factor = torch.ones(B, mean.shape[-1], dtype=mean.dtype)
+    factor[:, 6:] = 1.0 / s[:, None]
+    mean = mean.expand(B, -1) * factor
+    basis = basis.expand(B, *basis.shape[-2:]) * factor[..., None]
+    return mean, basis
+
+
+def learn_shape_models(fragments: list[list[Fragment]], codebook: PASCodebook,
+                       params: ShapeModelParams | None = None) -> list[dict]:
+    """Learn one shape model per fragment list (all models at once).
+
+    Args:
+        fragments: per model, its training fragments (both stereo images).
+        codebook: PAS types.
+    Returns:
+        per model a dict of tensors: ``points`` (K, 2) and ``orientation`` (K,) in box units,
+        ``part_pos`` (Q, 2), ``part_scale`` (Q,), ``part_type`` (Q,), ``part_weight`` (Q,),
+        ``deformation_mean`` (6 + 2K,), ``deformation_basis`` (6 + 2K, 6 + q), ``energy`` (F,)
+        per fragment, ``mean_energy``, ``box_diagonal`` (mean training box diagonal in pixels);
+        ``None`` for a model with no part.
+    """
+    p = params or ShapeModelParams()
+    frags = [f for fs in fragments for f in fs]
+    M = len(fragments)
+    owner = torch.cat([torch.full((len(fs),), m) for m, fs in enumerate(fragments)])
+    q_model, q_type, centre, height, seg_pts, seg_ori = _parts(frags, owner, M, codebook, p)
+    out: list[dict | None] = [None] * M
+    if len(q_model) == 0:
+        return out
+    keep = _connected(q_model, seg_pts, height, p.link_radius)
+    q_model, q_type, centre, height, seg_pts, seg_ori = (x[keep] for x in (q_model, q_type, centre, height,
+                                                                           seg_pts, seg_ori))
+    n_pts = seg_pts.shape[1]
+    m_of, pts, ori = _merge_points(q_model.repeat_interleave(n_pts), seg_pts.reshape(-1, 2), seg_ori.reshape(-1),
+                                   p.point_spacing)
+    have = torch.unique(q_model)
+    idx = {int(m): i for i, m in enumerate(have)}
+    points, mask = _pad([pts[m_of == m] for m in have])
+    orient, _ = _pad([ori[m_of == m] for m in have])
+    sel = [b for b in range(len(frags)) if int(owner[b]) in idx]
+    own = torch.tensor([idx[int(owner[b])] for b in sel])
+    sub = [frags[b] for b in sel]
+    res, scene, smask = back_match(points, orient, mask, own, sub, p)
+    # Refine: Procrustes mean of the correspondences, per model (weights: matched mass).
+    weight = (1 - res.outlier).clamp(0, 1) * mask[own]
+    near = torch.cdist(res.warped, scene).masked_fill(~smask[:, None, :], math.inf).amin(-1)  # (B, K)
+    refined, keep_pt = [], []
+    for i in range(len(have)):  # models differ in K and fragment count; each step below is batched
+        b = own == i
+        refined.append(_procrustes(res.target[b], weight[b], p.procrustes_iters))
+        far = (near[b] > p.drop_distance).to(points.dtype).mean(0) > 0.5
+        keep_pt.append(mask[i] & ~far if int((mask[i] & ~far).sum()) >= 8 else mask[i])
+    points2, mask2 = _pad([refined[i][keep_pt[i]] for i in range(len(have))])
+    orient2, _ = _pad([orient[i][keep_pt[i]] for i in range(len(have))])
+    res2, _, _ = back_match(points2, orient2, mask2, own, sub, p)
+    energy = res2.terms["distance"] + res2.terms["affine"] + res2.terms["bending"]
+    K2 = points2.shape[1]
+    for i, m in enumerate(have.tolist()):
+        b = own == i
+        k = int(mask2[i].sum())
+        theta = torch.cat([res2.parameters[b][:, :6], res2.parameters[b][:, 6:].view(-1, K2, 2)[:, :k].flatten(1)],
+                          1)
+        warp = theta[:, 6:]
+        mu = warp.mean(0)
+        lam, vec = torch.linalg.eigh(torch.cov(warp.T).reshape(2 * k, 2 * k) if len(warp) > 1
+                                     else torch.zeros(2 * k, 2 * k, dtype=warp.dtype))
+        lam, vec = lam.flip(0).clamp_min(0), vec.flip(1)
+        share = lam.cumsum(0) / lam.sum().clamp_min(1e-30)
+        q = int((share < p.variance_kept).sum()) + 1 if float(lam.sum()) > 0 else 0
+        q = min(q, max(len(warp) - 1, 0))
+        basis = torch.zeros(6 + 2 * k, 6 + q, dtype=warp.dtype)
+        basis[:6, :6] = torch.eye(6, dtype=warp.dtype)
+        basis[6:, 6:] = vec[:, :q] * (p.relaxation * lam[:q].sqrt())
+        sel_q = q_model == m
+        out[m] = {
+            "points": points2[i, :k].clone(), "orientation": orient2[i, :k].clone(),
+            "part_pos": centre[sel_q, :2].clone(), "part_scale": centre[sel_q, 2].exp(),
+            "part_type": q_type[sel_q].clone(), "part_weight": height[sel_q].clone(),
+            "deformation_mean": torch.cat([theta[:, :6].mean(0), mu]), "deformation_basis": basis,
+            "energy": energy[b].clone(), "mean_energy": float(energy[b].mean()),
+            "box_diagonal": float(np.mean([f.diagonal for f in fragments[m]])),
+        }
+    return out

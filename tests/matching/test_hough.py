@@ -1,0 +1,171 @@
+"""Hough voting over (x, y, scale[, rotation]) from PAS matches."""
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from graspnet_affordance.matching.hough import (
+    HoughGrid,
+    HoughVotes,
+    accumulate_votes,
+    find_peaks,
+    hough_hypotheses,
+    pas_votes,
+)
+
+DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
+
+
+def _vote(centre, log_scale, rotation, weight, dtype, device="cpu"):
+    t = lambda x: torch.tensor(x, dtype=dtype, device=device)  # noqa: E731
+    v = len(weight)
+    z = torch.zeros(v, dtype=torch.long, device=device)
+    return HoughVotes(z, t(centre), t(log_scale), t(rotation), t(weight), z, z)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("rotation_bins", [1, 12])
+def test_lone_vote_recovered_exactly(dtype, rotation_bins):
+    # The centroid of a multilinear splat is the splatted point: sub-bin recovery is exact.
+    grid = HoughGrid(320, 240, rotation_bins=rotation_bins)
+    rot = 1.234 if rotation_bins > 1 else 0.0
+    votes = _vote([[123.4, 87.9]], [math.log(1.37)], [rot], [2.0], dtype)
+    hyp = find_peaks(accumulate_votes(votes, grid, 1), grid, top_k=1)
+    tol = 1e-3 if dtype == torch.float32 else 1e-9
+    np.testing.assert_allclose(hyp.centre[0, 0].numpy(), [123.4, 87.9], atol=100 * tol)
+    assert hyp.scale[0, 0].item() == pytest.approx(1.37, abs=tol)
+    assert hyp.rotation[0, 0].item() == pytest.approx(rot, abs=tol)
+    assert bool(hyp.valid[0, 0])
+
+
+def _brute_force_grid(centre, log_scale, rotation, weight, grid):
+    """Independent accumulation: every bin gets the product of 1-D tent weights, rotation distance circular."""
+    r_n, s_n, y_n, x_n = grid.shape
+    out = np.zeros(grid.shape)
+    for c, ls, rot, w in zip(centre, log_scale, rotation, weight, strict=True):
+        ux, uy = c[0] / grid.bin_xy - 0.5, c[1] / grid.bin_xy - 0.5
+        us = (ls - math.log(grid.scale_min)) / grid.bin_log_scale
+        ur = (rot % (2 * math.pi)) * r_n / (2 * math.pi)
+        for r, s, y, x in itertools.product(range(r_n), range(s_n), range(y_n), range(x_n)):
+            dr = abs(ur - r) % r_n
+            rtent = 1.0 if r_n == 1 else max(0, 1 - min(dr, r_n - dr))  # one rotation bin takes every vote
+            out[r, s, y, x] += w * rtent * max(0, 1 - abs(us - s)) * max(0, 1 - abs(uy - y)) * max(0, 1 - abs(ux - x))
+    return out
+
+
+@pytest.mark.parametrize("rotation_bins", [1, 6])
+def test_accumulation_matches_brute_force(rotation_bins):
+    grid = HoughGrid(48, 40, bin_xy=8, scale_min=0.5, scale_max=2.0, bin_log_scale=0.35, rotation_bins=rotation_bins)
+    rng = np.random.default_rng(0)
+    centre = rng.uniform(-6, 52, (6, 2))  # some votes fall partly or wholly outside
+    ls = rng.uniform(-1.0, 1.0, 6)
+    rot = rng.uniform(0, 2 * math.pi, 6)
+    w = rng.uniform(0.1, 1.0, 6)
+    acc = accumulate_votes(_vote(centre, ls, rot, w, torch.float64), grid, 1)[0].numpy()
+    np.testing.assert_allclose(acc, _brute_force_grid(centre, ls, rot, w, grid), atol=1e-12)
+
+
+def _scene(seed, n_types=10, k=25, clutter=150, scale=1.3, centre=(170.0, 110.0), rotation=0.0, dtype=torch.float64):
+    g = torch.Generator().manual_seed(seed)
+    opts = dict(dtype=dtype)
+    pos = torch.rand(k, 2, generator=g, **opts) * 120 - 60
+    m_scale = torch.rand(k, generator=g, **opts) * 30 + 10
+    m_type = torch.randint(0, n_types, (k,), generator=g)
+    m_angle = torch.rand(k, generator=g, **opts) * 2 * math.pi
+    c, s = math.cos(rotation), math.sin(rotation)
+    rot = torch.tensor([[c, -s], [s, c]], **opts)
+    on = torch.tensor(centre, **opts) + scale * pos @ rot.T + torch.randn(k, 2, generator=g, **opts)
+    on_scale = scale * m_scale * torch.exp(0.03 * torch.randn(k, generator=g, **opts))
+    on_angle = m_angle + rotation + 0.02 * torch.randn(k, generator=g, **opts)
+    cl_pos = torch.rand(clutter, 2, generator=g, **opts) * torch.tensor([320.0, 240.0], **opts)
+    cl_scale = torch.rand(clutter, generator=g, **opts) * 50 + 8
+    cl_type = torch.randint(0, n_types, (clutter,), generator=g)
+    cl_angle = torch.rand(clutter, generator=g, **opts) * 2 * math.pi
+    match = torch.nn.functional.one_hot(torch.cat([m_type, cl_type]), n_types).to(dtype)
+    image = (torch.cat([on, cl_pos]), torch.cat([on_scale, cl_scale]), match, torch.cat([on_angle, cl_angle]))
+    return (pos, m_scale, m_type, m_angle), image
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_planted_model_found_among_clutter(device, dtype):
+    (pos, m_scale, m_type, _), (i_pos, i_scale, match, _) = _scene(1, dtype=dtype)
+    grid = HoughGrid(320, 240)
+    to = lambda x: x.to(device)[None]  # noqa: E731
+    hyp = hough_hypotheses(to(pos), to(m_scale), to(m_type), i_pos.to(device), i_scale.to(device), match.to(device),
+                           grid, top_k=5)
+    assert hyp.centre.device.type == device and hyp.centre.dtype == dtype
+    assert torch.linalg.norm(hyp.centre[0, 0].cpu() - torch.tensor([170.0, 110.0], dtype=dtype)) < 3.0
+    assert abs(hyp.scale[0, 0].item() / 1.3 - 1) < 0.1
+    assert hyp.score[0, 0] > 3 * hyp.score[0, 1]  # clutter peaks are far lower
+
+
+def test_planted_rotated_model_found_in_4d():
+    rotation = 2.1
+    (pos, m_scale, m_type, m_angle), (i_pos, i_scale, match, i_angle) = _scene(2, rotation=rotation, scale=0.8)
+    grid = HoughGrid(320, 240, rotation_bins=16)
+    hyp = hough_hypotheses(pos[None], m_scale[None], m_type[None], i_pos, i_scale, match, grid,
+                           model_angle=m_angle[None], image_angle=i_angle, top_k=3)
+    assert torch.linalg.norm(hyp.centre[0, 0] - torch.tensor([170.0, 110.0], dtype=torch.float64)) < 3.0
+    assert abs(hyp.scale[0, 0].item() / 0.8 - 1) < 0.1
+    assert abs(math.remainder(hyp.rotation[0, 0].item() - rotation, 2 * math.pi)) < 0.1
+    # Without rotation voting the same rotated model gives no clear peak at the planted centre.
+    flat = hough_hypotheses(pos[None], m_scale[None], m_type[None], i_pos, i_scale, match, HoughGrid(320, 240))
+    assert flat.score[0, 0] < 0.5 * hyp.score[0, 0]
+
+
+@pytest.mark.parametrize("rotation_bins", [1, 8])
+def test_batched_equals_per_model(rotation_bins):
+    models = [_scene(s, k=k)[0] for s, k in [(3, 12), (4, 25), (5, 7)]]
+    _, (i_pos, i_scale, match, i_angle) = _scene(4, k=25)
+    k_max = max(m[0].shape[0] for m in models)
+
+    def pad(x, fill=0):
+        return torch.cat([x, torch.full((k_max - x.shape[0], *x.shape[1:]), fill, dtype=x.dtype)])
+
+    batch = [torch.stack([pad(m[j]) for m in models]) for j in range(4)]
+    mask = torch.stack([pad(torch.ones(m[0].shape[0], dtype=torch.bool), False) for m in models])
+    batch[1] = torch.where(mask, batch[1], torch.ones_like(batch[1]))  # padded scales stay positive
+    grid = HoughGrid(320, 240, rotation_bins=rotation_bins)
+    rot = rotation_bins > 1
+    kw = dict(top_k=4)
+    together = hough_hypotheses(batch[0], batch[1], batch[2], i_pos, i_scale, match, grid, model_mask=mask,
+                                model_angle=batch[3] if rot else None, image_angle=i_angle if rot else None, **kw)
+    for i, m in enumerate(models):
+        alone = hough_hypotheses(m[0][None], m[1][None], m[2][None], i_pos, i_scale, match, grid,
+                                 model_angle=m[3][None] if rot else None, image_angle=i_angle if rot else None, **kw)
+        for a, b in zip(together, alone, strict=True):
+            torch.testing.assert_close(a[i], b[0], rtol=1e-9, atol=1e-9)
+
+
+def test_weights_multiply_and_mask_drops_votes():
+    (pos, m_scale, m_type, _), (i_pos, i_scale, match, _) = _scene(6, k=5, clutter=0)
+    strength = torch.linspace(0.5, 1.0, 5, dtype=torch.float64)
+    m_weight = torch.linspace(1.0, 2.0, 5, dtype=torch.float64)[None]
+    mask = torch.tensor([[True, True, False, True, True]])
+    votes = pas_votes(pos[None], m_scale[None], m_type[None], i_pos, i_scale, match, strength, m_weight, mask)
+    # Reference: every (image n, model k) with the same type votes with strength_n * weight_k.
+    ref = {(n, k): strength[n].item() * m_weight[0, k].item()
+           for n in range(5) for k in range(5) if m_type[n] == m_type[k] and mask[0, k]}
+    cast = zip(votes.image_pas.tolist(), votes.model_pas.tolist(), votes.weight.tolist(), strict=True)
+    got = {(n, k): w for n, k, w in cast}
+    assert got.keys() == ref.keys()
+    for key in ref:
+        assert got[key] == pytest.approx(ref[key])
+
+
+def test_bad_arguments():
+    (pos, m_scale, m_type, m_angle), (i_pos, i_scale, match, i_angle) = _scene(7, k=5, clutter=3)
+    grid = HoughGrid(320, 240)
+    with pytest.raises(ValueError):
+        hough_hypotheses(pos, m_scale[None], m_type[None], i_pos, i_scale, match, grid)
+    with pytest.raises(ValueError):
+        hough_hypotheses(pos[None], m_scale[None], m_type[None] + 100, i_pos, i_scale, match, grid)
+    with pytest.raises(ValueError):
+        hough_hypotheses(pos[None], m_scale[None], m_type[None], i_pos, i_scale, match, grid,
+                         model_angle=m_angle[None], image_angle=i_angle)  # rotation voting on a 3-D grid
+    with pytest.raises(ValueError):
+        HoughGrid(320, 240, scale_min=2.0, scale_max=1.0)

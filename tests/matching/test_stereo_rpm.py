@@ -1,0 +1,70 @@
+"""Stereo pairing (Eq. 7.3) and stereo TPS-RPM (Algorithm 8)."""
+
+import numpy as np
+import pytest
+import torch
+from test_tps_rpm import FAST, _planted
+
+from graspnet_affordance.matching import epipolar_error, stereo_candidate_pairs, stereo_tps_rpm, tps_rpm
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def test_candidate_pairs_equal_brute_force_eq_7_3():
+    g = torch.Generator().manual_seed(0)
+    lc, rc = torch.rand(7, 2, generator=g).double() * 10, torch.rand(5, 2, generator=g).double() * 10
+    ls, rs = torch.rand(7, generator=g).double() + 0.5, torch.rand(5, generator=g).double() + 0.5
+    li, ri, cost = stereo_candidate_pairs(lc, ls, rc, rs, k=6, sigma=2.0)
+    ref = np.array([[np.exp((lc[i, 1] - rc[j, 1]).item() ** 2 / 4.0) * max(ls[i] / rs[j], rs[j] / ls[i]).item()
+                     for j in range(5)] for i in range(7)])
+    order = np.argsort(ref, axis=None)[:6]
+    np.testing.assert_array_equal(li.numpy() * 5 + ri.numpy(), order)
+    np.testing.assert_allclose(cost.numpy(), ref.flatten()[order], rtol=1e-10)
+    with pytest.raises(ValueError):
+        stereo_candidate_pairs(lc, -ls, rc, rs, k=2)
+
+
+def test_epipolar_error_equals_direct_formula():
+    g = torch.Generator().manual_seed(1)
+    left, right = torch.rand(2, 9, 2, generator=g).double(), torch.rand(2, 9, 2, generator=g).double()
+    F = torch.randn(3, 3, generator=g).double()
+    hl = np.c_[left[1].numpy(), np.ones(9)]
+    hr = np.c_[right[1].numpy(), np.ones(9)]
+    ref = np.sqrt(sum((hl[a] @ F.numpy() @ hr[a]) ** 2 for a in range(9)))
+    np.testing.assert_allclose(epipolar_error(left, right, F)[1].item(), ref, rtol=1e-10)
+    # rectified default: the y difference
+    np.testing.assert_allclose(
+        epipolar_error(left, right)[0].item(), (left[0, :, 1] - right[0, :, 1]).norm().item(), rtol=1e-10
+    )
+
+
+def test_uncoupled_stereo_is_two_single_matches_and_score_adds_up():
+    model, scene, _, _ = _planted(B=2)
+    right = scene + torch.tensor([0.3, 0.0], dtype=scene.dtype)  # horizontal disparity
+    res = stereo_tps_rpm(model, scene, right[:, :40], stereo_coupling=0.0, epipolar_weight=0.7, **FAST)
+    lone = tps_rpm(model, scene, **FAST)
+    rone = tps_rpm(model, right[:, :40], **FAST)
+    torch.testing.assert_close(res.left.warped, lone.warped)
+    torch.testing.assert_close(res.right.warped, rone.warped)
+    assert res.right.assignment.shape == (2, 30, 40)
+    torch.testing.assert_close(res.score, lone.score + rone.score - 0.7 * res.epipolar)
+
+
+def test_coupling_pulls_the_two_warps_together():
+    model, scene, _, _ = _planted(B=2, n_out=30)
+    right = scene.clone()
+    right[:, :30] = right[:, :30] * torch.tensor([1.0, 1.08], dtype=scene.dtype)  # a different shape
+    free = stereo_tps_rpm(model, scene, right, stereo_coupling=0.0, **FAST)
+    tied = stereo_tps_rpm(model, scene, right, stereo_coupling=0.5, **FAST)
+
+    def gap(r):
+        return (r.left.affine[:, 1:] - r.right.affine[:, 1:]).norm() + (r.left.warp - r.right.warp).norm()
+
+    assert gap(tied) < gap(free)
+    assert torch.isfinite(tied.score).all()

@@ -1,0 +1,137 @@
+"""Thin-plate splines against scipy's RBFInterpolator and closed forms."""
+
+import numpy as np
+import pytest
+import torch
+from scipy.interpolate import RBFInterpolator
+
+from graspnet_affordance.matching import bending_energy, tps_fit, tps_system, tps_warp
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    # Tiny problems: thread start-up and contention cost more than they save.
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+DTYPES = [torch.float32, torch.float64]
+
+
+def _problem(B=3, K=15, dtype=torch.float64, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    c = torch.rand(B, K, 2, generator=g, dtype=torch.float64)
+    y = c + 0.1 * torch.randn(B, K, 2, generator=g, dtype=torch.float64)
+    return c.to(dtype), y.to(dtype)
+
+
+@pytest.mark.parametrize("dtype", DTYPES)
+@pytest.mark.parametrize("lam", [0.0, 0.05, 1.0])
+def test_fit_equals_scipy_rbf(dtype, lam):
+    c, y = _problem(dtype=dtype)
+    d, w = tps_fit(c, y, lam)
+    p = torch.rand(3, 20, 2, dtype=torch.float64).to(dtype)
+    out = tps_warp(p, c, d, w)
+    tol = 1e-9 if dtype == torch.float64 else 2e-3
+    for b in range(3):
+        ref = RBFInterpolator(
+            c[b].double().numpy(), y[b].double().numpy(), kernel="thin_plate_spline", smoothing=lam, degree=1
+        )(p[b].double().numpy())
+        np.testing.assert_allclose(out[b].double().numpy(), ref, atol=tol)
+
+
+@pytest.mark.parametrize("dtype", DTYPES)
+def test_interpolates_exactly_without_smoothing(dtype):
+    c, y = _problem(dtype=dtype)
+    d, w = tps_fit(c, y, 0.0)
+    tol = 1e-10 if dtype == torch.float64 else 2e-3
+    torch.testing.assert_close(tps_warp(c, c, d, w), y, atol=tol, rtol=0)
+
+
+def test_affine_map_has_zero_bending_and_is_recovered():
+    c, _ = _problem()
+    lin = torch.tensor([[1.2, 0.3], [-0.2, 0.8]], dtype=torch.float64)
+    t = torch.tensor([0.5, -1.0], dtype=torch.float64)
+    y = c @ lin + t
+    d, w = tps_fit(c, y, 0.3)
+    assert bending_energy(c, w).abs().max() < 1e-20
+    torch.testing.assert_close(d[:, 1:], lin.expand(3, 2, 2))
+    torch.testing.assert_close(d[:, 0], t.expand(3, 2))
+
+
+def test_lambda2_is_the_ridge_toward_identity():
+    # For an affine target the warp vanishes and d solves the ridge problem
+    # min |Y - [1 c] d|^2 + lambda2 |A - I|^2, here by augmented least squares.
+    c, _ = _problem(B=1)
+    y = c @ torch.tensor([[2.0, 0.5], [0.1, 0.4]], dtype=torch.float64) + 0.3
+    lam2 = 0.7
+    d, _ = tps_fit(c, y, 0.1, lam2)
+    X = np.c_[np.ones(c.shape[1]), c[0].numpy()]
+    Xa = np.r_[X, np.sqrt(lam2) * np.array([[0, 1, 0], [0, 0, 1.0]])]
+    Ya = np.r_[y[0].numpy(), np.sqrt(lam2) * np.eye(2)]
+    ref = np.linalg.lstsq(Xa, Ya, rcond=None)[0]
+    np.testing.assert_allclose(d[0].numpy(), ref, atol=1e-10)
+
+
+def test_bending_energy_matches_scipy_weights():
+    # trace(w^T Phi w) with scipy's own coefficients (RBFInterpolator._coeffs holds w first).
+    c, y = _problem(B=1)
+    _, w = tps_fit(c, y, 0.0)
+    rbf = RBFInterpolator(c[0].numpy(), y[0].numpy(), kernel="thin_plate_spline", degree=1)
+    w_ref = rbf._coeffs[: c.shape[1]]
+    r = np.linalg.norm(c[0].numpy()[:, None] - c[0].numpy()[None], axis=-1)
+    phi = np.where(r > 0, r**2 * np.log(np.where(r > 0, r, 1)), 0)
+    np.testing.assert_allclose(bending_energy(c, w)[0].item(), np.trace(w_ref.T @ phi @ w_ref), rtol=1e-8)
+
+
+def test_padding_mask_equals_unpadded_problem():
+    c, y = _problem(B=2, K=12)
+    cp = torch.cat([c, torch.randn(2, 5, 2, dtype=c.dtype)], 1)
+    yp = torch.cat([y, torch.randn(2, 5, 2, dtype=c.dtype)], 1)
+    mask = torch.zeros(2, 17, dtype=torch.bool)
+    mask[:, :12] = True
+    d, w = tps_fit(c, y, 0.1, 0.01)
+    dp, wp = tps_fit(cp, yp, 0.1, 0.01, mask)
+    torch.testing.assert_close(dp, d)
+    torch.testing.assert_close(wp[:, :12], w)
+    assert wp[:, 12:].abs().max() == 0
+
+
+def test_degenerate_inputs():
+    c, y = _problem(B=1, K=6)
+    with pytest.raises(ValueError, match="at least 3"):
+        tps_fit(c[:, :2], y[:, :2])
+    line = torch.stack([torch.linspace(0, 1, 6), 2 * torch.linspace(0, 1, 6)], -1)[None].double()
+    with pytest.raises(ValueError, match="collinear"):
+        tps_fit(line, y)
+    dup = torch.cat([c, c[:, :2]], 1)
+    ydup = torch.cat([y, y[:, :2] + 0.1], 1)
+    with pytest.raises(ValueError, match="duplicate"):
+        tps_fit(dup, ydup, 0.0)
+    d, w = tps_fit(dup, ydup, 0.1)
+    assert torch.isfinite(d).all() and torch.isfinite(w).all()
+    with pytest.raises(ValueError, match=r"\(B, K, 2\)"):
+        tps_fit(c[0], y[0])
+
+
+def test_gradcheck_through_control_and_target():
+    c, y = _problem(B=2, K=7)
+    c.requires_grad_(True)
+    y.requires_grad_(True)
+    p = torch.rand(2, 4, 2, dtype=torch.float64)
+
+    def fn(c, y):
+        d, w = tps_fit(c, y, 0.2, 0.05)
+        return tps_warp(p, c, d, w), bending_energy(c, w)
+
+    assert torch.autograd.gradcheck(fn, (c, y))
+
+
+def test_system_is_reusable_for_many_lambdas():
+    c, y = _problem(B=2)
+    sys_ = tps_system(c)
+    assert sys_.eigval.shape == (2, c.shape[1] - 3)
+    # Q2^T Phi Q2 is positive definite for distinct points (r^2 log r is CPD of order 2).
+    assert (sys_.eigval > 0).all()

@@ -1,0 +1,177 @@
+"""TPS-RPM on planted problems: known correspondences, known warps, outliers."""
+
+import math
+
+import pytest
+import torch
+
+from graspnet_affordance.matching import TPSRPM, matching_score, tps_fit, tps_rpm, tps_warp
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    # Tiny problems: thread start-up and contention cost more than they save.
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+FAST = dict(t_final=0.005, anneal_rate=0.85)
+
+
+def _shape(K, g, dtype=torch.float64):
+    # A closed wobbly curve: distinct, non-collinear points like an edgel model.
+    a = torch.linspace(0, 2 * math.pi, K + 1, dtype=torch.float64)[:-1]
+    r = 1 + 0.3 * torch.sin(3 * a) + 0.05 * torch.rand(K, generator=g, dtype=torch.float64)
+    return torch.stack([r * torch.cos(a), 0.7 * r * torch.sin(a)], -1).to(dtype)
+
+
+def _planted(B=4, K=30, n_out=15, dtype=torch.float64, seed=0):
+    """Model, scene = smooth TPS warp of the model (shuffled) + uniform outliers, and truth."""
+    g = torch.Generator().manual_seed(seed)
+    model = torch.stack([_shape(K, g) for _ in range(B)])
+    ctrl = torch.rand(B, 6, 2, generator=g, dtype=torch.float64) * 2 - 1
+    disp = ctrl + 0.04 * torch.randn(B, 6, 2, generator=g, dtype=torch.float64)
+    d, w = tps_fit(ctrl, disp, 0.0)
+    truth = tps_warp(model, ctrl, d, w)
+    perm = torch.stack([torch.randperm(K, generator=g) for _ in range(B)])
+    outliers = torch.rand(B, n_out, 2, generator=g, dtype=torch.float64) * 3 - 1.5
+    scene = torch.cat([torch.gather(truth, 1, perm[..., None].expand(B, K, 2)), outliers], 1)
+    return model.to(dtype), scene.to(dtype), truth.to(dtype), perm
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_recovers_planted_warp_and_correspondence(dtype):
+    model, scene, truth, perm = _planted(dtype=dtype)
+    res = TPSRPM(**FAST)(model, scene)
+    err = (res.warped - truth).norm(dim=-1).mean(-1)
+    assert (err < 0.03).all(), err
+    # model point a sits at scene index inv_perm[a]
+    inv = torch.argsort(perm, dim=-1)
+    assert (res.assignment.argmax(-1) == inv).double().mean() > 0.95
+    for x in res[:9]:
+        assert torch.isfinite(x).all()
+    assert res.assignment.shape == (4, 30, 45) and res.score.shape == (4,)
+
+
+def test_batch_equals_one_problem_at_a_time_and_padding_is_inert():
+    model, scene, _, _ = _planted(B=3)
+    res = tps_rpm(model, scene, **FAST)
+    for b in range(3):
+        one = tps_rpm(model[b : b + 1], scene[b : b + 1], **FAST)
+        torch.testing.assert_close(one.warped[0], res.warped[b])
+    # pad the model with 4 and the scene with 7 junk points
+    mp = torch.cat([model, torch.randn(3, 4, 2, dtype=model.dtype)], 1)
+    sp = torch.cat([scene, torch.randn(3, 7, 2, dtype=model.dtype)], 1)
+    mm = torch.arange(34) < 30
+    sm = torch.arange(52) < 45
+    pad = tps_rpm(mp, sp, mm.expand(3, 34), sm.expand(3, 52), **FAST)
+    torch.testing.assert_close(pad.warped[:, :30], res.warped)
+    torch.testing.assert_close(pad.assignment[:, :30, :45], res.assignment)
+    assert pad.assignment[:, 30:].abs().max() == 0 and pad.assignment[:, :, 45:].abs().max() == 0
+
+
+def test_initial_similarity_places_the_model():
+    model, scene, truth, _ = _planted(B=2)
+    # shrink and move the model: the hypothesis (true centre, true scale) undoes it
+    small = 0.25 * model + torch.tensor([5.0, -3.0], dtype=model.dtype)
+    centre = model.mean(1)
+    res = tps_rpm(small, scene, init=(centre, torch.full((2,), 4.0, dtype=model.dtype)), **FAST)
+    assert ((res.warped - truth).norm(dim=-1).mean(-1) < 0.03).all()
+    torch.testing.assert_close(res.control, model)
+
+
+def test_outliers_go_to_the_outlier_row():
+    model, scene, _, _ = _planted(B=2, n_out=30)
+    res = tps_rpm(model, scene, **FAST)
+    col_mass = res.assignment.sum(1)  # (B, N)
+    assert col_mass[:, :30].mean() > 0.8 and col_mass[:, 30:].mean() < 0.2
+
+
+def test_deformation_model_with_empty_basis_forces_the_mean():
+    # Subspace = a single point: the TPS must end as that similarity, exactly.
+    model, scene, _, _ = _planted(B=2)
+    K = model.shape[1]
+    lin = torch.tensor([[0.9, 0.2], [-0.2, 0.9]], dtype=model.dtype)
+    shift = torch.tensor([0.1, -0.2], dtype=model.dtype)
+    mean = torch.cat([shift, lin.flatten(), torch.zeros(2 * K, dtype=model.dtype)])
+    res = tps_rpm(model, scene, deformation=(mean, torch.zeros(6 + 2 * K, 0, dtype=model.dtype)), **FAST)
+    c = model.mean(1, keepdim=True)
+    torch.testing.assert_close(res.warped, c + (model - c) @ lin + torch.tensor([0.1, -0.2], dtype=model.dtype))
+
+
+def test_orientation_and_strength_terms_reject_distractors():
+    # Each true scene edgel gets a distractor at the same small offset; distractors
+    # have the wrong orientation and weak strength.
+    g = torch.Generator().manual_seed(3)
+    model = _shape(30, g)[None]
+    theta = torch.rand(1, 30, generator=g, dtype=torch.float64) * math.pi
+    distract = model + 0.02
+    scene = torch.cat([model, distract], 1)
+    s_theta = torch.cat([theta, theta + math.pi / 2], 1)
+    strength = torch.cat([torch.ones(1, 30), torch.full((1, 30), 0.05)], 1).double()
+    base = tps_rpm(model, scene, **FAST)
+    orient = tps_rpm(model, scene, model_orientation=theta, scene_orientation=s_theta, orientation_weight=0.5, **FAST)
+    strong = tps_rpm(model, scene, scene_strength=strength, strength_weight=0.01, **FAST)
+    true_mass = lambda r: torch.diagonal(r.assignment[0, :, :30]).mean()  # noqa: E731
+    assert true_mass(orient) > true_mass(base) + 0.2
+    assert true_mass(strong) > true_mass(base) + 0.2
+
+
+def test_score_terms_match_a_direct_computation():
+    model, scene, _, _ = _planted(B=2)
+    res = tps_rpm(model, scene, **FAST)
+    N = scene.shape[1]
+    for b in range(2):
+        m = res.assignment[b]
+        good = m.max(-1).values > 1 / N
+        wp = res.warped[b]
+        r2 = (wp - wp.mean(0)).square().sum(-1).mean()
+        dist = ((wp - res.target[b]).square().sum(-1) * good).sum() / r2
+        A = res.affine[b, 1:]
+        aff = ((torch.eye(2, dtype=A.dtype) - A / A.det().abs().sqrt()) ** 2).sum()
+        c = res.control[b]
+        rr = torch.cdist(c, c)
+        phi = torch.where(rr > 0, rr**2 * torch.log(torch.where(rr > 0, rr, 1)), 0)
+        bend = torch.trace(res.warp[b].T @ phi @ res.warp[b]) / r2
+        assert res.terms["matched"][b] == good.sum()
+        torch.testing.assert_close(res.terms["distance"][b], dist)
+        torch.testing.assert_close(res.terms["affine"][b], aff)
+        torch.testing.assert_close(res.terms["bending"][b], bend)
+        torch.testing.assert_close(res.score[b], good.sum() / 30 - dist - aff - bend)
+    s2, _ = matching_score(res.assignment, res.warped, res.target, res.affine, res.warp, res.control)
+    torch.testing.assert_close(s2, res.score)
+
+
+def test_gradcheck_to_model_points():
+    g = torch.Generator().manual_seed(1)
+    model = _shape(6, g)[None].clone().requires_grad_(True)
+    scene = (_shape(6, g)[None] * 1.1 + 0.05).detach()
+    cfg = dict(t_init=1.0, t_final=0.5, anneal_rate=0.8, iters_per_temperature=2)
+    fn = lambda m: tps_rpm(m, scene, **cfg).warped  # noqa: E731
+    assert torch.autograd.gradcheck(fn, (model,), atol=1e-5)
+
+
+def test_degenerate_inputs_raise_or_are_defined():
+    g = torch.Generator().manual_seed(2)
+    model = _shape(10, g)[None]
+    scene = model + 0.01
+    with pytest.raises(ValueError, match="at least 3"):
+        tps_rpm(model[:, :2], scene, **FAST)
+    line = torch.stack([torch.linspace(0, 1, 8)] * 2, -1)[None].double()
+    with pytest.raises(ValueError, match="collinear"):
+        tps_rpm(line, scene, **FAST)
+    with pytest.raises(ValueError, match="expected"):
+        tps_rpm(model[0], scene, **FAST)
+    # fully masked and empty scenes: identity match, nothing matched, no NaN
+    for sc, sm in ((scene, torch.zeros(1, 10, dtype=torch.bool)), (scene[:, :0], None)):
+        res = tps_rpm(model, sc, scene_mask=sm, **FAST)
+        torch.testing.assert_close(res.warped, model)
+        assert res.terms["matched"].item() == 0 and torch.isfinite(res.score).all()
+    # duplicated model and scene points
+    dup = torch.cat([model, model[:, :3]], 1)
+    res = tps_rpm(dup, torch.cat([scene, scene], 1), **FAST)
+    assert all(torch.isfinite(x).all() for x in res[:9])
+    with pytest.raises(ValueError, match="lambda1"):
+        TPSRPM(lambda1=0.0)

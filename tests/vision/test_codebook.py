@@ -1,0 +1,89 @@
+"""Codebook of PAS types on planted descriptor clusters."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from sklearn.metrics import adjusted_rand_score
+
+from graspnet_affordance.vision.codebook import assign_types, cluster_medoids, learn_codebook, soft_assign
+
+
+def _reference_distance(a, b, w_r=4.0, w_theta=2.0):
+    def dtheta(x, y):
+        d = abs(x - y) % math.pi
+        return min(d, math.pi - d)
+
+    return (w_r * math.hypot(a[0] - b[0], a[1] - b[1]) + w_theta * (dtheta(a[2], b[2]) + dtheta(a[3], b[3]))
+            + abs(math.log(a[4] / b[4])) + abs(math.log(a[5] / b[5])))
+
+
+def _planted(seed=0, n_types=5, per_type=30):
+    """Types far apart under D (ordering angle kept well clear of the |r_x| = 0.2 boundary), members close."""
+    rng = np.random.default_rng(seed)
+    r_angles = np.array([0.0, 0.9, -0.9, 2.2, -2.4])[:n_types]
+    theta = rng.uniform(0, np.pi, (2, n_types))
+    length = rng.uniform(0.4, 2.0, (2, n_types))
+    centres = np.stack([np.cos(r_angles), np.sin(r_angles), theta[0], theta[1], length[0], length[1]], 1)
+    labels = np.repeat(np.arange(n_types), per_type)
+    jitter = rng.normal(0, 1, (labels.size, 4)) * [0.02, 0.03, 0.03, 0.03]
+    ang = r_angles[labels] + jitter[:, 0]
+    desc = np.stack([np.cos(ang), np.sin(ang), (centres[labels, 2] + jitter[:, 1]) % np.pi,
+                     (centres[labels, 3] + jitter[:, 2]) % np.pi, centres[labels, 4] * np.exp(jitter[:, 3]),
+                     centres[labels, 5] * np.exp(-jitter[:, 3])], 1)
+    perm = rng.permutation(labels.size)
+    return desc[perm], labels[perm], centres
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_planted_clusters_recovered(dtype):
+    desc, labels, centres = _planted()
+    strength = np.random.default_rng(1).uniform(0.2, 1.0, len(desc))
+    book = learn_codebook(torch.tensor(desc, dtype=dtype), torch.tensor(strength), threshold=1.5)
+    assert len(book) == 5 and book.types.dtype == dtype
+    assert book.size.sum().item() == len(desc)
+    found, dist = assign_types(book, torch.tensor(desc, dtype=dtype))
+    assert adjusted_rand_score(labels, found.numpy()) == 1.0
+    assert dist.max().item() < 1.5
+    # Each type is the brute-force medoid of its planted cluster, and close to the planted centre.
+    for t in range(len(book)):
+        members = np.nonzero(found.numpy() == t)[0]
+        cost = [sum(_reference_distance(desc[i], desc[j]) for j in members) for i in members]
+        assert book.medoid[t].item() == members[int(np.argmin(cost))]
+        truth = labels[members[0]]
+        assert _reference_distance(book.types[t].double().numpy(), centres[truth]) < 0.5
+
+
+def test_outliers_and_max_types():
+    desc, _, _ = _planted(n_types=4)
+    outlier = np.array([[math.cos(2.9), math.sin(2.9), 0.1, 0.1, 9.0, 0.05]])
+    book = learn_codebook(np.concatenate([desc, outlier]), threshold=1.5)
+    assert len(book) == 4  # the singleton is not a type
+    assert book.size.tolist() == [30, 30, 30, 30]
+    assert len(learn_codebook(desc, threshold=1.5, max_types=2)) == 2
+    with pytest.raises(ValueError):
+        learn_codebook(desc[:, :5])
+
+
+def test_soft_assign_weights():
+    desc, _, _ = _planted(seed=2)
+    book = learn_codebook(desc, threshold=1.5)
+    w = soft_assign(book, desc[:10], tau=2.0).numpy()
+    ref = np.array([[max(0.0, 1 - _reference_distance(x, t) / 2.0) for t in book.types.numpy()] for x in desc[:10]])
+    np.testing.assert_allclose(w, ref, atol=1e-9)
+    assert (w > 0).sum(1).min() >= 1
+
+
+def test_cluster_medoids_brute_force():
+    rng = np.random.default_rng(4)
+    pts = rng.normal(size=(25, 3))
+    dist = np.linalg.norm(pts[:, None] - pts[None], axis=2)
+    labels = rng.integers(-1, 4, 25)
+    med = cluster_medoids(torch.tensor(dist), torch.tensor(labels), 5).numpy()
+    for c in range(5):
+        members = np.nonzero(labels == c)[0]
+        if members.size == 0:
+            assert med[c] == -1
+        else:
+            assert med[c] == members[np.argmin(dist[np.ix_(members, members)].sum(1))]

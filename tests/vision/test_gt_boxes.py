@@ -1,0 +1,135 @@
+"""§4.3 box synthesis: IoU by pixel counting, the alpha/beta rule, upside-down exclusion, planted geometry."""
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial.transform import Rotation
+
+from graspnet_affordance.data.format import read_dataset, write_dataset
+from graspnet_affordance.data.images import ImageDataModule, add_images
+from graspnet_affordance.data.synthetic import SyntheticSpec, generate, stereo_rig
+from graspnet_affordance.vision.boxes import (
+    box_from_mask,
+    box_iou,
+    in_plane_rotation,
+    shared_partners,
+    synthesize_boxes,
+)
+
+CAM = stereo_rig(320, 240)
+P = np.stack([CAM.P_left, CAM.P_right])
+
+
+def _wxyz(rot):
+    x, y, z, w = rot.as_quat().T
+    return np.stack([w, x, y, z], -1)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_iou_matches_pixel_counting(seed):
+    rng = np.random.default_rng(seed)
+    a, b = np.sort(rng.integers(0, 30, (2, 2, 2)), axis=1)
+    A, B = np.zeros((30, 30), bool), np.zeros((30, 30), bool)
+    A[a[1, 0]:a[1, 1], a[0, 0]:a[0, 1]] = True
+    B[b[1, 0]:b[1, 1], b[0, 0]:b[0, 1]] = True
+    union = (A | B).sum()
+    ref = (A & B).sum() / union if union else 0.0
+    ba = np.array([a[0, 0], a[1, 0], a[0, 1], a[1, 1]])
+    bb = np.array([b[0, 0], b[1, 0], b[0, 1], b[1, 1]])
+    assert np.isclose(box_iou(ba, bb), ref)
+    if A.any():
+        assert np.array_equal(box_from_mask(A), ba)
+
+
+def _two_views(view_deg=0.0, roll_deg=0.0, upside=(False, False), shift=(0.0, 0.0, 0.0)):
+    """Sample 0 (type 0) is the target; sample 1 (type 1) its neighbour, seen `view_deg` away
+    (a turn about the object's vertical) and rolled `roll_deg` about the optical axis."""
+    base = Rotation.from_euler("x", -100, degrees=True)
+    r0 = base
+    r1 = Rotation.from_euler("z", roll_deg, degrees=True) * base * Rotation.from_euler("z", view_deg, degrees=True)
+    q = np.stack([_wxyz(r0), _wxyz(r1)])
+    p = np.array([[0.0, 0.0, 0.8], np.add([0.0, 0.0, 0.8], shift)])
+    boxes = np.full((2, 2, 4), np.nan)
+    boxes[1] = [150, 100, 170, 130]
+    return dict(boxes=boxes, object_id=np.array(["a", "a"]), type_index=np.array([0, 1]), obj_p=p, obj_q=q, P=P,
+                upside_down=np.array(upside))
+
+
+@pytest.mark.parametrize("view,roll,ok", [(9.0, 0.0, True), (11.0, 0.0, False), (0.0, 24.0, True),
+                                          (0.0, 26.0, False), (5.0, -20.0, True)])
+def test_alpha_beta_rule(view, roll, ok):
+    out = synthesize_boxes(**_two_views(view, roll), targets=np.array([0]))
+    assert np.isfinite(out.boxes[0, 1]).all() == ok
+    assert (out.neighbour[0, 1] == 1).all() == ok
+
+
+def test_in_plane_rotation_is_the_roll_about_the_optical_axis():
+    base = Rotation.random(random_state=0)
+    for roll in (0.0, 10.0, 90.0, 170.0):
+        qa = _wxyz(base)
+        qb = _wxyz(Rotation.from_euler("z", roll, degrees=True) * base)
+        got = in_plane_rotation(torch.tensor(qa), torch.tensor(qb))
+        assert np.isclose(np.degrees(float(got)), roll, atol=1e-6)
+
+
+def test_upside_down_samples_are_never_neighbours_of_upright_ones():
+    out = synthesize_boxes(**_two_views(upside=(False, True)), targets=np.array([0]))
+    assert np.isnan(out.boxes[0, 1]).all()
+    out = synthesize_boxes(**_two_views(upside=(True, True)), targets=np.array([0]))
+    assert np.isfinite(out.boxes[0, 1]).all()
+
+
+def test_translation_and_depth_scaling_match_projection():
+    # A fronto-parallel patch at the sensor's depth: 2B = p2 + (Z1/Z2)(1B - p1) is exact for it.
+    kw = _two_views(shift=(0.05, -0.03, 0.2))
+    corners = np.array([[-0.02, -0.03, 0.0], [0.03, 0.02, 0.0]])
+    proj = lambda p: (corners + p) @ CAM.P_left[:, :3].T  # noqa: E731
+    h1 = proj(kw["obj_p"][1])
+    kw["boxes"][1, 0] = np.concatenate(h1[:, :2] / h1[:, 2:]).reshape(2, 2).ravel()
+    kw["boxes"][0, 0] = kw["boxes"][1, 0]
+    h0 = proj(kw["obj_p"][0])
+    ref = np.concatenate(h0[:, :2] / h0[:, 2:]).reshape(2, 2).ravel()
+    out = synthesize_boxes(**kw, targets=np.array([0]), exclude_self=True)
+    assert np.allclose(out.boxes[0, 1, 0], ref)
+
+
+def test_shared_regions_lend_missing_boxes():
+    vocab = ["spatula/handle_overhand", "spatula/handle_underhand", "mug/top", "hammer/top_overhand",
+             "hand_drill/barrel_overhand", "hand_drill/barrel_underhand", "hammer/top_underhand"]
+    partners = shared_partners(None, None, vocab)
+    assert list(partners) == [1, 0, -1, 6, -1, -1, 3]  # the drill's barrel pair is not in the seed's list
+    kw = _two_views(view_deg=30.0)  # too far: no box of its own
+    kw["type_index"] = np.array([0, 1])
+    kw["boxes"][0] = [10, 10, 20, 20]
+    out = synthesize_boxes(**kw, targets=np.array([0]), n_types=2, partners=partners[:2])
+    assert np.allclose(out.boxes[0, 1], [10, 10, 20, 20])  # borrowed from its own handle_overhand box
+
+
+def test_rendered_synthesis_agrees_with_extraction(tmp_path):
+    # Two demonstrations per protocol view, so every image has a same-type neighbour at its aspect.
+    data = generate(SyntheticSpec(categories=["mug"], objects_per_category=1, samples_per_type=240, seed=1))
+    data = add_images(data, tmp_path, views_per_type=3, progress=False, workers=1)
+    write_dataset(data, tmp_path)
+    dm = ImageDataModule(read_dataset(tmp_path))
+    dm.setup()
+    d = dm.data
+    _, gidx = np.unique(np.char.add(np.char.add(d.category, "/"), d.grasp_label), return_inverse=True)
+    rows = np.flatnonzero(np.isfinite(dm.region_boxes[:, 0]).all(-1))
+    upside = np.zeros(len(d), bool)
+    syn = synthesize_boxes(dm.region_boxes, d.object_id, gidx, d.obj_p, d.obj_q, P, upside, targets=rows,
+                           n_types=len(dm.vocabulary), exclude_self=True)
+    own = syn.boxes[np.arange(len(rows)), gidx[rows]]  # (R, 2, 4)
+    iou = box_iou(own, dm.region_boxes[rows])
+    both = np.isfinite(iou)
+    assert both.sum() >= 8
+    # Two demonstrations differ by the generator's pose noise (8 mm, 7 deg, 10 deg about the axis),
+    # which moves regions of 10-20 pixels by several pixels: agreement is partial, not exact.
+    assert np.median(iou[both]) >= 0.2
+    centre = lambda b: 0.5 * (b[..., :2] + b[..., 2:])  # noqa: E731
+    size = np.linalg.norm(dm.region_boxes[rows][..., 2:] - dm.region_boxes[rows][..., :2], axis=-1)
+    assert np.median((np.linalg.norm(centre(own) - centre(dm.region_boxes[rows]), axis=-1) / size)[both]) < 1.0
+    # The data module serves every test image with a box slot per type and fragments per aspect cluster.
+    item = next(iter(dm.test_dataloader()))
+    assert item["boxes"].shape == (len(dm.vocabulary), 2, 4) and item["foreground_left"].any()
+    frag = next(iter(dm.train_dataloader()))
+    assert len(frag["fragments"]) == len(frag["rows"]) and frag["fragments"][0].ndim == 3

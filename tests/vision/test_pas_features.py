@@ -1,0 +1,214 @@
+"""PAS network, descriptors and dissimilarity against drawn shapes with known segments."""
+
+import itertools
+import math
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from graspnet_affordance.vision.edges import Segments, chain_edgels, chain_segments
+from graspnet_affordance.vision.pas import describe_pas, extract_pas, pas_distance, segment_network
+
+
+def _strokes(lines, shape=(240, 320)):
+    img = np.zeros(shape, np.float32)
+    for p, q in lines:
+        cv2.line(img, p, q, 1.0, 1)
+    return img
+
+
+def _pas_of_map(strength):
+    chains = chain_edgels(strength)
+    seg = chain_segments(chains, strength)
+    return seg, describe_pas(seg, segment_network(chains, seg))
+
+
+def _expected_descriptor(s1, s2):
+    """Seed descriptor of two planted segments ((x0, y0), (x1, y1)), written out from the definition."""
+    m1, m2 = np.mean(s1, 0), np.mean(s2, 0)
+    r = m2 - m1
+    n = math.hypot(*r)
+    first_is_1 = (m1[0] < m2[0]) if abs(r[0]) / n > 0.2 else (m1[1] < m2[1])
+    a, b = (s1, s2) if first_is_1 else (s2, s1)
+    ma, mb = np.mean(a, 0), np.mean(b, 0)
+    r = mb - ma
+
+    def theta(s):
+        return math.atan2(s[1][1] - s[0][1], s[1][0] - s[0][0]) % math.pi
+
+    def length(s):
+        return math.hypot(s[1][0] - s[0][0], s[1][1] - s[0][1])
+
+    return np.array([r[0] / n, r[1] / n, theta(a), theta(b), length(a) / n, length(b) / n])
+
+
+def _assert_descriptor_close(got, want, tol_r=0.04, tol_theta=0.04, tol_l=0.06):
+    np.testing.assert_allclose(got[:2], want[:2], atol=tol_r)
+    dth = np.abs(got[2:4] - want[2:4]) % np.pi
+    assert np.minimum(dth, np.pi - dth).max() < tol_theta
+    np.testing.assert_allclose(got[4:], want[4:], rtol=tol_l)
+
+
+def _match_by_location(feats, want):
+    """Index of the PAS whose location is nearest each planted pair's mean midpoint."""
+    out = []
+    for s1, s2 in want:
+        loc = (np.mean(s1, 0) + np.mean(s2, 0)) / 2
+        out.append(int(np.argmin(np.linalg.norm(feats.location - loc, axis=1))))
+    return out
+
+
+def test_filled_rectangle_pas_are_the_four_corners():
+    img = np.zeros((240, 320), np.uint8)
+    cv2.rectangle(img, (60, 50), (200, 150), 255, -1)
+    c = extract_pas(img)
+    assert len(c.segments) == 4 and len(c.pas) == 4
+    # Around a closed contour each side is adjacent to exactly its two neighbours: a 4-cycle.
+    assert np.bincount(c.network.ravel(), minlength=4).tolist() == [2, 2, 2, 2]
+    x0, y0, x1, y1 = 60, 50, 200, 150  # Canny puts the edge within a pixel of the drawn border
+    sides = [((x0, y0), (x1, y0)), ((x1, y0), (x1, y1)), ((x0, y1), (x1, y1)), ((x0, y0), (x0, y1))]
+    corners = [(sides[i], sides[(i + 1) % 4]) for i in range(4)]
+    for k, (s1, s2) in zip(_match_by_location(c.pas, corners), corners, strict=True):
+        _assert_descriptor_close(c.pas.descriptor[k], _expected_descriptor(s1, s2))
+
+
+def test_polygon_outline_pas_match_planted_sides():
+    verts = [(60, 200), (150, 40), (260, 170)]
+    img = np.zeros((240, 320), np.float32)
+    cv2.polylines(img, [np.array(verts, np.int32)], True, 1.0, 1)
+    seg, feats = _pas_of_map(img)
+    assert len(seg) == 3 and len(feats) == 3
+    sides = [(verts[i], verts[(i + 1) % 3]) for i in range(3)]
+    pairs = list(itertools.combinations(sides, 2))
+    idx = _match_by_location(feats, pairs)
+    assert sorted(idx) == [0, 1, 2]
+    for k, (s1, s2) in zip(idx, pairs, strict=True):
+        _assert_descriptor_close(feats.descriptor[k], _expected_descriptor(s1, s2))
+        assert feats.strength[k] == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize(
+    "lines",
+    [
+        [((50, 150), (120, 50)), ((120, 50), (190, 150))],  # V: the strokes share an end edgel, one chain
+        [((50, 100), (200, 100)), ((120, 103), (120, 200))],  # T: stem ends 2 px below the bar
+        [((50, 100), (150, 100)), ((158, 100), (158, 20))],  # L with an 8-px gap along the end tangent
+    ],
+)
+def test_touching_strokes_make_one_pas(lines):
+    seg, feats = _pas_of_map(_strokes(lines))
+    assert len(seg) == 2 and len(feats) == 1
+    _assert_descriptor_close(feats.descriptor[0], _expected_descriptor(*lines), tol_r=0.06, tol_l=0.08)
+    np.testing.assert_allclose(feats.scale[0], np.linalg.norm(np.mean(lines[0], 0) - np.mean(lines[1], 0)), rtol=0.05)
+
+
+@pytest.mark.parametrize(
+    "lines",
+    [
+        [((50, 100), (150, 100)), ((180, 100), (180, 20))],  # gap of 30 px, beyond the 12-px trapezoid
+        [((50, 100), (150, 100)), ((160, 90), (160, 20))],  # each end points 10 px beside the other stroke
+    ],
+)
+def test_separate_strokes_make_no_pas(lines):
+    seg, feats = _pas_of_map(_strokes(lines))
+    assert len(seg) == 2 and len(feats) == 0
+
+
+def _quad(angle, centre=(160.0, 120.0)):
+    base = np.array([[-70, -40], [60, -55], [75, 35], [-40, 60]], np.float64)
+    c, s = math.cos(angle), math.sin(angle)
+    pts = base @ np.array([[c, s], [-s, c]]) + centre
+    img = np.zeros((240, 320), np.uint8)
+    cv2.fillPoly(img, [np.rint(pts * 16).astype(np.int32)], 255, lineType=cv2.LINE_AA, shift=4)
+    return img
+
+
+@pytest.mark.parametrize("angle", [math.radians(37), math.radians(90)])
+def test_rotation_invariant_descriptors_survive_rotation(angle):
+    centre = np.array([160.0, 120.0])
+    c, s = math.cos(angle), math.sin(angle)
+    rot = np.array([[c, -s], [s, c]])
+    results = {}
+    for ri in (False, True):
+        a = extract_pas(_quad(0.0), rotation_invariant=ri).pas
+        b = extract_pas(_quad(angle), rotation_invariant=ri).pas
+        assert len(a) == len(b) == 4
+        moved = (a.location - centre) @ rot.T + centre
+        nearest = np.argmin(np.linalg.norm(moved[:, None] - b.location[None], axis=2), axis=1)
+        assert np.linalg.norm(moved - b.location[nearest], axis=1).max() < 3.0
+        d = pas_distance(a.descriptor, b.descriptor, rotation_invariant=ri).numpy()
+        results[ri] = d[np.arange(len(a)), nearest]
+        if ri:
+            turn = np.angle(np.exp(1j * (b.angle[nearest] - a.angle - angle)))
+            assert np.abs(turn).max() < 0.05
+    assert results[True].max() < 0.3
+    assert results[False].min() > 1.0
+
+
+def _segments(centre, orientation, length):
+    centre = np.asarray(centre, float)
+    z = np.zeros(len(centre), dtype=np.int64)
+    return Segments(centre, centre, centre, np.asarray(orientation, float), np.asarray(length, float),
+                    np.ones(len(centre)), z, z, z)
+
+
+@pytest.mark.parametrize("rotation_invariant", [False, True])
+def test_descriptor_invariant_to_shift_and_scale(rotation_invariant):
+    rng = np.random.default_rng(3)
+    centre = rng.uniform(0, 100, (6, 2))
+    ori, length = rng.uniform(0, 2 * np.pi, 6), rng.uniform(10, 40, 6)
+    net = np.array(list(itertools.combinations(range(6), 2)))
+    a = describe_pas(_segments(centre, ori, length), net, rotation_invariant)
+    b = describe_pas(_segments(2.5 * centre + [30, -7], ori, 2.5 * length), net, rotation_invariant)
+    np.testing.assert_allclose(a.descriptor, b.descriptor, atol=1e-12)
+    np.testing.assert_allclose(b.scale, 2.5 * a.scale)
+    np.testing.assert_allclose(b.location, 2.5 * a.location + [30, -7])
+
+
+def _reference_distance(a, b, w_r=4.0, w_theta=2.0):
+    def dtheta(x, y):
+        d = abs(x - y) % math.pi
+        return min(d, math.pi - d)
+
+    return (w_r * math.hypot(a[0] - b[0], a[1] - b[1]) + w_theta * (dtheta(a[2], b[2]) + dtheta(a[3], b[3]))
+            + abs(math.log(a[4] / b[4])) + abs(math.log(a[5] / b[5])))
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_distance_matches_reference_formula(dtype):
+    rng = np.random.default_rng(0)
+    ang = rng.uniform(0.5, 1.2, 20) * rng.choice([-1, 1], 20)  # |r_x| well away from the 0.2 boundary
+    desc = np.stack([np.cos(ang), np.sin(ang), rng.uniform(0, np.pi, 20), rng.uniform(0, np.pi, 20),
+                     rng.uniform(0.2, 3, 20), rng.uniform(0.2, 3, 20)], axis=1)
+    got = pas_distance(torch.tensor(desc, dtype=dtype), torch.tensor(desc[:7], dtype=dtype))
+    assert got.shape == (20, 7) and got.dtype == dtype
+    want = np.array([[_reference_distance(x, y) for y in desc[:7]] for x in desc])
+    np.testing.assert_allclose(got.numpy(), want, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(np.diag(got.numpy()[:7]), 0.0, atol=1e-5)
+    batched = pas_distance(torch.tensor(desc, dtype=dtype).reshape(4, 5, 6), torch.tensor(desc[:7], dtype=dtype))
+    np.testing.assert_allclose(batched.reshape(20, 7).numpy(), got.numpy(), rtol=1e-6)
+
+
+def test_distance_tries_both_orders_near_the_ordering_boundary():
+    # Two nearly vertical pairs on either side of |r_x| = 0.2: the ordering rule picks opposite segments first.
+    def desc(rx):
+        ry = math.sqrt(1 - rx * rx)
+        return np.array([rx, ry, 0.3, 1.4, 0.8, 1.6])
+
+    a = desc(0.21)
+    b = desc(0.19)
+    b_swapped = np.array([-b[0], -b[1], b[3], b[2], b[5], b[4]])  # the same pair seen in the other order
+    d = pas_distance(a[None], np.stack([b, b_swapped]))
+    assert d[0, 1] == pytest.approx(min(_reference_distance(a, b_swapped), _reference_distance(a, b)), abs=1e-9)
+    assert d[0, 1] < 0.2 and d[0, 0] < 0.2
+    strict = pas_distance(a[None], b_swapped[None], order_margin=0.0)
+    assert strict[0, 0] == pytest.approx(_reference_distance(a, b_swapped))
+
+
+def test_distance_rejects_bad_shapes():
+    with pytest.raises(ValueError):
+        pas_distance(torch.zeros(3, 5), torch.zeros(2, 6))
+    with pytest.raises(ValueError):
+        pas_distance(torch.zeros(6), torch.zeros(2, 6))

@@ -1,0 +1,86 @@
+"""Shape-model learning on drawn fragments with a planted common shape (seed §7.2, FJS10 §4)."""
+
+import cv2
+import numpy as np
+import torch
+
+from graspnet_affordance.matching.tps import tps_fit
+from graspnet_affordance.vision.codebook import learn_codebook
+from graspnet_affordance.vision.pas import extract_pas
+from graspnet_affordance.vision.shape_model import (
+    deformation_at_scale,
+    fragment_from_contours,
+    learn_shape_models,
+)
+
+# A cup-like outline in box units (box = [-0.5, 0.5] x [-0.35, 0.35] scaled below), as a closed polyline.
+SHAPE = np.array([[-0.3, -0.2], [-0.22, 0.22], [0.22, 0.22], [0.3, -0.2], [0.1, -0.2], [0.1, -0.05],
+                  [-0.1, -0.05], [-0.1, -0.2]])
+
+
+def _polyline_distance(p, poly):
+    a, b = poly, np.roll(poly, -1, 0)
+    ab = b - a
+    t = np.clip(((p[:, None] - a) * ab).sum(-1) / (ab * ab).sum(-1), 0, 1)
+    return np.linalg.norm(p[:, None] - (a + t[..., None] * ab), axis=-1).min(1)
+
+
+def _fragments(n, seed):
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        img = np.full((160, 200), 40, np.uint8)
+        diag = rng.uniform(110, 130)
+        centre = np.array([100, 80]) + rng.normal(0, 3, 2)
+        jitter = SHAPE + rng.normal(0, 0.008, SHAPE.shape)
+        pts = (centre + jitter * diag).round().astype(np.int32)
+        cv2.polylines(img, [pts], True, 220, 2)
+        for _ in range(3):  # clutter strokes at random places
+            a = rng.uniform([0, 0], [200, 160])
+            b = a + rng.normal(0, 25, 2)
+            cv2.line(img, tuple(a.astype(int)), tuple(b.astype(int)), int(rng.integers(120, 255)), 2)
+        size = np.array([0.8, 0.6]) * diag / np.hypot(0.8, 0.6)
+        box = np.concatenate([centre - size / 2, centre + size / 2])
+        out.append((img, box))
+    return out
+
+
+def test_model_points_lie_on_the_planted_shape():
+    frags = []
+    for img, box in _fragments(12, 0):
+        frags.append(fragment_from_contours(extract_pas(img), box))
+    desc = torch.cat([f.pas_descriptor for f in frags])
+    book = learn_codebook(desc, torch.cat([f.pas_strength for f in frags]), threshold=1.0, max_types=30)
+    (model,) = learn_shape_models([frags], book)
+    assert model is not None
+    pts = model["points"].numpy()
+    # the box unit is the diagonal, the planted shape was drawn in those units about the box centre
+    d = _polyline_distance(pts, SHAPE)
+    assert len(pts) >= 20
+    assert np.mean(d < 0.03) > 0.9, np.sort(d)[-10:]
+    # the model covers much of the planted outline, not just one corner
+    probe = np.concatenate([SHAPE[i] + np.linspace(0, 1, 20)[:, None] * (SHAPE[(i + 1) % 8] - SHAPE[i])
+                            for i in range(8)])
+    covered = np.linalg.norm(probe[:, None] - pts[None], axis=-1).min(1)
+    assert np.mean(covered < 0.05) > 0.5
+    # deformation model: mean and basis in the form tps_rpm expects (P = 6 + 2K)
+    K = len(pts)
+    assert model["deformation_mean"].shape == (6 + 2 * K,)
+    assert model["deformation_basis"].shape[0] == 6 + 2 * K
+    assert model["mean_energy"] >= 0 and len(model["energy"]) == 12
+
+
+def test_deformation_at_scale_keeps_the_warp_consistent():
+    # The interpolating TPS of a scaled problem (points and targets times s) has the same linear part and
+    # warp coefficients divided by s: what deformation_at_scale does to a unit-frame deformation model.
+    g = torch.Generator().manual_seed(0)
+    model = torch.rand(1, 15, 2, generator=g, dtype=torch.float64) - 0.5
+    target = model + 0.03 * torch.randn(1, 15, 2, generator=g, dtype=torch.float64)
+    affine, warp = tps_fit(model, target)
+    s = 80.0
+    affine_s, warp_s = tps_fit(model * s, target * s)
+    theta = torch.cat([affine.flatten(1), warp.flatten(1)], -1)[0]
+    mean, basis = deformation_at_scale(theta, torch.eye(36, 3, dtype=torch.float64), torch.tensor([s]))
+    torch.testing.assert_close(mean[0, 6:], warp_s.flatten(), rtol=1e-6, atol=1e-9)
+    torch.testing.assert_close(mean[0, 2:6], affine_s[0, 1:].flatten(), rtol=1e-6, atol=1e-9)
+    assert basis.shape == (1, 36, 3)
