@@ -66,6 +66,7 @@ class CategorizeConfig:
     keep: int = 4
     steps: int = 80
     lr: float = 0.08
+    max_samples: Optional[int] = 64  # samples per object the alignment search sees (L uses all)
     unified_zeta: float = 2.6  # the seed's 13/5 ratio over the single-object zeta
 
 

@@ -170,6 +170,13 @@ class ObjectAligner(nn.Module):
         scale_bounds: (s_min, s_max), the seed's [0.5, 2].
         max_elements: memory bound: starts are processed in chunks so that one
             chunk holds at most this many (start x problem x sample) poses.
+        max_samples: the search sees at most this many samples per problem (a
+            fixed random subset, None: all); the returned L is the mean over all
+            samples after ``polish_steps`` refinement steps on all of them. A
+            rigid-plus-scale fit is determined by far fewer samples than an
+            object has, and the search cost is linear in them.
+        polish_steps: Adam steps on all samples (a tenth of ``lr``) after a
+            subsampled search.
     """
 
     def __init__(
@@ -181,6 +188,8 @@ class ObjectAligner(nn.Module):
         lr: float = 0.08,
         scale_bounds: tuple[float, float] = (0.5, 2.0),
         max_elements: int = 2**22,
+        max_samples: int | None = 64,
+        polish_steps: int = 10,
     ) -> None:
         super().__init__()
         if n_starts < 1 or steps < 0 or explore_steps < 0 or keep < 1:
@@ -194,6 +203,10 @@ class ObjectAligner(nn.Module):
         self.n_starts, self.steps, self.explore_steps, self.keep, self.lr = n_starts, steps, explore_steps, keep, lr
         self.scale_bounds = (float(lo), float(hi))
         self.max_elements = max_elements
+        if max_samples is not None and max_samples < 1:
+            raise ValueError(f"max_samples must be >= 1 or None, got {max_samples}")
+        self.max_samples = max_samples
+        self.polish_steps = polish_steps
 
     def scales_from_logits(self, z: Tensor) -> Tensor:
         """Bounded scales: z (..., 3) -> s (..., 3) in [s_min, s_max]."""
@@ -249,7 +262,15 @@ class ObjectAligner(nn.Module):
         spread = (((p - c2.unsqueeze(-2)).square().sum(-1) * w).sum(-1) / n).sqrt().unsqueeze(-1)
         spread = spread.clamp_min(1e-3 * spread.max().clamp_min(torch.finfo(p.dtype).tiny))  # (..., 1)
         pivot = torch.zeros_like(c2) if target_centroid is None else target_centroid.to(p)
-        data = (p - c2.unsqueeze(-2), q, w, n, spread, pivot)
+        data = full = (p - c2.unsqueeze(-2), q, w, n, spread, pivot)
+        if self.max_samples is not None and self.max_samples < p.shape[-2]:
+            # A fixed random subset per problem (real samples first, padding last).
+            g = torch.Generator(device="cpu").manual_seed(0)
+            keys = torch.rand(mask.shape, generator=g).to(p.device) + (~mask).to(p.dtype)
+            idx = keys.topk(self.max_samples, dim=-1, largest=False).indices  # (..., M)
+            ws = torch.gather(w, -1, idx)
+            data = (torch.gather(full[0], -2, idx.unsqueeze(-1).expand(idx.shape + (3,))),
+                    torch.gather(q, -2, idx.unsqueeze(-1).expand(idx.shape + (4,))), ws, ws.sum(-1), spread, pivot)
 
         q0 = rotation_grid(self.n_starts, dtype=p.dtype, device=p.device)
         q0 = q0.reshape((-1,) + (1,) * len(batch) + (4,)).expand((-1,) + batch + (4,))
@@ -268,6 +289,9 @@ class ObjectAligner(nn.Module):
             state = {k: torch.gather(v, 0, top.unsqueeze(-1).expand(top.shape + v.shape[-1:]))
                      for k, v in state.items()}  # fmt: skip
         state, L = self._optimise(log_prob_fn, data, state, self.steps, decay=True)
+        if data is not full:
+            # A short polish on all samples at a tenth of the step size removes the subset's bias.
+            state, L = self._optimise(log_prob_fn, full, state, self.polish_steps, decay=True, lr=0.1 * self.lr)
         with torch.no_grad():
             rot, r = quat_normalize(state["q"]), quat_normalize(state["r"])
             t, s = state["t0"] + spread * state["delta"], self.scales_from_logits(state["z"])
@@ -276,7 +300,7 @@ class ObjectAligner(nn.Module):
             found = Alignment(rot, t - quat_rotate(rot, c2) + a_inv_c, r, s, L)
             return found.select(L.argmax(0, keepdim=True), dim=0)
 
-    def _optimise(self, log_prob_fn, data, state, steps, decay) -> tuple[dict[str, Tensor], Tensor]:
+    def _optimise(self, log_prob_fn, data, state, steps, decay, lr=None) -> tuple[dict[str, Tensor], Tensor]:
         """Run ``steps`` Adam steps on every start, in memory-bounded chunks of starts.
 
         Returns the final state (each (S, ..., d)) and the final L (S, ...),
@@ -291,8 +315,9 @@ class ObjectAligner(nn.Module):
             part = {key: v[k : k + chunk].clone() for key, v in state.items()}
             params = [part[key].requires_grad_(True) for key in ("q", "r", "delta", "z")]
             if steps > 0:
-                opt = torch.optim.Adam(params, lr=self.lr)
-                eta = self.lr * 0.01 if decay else self.lr
+                lr = self.lr if lr is None else lr
+                opt = torch.optim.Adam(params, lr=lr)
+                eta = lr * 0.01 if decay else lr
                 sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=steps, eta_min=eta)
                 for _ in range(steps):
                     opt.zero_grad(set_to_none=True)

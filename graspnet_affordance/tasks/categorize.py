@@ -90,15 +90,18 @@ def run_categorize(ctx: RunContext) -> dict:
         raise UserError("categorize needs at least two objects")
     # §6.2: the samples matched are each object's training half.
     parts = [o.part("em_train") for o in dm.objects]
-    p, q, mask = pad_samples([a for a, _ in parts], [b for _, b in parts])
-    stacked = stack_mixtures([models[o] for o in objects])
+    # The search runs in float32: twice the speed, and L differs from float64 by far less
+    # than the gaps between categories.
+    p, q, mask = pad_samples([a.float() for a, _ in parts], [b.float() for _, b in parts])
+    stacked = stack_mixtures([models[o] for o in objects]).to(torch.float32)
     aligner = ObjectAligner(n_starts=cfg.n_starts, steps=cfg.steps, explore_steps=cfg.explore_steps, keep=cfg.keep,
-                            lr=cfg.lr)
+                            lr=cfg.lr, max_samples=cfg.max_samples)
     t0 = time.time()
     torch.manual_seed(ctx.cfg.seed)
     L, alignment = pairwise_log_likelihood(stacked, p, q, mask, aligner=aligner)
     align_seconds = time.time() - t0
-    reference = reference_log_density(p, mask)
+    L = L.double()
+    reference = reference_log_density(p.double(), mask)
     m = adjacency(L, reference, cfg.normalisation, cfg.threshold)
     hcs = modified_hcs(m, 0.0)
     labels = hcs.labels
