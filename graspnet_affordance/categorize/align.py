@@ -290,7 +290,11 @@ class ObjectAligner(nn.Module):
                      for k, v in state.items()}  # fmt: skip
         state, L = self._optimise(log_prob_fn, data, state, self.steps, decay=True)
         if data is not full:
-            # A short polish on all samples at a tenth of the step size removes the subset's bias.
+            # The best start on the subset gets a short polish on all samples at a tenth of
+            # the step size, which removes the subset's bias.
+            best = L.argmax(0, keepdim=True)  # (1, ...)
+            state = {k: torch.gather(v, 0, best.unsqueeze(-1).expand(best.shape + v.shape[-1:]))
+                     for k, v in state.items()}  # fmt: skip
             state, L = self._optimise(log_prob_fn, full, state, self.polish_steps, decay=True, lr=0.1 * self.lr)
         with torch.no_grad():
             rot, r = quat_normalize(state["q"]), quat_normalize(state["r"])

@@ -197,6 +197,7 @@ def anneal(
     affine = torch.eye(3, dtype=dtype, device=control.device)[:, 1:].expand(B, 3, 2)
     warp = torch.zeros_like(v0)
     eps = 1e-6
+    floor = 0.9 * math.log(torch.finfo(dtype).tiny)
     for t in cfg.temperatures:
         gamma = t * r0_sq  # (B,)
         inv2g = 0.5 / gamma
@@ -215,7 +216,9 @@ def anneal(
                 row[1] = row[1] - c_o[:, None, None]
                 row.append(c_o[:, None, None] * _unit_pairs(torch.atan2(n_a[..., 1], n_a[..., 0])))
                 col.append(scene_pairs)
-            kern = torch.exp(torch.cat(row, -1) @ torch.cat(col, -1).transpose(1, 2))  # (B, K, N)
+            # Entries below exp(floor) are clamped there: they are 1e-35 of the outlier entry or less,
+            # and subnormal floats would make every product with the kernel several times slower.
+            kern = torch.exp((torch.cat(row, -1) @ torch.cat(col, -1).transpose(1, 2)).clamp_min(floor))  # (B, K, N)
             out_row = torch.exp(log_out[:, None] + f)  # outlier-column entry of each model row
             out_col = torch.exp(log_out[:, None] + g)  # outlier-row entry of each scene column
             v = cm
