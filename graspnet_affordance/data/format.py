@@ -309,7 +309,8 @@ def read_dataset(root: str | os.PathLike, check_images: bool = True) -> GraspDat
     for col in IMAGE_COLUMNS:
         if col in header:
             data.images[col] = np.array([(row.get(col) or "").strip() for row in rows])
-    known = set(REQUIRED_COLUMNS) | set(OPTIONAL_LABELS) | set(OBJECT_POSITION + OBJECT_ORIENTATION) | set(IMAGE_COLUMNS)
+    known = (set(REQUIRED_COLUMNS) | set(OPTIONAL_LABELS) | set(OBJECT_POSITION + OBJECT_ORIENTATION)
+             | set(IMAGE_COLUMNS))
     for col in header:
         if col not in known:
             data.extra_columns[col] = np.array([row.get(col) or "" for row in rows])
@@ -368,7 +369,8 @@ def write_dataset(data: GraspDataset, root: str | os.PathLike) -> Path:
     writer = csv.writer(buf, lineterminator="\n")
     writer.writerow(columns)
     for i in range(len(data)):
-        row = [data.sample_id[i], data.object_id[i]] + [_fmt(v) for v in data.hand_p[i]] + [_fmt(v) for v in data.hand_q[i]]
+        row = [data.sample_id[i], data.object_id[i]]
+        row += [_fmt(v) for v in data.hand_p[i]] + [_fmt(v) for v in data.hand_q[i]]
         for col in OPTIONAL_LABELS:
             if getattr(data, col) is not None:
                 row.append(getattr(data, col)[i])

@@ -245,6 +245,6 @@ def make_object(category: str, rng: np.random.Generator) -> ObjectModel:
         raise ValueError(f"unknown category {category!r}; known: {', '.join(CATEGORIES)}")
     params, parts, types = CATEGORIES[category](rng)
     # Each object its own colours: a category shares shape, not appearance (seed §4.1).
-    colours = {"body": rng.uniform(0.1, 0.95, 3).round(3).tolist(), "accent": rng.uniform(0.1, 0.95, 3).round(3).tolist(),
-               "stripes": int(rng.integers(0, 4))}
+    colours = {"body": rng.uniform(0.1, 0.95, 3).round(3).tolist(),
+               "accent": rng.uniform(0.1, 0.95, 3).round(3).tolist(), "stripes": int(rng.integers(0, 4))}
     return ObjectModel(category, params, parts, types, colours)

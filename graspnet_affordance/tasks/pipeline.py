@@ -6,8 +6,8 @@ import time
 
 from graspnet_affordance.data.format import read_dataset
 from graspnet_affordance.tasks.base import RunContext, log
-from graspnet_affordance.tasks.dataset import format_summary, run_describe, run_generate, summarise
 from graspnet_affordance.tasks.categorize import run_categorize
+from graspnet_affordance.tasks.dataset import format_summary, run_describe, run_generate, summarise
 from graspnet_affordance.tasks.protograsps import run_protograsps
 from graspnet_affordance.tasks.summarize import run_summarize
 
