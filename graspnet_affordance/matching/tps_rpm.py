@@ -17,7 +17,11 @@ pixels and points in unit boxes alike. The defaults are Chui's demo settings
 lambda2 = 0.01 K T) translated to Γ = T / 2 on his fish (``r0^2 = 0.055``),
 with 3 instead of 5 iterations per temperature and 2 warm-started Sinkhorn
 sweeps (Chui: up to 10 from scratch), which cost nothing in accuracy on his
-synthetic tests and save 40% of the time.
+synthetic tests and save 40% of the time, and with half his warp
+regularisation (``lambda1 = 1``, i.e. K T / 2): of 0.5, 1, 2 and 4, the value 1
+gave the lower 100-trial mean error on 31 of the 32 levels of his fish and
+Chinese-character tests against 2 (BENCHMARKS.md), 0.5 gains further on
+deformation and outliers but loses on noise.
 
 Sinkhorn runs on log-domain potentials (f, g) that are carried from one
 iteration to the next: each iteration forms the kernel ``exp(log k + f + g)``
@@ -54,7 +58,7 @@ class TPSRPMConfig:
     anneal_rate: float = 0.93
     iters_per_temperature: int = 3
     sinkhorn_iters: int = 2
-    lambda1: float = 2.0
+    lambda1: float = 1.0
     lambda2: float = 0.02
     outlier_temperature: float = 4.5
     orientation_weight: float = 0.0

@@ -17,7 +17,9 @@ def _one_thread():
     torch.set_num_threads(n)
 
 
-FAST = dict(t_final=0.005, anneal_rate=0.85)
+# A fast schedule (rate 0.85 instead of 0.93) for small planted problems; it needs Chui's
+# full warp regularisation (lambda1 = K T), not the default's half, to stay out of local minima.
+FAST = dict(t_final=0.005, anneal_rate=0.85, lambda1=2.0)
 
 
 def _shape(K, g, dtype=torch.float64):
