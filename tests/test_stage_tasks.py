@@ -86,3 +86,21 @@ def test_summarize_aggregates_jobs(tmp_path):
     assert summary["3"]["adjusted_rand_index"]["std"] == pytest.approx(0.1)
     assert summary["9"]["rand_index"]["mean"] == 1.0 and summary["9"]["folds"] == [0, 1]
     assert (tmp_path / "sweep" / "summary.png").is_file() and (tmp_path / "sweep" / "summary.md").is_file()
+
+
+@pytest.mark.slow
+def test_figures_reach_tensorboard(tmp_path):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    tiny = ["data.synthetic.categories=[mug]", "data.synthetic.objects_per_category=2",
+            "data.synthetic.samples_per_type=40", "protograsps.restarts=6", "protograsps.max_components=3",
+            "categorize.n_starts=8", "categorize.steps=20", "progress=false"]
+    ctx = RunContext(config(tiny), tmp_path)
+    run_categorize(ctx)  # runs protograsps first
+    ctx.close()
+    acc = EventAccumulator(str(tmp_path / "tensorboard"), size_guidance={"images": 0})
+    acc.Reload()
+    tags = set(acc.Tags()["images"])
+    assert {"protograsps_model/mug_1", "protograsps_model/mug_2", "categorize/adjacency",
+            "categorize_unified/0"} <= tags, tags
+    assert any(t.startswith("categorize/hcs_graph") for t in tags)

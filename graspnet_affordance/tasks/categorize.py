@@ -139,6 +139,11 @@ def run_categorize(ctx: RunContext) -> dict:
         if labels_true:
             type_agreement[str(c)] = grasp_type_agreement(u.grasp_type, np.array(labels_true))
         log.info("category %d: %d objects, %d grasp types", c, len(members), int(u.model.active().sum()))
+        if ctx.cfg.protograsps.figures:  # Fig. 6.1 b: the unified model on all members' aligned samples
+            from graspnet_affordance.plots import pose_mixture_figure
+
+            title = f"category {c} ({', '.join(objects[i] for i in members[:3])}{', ...' if len(members) > 3 else ''})"
+            ctx.writer.add_figure(f"categorize_unified/{c}", pose_mixture_figure(u.model, u.p, u.q, title), 0)
     metrics["unified_seconds"] = time.time() - t1
     if type_agreement:
         metrics["grasp_type_ari_per_category"] = type_agreement
