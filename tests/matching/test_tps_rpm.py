@@ -177,3 +177,17 @@ def test_degenerate_inputs_raise_or_are_defined():
     assert all(torch.isfinite(x).all() for x in res[:9])
     with pytest.raises(ValueError, match="lambda1"):
         TPSRPM(lambda1=0.0)
+
+
+DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_same_result_on_every_device(device):
+    # On CPU this is the float32-vs-float64 agreement; with a GPU, CUDA against the CPU result.
+    model, scene, _, _ = _planted(B=3)
+    ref = tps_rpm(model, scene, **FAST)
+    res = tps_rpm(model.to(device, torch.float32), scene.to(device, torch.float32), **FAST)
+    assert res.warped.device.type == device and res.warped.dtype == torch.float32
+    torch.testing.assert_close(res.warped.cpu().double(), ref.warped, atol=2e-3, rtol=0)
+    torch.testing.assert_close(res.score.cpu().double(), ref.score, atol=1e-2, rtol=1e-3)
