@@ -104,6 +104,7 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=80)
     ap.add_argument("--explore", type=int, default=20)
     ap.add_argument("--keep", type=int, default=4)
+    ap.add_argument("--lr", type=float, default=0.08)
     args = ap.parse_args()
     torch.set_num_threads(2)
     gen = torch.Generator().manual_seed(0)
@@ -113,7 +114,8 @@ def main() -> None:
     models = stack_mixtures(objects)  # batch (50,)
     p, q = models.sample(60, generator=gen)  # (50, 60, 3), (50, 60, 4)
 
-    aligner = ObjectAligner(n_starts=args.starts, steps=args.steps, explore_steps=args.explore, keep=args.keep)
+    aligner = ObjectAligner(n_starts=args.starts, steps=args.steps, explore_steps=args.explore, keep=args.keep,
+                            lr=args.lr)
     t0 = time.perf_counter()
     L, _ = pairwise_log_likelihood(models, p, q, aligner=aligner)
     t_batched = time.perf_counter() - t0
@@ -133,7 +135,8 @@ def main() -> None:
     L_s = np.array(L_scipy)
 
     print(f"machine: {torch.get_num_threads()} torch threads, float32 batched, float64 scipy")
-    print(f"aligner: {args.starts} starts, {args.explore} explore steps, keep {args.keep}, {args.steps} refine steps")
+    print(f"aligner: {args.starts} starts, {args.explore} explore steps, keep {args.keep}, {args.steps} refine steps, "
+          f"lr {args.lr}")
     print()
     print("| method | alignments | wall [s] | per alignment [ms] | ratio |")
     print("|---|---|---|---|---|")
