@@ -126,8 +126,13 @@ def e_step(mixture: PoseMixture, features: Tensor) -> tuple[Tensor, Tensor]:
         log_lik: (...) total log-likelihood Σₙ log Σₖ πₖ fₖ(xₙ).
     """
     log_joint = _log_joint(mixture, features)  # (N, S, K)
-    ll_n = torch.logsumexp(log_joint, dim=-1)
-    resp = torch.exp(log_joint - ll_n[..., None])
+    # A softmax with one exp: shift by the row maximum in place, exponentiate in place, normalise.
+    top = log_joint.amax(-1, keepdim=True)
+    top = torch.where(torch.isfinite(top), top, torch.zeros_like(top))
+    e = log_joint.sub_(top).exp_()
+    total = e.sum(-1, keepdim=True)
+    ll_n = (top + torch.log(total)).squeeze(-1)
+    resp = e / total if e.requires_grad else e.div_(total)  # exp_ saved e for backward
     batch, K = mixture.batch_shape, mixture.num_components
     return resp.reshape((features.shape[0],) + batch + (K,)).movedim(0, -2), ll_n.sum(0).reshape(batch)
 
