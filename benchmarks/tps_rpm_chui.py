@@ -6,11 +6,13 @@ batch; pycpd (DeformableRegistration, alpha=beta=2, tolerance 1e-8, 1000 iterati
 runs on the first ``--cpd-trials`` trials of each level because it is slow.
 
     python benchmarks/tps_rpm_chui.py [--threads 1] [--cpd-trials 10] [--plot docs/figures/tps_rpm_chui.png]
+    python benchmarks/tps_rpm_chui.py --cpd-trials 0 --plot "" --config '{"lambda1": 2.0}'   # another setting
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import time
 from pathlib import Path
 
@@ -57,6 +59,7 @@ def main() -> None:
     ap.add_argument("--dtype", default="float32")
     ap.add_argument("--plot", default="docs/figures/tps_rpm_chui.png")
     ap.add_argument("--only", default=None, help="run one level, e.g. chinese:outlier:5")
+    ap.add_argument("--config", default="{}", help='TPSRPM settings as JSON, e.g. \'{"lambda1": 2.0}\'')
     ap.add_argument("--plot-from", default=None, help="redraw the plot from a saved printout of this script")
     args = ap.parse_args()
     if args.plot_from:
@@ -69,7 +72,7 @@ def main() -> None:
         return
     torch.set_num_threads(args.threads)
     dtype = getattr(torch, args.dtype)
-    matcher = TPSRPM()  # one configuration for every level and both shapes
+    matcher = TPSRPM(**json.loads(args.config))  # one configuration for every level and both shapes
     rows = []
     print(f"threads={args.threads} dtype={args.dtype} config: {matcher.extra_repr()}")
     hdr = (f"{'shape':8s}{'test':8s}{'lvl':>4s}{'ours100':>9s}{'ours5':>8s}{'orig5':>8s}{'cpd':>8s}{'ours10':>8s}"

@@ -73,13 +73,13 @@ def main() -> None:
     for job in jobs:
         _, L, ref, truth = load_job(job)
         Lt = torch.from_numpy(L)
-        s = {"raw": similarity_matrix(Lt),
-             "relative": similarity_matrix(relative_log_likelihood(Lt, torch.from_numpy(ref))),
-             "gap": similarity_matrix(Lt)}  # fmt: skip
+        raw = similarity_matrix(Lt)
+        s = {"raw": raw, "relative": similarity_matrix(relative_log_likelihood(Lt, torch.from_numpy(ref))), "gap": raw}
         for k, grid in GRIDS.items():
             rows = threshold_sweep(s[k], grid, truth, mode="gap" if k == "gap" else "seed")
             results[k].append([r["ari"] for r in rows])
-        print(f"{job}: ARI raw@0 {results['raw'][-1][20]:.3f}, relative@0 {results['relative'][-1][20]:.3f}")
+        at0 = {k: results[k][-1][int(np.argmin(np.abs(GRIDS[k])))] for k in ("raw", "relative")}
+        print(f"{job}: ARI raw@0 {at0['raw']:.3f}, relative@0 {at0['relative']:.3f}")
 
     import matplotlib
 

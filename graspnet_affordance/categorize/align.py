@@ -192,10 +192,10 @@ class ObjectAligner(nn.Module):
         polish_steps: int = 10,
     ) -> None:
         super().__init__()
-        if n_starts < 1 or steps < 0 or explore_steps < 0 or keep < 1:
+        if n_starts < 1 or steps < 0 or explore_steps < 0 or keep < 1 or polish_steps < 0:
             raise ValueError(
-                f"need n_starts >= 1, keep >= 1, steps >= 0, explore_steps >= 0; got {n_starts}, {keep}, {steps}, "
-                f"{explore_steps}"
+                f"need n_starts >= 1, keep >= 1, steps >= 0, explore_steps >= 0, polish_steps >= 0; got {n_starts}, "
+                f"{keep}, {steps}, {explore_steps}, {polish_steps}"
             )
         lo, hi = scale_bounds
         if not 0.0 < lo <= 1.0 <= hi:
@@ -312,6 +312,7 @@ class ObjectAligner(nn.Module):
         """
         p = data[0]
         S = state["q"].shape[0]
+        lr = self.lr if lr is None else lr
         chunk = max(1, min(S, self.max_elements // max(1, p[..., 0].numel())))
         out_states, out_L = [], []
         # Chunks of starts only bound memory; each chunk is one batched search.
@@ -319,7 +320,6 @@ class ObjectAligner(nn.Module):
             part = {key: v[k : k + chunk].clone() for key, v in state.items()}
             params = [part[key].requires_grad_(True) for key in ("q", "r", "delta", "z")]
             if steps > 0:
-                lr = self.lr if lr is None else lr
                 opt = torch.optim.Adam(params, lr=lr)
                 eta = lr * 0.01 if decay else lr
                 sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=steps, eta_min=eta)
