@@ -26,6 +26,8 @@ class SyntheticConfig:
     image_width: int = 320
     image_height: int = 240
     seed: int = 0
+    views_per_type: int = 12  # image triplets per (object, grasp type); 0: no images (no visual stages)
+    image_noise: float = 0.0
     cache_dir: Optional[str] = None  # default: $GRASPNET_CACHE or ~/.cache/graspnet_affordance
 
 
@@ -71,6 +73,27 @@ class CategorizeConfig:
 
 
 @dataclass
+class VisualLearningConfig:
+    codebook_threshold: float = 1.0  # PAS descriptor distance at which codebook clusters stop merging
+    max_types: int = 30  # PAS types per category codebook
+    min_fragments: int = 3  # an aspect cluster needs this many training images to learn a model
+    window_metres: float = 0.15  # a fragment's window: this size at the object's depth (0: from the box)
+    context: float = 1.0  # without object poses: the grasp-region box widened by this (x size)
+    min_window: float = 48.0  # and at least this many pixels wide and high
+    suppress_background: bool = True  # PAS from the object image with the triplet's background greyed out
+    low: float = 0.02  # edge thresholds, smoothing and segment lengths of PAS extraction (320 x 240 images)
+    high: float = 0.05
+    sigma: float = 0.8
+    min_length: float = 6.0
+    min_link_edgels: int = 8
+    hypotheses: int = 5  # Hough seeds matched per model and validation image
+    max_validation_images: int = 40  # per category
+    measure: str = "kappa"  # kappa | ksd (step II's threshold criterion, seed §8.4.2)
+    kappa_threshold: float = 0.1  # step II drops models whose best criterion is below this
+    figures: bool = True
+
+
+@dataclass
 class SummarizeConfig:
     sweep_dir: Optional[str] = None  # a multirun directory to aggregate
 
@@ -81,6 +104,7 @@ class Config:
     task: TaskConfig = field(default_factory=TaskConfig)
     protograsps: ProtoGraspConfig = field(default_factory=ProtoGraspConfig)
     categorize: CategorizeConfig = field(default_factory=CategorizeConfig)
+    visual_learning: VisualLearningConfig = field(default_factory=VisualLearningConfig)
     summarize: SummarizeConfig = field(default_factory=SummarizeConfig)
     seed: int = 0
     from_run: Optional[str] = None  # read earlier stages' artefacts from this run directory

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import matplotlib
 
 matplotlib.use("Agg")
@@ -140,6 +142,63 @@ def errorbar_figure(x, series: dict, xlabel: str, ylabel: str, title: str = ""):
     ax.set_ylabel(ylabel)
     ax.set_title(title, fontsize=9)
     ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+def shape_model_montage(panels: list[dict], columns: int = 4, title: str = ""):
+    """Shape models drawn over training images (Fig. 7.4): one panel per model.
+
+    Each panel: ``image`` (H, W, 3) uint8, ``box`` (4,) [x0, y0, x1, y1] of the grasp region,
+    ``points`` (K, 2) and ``orientation`` (K,) of the model in its frame (origin = box centre,
+    ``unit`` pixels per frame unit, default the box diagonal), ``label`` (text above the panel).
+    The view is cropped around the box.
+    """
+    n = max(len(panels), 1)
+    cols = min(columns, n)
+    rows = math.ceil(n / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(2.4 * cols, 2.4 * rows + 0.3), squeeze=False)
+    for ax in axes.flat:
+        ax.axis("off")
+    for ax, p in zip(axes.flat, panels):
+        img, box = p["image"], np.asarray(p["box"], float)
+        centre = (box[:2] + box[2:]) / 2
+        diag = float(p.get("unit", np.hypot(*(box[2:] - box[:2]))))
+        pts = centre + diag * np.asarray(p["points"], float)
+        o = np.asarray(p["orientation"], float)
+        half = 0.75 * diag
+        x0, y0 = max(centre[0] - half, 0), max(centre[1] - half, 0)
+        x1, y1 = min(centre[0] + half, img.shape[1]), min(centre[1] + half, img.shape[0])
+        ax.imshow(img)
+        ax.add_patch(plt.Rectangle(box[:2], *(box[2:] - box[:2]), fill=False, color="yellow", lw=0.8, ls="--"))
+        d = 0.012 * diag * np.stack([np.cos(o), np.sin(o)], -1)
+        ax.plot(np.stack([pts[:, 0] - d[:, 0], pts[:, 0] + d[:, 0]]), np.stack([pts[:, 1] - d[:, 1],
+                                                                               pts[:, 1] + d[:, 1]]),
+                color="lime", lw=1.6)
+        ax.set_xlim(x0, x1)
+        ax.set_ylim(y1, y0)
+        ax.set_title(p.get("label", ""), fontsize=7)
+    if title:
+        fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
+def kappa_figure(thresholds: np.ndarray, values: dict, chosen: dict, ylabel: str = "Cohen's kappa"):
+    """Fig. 7.5: criterion against the model threshold, one curve per model, the chosen t* marked."""
+    fig, ax = plt.subplots(figsize=(5, 3.4))
+    for name, y in values.items():
+        t = np.asarray(thresholds[name], float)
+        ok = np.isfinite(t)
+        line = ax.plot(t[ok], np.asarray(y, float)[ok], marker=".", lw=1, label=name)[0]
+        if name in chosen and np.isfinite(chosen[name][0]):
+            ax.plot([chosen[name][0]], [chosen[name][1]], "o", mfc="none", color=line.get_color(), ms=9)
+    ax.axhline(0, color="grey", lw=0.8)
+    ax.set_xlabel("model threshold t (match score)")
+    ax.set_ylabel(ylabel)
+    if 1 < len(values) <= 10:
+        ax.legend(fontsize=6)
     ax.grid(alpha=0.3)
     fig.tight_layout()
     return fig

@@ -54,6 +54,8 @@ class SyntheticSpec:
     image_width: int = 320
     image_height: int = 240
     seed: int = 0
+    views_per_type: int = 0  # image triplets rendered per (object, grasp type); 0: no images
+    image_noise: float = 0.0  # sensor noise std of the rendered images, grey levels
 
     def validate(self) -> None:
         unknown = [c for c in self.categories if c not in CATEGORIES]
@@ -63,9 +65,15 @@ class SyntheticSpec:
             raise ValueError("objects_per_category and samples_per_type must be >= 1")
         if self.position_noise < 0 or self.orientation_noise_deg < 0:
             raise ValueError("noise levels must be >= 0")
+        if self.views_per_type < 0 or self.image_noise < 0:
+            raise ValueError("views_per_type and image_noise must be >= 0")
 
     def digest(self) -> str:
-        payload = json.dumps({"version": GENERATOR_VERSION, **asdict(self)}, sort_keys=True)
+        fields = asdict(self)
+        if not self.views_per_type:  # data sets without images keep the digest they had before images existed
+            fields.pop("views_per_type")
+            fields.pop("image_noise")
+        payload = json.dumps({"version": GENERATOR_VERSION, **fields}, sort_keys=True)
         return hashlib.sha256(payload.encode()).hexdigest()[:16]
 
 
@@ -215,10 +223,19 @@ def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def write_synthetic(spec: SyntheticSpec, root: str | os.PathLike) -> Path:
-    """Generate and write the data set to ``root`` (with a manifest of its content hash)."""
+def write_synthetic(spec: SyntheticSpec, root: str | os.PathLike, progress: bool = True) -> Path:
+    """Generate and write the data set to ``root`` (with a manifest of its content hash).
+
+    With ``spec.views_per_type > 0`` the image triplets are rendered too (``data.images.add_images``).
+    """
     root = Path(root)
-    write_dataset(generate(spec), root)
+    data = generate(spec)
+    if spec.views_per_type:
+        from graspnet_affordance.data.images import add_images
+
+        data = add_images(data, root, views_per_type=spec.views_per_type, seed=spec.seed,
+                          noise_std=spec.image_noise, progress=progress)
+    write_dataset(data, root)
     manifest = {"spec": asdict(spec), "generator_version": GENERATOR_VERSION, "digest": spec.digest(),
                 "samples_sha256": _sha256(root / "samples.csv")}
     (root / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")

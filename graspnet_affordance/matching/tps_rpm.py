@@ -144,6 +144,12 @@ def _unit_pairs(theta: Tensor) -> Tensor:
     return torch.stack([c * c, 2 * c * s, s * s], dim=-1)
 
 
+def _project(theta: Tensor, mean: Tensor, projector: Tensor, strength: float) -> Tensor:
+    """Move (B, P) TPS parameters ``strength`` of the way onto the affine subspace ``mean + span``."""
+    proj = mean + ((theta - mean).unsqueeze(1) @ projector.transpose(1, 2)).squeeze(1)
+    return theta + strength * (proj - theta)
+
+
 def anneal(
     control: Tensor,
     scene: Tensor,
@@ -238,9 +244,18 @@ def anneal(
 
             affine, warp = tps_solve(system, target, lam1, lam2)
             if deformation is not None:
-                theta = torch.cat([affine.flatten(1), warp.flatten(1)], -1)
-                proj = mean + ((theta - mean).unsqueeze(1) @ projector.transpose(1, 2)).squeeze(1)
-                theta = theta + cfg.deformation_strength * (proj - theta)
+                theta = _project(torch.cat([affine.flatten(1), warp.flatten(1)], -1), mean, projector,
+                                 cfg.deformation_strength)
+                # The joint solve's affine part fits the targets together with the unconstrained warp; once
+                # the warp is constrained it no longer does (a rigid shape with the warp removed drifts away,
+                # measured). Refit the affine to the targets given the constrained warp, then project again.
+                warp = theta[:, 6:].reshape(B, K, 2)
+                hom = system.hom
+                resid = (target - system.kernel @ warp) * rm.unsqueeze(-1)
+                normal = hom.transpose(1, 2) @ hom + 1e-9 * torch.eye(3, dtype=dtype, device=control.device)
+                affine = torch.linalg.solve(normal, hom.transpose(1, 2) @ resid)
+                theta = _project(torch.cat([affine.flatten(1), warp.flatten(1)], -1), mean, projector,
+                                 cfg.deformation_strength)
                 affine, warp = theta[:, :6].reshape(B, 3, 2), theta[:, 6:].reshape(B, K, 2)
             if stereo:
                 # Γ as a pull strength needs to live in [0, 1/2]: use Γ / Γ_init.

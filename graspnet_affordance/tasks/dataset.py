@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import shutil
 import time
 from collections import Counter
@@ -74,6 +75,13 @@ def run_describe(ctx: RunContext) -> dict:
     return s
 
 
+def _link_or_copy(src, dst):
+    try:
+        os.link(src, dst)
+    except OSError:
+        shutil.copy2(src, dst)
+
+
 def run_generate(ctx: RunContext) -> dict:
     """Generate (or take from the cache) the synthetic data set and copy it into the run directory."""
     started = time.time()
@@ -85,7 +93,7 @@ def run_generate(ctx: RunContext) -> dict:
     if not (target / "done.json").is_file():
         tmp = ctx.run_dir / ".dataset.tmp"
         shutil.rmtree(tmp, ignore_errors=True)
-        shutil.copytree(cached.root, tmp)
+        shutil.copytree(cached.root, tmp, copy_function=_link_or_copy)  # images: hard links where possible
         shutil.rmtree(target, ignore_errors=True)
         tmp.rename(target)
     data = read_dataset(target)

@@ -10,6 +10,7 @@ from graspnet_affordance.tasks.categorize import run_categorize
 from graspnet_affordance.tasks.dataset import format_summary, run_describe, run_generate, summarise
 from graspnet_affordance.tasks.protograsps import run_protograsps
 from graspnet_affordance.tasks.summarize import run_summarize
+from graspnet_affordance.tasks.visual_learning import run_visual_learning
 
 
 def _dataset_stage(ctx: RunContext) -> dict:
@@ -26,12 +27,21 @@ def _dataset_stage(ctx: RunContext) -> dict:
     return s
 
 
+VISUAL = ("visual_learning",)  # stages that need image triplets
 # Stage name -> function; the pipeline runs them in this order.
 STAGES = {
     "dataset": _dataset_stage,
     "protograsps": run_protograsps,
     "categorize": run_categorize,
+    "visual_learning": run_visual_learning,
 }
+
+
+def _has_images(ctx: RunContext) -> bool:
+    if ctx.cfg.data.source == "synthetic":
+        return int(ctx.cfg.data.synthetic.views_per_type) > 0
+    col = ctx.dataset().images.get("img_obj_left")
+    return col is not None and bool((col != "").any())
 
 
 def run_pipeline(ctx: RunContext) -> dict:
@@ -41,6 +51,9 @@ def run_pipeline(ctx: RunContext) -> dict:
         from graspnet_affordance.errors import UserError
 
         raise UserError(f"task.stages: unknown stage(s) {unknown}; known: {', '.join(STAGES)}")
+    if not ctx.cfg.task.stages and not _has_images(ctx):
+        log.warning("the data set has no images: stages %s skipped", ", ".join(n for n in names if n in VISUAL))
+        names = [n for n in names if n not in VISUAL]
     results = {}
     for name in names:
         if name != "dataset" and ctx.is_done(name):
@@ -59,4 +72,5 @@ TASKS = {
     "protograsps": run_protograsps,
     "categorize": run_categorize,
     "summarize": run_summarize,
+    "visual_learning": run_visual_learning,
 }

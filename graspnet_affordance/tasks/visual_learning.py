@@ -10,6 +10,7 @@ Artefacts in ``<run_dir>/visual_learning``: ``bank.pt`` (plain tensors and lists
 
 from __future__ import annotations
 
+import os
 import time
 
 import numpy as np
@@ -22,9 +23,9 @@ from graspnet_affordance.errors import UserError
 from graspnet_affordance.io import atomic_json_and_torch
 from graspnet_affordance.matching.hough import HoughGrid, hough_hypotheses
 from graspnet_affordance.matching.tps_rpm import tps_rpm
-from graspnet_affordance.tasks.base import RunContext, log
+from graspnet_affordance.tasks.base import RunContext, log, progress
 from graspnet_affordance.vision.codebook import learn_codebook, soft_assign
-from graspnet_affordance.vision.contact import read_rgb
+from graspnet_affordance.vision.contact import read_rgb, suppress_background
 from graspnet_affordance.vision.filtering import energy_filter, sweep_thresholds
 from graspnet_affordance.vision.pas import extract_pas
 from graspnet_affordance.vision.shape_model import (
@@ -36,8 +37,12 @@ from graspnet_affordance.vision.shape_model import (
 )
 
 STAGE = "visual_learning"
-DEFAULTS = dict(codebook_threshold=1.0, max_types=30, kappa_threshold=0.1, measure="kappa", hypotheses=3,
-                min_fragments=3, max_validation_images=40)
+# PAS extraction on the 320 x 240 renders: objects span 40-80 pixels, so thresholds and lengths are lower
+# than extract_pas' defaults (measured: the defaults find 20-50 segments per image, mostly not on the object).
+PAS_OPTIONS = dict(low=0.02, high=0.05, sigma=0.8, min_length=6.0, min_link_edgels=8)
+DEFAULTS = dict(codebook_threshold=1.0, max_types=30, kappa_threshold=0.1, measure="kappa", hypotheses=5,
+                min_fragments=3, max_validation_images=40, context=1.0, min_window=48.0, window_metres=0.15,
+                suppress_background=True, figures=True, **PAS_OPTIONS)
 DETECT = dict(t_init=0.05, t_final=0.002, anneal_rate=0.85, orientation_weight=1.0)
 
 
@@ -45,8 +50,11 @@ def _camera_hand(d, rows):
     return G.quat_multiply(torch.as_tensor(d.obj_q[rows]), torch.as_tensor(d.hand_q[rows]))
 
 
-def match_bank(models: list[dict], contours, book, hypotheses: int = 3):
+def match_bank(models: list[dict], contours, book, hypotheses: int = 3, scale_range: tuple | None = (0.7, 1.4)):
     """Best match of every model in one image: Hough seeds, then TPS-RPM for all (model, seed) pairs at once.
+
+    ``scale_range``: the Hough scales searched, relative to the models' training window diagonals (the
+    camera sees the table from a known distance); ``None`` searches 8 to 400 pixels.
 
     Returns: score (M,) (-inf without a hypothesis), box (M, 4), warped points (M, K, 2) of the best seed.
     """
@@ -74,9 +82,14 @@ def match_bank(models: list[dict], contours, book, hypotheses: int = 3):
     if len(pas) == 0:
         return torch.full((M,), -np.inf, dtype=dt), torch.zeros(M, 4, dtype=dt), pts
     h, w = contours.edges.mask.shape
+    if scale_range is None:
+        grid = HoughGrid(w, h, bin_xy=8.0, scale_min=8.0, scale_max=400.0)
+    else:
+        diag = [float(m["box_diagonal"]) for m in models]
+        grid = HoughGrid(w, h, bin_xy=4.0, scale_min=scale_range[0] * min(diag), scale_max=scale_range[1] * max(diag),
+                         bin_log_scale=0.1)
     hyp = hough_hypotheses(ppos, pscale, ptype, torch.as_tensor(pas.location), torch.as_tensor(pas.scale),
-                           soft_assign(book, pas.descriptor).to(dt), HoughGrid(w, h, bin_xy=8.0, scale_min=8.0,
-                                                                               scale_max=400.0),
+                           soft_assign(book, pas.descriptor).to(dt), grid,
                            image_strength=torch.as_tensor(pas.strength), model_weight=pw, model_mask=qmask,
                            top_k=hypotheses)
     seg_pts, seg_ori = sample_segments(contours.segments.back, contours.segments.front, 4)
@@ -100,12 +113,75 @@ def match_bank(models: list[dict], contours, book, hypotheses: int = 3):
     score = torch.where(hyp.valid.reshape(-1), res.score, torch.full_like(res.score, -np.inf)).view(M, H)
     best = score.argmax(1)
     b = torch.arange(M) * H + best
-    good = pmask[model_of[b]] & (res.outlier[b] < 0.5)
-    good = torch.where(good.any(1, keepdim=True), good, pmask[model_of[b]])
-    wp = res.warped[b]
-    big = torch.tensor(1e9, dtype=dt)
-    box = torch.cat([torch.where(good[..., None], wp, big).amin(1), torch.where(good[..., None], wp, -big).amax(1)], 1)
-    return score.max(1).values, box, wp
+    # The match's grasp region: the model's region box placed by the seed, then moved and scaled by the
+    # affine part of the fitted TPS (its centre through the affine map, its size by sqrt |det A|). The warp
+    # is left out: the region's corners can lie away from the model's points, where a TPS extrapolates badly.
+    region = torch.stack([m["region"].to(dt) for m in models])  # (M, 4)
+    mid = centre[b] + scale[b, None] * (region[:, :2] + region[:, 2:]) / 2  # (M, 2) pixels
+    half = scale[b, None] * (region[:, 2:] - region[:, :2]) / 2
+    A = res.affine[b]  # (M, 3, 2) in image coordinates: x -> A[0] + x A[1:]
+    mid = A[:, 0] + (mid.unsqueeze(1) @ A[:, 1:]).squeeze(1)
+    half = half * torch.linalg.det(A[:, 1:]).abs().sqrt().clamp(0.5, 2.0)[:, None]
+    box = torch.cat([mid - half, mid + half], 1)
+    return score.max(1).values, box, res.warped[b]
+
+
+def _figures(ctx, d, region_boxes, models, meta, keep1, keep2, sweep, groups, gidx, opts, out) -> None:
+    """Fig. 7.4 (models over a training fragment, per category), Fig. 7.5 (criterion vs threshold per
+    grasp type), model counts per filter step: PNGs in ``out`` and the same in TensorBoard."""
+    from graspnet_affordance import plots
+
+    w = ctx.writer
+    for cat in sorted({m["category"] for m in meta}):
+        ids = [i for i, m in enumerate(meta) if m["category"] == cat]
+        # the lowest-energy model of each (grasp type, aspect), grasp types interleaved, at most 12 panels
+        ids.sort(key=lambda i: (meta[i]["group"], models[i]["mean_energy"]))
+        by_type: dict = {}
+        for i in ids:
+            by_type.setdefault(meta[i]["group"], []).append(i)
+        order = [i for k in range(max(len(v) for v in by_type.values())) for v in by_type.values() if k < len(v)]
+        panels = []
+        for i in order[:12]:
+            r = next((r for r in meta[i]["rows"] if np.isfinite(region_boxes[r, 0]).all()), None)
+            if r is None:
+                continue
+            box = region_boxes[r, 0]
+            img = read_rgb(d.image_path("img_obj_left", r), d.sample_id[r], "img_obj_left")
+            m = models[i]
+            size = np.asarray(box[2:], float) - box[:2]
+            unit = float(np.hypot(*np.maximum(size * (1 + opts["context"]), opts["min_window"])))
+            state = "kept" if bool(keep2[i]) else ("step II drop" if bool(keep1[i]) else "step I drop")
+            panels.append({"image": img, "box": np.asarray(box, float), "unit": unit, "points": m["points"].numpy(),
+                           "orientation": m["orientation"].numpy(),
+                           "label": f"{meta[i]['group'].partition('/')[2]} a{meta[i]['cluster']}\n"
+                                    f"E={m['mean_energy']:.3f} {state}"})
+        fig = plots.shape_model_montage(panels, 4, f"{cat}: shape models over a training image (green)")
+        w.add_figure(f"visual_learning_models/{cat}", fig, 0, close=False)
+        plots.save(fig, out / f"models_{cat}.png")
+    label = "Cohen's kappa" if opts["measure"] == "kappa" else "KSD"
+    curve = sweep.kappa if opts["measure"] == "kappa" else sweep.ksd
+    for n, g in enumerate(groups):
+        ids = [i for i in range(len(models)) if int(gidx[i]) == n and bool(keep1[i])]
+        if not ids:
+            continue
+        names = [f"a{meta[i]['cluster']}" for i in ids]
+        fig = plots.kappa_figure({k: sweep.thresholds[i].numpy() for k, i in zip(names, ids)},
+                                 {k: curve[i].numpy() for k, i in zip(names, ids)},
+                                 {k: (float(sweep.threshold[i]), float(sweep.value[i])) for k, i in zip(names, ids)},
+                                 label)
+        w.add_figure(f"visual_learning_kappa/{g}", fig, 0, close=False)
+        plots.save(fig, out / f"kappa_{g.replace('/', '__')}.png")
+    steps = {"learned": torch.ones(len(models), dtype=torch.bool), "after step I": keep1, "after step II": keep2}
+    x = np.arange(len(groups))
+    fig, ax = plots.plt.subplots(figsize=(max(6, 0.3 * len(groups)), 3.6))
+    for k, (name, keep) in enumerate(steps.items()):
+        ax.bar(x + (k - 1) * 0.28, [int((keep & (gidx == n)).sum()) for n in range(len(groups))], 0.28, label=name)
+    ax.set_xticks(x, groups, rotation=75, fontsize=6)
+    ax.set_ylabel("shape models")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    w.add_figure("visual_learning/model_counts", fig, 0, close=False)
+    plots.save(fig, out / "model_counts.png")
 
 
 def run_visual_learning(ctx: RunContext, **overrides) -> dict:
@@ -117,7 +193,7 @@ def run_visual_learning(ctx: RunContext, **overrides) -> dict:
     d = ctx.dataset()
     if "img_obj_left" not in d.images or not (np.asarray(d.images["img_obj_left"]) != "").any():
         raise UserError("visual_learning needs an imaged data set (run add_images / data with images)")
-    dm = ImageDataModule(d)
+    dm = ImageDataModule(d, workers=min(8, os.cpu_count() or 1))
     dm.setup()
     cats = {}
     for o, c in zip(d.object_id, d.category, strict=True):
@@ -127,17 +203,33 @@ def run_visual_learning(ctx: RunContext, **overrides) -> dict:
     val = {o for s in split.values() for o in s["val"]}
     cache: dict = {}
 
+    pas_options = {k: opts[k] for k in PAS_OPTIONS}
+
     def contours(col, i):
+        """PAS of an object image (``img_obj_<side>``), the background suppressed where configured."""
         if (col, i) not in cache:
-            cache[(col, i)] = extract_pas(read_rgb(d.image_path(col, i), d.sample_id[i], col))
+            img = read_rgb(d.image_path(col, i), d.sample_id[i], col)
+            if opts["suppress_background"]:
+                bg = col.replace("img_obj_", "img_bg_")
+                img = suppress_background(img, read_rgb(d.image_path(bg, i), d.sample_id[i], bg))
+            cache[(col, i)] = extract_pas(img, **pas_options)
         return cache[(col, i)]
+
+    f_px = float(d.camera.P_left[0, 0])
+
+    def window(r):
+        """Fragment window in pixels: window_metres at the object's depth (context around the box without poses)."""
+        if opts["window_metres"] and d.obj_p is not None and d.obj_p[r, 2] > 0:
+            return opts["window_metres"] * f_px / float(d.obj_p[r, 2])
+        return None
 
     clusters, frags = [], []
     for c in dm.clusters:
         rows = [r for r in c["rows"] if d.object_id[r] in train]
         if len(rows) < opts["min_fragments"]:
             continue
-        fs = [fragment_from_contours(contours(f"img_obj_{s}", r), dm.region_boxes[r, v])
+        fs = [fragment_from_contours(contours(f"img_obj_{s}", r), dm.region_boxes[r, v], context=opts["context"],
+                                     min_window=opts["min_window"], window=window(r))
               for r in rows for v, s in enumerate(("left", "right")) if np.isfinite(dm.region_boxes[r, v]).all()]
         clusters.append({**c, "rows": np.asarray(rows)})
         frags.append(fs)
@@ -173,6 +265,8 @@ def run_visual_learning(ctx: RunContext, **overrides) -> dict:
     V = max([len(v) for v in val_rows.values()] + [1])
     score = torch.full((M, V), -np.inf, dtype=torch.float64)
     label = torch.full((M, V), -1, dtype=torch.long)
+    bar = progress(None, "visual_learning: validation images", bool(ctx.cfg.get("progress", True)),
+                   total=sum(len(v) for v in val_rows.values()))
     for cat, rows in val_rows.items():
         ids = [i for i in range(M) if meta[i]["category"] == cat and bool(keep1[i])]
         if not ids:
@@ -184,6 +278,7 @@ def run_visual_learning(ctx: RunContext, **overrides) -> dict:
         for j, q in enumerate(q_est):
             qe[j, : len(q)], qm[j, : len(q)] = q, True
         for v, r in enumerate(rows):  # one image at a time: all its models in one batched match
+            bar.update(1)
             s, box, _ = match_bank([models[i] for i in ids], contours("img_obj_left", r), books[cat],
                                    opts["hypotheses"])
             k = test_index[int(r)]
@@ -195,6 +290,7 @@ def run_visual_learning(ctx: RunContext, **overrides) -> dict:
                                      np.repeat(gq.numpy()[None], len(ids), 0), q_mask=qm.numpy())
             score[ids, v] = s
             label[ids, v] = torch.as_tensor(np.where(verdict == CORRECT, 1, np.where(verdict == WRONG, 0, -1)))
+    bar.close()
     sweep = sweep_thresholds(score, label, opts["measure"])
     keep2 = keep1 & (sweep.value >= opts["kappa_threshold"])
     mean_kappa = lambda keep: float(sweep.value[keep].mean()) if bool(keep.any()) else float("nan")  # noqa: E731
@@ -215,10 +311,8 @@ def run_visual_learning(ctx: RunContext, **overrides) -> dict:
     for g in groups:
         for step, key in enumerate(("learned", "after_energy", "after_kappa")):
             w.add_scalar(f"visual_learning_models/{g}", counts[g][key], step)
-    for i in range(M):
-        for t in range(sweep.kappa.shape[1]):
-            if torch.isfinite(sweep.thresholds[i, t]):
-                w.add_scalar(f"visual_learning_kappa/model_{i}", float(sweep.kappa[i, t]), t)
+    if opts["figures"] and M:
+        _figures(ctx, d, dm.region_boxes, models, meta, keep1, keep2, sweep, groups, gidx, opts, out / "figures")
     log.info("visual learning: %s", {k: summary[k] for k in ("models_learned", "after_energy", "after_kappa")})
     ctx.mark_done(STAGE, summary, started)
     return summary

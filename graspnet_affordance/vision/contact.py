@@ -32,7 +32,7 @@ import numpy as np
 from graspnet_affordance.vision.boxes import box_from_mask
 
 __all__ = ["ContactParams", "ColourModel", "GraspRegion", "ImageProblem", "fit_colour_model", "skin_features",
-           "shadow_features", "extract_grasp_region", "extract_regions", "read_rgb"]
+           "shadow_features", "extract_grasp_region", "extract_regions", "read_rgb", "suppress_background"]
 
 
 @dataclass
@@ -187,6 +187,27 @@ class ImageProblem(ValueError):
 
     def __reduce__(self):
         return ImageProblem, (self.sample_id, self.column, self.reason, self.kind)
+
+
+def suppress_background(image: np.ndarray, background: np.ndarray, threshold: float = 20.0, grow: int = 5,
+                        fill: int = 128) -> np.ndarray:
+    """The image with everything that matches the background set to a flat grey.
+
+    Edges of the table texture and of static clutter vanish, the object's outline stays (it now
+    borders the grey). Object pixels: max channel difference to the background above ``threshold``,
+    opened with a 3x3 square and grown by a ``grow`` x ``grow`` square so the outline is kept whole.
+
+    Args:
+        image, background: (H, W, 3) uint8 of one camera.
+    Returns:
+        (H, W, 3) uint8.
+    """
+    _check_images(image, background)
+    fg = np.abs(image.astype(np.int16) - background.astype(np.int16)).max(-1) > threshold
+    fg = cv2.morphologyEx(fg.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    if grow > 1:
+        fg = cv2.dilate(fg, np.ones((grow, grow), np.uint8))
+    return np.where(fg[..., None] > 0, image, np.uint8(fill)).astype(np.uint8)
 
 
 def read_rgb(path: Path, sample_id: str = "?", column: str = "?") -> np.ndarray:

@@ -56,7 +56,7 @@ class Fragment:
     points: (E, 2) edgel points sampled along the segments; orientation: (E,) radians mod pi.
     pas_location: (P, 2); pas_scale: (P,); pas_strength: (P,); pas_descriptor: (P, 6);
     pas_points: (P, 2 n, 2) and pas_orientation: (P, 2 n) the sampled points of the PAS's two segments.
-    diagonal: the box diagonal in pixels.
+    diagonal: the frame unit in pixels (the window diagonal); region: (4,) the grasp-region box in the frame.
     """
 
     points: Tensor
@@ -68,6 +68,7 @@ class Fragment:
     pas_points: Tensor
     pas_orientation: Tensor
     diagonal: float
+    region: Tensor | None = None
 
 
 @dataclass(frozen=True)
@@ -86,6 +87,7 @@ class ShapeModelParams:
     variance_kept: float = 0.95
     relaxation: float = 3.0
     max_scene_points: int = 400
+    min_spread: float = 0.01  # minor-axis std of a model's points, box diagonals; flatter models are dropped
 
 
 def sample_segments(back: np.ndarray, front: np.ndarray, n: int = 6) -> tuple[np.ndarray, np.ndarray]:
@@ -96,9 +98,19 @@ def sample_segments(back: np.ndarray, front: np.ndarray, n: int = 6) -> tuple[np
     return pts, np.mod(np.arctan2(d[:, 1], d[:, 0]), np.pi)
 
 
-def fragment_from_contours(c: ImageContours, box: np.ndarray, margin: float = 0.1,
-                           per_segment: int = 6, dtype=torch.float64) -> Fragment:
-    """The PAS and edgel points of an image inside ``box`` (enlarged by ``margin``), in the box frame.
+def fragment_from_contours(c: ImageContours, box: np.ndarray, margin: float = 0.1, context: float = 0.0,
+                           min_window: float = 0.0, window: float | None = None, per_segment: int = 6,
+                           dtype=torch.float64) -> Fragment:
+    """The PAS and edgel points of an image around ``box``, in the frame of its window.
+
+    The window is the box widened by ``context`` (per side: ``size (1 + context)``) and to at least
+    ``min_window`` pixels: a grasp region of a few pixels holds too few segments to learn a shape from,
+    its surroundings hold the rest of the part. The frame's origin is the window centre, its unit the
+    window diagonal; points and PAS within the window enlarged by ``margin`` are kept, and
+    ``region`` records where the box lies in the frame. ``context=0, min_window=0`` is the box frame.
+    ``window`` (pixels) fixes a square window instead: extracted grasp-region boxes vary in size with
+    what of the contact is visible, a window of fixed metric size (pixels = metres x f / depth) gives
+    the fragments of one aspect one scale.
 
     Args:
         c: contours of the image (or of a crop: then ``box`` is in crop coordinates).
@@ -107,10 +119,11 @@ def fragment_from_contours(c: ImageContours, box: np.ndarray, margin: float = 0.
     box = np.asarray(box, float)
     centre = (box[:2] + box[2:]) / 2
     size = box[2:] - box[:2]
-    diag = float(np.hypot(*size))
-    if not diag > 0:
+    if not (size > 0).all():
         raise ValueError(f"box must have positive size, got {box}")
-    half = size / 2 * (1 + margin)
+    window = np.full(2, float(window)) if window is not None else np.maximum(size * (1 + context), min_window)
+    diag = float(np.hypot(*window))
+    half = window / 2 * (1 + margin)
     seg = c.segments
     pts, ori = sample_segments(seg.back, seg.front, per_segment)  # (S, n, 2), (S,)
     inside = (np.abs(pts - centre) <= half).all(-1)  # (S, n)
@@ -122,9 +135,10 @@ def fragment_from_contours(c: ImageContours, box: np.ndarray, margin: float = 0.
     pp = pts[pairs].reshape(len(pairs), 2 * per_segment, 2)
     po = np.repeat(ori[pairs], per_segment, axis=1)
     t = lambda a: torch.as_tensor(np.asarray(a, float), dtype=dtype)  # noqa: E731
+    region = np.concatenate([-size / 2, size / 2]) / diag
     return Fragment(t((flat - centre) / diag), t(flat_o), t((pas.location[keep] - centre) / diag),
                     t(pas.scale[keep] / diag), t(pas.strength[keep]), t(pas.descriptor[keep]),
-                    t((pp - centre) / diag), t(po), diag)
+                    t((pp - centre) / diag), t(po), diag, t(region))
 
 
 def _pad(seqs: list[Tensor], fill=0.0) -> tuple[Tensor, Tensor]:
@@ -264,6 +278,23 @@ def _merge_points(model_of: Tensor, pts: Tensor, ori: Tensor, spacing: float):
     return m, mean, torch.remainder(torch.atan2(v[:, 1], v[:, 0]) / 2, math.pi)
 
 
+def _mean_region(frags: list[Fragment], dtype) -> Tensor:
+    """(4,) mean grasp-region box of the fragments in their frames (the whole box frame if none recorded)."""
+    regions = [f.region for f in frags if f.region is not None]
+    if not regions:
+        return torch.tensor([-0.4, -0.3, 0.4, 0.3], dtype=dtype)
+    return torch.stack(regions).to(dtype).mean(0)
+
+
+def _spread(points: Tensor, mask: Tensor) -> Tensor:
+    """(M, K, 2) padded points -> (M,) std along their minor principal axis (0 for collinear points)."""
+    w = mask.to(points.dtype)[..., None]
+    n = w.sum(1).clamp_min(1)
+    c = (points - (points * w).sum(1, keepdim=True) / n[:, None]) * w
+    cov = c.transpose(1, 2) @ c / n[..., None]
+    return torch.linalg.eigvalsh(cov)[:, 0].clamp_min(0).sqrt()
+
+
 def _procrustes(shapes: Tensor, weight: Tensor, iters: int) -> Tensor:
     """Generalised Procrustes (similarity) of (B, K, 2) shapes with (B, K) weights -> (K, 2) mean."""
     mean = (shapes * weight[..., None]).sum(0) / weight.sum(0).clamp_min(1e-9)[:, None]
@@ -335,9 +366,13 @@ def learn_shape_models(fragments: list[list[Fragment]], codebook: PASCodebook,
     m_of, pts, ori = _merge_points(q_model.repeat_interleave(n_pts), seg_pts.reshape(-1, 2), seg_ori.reshape(-1),
                                    p.point_spacing)
     have = torch.unique(q_model)
-    idx = {int(m): i for i, m in enumerate(have)}
     points, mask = _pad([pts[m_of == m] for m in have])
     orient, _ = _pad([ori[m_of == m] for m in have])
+    flat = _spread(points, mask) >= p.min_spread  # a model on one straight line has no shape (and no TPS affine)
+    have, points, mask, orient = have[flat], points[flat], mask[flat], orient[flat]
+    if len(have) == 0:
+        return out
+    idx = {int(m): i for i, m in enumerate(have)}
     sel = [b for b in range(len(frags)) if int(owner[b]) in idx]
     own = torch.tensor([idx[int(owner[b])] for b in sel])
     sub = [frags[b] for b in sel]
@@ -353,6 +388,12 @@ def learn_shape_models(fragments: list[list[Fragment]], codebook: PASCodebook,
         keep_pt.append(mask[i] & ~far if int((mask[i] & ~far).sum()) >= 8 else mask[i])
     points2, mask2 = _pad([refined[i][keep_pt[i]] for i in range(len(have))])
     orient2, _ = _pad([orient[i][keep_pt[i]] for i in range(len(have))])
+    if not bool((_spread(points2, mask2) >= p.min_spread).all()):  # refinement flattened a model: keep its start
+        bad = torch.nonzero(_spread(points2, mask2) < p.min_spread).flatten().tolist()
+        rows = [points[i][mask[i]] if i in bad else refined[i][keep_pt[i]] for i in range(len(have))]
+        oris = [orient[i][mask[i]] if i in bad else orient[i][keep_pt[i]] for i in range(len(have))]
+        points2, mask2 = _pad(rows)
+        orient2, _ = _pad(oris)
     res2, _, _ = back_match(points2, orient2, mask2, own, sub, p)
     energy = res2.terms["distance"] + res2.terms["affine"] + res2.terms["bending"]
     K2 = points2.shape[1]
@@ -380,5 +421,6 @@ def learn_shape_models(fragments: list[list[Fragment]], codebook: PASCodebook,
             "deformation_mean": torch.cat([theta[:, :6].mean(0), mu]), "deformation_basis": basis,
             "energy": energy[b].clone(), "mean_energy": float(energy[b].mean()),
             "box_diagonal": float(np.mean([f.diagonal for f in fragments[m]])),
+            "region": _mean_region(fragments[m], points2.dtype),
         }
     return out

@@ -127,3 +127,24 @@ def test_cache_generates_once_and_detects_tampering(tmp_path):
 def test_bad_spec():
     with pytest.raises(ValueError, match="unknown categories"):
         generate(SyntheticSpec(categories=["teapot"]))
+
+
+def test_spec_with_views_renders_images_into_the_cache(tmp_path):
+    plain = SyntheticSpec(categories=["mug"], objects_per_category=1, samples_per_type=5)
+    # data sets without images keep the cache key they had before images were part of the spec
+    assert plain.digest() == "7f94f786683dd5f7"
+    spec = SyntheticSpec(categories=["mug"], objects_per_category=1, samples_per_type=5, views_per_type=2)
+    assert spec.digest() != plain.digest()
+    data = load_or_generate(spec, tmp_path)
+    imaged = data.images["img_obj_left"] != ""
+    # the samples of the two chosen protocol cells (of those this small set has), the same rows as without images
+    from graspnet_affordance.data.images import select_views
+
+    assert imaged.sum() >= 1 and (imaged == select_views(generate(plain), 2, seed=0)).all()
+    assert (data.hand_p == generate(plain).hand_p).all()
+    for col in ("img_bg_left", "img_obj_right", "img_grasp_left"):
+        for rel in data.images[col][imaged]:
+            assert (data.root / rel).is_file()
+    assert (data.images["img_obj_left"][~imaged] == "").all()
+    with pytest.raises(ValueError, match="views_per_type"):
+        SyntheticSpec(views_per_type=-1).validate()

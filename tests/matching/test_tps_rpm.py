@@ -103,6 +103,24 @@ def test_deformation_model_with_empty_basis_forces_the_mean():
     torch.testing.assert_close(res.warped, c + (model - c) @ lin + torch.tensor([0.1, -0.2], dtype=model.dtype))
 
 
+def test_affine_only_deformation_model_recovers_a_moved_rigid_shape():
+    # Warp fixed at zero, affine free, a model placed near a moved copy of itself in pixel units with a
+    # cold schedule (a detection from a Hough seed): the match must land on the copy. The affine part is
+    # refit to the targets once the warp is constrained; without that the match drifted 150 px away.
+    g = torch.Generator().manual_seed(0)
+    model = torch.rand(1, 40, 2, generator=g, dtype=torch.float64) - 0.5
+    scene = 100 * model + torch.tensor([154.0, 117.0], dtype=torch.float64)
+    init = (torch.tensor([[150.0, 120.0]], dtype=torch.float64) + 100 * model.mean(1),
+            torch.tensor([100.0], dtype=torch.float64))
+    P = 6 + 2 * model.shape[1]
+    affine_only = (torch.zeros(P, dtype=torch.float64), torch.eye(P, 6, dtype=torch.float64))
+    res = tps_rpm(model, scene, None, None, init, deformation=affine_only, t_init=0.05, t_final=0.002,
+                  anneal_rate=0.85)
+    assert float((res.warped - scene).norm(dim=-1).max()) < 0.5
+    torch.testing.assert_close(res.warp, torch.zeros_like(res.warp))
+    torch.testing.assert_close(res.affine[0, 1:], torch.eye(2, dtype=torch.float64), atol=5e-3, rtol=0)
+
+
 def test_orientation_and_strength_terms_reject_distractors():
     # Each true scene edgel gets a distractor at the same small offset; distractors
     # have the wrong orientation and weak strength.

@@ -19,6 +19,7 @@ from graspnet_affordance.vision.contact import (
     extract_regions,
     fit_colour_model,
     skin_features,
+    suppress_background,
 )
 
 SKIN = np.array([220, 160, 128])
@@ -35,6 +36,25 @@ def _planted(rng, with_supporting_hand=False):
     grasp[20:55, 85:150] = SKIN  # the grasping hand covers the object's corner x 85..100, y 30..55
     noise = lambda a: np.clip(a.astype(int) + rng.integers(-2, 3, a.shape), 0, 255).astype(np.uint8)  # noqa: E731
     return bg, noise(obj), noise(grasp)
+
+
+def test_suppress_background_keeps_the_object_and_flattens_the_rest():
+    rng = np.random.default_rng(0)
+    H, W = 120, 160
+    stripes = (60 + 40 * (np.arange(W) // 6 % 2))[None, :, None].repeat(H, 0).repeat(3, 2).astype(np.uint8)
+    img = stripes.copy()
+    img[30:90, 40:100] = (40, 90, 200)
+    img = np.clip(img.astype(int) + rng.integers(-2, 3, img.shape), 0, 255).astype(np.uint8)
+    out = suppress_background(img, stripes)
+    assert (out[30:90, 40:100] == img[30:90, 40:100]).all()  # the object untouched
+    far = np.ones((H, W), bool)
+    far[25:95, 35:105] = False  # beyond the grown border
+    assert (out[far] == 128).all()
+    # the texture's edges are gone, the object's outline is kept
+    grad = lambda a: np.abs(np.diff(a[..., 0].astype(int), axis=1))  # noqa: E731
+    assert grad(out)[far[:, 1:]].max() == 0 and grad(out)[60, 35:45].max() > 50
+    with pytest.raises(ValueError):
+        suppress_background(img, stripes[:, :10])
 
 
 def test_planted_overlap_is_found():

@@ -2,6 +2,7 @@
 
 import cv2
 import numpy as np
+import pytest
 import torch
 
 from graspnet_affordance.matching.tps import tps_fit
@@ -84,3 +85,50 @@ def test_deformation_at_scale_keeps_the_warp_consistent():
     torch.testing.assert_close(mean[0, 6:], warp_s.flatten(), rtol=1e-6, atol=1e-9)
     torch.testing.assert_close(mean[0, 2:6], affine_s[0, 1:].flatten(), rtol=1e-6, atol=1e-9)
     assert basis.shape == (1, 36, 3)
+
+
+def test_learned_model_finds_the_shape_in_a_new_image():
+    # Learn from drawn fragments, then detect in images where the shape sits elsewhere (Hough seeds + TPS-RPM):
+    # the predicted grasp-region box follows the planted shape.
+    from graspnet_affordance.tasks.visual_learning import match_bank
+    from graspnet_affordance.vision.boxes import box_iou
+
+    frags = [fragment_from_contours(extract_pas(img), box) for img, box in _fragments(12, 0)]
+    book = learn_codebook(torch.cat([f.pas_descriptor for f in frags]), torch.cat([f.pas_strength for f in frags]),
+                          threshold=1.0, max_types=30)
+    (model,) = learn_shape_models([frags], book)
+    rng = np.random.default_rng(5)
+    ious = []
+    for _ in range(4):
+        img = np.full((240, 320), 40, np.uint8)
+        diag = 120.0
+        centre = rng.uniform([90, 80], [230, 160])
+        pts = (centre + SHAPE * diag).round().astype(np.int32)
+        cv2.polylines(img, [pts], True, 220, 2)
+        cv2.line(img, (10, 10), (60, 40), 180, 2)
+        size = np.array([0.8, 0.6]) * diag / np.hypot(0.8, 0.6)
+        truth = np.concatenate([centre - size / 2, centre + size / 2])
+        score, box, _ = match_bank([model], extract_pas(img), book)
+        assert torch.isfinite(score).all()
+        ious.append(float(box_iou(box[0].numpy(), truth)))
+    assert min(ious) > 0.5, ious
+
+
+def test_fragment_window_fixes_the_frame_whatever_the_box():
+    img = np.full((160, 200), 40, np.uint8)
+    cv2.rectangle(img, (70, 50), (130, 110), 220, 2)
+    c = extract_pas(img)
+    small = fragment_from_contours(c, np.array([95.0, 75, 105, 85]), window=60.0)
+    large = fragment_from_contours(c, np.array([85.0, 65, 115, 95]), window=60.0)
+    # same window centre and size: the same points in the same frame; only the recorded region differs
+    torch.testing.assert_close(small.points, large.points)
+    assert small.diagonal == large.diagonal == pytest.approx(60 * np.sqrt(2))
+    torch.testing.assert_close(small.region, torch.tensor([-5.0, -5, 5, 5], dtype=torch.float64) / small.diagonal)
+    torch.testing.assert_close(large.region, 3 * small.region)
+    # without a window the frame is the box's (context 0) or the widened box's
+    box = fragment_from_contours(c, np.array([85.0, 65, 115, 95]))
+    assert box.diagonal == pytest.approx(30 * np.sqrt(2))
+    wide = fragment_from_contours(c, np.array([95.0, 75, 105, 85]), context=1.0, min_window=48.0)
+    assert wide.diagonal == pytest.approx(48 * np.sqrt(2))
+    with pytest.raises(ValueError):
+        fragment_from_contours(c, np.array([10.0, 10, 10, 20]))

@@ -1,0 +1,111 @@
+"""Does a shape model learned on some mugs find the rim of a held-out mug?  (issue: shape models)
+
+    python experiments/heldout_rim.py RUN_DIR [--group mug/top] [--out docs/figures/heldout_rim.json]
+
+RUN_DIR is a run with a finished ``visual_learning`` stage (its data set and ``data.test_object``
+are read from the run's ``.hydra/config.yaml`` or given with --data). For every image of the
+held-out (test) object whose grasp type is ``--group`` and that has an extracted grasp region,
+every model of that grasp type learned in the run (before filtering) is matched in the left image
+(Hough seeds + TPS-RPM, as in validation); the match box is compared with the image's grasp-region
+box (Algorithm 10). Chance: the same box sizes placed uniformly at random inside the object's
+foreground box (background subtraction), 200 draws per match. Prints and writes the rates of
+IoU > 0.2 for the best-scoring model per image and for all (model, image) matches, with a one-sided
+binomial test against the chance rate.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+from scipy import stats
+
+from graspnet_affordance.data.folds import leave_one_object_out
+from graspnet_affordance.data.format import read_dataset
+from graspnet_affordance.data.images import ImageDataModule
+from graspnet_affordance.tasks.visual_learning import match_bank
+from graspnet_affordance.vision.boxes import box_from_mask, box_iou
+from graspnet_affordance.vision.codebook import PASCodebook
+from graspnet_affordance.vision.contact import read_rgb
+from graspnet_affordance.vision.pas import extract_pas
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("run_dir", type=Path)
+    ap.add_argument("--data", type=Path, default=None, help="the data set (default: RUN_DIR/dataset)")
+    ap.add_argument("--group", default="mug/top")
+    ap.add_argument("--test-object", type=int, default=None)
+    ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--draws", type=int, default=200)
+    args = ap.parse_args()
+    bank = torch.load(args.run_dir / "visual_learning" / "bank.pt", weights_only=True)
+    summary = json.loads((args.run_dir / "visual_learning" / "bank.json").read_text())
+    d = read_dataset(args.data or args.run_dir / "dataset")
+    cat = args.group.partition("/")[0]
+    models = [m for m in bank["models"] if m["group"] == args.group]
+    if not models:
+        raise SystemExit(f"no model of {args.group} in the bank")
+    split = summary["split"][cat]
+    test = set(split["test"])
+    types = bank["codebooks"][cat]
+    book = PASCodebook(types, torch.zeros(len(types), dtype=torch.long), torch.zeros(len(types), dtype=torch.long),
+                       float(bank["codebook_threshold"]))
+    dm = ImageDataModule(d, workers=min(8, os.cpu_count() or 1))
+    dm.setup()
+    groups = np.char.add(np.char.add(d.category.astype(str), "/"), d.grasp_label.astype(str))
+    rows = [r for r in np.flatnonzero((groups == args.group) & np.isin(d.object_id, sorted(test)))
+            if np.isfinite(dm.region_boxes[r, 0]).all()]
+    rng = np.random.default_rng(0)
+    best_hit, all_hit, chance_best, chance_all, ious = [], [], [], [], []
+    for r in rows:
+        img = read_rgb(d.image_path("img_obj_left", r), d.sample_id[r], "img_obj_left")
+        bg = read_rgb(d.image_path("img_bg_left", r), d.sample_id[r], "img_bg_left")
+        fg = np.abs(img.astype(np.int16) - bg).max(-1) > 20
+        fbox = box_from_mask(fg)
+        score, box, _ = match_bank(models, extract_pas(img), book)
+        truth = dm.region_boxes[r, 0]
+        iou = np.nan_to_num(box_iou(box.numpy(), truth[None]), nan=0.0)
+        ok = torch.isfinite(score).numpy()
+        if not ok.any():
+            continue
+        b = int(torch.argmax(score))
+        best_hit.append(iou[b] > 0.2)
+        all_hit.extend((iou[ok] > 0.2).tolist())
+        ious.append(float(iou[b]))
+        # chance: boxes of the predicted sizes at uniform places inside the object's foreground box
+        size = (box[:, 2:] - box[:, :2]).numpy()
+        for k in np.flatnonzero(ok):
+            lo = fbox[:2]
+            hi = np.maximum(fbox[2:] - size[k], lo)
+            x0 = rng.uniform(lo, hi, (args.draws, 2))
+            rand = np.concatenate([x0, x0 + size[k]], 1)
+            hit = (np.nan_to_num(box_iou(rand, truth[None]), nan=0.0) > 0.2).mean()
+            chance_all.append(hit)
+            if k == b:
+                chance_best.append(hit)
+    n = len(best_hit)
+    res = {"group": args.group, "test_objects": sorted(test), "models": len(models), "images": n,
+           "best_model_hit_rate": float(np.mean(best_hit)) if n else None,
+           "best_model_chance_rate": float(np.mean(chance_best)) if n else None,
+           "all_matches": len(all_hit), "all_matches_hit_rate": float(np.mean(all_hit)) if all_hit else None,
+           "all_matches_chance_rate": float(np.mean(chance_all)) if all_hit else None,
+           "best_model_median_iou": float(np.median(ious)) if n else None}
+    if n:
+        res["p_best_vs_chance"] = float(stats.binomtest(int(np.sum(best_hit)), n, res["best_model_chance_rate"],
+                                                        alternative="greater").pvalue)
+        res["p_all_vs_chance"] = float(stats.binomtest(int(np.sum(all_hit)), len(all_hit),
+                                                       res["all_matches_chance_rate"],
+                                                       alternative="greater").pvalue)
+    print(json.dumps(res, indent=2))
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(res, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()
