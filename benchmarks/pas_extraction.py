@@ -1,6 +1,10 @@
 """PAS extraction per 320x240 image and Hough voting per model, on one CPU thread.
 
-Run: python benchmarks/pas_extraction.py
+Run: python benchmarks/pas_extraction.py [--images DIR]
+
+``--images DIR``: also time the visual-learning path on 20 object images of an imaged data set
+(format v1 directory, e.g. a synthetic set with ``views_per_type > 0``): background suppression with
+the triplet's background, then ``extract_pas`` with the visual-learning settings (``PAS_OPTIONS``).
 
 Images: synthetic "rendered-looking" scenes (filled ellipses, polygons and striped
 rectangles on a noisy background, drawn with OpenCV), plus the background frames of
@@ -101,9 +105,38 @@ def time_call(fn, repeats=5):
     return float(np.median(ts)) * 1e3
 
 
+def time_object_images(root, n=20, repeats=3):
+    """Per object image: suppression + extract_pas with the visual-learning settings, best of ``repeats``."""
+    from graspnet_affordance.data.format import read_dataset
+    from graspnet_affordance.tasks.visual_learning import DEFAULTS, object_contours
+
+    d = read_dataset(root)
+    rows = np.flatnonzero(d.images["img_obj_left"] != "")
+    rows = rows[np.linspace(0, len(rows) - 1, n).astype(int)]
+    ms, segs, pas = [], [], []
+    for r in rows:
+        best = math.inf
+        for _ in range(repeats):
+            t = time.perf_counter()
+            c = object_contours(d, "img_obj_left", int(r), DEFAULTS)  # reads the two PNGs too
+            best = min(best, time.perf_counter() - t)
+        ms.append(best * 1e3)
+        segs.append(len(c.segments.back))
+        pas.append(len(c.pas))
+    print(f"object images ({root}), visual-learning settings, incl. reading 2 PNGs: n {len(rows)}, "
+          f"segments {np.mean(segs):.0f}, PAS {np.mean(pas):.0f}, mean {np.mean(ms):.2f} ms, max {np.max(ms):.2f} ms")
+
+
 def main():
+    import argparse
+
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--images", default=None, help="an imaged format-v1 data set directory")
+    args = ap.parse_args()
     torch.set_num_threads(1)
     cv2.setNumThreads(1)
+    if args.images:
+        time_object_images(args.images)
     drawn = [drawn_scene(s) for s in range(20)]
     rendered = renderer_frames()
     stages, rows = time_extraction(drawn + rendered)

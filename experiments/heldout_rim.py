@@ -24,14 +24,12 @@ import numpy as np
 import torch
 from scipy import stats
 
-from graspnet_affordance.data.folds import leave_one_object_out
 from graspnet_affordance.data.format import read_dataset
 from graspnet_affordance.data.images import ImageDataModule
-from graspnet_affordance.tasks.visual_learning import match_bank
+from graspnet_affordance.tasks.visual_learning import match_bank, object_contours
 from graspnet_affordance.vision.boxes import box_from_mask, box_iou
 from graspnet_affordance.vision.codebook import PASCodebook
 from graspnet_affordance.vision.contact import read_rgb
-from graspnet_affordance.vision.pas import extract_pas
 
 
 def main() -> None:
@@ -67,7 +65,8 @@ def main() -> None:
         bg = read_rgb(d.image_path("img_bg_left", r), d.sample_id[r], "img_bg_left")
         fg = np.abs(img.astype(np.int16) - bg).max(-1) > 20
         fbox = box_from_mask(fg)
-        score, box, _ = match_bank(models, extract_pas(img), book)
+        score, box, *_ = match_bank(models, object_contours(d, "img_obj_left", r, summary["options"]), book,
+                                   summary["options"]["hypotheses"])
         truth = dm.region_boxes[r, 0]
         iou = np.nan_to_num(box_iou(box.numpy(), truth[None]), nan=0.0)
         ok = torch.isfinite(score).numpy()

@@ -94,6 +94,14 @@ class VisualLearningConfig:
 
 
 @dataclass
+class EvaluateConfig:
+    iou_threshold: float = 0.2  # Algorithm 9: a match box is correct above this IoU (both images)
+    hoe_threshold_deg: float = 30.0  # and a hand-orientation error below this
+    draws: int = 20  # random draws per image for the random baselines
+    max_images: int = 0  # evaluate at most this many test views (0: all)
+
+
+@dataclass
 class SummarizeConfig:
     sweep_dir: Optional[str] = None  # a multirun directory to aggregate
 
@@ -105,6 +113,7 @@ class Config:
     protograsps: ProtoGraspConfig = field(default_factory=ProtoGraspConfig)
     categorize: CategorizeConfig = field(default_factory=CategorizeConfig)
     visual_learning: VisualLearningConfig = field(default_factory=VisualLearningConfig)
+    evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
     summarize: SummarizeConfig = field(default_factory=SummarizeConfig)
     seed: int = 0
     from_run: Optional[str] = None  # read earlier stages' artefacts from this run directory

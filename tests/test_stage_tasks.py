@@ -18,7 +18,8 @@ from graspnet_affordance.tasks.summarize import run_summarize
 
 SMALL = ["data.synthetic.categories=[mug,hammer]", "data.synthetic.objects_per_category=3",
          "data.synthetic.samples_per_type=60", "protograsps.restarts=12", "protograsps.max_components=5",
-         "protograsps.figures=false", "categorize.n_starts=12", "categorize.steps=40", "progress=false"]
+         "protograsps.figures=false", "categorize.n_starts=12", "categorize.steps=40", "progress=false",
+         "data.synthetic.views_per_type=0"]
 
 
 def config(overrides):
@@ -94,7 +95,7 @@ def test_figures_reach_tensorboard(tmp_path):
 
     tiny = ["data.synthetic.categories=[mug]", "data.synthetic.objects_per_category=2",
             "data.synthetic.samples_per_type=40", "protograsps.restarts=6", "protograsps.max_components=3",
-            "categorize.n_starts=8", "categorize.steps=20", "progress=false"]
+            "categorize.n_starts=8", "categorize.steps=20", "progress=false", "data.synthetic.views_per_type=0"]
     ctx = RunContext(config(tiny), tmp_path)
     run_categorize(ctx)  # runs protograsps first
     ctx.close()
@@ -104,3 +105,37 @@ def test_figures_reach_tensorboard(tmp_path):
     assert {"protograsps_model/mug_1", "protograsps_model/mug_2", "categorize/adjacency",
             "categorize_unified/0"} <= tags, tags
     assert any(t.startswith("categorize/hcs_graph") for t in tags)
+
+
+def test_visual_learning_learns_filters_and_saves_a_bank(tmp_path):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from graspnet_affordance.tasks.visual_learning import run_visual_learning
+
+    overrides = ["data.synthetic.categories=[mug]", "data.synthetic.objects_per_category=3",
+                 "data.synthetic.views_per_type=8", "progress=false",
+                 "visual_learning.max_validation_images=8", "visual_learning.min_fragments=2"]
+    ctx = RunContext(config(overrides), tmp_path)
+    summary = run_visual_learning(ctx)
+    ctx.close()
+    assert summary["models_learned"] >= summary["after_energy"] >= summary["after_kappa"]
+    assert summary["models_learned"] >= 1
+    split = summary["split"]["mug"]
+    assert len(split["train"]) == 1 and len(split["val"]) == 1 and len(split["test"]) == 1
+    bank = torch.load(tmp_path / "visual_learning" / "bank.pt", weights_only=True)
+    data = ctx.dataset()
+    for m in bank["models"]:
+        K = m["points"].shape[0]
+        assert m["points"].shape == (K, 2) and m["orientation"].shape == (K,) and m["region"].shape == (4,)
+        assert m["deformation_mean"].shape == (6 + 2 * K,) and m["deformation_basis"].shape[0] == 6 + 2 * K
+        assert m["hand_q"].shape == (len(m["rows"]), 4)
+        # learned from training objects only; kept = passed both filters
+        assert set(data.object_id[m["rows"]]) <= set(split["train"])
+        assert m["kept"] == (m["kept_energy"] and m["kappa"] >= 0.1)
+    figures = tmp_path / "visual_learning" / "figures"
+    assert (figures / "models_mug.png").is_file() and (figures / "model_counts.png").is_file()
+    acc = EventAccumulator(str(tmp_path / "tensorboard"), size_guidance={"images": 0})
+    acc.Reload()
+    assert {"visual_learning_models/mug", "visual_learning/model_counts"} <= set(acc.Tags()["images"])
+    # a second run finds the stage done and is a no-op in the pipeline
+    assert ctx.is_done("visual_learning")

@@ -8,6 +8,7 @@ from graspnet_affordance.data.format import read_dataset
 from graspnet_affordance.tasks.base import RunContext, log
 from graspnet_affordance.tasks.categorize import run_categorize
 from graspnet_affordance.tasks.dataset import format_summary, run_describe, run_generate, summarise
+from graspnet_affordance.tasks.evaluate import run_evaluate
 from graspnet_affordance.tasks.protograsps import run_protograsps
 from graspnet_affordance.tasks.summarize import run_summarize
 from graspnet_affordance.tasks.visual_learning import run_visual_learning
@@ -27,13 +28,14 @@ def _dataset_stage(ctx: RunContext) -> dict:
     return s
 
 
-VISUAL = ("visual_learning",)  # stages that need image triplets
+VISUAL = ("visual_learning", "evaluate")  # stages that need image triplets
 # Stage name -> function; the pipeline runs them in this order.
 STAGES = {
     "dataset": _dataset_stage,
     "protograsps": run_protograsps,
     "categorize": run_categorize,
     "visual_learning": run_visual_learning,
+    "evaluate": run_evaluate,
 }
 
 
@@ -73,4 +75,5 @@ TASKS = {
     "categorize": run_categorize,
     "summarize": run_summarize,
     "visual_learning": run_visual_learning,
+    "evaluate": run_evaluate,
 }

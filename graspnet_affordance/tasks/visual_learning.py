@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import os
 import time
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -21,7 +22,7 @@ from graspnet_affordance.assessment import CORRECT, WRONG, assess_matches
 from graspnet_affordance.data.folds import leave_one_object_out
 from graspnet_affordance.errors import UserError
 from graspnet_affordance.io import atomic_json_and_torch
-from graspnet_affordance.matching.hough import HoughGrid, hough_hypotheses
+from graspnet_affordance.matching.hough import HoughGrid, HoughHypotheses, hough_hypotheses
 from graspnet_affordance.matching.tps_rpm import tps_rpm
 from graspnet_affordance.tasks.base import RunContext, log, progress
 from graspnet_affordance.vision.codebook import learn_codebook, soft_assign
@@ -50,13 +51,35 @@ def _camera_hand(d, rows):
     return G.quat_multiply(torch.as_tensor(d.obj_q[rows]), torch.as_tensor(d.hand_q[rows]))
 
 
-def match_bank(models: list[dict], contours, book, hypotheses: int = 3, scale_range: tuple | None = (0.7, 1.4)):
+def object_contours(d, col: str, i: int, opts: dict):
+    """PAS of the object image ``col`` (``img_obj_left|right``) of row i, its triplet's background suppressed
+    where ``opts["suppress_background"]``, with the PAS settings in ``opts`` (keys of :data:`PAS_OPTIONS`)."""
+    img = read_rgb(d.image_path(col, i), d.sample_id[i], col)
+    if opts.get("suppress_background", True):
+        bg = col.replace("img_obj_", "img_bg_")
+        img = suppress_background(img, read_rgb(d.image_path(bg, i), d.sample_id[i], bg))
+    return extract_pas(img, **{k: opts.get(k, v) for k, v in PAS_OPTIONS.items()})
+
+
+class BankMatch(NamedTuple):
+    """Best match per model: score (M,) (-inf without a hypothesis), region box (M, 4), warped model points
+    (M, K, 2), and the seed it came from: centre (M, 2) and scale (M,) pixels."""
+
+    score: torch.Tensor
+    box: torch.Tensor
+    warped: torch.Tensor
+    seed_centre: torch.Tensor
+    seed_scale: torch.Tensor
+
+
+def match_bank(models: list[dict], contours, book, hypotheses: int = 3, scale_range: tuple | None = (0.7, 1.4),
+               seeds: tuple | None = None) -> BankMatch:
     """Best match of every model in one image: Hough seeds, then TPS-RPM for all (model, seed) pairs at once.
 
     ``scale_range``: the Hough scales searched, relative to the models' training window diagonals (the
     camera sees the table from a known distance); ``None`` searches 8 to 400 pixels.
-
-    Returns: score (M,) (-inf without a hypothesis), box (M, 4), warped points (M, K, 2) of the best seed.
+    ``seeds``: ``(centre (M, H, 2), scale (M, H))`` placements to match from instead of Hough voting
+    (e.g. along the epipolar line of a match in the other image).
     """
     M = len(models)
     pas = contours.pas
@@ -79,8 +102,9 @@ def match_bank(models: list[dict], contours, book, hypotheses: int = 3, scale_ra
         idx = torch.cat([torch.arange(6), 6 + torch.arange(2 * k)])
         dmean[i, idx] = m["deformation_mean"]
         dbasis[i, idx, : m["deformation_basis"].shape[1]] = m["deformation_basis"]
-    if len(pas) == 0:
-        return torch.full((M,), -np.inf, dtype=dt), torch.zeros(M, 4, dtype=dt), pts
+    if len(contours.segments.back) == 0 or (len(pas) == 0 and seeds is None):
+        return BankMatch(torch.full((M,), -np.inf, dtype=dt), torch.zeros(M, 4, dtype=dt), pts,
+                         torch.zeros(M, 2, dtype=dt), torch.ones(M, dtype=dt))
     h, w = contours.edges.mask.shape
     if scale_range is None:
         grid = HoughGrid(w, h, bin_xy=8.0, scale_min=8.0, scale_max=400.0)
@@ -88,10 +112,15 @@ def match_bank(models: list[dict], contours, book, hypotheses: int = 3, scale_ra
         diag = [float(m["box_diagonal"]) for m in models]
         grid = HoughGrid(w, h, bin_xy=4.0, scale_min=scale_range[0] * min(diag), scale_max=scale_range[1] * max(diag),
                          bin_log_scale=0.1)
-    hyp = hough_hypotheses(ppos, pscale, ptype, torch.as_tensor(pas.location), torch.as_tensor(pas.scale),
-                           soft_assign(book, pas.descriptor).to(dt), grid,
-                           image_strength=torch.as_tensor(pas.strength), model_weight=pw, model_mask=qmask,
-                           top_k=hypotheses)
+    if seeds is not None:
+        sc, ss = (torch.as_tensor(x, dtype=dt) for x in seeds)
+        hyp = HoughHypotheses(sc, ss, torch.zeros_like(ss), torch.ones_like(ss), torch.ones_like(ss, dtype=torch.bool))
+        hypotheses = ss.shape[1]
+    else:
+        hyp = hough_hypotheses(ppos, pscale, ptype, torch.as_tensor(pas.location), torch.as_tensor(pas.scale),
+                               soft_assign(book, pas.descriptor).to(dt), grid,
+                               image_strength=torch.as_tensor(pas.strength), model_weight=pw, model_mask=qmask,
+                               top_k=hypotheses)
     seg_pts, seg_ori = sample_segments(contours.segments.back, contours.segments.front, 4)
     scene = torch.as_tensor(seg_pts.reshape(-1, 2))
     sori = torch.as_tensor(np.repeat(seg_ori, 4))
@@ -123,7 +152,7 @@ def match_bank(models: list[dict], contours, book, hypotheses: int = 3, scale_ra
     mid = A[:, 0] + (mid.unsqueeze(1) @ A[:, 1:]).squeeze(1)
     half = half * torch.linalg.det(A[:, 1:]).abs().sqrt().clamp(0.5, 2.0)[:, None]
     box = torch.cat([mid - half, mid + half], 1)
-    return score.max(1).values, box, res.warped[b]
+    return BankMatch(score.max(1).values, box, res.warped[b], centre[b], scale[b])
 
 
 def _figures(ctx, d, region_boxes, models, meta, keep1, keep2, sweep, groups, gidx, opts, out) -> None:
@@ -139,7 +168,7 @@ def _figures(ctx, d, region_boxes, models, meta, keep1, keep2, sweep, groups, gi
         by_type: dict = {}
         for i in ids:
             by_type.setdefault(meta[i]["group"], []).append(i)
-        order = [i for k in range(max(len(v) for v in by_type.values())) for v in by_type.values() if k < len(v)]
+        order = [v[k] for k in range(max(len(v) for v in by_type.values())) for v in by_type.values() if k < len(v)]
         panels = []
         for i in order[:12]:
             r = next((r for r in meta[i]["rows"] if np.isfinite(region_boxes[r, 0]).all()), None)
@@ -203,16 +232,9 @@ def run_visual_learning(ctx: RunContext, **overrides) -> dict:
     val = {o for s in split.values() for o in s["val"]}
     cache: dict = {}
 
-    pas_options = {k: opts[k] for k in PAS_OPTIONS}
-
     def contours(col, i):
-        """PAS of an object image (``img_obj_<side>``), the background suppressed where configured."""
         if (col, i) not in cache:
-            img = read_rgb(d.image_path(col, i), d.sample_id[i], col)
-            if opts["suppress_background"]:
-                bg = col.replace("img_obj_", "img_bg_")
-                img = suppress_background(img, read_rgb(d.image_path(bg, i), d.sample_id[i], bg))
-            cache[(col, i)] = extract_pas(img, **pas_options)
+            cache[(col, i)] = object_contours(d, col, i, opts)
         return cache[(col, i)]
 
     f_px = float(d.camera.P_left[0, 0])
@@ -279,7 +301,7 @@ def run_visual_learning(ctx: RunContext, **overrides) -> dict:
             qe[j, : len(q)], qm[j, : len(q)] = q, True
         for v, r in enumerate(rows):  # one image at a time: all its models in one batched match
             bar.update(1)
-            s, box, _ = match_bank([models[i] for i in ids], contours("img_obj_left", r), books[cat],
+            s, box, *_ = match_bank([models[i] for i in ids], contours("img_obj_left", r), books[cat],
                                    opts["hypotheses"])
             k = test_index[int(r)]
             nb = dm.gt_neighbour[k, :, 0]
@@ -303,7 +325,8 @@ def run_visual_learning(ctx: RunContext, **overrides) -> dict:
     bank = {"models": [{**{k: v for k, v in m.items() if torch.is_tensor(v)}, "mean_energy": m["mean_energy"],
                         "box_diagonal": m["box_diagonal"], "threshold": float(sweep.threshold[i]),
                         "kappa": float(sweep.value[i]), "kept_energy": bool(keep1[i]), "kept": bool(keep2[i]),
-                        "hand_q": _camera_hand(d, meta[i]["rows"]), **meta[i]} for i, m in enumerate(models)],
+                        "hand_q": _camera_hand(d, meta[i]["rows"]), "girdle": bool(girdle[i]), **meta[i]}
+                       for i, m in enumerate(models)],
             "codebooks": {c: b.types for c, b in books.items()}, "codebook_threshold": opts["codebook_threshold"]}
     out = ctx.run_dir / STAGE
     atomic_json_and_torch(out / "bank.json", summary, out / "bank.pt", bank)
@@ -318,4 +341,4 @@ def run_visual_learning(ctx: RunContext, **overrides) -> dict:
     return summary
 
 
-__all__ = ["run_visual_learning", "match_bank", "STAGE", "DEFAULTS"]
+__all__ = ["run_visual_learning", "match_bank", "BankMatch", "object_contours", "STAGE", "DEFAULTS", "PAS_OPTIONS"]

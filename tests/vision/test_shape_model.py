@@ -108,7 +108,7 @@ def test_learned_model_finds_the_shape_in_a_new_image():
         cv2.line(img, (10, 10), (60, 40), 180, 2)
         size = np.array([0.8, 0.6]) * diag / np.hypot(0.8, 0.6)
         truth = np.concatenate([centre - size / 2, centre + size / 2])
-        score, box, _ = match_bank([model], extract_pas(img), book)
+        score, box, *_ = match_bank([model], extract_pas(img), book)
         assert torch.isfinite(score).all()
         ious.append(float(box_iou(box[0].numpy(), truth)))
     assert min(ious) > 0.5, ious

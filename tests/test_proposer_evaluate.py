@@ -1,0 +1,103 @@
+"""GraspProposer and the Ch. 8 measures: hand-made cases, then the task on a tiny imaged set."""
+
+import csv
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from graspnet_affordance import geometry as G
+from graspnet_affordance.assessment import CORRECT, WRONG, girdle_axes, project_to_girdle
+from graspnet_affordance.proposer import mean_orientation
+from graspnet_affordance.tasks.evaluate import _measures
+
+
+def test_mean_orientation_is_sign_free_and_finds_the_girdle():
+    g = torch.Generator().manual_seed(0)
+    q0 = G.random_quaternion((), generator=g, dtype=torch.float64)
+    noise = G.axis_angle_to_quat(0.05 * torch.randn(50, 3, generator=g, dtype=torch.float64))
+    q = G.quat_multiply(noise, q0.expand(50, 4))
+    q = q * torch.where(torch.rand(50, 1, generator=g) < 0.5, -1.0, 1.0).double()  # q and -q are one rotation
+    mean, _ = mean_orientation(q)
+    assert math.degrees(float(G.quat_angle(mean, q0))) < 2.0
+    # a girdle: rotations of q0 about one axis by any angle; the two axes span it (zero projection residual)
+    axis = torch.tensor([0.3, -0.5, 0.8], dtype=torch.float64)
+    phi = torch.rand(40, generator=g, dtype=torch.float64) * 2 * math.pi
+    about = G.axis_angle_to_quat(phi[:, None] * axis / axis.norm())
+    circle = G.quat_multiply(about, q0.expand(40, 4))
+    _, axes = mean_orientation(circle)
+    residual = G.quat_angle(circle, project_to_girdle(circle, axes.expand(40, 2, 4)))
+    assert float(residual.max()) < 1e-6
+    # the same plane as the girdle through q0 about that axis
+    ref = girdle_axes(q0, axis)
+    overlap = torch.linalg.svdvals(axes @ ref.T)
+    torch.testing.assert_close(overlap, torch.ones(2, dtype=torch.float64))
+    # masked entries are ignored
+    padded = torch.cat([q, torch.tensor([[0.0, 1.0, 0.0, 0.0]], dtype=torch.float64).expand(10, 4)])
+    mask = torch.arange(60) < 50
+    torch.testing.assert_close(mean_orientation(padded, mask)[0], mean)
+
+
+def test_measures_of_a_hand_made_list():
+    m = _measures([CORRECT, WRONG, None, CORRECT, None])
+    assert (m["tp"], m["fp"], m["images"]) == (2, 1, 5)
+    assert m["coverage"] == pytest.approx(3 / 5) and m["precision"] == pytest.approx(2 / 3)
+    assert m["success"] == pytest.approx(2 / 5)  # Eq. 8.1: coverage x precision = TP / images
+    none = _measures([None, None])
+    assert none["coverage"] == 0 and math.isnan(none["precision"]) and none["success"] == 0
+
+
+def test_evaluate_on_a_tiny_imaged_set(tmp_path):
+    from test_stage_tasks import config
+
+    from graspnet_affordance.proposer import GraspProposer
+    from graspnet_affordance.tasks import RunContext
+    from graspnet_affordance.tasks.evaluate import run_evaluate
+    from graspnet_affordance.vision.contact import read_rgb
+
+    overrides = ["data.synthetic.categories=[mug]", "data.synthetic.objects_per_category=3",
+                 "data.synthetic.views_per_type=8", "progress=false", "visual_learning.max_validation_images=8",
+                 "visual_learning.min_fragments=2", "visual_learning.kappa_threshold=-1", "evaluate.draws=5"]
+    cfg = config(overrides)
+    ctx = RunContext(cfg, tmp_path)
+    import shutil
+
+    from graspnet_affordance.tasks.dataset import run_generate
+
+    run_generate(ctx)  # the data set in the run directory, as the pipeline has it
+    ctx._dataset = None
+    cfg.data.source, cfg.data.root = "directory", str(tmp_path / "dataset")
+    metrics = run_evaluate(ctx)  # runs visual learning first
+    ctx.close()
+    m = metrics["categories"]["mug"]
+    tp = [m[k]["tp"] for k in ("top1", "top2", "top3", "top_all")]
+    assert tp == sorted(tp)  # top 1 within top 2 within top 3 within top all
+    assert len({m[k]["tp"] + m[k]["fp"] for k in ("top1", "top2", "top3", "top_all")}) == 1
+    with open(tmp_path / "evaluate" / "images.csv") as fh:
+        assert len(list(csv.DictReader(fh))) == metrics["images"] > 0
+    assert "| mug |" in (tmp_path / "evaluate" / "report.md").read_text()
+    assert json.loads((tmp_path / "evaluate" / "done.json").read_text())["images"] == metrics["images"]
+    # the proposer from the run: ranked, and its 3-D locations reproject onto the two box centres
+    proposer = GraspProposer.from_run(tmp_path, only_kept=False)
+    d = ctx.dataset()
+    r = int(np.flatnonzero(d.images["img_obj_left"] != "")[0])
+    img = {s: read_rgb(d.root / d.images[f"img_{k}_{s}"][r]) for s in ("left", "right") for k in ("obj",)}
+    bg = {s: read_rgb(d.root / d.images[f"img_bg_{s}"][r]) for s in ("left", "right")}
+    hyps = proposer.propose(img["left"], img["right"], bg["left"], bg["right"], category="mug", threshold=-1e9)
+    assert hyps and [h.score for h in hyps] == sorted((h.score for h in hyps), reverse=True)
+    P = torch.as_tensor(np.stack([d.camera.P_left, d.camera.P_right]))
+    located = [h for h in hyps if h.location is not None]
+    assert located, "no hypothesis passed the stereo check"
+    for h in hyps:
+        assert abs(np.linalg.norm(h.orientation) - 1) < 1e-9
+        if h.location is None:
+            continue
+        for k, box in enumerate((h.box_left, h.box_right)):
+            px = G.project(P[k], torch.as_tensor(h.location)).numpy()
+            centre = (box[:2] + box[2:]) / 2
+            assert np.abs(px - centre).max() <= 6.0  # the epipolar tolerance
+    with pytest.raises(ValueError, match="no shape models"):
+        proposer.propose(img["left"], img["right"], category="teapot")
+    shutil.rmtree(tmp_path / "dataset")
