@@ -89,6 +89,35 @@ def test_summarize_aggregates_jobs(tmp_path):
     assert (tmp_path / "sweep" / "summary.png").is_file() and (tmp_path / "sweep" / "summary.md").is_file()
 
 
+def test_summarize_tests_top1_against_the_baselines(tmp_path):
+    from scipy import stats
+
+    from graspnet_affordance.tasks.evaluate import BASELINES, TOP
+
+    rng = np.random.default_rng(0)
+    top1 = rng.uniform(0.5, 0.8, 5)
+    base = {b: rng.uniform(0.1, 0.6, 5) for b in BASELINES}
+    for k in range(5):
+        d = tmp_path / "sweep" / str(k)
+        (d / "evaluate").mkdir(parents=True)
+        (d / ".hydra").mkdir()
+        (d / ".hydra" / "config.yaml").write_text(f"data:\n  test_object: {k}\n")
+        cat = {n: {"precision": float(top1[k])} for n in TOP} | {b: {"precision": float(v[k])} for b, v in base.items()}
+        other = {n: {"precision": float("nan")} for n in (*TOP, *BASELINES)}  # a category never matched
+        (d / "evaluate" / "metrics.json").write_text(json.dumps({"categories": {"mug": cat, "ball": other}}))
+    ctx = RunContext(config([f"summarize.sweep_dir={tmp_path / 'sweep'}", "task=summarize"]), tmp_path / "run")
+    out = run_summarize(ctx)["evaluation"]
+    ctx.close()
+    assert out["precision"]["mug"]["top1"]["mean"] == pytest.approx(top1.mean())
+    tests = {(t["category"], t["baseline"]): t for t in out["tests"]}
+    for b, v in base.items():
+        p = stats.ttest_rel(top1, v, alternative="greater").pvalue
+        assert tests[("mug", b)]["p"] == pytest.approx(p)
+        assert tests[("mug", b)]["p_bonferroni"] == pytest.approx(min(1.0, 3 * p))  # 3 finite tests
+        assert np.isnan(tests[("ball", b)]["p"])
+    assert (tmp_path / "sweep" / "evaluation.md").is_file()
+
+
 @pytest.mark.slow
 def test_figures_reach_tensorboard(tmp_path):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator

@@ -1,4 +1,5 @@
-"""Aggregate a Hydra multirun: every job's ``categorize/metrics.json`` into mean and std.
+"""Aggregate a Hydra multirun: every job's ``categorize/metrics.json`` into mean and std, and every job's
+``evaluate/metrics.json`` into precision per category with t-tests (``evaluation.md``, ``evaluation.json``).
 
     graspnet-affordance -m task=categorize data.fold='range(10)' data.n_train_folds=3,6,9
     graspnet-affordance task=summarize summarize.sweep_dir=outputs/multirun/DATE/TIME
@@ -51,14 +52,68 @@ def summarise_jobs(jobs: list[dict]) -> dict:
     return out
 
 
+def summarise_evaluation(sweep_dir: Path) -> dict | None:
+    """The leave-one-object-out folds' ``evaluate/metrics.json``: precision per category and measure (mean,
+    std over folds) and paired one-sided t-tests of Top-1 against each random baseline, Bonferroni-adjusted
+    over all (category, baseline) tests (scipy.stats.ttest_rel, ``alternative="greater"``)."""
+    from scipy import stats
+
+    from graspnet_affordance.tasks.evaluate import BASELINES, TOP
+
+    runs = []
+    for path in sorted(Path(sweep_dir).glob("*/evaluate/metrics.json")):
+        cfg_path = path.parent.parent / ".hydra" / "config.yaml"
+        cfg = yaml.safe_load(cfg_path.read_text()) if cfg_path.is_file() else {}
+        runs.append({"job": path.parent.parent.name, "test_object": cfg.get("data", {}).get("test_object"),
+                     **json.loads(path.read_text())})
+    if not runs:
+        return None
+    cats = sorted({c for r in runs for c in r["categories"]})
+    table, tests = {}, []
+    for c in cats:
+        per = {n: [r["categories"].get(c, {}).get(n, {}).get("precision", float("nan")) for r in runs]
+               for n in (*TOP, *BASELINES)}
+        table[c] = {n: {"mean": float(np.nanmean(v)) if np.isfinite(v).any() else float("nan"),
+                        "std": float(np.nanstd(v)) if np.isfinite(v).any() else float("nan"), "folds": v}
+                    for n, v in per.items()}
+        for b in BASELINES:
+            a, z = np.asarray(per["top1"], float), np.asarray(per[b], float)
+            ok = np.isfinite(a) & np.isfinite(z)
+            p = float(stats.ttest_rel(a[ok], z[ok], alternative="greater").pvalue) if ok.sum() >= 2 and np.any(
+                a[ok] != z[ok]) else float("nan")
+            tests.append({"category": c, "baseline": b, "folds": int(ok.sum()), "p": p})
+    m = sum(1 for t in tests if np.isfinite(t["p"]))
+    for t in tests:
+        t["p_bonferroni"] = min(1.0, t["p"] * m) if np.isfinite(t["p"]) else float("nan")
+        t["significant_0.05"] = bool(t["p_bonferroni"] < 0.05) if np.isfinite(t["p"]) else False
+    out = {"folds": len(runs), "precision": table, "tests": tests}
+    atomic_write_json(Path(sweep_dir) / "evaluation.json", out)
+    fmt = lambda d: "-" if d["mean"] != d["mean"] else f"{d['mean']:.2f} ± {d['std']:.2f}"  # noqa: E731
+    names = (*BASELINES, *TOP)
+    lines = [f"Precision over {len(runs)} leave-one-object-out folds (mean ± std)", "",
+             "| category | " + " | ".join(n.replace("_", " ") for n in names) + " |", "|---" * (len(names) + 1) + "|"]
+    lines += [f"| {c} | " + " | ".join(fmt(table[c][n]) for n in names) + " |" for c in cats]
+    lines += ["", "Top 1 > baseline, paired one-sided t-test over the folds, Bonferroni over "
+              f"{m} tests:", "", "| category | baseline | folds | p | p (Bonferroni) |", "|---|---|---|---|---|"]
+    lines += [f"| {t['category']} | {t['baseline']} | {t['folds']} | {t['p']:.3g} | {t['p_bonferroni']:.3g} |"
+              for t in tests]
+    atomic_write_text(Path(sweep_dir) / "evaluation.md", "\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return out
+
+
 def run_summarize(ctx: RunContext) -> dict:
     sweep = ctx.cfg.summarize.sweep_dir
     if not sweep:
         raise UserError("task=summarize needs summarize.sweep_dir=PATH (a multirun directory)")
     sweep = Path(sweep)
     jobs = collect(sweep)
+    evaluation = summarise_evaluation(sweep)
+    if not jobs and evaluation is None:
+        raise UserError(f"{sweep}: no */categorize/metrics.json or */evaluate/metrics.json found "
+                        "(is it a multirun of task=categorize or task=evaluate?)")
     if not jobs:
-        raise UserError(f"{sweep}: no */categorize/metrics.json found (is it a multirun of task=categorize?)")
+        return {"evaluation": evaluation}
     summary = summarise_jobs(jobs)
     atomic_write_json(sweep / "summary.json", {"groups": summary, "jobs": jobs})
     lines = ["| training folds | jobs | Rand index | adjusted Rand index | categories found |", "|---|---|---|---|---|"]
