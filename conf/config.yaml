@@ -4,6 +4,7 @@ defaults:
   - base_config
   - data: synthetic
   - task: pipeline
+  - preset: null
   - _self_
 
 seed: 0

@@ -99,6 +99,11 @@ def test_pipeline_runs_on_foreign_data(tmp_path, cli_env):
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "r" / "dataset" / "done.json").is_file()
     assert "5 objects" in r.stdout
+    # no images: the visual stages are skipped with a warning, the headline summary names the pose stages
+    assert "stages visual_learning, evaluate skipped" in r.stdout + r.stderr
+    assert not (tmp_path / "r" / "visual_learning").exists()
+    summary = (tmp_path / "r" / "summary.md").read_text()
+    assert "proto-grasps: 5 objects" in summary and "categories:" in summary and "## Summary" in r.stdout
 
 
 @pytest.mark.slow

@@ -62,7 +62,9 @@ class RunContext:
         return here
 
     def is_done(self, stage: str) -> bool:
-        return (self.stage_dir(stage) / "done.json").is_file()
+        """Whether the stage has finished here or in ``from_run`` (creates nothing)."""
+        dirs = [self.run_dir] + ([self.from_run] if self.from_run is not None else [])
+        return any((d / stage / "done.json").is_file() for d in dirs)
 
     def mark_done(self, stage: str, summary: dict[str, Any], started: float) -> None:
         summary = {"stage": stage, "seconds": round(time.time() - started, 3), **summary}

@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import time
 
+import numpy as np
+
 from graspnet_affordance.data.format import read_dataset
+from graspnet_affordance.io import atomic_write_text
 from graspnet_affordance.tasks.base import RunContext, log
 from graspnet_affordance.tasks.categorize import run_categorize
 from graspnet_affordance.tasks.dataset import format_summary, run_describe, run_generate, summarise
@@ -63,8 +66,48 @@ def run_pipeline(ctx: RunContext) -> dict:
             continue
         log.info("stage %s", name)
         results[name] = STAGES[name](ctx)
+    text = headline(ctx)
+    if text:
+        atomic_write_text(ctx.run_dir / "summary.md", text + "\n")
+        print(text)
     print(f"run directory: {ctx.run_dir}")
     return results
+
+
+def headline(ctx: RunContext) -> str:
+    """The headline figures of the finished stages, as a few lines of Markdown."""
+    import json
+
+    def load(stage, name):
+        path = ctx.stage_dir(stage) / name if ctx.is_done(stage) else None
+        return json.loads(path.read_text()) if path is not None and path.is_file() else None
+
+    lines = []
+    pg = load("protograsps", "done.json")
+    if pg:
+        lines.append(f"- proto-grasps: {pg.get('objects', '?')} objects, {pg.get('mean_components', float('nan')):.2f} "
+                     "components per object")
+    cm = load("categorize", "metrics.json")
+    if cm and "rand_index" in cm:
+        lines.append(f"- categories: {cm.get('categories_found')} found, Rand index {cm['rand_index']:.3f}, "
+                     f"adjusted {cm['adjusted_rand_index']:.3f}")
+    vl = load("visual_learning", "bank.json")
+    if vl:
+        k = vl["mean_validation_kappa"]
+        lines.append(f"- shape models: {vl['models_learned']} learned, {vl['after_energy']} after step I, "
+                     f"{vl['after_kappa']} after step II (validation kappa {k['learned']:.2f} -> "
+                     f"{k['after_kappa']:.2f})")
+    ev = load("evaluate", "metrics.json")
+    if ev:
+        prec = {c: m["top1"]["precision"] for c, m in ev["categories"].items()}
+        ok = [v for v in prec.values() if v == v]
+        best = ", ".join(f"{c} {v:.2f}" for c, v in sorted(prec.items(), key=lambda kv: -np.nan_to_num(kv[1]))[:3]
+                         if v == v)
+        mean = np.mean(ok) if ok else float("nan")
+        lines.append(f"- evaluation: {ev['images']} test views; top-1 precision {mean:.2f} "
+                     f"mean over the {len(ok)} categories with matches (best: {best or 'none'}); "
+                     f"report {ctx.stage_dir('evaluate') / 'report.md'}")
+    return "## Summary\n\n" + "\n".join(lines) if lines else ""
 
 
 TASKS = {
