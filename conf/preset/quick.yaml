@@ -5,8 +5,8 @@ data:
   synthetic:
     categories: [mug, hammer, spray_bottle]
     objects_per_category: 3
-    samples_per_type: 60
-    views_per_type: 8
+    samples_per_type: 120
+    views_per_type: 10
 protograsps:
   restarts: 12
   max_components: 6

@@ -131,7 +131,8 @@ def run_evaluate(ctx: RunContext, **overrides) -> dict:
         img = {s: read_rgb(d.image_path(f"img_obj_{s}", r), d.sample_id[r], s) for s in ("left", "right")}
         bg = {s: read_rgb(d.image_path(f"img_bg_{s}", r), d.sample_id[r], s) for s in ("left", "right")}
         cat = str(d.category[r])
-        hyps = proposer.propose(img["left"], img["right"], bg["left"], bg["right"], category=cat)
+        hyps = proposer.propose(img["left"], img["right"], bg["left"], bg["right"], category=cat) \
+            if cat in proposer.books else []  # a category without models: no match
         hyps = [h for h in hyps if h.box_right is not None]
         gt = _ground_truth(d, dm, index[r], vocab)
         rec = {"row": r, "sample_id": str(d.sample_id[r]), "category": cat, "group": f"{cat}/{d.grasp_label[r]}",
