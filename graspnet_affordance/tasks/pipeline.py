@@ -94,9 +94,9 @@ def headline(ctx: RunContext) -> str:
     vl = load("visual_learning", "bank.json")
     if vl:
         k = vl["mean_validation_kappa"]
+        kept = f"{k['after_kappa']:.2f}" if vl["after_kappa"] else "none kept"
         lines.append(f"- shape models: {vl['models_learned']} learned, {vl['after_energy']} after step I, "
-                     f"{vl['after_kappa']} after step II (validation kappa {k['learned']:.2f} -> "
-                     f"{k['after_kappa']:.2f})")
+                     f"{vl['after_kappa']} after step II (validation kappa {k['learned']:.2f} -> {kept})")
     ev = load("evaluate", "metrics.json")
     if ev:
         prec = {c: m["top1"]["precision"] for c, m in ev["categories"].items()}
@@ -104,9 +104,10 @@ def headline(ctx: RunContext) -> str:
         best = ", ".join(f"{c} {v:.2f}" for c, v in sorted(prec.items(), key=lambda kv: -np.nan_to_num(kv[1]))[:3]
                          if v == v)
         mean = np.mean(ok) if ok else float("nan")
-        lines.append(f"- evaluation: {ev['images']} test views; top-1 precision {mean:.2f} "
-                     f"mean over the {len(ok)} categories with matches (best: {best or 'none'}); "
-                     f"report {ctx.stage_dir('evaluate') / 'report.md'}")
+        found = (f"top-1 precision {mean:.2f} mean over the {len(ok)} categories with matches (best: {best})"
+                 if ok else "no category had a match above its model threshold")
+        report = ctx.stage_dir("evaluate") / "report.md"
+        lines.append(f"- evaluation: {ev['images']} test views; {found}; report {report}")
     return "## Summary\n\n" + "\n".join(lines) if lines else ""
 
 
