@@ -115,15 +115,17 @@ class GraspProposer:
         self.mean_q, self.girdle_axes = mean_orientation(q, qm) if len(models) else (q[:, 0], q[:, :2])
 
     @classmethod
-    def from_run(cls, run_dir: str | Path, only_kept: bool = True) -> GraspProposer:
-        """The bank of a run (``<run>/visual_learning``) and the camera of its data set (``<run>/dataset``)."""
+    def from_run(cls, run_dir: str | Path, only_kept: bool = True, camera: Camera | None = None) -> GraspProposer:
+        """The bank of a run (``<run>/visual_learning``) and the camera of its data set (``<run>/dataset``,
+        unless ``camera`` is given)."""
         run_dir = Path(run_dir)
         stage = run_dir / "visual_learning"
         if not (stage / "bank.pt").is_file():
             raise FileNotFoundError(f"{stage / 'bank.pt'}: no shape-model bank (run task=visual_learning first)")
         bank = torch.load(stage / "bank.pt", weights_only=True)
         options = json.loads((stage / "bank.json").read_text()).get("options", {})
-        camera = read_dataset(run_dir / "dataset").camera if (run_dir / "dataset").is_dir() else None
+        if camera is None and (run_dir / "dataset").is_dir():
+            camera = read_dataset(run_dir / "dataset").camera
         return cls(bank, camera, options, only_kept)
 
     def __len__(self) -> int:

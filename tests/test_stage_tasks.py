@@ -166,5 +166,6 @@ def test_visual_learning_learns_filters_and_saves_a_bank(tmp_path):
     acc = EventAccumulator(str(tmp_path / "tensorboard"), size_guidance={"images": 0})
     acc.Reload()
     assert {"visual_learning_models/mug", "visual_learning/model_counts"} <= set(acc.Tags()["images"])
-    # a second run finds the stage done and is a no-op in the pipeline
-    assert ctx.is_done("visual_learning")
+    done = json.loads((tmp_path / "visual_learning" / "done.json").read_text())
+    kept = sum(m["kept"] for m in bank["models"])
+    assert (done["models_learned"], done["after_kappa"]) == (len(bank["models"]), kept)

@@ -23,19 +23,21 @@ import csv
 import io
 import os
 import time
+from dataclasses import asdict
 
 import numpy as np
 import torch
 
 from graspnet_affordance import geometry as G
 from graspnet_affordance.assessment import CORRECT, INVALID, assess_matches, girdle_axes
+from graspnet_affordance.config import EvaluateConfig
 from graspnet_affordance.io import atomic_write_json, atomic_write_text
 from graspnet_affordance.tasks.base import RunContext, log, progress
 
 STAGE = "evaluate"
 TOP = ("top1", "top2", "top3", "top_all")
 BASELINES = ("random_orientation", "random_boxes", "random_boxes_stereo")
-DEFAULTS = dict(iou_threshold=0.2, hoe_threshold_deg=30.0, draws=20, max_images=0)
+DEFAULTS = asdict(EvaluateConfig())
 
 
 def _ground_truth(d, dm, k: int, vocab: list[str]):
@@ -91,11 +93,10 @@ def _measures(labels: list[int | None]) -> dict:
 
 def run_evaluate(ctx: RunContext, **overrides) -> dict:
     """Assess the bank on the test object's images; returns the metrics (also in done.json)."""
-    from graspnet_affordance.data.folds import leave_one_object_out
     from graspnet_affordance.data.images import ImageDataModule
     from graspnet_affordance.proposer import GraspProposer
     from graspnet_affordance.tasks.visual_learning import STAGE as VL
-    from graspnet_affordance.tasks.visual_learning import run_visual_learning
+    from graspnet_affordance.tasks.visual_learning import object_split, run_visual_learning
     from graspnet_affordance.vision.contact import read_rgb
 
     started = time.time()
@@ -103,18 +104,11 @@ def run_evaluate(ctx: RunContext, **overrides) -> dict:
     if not ctx.is_done(VL):
         run_visual_learning(ctx)
     d = ctx.dataset()
-    import json
-
-    bank = torch.load(ctx.stage_dir(VL) / "bank.pt", weights_only=True)
-    options = json.loads((ctx.stage_dir(VL) / "bank.json").read_text()).get("options", {})
-    proposer = GraspProposer(bank, d.camera, options)
+    proposer = GraspProposer.from_run(ctx.stage_dir(VL).parent, camera=d.camera)
     dm = ImageDataModule(d, workers=min(8, os.cpu_count() or 1))
     dm.setup()
     vocab = list(dm.vocabulary)
-    cats: dict = {}
-    for o, c in zip(d.object_id, d.category, strict=True):
-        cats.setdefault(str(c), set()).add(str(o))
-    split = leave_one_object_out({c: sorted(v) for c, v in cats.items()}, int(ctx.cfg.data.get("test_object", 0)))
+    split = object_split(d, int(ctx.cfg.data.get("test_object", 0)))
     test = {o for s in split.values() for o in s["test"]}
     index = {int(r): k for k, r in enumerate(dm.test_rows)}
     rows = [int(r) for r in dm.test_rows if d.object_id[r] in test and np.isfinite(dm.gt_boxes[index[int(r)]]).all(

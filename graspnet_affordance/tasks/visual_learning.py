@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import os
 import time
+from dataclasses import asdict
 from typing import NamedTuple
 
 import numpy as np
@@ -19,6 +20,7 @@ import torch
 
 from graspnet_affordance import geometry as G
 from graspnet_affordance.assessment import CORRECT, WRONG, assess_matches
+from graspnet_affordance.config import VisualLearningConfig
 from graspnet_affordance.data.folds import leave_one_object_out
 from graspnet_affordance.errors import UserError
 from graspnet_affordance.io import atomic_json_and_torch
@@ -38,17 +40,24 @@ from graspnet_affordance.vision.shape_model import (
 )
 
 STAGE = "visual_learning"
+# The task's options are the fields of VisualLearningConfig (one source of defaults for the CLI and the API).
+DEFAULTS = asdict(VisualLearningConfig())
 # PAS extraction on the 320 x 240 renders: objects span 40-80 pixels, so thresholds and lengths are lower
-# than extract_pas' defaults (measured: the defaults find 20-50 segments per image, mostly not on the object).
-PAS_OPTIONS = dict(low=0.02, high=0.05, sigma=0.8, min_length=6.0, min_link_edgels=8)
-DEFAULTS = dict(codebook_threshold=1.0, max_types=30, kappa_threshold=0.1, measure="kappa", hypotheses=5,
-                min_fragments=3, max_validation_images=40, context=1.0, min_window=48.0, window_metres=0.15,
-                suppress_background=True, figures=True, **PAS_OPTIONS)
+# than extract_pas' defaults (its defaults find a handful of segments on an object).
+PAS_OPTIONS = {k: DEFAULTS[k] for k in ("low", "high", "sigma", "min_length", "min_link_edgels")}
 DETECT = dict(t_init=0.05, t_final=0.002, anneal_rate=0.85, orientation_weight=1.0)
 
 
 def _camera_hand(d, rows):
     return G.quat_multiply(torch.as_tensor(d.obj_q[rows]), torch.as_tensor(d.hand_q[rows]))
+
+
+def object_split(d, test_object: int) -> dict:
+    """Leave-one-object-out roles per category: ``{category: {"train", "val", "test"}}`` (object ids)."""
+    cats: dict = {}
+    for o, c in zip(d.object_id, d.category, strict=True):
+        cats.setdefault(str(c), set()).add(str(o))
+    return leave_one_object_out({c: sorted(v) for c, v in cats.items()}, test_object)
 
 
 def object_contours(d, col: str, i: int, opts: dict):
@@ -224,10 +233,7 @@ def run_visual_learning(ctx: RunContext, **overrides) -> dict:
         raise UserError("visual_learning needs an imaged data set (run add_images / data with images)")
     dm = ImageDataModule(d, workers=min(8, os.cpu_count() or 1))
     dm.setup()
-    cats = {}
-    for o, c in zip(d.object_id, d.category, strict=True):
-        cats.setdefault(str(c), set()).add(str(o))
-    split = leave_one_object_out({c: sorted(v) for c, v in cats.items()}, int(ctx.cfg.data.get("test_object", 0)))
+    split = object_split(d, int(ctx.cfg.data.get("test_object", 0)))
     train = {o for s in split.values() for o in s["train"]}
     val = {o for s in split.values() for o in s["val"]}
     cache: dict = {}
@@ -341,4 +347,5 @@ def run_visual_learning(ctx: RunContext, **overrides) -> dict:
     return summary
 
 
-__all__ = ["run_visual_learning", "match_bank", "BankMatch", "object_contours", "STAGE", "DEFAULTS", "PAS_OPTIONS"]
+__all__ = ["run_visual_learning", "match_bank", "BankMatch", "object_contours", "object_split", "STAGE", "DEFAULTS",
+           "PAS_OPTIONS"]
