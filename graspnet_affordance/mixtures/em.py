@@ -83,7 +83,12 @@ def pose_features(p: Tensor, q: Tensor) -> Tensor:
 
 
 def _coefficients(m: PoseMixture) -> tuple[Tensor, Tensor]:
-    """Coefficients ``G`` (S, K, 101) and constants ``c`` (S, K) with ``log π_k f_k = F·G_k + c_k``."""
+    """Coefficients ``G`` (S, K, 101) and constants ``c`` (S, K) with ``log π_k f_k = F·G_k + c_k``.
+
+    ``G[..., 0]`` (the coefficient of the constant feature) holds ``c`` as well, so
+    ``F @ G`` alone is the log joint; there a component of weight 0 gets ``-1e30``
+    instead of ``-inf`` (``e_step`` still gives it responsibility exactly 0).
+    """
     K = m.num_components
     L = m.scale_tril.reshape(-1, K, 3, 3)
     mu, o = m.mean.reshape(-1, K, 3), m.offset.reshape(-1, K, 3)
@@ -92,7 +97,7 @@ def _coefficients(m: PoseMixture) -> tuple[Tensor, Tensor]:
     if not m.offsets:
         o = torch.zeros_like(o)
     G = [
-        torch.zeros_like(mu[..., :1]),
+        None,  # the constant feature: filled with c below
         Pmu,
         (Pmu[..., :, None] * o[..., None, :]).flatten(-2),
         -0.5 * P.flatten(-2),
@@ -110,6 +115,7 @@ def _coefficients(m: PoseMixture) -> tuple[Tensor, Tensor]:
         const = const - torch.where(m.girdle.reshape(-1, K), girdle_log_normalizer(kap), watson_log_normalizer(kap))
     else:
         G.append(torch.zeros_like(mu[..., :1]).expand(-1, K, 16))
+    G[0] = const.clamp_min(-1e30)[..., None]
     G = torch.cat(G, dim=-1)
     folded = G.new_zeros(G.shape[:-1] + (NUM_FEATURES,)).index_add_(-1, _EXPAND.to(G.device), G)
     return folded, const
@@ -122,26 +128,40 @@ def e_step(mixture: PoseMixture, features: Tensor) -> tuple[Tensor, Tensor]:
         mixture: PoseMixture with batch shape (...) and K components.
         features: (N, 101) from ``pose_features``.
     Returns:
-        resp: (..., N, K) responsibilities (a view of an (N, ..., K) tensor);
+        resp: (..., N, K) responsibilities (a view of an (N, K, ...) tensor, the
+            layout ``m_step`` multiplies without a copy);
         log_lik: (...) total log-likelihood Σₙ log Σₖ πₖ fₖ(xₙ).
     """
-    log_joint = _log_joint(mixture, features)  # (N, S, K)
-    # A softmax with one exp: shift by the row maximum in place, exponentiate in place, normalise.
-    top = log_joint.amax(-1, keepdim=True)
-    top = torch.where(torch.isfinite(top), top, torch.zeros_like(top))
-    e = log_joint.sub_(top).exp_()
-    total = e.sum(-1, keepdim=True)
-    ll_n = (top + torch.log(total)).squeeze(-1)
-    resp = e / total if e.requires_grad else e.div_(total)  # exp_ saved e for backward
+    log_joint = _log_joint(mixture, features, component_major=True)  # (N, K, S)
+    # A softmax with one exp: shift by the maximum over components, exponentiate, normalise, in
+    # place. In the (N, K, S) layout each reduction over K is an elementwise pass over K
+    # contiguous (N, S) slabs. exp on CPU takes a slow path below -708 and subnormal
+    # responsibilities slow the M-step's matrix product about eightfold, so the shifted logits
+    # are clamped at -600 and exponentials below 1e-250 (relative to the best component: padded
+    # components, and any more than e^575 below it) are set to 0.
+    top = log_joint.amax(1, keepdim=True)
+    if log_joint.requires_grad:
+        e = torch.nn.functional.threshold((log_joint - top).clamp_min(-600.0).exp(), 1e-250, 0.0)
+    else:
+        e = torch.nn.functional.threshold_(log_joint.sub_(top).clamp_min_(-600.0).exp_(), 1e-250, 0.0)
+    total = e.sum(1, keepdim=True)
+    ll_n = (top + torch.log(total)).squeeze(1)  # (N, S)
+    resp = e / total if e.requires_grad else e.div_(total)
     batch, K = mixture.batch_shape, mixture.num_components
-    return resp.reshape((features.shape[0],) + batch + (K,)).movedim(0, -2), ll_n.sum(0).reshape(batch)
+    N = features.shape[0]
+    return resp.permute(2, 0, 1).reshape(batch + (N, K)), ll_n.sum(0).reshape(batch)
 
 
-def _log_joint(mixture: PoseMixture, features: Tensor) -> Tensor:
-    """(N, S, K) ``log π_k + log f_k(x_n)`` for the flattened batch S."""
+def _log_joint(mixture: PoseMixture, features: Tensor, component_major: bool = False) -> Tensor:
+    """``log π_k + log f_k(x_n)`` (``-1e30`` for weight 0) for the flattened batch S.
+
+    Returns (N, S, K), or (N, K, S) with ``component_major``.
+    """
     G, c = _coefficients(mixture)
     S, K = c.shape
-    return (features @ G.reshape(S * K, -1).T).reshape(-1, S, K) + c
+    if component_major:
+        return (features @ G.transpose(0, 1).reshape(K * S, -1).T).reshape(-1, K, S)
+    return (features @ G.reshape(S * K, -1).T).reshape(-1, S, K)
 
 
 def m_step(
@@ -180,9 +200,9 @@ def m_step(
         raise ValueError(f"min_support: expected > 0 effective samples, got {min_support}")
     batch, K = mixture.batch_shape, mixture.num_components
     N = features.shape[0]
-    r = resp.movedim(-2, 0).reshape(N, -1)
-    T = (features.T @ r).T.reshape(-1, K, NUM_FEATURES)[..., _EXPAND.to(r.device)]  # (S, K, 146) weighted sums
-    S = T.shape[0]
+    r = resp.reshape((-1, N, K)).permute(1, 2, 0).reshape(N, -1)  # (N, K·S): a view for e_step's layout
+    S = r.shape[1] // K
+    T = (features.T @ r).reshape(NUM_FEATURES, K, S).permute(2, 1, 0)[..., _EXPAND.to(r.device)]  # (S, K, 146)
     W = T[..., 0]
     upd = W >= min_support
     Ws = torch.where(upd, W, torch.ones_like(W))[..., None]
