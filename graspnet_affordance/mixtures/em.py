@@ -58,6 +58,21 @@ _KEEP, _EXPAND = _symmetry_map()
 NUM_FEATURES = int(_KEEP.numel())
 
 
+def _m_step_order() -> Tensor:
+    """Columns of the stored features in the M-step's order: the full layout, except R⊗p as
+    ``[(a, c), b]`` and R⊗R as ``[(a, c), (b, d)]`` (row-major), so that contracting them with
+    a 3x3 precision over (a, c) or with o over b, d is a matrix product."""
+    full = torch.arange(_FULL)
+    a, c, b = torch.meshgrid(torch.arange(3), torch.arange(3), torch.arange(3), indexing="ij")
+    full[_S["Rp"]] = _S["Rp"].start + (9 * a + 3 * b + c).reshape(-1)
+    a, c, b, d = torch.meshgrid(*(torch.arange(3),) * 4, indexing="ij")
+    full[_S["RR"]] = _S["RR"].start + (27 * a + 9 * b + 3 * c + d).reshape(-1)
+    return _EXPAND[full]
+
+
+_EXPAND_M = _m_step_order()
+
+
 def pose_features(p: Tensor, q: Tensor) -> Tensor:
     """Per-sample features in which the pose log density and the M-step statistics are linear.
 
@@ -82,43 +97,55 @@ def pose_features(p: Tensor, q: Tensor) -> Tensor:
     return torch.cat(cols, dim=1)[:, _KEEP.to(p.device)]
 
 
-def _coefficients(m: PoseMixture) -> tuple[Tensor, Tensor]:
-    """Coefficients ``G`` (S, K, 101) and constants ``c`` (S, K) with ``log π_k f_k = F·G_k + c_k``.
+def _coefficients(m: PoseMixture, component_major: bool = False) -> tuple[Tensor, int, int]:
+    """Coefficients ``G`` with ``log π_k f_k(x) = F(x)·G_k``, one row per (batch element, component).
 
-    ``G[..., 0]`` (the coefficient of the constant feature) holds ``c`` as well, so
-    ``F @ G`` alone is the log joint; there a component of weight 0 gets ``-1e30``
-    instead of ``-inf`` (``e_step`` still gives it responsibility exactly 0).
+    The coefficient of the constant feature holds the normalisers and the log
+    weight. Components of weight 0 (padding) are not evaluated: their row is
+    ``-1e30`` on the constant feature, 0 elsewhere (``e_step`` gives them
+    responsibility exactly 0; ``exp`` of ``-inf`` would be slower on CPU).
+
+    Returns:
+        (G, S, K): G (S·K, 101) with rows ordered ``s·K + k``, or ``k·S + s`` with
+        ``component_major``; S the flattened batch size.
     """
     K = m.num_components
-    L = m.scale_tril.reshape(-1, K, 3, 3)
-    mu, o = m.mean.reshape(-1, K, 3), m.offset.reshape(-1, K, 3)
-    P = torch.cholesky_inverse(L)  # (S, K, 3, 3) precision
+    flat_w = m.log_weights.reshape(-1)
+    S = flat_w.numel() // K
+    idx = torch.isfinite(flat_w).nonzero()[:, 0]
+    A = idx.numel()
+    L = m.scale_tril.reshape(-1, 3, 3)[idx]
+    mu = m.mean.reshape(-1, 3)[idx]
+    o = m.offset.reshape(-1, 3)[idx] if m.offsets else mu.new_zeros(A, 3)
+    P = torch.cholesky_inverse(L)  # (A, 3, 3) precision
     Pmu = (P @ mu[..., None])[..., 0]
-    if not m.offsets:
-        o = torch.zeros_like(o)
-    G = [
-        None,  # the constant feature: filled with c below
+    Pf = P.reshape(A, 9)
+    G = [  # the blocks of the full features, R⊗p and R⊗R in the M-step's order (see _EXPAND_M)
+        None,  # the constant feature: filled below
         Pmu,
-        (Pmu[..., :, None] * o[..., None, :]).flatten(-2),
-        -0.5 * P.flatten(-2),
-        -(P[..., :, None, :] * o[..., None, :, None]).flatten(-3),  # [a, b, c] = -P_ac o_b
-        -0.5 * (P[..., :, None, :, None] * o[..., None, :, None, None] * o[..., None, None, None, :]).flatten(-4),
+        (Pmu[:, :, None] * o[:, None, :]).reshape(A, 9),  # R_ab: (Pμ)_a o_b
+        -0.5 * Pf,
+        -(Pf[:, :, None] * o[:, None, :]).reshape(A, 27),  # [(a, c), b] = -P_ac o_b
+        -0.5 * (Pf[:, :, None] * (o[:, :, None] * o[:, None, :]).reshape(A, 1, 9)).reshape(A, 81),
     ]
     log_det = 2.0 * torch.log(L.diagonal(dim1=-2, dim2=-1)).sum(-1)
-    const = -0.5 * (mu * Pmu).sum(-1) - 0.5 * log_det - 1.5 * _LOG_2PI + m.log_weights.reshape(-1, K)
+    const = -0.5 * (mu * Pmu).sum(-1) - 0.5 * log_det - 1.5 * _LOG_2PI + flat_w[idx]
     if m.orientation:
-        ax = m.axes.reshape(-1, K, 4, 2)
-        g = m.girdle.reshape(-1, K).to(mu.dtype)
-        kap = m.kappa.reshape(-1, K)
-        A = ax[..., 0, None] * ax[..., None, :, 0] + g[..., None, None] * ax[..., 1, None] * ax[..., None, :, 1]
-        G.append((kap[..., None, None] * A).flatten(-2))
-        const = const - torch.where(m.girdle.reshape(-1, K), girdle_log_normalizer(kap), watson_log_normalizer(kap))
+        ax = m.axes.reshape(-1, 4, 2)[idx]
+        gird = m.girdle.reshape(-1)[idx]
+        kap = m.kappa.reshape(-1)[idx]
+        Aq = ax[:, :, 0, None] * ax[:, None, :, 0] + gird.to(mu.dtype)[:, None, None] * ax[:, :, 1, None] * ax[:, None, :, 1]
+        G.append((kap[:, None, None] * Aq).reshape(A, 16))
+        const = const - torch.where(gird, girdle_log_normalizer(kap), watson_log_normalizer(kap))
     else:
-        G.append(torch.zeros_like(mu[..., :1]).expand(-1, K, 16))
-    G[0] = const.clamp_min(-1e30)[..., None]
+        G.append(mu.new_zeros(A, 16))
+    G[0] = const[:, None]
     G = torch.cat(G, dim=-1)
-    folded = G.new_zeros(G.shape[:-1] + (NUM_FEATURES,)).index_add_(-1, _EXPAND.to(G.device), G)
-    return folded, const
+    folded = G.new_zeros(A, NUM_FEATURES).index_add_(-1, _EXPAND_M.to(G.device), G)
+    out = G.new_zeros(S * K, NUM_FEATURES)
+    out[:, 0] = -1e30
+    out[(idx % K) * S + idx // K if component_major else idx] = folded
+    return out, S, K
 
 
 def e_step(mixture: PoseMixture, features: Tensor) -> tuple[Tensor, Tensor]:
@@ -157,11 +184,9 @@ def _log_joint(mixture: PoseMixture, features: Tensor, component_major: bool = F
 
     Returns (N, S, K), or (N, K, S) with ``component_major``.
     """
-    G, c = _coefficients(mixture)
-    S, K = c.shape
-    if component_major:
-        return (features @ G.transpose(0, 1).reshape(K * S, -1).T).reshape(-1, K, S)
-    return (features @ G.reshape(S * K, -1).T).reshape(-1, S, K)
+    G, S, K = _coefficients(mixture, component_major)
+    out = features @ G.T
+    return out.reshape(-1, K, S) if component_major else out.reshape(-1, S, K)
 
 
 def m_step(
@@ -198,85 +223,106 @@ def m_step(
     """
     if min_support <= 0:
         raise ValueError(f"min_support: expected > 0 effective samples, got {min_support}")
+    if families not in ("both", "watson", "girdle"):
+        raise ValueError(f"families: expected 'both', 'watson' or 'girdle', got {families!r}")
     batch, K = mixture.batch_shape, mixture.num_components
     N = features.shape[0]
     r = resp.reshape((-1, N, K)).permute(1, 2, 0).reshape(N, -1)  # (N, K·S): a view for e_step's layout
     S = r.shape[1] // K
-    T = (features.T @ r).reshape(NUM_FEATURES, K, S).permute(2, 1, 0)[..., _EXPAND.to(r.device)]  # (S, K, 146)
-    W = T[..., 0]
-    upd = W >= min_support
-    Ws = torch.where(upd, W, torch.ones_like(W))[..., None]
-    Sp, SR = T[..., _S["p"]], T[..., _S["R"]].reshape(S, K, 3, 3)
-    Spp = T[..., _S["pp"]].reshape(S, K, 3, 3)
-    SRp = T[..., _S["Rp"]].reshape(S, K, 3, 3, 3)
-    SRR = T[..., _S["RR"]].reshape(S, K, 3, 3, 3, 3)
-    eye3 = torch.eye(3, dtype=T.dtype, device=T.device)
+    T = r.T @ features  # (K·S, 101) weighted sums, component-major rows
+    W = T[:, 0].reshape(K, S).T  # (S, K) effective sample counts
+    # Only components with enough support are updated (padded ones, about half of a (restarts,
+    # sizes) grid, have W = 0): gather them into one flat batch of A components, update, scatter back.
+    idx = (W >= min_support).reshape(-1).nonzero()[:, 0]  # (A,) flat indices s·K + k
+    Ta = T[(idx % K) * S + idx // K][:, _EXPAND_M.to(T.device)]  # (A, 146), M-step column order
+    new = {name: getattr(mixture, name).reshape((S * K,) + getattr(mixture, name).shape[len(batch) + 1 :]).clone()
+           for name in ("mean", "scale_tril", "offset", "girdle", "axes", "kappa")}  # fmt: skip
+    if idx.numel():
+        parts = _update_components(Ta, {n: v[idx] for n, v in new.items()}, mixture.orientation, mixture.offsets,
+                                   covariance_floor, offset_prior_scale, family_penalty, families)  # fmt: skip
+        for name, value in parts.items():
+            new[name][idx] = value
+    log_w = torch.log(W / N)  # padded components have W = 0 exactly: -inf
+    return PoseMixture(
+        log_w.reshape(batch + (K,)),
+        *(new[n].reshape(batch + (K,) + new[n].shape[1:]) for n in ("mean", "scale_tril", "offset", "girdle", "axes", "kappa")),
+        orientation=mixture.orientation,
+        offsets=mixture.offsets,
+        validate=False,
+    )
 
-    old_L = mixture.scale_tril.reshape(S, K, 3, 3)
-    old_mu, old_o = mixture.mean.reshape(S, K, 3), mixture.offset.reshape(S, K, 3)
-    if mixture.offsets:
+
+def _update_components(
+    T: Tensor,
+    old: dict[str, Tensor],
+    orientation: bool,
+    offsets: bool,
+    covariance_floor: float,
+    offset_prior_scale: float,
+    family_penalty: float,
+    families: str,
+) -> dict[str, Tensor]:
+    """The conditional maximisation of ``m_step`` for a flat batch of A supported components.
+
+    Args:
+        T: (A, 146) weighted feature sums in ``_EXPAND_M`` order (R⊗p as
+            ``[(a, c), b]`` and R⊗R as ``[(a, c), (b, d)]``, so that the offset's
+            contractions with the precision and with o are matrix products).
+        old: the components' current ``mean`` (A, 3), ``scale_tril`` (A, 3, 3),
+            ``offset`` (A, 3), ``girdle`` (A,), ``axes`` (A, 4, 2), ``kappa`` (A,).
+    Returns:
+        The updated parameters, same keys and shapes.
+    """
+    A = T.shape[0]
+    W = T[:, 0]
+    Ws = W[:, None]
+    Sp, SR = T[:, _S["p"]], T[:, _S["R"]].reshape(A, 3, 3)
+    Spp = T[:, _S["pp"]].reshape(A, 3, 3)
+    SRp = T[:, _S["Rp"]].reshape(A, 9, 3)  # [(a, c), b] = Σ r R_ab p_c
+    SRR = T[:, _S["RR"]].reshape(A, 9, 9)  # [(a, c), (b, d)] = Σ r R_ab R_cd
+    eye3 = torch.eye(3, dtype=T.dtype, device=T.device)
+    if offsets:
         # argmin Σ r |p + R o − μ|²_P + |o|²/τ²: μ = p̄ + R̄ o, then normal equations in o.
-        P = torch.cholesky_inverse(old_L)
-        H = torch.einsum("skac,skabcd->skbd", P, SRR) - SR.mT @ P @ SR / Ws[..., None]
-        g = torch.einsum("skac,skabc->skb", P, SRp) - (SR.mT @ P @ Sp[..., None])[..., 0] / Ws
+        P = torch.cholesky_inverse(old["scale_tril"])
+        Pf = P.reshape(A, 1, 9)
+        PSR = P @ SR
+        H = (Pf @ SRR).reshape(A, 3, 3) - SR.mT @ PSR / Ws[..., None]  # H_bd = Σ_ac P_ac SRR_abcd − ...
+        g = (Pf @ SRp)[:, 0] - (PSR.mT @ Sp[..., None])[..., 0] / Ws  # g_b = Σ_ac P_ac SRp_abc − ...
         lam = 0.0 if math.isinf(offset_prior_scale) else 1.0 / offset_prior_scale**2
         H = 0.5 * (H + H.mT) + lam * eye3 + 1e-12 * H.diagonal(dim1=-2, dim2=-1).sum(-1)[..., None, None] * eye3
-        o = -torch.linalg.solve(torch.where(upd[..., None, None], H, eye3), g)
+        o = -torch.linalg.solve(H, g)
     else:
-        o = torch.zeros_like(old_o)
+        o = torch.zeros_like(old["offset"])
     mu = (Sp + (SR @ o[..., None])[..., 0]) / Ws
-    cross = torch.einsum("skcda,skd->skac", SRp, o)
-    Scc = Spp + cross + cross.mT + torch.einsum("skabcd,skb,skd->skac", SRR, o, o)
+    X = (SRp @ o[..., None]).reshape(A, 3, 3)  # [c, a] = Σ_d SRp_cda o_d
+    oo = (o[:, :, None] * o[:, None, :]).reshape(A, 9, 1)
+    Scc = Spp + X + X.mT + (SRR @ oo).reshape(A, 3, 3)
     cov = Scc / Ws[..., None] - mu[..., :, None] * mu[..., None, :]
     cov = 0.5 * (cov + cov.mT) + covariance_floor * eye3
-    cov = torch.where(upd[..., None, None], cov, eye3)
     L, info = torch.linalg.cholesky_ex(cov)
     bad = info > 0  # float32 round-off on a singular cluster: fall back to its diagonal
     if bool(bad.any()):
         diag = torch.diag_embed(cov.diagonal(dim1=-2, dim2=-1).clamp_min(covariance_floor).sqrt())
         L = torch.where(bad[..., None, None], diag, L)
-    keep = upd[..., None]
-    mu = torch.where(keep, mu, old_mu)
-    o = torch.where(keep, o, old_o)
-    L = torch.where(keep[..., None], L, old_L)
-
-    old_axes = mixture.axes.reshape(S, K, 4, 2)
-    old_kappa, old_girdle = mixture.kappa.reshape(S, K), mixture.girdle.reshape(S, K)
-    if mixture.orientation:
-        Tq = T[..., _S["qq"]].reshape(S, K, 4, 4) / Ws[..., None]
-        axes = top_axes(0.5 * (Tq + Tq.mT), old_axes)
-        r1 = torch.einsum("ski,skij,skj->sk", axes[..., 0], Tq, axes[..., 0])
-        r2 = r1 + torch.einsum("ski,skij,skj->sk", axes[..., 1], Tq, axes[..., 1])
-        k_w = solve_concentration(r1, torch.zeros_like(upd)).clamp(0.0, KAPPA_MAX)
-        k_g = solve_concentration(r2, torch.ones_like(upd)).clamp(0.0, KAPPA_MAX)
-        ll_w = W * (k_w * r1 - watson_log_normalizer(k_w))
-        ll_g = W * (k_g * r2 - girdle_log_normalizer(k_g))
+    out = {"mean": mu, "scale_tril": L, "offset": o}
+    if orientation:
+        Tq = T[:, _S["qq"]].reshape(A, 4, 4) / Ws[..., None]
+        axes = top_axes(0.5 * (Tq + Tq.mT), old["axes"])
+        quot = axes.mT @ Tq @ axes  # (A, 2, 2) Rayleigh quotients on the diagonal
+        r1 = quot[:, 0, 0]
+        r2 = r1 + quot[:, 1, 1]
         if families == "both":
+            k_w = solve_concentration(r1, torch.zeros_like(bad)).clamp(0.0, KAPPA_MAX)
+            k_g = solve_concentration(r2, torch.ones_like(bad)).clamp(0.0, KAPPA_MAX)
+            ll_w = W * (k_w * r1 - watson_log_normalizer(k_w))
+            ll_g = W * (k_g * r2 - girdle_log_normalizer(k_g))
             girdle = ll_g - ll_w > family_penalty
-        elif families in ("watson", "girdle"):
-            girdle = torch.full_like(upd, families == "girdle")
+            kappa = torch.where(girdle, k_g, k_w)
         else:
-            raise ValueError(f"families: expected 'both', 'watson' or 'girdle', got {families!r}")
-        kappa = torch.where(girdle, k_g, k_w)
-        axes = torch.where(upd[..., None, None], axes, old_axes)
-        kappa = torch.where(upd, kappa, old_kappa)
-        girdle = torch.where(upd, girdle, old_girdle)
-    else:
-        axes, kappa, girdle = old_axes, old_kappa, old_girdle
-
-    log_w = torch.log(W / N)  # padded components have W = 0 exactly: -inf
-    return PoseMixture(
-        log_w.reshape(batch + (K,)),
-        mu.reshape(batch + (K, 3)),
-        L.reshape(batch + (K, 3, 3)),
-        o.reshape(batch + (K, 3)),
-        girdle.reshape(batch + (K,)),
-        axes.reshape(batch + (K, 4, 2)),
-        kappa.reshape(batch + (K,)),
-        orientation=mixture.orientation,
-        offsets=mixture.offsets,
-        validate=False,
-    )
+            girdle = torch.full_like(bad, families == "girdle")
+            kappa = solve_concentration(r2 if families == "girdle" else r1, girdle).clamp(0.0, KAPPA_MAX)
+        out.update(axes=axes, kappa=kappa, girdle=girdle)
+    return out
 
 
 def run_em(

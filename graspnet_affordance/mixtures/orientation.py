@@ -174,34 +174,36 @@ def solve_concentration(target: Tensor, girdle: Tensor, iterations: int = 5) -> 
 
 def _norm(x: Tensor, dim: int) -> Tensor:
     """Euclidean norm over ``dim`` (kept); on batches of 4-vectors ``sqrt(sum(x²))`` is far faster
-    than ``torch.linalg.vector_norm`` on CPU (3 ms instead of 0.05 ms for 4000 columns of 4x4)."""
+    than ``torch.linalg.vector_norm`` on CPU."""
     return x.square().sum(dim, keepdim=True).sqrt()
 
 
-def _orthonormal_pair(V: Tensor, M: Tensor, col: Tensor, best: Tensor) -> Tensor:
-    """Gram-Schmidt of two columns, with fallbacks that keep every output defined.
+def _orthonormal_rows(V: Tensor, tol: Tensor | None = None, best: Tensor | None = None) -> Tensor:
+    """Gram-Schmidt of two 4-vectors stored component-first: ``V`` (2, 4, B).
 
-    Args:
-        V: (..., 4, 2) columns; M: (..., 4, 4) the matrix whose range they should span;
-        col: (..., 4) column norms of M; best: (..., 4) its largest column.
-    Returns:
-        (..., 4, 2) orthonormal columns.
+    With ``tol`` (B,) and ``best`` (4, B) it also repairs degenerate vectors, so
+    that every output is defined: a first vector shorter than ``tol`` (a start
+    orthogonal to the dominant subspace, which would be lost) becomes ``best``, the
+    largest column of the iterated matrix (in its range); a second vector that
+    vanishes after the projection becomes one orthogonal to the first (the first
+    times the unit quaternion i).
     """
-    # A start orthogonal to the dominant subspace would be lost: fall back on
-    # the largest column of M, which lies in its range.
-    v1 = V[..., 0]
-    n1 = _norm(v1, -1)
-    v1 = torch.where(n1 > 1e-12 * col.amax(-1, keepdim=True), v1, best)
-    n1 = _norm(v1, -1)
-    fixed = torch.zeros_like(v1)
-    fixed[..., 0] = 1.0
-    v1 = torch.where(n1 > 1e-30, v1 / n1.clamp_min(1e-30), fixed)
-    v2 = V[..., 1] - (V[..., 1] * v1).sum(-1, keepdim=True) * v1
-    n2 = _norm(v2, -1)
-    # Degenerate second column: a vector orthogonal to v1 (v1 times the unit i).
-    perp = torch.stack((-v1[..., 1], v1[..., 0], -v1[..., 3], v1[..., 2]), dim=-1)
-    v2 = torch.where(n2 > 1e-12 * col.amax(-1, keepdim=True), v2 / n2.clamp_min(1e-30), perp)
-    return torch.stack((v1, v2), dim=-1)
+    v1, v2 = V[0], V[1]
+    if tol is not None:
+        v1 = torch.where(_norm(v1, 0) > tol, v1, best)
+    n1 = _norm(v1, 0)
+    v1 = v1 / n1.clamp_min(1e-30)
+    if tol is not None:
+        fixed = torch.zeros_like(v1)
+        fixed[0] = 1.0
+        v1 = torch.where(n1 > 1e-30, v1, fixed)
+    v2 = v2 - (v2 * v1).sum(0, keepdim=True) * v1
+    n2 = _norm(v2, 0)
+    v2 = v2 / n2.clamp_min(1e-30)
+    if tol is not None:
+        perp = torch.stack((-v1[1], v1[0], -v1[3], v1[2]))
+        v2 = torch.where(n2 > tol, v2, perp)
+    return torch.stack((v1, v2))
 
 
 def top_axes(scatter: Tensor, start: Tensor, squarings: int = 1, sweeps: int = 5) -> Tensor:
@@ -215,6 +217,12 @@ def top_axes(scatter: Tensor, start: Tensor, squarings: int = 1, sweeps: int = 5
     closed-form 2x2 Rayleigh-Ritz rotation. Power steps never lower the Ritz
     values of a PSD matrix, so warm-starting from the previous axes keeps EM
     monotone (the M-step then uses the achieved quotient, not an eigenvalue).
+    The iteration stores matrices and vectors component-first ((4, 4, B) and
+    (2, 4, B)), so every product and dot product is an elementwise pass over
+    contiguous length-B arrays (small-matrix ``bmm`` and reductions over a
+    trailing dimension of 4 are several times slower on CPU). Degenerate
+    vectors are repaired after the first product (a start orthogonal to the
+    range) and at the end (a rank-1 matrix), and stay defined in between.
 
     Args:
         scatter: (..., 4, 4) symmetric PSD matrices.
@@ -222,24 +230,30 @@ def top_axes(scatter: Tensor, start: Tensor, squarings: int = 1, sweeps: int = 5
     Returns:
         (..., 4, 2) orthonormal axes, first column the top Ritz vector.
     """
-    M = scatter / scatter.diagonal(dim1=-2, dim2=-1).sum(-1)[..., None, None].clamp_min(1e-30)
+    batch = scatter.shape[:-2]
+    S0 = scatter.reshape(-1, 4, 4).permute(1, 2, 0).contiguous()  # (4, 4, B)
+    M = S0 / S0.diagonal(dim1=0, dim2=1).sum(-1).clamp_min(1e-30)
     for _ in range(squarings):
-        M = M @ M
-        M = M / M.diagonal(dim1=-2, dim2=-1).sum(-1)[..., None, None].clamp_min(1e-30)
-    col = _norm(M, -2)[..., 0, :]  # (..., 4)
-    best = torch.gather(M, -1, col.argmax(-1)[..., None, None].expand(M.shape[:-1] + (1,)))[..., 0]
-    V = _orthonormal_pair(start, M, col, best)
-    for _ in range(sweeps):
-        V = _orthonormal_pair(M @ V, M, col, best)
-    v1, v2 = V[..., 0], V[..., 1]
+        M = (M[:, :, None] * M[None]).sum(1)  # M @ M
+        M = M / M.diagonal(dim1=0, dim2=1).sum(-1).clamp_min(1e-30)
+    col = _norm(M, 0)[0]  # (4, B) column norms
+    best, top = M[:, 0], col[0]  # the largest column, by comparisons (argmax over 4 rows is slow)
+    for j in range(1, 4):
+        take = col[j] > top
+        best, top = torch.where(take, M[:, j], best), torch.where(take, col[j], top)
+    tol = 1e-12 * top
+    V = _orthonormal_rows(start.reshape(-1, 4, 2).permute(2, 1, 0), tol, best)  # (2, 4, B)
+    for i in range(sweeps):
+        V = (V[:, :, None] * M[None]).sum(1)  # rows times a symmetric M: the power step
+        V = _orthonormal_rows(V, tol, best) if i in (0, sweeps - 1) else _orthonormal_rows(V)
+    v1, v2 = V[0], V[1]
     # Rayleigh-Ritz in span(v1, v2): rotate so that v1 is the top Ritz vector.
-    Sv1, Sv2 = (scatter @ v1[..., None])[..., 0], (scatter @ v2[..., None])[..., 0]
-    a, b, c = (v1 * Sv1).sum(-1), (v1 * Sv2).sum(-1), (v2 * Sv2).sum(-1)
+    SV = (V[:, :, None] * S0[None]).sum(1)  # (2, 4, B): rows v1ᵀS, v2ᵀS
+    a, b, c = (v1 * SV[0]).sum(0), (v1 * SV[1]).sum(0), (v2 * SV[1]).sum(0)
     theta = 0.5 * torch.atan2(2.0 * b, a - c)
-    cos, sin = torch.cos(theta)[..., None], torch.sin(theta)[..., None]
-    u1 = cos * v1 + sin * v2
-    u2 = -sin * v1 + cos * v2
-    return torch.stack((u1, u2), dim=-1)
+    cos, sin = torch.cos(theta), torch.sin(theta)
+    U = torch.stack((cos * v1 + sin * v2, cos * v2 - sin * v1))  # (2, 4, B)
+    return U.permute(2, 1, 0).reshape(batch + (4, 2))
 
 
 def sample_axial(
