@@ -97,17 +97,32 @@ def pose_features(p: Tensor, q: Tensor) -> Tensor:
     return torch.cat(cols, dim=1)[:, _KEEP.to(p.device)]
 
 
-def _coefficients(m: PoseMixture, component_major: bool = False) -> tuple[Tensor, int, int]:
-    """Coefficients ``G`` with ``log π_k f_k(x) = F(x)·G_k``, one row per (batch element, component).
+def _precision(L: Tensor) -> Tensor:
+    """``(L Lᵀ)⁻¹`` for lower-triangular (..., 3, 3) ``L`` with a positive diagonal, in closed form.
+
+    Equals ``torch.cholesky_inverse(L)`` (tested); on CPU a few elementwise passes over the
+    batch are several times faster than one LAPACK call per 3x3 matrix.
+    """
+    ia, ic, iF = 1.0 / L[..., 0, 0], 1.0 / L[..., 1, 1], 1.0 / L[..., 2, 2]
+    b, d, e = L[..., 1, 0], L[..., 2, 0], L[..., 2, 1]
+    m10 = -b * ia * ic  # the entries of L⁻¹ below the diagonal
+    m21 = -e * ic * iF
+    m20 = -(d * ia + e * m10) * iF
+    p00 = ia * ia + m10 * m10 + m20 * m20
+    p01, p02 = m10 * ic + m20 * m21, m20 * iF
+    p11, p12, p22 = ic * ic + m21 * m21, m21 * iF, iF * iF
+    return torch.stack((p00, p01, p02, p01, p11, p12, p02, p12, p22), dim=-1).reshape(L.shape)
+
+
+def _coefficients(m: PoseMixture) -> tuple[Tensor, Tensor, int, int]:
+    """Coefficients ``G`` with ``log π_k f_k(x) = F(x)·G_k`` of the components of nonzero weight.
 
     The coefficient of the constant feature holds the normalisers and the log
-    weight. Components of weight 0 (padding) are not evaluated: their row is
-    ``-1e30`` on the constant feature, 0 elsewhere (``e_step`` gives them
-    responsibility exactly 0; ``exp`` of ``-inf`` would be slower on CPU).
+    weight. Components of weight 0 (padding) are left out.
 
     Returns:
-        (G, S, K): G (S·K, 101) with rows ordered ``s·K + k``, or ``k·S + s`` with
-        ``component_major``; S the flattened batch size.
+        (G, idx, S, K): G (A, 101) for the A components of finite log weight, idx (A,)
+        their flat indices ``s·K + k``, S the flattened batch size, K the components.
     """
     K = m.num_components
     flat_w = m.log_weights.reshape(-1)
@@ -117,7 +132,7 @@ def _coefficients(m: PoseMixture, component_major: bool = False) -> tuple[Tensor
     L = m.scale_tril.reshape(-1, 3, 3)[idx]
     mu = m.mean.reshape(-1, 3)[idx]
     o = m.offset.reshape(-1, 3)[idx] if m.offsets else mu.new_zeros(A, 3)
-    P = torch.cholesky_inverse(L)  # (A, 3, 3) precision
+    P = _precision(L)  # (A, 3, 3)
     Pmu = (P @ mu[..., None])[..., 0]
     Pf = P.reshape(A, 9)
     G = [  # the blocks of the full features, R⊗p and R⊗R in the M-step's order (see _EXPAND_M)
@@ -142,10 +157,7 @@ def _coefficients(m: PoseMixture, component_major: bool = False) -> tuple[Tensor
     G[0] = const[:, None]
     G = torch.cat(G, dim=-1)
     folded = G.new_zeros(A, NUM_FEATURES).index_add_(-1, _EXPAND_M.to(G.device), G)
-    out = G.new_zeros(S * K, NUM_FEATURES)
-    out[:, 0] = -1e30
-    out[(idx % K) * S + idx // K if component_major else idx] = folded
-    return out, S, K
+    return folded, idx, S, K
 
 
 def e_step(mixture: PoseMixture, features: Tensor) -> tuple[Tensor, Tensor]:
@@ -155,38 +167,42 @@ def e_step(mixture: PoseMixture, features: Tensor) -> tuple[Tensor, Tensor]:
         mixture: PoseMixture with batch shape (...) and K components.
         features: (N, 101) from ``pose_features``.
     Returns:
-        resp: (..., N, K) responsibilities (a view of an (N, K, ...) tensor, the
-            layout ``m_step`` multiplies without a copy);
+        resp: (..., N, K) responsibilities, exactly 0 for components of weight 0
+            (a view of a (K, ..., N) tensor, the layout ``m_step`` multiplies
+            without a copy);
         log_lik: (...) total log-likelihood Σₙ log Σₖ πₖ fₖ(xₙ).
     """
-    log_joint = _log_joint(mixture, features, component_major=True)  # (N, K, S)
+    log_joint = _log_joint(mixture, features)  # (K, S, N)
     # A softmax with one exp: shift by the maximum over components, exponentiate, normalise, in
-    # place. In the (N, K, S) layout each reduction over K is an elementwise pass over K
-    # contiguous (N, S) slabs. exp on CPU takes a slow path below -708 and subnormal
+    # place. In the (K, S, N) layout each reduction over K is an elementwise pass over K
+    # contiguous (S, N) slabs. exp on CPU takes a slow path below -708 and subnormal
     # responsibilities slow the M-step's matrix product about eightfold, so the shifted logits
     # are clamped at -600 and exponentials below 1e-250 (relative to the best component: padded
     # components, and any more than e^575 below it) are set to 0.
-    top = log_joint.amax(1, keepdim=True)
+    top = log_joint.amax(0, keepdim=True)
     if log_joint.requires_grad:
         e = torch.nn.functional.threshold((log_joint - top).clamp_min(-600.0).exp(), 1e-250, 0.0)
     else:
         e = torch.nn.functional.threshold_(log_joint.sub_(top).clamp_min_(-600.0).exp_(), 1e-250, 0.0)
-    total = e.sum(1, keepdim=True)
-    ll_n = (top + torch.log(total)).squeeze(1)  # (N, S)
+    total = e.sum(0, keepdim=True)
+    ll_n = (top + torch.log(total))[0]  # (S, N)
     resp = e / total if e.requires_grad else e.div_(total)
     batch, K = mixture.batch_shape, mixture.num_components
     N = features.shape[0]
-    return resp.permute(2, 0, 1).reshape(batch + (N, K)), ll_n.sum(0).reshape(batch)
+    return resp.permute(1, 2, 0).reshape(batch + (N, K)), ll_n.sum(-1).reshape(batch)
 
 
-def _log_joint(mixture: PoseMixture, features: Tensor, component_major: bool = False) -> Tensor:
-    """``log π_k + log f_k(x_n)`` (``-1e30`` for weight 0) for the flattened batch S.
+def _log_joint(mixture: PoseMixture, features: Tensor) -> Tensor:
+    """(K, S, N) ``log π_k + log f_k(x_n)`` for the flattened batch S; ``-1e30`` for weight 0.
 
-    Returns (N, S, K), or (N, K, S) with ``component_major``.
+    Only components of nonzero weight are evaluated (one matrix product); the
+    others get ``-1e30``, not ``-inf``, as ``exp(-inf)`` is slow on CPU.
     """
-    G, S, K = _coefficients(mixture, component_major)
-    out = features @ G.T
-    return out.reshape(-1, K, S) if component_major else out.reshape(-1, S, K)
+    G, idx, S, K = _coefficients(mixture)
+    N = features.shape[0]
+    out = features.new_full((K * S, N), -1e30)
+    out[(idx % K) * S + idx // K] = G @ features.T
+    return out.reshape(K, S, N)
 
 
 def m_step(
@@ -219,7 +235,8 @@ def m_step(
             this keep their parameters (only their weight follows the data), so
             a component that loses its support never produces NaN.
     Returns:
-        A new PoseMixture of the same shape.
+        A new PoseMixture of the same shape. Components of weight 0 (padding)
+        keep weight 0 and their parameters, whatever ``resp`` gives them.
     """
     if min_support <= 0:
         raise ValueError(f"min_support: expected > 0 effective samples, got {min_support}")
@@ -227,14 +244,17 @@ def m_step(
         raise ValueError(f"families: expected 'both', 'watson' or 'girdle', got {families!r}")
     batch, K = mixture.batch_shape, mixture.num_components
     N = features.shape[0]
-    r = resp.reshape((-1, N, K)).permute(1, 2, 0).reshape(N, -1)  # (N, K·S): a view for e_step's layout
-    S = r.shape[1] // K
-    T = r.T @ features  # (K·S, 101) weighted sums, component-major rows
-    W = T[:, 0].reshape(K, S).T  # (S, K) effective sample counts
-    # Only components with enough support are updated (padded ones, about half of a (restarts,
-    # sizes) grid, have W = 0): gather them into one flat batch of A components, update, scatter back.
-    idx = (W >= min_support).reshape(-1).nonzero()[:, 0]  # (A,) flat indices s·K + k
-    Ta = T[(idx % K) * S + idx // K][:, _EXPAND_M.to(T.device)]  # (A, 146), M-step column order
+    r = resp.reshape((-1, N, K)).permute(2, 0, 1).reshape(-1, N)  # (K·S, N): a view for e_step's layout
+    S = r.shape[0] // K
+    # Components of weight 0 (padding: about half of a (restarts, sizes) grid) have no
+    # responsibility and keep weight 0; the others are gathered into one flat batch of A.
+    act = torch.isfinite(mixture.log_weights.reshape(-1)).nonzero()[:, 0]  # flat indices s·K + k
+    Ta = r[(act % K) * S + act // K] @ features  # (A, 101) weighted sums
+    W = Ta.new_zeros(S * K)
+    W[act] = Ta[:, 0]
+    W = W.reshape(S, K)  # effective sample counts
+    upd = Ta[:, 0] >= min_support  # only components with enough support are updated
+    idx, Ta = act[upd], Ta[upd][:, _EXPAND_M.to(r.device)]  # (A', 146), M-step column order
     new = {name: getattr(mixture, name).reshape((S * K,) + getattr(mixture, name).shape[len(batch) + 1 :]).clone()
            for name in ("mean", "scale_tril", "offset", "girdle", "axes", "kappa")}  # fmt: skip
     if idx.numel():
@@ -242,7 +262,7 @@ def m_step(
                                    covariance_floor, offset_prior_scale, family_penalty, families)  # fmt: skip
         for name, value in parts.items():
             new[name][idx] = value
-    log_w = torch.log(W / N)  # padded components have W = 0 exactly: -inf
+    log_w = torch.log(W / N)  # padded components have W = 0: -inf
     return PoseMixture(
         log_w.reshape(batch + (K,)),
         *(new[n].reshape(batch + (K,) + new[n].shape[1:]) for n in ("mean", "scale_tril", "offset", "girdle", "axes", "kappa")),
@@ -283,7 +303,7 @@ def _update_components(
     eye3 = torch.eye(3, dtype=T.dtype, device=T.device)
     if offsets:
         # argmin Σ r |p + R o − μ|²_P + |o|²/τ²: μ = p̄ + R̄ o, then normal equations in o.
-        P = torch.cholesky_inverse(old["scale_tril"])
+        P = _precision(old["scale_tril"])
         Pf = P.reshape(A, 1, 9)
         PSR = P @ SR
         H = (Pf @ SRR).reshape(A, 3, 3) - SR.mT @ PSR / Ws[..., None]  # H_bd = Σ_ac P_ac SRR_abcd − ...
@@ -420,11 +440,14 @@ def initial_mixtures(
         seeds[:, 0] = torch.randint(N, (n_seeded,), generator=generator, device=p.device)
         nearest = dist[seeds[:, 0]]
         for j in range(1, B):  # k-means++ is sequential in the seeds; restarts stay batched
-            seeds[:, j] = torch.multinomial(nearest + 1e-12, 1, generator=generator)[:, 0]
+            # draw ∝ nearest by the inverse CDF (torch.multinomial is about 25x slower here)
+            cdf = (nearest + 1e-12).cumsum(-1)
+            u = torch.rand(n_seeded, 1, generator=generator, **dd) * cdf[:, -1:]
+            seeds[:, j] = torch.searchsorted(cdf, u)[:, 0].clamp_max(N - 1)
             nearest = torch.minimum(nearest, dist[seeds[:, j]])
         d = dist[seeds]  # (n_seeded, B, N)
         d = d.masked_fill(torch.arange(B, device=p.device)[None, :, None] >= size[:n_seeded, None, None], math.inf)
-        labels[:n_seeded] = d.argmin(1)
+        labels[:n_seeded] = d.min(1).indices  # (argmin over a middle dimension is 10x slower)
     resp = torch.nn.functional.one_hot(labels, B).to(p.dtype).reshape(restarts, B, N, B)
     cov = torch.cov(p.T, correction=0).reshape(3, 3) + 1e-6 * torch.eye(3, **dd)
     scatter = (q.T @ q) / N

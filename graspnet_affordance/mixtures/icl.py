@@ -166,8 +166,8 @@ def fit_pose_mixture(
     model, history = run_em(p_train, q_train, init, steps, **m_step_options)
     shift = p_train.double().mean(0)
     val_features = pose_features(p_val.double() - shift, q_val.double())
-    val_joint = _log_joint(_centred(model.cast(torch.float64), shift), val_features)  # (M, S, K)
-    complete = val_joint.amax(-1).sum(0).reshape(restarts, max_components).to(p_train.dtype)  # Σ max_k log π_k f_k
+    val_joint = _log_joint(_centred(model.cast(torch.float64), shift), val_features)  # (K, S, M)
+    complete = val_joint.amax(0).sum(-1).reshape(restarts, max_components).to(p_train.dtype)  # Σ max_k log π_k f_k
     nu = model.num_parameters()
     fit = PoseMixtureFit(
         model=model, icl=torch.empty(0), n_components=0, train_log_likelihood=0.0, val_log_likelihood=0.0,

@@ -17,6 +17,7 @@ from graspnet_affordance.mixtures import (
     run_em,
     split_samples,
 )
+from graspnet_affordance.mixtures.em import _precision
 
 S2 = 1 / math.sqrt(2)
 
@@ -68,6 +69,27 @@ def test_e_step_agrees_with_direct_log_prob():
     resp, ll = e_step(m.cast(torch.float64), pose_features(p, q))
     assert torch.allclose(ll, m.log_prob(p, q).sum(-1), rtol=1e-9)
     assert torch.allclose(resp, m.responsibilities(p, q), atol=1e-9)
+
+
+def test_closed_form_precision_equals_lapack():
+    g = torch.Generator().manual_seed(5)
+    A = torch.randn(200, 3, 3, generator=g, dtype=torch.float64)
+    C = A @ A.mT + 1e-3 * torch.eye(3, dtype=torch.float64)
+    L = torch.linalg.cholesky(C)
+    ref = torch.cholesky_inverse(L)
+    assert torch.allclose(_precision(L), ref, rtol=1e-9, atol=1e-9 * float(ref.abs().max()))
+    assert torch.allclose(_precision(L) @ C, torch.eye(3, dtype=torch.float64).expand(200, 3, 3), atol=1e-8)
+
+
+def test_m_step_leaves_padded_and_unsupported_components_untouched():
+    g = torch.Generator().manual_seed(6)
+    p, q = planted(30, THREE_TYPES, g)
+    init = initial_mixtures(p, q, restarts=3, max_components=4, generator=g)  # sizes 1..4 padded to 4
+    m, _ = run_em(p, q, init, steps=2)
+    assert (m.active().sum(-1) == torch.arange(1, 5)).all()  # padding stays padding
+    padded = ~m.active()
+    for name in ("mean", "scale_tril", "offset", "axes", "kappa"):
+        assert torch.equal(getattr(m, name)[padded], getattr(init, name)[padded]), name
 
 
 def test_position_only_matches_sklearn_gaussian_mixture():
