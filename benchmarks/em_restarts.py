@@ -7,13 +7,16 @@ related by a half turn, with hand-frame offsets), B = 1..10 components, 40 resta
 * loop     - the same module, one restart at a time in Python (40 calls of ``run_em`` over the sizes);
 * sklearn  - ``GaussianMixture`` on the positions alone, n_init=40, max_iter=20, for each of 1..10.
 
-Run: ``python benchmarks/em_restarts.py [--threads N]``.
+Each method runs ``--repeats`` times after a small warm-up fit; medians and minima are printed.
+
+Run: ``python benchmarks/em_restarts.py [--threads N] [--repeats R]``.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import statistics
 import time
 import warnings
 
@@ -49,6 +52,7 @@ def synthetic_object(n_per: int, generator: torch.Generator) -> tuple[torch.Tens
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--repeats", type=int, default=3, help="runs of each method; the median is reported")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     warnings.simplefilter("ignore", ConvergenceWarning)  # max_iter=20 is the point of the comparison
@@ -57,33 +61,43 @@ def main() -> None:
     tr, va, te = split_samples(p.shape[0], g)
     B, R, steps = 10, 40, 20
 
-    t0 = time.perf_counter()
-    fit = fit_pose_mixture(p[tr], q[tr], p[va], q[va], B, R, steps, 5.0, torch.Generator().manual_seed(1),
-                           p_test=p[te], q_test=q[te])  # fmt: skip
-    t_batched = time.perf_counter() - t0
-    k1 = fit.reselect(1.0)[1]
+    def batched():
+        return fit_pose_mixture(p[tr], q[tr], p[va], q[va], B, R, steps, 5.0, torch.Generator().manual_seed(1),
+                                p_test=p[te], q_test=q[te])  # fmt: skip
 
-    t0 = time.perf_counter()
-    gl = torch.Generator().manual_seed(1)
-    for _ in range(R):
-        run_em(p[tr], q[tr], initial_mixtures(p[tr], q[tr], 1, B, gl), steps)
-    t_loop = time.perf_counter() - t0
+    def loop():
+        gl = torch.Generator().manual_seed(1)
+        for _ in range(R):
+            run_em(p[tr], q[tr], initial_mixtures(p[tr], q[tr], 1, B, gl), steps)
 
     X = p[tr].numpy()
-    t0 = time.perf_counter()
-    for k in range(1, B + 1):
-        GaussianMixture(k, covariance_type="full", n_init=R, max_iter=steps, tol=0.0, random_state=0).fit(X)
-    t_sk = time.perf_counter() - t0
+
+    def sk():
+        for k in range(1, B + 1):
+            GaussianMixture(k, covariance_type="full", n_init=R, max_iter=steps, tol=0.0, random_state=0).fit(X)
+
+    fit_pose_mixture(p[tr][:50], q[tr][:50], p[va][:20], q[va][:20], 3, 2, 2)  # warm-up: thread pool, kernels
+    times = {}
+    for name, fn in (("batched", batched), ("loop", loop), ("sklearn", sk)):
+        times[name] = []
+        for _ in range(args.repeats):
+            t0 = time.perf_counter()
+            out = fn()
+            times[name].append(time.perf_counter() - t0)
+            if name == "batched":
+                fit = out
+    k1 = fit.reselect(1.0)[1]
+    med = {k: statistics.median(v) for k, v in times.items()}
 
     print(f"samples: train {len(tr)}, validation {len(va)}, test {len(te)}; B = 1..{B}, {R} restarts, {steps} steps, "
           f"torch threads {torch.get_num_threads()}")  # fmt: skip
     print(f"selected K: zeta=5 -> {fit.n_components} (families girdle={fit.model.girdle.tolist()}), zeta=1 -> {k1}; "
           f"test log-lik {fit.test_log_likelihood:.1f}")  # fmt: skip
-    print(f"{'method':<44}{'seconds':>10}{'vs batched':>12}")
-    rows = (("batched PoseMixture EM + ICL (pose)", t_batched), ("same module, Python loop over restarts", t_loop),
-            ("sklearn GaussianMixture (positions only)", t_sk))  # fmt: skip
-    for name, t in rows:
-        print(f"{name:<44}{t:>10.2f}{t / t_batched:>11.1f}x")
+    print(f"{'method':<44}{'median s':>10}{'min s':>8}{'vs batched':>12}   ({args.repeats} runs each)")
+    rows = (("batched PoseMixture EM + ICL (pose)", "batched"), ("same module, Python loop over restarts", "loop"),
+            ("sklearn GaussianMixture (positions only)", "sklearn"))  # fmt: skip
+    for label, key in rows:
+        print(f"{label:<44}{med[key]:>10.2f}{min(times[key]):>8.2f}{med[key] / med['batched']:>11.1f}x")
 
 
 if __name__ == "__main__":
