@@ -201,6 +201,9 @@ def anneal(
             raise ValueError(f"deformation basis: expected (P={P}, q) or (B, P, q), got {tuple(basis.shape)}")
         projector = basis @ torch.linalg.pinv(basis)  # (B, P, P)
 
+    inputs = (control, scene, model_orientation, scene_orientation, scene_strength, *(deformation or ()))
+    needs_grad = torch.is_grad_enabled() and any(x is not None and x.requires_grad for x in inputs)
+    buffer = None if needs_grad else control.new_empty(B, K, scene.shape[1])
     f = torch.zeros_like(rm)
     g = torch.zeros_like(cm)
     warped = v0
@@ -228,7 +231,11 @@ def anneal(
                 col.append(scene_pairs)
             # Entries below exp(floor) are clamped there: they are 1e-35 of the outlier entry or less,
             # and subnormal floats would make every product with the kernel several times slower.
-            kern = torch.exp((torch.cat(row, -1) @ torch.cat(col, -1).transpose(1, 2)).clamp_min(floor))  # (B, K, N)
+            rows, cols = torch.cat(row, -1), torch.cat(col, -1).transpose(1, 2)
+            if needs_grad:
+                kern = torch.exp((rows @ cols).clamp_min(floor))  # (B, K, N)
+            else:  # in place into one buffer: a fresh (B, K, N) array per iteration costs more than the product
+                kern = torch.bmm(rows, cols, out=buffer).clamp_min_(floor).exp_()
             out_row = torch.exp(log_out[:, None] + f)  # outlier-column entry of each model row
             out_col = torch.exp(log_out[:, None] + g)  # outlier-row entry of each scene column
             v = cm
