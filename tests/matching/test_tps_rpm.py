@@ -173,6 +173,19 @@ def test_gradcheck_to_model_points():
     assert torch.autograd.gradcheck(fn, (model,), atol=1e-5)
 
 
+def test_in_place_kernel_path_equals_the_autograd_path():
+    # Without gradients the soft-assign kernel is formed in place in one buffer; with them, out of place.
+    g = torch.Generator().manual_seed(4)
+    model = _shape(12, g)[None].repeat(3, 1, 1)
+    scene = model * 1.2 + 0.03 * torch.randn(3, 12, 2, generator=g, dtype=model.dtype)
+    with torch.no_grad():
+        plain = tps_rpm(model, scene, **FAST)
+    tracked = tps_rpm(model.clone().requires_grad_(True), scene, **FAST)
+    torch.testing.assert_close(tracked.warped.detach(), plain.warped)
+    torch.testing.assert_close(tracked.assignment.detach(), plain.assignment)
+    assert tracked.warped.requires_grad
+
+
 def test_degenerate_inputs_raise_or_are_defined():
     g = torch.Generator().manual_seed(2)
     model = _shape(10, g)[None]
