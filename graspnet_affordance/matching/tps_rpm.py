@@ -139,14 +139,22 @@ def _place(model: Tensor, mask: Tensor, init: tuple[Tensor, Tensor] | None) -> T
 
 
 def _unit_pairs(theta: Tensor) -> Tensor:
-    """(..., P) angles -> (..., P, 3) ``(c^2, 2cs, s^2)``: ``(n_a . n_i)^2`` is their dot product."""
+    """(..., P) angles -> (..., P, 3) ``(c^2, sqrt(2) cs, s^2)``: ``(n_a . n_i)^2`` is their dot product.
+
+    ``(c_a c_i + s_a s_i)^2 = c_a^2 c_i^2 + 2 c_a s_a c_i s_i + s_a^2 s_i^2``, so the cross term carries
+    ``sqrt(2)`` on each side.
+    """
     c, s = torch.cos(theta), torch.sin(theta)
-    return torch.stack([c * c, 2 * c * s, s * s], dim=-1)
+    return torch.stack([c * c, math.sqrt(2.0) * c * s, s * s], dim=-1)
 
 
-def _project(theta: Tensor, mean: Tensor, projector: Tensor, strength: float) -> Tensor:
-    """Move (B, P) TPS parameters ``strength`` of the way onto the affine subspace ``mean + span``."""
-    proj = mean + ((theta - mean).unsqueeze(1) @ projector.transpose(1, 2)).squeeze(1)
+def _project(theta: Tensor, mean: Tensor, basis: Tensor, pinv: Tensor, strength: float) -> Tensor:
+    """Move (B, P) TPS parameters ``strength`` of the way onto the affine subspace ``mean + span(basis)``.
+
+    ``basis`` (B, P, q) and its pseudo-inverse ``pinv`` (B, q, P): the projection is two thin products
+    (forming the (B, P, P) projector instead reads P/q times more memory per iteration).
+    """
+    proj = mean + (basis @ (pinv @ (theta - mean).unsqueeze(-1))).squeeze(-1)
     return theta + strength * (proj - theta)
 
 
@@ -199,7 +207,7 @@ def anneal(
         _check(mean, (B, P), "deformation mean")
         if basis.shape[:2] != (B, P):
             raise ValueError(f"deformation basis: expected (P={P}, q) or (B, P, q), got {tuple(basis.shape)}")
-        projector = basis @ torch.linalg.pinv(basis)  # (B, P, P)
+        pinv = torch.linalg.pinv(basis)  # (B, q, P)
 
     inputs = (control, scene, model_orientation, scene_orientation, scene_strength, *(deformation or ()))
     needs_grad = torch.is_grad_enabled() and any(x is not None and x.requires_grad for x in inputs)
@@ -251,7 +259,7 @@ def anneal(
 
             affine, warp = tps_solve(system, target, lam1, lam2)
             if deformation is not None:
-                theta = _project(torch.cat([affine.flatten(1), warp.flatten(1)], -1), mean, projector,
+                theta = _project(torch.cat([affine.flatten(1), warp.flatten(1)], -1), mean, basis, pinv,
                                  cfg.deformation_strength)
                 # The joint solve's affine part fits the targets together with the unconstrained warp; once
                 # the warp is constrained it no longer does (a rigid shape with the warp removed drifts away,
@@ -261,7 +269,7 @@ def anneal(
                 resid = (target - system.kernel @ warp) * rm.unsqueeze(-1)
                 normal = hom.transpose(1, 2) @ hom + 1e-9 * torch.eye(3, dtype=dtype, device=control.device)
                 affine = torch.linalg.solve(normal, hom.transpose(1, 2) @ resid)
-                theta = _project(torch.cat([affine.flatten(1), warp.flatten(1)], -1), mean, projector,
+                theta = _project(torch.cat([affine.flatten(1), warp.flatten(1)], -1), mean, basis, pinv,
                                  cfg.deformation_strength)
                 affine, warp = theta[:, :6].reshape(B, 3, 2), theta[:, 6:].reshape(B, K, 2)
             if stereo:

@@ -82,7 +82,7 @@ class BankMatch(NamedTuple):
 
 
 def match_bank(models: list[dict], contours, book, hypotheses: int = 3, scale_range: tuple | None = (0.7, 1.4),
-               seeds: tuple | None = None) -> BankMatch:
+               seeds: tuple | None = None, dtype: torch.dtype = torch.float64) -> BankMatch:
     """Best match of every model in one image: Hough seeds, then TPS-RPM for all (model, seed) pairs at once.
 
     ``scale_range``: the Hough scales searched, relative to the models' training window diagonals (the
@@ -92,7 +92,7 @@ def match_bank(models: list[dict], contours, book, hypotheses: int = 3, scale_ra
     """
     M = len(models)
     pas = contours.pas
-    dt = torch.float64
+    dt = dtype
     K = max(len(m["points"]) for m in models)
     Q = max(len(m["part_type"]) for m in models)
     pts = torch.zeros(M, K, 2, dtype=dt)
@@ -105,12 +105,12 @@ def match_bank(models: list[dict], contours, book, hypotheses: int = 3, scale_ra
     dmean, dbasis = torch.zeros(M, P, dtype=dt), torch.zeros(M, P, qd, dtype=dt)
     for i, m in enumerate(models):  # padding ragged models into one batch
         k, q = len(m["points"]), len(m["part_type"])
-        pts[i, :k], ori[i, :k], pmask[i, :k] = m["points"], m["orientation"], True
-        ppos[i, :q], pscale[i, :q], ptype[i, :q], pw[i, :q], qmask[i, :q] = (m["part_pos"], m["part_scale"],
-                                                                             m["part_type"], m["part_weight"], True)
+        pts[i, :k], ori[i, :k], pmask[i, :k] = m["points"].to(dt), m["orientation"].to(dt), True
+        ppos[i, :q], pscale[i, :q], ptype[i, :q], pw[i, :q], qmask[i, :q] = (
+            m["part_pos"].to(dt), m["part_scale"].to(dt), m["part_type"], m["part_weight"].to(dt), True)
         idx = torch.cat([torch.arange(6), 6 + torch.arange(2 * k)])
-        dmean[i, idx] = m["deformation_mean"]
-        dbasis[i, idx, : m["deformation_basis"].shape[1]] = m["deformation_basis"]
+        dmean[i, idx] = m["deformation_mean"].to(dt)
+        dbasis[i, idx, : m["deformation_basis"].shape[1]] = m["deformation_basis"].to(dt)
     if len(contours.segments.back) == 0 or (len(pas) == 0 and seeds is None):
         return BankMatch(torch.full((M,), -np.inf, dtype=dt), torch.zeros(M, 4, dtype=dt), pts,
                          torch.zeros(M, 2, dtype=dt), torch.ones(M, dtype=dt))
@@ -126,20 +126,20 @@ def match_bank(models: list[dict], contours, book, hypotheses: int = 3, scale_ra
         hyp = HoughHypotheses(sc, ss, torch.zeros_like(ss), torch.ones_like(ss), torch.ones_like(ss, dtype=torch.bool))
         hypotheses = ss.shape[1]
     else:
-        hyp = hough_hypotheses(ppos, pscale, ptype, torch.as_tensor(pas.location), torch.as_tensor(pas.scale),
-                               soft_assign(book, pas.descriptor).to(dt), grid,
-                               image_strength=torch.as_tensor(pas.strength), model_weight=pw, model_mask=qmask,
+        hyp = hough_hypotheses(ppos, pscale, ptype, torch.as_tensor(pas.location, dtype=dt),
+                               torch.as_tensor(pas.scale, dtype=dt), soft_assign(book, pas.descriptor).to(dt), grid,
+                               image_strength=torch.as_tensor(pas.strength, dtype=dt), model_weight=pw, model_mask=qmask,
                                top_k=hypotheses)
     seg_pts, seg_ori = sample_segments(contours.segments.back, contours.segments.front, 4)
-    scene = torch.as_tensor(seg_pts.reshape(-1, 2))
-    sori = torch.as_tensor(np.repeat(seg_ori, 4))
+    scene = torch.as_tensor(seg_pts.reshape(-1, 2), dtype=dt)
+    sori = torch.as_tensor(np.repeat(seg_ori, 4), dtype=dt)
     H = hypotheses
     centre, scale = hyp.centre.reshape(-1, 2), hyp.scale.reshape(-1)
     model_of = torch.arange(M).repeat_interleave(H)
     # Scene per seed: the edgel points inside the seed's box enlarged by 30 %, at most 300 of them.
     lo = centre - 0.5 * scale[:, None]
     inside = ((scene[None] >= lo[:, None]) & (scene[None] <= (lo + scale[:, None])[:, None])).all(-1)
-    rank = torch.rand(inside.shape, generator=torch.Generator().manual_seed(0)) + inside.to(dt)
+    rank = torch.rand(inside.shape, generator=torch.Generator().manual_seed(0), dtype=dt) + inside.to(dt)
     sel = rank.topk(min(300, len(scene)), dim=1).indices
     smask = inside.gather(1, sel) & hyp.valid.reshape(-1, 1)
     smask[:, 0] |= ~smask.any(1)  # an empty scene still needs one (outlier) point

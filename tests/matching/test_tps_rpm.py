@@ -173,6 +173,31 @@ def test_gradcheck_to_model_points():
     assert torch.autograd.gradcheck(fn, (model,), atol=1e-5)
 
 
+def test_orientation_features_give_the_squared_cosine():
+    from graspnet_affordance.matching.tps_rpm import _unit_pairs
+
+    g = torch.Generator().manual_seed(7)
+    a, b = (torch.rand(500, generator=g, dtype=torch.float64) * 2 * math.pi for _ in range(2))
+    dot = (_unit_pairs(a) * _unit_pairs(b)).sum(-1)
+    torch.testing.assert_close(dot, torch.cos(a - b) ** 2)  # (n_a . n_i)^2, at most 1
+
+
+def test_orientation_term_stays_finite_in_float32_at_low_temperature():
+    # The orientation term is a cost c_o sin^2 with c_o ~ 1 / (2 t): at t = 0.002 a kernel entry that it
+    # raised above 88 would overflow float32 (edgels at 45 degrees did, with a wrong cross term).
+    # Padded model rows meeting masked scene columns have potentials fixed at 0, so nothing offsets it there.
+    g = torch.Generator().manual_seed(8)
+    model = _shape(12, g)[None].float()
+    mm = torch.ones(1, 12, dtype=torch.bool)
+    mm[:, 10:] = False
+    sm = mm.clone()
+    theta = torch.full((1, 12), math.pi / 4)
+    res = tps_rpm(model, model * 1.05, mm, sm, model_orientation=theta, scene_orientation=theta,
+                  orientation_weight=1.0, t_init=0.05, t_final=0.002, anneal_rate=0.85)
+    assert torch.isfinite(res.score).all() and torch.isfinite(res.warped).all()
+    torch.testing.assert_close(res.warped[:, :10], model[:, :10] * 1.05, atol=0.02, rtol=0.0)
+
+
 def test_in_place_kernel_path_equals_the_autograd_path():
     # Without gradients the soft-assign kernel is formed in place in one buffer; with them, out of place.
     g = torch.Generator().manual_seed(4)
