@@ -147,8 +147,12 @@ def _as_batch(value: float | Tensor, like: Tensor) -> Tensor:
 
 
 def tps_solve(
-    system: ThinPlateSystem, target: Tensor, lambda1: float | Tensor = 0.0, lambda2: float | Tensor = 0.0
-) -> tuple[Tensor, Tensor]:
+    system: ThinPlateSystem,
+    target: Tensor,
+    lambda1: float | Tensor = 0.0,
+    lambda2: float | Tensor = 0.0,
+    with_kernel_warp: bool = False,
+) -> tuple[Tensor, ...]:
     """Regularised TPS from the control points of ``system`` to ``target``.
 
     Args:
@@ -156,6 +160,8 @@ def tps_solve(
         target: (B, K, 2) where each control point should go (padding ignored).
         lambda1: float or (B,) weight of the bending energy (scipy's ``smoothing``).
         lambda2: float or (B,) weight pulling the linear part of ``d`` to identity.
+        with_kernel_warp: also return ``Phi w`` (B, K, 2), the warp's displacement of the control
+            points (computed anyway, from ``Phi Q2 V``; rows of padded points are not meaningful).
     Returns:
         affine: (B, 3, 2) ``d`` (row 0 translation, rows 1-2 the linear part).
         warp: (B, K, 2) ``w``, zero on padding.
@@ -174,13 +180,15 @@ def tps_solve(
         matrix = system.reduced + lam1[:, None, None] * system.gram
         z = z - inv_diag * (vec.transpose(1, 2) @ ((matrix - matrix.detach()) @ (vec @ z)))
     warp = system.modes @ z
-    residual = target - system.kernel_modes @ z
+    kernel_warp = system.kernel_modes @ z
+    residual = target - kernel_warp
     xtx = system.hom.transpose(1, 2) @ system.hom
     select = torch.diag(torch.tensor([0.0, 1.0, 1.0], dtype=target.dtype, device=target.device))
     identity = torch.eye(3, dtype=target.dtype, device=target.device)[:, 1:]  # (3, 2): zero translation, I
     lhs = xtx + lam2[:, None, None] * select
     affine = torch.linalg.solve(lhs, system.hom.transpose(1, 2) @ residual + lam2[:, None, None] * identity)
-    return affine, warp * system.mask.unsqueeze(-1).to(warp.dtype)
+    warp = warp * system.mask.unsqueeze(-1).to(warp.dtype)
+    return (affine, warp, kernel_warp) if with_kernel_warp else (affine, warp)
 
 
 def tps_fit(

@@ -148,14 +148,22 @@ def _unit_pairs(theta: Tensor) -> Tensor:
     return torch.stack([c * c, math.sqrt(2.0) * c * s, s * s], dim=-1)
 
 
-def _project(theta: Tensor, mean: Tensor, basis: Tensor, pinv: Tensor, strength: float) -> Tensor:
+def _project(
+    theta: Tensor, kernel_warp: Tensor, deform: tuple[Tensor, ...], strength: float
+) -> tuple[Tensor, Tensor]:
     """Move (B, P) TPS parameters ``strength`` of the way onto the affine subspace ``mean + span(basis)``.
 
-    ``basis`` (B, P, q) and its pseudo-inverse ``pinv`` (B, q, P): the projection is two thin products
-    (forming the (B, P, P) projector instead reads P/q times more memory per iteration).
+    ``deform = (mean (B, P), basis (B, P, q), pinv (B, q, P), kernel_mean (B, K, 2), kernel_basis
+    (B, 2K, q))``, the last two the displacements ``Phi w`` of the mean's and the basis vectors' warps.
+    The projection is two thin products (forming the (B, P, P) projector instead reads P/q times more
+    memory per iteration), and ``Phi w`` (B, K, 2) of the result follows from ``kernel_warp`` = ``Phi w``
+    of ``theta`` without a (K x K) product. Returns the projected parameters and their ``Phi w``.
     """
-    proj = mean + (basis @ (pinv @ (theta - mean).unsqueeze(-1))).squeeze(-1)
-    return theta + strength * (proj - theta)
+    mean, basis, pinv, kernel_mean, kernel_basis = deform
+    coords = pinv @ (theta - mean).unsqueeze(-1)  # (B, q, 1)
+    proj = mean + (basis @ coords).squeeze(-1)
+    kernel_proj = kernel_mean + (kernel_basis @ coords).reshape(kernel_warp.shape)
+    return theta + strength * (proj - theta), kernel_warp + strength * (kernel_proj - kernel_warp)
 
 
 def anneal(
@@ -207,7 +215,9 @@ def anneal(
         _check(mean, (B, P), "deformation mean")
         if basis.shape[:2] != (B, P):
             raise ValueError(f"deformation basis: expected (P={P}, q) or (B, P, q), got {tuple(basis.shape)}")
-        pinv = torch.linalg.pinv(basis)  # (B, q, P)
+        q = basis.shape[-1]
+        deform = (mean, basis, torch.linalg.pinv(basis), system.kernel @ mean[:, 6:].reshape(B, K, 2),
+                  (system.kernel @ basis[:, 6:].reshape(B, K, 2 * q)).reshape(B, 2 * K, q))
 
     inputs = (control, scene, model_orientation, scene_orientation, scene_strength, *(deformation or ()))
     needs_grad = torch.is_grad_enabled() and any(x is not None and x.requires_grad for x in inputs)
@@ -257,26 +267,27 @@ def anneal(
             f = torch.where(model_mask, f + torch.log(u.clamp_min(torch.finfo(dtype).tiny)), 0.0)
             g = torch.where(scene_mask, g + torch.log(v.clamp_min(torch.finfo(dtype).tiny)), 0.0)
 
-            affine, warp = tps_solve(system, target, lam1, lam2)
+            affine, warp, kernel_warp = tps_solve(system, target, lam1, lam2, with_kernel_warp=True)
             if deformation is not None:
-                theta = _project(torch.cat([affine.flatten(1), warp.flatten(1)], -1), mean, basis, pinv,
-                                 cfg.deformation_strength)
+                theta, kernel_warp = _project(torch.cat([affine.flatten(1), warp.flatten(1)], -1), kernel_warp,
+                                              deform, cfg.deformation_strength)
                 # The joint solve's affine part fits the targets together with the unconstrained warp; once
                 # the warp is constrained it no longer does (a rigid shape with the warp removed drifts away,
                 # measured). Refit the affine to the targets given the constrained warp, then project again.
                 warp = theta[:, 6:].reshape(B, K, 2)
                 hom = system.hom
-                resid = (target - system.kernel @ warp) * rm.unsqueeze(-1)
+                resid = (target - kernel_warp) * rm.unsqueeze(-1)
                 normal = hom.transpose(1, 2) @ hom + 1e-9 * torch.eye(3, dtype=dtype, device=control.device)
                 affine = torch.linalg.solve(normal, hom.transpose(1, 2) @ resid)
-                theta = _project(torch.cat([affine.flatten(1), warp.flatten(1)], -1), mean, basis, pinv,
-                                 cfg.deformation_strength)
+                theta, kernel_warp = _project(torch.cat([affine.flatten(1), warp.flatten(1)], -1), kernel_warp,
+                                              deform, cfg.deformation_strength)
                 affine, warp = theta[:, :6].reshape(B, 3, 2), theta[:, 6:].reshape(B, K, 2)
             if stereo:
                 # Γ as a pull strength needs to live in [0, 1/2]: use Γ / Γ_init.
                 rho = cfg.stereo_coupling * t / cfg.t_init
                 affine, warp = _couple(affine, warp, rho)
-            warped = (affine[:, :1] + v0 @ affine[:, 1:] + system.kernel @ warp) * rm.unsqueeze(-1)
+                kernel_warp = system.kernel @ warp  # the pair's warps mixed: the other view's control points
+            warped = (affine[:, :1] + v0 @ affine[:, 1:] + kernel_warp) * rm.unsqueeze(-1)
 
     assignment = u.unsqueeze(-1) * kern * v.unsqueeze(1)
     c = centre.squeeze(1)

@@ -82,13 +82,15 @@ class BankMatch(NamedTuple):
 
 
 def match_bank(models: list[dict], contours, book, hypotheses: int = 3, scale_range: tuple | None = (0.7, 1.4),
-               seeds: tuple | None = None, dtype: torch.dtype = torch.float64) -> BankMatch:
+               seeds: tuple | None = None, dtype: torch.dtype = torch.float32) -> BankMatch:
     """Best match of every model in one image: Hough seeds, then TPS-RPM for all (model, seed) pairs at once.
 
     ``scale_range``: the Hough scales searched, relative to the models' training window diagonals (the
     camera sees the table from a known distance); ``None`` searches 8 to 400 pixels.
     ``seeds``: ``(centre (M, H, 2), scale (M, H))`` placements to match from instead of Hough voting
     (e.g. along the epipolar line of a match in the other image).
+    ``dtype``: of the matching (float32 by default: about half the time of float64 and the same best
+    match on the benchmark's views, BENCHMARKS.md); the result is float64 either way.
     """
     M = len(models)
     pas = contours.pas
@@ -112,8 +114,9 @@ def match_bank(models: list[dict], contours, book, hypotheses: int = 3, scale_ra
         dmean[i, idx] = m["deformation_mean"].to(dt)
         dbasis[i, idx, : m["deformation_basis"].shape[1]] = m["deformation_basis"].to(dt)
     if len(contours.segments.back) == 0 or (len(pas) == 0 and seeds is None):
-        return BankMatch(torch.full((M,), -np.inf, dtype=dt), torch.zeros(M, 4, dtype=dt), pts,
-                         torch.zeros(M, 2, dtype=dt), torch.ones(M, dtype=dt))
+        f64 = torch.float64
+        return BankMatch(torch.full((M,), -np.inf, dtype=f64), torch.zeros(M, 4, dtype=f64), pts.to(f64),
+                         torch.zeros(M, 2, dtype=f64), torch.ones(M, dtype=f64))
     h, w = contours.edges.mask.shape
     if scale_range is None:
         grid = HoughGrid(w, h, bin_xy=8.0, scale_min=8.0, scale_max=400.0)
@@ -161,7 +164,8 @@ def match_bank(models: list[dict], contours, book, hypotheses: int = 3, scale_ra
     mid = A[:, 0] + (mid.unsqueeze(1) @ A[:, 1:]).squeeze(1)
     half = half * torch.linalg.det(A[:, 1:]).abs().sqrt().clamp(0.5, 2.0)[:, None]
     box = torch.cat([mid - half, mid + half], 1)
-    return BankMatch(score.max(1).values, box, res.warped[b], centre[b], scale[b])
+    out = (score.max(1).values, box, res.warped[b], centre[b], scale[b])
+    return BankMatch(*(x.to(torch.float64) for x in out))
 
 
 def _figures(ctx, d, region_boxes, models, meta, keep1, keep2, sweep, groups, gidx, opts, out) -> None:
