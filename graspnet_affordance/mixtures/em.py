@@ -149,7 +149,8 @@ def _coefficients(m: PoseMixture) -> tuple[Tensor, Tensor, int, int]:
         ax = m.axes.reshape(-1, 4, 2)[idx]
         gird = m.girdle.reshape(-1)[idx]
         kap = m.kappa.reshape(-1)[idx]
-        Aq = ax[:, :, 0, None] * ax[:, None, :, 0] + gird.to(mu.dtype)[:, None, None] * ax[:, :, 1, None] * ax[:, None, :, 1]
+        u1, u2 = ax[:, :, 0], ax[:, :, 1]
+        Aq = u1[:, :, None] * u1[:, None, :] + gird.to(mu.dtype)[:, None, None] * u2[:, :, None] * u2[:, None, :]
         G.append((kap[:, None, None] * Aq).reshape(A, 16))
         const = const - torch.where(gird, girdle_log_normalizer(kap), watson_log_normalizer(kap))
     else:
@@ -255,8 +256,8 @@ def m_step(
     W = W.reshape(S, K)  # effective sample counts
     upd = Ta[:, 0] >= min_support  # only components with enough support are updated
     idx, Ta = act[upd], Ta[upd][:, _EXPAND_M.to(r.device)]  # (A', 146), M-step column order
-    new = {name: getattr(mixture, name).reshape((S * K,) + getattr(mixture, name).shape[len(batch) + 1 :]).clone()
-           for name in ("mean", "scale_tril", "offset", "girdle", "axes", "kappa")}  # fmt: skip
+    names = ("mean", "scale_tril", "offset", "girdle", "axes", "kappa")
+    new = {n: getattr(mixture, n).flatten(0, len(batch)).clone() for n in names}  # (S·K, ...)
     if idx.numel():
         parts = _update_components(Ta, {n: v[idx] for n, v in new.items()}, mixture.orientation, mixture.offsets,
                                    covariance_floor, offset_prior_scale, family_penalty, families)  # fmt: skip
@@ -265,7 +266,7 @@ def m_step(
     log_w = torch.log(W / N)  # padded components have W = 0: -inf
     return PoseMixture(
         log_w.reshape(batch + (K,)),
-        *(new[n].reshape(batch + (K,) + new[n].shape[1:]) for n in ("mean", "scale_tril", "offset", "girdle", "axes", "kappa")),
+        *(new[n].reshape(batch + (K,) + new[n].shape[1:]) for n in names),
         orientation=mixture.orientation,
         offsets=mixture.offsets,
         validate=False,

@@ -131,8 +131,8 @@ def match_bank(models: list[dict], contours, book, hypotheses: int = 3, scale_ra
     else:
         hyp = hough_hypotheses(ppos, pscale, ptype, torch.as_tensor(pas.location, dtype=dt),
                                torch.as_tensor(pas.scale, dtype=dt), soft_assign(book, pas.descriptor).to(dt), grid,
-                               image_strength=torch.as_tensor(pas.strength, dtype=dt), model_weight=pw, model_mask=qmask,
-                               top_k=hypotheses)
+                               image_strength=torch.as_tensor(pas.strength, dtype=dt), model_weight=pw,
+                               model_mask=qmask, top_k=hypotheses)
     seg_pts, seg_ori = sample_segments(contours.segments.back, contours.segments.front, 4)
     scene = torch.as_tensor(seg_pts.reshape(-1, 2), dtype=dt)
     sori = torch.as_tensor(np.repeat(seg_ori, 4), dtype=dt)
