@@ -10,7 +10,10 @@ every model of that grasp type learned in the run (before filtering) is matched 
 box (Algorithm 10). Chance: the same box sizes placed uniformly at random inside the object's
 foreground box (background subtraction), 200 draws per match. Prints and writes the rates of
 IoU > 0.2 for the best-scoring model per image and for all (model, image) matches, with a one-sided
-binomial test against the chance rate.
+binomial test against the chance rate. It also measures the seeding step on its own: the rate of
+(model, image) pairs where any of the model's Hough seeds, before TPS-RPM, places the model's region box
+with IoU > 0.2 (``seed_recall``), against the same number of random boxes of the seeds' sizes.
+``--objects train`` runs on the models' own training objects instead of the held-out one.
 """
 
 from __future__ import annotations
@@ -40,6 +43,7 @@ def main() -> None:
     ap.add_argument("--test-object", type=int, default=None)
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("--draws", type=int, default=200)
+    ap.add_argument("--objects", choices=("test", "train"), default="test", help="whose images to match")
     args = ap.parse_args()
     bank = torch.load(args.run_dir / "visual_learning" / "bank.pt", weights_only=True)
     summary = json.loads((args.run_dir / "visual_learning" / "bank.json").read_text())
@@ -49,7 +53,7 @@ def main() -> None:
     if not models:
         raise SystemExit(f"no model of {args.group} in the bank")
     split = summary["split"][cat]
-    test = set(split["test"])
+    test = set(split[args.objects])
     types = bank["codebooks"][cat]
     book = PASCodebook(types, torch.zeros(len(types), dtype=torch.long), torch.zeros(len(types), dtype=torch.long),
                        float(bank["codebook_threshold"]))
@@ -60,14 +64,28 @@ def main() -> None:
             if np.isfinite(dm.region_boxes[r, 0]).all()]
     rng = np.random.default_rng(0)
     best_hit, all_hit, chance_best, chance_all, ious = [], [], [], [], []
+    seed_hit, seed_chance = [], []
     for r in rows:
         img = read_rgb(d.image_path("img_obj_left", r), d.sample_id[r], "img_obj_left")
         bg = read_rgb(d.image_path("img_bg_left", r), d.sample_id[r], "img_bg_left")
         fg = np.abs(img.astype(np.int16) - bg).max(-1) > 20
         fbox = box_from_mask(fg)
-        score, box, *_ = match_bank(models, object_contours(d, "img_obj_left", r, summary["options"]), book,
-                                   summary["options"]["hypotheses"])
+        match = match_bank(models, object_contours(d, "img_obj_left", r, summary["options"]), book,
+                           summary["options"]["hypotheses"])
+        score, box = match.score, match.box
         truth = dm.region_boxes[r, 0]
+        for k in range(len(models)):  # the seeds alone: any of the H seed boxes on the region?
+            sb = match.seed_boxes[k].numpy()
+            sb = sb[np.isfinite(sb).all(1)]
+            if len(sb) == 0:
+                continue
+            seed_hit.append(bool((np.nan_to_num(box_iou(sb, truth[None]), nan=0.0) > 0.2).any()))
+            sizes = sb[:, 2:] - sb[:, :2]
+            lo = fbox[:2]
+            x0 = rng.uniform(lo, np.maximum(fbox[2:] - sizes[:, None], lo), (len(sb), args.draws, 2))
+            rand = np.concatenate([x0, x0 + sizes[:, None]], -1).reshape(-1, 4)
+            hits = (np.nan_to_num(box_iou(rand, truth[None]), nan=0.0) > 0.2).reshape(len(sb), args.draws)
+            seed_chance.append(float(hits.any(0).mean()))
         iou = np.nan_to_num(box_iou(box.numpy(), truth[None]), nan=0.0)
         ok = torch.isfinite(score).numpy()
         if not ok.any():
@@ -93,7 +111,10 @@ def main() -> None:
            "best_model_chance_rate": float(np.mean(chance_best)) if n else None,
            "all_matches": len(all_hit), "all_matches_hit_rate": float(np.mean(all_hit)) if all_hit else None,
            "all_matches_chance_rate": float(np.mean(chance_all)) if all_hit else None,
-           "best_model_median_iou": float(np.median(ious)) if n else None}
+           "best_model_median_iou": float(np.median(ious)) if n else None,
+           "objects": args.objects, "seed_pairs": len(seed_hit),
+           "seed_recall": float(np.mean(seed_hit)) if seed_hit else None,
+           "seed_chance": float(np.mean(seed_chance)) if seed_hit else None}
     if n:
         res["p_best_vs_chance"] = float(stats.binomtest(int(np.sum(best_hit)), n, res["best_model_chance_rate"],
                                                         alternative="greater").pvalue)

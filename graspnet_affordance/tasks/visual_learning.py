@@ -72,13 +72,16 @@ def object_contours(d, col: str, i: int, opts: dict):
 
 class BankMatch(NamedTuple):
     """Best match per model: score (M,) (-inf without a hypothesis), region box (M, 4), warped model points
-    (M, K, 2), and the seed it came from: centre (M, 2) and scale (M,) pixels."""
+    (M, K, 2), and the seed it came from: centre (M, 2) and scale (M,) pixels. ``seed_boxes`` (M, H, 4):
+    the model's region box at every seed's placement before matching, NaN for invalid seeds (what the
+    hypotheses alone would propose; for diagnosing the seeding step)."""
 
     score: torch.Tensor
     box: torch.Tensor
     warped: torch.Tensor
     seed_centre: torch.Tensor
     seed_scale: torch.Tensor
+    seed_boxes: torch.Tensor
 
 
 def match_bank(models: list[dict], contours, book, hypotheses: int = 3, scale_range: tuple | None = (0.7, 1.4),
@@ -116,7 +119,8 @@ def match_bank(models: list[dict], contours, book, hypotheses: int = 3, scale_ra
     if len(contours.segments.back) == 0 or (len(pas) == 0 and seeds is None):
         f64 = torch.float64
         return BankMatch(torch.full((M,), -np.inf, dtype=f64), torch.zeros(M, 4, dtype=f64), pts.to(f64),
-                         torch.zeros(M, 2, dtype=f64), torch.ones(M, dtype=f64))
+                         torch.zeros(M, 2, dtype=f64), torch.ones(M, dtype=f64),
+                         torch.full((M, 0, 4), np.nan, dtype=f64))
     h, w = contours.edges.mask.shape
     if scale_range is None:
         grid = HoughGrid(w, h, bin_xy=8.0, scale_min=8.0, scale_max=400.0)
@@ -164,7 +168,11 @@ def match_bank(models: list[dict], contours, book, hypotheses: int = 3, scale_ra
     mid = A[:, 0] + (mid.unsqueeze(1) @ A[:, 1:]).squeeze(1)
     half = half * torch.linalg.det(A[:, 1:]).abs().sqrt().clamp(0.5, 2.0)[:, None]
     box = torch.cat([mid - half, mid + half], 1)
-    out = (score.max(1).values, box, res.warped[b], centre[b], scale[b])
+    seed_mid = centre + scale[:, None] * (region[model_of, :2] + region[model_of, 2:]) / 2
+    seed_half = scale[:, None] * (region[model_of, 2:] - region[model_of, :2]) / 2
+    seed_boxes = torch.cat([seed_mid - seed_half, seed_mid + seed_half], 1).view(M, H, 4)
+    seed_boxes = torch.where(hyp.valid.view(M, H, 1), seed_boxes, torch.full_like(seed_boxes, float("nan")))
+    out = (score.max(1).values, box, res.warped[b], centre[b], scale[b], seed_boxes)
     return BankMatch(*(x.to(torch.float64) for x in out))
 
 
