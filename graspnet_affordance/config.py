@@ -87,6 +87,7 @@ class VisualLearningConfig:
     min_length: float = 6.0
     min_link_edgels: int = 8
     hypotheses: int = 5  # Hough seeds matched per model and validation image
+    max_anisotropy: float = 0.0  # detection: keep each match's linear part near a similarity (ratio; 0: off)
     max_validation_images: int = 40  # per category
     measure: str = "kappa"  # kappa | ksd (step II's threshold criterion, seed §8.4.2)
     kappa_threshold: float = 0.1  # step II drops models whose best criterion is below this

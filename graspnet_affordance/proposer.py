@@ -165,13 +165,14 @@ class GraspProposer:
             if not idx:
                 continue
             models = [self.models[i] for i in idx]
-            lm = match_bank(models, contours[0], self.books[c], self.options["hypotheses"])
+            ani = float(self.options.get("max_anisotropy", 0.0))
+            lm = match_bank(models, contours[0], self.books[c], self.options["hypotheses"], max_anisotropy=ani)
             if shifts is None:  # no rig: the right image on its own
-                rm = match_bank(models, contours[1], self.books[c], self.options["hypotheses"])
+                rm = match_bank(models, contours[1], self.books[c], self.options["hypotheses"], max_anisotropy=ani)
             else:  # stereo: seeds on the left match's epipolar line, over the workspace's disparities
                 centre = lm.seed_centre[:, None, :] - torch.stack([shifts, torch.zeros_like(shifts)], -1)[None]
                 rm = match_bank(models, contours[1], self.books[c],
-                                seeds=(centre, lm.seed_scale[:, None].expand(-1, len(shifts))))
+                                seeds=(centre, lm.seed_scale[:, None].expand(-1, len(shifts))), max_anisotropy=ani)
                 rm = rm._replace(score=torch.where(torch.isfinite(lm.score), rm.score, -torch.inf))
             ids += idx
             scores.append(torch.stack([lm.score, rm.score], 1))

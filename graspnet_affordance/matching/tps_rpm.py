@@ -65,6 +65,7 @@ class TPSRPMConfig:
     strength_weight: float = 0.0
     deformation_strength: float = 1.0
     stereo_coupling: float = 0.5
+    max_anisotropy: float = 0.0
     w_matched: float = 1.0
     w_distance: float = 1.0
     w_affine: float = 1.0
@@ -80,6 +81,8 @@ class TPSRPMConfig:
         if self.lambda1 <= 0 or self.lambda2 < 0 or self.outlier_temperature <= 0:
             raise ValueError("need lambda1 > 0 (duplicate points break the fit otherwise), lambda2 >= 0, "
                              "outlier_temperature > 0")
+        if self.max_anisotropy != 0 and self.max_anisotropy < 1:
+            raise ValueError(f"max_anisotropy must be 0 (off) or >= 1, got {self.max_anisotropy}")
         if not 0 <= self.deformation_strength <= 1 or not 0 <= self.stereo_coupling <= 0.5:
             raise ValueError("deformation_strength must be in [0, 1] and stereo_coupling in [0, 0.5]")
 
@@ -282,6 +285,8 @@ def anneal(
                 theta, kernel_warp = _project(torch.cat([affine.flatten(1), warp.flatten(1)], -1), kernel_warp,
                                               deform, cfg.deformation_strength)
                 affine, warp = theta[:, :6].reshape(B, 3, 2), theta[:, 6:].reshape(B, K, 2)
+            if cfg.max_anisotropy:
+                affine = torch.cat([affine[:, :1], _near_similarity(affine[:, 1:], cfg.max_anisotropy)], 1)
             if stereo:
                 # Γ as a pull strength needs to live in [0, 1/2]: use Γ / Γ_init.
                 rho = cfg.stereo_coupling * t / cfg.t_init
@@ -302,6 +307,18 @@ def anneal(
         warped_abs, assignment, u * out_row, target_abs, control, affine_abs, warp,
         torch.cat([affine.flatten(1), warp.flatten(1)], -1), score, terms,
     )
+
+
+def _near_similarity(linear: Tensor, ratio: float) -> Tensor:
+    """The nearest (B, 2, 2) linear map without reflection whose singular values lie within ``ratio`` of
+    their mean: keeps a match from collapsing (det -> 0) or mirroring the model. A zero map becomes I."""
+    U, S, Vh = torch.linalg.svd(linear)
+    flip = torch.linalg.det(U @ Vh) < 0  # a reflection: turn the weaker direction around
+    sign = torch.ones_like(S)
+    sign[:, 1] = torch.where(flip, -1.0, 1.0)
+    mean = S.mean(-1, keepdim=True)
+    S = torch.where(mean > 0, torch.minimum(torch.maximum(S, mean / ratio), mean * ratio), torch.ones_like(S))
+    return U @ torch.diag_embed(S * sign) @ Vh
 
 
 def _couple(affine: Tensor, warp: Tensor, rho: float) -> tuple[Tensor, Tensor]:

@@ -85,13 +85,15 @@ class BankMatch(NamedTuple):
 
 
 def match_bank(models: list[dict], contours, book, hypotheses: int = 3, scale_range: tuple | None = (0.7, 1.4),
-               seeds: tuple | None = None, dtype: torch.dtype = torch.float32) -> BankMatch:
+               seeds: tuple | None = None, dtype: torch.dtype = torch.float32,
+               max_anisotropy: float = 0.0) -> BankMatch:
     """Best match of every model in one image: Hough seeds, then TPS-RPM for all (model, seed) pairs at once.
 
     ``scale_range``: the Hough scales searched, relative to the models' training window diagonals (the
     camera sees the table from a known distance); ``None`` searches 8 to 400 pixels.
     ``seeds``: ``(centre (M, H, 2), scale (M, H))`` placements to match from instead of Hough voting
     (e.g. along the epipolar line of a match in the other image).
+    ``max_anisotropy``: TPS-RPM's bound on the singular-value ratio of each match's linear part (0: off).
     ``dtype``: of the matching (float32 by default: about half the time of float64 and the same best
     match on the benchmark's views, BENCHMARKS.md); the result is float64 either way.
     """
@@ -154,7 +156,8 @@ def match_bank(models: list[dict], contours, book, hypotheses: int = 3, scale_ra
         model_of].sum(1, keepdim=True)
     dm, db = deformation_at_scale(dmean[model_of], dbasis[model_of], scale)
     res = tps_rpm(pts[model_of], scene[sel], pmask[model_of], smask, (placed_centre, scale),
-                  model_orientation=ori[model_of], scene_orientation=sori[sel], deformation=(dm, db), **DETECT)
+                  model_orientation=ori[model_of], scene_orientation=sori[sel], deformation=(dm, db),
+                  max_anisotropy=max_anisotropy, **DETECT)
     score = torch.where(hyp.valid.reshape(-1), res.score, torch.full_like(res.score, -np.inf)).view(M, H)
     best = score.argmax(1)
     b = torch.arange(M) * H + best
@@ -320,7 +323,7 @@ def run_visual_learning(ctx: RunContext, **overrides) -> dict:
         for v, r in enumerate(rows):  # one image at a time: all its models in one batched match
             bar.update(1)
             s, box, *_ = match_bank([models[i] for i in ids], contours("img_obj_left", r), books[cat],
-                                   opts["hypotheses"])
+                                   opts["hypotheses"], max_anisotropy=opts["max_anisotropy"])
             k = test_index[int(r)]
             nb = dm.gt_neighbour[k, :, 0]
             gq = torch.zeros(len(vocab), 4, dtype=torch.float64)

@@ -198,6 +198,25 @@ def test_orientation_term_stays_finite_in_float32_at_low_temperature():
     torch.testing.assert_close(res.warped[:, :10], model[:, :10] * 1.05, atol=0.02, rtol=0.0)
 
 
+def test_near_similarity_bounds_anisotropy_and_removes_reflections():
+    from graspnet_affordance.matching.tps_rpm import _near_similarity
+
+    g = torch.Generator().manual_seed(9)
+    A = torch.randn(200, 2, 2, generator=g, dtype=torch.float64)
+    B = _near_similarity(A, 1.5)
+    s = torch.linalg.svdvals(B)
+    assert (torch.linalg.det(B) > 0).all() and (s[:, 0] / s[:, 1] <= 2.25 + 1e-9).all()
+    # a rotation times a scale is already a similarity: unchanged
+    th = torch.rand(50, generator=g, dtype=torch.float64) * 6.28
+    R = torch.stack([torch.cos(th), -torch.sin(th), torch.sin(th), torch.cos(th)], -1).reshape(50, 2, 2) * 1.7
+    torch.testing.assert_close(_near_similarity(R, 1.5), R)
+    # a collapsed, mirrored map is opened up and turned into a rotation-like map
+    C = _near_similarity(torch.tensor([[[1.0, 0.0], [0.0, -0.05]]], dtype=torch.float64), 1.5)
+    assert torch.linalg.det(C).item() > 0.2
+    with pytest.raises(ValueError, match="max_anisotropy"):
+        tps_rpm(_shape(6, g)[None], _shape(6, g)[None], max_anisotropy=0.5)
+
+
 def test_in_place_kernel_path_equals_the_autograd_path():
     # Without gradients the soft-assign kernel is formed in place in one buffer; with them, out of place.
     g = torch.Generator().manual_seed(4)
