@@ -19,20 +19,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from _timing import median_seconds
 
 from graspnet_affordance.data.format import read_dataset
 from graspnet_affordance.proposer import GraspProposer
 from graspnet_affordance.tasks.visual_learning import match_bank, object_contours
-
-
-def _median_time(fn, repeats):
-    fn()
-    ts = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t)
-    return float(np.median(ts))
 
 
 def main() -> None:
@@ -65,9 +56,9 @@ def main() -> None:
         centre = lm.seed_centre[:, None, :] - torch.stack([shifts, torch.zeros_like(shifts)], -1)[None]
         match_bank(ms, contours[1], book, seeds=(centre, lm.seed_scale[:, None].expand(-1, len(shifts))))
 
-    t_batch = _median_time(lambda: stereo(models), args.repeats)
+    t_batch = median_seconds(lambda: stereo(models), args.repeats)
     sub = models[: args.loop_models]
-    t_loop = _median_time(lambda: [stereo([m]) for m in sub], 1) * len(models) / len(sub)
+    t_loop = median_seconds(lambda: [stereo([m]) for m in sub], 1) * len(models) / len(sub)
     print(f"bank: {len(base)} {cat} models repeated to {len(models)}; K up to "
           f"{max(len(m['points']) for m in models)} points; {args.threads} threads")
     print(f"PAS extraction of the pair (with background suppression, PNG reads): {t_pas * 1e3:.0f} ms")

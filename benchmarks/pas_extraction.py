@@ -21,6 +21,7 @@ import time
 import cv2
 import numpy as np
 import torch
+from _timing import median_seconds
 
 from graspnet_affordance.matching.hough import HoughGrid, hough_hypotheses
 from graspnet_affordance.vision.codebook import learn_codebook, soft_assign
@@ -93,16 +94,6 @@ def time_extraction(images, repeats=3):
         describe_pas(seg, net, rotation_invariant=True)
         rows.append((int(em.mask.sum()), len(ch), len(seg), len(pas), best, pas))
     return stages, rows
-
-
-def time_call(fn, repeats=5):
-    fn()
-    ts = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t)
-    return float(np.median(ts)) * 1e3
 
 
 def time_object_images(root, n=20, repeats=3):
@@ -192,7 +183,7 @@ def main():
                     hough_hypotheses(pos[j : j + 1], scale[j : j + 1], types[j : j + 1], i_pos, i_scale, match,
                                      grid, image_strength=i_strength, **r)
 
-            tb, tl = time_call(batched), time_call(loop)
+            tb, tl = median_seconds(batched) * 1e3, median_seconds(loop) * 1e3
             name = "3-D" if rot_bins == 1 else f"4-D/{rot_bins}"
             print(f"{name:<8}{m:>4}{tb:>12.2f}{tb / m:>11.2f}{tl:>10.2f}{tl / tb:>14.2f}")
 

@@ -193,6 +193,11 @@ def e_step(mixture: PoseMixture, features: Tensor) -> tuple[Tensor, Tensor]:
     return resp.permute(1, 2, 0).reshape(batch + (N, K)), ll_n.sum(-1).reshape(batch)
 
 
+def _component_major(flat: Tensor, S: int, K: int) -> Tensor:
+    """Flat (batch, component) indices ``s·K + k`` as rows ``k·S + s`` of the (K, S, ...) layout."""
+    return (flat % K) * S + flat // K
+
+
 def _log_joint(mixture: PoseMixture, features: Tensor) -> Tensor:
     """(K, S, N) ``log π_k + log f_k(x_n)`` for the flattened batch S; ``-1e30`` for weight 0.
 
@@ -202,7 +207,7 @@ def _log_joint(mixture: PoseMixture, features: Tensor) -> Tensor:
     G, idx, S, K = _coefficients(mixture)
     N = features.shape[0]
     out = features.new_full((K * S, N), -1e30)
-    out[(idx % K) * S + idx // K] = G @ features.T
+    out[_component_major(idx, S, K)] = G @ features.T
     return out.reshape(K, S, N)
 
 
@@ -250,7 +255,7 @@ def m_step(
     # Components of weight 0 (padding: about half of a (restarts, sizes) grid) have no
     # responsibility and keep weight 0; the others are gathered into one flat batch of A.
     act = torch.isfinite(mixture.log_weights.reshape(-1)).nonzero()[:, 0]  # flat indices s·K + k
-    Ta = r[(act % K) * S + act // K] @ features  # (A, 101) weighted sums
+    Ta = r[_component_major(act, S, K)] @ features  # (A, 101) weighted sums
     W = Ta.new_zeros(S * K)
     W[act] = Ta[:, 0]
     W = W.reshape(S, K)  # effective sample counts

@@ -164,15 +164,13 @@ def match_bank(models: list[dict], contours, book, hypotheses: int = 3, scale_ra
     # The match's grasp region: the model's region box placed by the seed, then moved and scaled by the
     # affine part of the fitted TPS (its centre through the affine map, its size by sqrt |det A|). The warp
     # is left out: the region's corners can lie away from the model's points, where a TPS extrapolates badly.
-    region = torch.stack([m["region"].to(dt) for m in models])  # (M, 4)
-    mid = centre[b] + scale[b, None] * (region[:, :2] + region[:, 2:]) / 2  # (M, 2) pixels
-    half = scale[b, None] * (region[:, 2:] - region[:, :2]) / 2
+    region = torch.stack([m["region"].to(dt) for m in models])[model_of]  # (M·H, 4)
+    seed_mid = centre + scale[:, None] * (region[:, :2] + region[:, 2:]) / 2  # (M·H, 2) pixels
+    seed_half = scale[:, None] * (region[:, 2:] - region[:, :2]) / 2
     A = res.affine[b]  # (M, 3, 2) in image coordinates: x -> A[0] + x A[1:]
-    mid = A[:, 0] + (mid.unsqueeze(1) @ A[:, 1:]).squeeze(1)
-    half = half * torch.linalg.det(A[:, 1:]).abs().sqrt().clamp(0.5, 2.0)[:, None]
+    mid = A[:, 0] + (seed_mid[b].unsqueeze(1) @ A[:, 1:]).squeeze(1)
+    half = seed_half[b] * torch.linalg.det(A[:, 1:]).abs().sqrt().clamp(0.5, 2.0)[:, None]
     box = torch.cat([mid - half, mid + half], 1)
-    seed_mid = centre + scale[:, None] * (region[model_of, :2] + region[model_of, 2:]) / 2
-    seed_half = scale[:, None] * (region[model_of, 2:] - region[model_of, :2]) / 2
     seed_boxes = torch.cat([seed_mid - seed_half, seed_mid + seed_half], 1).view(M, H, 4)
     seed_boxes = torch.where(hyp.valid.view(M, H, 1), seed_boxes, torch.full_like(seed_boxes, float("nan")))
     out = (score.max(1).values, box, res.warped[b], centre[b], scale[b], seed_boxes)
