@@ -1,20 +1,25 @@
 """Matching a bank of shape models to one stereo pair: batched versus one model at a time.
 
-    python benchmarks/bank_matching.py RUN_DIR [--models 200] [--threads 2] [--device cpu]
+    python benchmarks/bank_matching.py RUN_DIR [--models 200] [--threads 2] [--all-models]
 
 RUN_DIR: a run with a finished ``visual_learning`` stage and its data set (``RUN_DIR/dataset``, or
-``--data DIR``). The bank's models of one category (the one with most models) are repeated to
-``--models`` models; one imaged view of that category is the stereo pair. "batched" is what
-``GraspProposer.match`` does (left: all models' Hough seeds and TPS-RPM in one call; right: seeds on the
-epipolar line, one call); "loop" calls the same function once per model. PAS extraction of the two
-images is timed apart (it is shared by every model). Median of ``--repeats`` runs.
+``--data DIR``). The kept models (both filters passed; ``--all-models``: every learned model) of the
+category with most of them are repeated to ``--models`` models, each with its own threshold t*; one imaged
+view of that category is the stereo pair. Every variant is ``GraspProposer.match_contours`` on the pair's
+PAS (extracted once, timed apart), so they differ only in the matching:
+
+* ``full``: no seed pruning, every model matched in both images;
+* ``pruned``: the bank's seed pruning (``prune_after``, ``keep_seeds``), every model in both images;
+* ``propose``: seed pruning, and the right image only for models above their t* (what ``propose`` does);
+* ``loop``: ``propose``'s matching called once per model (extrapolated from ``--loop-models``).
+
+Median of ``--repeats`` runs after a warm-up, all variants in one process.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import time
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +28,7 @@ from _timing import median_seconds
 
 from graspnet_affordance.data.format import read_dataset
 from graspnet_affordance.proposer import GraspProposer
-from graspnet_affordance.tasks.visual_learning import match_bank, object_contours
+from graspnet_affordance.tasks.visual_learning import DEFAULTS, object_contours
 
 
 def main() -> None:
@@ -34,37 +39,47 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--loop-models", type=int, default=20, help="models timed in the loop (scaled to --models)")
+    ap.add_argument("--all-models", action="store_true", help="every learned model, not only the kept ones")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     bank = torch.load(args.run_dir / "visual_learning" / "bank.pt", weights_only=True)
-    options = json.loads((args.run_dir / "visual_learning" / "bank.json").read_text())["options"]
+    options = {**DEFAULTS, **json.loads((args.run_dir / "visual_learning" / "bank.json").read_text())["options"]}
     d = read_dataset(args.data or args.run_dir / "dataset")
-    proposer = GraspProposer(bank, d.camera, options, only_kept=False)
-    counts = {c: len(v) for c, v in proposer._by_category.items()}
+    pool = [m for m in bank["models"] if args.all_models or m.get("kept", True)]
+    counts: dict = {}
+    for m in pool:
+        counts[m["category"]] = counts.get(m["category"], 0) + 1
     cat = max(counts, key=counts.get)
-    base = [proposer.models[i] for i in proposer._by_category[cat]]
-    models = [base[i % len(base)] for i in range(args.models)]
-    book = proposer.books[cat]
+    base = [m for m in pool if m["category"] == cat]
+    rep = {"models": [base[i % len(base)] for i in range(args.models)], "codebooks": {cat: bank["codebooks"][cat]},
+           "codebook_threshold": bank["codebook_threshold"]}
     r = int(np.flatnonzero((d.images["img_obj_left"] != "") & (d.category == cat))[0])
-    t = time.perf_counter()
-    contours = [object_contours(d, f"img_obj_{s}", r, options) for s in ("left", "right")]
-    t_pas = time.perf_counter() - t
-    shifts = proposer._disparities()
+    t_pas = median_seconds(lambda: [object_contours(d, f"img_obj_{s}", r, options) for s in ("left", "right")],
+                           args.repeats)
+    left, right = (object_contours(d, f"img_obj_{s}", r, options) for s in ("left", "right"))
 
-    def stereo(ms):
-        lm = match_bank(ms, contours[0], book, options["hypotheses"])
-        centre = lm.seed_centre[:, None, :] - torch.stack([shifts, torch.zeros_like(shifts)], -1)[None]
-        match_bank(ms, contours[1], book, seeds=(centre, lm.seed_scale[:, None].expand(-1, len(shifts))))
+    def proposer(bank_, **opts):
+        return GraspProposer(bank_, d.camera, {**options, **opts}, only_kept=False)
 
-    t_batch = median_seconds(lambda: stereo(models), args.repeats)
-    sub = models[: args.loop_models]
-    t_loop = median_seconds(lambda: [stereo([m]) for m in sub], 1) * len(models) / len(sub)
-    print(f"bank: {len(base)} {cat} models repeated to {len(models)}; K up to "
-          f"{max(len(m['points']) for m in models)} points; {args.threads} threads")
-    print(f"PAS extraction of the pair (with background suppression, PNG reads): {t_pas * 1e3:.0f} ms")
-    print(f"batched: {t_batch:.2f} s for {len(models)} models ({t_batch / len(models) * 1e3:.1f} ms per model)")
-    print(f"one at a time: {t_loop:.2f} s (extrapolated from {len(sub)} models); loop / batched = "
-          f"{t_loop / t_batch:.1f}")
+    full, pruned = proposer(rep, prune_after=0.0), proposer(rep)
+    times = {"full": median_seconds(lambda: full.match_contours(left, right, cat), args.repeats),
+             "pruned": median_seconds(lambda: pruned.match_contours(left, right, cat), args.repeats),
+             "propose": median_seconds(lambda: pruned.match_contours(left, right, cat, "model"), args.repeats)}
+    singles = [proposer({**rep, "models": [m]}) for m in rep["models"][: args.loop_models]]
+    times["loop"] = median_seconds(lambda: [p.match_contours(left, right, cat, "model") for p in singles], 1) \
+        * args.models / len(singles)
+    _, s_full, _ = full.match_contours(left, right, cat)
+    _, s_prop, _ = pruned.match_contours(left, right, cat, "model")
+    t_star = torch.tensor([float(m["threshold"]) for m in rep["models"]], dtype=torch.float64)
+    print(f"bank: {len(base)} {'' if args.all_models else 'kept '}{cat} models repeated to {args.models}; K up to "
+          f"{max(len(m['points']) for m in base)} points; {options['hypotheses']} seeds per model; pruning after "
+          f"{options['prune_after']:.0%} of the temperatures to {options['keep_seeds']} seed(s); {args.threads} "
+          f"threads")
+    print(f"models above t*: {int((s_prop[:, 0] > t_star).sum())} (unpruned: {int((s_full[:, 0] > t_star).sum())})"
+          f", matched in the right image by propose: {int(torch.isfinite(s_prop[:, 1]).sum())}")
+    print(f"PAS extraction of the pair (background suppression, PNG reads): {t_pas * 1e3:.0f} ms")
+    for k, v in times.items():
+        print(f"{k:8s} {v:6.2f} s ({v / args.models * 1e3:5.1f} ms per model)  full / {k} = {times['full'] / v:.2f}")
 
 
 if __name__ == "__main__":

@@ -29,7 +29,7 @@ from scipy import stats
 
 from graspnet_affordance.data.format import read_dataset
 from graspnet_affordance.data.images import ImageDataModule
-from graspnet_affordance.tasks.visual_learning import match_bank, object_contours
+from graspnet_affordance.tasks.visual_learning import match_bank, match_options, object_contours
 from graspnet_affordance.vision.boxes import box_from_mask, box_iou
 from graspnet_affordance.vision.codebook import PASCodebook
 from graspnet_affordance.vision.contact import read_rgb
@@ -71,7 +71,7 @@ def main() -> None:
         fg = np.abs(img.astype(np.int16) - bg).max(-1) > 20
         fbox = box_from_mask(fg)
         match = match_bank(models, object_contours(d, "img_obj_left", r, summary["options"]), book,
-                           summary["options"]["hypotheses"])
+                           summary["options"]["hypotheses"], **match_options(summary["options"]))
         score, box = match.score, match.box
         truth = dm.region_boxes[r, 0]
         for k in range(len(models)):  # the seeds alone: any of the H seed boxes on the region?

@@ -40,7 +40,7 @@ import torch
 from graspnet_affordance import geometry as G
 from graspnet_affordance.assessment import project_to_girdle
 from graspnet_affordance.data.format import Camera, read_dataset
-from graspnet_affordance.tasks.visual_learning import DEFAULTS, PAS_OPTIONS, match_bank
+from graspnet_affordance.tasks.visual_learning import DEFAULTS, PAS_OPTIONS, match_bank, match_options
 from graspnet_affordance.vision.codebook import PASCodebook
 from graspnet_affordance.vision.contact import suppress_background
 from graspnet_affordance.vision.pas import extract_pas
@@ -147,36 +147,60 @@ class GraspProposer:
             image = suppress_background(image, background)
         return extract_pas(image, **{k: self.options[k] for k in PAS_OPTIONS})
 
-    def match(self, left, right, background_left=None, background_right=None, category: str | None = None):
+    def match(self, left, right, background_left=None, background_right=None, category: str | None = None,
+              threshold: float | str | None = None):
         """Match the models (of ``category``, or all) in both images.
 
+        ``threshold``: match in the right image only the models whose left score is above it: a number,
+        ``"model"`` (each model's own t*; what :meth:`propose` keeps), or None (every model).
         Returns:
-            ids (M,) model indices; score (M, 2) left/right (-inf: no hypothesis); box (M, 2, 4).
+            ids (M,) model indices; score (M, 2) left/right (-inf: no hypothesis, or not matched in the
+            right image); box (M, 2, 4) (NaN where not matched in the right image).
         """
+        if category is not None and category not in self.books:
+            raise ValueError(f"no shape models for category {category!r}; the bank has {sorted(self.books)}")
+        contours = [self._contours(left, background_left), self._contours(right, background_right)]
+        return self.match_contours(contours[0], contours[1], category, threshold)
+
+    def match_contours(self, left, right, category: str | None = None, threshold: float | str | None = None):
+        """:meth:`match` on the images' PAS (:func:`~graspnet_affordance.vision.pas.extract_pas` with the
+        bank's PAS options), e.g. to match several banks against one extraction."""
         cats = [category] if category is not None else sorted(self._by_category)
         unknown = [c for c in cats if c not in self.books]
         if unknown:
             raise ValueError(f"no shape models for category {unknown[0]!r}; the bank has {sorted(self.books)}")
-        contours = [self._contours(left, background_left), self._contours(right, background_right)]
+        if isinstance(threshold, str) and threshold != "model":
+            raise ValueError(f"threshold: a number, 'model' or None, got {threshold!r}")
+        contours = [left, right]
         shifts = self._disparities()
+        opts = match_options(self.options)
+        hyps = self.options["hypotheses"]
         ids, scores, boxes = [], [], []
         for c in cats:
             idx = self._by_category.get(c, [])
             if not idx:
                 continue
             models = [self.models[i] for i in idx]
-            ani = float(self.options.get("max_anisotropy", 0.0))
-            lm = match_bank(models, contours[0], self.books[c], self.options["hypotheses"], max_anisotropy=ani)
-            if shifts is None:  # no rig: the right image on its own
-                rm = match_bank(models, contours[1], self.books[c], self.options["hypotheses"], max_anisotropy=ani)
-            else:  # stereo: seeds on the left match's epipolar line, over the workspace's disparities
-                centre = lm.seed_centre[:, None, :] - torch.stack([shifts, torch.zeros_like(shifts)], -1)[None]
-                rm = match_bank(models, contours[1], self.books[c],
-                                seeds=(centre, lm.seed_scale[:, None].expand(-1, len(shifts))), max_anisotropy=ani)
-                rm = rm._replace(score=torch.where(torch.isfinite(lm.score), rm.score, -torch.inf))
+            lm = match_bank(models, contours[0], self.books[c], hyps, **opts)
+            go = torch.isfinite(lm.score)
+            if threshold is not None:
+                t = torch.tensor([m["threshold"] for m in models], dtype=lm.score.dtype) \
+                    if threshold == "model" else torch.full_like(lm.score, float(threshold))
+                go &= lm.score > t
+            sel = [m for m, g in zip(models, go.tolist(), strict=True) if g]
+            r_score = torch.full_like(lm.score, -np.inf)
+            r_box = torch.full_like(lm.box, np.nan)
+            if sel and shifts is None:  # no rig: the right image on its own
+                rm = match_bank(sel, contours[1], self.books[c], hyps, **opts)
+            elif sel:  # stereo: seeds on the left match's epipolar line, over the workspace's disparities
+                centre = lm.seed_centre[go, None, :] - torch.stack([shifts, torch.zeros_like(shifts)], -1)[None]
+                rm = match_bank(sel, contours[1], self.books[c],
+                                seeds=(centre, lm.seed_scale[go, None].expand(-1, len(shifts))), **opts)
+            if sel:
+                r_score[go], r_box[go] = rm.score, rm.box
             ids += idx
-            scores.append(torch.stack([lm.score, rm.score], 1))
-            boxes.append(torch.stack([lm.box, rm.box], 1))
+            scores.append(torch.stack([lm.score, r_score], 1))
+            boxes.append(torch.stack([lm.box, r_box], 1))
         if not ids:
             return torch.zeros(0, dtype=torch.long), torch.zeros(0, 2, dtype=torch.float64), torch.zeros(0, 2, 4)
         return torch.tensor(ids), torch.cat(scores), torch.cat(boxes)
@@ -193,7 +217,8 @@ class GraspProposer:
                 girdle type's circle nearest to it.
             threshold: one threshold for every model instead of each model's own t*.
         """
-        ids, score, box = self.match(left, right, background_left, background_right, category)
+        ids, score, box = self.match(left, right, background_left, background_right, category,
+                                     "model" if threshold is None else threshold)
         if len(ids) == 0:
             return []
         t = torch.tensor([self.models[int(i)]["threshold"] if threshold is None else threshold for i in ids],

@@ -98,6 +98,19 @@ def test_evaluate_on_a_tiny_imaged_set(tmp_path):
             px = G.project(P[k], torch.as_tensor(h.location)).numpy()
             centre = (box[:2] + box[2:]) / 2
             assert np.abs(px - centre).max() <= 6.0  # the epipolar tolerance
+    # the right image is matched only for the models above the threshold (propose keeps no other)
+    args = (img["left"], img["right"], bg["left"], bg["right"], "mug")
+    ids, every, box_every = proposer.match(*args)
+    cut = float(every[:, 0][torch.isfinite(every[:, 0])].median())
+    _, some, box_some = proposer.match(*args, threshold=cut)
+    above = every[:, 0] > cut
+    assert above.any() and (~above).any()
+    torch.testing.assert_close(some[:, 0], every[:, 0])
+    torch.testing.assert_close(some[above], every[above])
+    torch.testing.assert_close(box_some[above], box_every[above])
+    assert torch.isinf(some[~above, 1]).all() and torch.isnan(box_some[~above, 1]).all()
+    with pytest.raises(ValueError, match="threshold"):
+        proposer.match(*args, threshold="best")
     with pytest.raises(ValueError, match="no shape models"):
         proposer.propose(img["left"], img["right"], category="teapot")
     shutil.rmtree(tmp_path / "dataset")

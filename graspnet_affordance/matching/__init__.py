@@ -10,7 +10,7 @@ from .stereo import (
     stereo_tps_rpm,
 )
 from .tps import ThinPlateSystem, bending_energy, tps_fit, tps_kernel, tps_solve, tps_system, tps_warp
-from .tps_rpm import TPSRPM, TPSRPMConfig, TPSRPMResult, tps_rpm
+from .tps_rpm import TPSRPM, AnnealState, TPSRPMConfig, TPSRPMResult, tps_rpm
 
 __all__ = [
     "ScoreWeights",
@@ -25,6 +25,7 @@ __all__ = [
     "TPSRPM",
     "TPSRPMConfig",
     "TPSRPMResult",
+    "AnnealState",
     "tps_rpm",
     "StereoResult",
     "StereoTPSRPM",

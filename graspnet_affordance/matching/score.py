@@ -47,6 +47,7 @@ def matching_score(
     model_mask: Tensor | None = None,
     scene_mask: Tensor | None = None,
     weights: ScoreWeights | None = None,
+    kernel_warp: Tensor | None = None,
 ) -> tuple[Tensor, dict[str, Tensor]]:
     """The seed's four-term matching score, and each term on its own.
 
@@ -57,6 +58,8 @@ def matching_score(
         affine: (B, 3, 2) TPS affine part; warp: (B, K, 2); control: (B, K, 2).
         model_mask: (B, K) bool; scene_mask: (B, N) bool (N counts only real points).
         weights: :class:`ScoreWeights` (default all ones).
+        kernel_warp: (B, K, 2) ``Phi w`` where the caller has it (the bending energy is then
+            ``trace(w^T Phi w)`` without forming the (K x K) kernel again).
     Returns:
         score (B,), and a dict of (B,) tensors ``matched`` (count), ``matched_fraction``,
         ``distance``, ``affine``, ``bending``, ``radius``.
@@ -87,7 +90,11 @@ def matching_score(
     det = torch.linalg.det(lin).abs().clamp_min(torch.finfo(dtype).tiny)
     eye = torch.eye(2, dtype=dtype, device=warped.device)
     affine_dev = (eye - lin / det.sqrt()[:, None, None]).square().sum((-2, -1))
-    bending = bending_energy(control, warp, mm) / radius_sq
+    if kernel_warp is None:
+        bending = bending_energy(control, warp, mm)
+    else:
+        bending = (warp * kernel_warp * m).sum((-2, -1))
+    bending = bending / radius_sq
 
     score = (
         weights.matched * matched / n_model

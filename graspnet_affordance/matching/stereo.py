@@ -115,9 +115,11 @@ def _split(res: TPSRPMResult, B: int, N_left: int, N_right: int) -> tuple[TPSRPM
 
     out = []
     for sl, n in ((slice(0, B), N_left), (slice(B, 2 * B), N_right)):
-        fields = {k: half(v, sl) for k, v in res._asdict().items() if k not in ("assignment", "terms")}
+        fields = {k: half(v, sl) for k, v in res._asdict().items() if k not in ("assignment", "terms", "state")}
         fields["assignment"] = res.assignment[sl][..., :n]
         fields["terms"] = {k: v[sl] for k, v in res.terms.items()}
+        st = res.state.select(sl)
+        fields["state"] = st._replace(g=st.g[..., :n])
         out.append(TPSRPMResult(**fields))
     return out[0], out[1]
 

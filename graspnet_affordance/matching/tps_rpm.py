@@ -46,7 +46,7 @@ from torch import Tensor, nn
 from .score import ScoreWeights, matching_score
 from .tps import tps_solve, tps_system
 
-__all__ = ["TPSRPMConfig", "TPSRPMResult", "TPSRPM", "tps_rpm", "anneal"]
+__all__ = ["TPSRPMConfig", "TPSRPMResult", "AnnealState", "TPSRPM", "tps_rpm", "anneal"]
 
 
 @dataclass(frozen=True)
@@ -96,6 +96,26 @@ class TPSRPMConfig:
         return ScoreWeights(self.w_matched, self.w_distance, self.w_affine, self.w_bending)
 
 
+class AnnealState(NamedTuple):
+    """Where the annealing of B problems stands, to continue it (``tps_rpm(..., steps=slice(k, None),
+    state=res.state)``), e.g. on a subset of the problems (:meth:`select`).
+
+    f: (B, K), g: (B, N) the Sinkhorn log-potentials; warped: (B, K, 2) the model points under the
+    current TPS; affine: (B, 3, 2), warp: (B, K, 2) that TPS. All in the frame centred on the placed
+    model's centroid (the one :attr:`TPSRPMResult.parameters` lives in).
+    """
+
+    f: Tensor
+    g: Tensor
+    warped: Tensor
+    affine: Tensor
+    warp: Tensor
+
+    def select(self, index: Tensor) -> AnnealState:
+        """The state of problems ``index`` (a (B',) long tensor or a (B,) bool mask)."""
+        return AnnealState(*(x[index] for x in self))
+
+
 class TPSRPMResult(NamedTuple):
     """Output of TPS-RPM for B problems (K model points, N scene points).
 
@@ -108,6 +128,7 @@ class TPSRPMResult(NamedTuple):
     parameters: (B, 6 + 2K) ``[affine, warp]`` in the frame centred on the placed
         model's centroid (translation-free; what a deformation model is learned on).
     score: (B,) matching score; terms: its terms, each (B,).
+    state: :class:`AnnealState` after the last temperature (to continue the annealing).
     """
 
     warped: Tensor
@@ -120,6 +141,7 @@ class TPSRPMResult(NamedTuple):
     parameters: Tensor
     score: Tensor
     terms: dict[str, Tensor]
+    state: AnnealState
 
 
 def _check(x: Tensor | None, shape: tuple[int, ...], name: str) -> None:
@@ -180,6 +202,8 @@ def anneal(
     scene_strength: Tensor | None = None,
     deformation: tuple[Tensor, Tensor] | None = None,
     stereo: bool = False,
+    steps: slice | None = None,
+    state: AnnealState | None = None,
 ) -> TPSRPMResult:
     """The annealing loop on placed model points; see :func:`tps_rpm` for the arguments.
 
@@ -187,6 +211,9 @@ def anneal(
     (2B in all) and, after every TPS update, the linear part and warp of each
     pair are pulled toward each other (Algorithm 8, lines 20-23).
     """
+    temperatures = cfg.temperatures[steps or slice(None)]
+    if not temperatures:
+        raise ValueError(f"steps {steps} selects none of the {len(cfg.temperatures)} temperatures")
     B, K, _ = control.shape
     dtype = control.dtype
     rm = model_mask.to(dtype)  # (B, K)
@@ -225,14 +252,18 @@ def anneal(
     inputs = (control, scene, model_orientation, scene_orientation, scene_strength, *(deformation or ()))
     needs_grad = torch.is_grad_enabled() and any(x is not None and x.requires_grad for x in inputs)
     buffer = None if needs_grad else control.new_empty(B, K, scene.shape[1])
-    f = torch.zeros_like(rm)
-    g = torch.zeros_like(cm)
-    warped = v0
-    affine = torch.eye(3, dtype=dtype, device=control.device)[:, 1:].expand(B, 3, 2)
-    warp = torch.zeros_like(v0)
+    if state is None:
+        f, g, warped = torch.zeros_like(rm), torch.zeros_like(cm), v0
+        affine = torch.eye(3, dtype=dtype, device=control.device)[:, 1:].expand(B, 3, 2)
+        warp = torch.zeros_like(v0)
+    else:
+        for x, shape, name in zip(state, ((B, K), tuple(cm.shape), (B, K, 2), (B, 3, 2), (B, K, 2)),
+                                  AnnealState._fields, strict=True):
+            _check(x, shape, f"state.{name}")
+        f, g, warped, affine, warp = state
     eps = 1e-6
     floor = 0.9 * math.log(torch.finfo(dtype).tiny)
-    for t in cfg.temperatures:
+    for t in temperatures:
         gamma = t * r0_sq  # (B,)
         inv2g = 0.5 / gamma
         lam1 = cfg.lambda1 * n_model * gamma
@@ -301,11 +332,11 @@ def anneal(
     target_abs = (target + centre) * rm.unsqueeze(-1)
     score, terms = matching_score(
         assignment, warped_abs, target_abs, affine_abs, warp, system.control, model_mask, scene_mask,
-        cfg.score_weights,
+        cfg.score_weights, kernel_warp,
     )
     return TPSRPMResult(
         warped_abs, assignment, u * out_row, target_abs, control, affine_abs, warp,
-        torch.cat([affine.flatten(1), warp.flatten(1)], -1), score, terms,
+        torch.cat([affine.flatten(1), warp.flatten(1)], -1), score, terms, AnnealState(f, g, warped, affine, warp),
     )
 
 
@@ -363,6 +394,8 @@ def tps_rpm(
     scene_orientation: Tensor | None = None,
     scene_strength: Tensor | None = None,
     deformation: tuple[Tensor, Tensor] | None = None,
+    steps: slice | None = None,
+    state: AnnealState | None = None,
     **config: float,
 ) -> TPSRPMResult:
     """Match B model point sets to B scenes with TPS-RPM.
@@ -379,6 +412,11 @@ def tps_rpm(
         scene_strength: (B, N) edgel strengths > 0 for the strength term.
         deformation: ``(mean (P,) or (B, P), basis (P, q) or (B, P, q))``, P = 6 + 2K, a
             subspace of :attr:`TPSRPMResult.parameters` the TPS is projected into.
+        steps: the temperatures to run, a slice of :attr:`TPSRPMConfig.temperatures` (default all).
+        state: :attr:`TPSRPMResult.state` of a run over the temperatures before ``steps`` (same
+            problems and ``init``, or :meth:`AnnealState.select` of them): continues that run, so
+            ``steps=slice(0, k)`` then ``slice(k, None)`` gives the same match as one run, and the
+            problems worth finishing can be picked in between (coarse-to-fine seed pruning).
         **config: fields of :class:`TPSRPMConfig`.
     Returns:
         :class:`TPSRPMResult`.
@@ -390,7 +428,8 @@ def tps_rpm(
     cfg = TPSRPMConfig(**config)
     mm, sm = _prepare(model, scene, model_mask, scene_mask, model_orientation, scene_orientation, scene_strength)
     control = _place(model, mm, init)
-    return anneal(control, scene, mm, sm, cfg, model_orientation, scene_orientation, scene_strength, deformation)
+    return anneal(control, scene, mm, sm, cfg, model_orientation, scene_orientation, scene_strength, deformation,
+                  steps=steps, state=state)
 
 
 class TPSRPM(nn.Module):

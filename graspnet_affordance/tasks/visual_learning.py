@@ -25,7 +25,7 @@ from graspnet_affordance.data.folds import leave_one_object_out
 from graspnet_affordance.errors import UserError
 from graspnet_affordance.io import atomic_json_and_torch
 from graspnet_affordance.matching.hough import HoughGrid, HoughHypotheses, hough_hypotheses
-from graspnet_affordance.matching.tps_rpm import tps_rpm
+from graspnet_affordance.matching.tps_rpm import TPSRPMConfig, tps_rpm
 from graspnet_affordance.tasks.base import RunContext, log, progress
 from graspnet_affordance.vision.codebook import learn_codebook, soft_assign
 from graspnet_affordance.vision.contact import read_rgb, suppress_background
@@ -45,6 +45,12 @@ DEFAULTS = asdict(VisualLearningConfig())
 # PAS extraction on the 320 x 240 renders: objects span 40-80 pixels, so thresholds and lengths are lower
 # than extract_pas' defaults (its defaults find a handful of segments on an object).
 PAS_OPTIONS = {k: DEFAULTS[k] for k in ("low", "high", "sigma", "min_length", "min_link_edgels")}
+MATCH_OPTIONS = ("max_anisotropy", "prune_after", "keep_seeds")  # options of match_bank
+
+
+def match_options(opts: dict) -> dict:
+    """The :func:`match_bank` keywords in a visual-learning options dict (defaults where missing)."""
+    return {k: opts.get(k, DEFAULTS[k]) for k in MATCH_OPTIONS}
 DETECT = dict(t_init=0.05, t_final=0.002, anneal_rate=0.85, orientation_weight=1.0)
 
 
@@ -86,7 +92,8 @@ class BankMatch(NamedTuple):
 
 def match_bank(models: list[dict], contours, book, hypotheses: int = 3, scale_range: tuple | None = (0.7, 1.4),
                seeds: tuple | None = None, dtype: torch.dtype = torch.float32,
-               max_anisotropy: float = 0.0) -> BankMatch:
+               max_anisotropy: float = DEFAULTS["max_anisotropy"], prune_after: float = DEFAULTS["prune_after"],
+               keep_seeds: int = DEFAULTS["keep_seeds"]) -> BankMatch:
     """Best match of every model in one image: Hough seeds, then TPS-RPM for all (model, seed) pairs at once.
 
     ``scale_range``: the Hough scales searched, relative to the models' training window diagonals (the
@@ -96,7 +103,12 @@ def match_bank(models: list[dict], contours, book, hypotheses: int = 3, scale_ra
     ``max_anisotropy``: TPS-RPM's bound on the singular-value ratio of each match's linear part (0: off).
     ``dtype``: of the matching (float32 by default: about half the time of float64 and the same best
     match on the benchmark's views, BENCHMARKS.md); the result is float64 either way.
+    ``prune_after``, ``keep_seeds``: coarse-to-fine seed pruning: all seeds are annealed over the first
+    ``prune_after`` of the temperatures (a fraction; 0: no pruning), then only each model's
+    ``keep_seeds`` best (by the matching score there) are annealed to the end.
     """
+    if not 0 <= prune_after < 1 or keep_seeds < 1:
+        raise ValueError(f"need 0 <= prune_after < 1 and keep_seeds >= 1, got {prune_after}, {keep_seeds}")
     M = len(models)
     pas = contours.pas
     dt = dtype
@@ -148,32 +160,53 @@ def match_bank(models: list[dict], contours, book, hypotheses: int = 3, scale_ra
     # Scene per seed: the edgel points inside the seed's box enlarged by 30 %, at most 300 of them.
     lo = centre - 0.5 * scale[:, None]
     inside = ((scene[None] >= lo[:, None]) & (scene[None] <= (lo + scale[:, None])[:, None])).all(-1)
-    rank = torch.rand(inside.shape, generator=torch.Generator().manual_seed(0), dtype=dt) + inside.to(dt)
+    # One random order of the image's points, shared by every seed: a seed's scene does not depend on the
+    # other models or seeds in the batch.
+    rank = torch.rand(len(scene), generator=torch.Generator().manual_seed(0), dtype=dt) + inside.to(dt)
     sel = rank.topk(min(300, len(scene)), dim=1).indices
     smask = inside.gather(1, sel) & hyp.valid.reshape(-1, 1)
     smask[:, 0] |= ~smask.any(1)  # an empty scene still needs one (outlier) point
     placed_centre = centre + scale[:, None] * (pts[model_of] * pmask[model_of, :, None]).sum(1) / pmask[
         model_of].sum(1, keepdim=True)
     dm, db = deformation_at_scale(dmean[model_of], dbasis[model_of], scale)
-    res = tps_rpm(pts[model_of], scene[sel], pmask[model_of], smask, (placed_centre, scale),
-                  model_orientation=ori[model_of], scene_orientation=sori[sel], deformation=(dm, db),
-                  max_anisotropy=max_anisotropy, **DETECT)
-    score = torch.where(hyp.valid.reshape(-1), res.score, torch.full_like(res.score, -np.inf)).view(M, H)
-    best = score.argmax(1)
-    b = torch.arange(M) * H + best
+    valid = hyp.valid.reshape(-1)
+
+    def anneal(rows, steps=None, state=None):  # TPS-RPM on the (model, seed) problems ``rows``
+        return tps_rpm(pts[model_of[rows]], scene[sel[rows]], pmask[model_of[rows]], smask[rows],
+                       (placed_centre[rows], scale[rows]), model_orientation=ori[model_of[rows]],
+                       scene_orientation=sori[sel[rows]], deformation=(dm[rows], db[rows]), steps=steps,
+                       state=state, max_anisotropy=max_anisotropy, **DETECT)
+
+    def scores(res, rows, keep):
+        return torch.where(valid[rows], res.score, torch.full_like(res.score, -np.inf)).view(M, keep)
+
+    kept = torch.arange(M * H).view(M, H)  # (M, kept seeds) problem indices
+    n_temp = len(TPSRPMConfig(**DETECT).temperatures)
+    k = round(prune_after * n_temp)
+    if keep_seeds < H and 0 < k < n_temp:
+        first = anneal(kept.reshape(-1), slice(0, k))
+        top = scores(first, kept.reshape(-1), H).topk(keep_seeds, 1).indices  # (M, keep_seeds)
+        kept = kept.gather(1, top)
+        res = anneal(kept.reshape(-1), slice(k, None), first.state.select(kept.reshape(-1)))
+    else:
+        res = anneal(kept.reshape(-1))
+    score = scores(res, kept.reshape(-1), kept.shape[1])
+    j = score.argmax(1)
+    b = kept.gather(1, j[:, None]).squeeze(1)  # the best problem of each model
+    rb = torch.arange(M) * kept.shape[1] + j  # ... its row in ``res``
     # The match's grasp region: the model's region box placed by the seed, then moved and scaled by the
     # affine part of the fitted TPS (its centre through the affine map, its size by sqrt |det A|). The warp
     # is left out: the region's corners can lie away from the model's points, where a TPS extrapolates badly.
     region = torch.stack([m["region"].to(dt) for m in models])[model_of]  # (M·H, 4)
     seed_mid = centre + scale[:, None] * (region[:, :2] + region[:, 2:]) / 2  # (M·H, 2) pixels
     seed_half = scale[:, None] * (region[:, 2:] - region[:, :2]) / 2
-    A = res.affine[b]  # (M, 3, 2) in image coordinates: x -> A[0] + x A[1:]
+    A = res.affine[rb]  # (M, 3, 2) in image coordinates: x -> A[0] + x A[1:]
     mid = A[:, 0] + (seed_mid[b].unsqueeze(1) @ A[:, 1:]).squeeze(1)
     half = seed_half[b] * torch.linalg.det(A[:, 1:]).abs().sqrt().clamp(0.5, 2.0)[:, None]
     box = torch.cat([mid - half, mid + half], 1)
     seed_boxes = torch.cat([seed_mid - seed_half, seed_mid + seed_half], 1).view(M, H, 4)
     seed_boxes = torch.where(hyp.valid.view(M, H, 1), seed_boxes, torch.full_like(seed_boxes, float("nan")))
-    out = (score.max(1).values, box, res.warped[b], centre[b], scale[b], seed_boxes)
+    out = (score.max(1).values, box, res.warped[rb], centre[b], scale[b], seed_boxes)
     return BankMatch(*(x.to(torch.float64) for x in out))
 
 
@@ -321,7 +354,7 @@ def run_visual_learning(ctx: RunContext, **overrides) -> dict:
         for v, r in enumerate(rows):  # one image at a time: all its models in one batched match
             bar.update(1)
             s, box, *_ = match_bank([models[i] for i in ids], contours("img_obj_left", r), books[cat],
-                                   opts["hypotheses"], max_anisotropy=opts["max_anisotropy"])
+                                   opts["hypotheses"], **match_options(opts))
             k = test_index[int(r)]
             nb = dm.gt_neighbour[k, :, 0]
             gq = torch.zeros(len(vocab), 4, dtype=torch.float64)

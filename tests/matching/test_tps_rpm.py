@@ -230,6 +230,40 @@ def test_in_place_kernel_path_equals_the_autograd_path():
     assert tracked.warped.requires_grad
 
 
+def test_annealing_in_stages_equals_one_run_and_continues_on_a_subset():
+    # steps + state: the schedule split in two gives the same match, and the second stage run on some of
+    # the problems (coarse-to-fine seed pruning) gives those problems' full-run match.
+    model, scene, _, _ = _planted(B=4)
+    g = torch.Generator().manual_seed(7)
+    ori_m = torch.rand(4, 30, generator=g, dtype=torch.float64) * math.pi
+    ori_s = torch.rand(4, 45, generator=g, dtype=torch.float64) * math.pi
+    init = (torch.randn(4, 2, generator=g, dtype=torch.float64) * 0.1, 1 + 0.1 * torch.rand(4, generator=g,
+                                                                                         dtype=torch.float64))
+    P = 6 + 2 * 30
+    basis = torch.linalg.qr(torch.randn(P, 5, generator=g, dtype=torch.float64)).Q
+    mean = torch.zeros(P, dtype=torch.float64)
+    mean[[0, 1, 2, 3, 4, 5]] = torch.tensor([0.0, 0.0, 1.0, 0.0, 0.0, 1.0], dtype=torch.float64)
+    kw = dict(model_orientation=ori_m, scene_orientation=ori_s, deformation=(mean, basis), orientation_weight=0.5,
+              **FAST)
+    full = tps_rpm(model, scene, init=init, **kw)
+    n = len(TPSRPM(**FAST).config.temperatures)
+    first = tps_rpm(model, scene, init=init, steps=slice(0, n // 3), **kw)
+    assert not torch.allclose(first.warped, full.warped)
+    rest = tps_rpm(model, scene, init=init, steps=slice(n // 3, None), state=first.state, **kw)
+    for a, b in zip(rest[:9], full[:9], strict=True):
+        torch.testing.assert_close(a, b)
+    idx = torch.tensor([3, 1])
+    sub = tps_rpm(model[idx], scene[idx], init=(init[0][idx], init[1][idx]), steps=slice(n // 3, None),
+                  state=first.state.select(idx), model_orientation=ori_m[idx], scene_orientation=ori_s[idx],
+                  deformation=(mean, basis), orientation_weight=0.5, **FAST)
+    torch.testing.assert_close(sub.warped, full.warped[idx])
+    torch.testing.assert_close(sub.score, full.score[idx])
+    with pytest.raises(ValueError, match="selects none"):
+        tps_rpm(model, scene, steps=slice(n, None), **FAST)
+    with pytest.raises(ValueError, match="state.g"):
+        tps_rpm(model, scene[:, :40], steps=slice(n // 3, None), state=first.state, **FAST)
+
+
 def test_degenerate_inputs_raise_or_are_defined():
     g = torch.Generator().manual_seed(2)
     model = _shape(10, g)[None]

@@ -114,6 +114,31 @@ def test_learned_model_finds_the_shape_in_a_new_image():
     assert min(ious) > 0.5, ious
 
 
+def test_seed_pruning_finishes_the_best_seeds_of_each_model():
+    # Pruned: every seed annealed over the first temperatures, only each model's best to the end. The result
+    # must be that seed's full match (match_bank from that seed alone), for each model of a batch.
+    from graspnet_affordance.tasks.visual_learning import match_bank
+
+    frags = [fragment_from_contours(extract_pas(img), box) for img, box in _fragments(12, 0)]
+    book = learn_codebook(torch.cat([f.pas_descriptor for f in frags]), torch.cat([f.pas_strength for f in frags]),
+                          threshold=1.0, max_types=30)
+    (model,) = learn_shape_models([frags], book)
+    shifted = {**model, "points": model["points"] * 1.1, "region": model["region"] * 1.1}
+    img = np.full((240, 320), 40, np.uint8)
+    cv2.polylines(img, [(np.array([160.0, 120.0]) + SHAPE * 120).round().astype(np.int32)], True, 220, 2)
+    cv2.line(img, (10, 10), (60, 40), 180, 2)
+    c = extract_pas(img)
+    pruned = match_bank([model, shifted], c, book, hypotheses=5, prune_after=0.3, keep_seeds=1)
+    full = match_bank([model, shifted], c, book, hypotheses=5, prune_after=0.0)
+    alone = match_bank([model, shifted], c, book, seeds=(pruned.seed_centre[:, None], pruned.seed_scale[:, None]),
+                       prune_after=0.0)
+    torch.testing.assert_close(pruned.score, alone.score, rtol=1e-4, atol=1e-4)
+    torch.testing.assert_close(pruned.box, alone.box, rtol=1e-4, atol=1e-3)
+    assert (pruned.score <= full.score + 1e-4).all()  # a subset of the seeds finished
+    with pytest.raises(ValueError, match="prune_after"):
+        match_bank([model], c, book, prune_after=1.0)
+
+
 def test_fragment_window_fixes_the_frame_whatever_the_box():
     img = np.full((160, 200), 40, np.uint8)
     cv2.rectangle(img, (70, 50), (130, 110), 220, 2)
