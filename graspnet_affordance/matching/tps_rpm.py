@@ -246,6 +246,10 @@ def anneal(
         if basis.shape[:2] != (B, P):
             raise ValueError(f"deformation basis: expected (P={P}, q) or (B, P, q), got {tuple(basis.shape)}")
         q = basis.shape[-1]
+        # Only the span matters: unit columns, so that pinv's cut-off (relative to the largest singular
+        # value, times max(P, q)) does not drop small-magnitude directions (warp coefficients in pixels
+        # are ~1e-5 of the affine ones), nor does it depend on how far the batch pads K.
+        basis = basis / basis.norm(dim=-2, keepdim=True).clamp_min(torch.finfo(dtype).tiny)
         deform = (mean, basis, torch.linalg.pinv(basis), system.kernel @ mean[:, 6:].reshape(B, K, 2),
                   (system.kernel @ basis[:, 6:].reshape(B, K, 2 * q)).reshape(B, 2 * K, q))
 

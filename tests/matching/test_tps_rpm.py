@@ -264,6 +264,40 @@ def test_annealing_in_stages_equals_one_run_and_continues_on_a_subset():
         tps_rpm(model, scene[:, :40], steps=slice(n // 3, None), state=first.state, **FAST)
 
 
+def test_deformation_model_is_the_same_whatever_the_padding_in_float32():
+    # A subspace with directions of very different magnitude (warp coefficients of a model in pixels are
+    # ~1e-5 of its affine ones): padding K (and q) must not change which directions the projection keeps
+    # (pinv's default cut-off grows with the padded size: it dropped them at K = 58, kept them at K = 12).
+    model, scene, _, _ = _planted(B=2, K=12, n_out=10, dtype=torch.float32)
+    g = torch.Generator().manual_seed(3)
+    P = 6 + 2 * 12
+    basis = torch.zeros(2, P, 8)
+    basis[:, :6, :6] = torch.eye(6)
+    for b in range(2):  # warp directions that keep the TPS side conditions, [1, v]^T w = 0
+        hom = torch.cat([torch.ones(12, 1), model[b]], 1).double()
+        null = torch.linalg.qr(hom, mode="complete").Q[:, 3:]
+        for j in range(2):
+            w = null @ torch.randn(9, 2, generator=g, dtype=torch.float64)
+            basis[b, 6:, 6 + j] = 3e-6 * w.flatten().float()
+    mean = torch.zeros(P)
+    mean[[2, 5]] = 1.0
+    # One temperature: enough to see which directions the projection keeps (the cold end of a full run
+    # amplifies float32 round-off, padded or not).
+    plain = tps_rpm(model, scene, deformation=(mean, basis), steps=slice(0, 1), **FAST)
+    K2 = 58
+    idx = torch.cat([torch.arange(6), 6 + torch.arange(24)])
+    basis2 = torch.zeros(2, 6 + 2 * K2, 11)
+    basis2[:, idx, :8] = basis
+    mean2 = torch.zeros(6 + 2 * K2)
+    mean2[idx] = mean
+    mp = torch.cat([model, torch.zeros(2, K2 - 12, 2)], 1)
+    padded = tps_rpm(mp, scene, (torch.arange(K2) < 12).expand(2, K2), deformation=(mean2, basis2),
+                     steps=slice(0, 1), **FAST)
+    assert plain.warp.abs().max() > 1e-9  # the small directions are used ...
+    torch.testing.assert_close(padded.warp[:, :12], plain.warp, rtol=1e-2, atol=1e-11)  # ... padded or not
+    torch.testing.assert_close(padded.warped[:, :12], plain.warped, rtol=1e-4, atol=1e-4)
+
+
 def test_degenerate_inputs_raise_or_are_defined():
     g = torch.Generator().manual_seed(2)
     model = _shape(10, g)[None]
