@@ -32,7 +32,8 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
-__all__ = ["ThinPlateSystem", "tps_kernel", "tps_system", "tps_solve", "tps_fit", "tps_warp", "bending_energy"]
+__all__ = ["ThinPlateSystem", "tps_kernel", "tps_system", "scaled_system", "tps_solve", "tps_fit", "tps_warp",
+           "bending_energy"]
 
 
 def _check_points(x: Tensor, name: str) -> None:
@@ -139,6 +140,47 @@ def tps_system(control: Tensor, mask: Tensor | None = None) -> ThinPlateSystem:
         eigval, eigvec = torch.linalg.eigh(sym)
     modes = basis @ eigvec
     return ThinPlateSystem(control, mask, hom, kernel, basis, reduced, gram, eigval, eigvec, modes, kernel @ modes)
+
+
+def scaled_system(system: ThinPlateSystem, index: Tensor, scale: Tensor) -> ThinPlateSystem:
+    """The systems of ``scale[b] * system.control[index[b]]`` without a new eigendecomposition.
+
+    Under ``c -> s c`` the kernel becomes ``s^2 Phi + s^2 log(s) D`` (D the squared distances). The
+    constrained subspace is unchanged (``span [1, s c] = span [1, c]``, so Q2 is the same), and on it
+    ``Q2^T D Q2 = 0`` and ``D Q2 = 1 (|c|^2)^T Q2``: the reduced kernel and its eigenvalues scale by
+    ``s^2``, the eigenvectors stay, and ``Phi Q2 V`` gains a rank-one term. Equal to :func:`tps_system`
+    of the scaled points up to round-off, for any solve (padded modes keep their decoupling; their
+    eigenvalues scale too, which no solve sees). Many placements of one model then share one
+    eigendecomposition (detection: every seed of a model). No autograd through the result.
+
+    Args:
+        system: M systems (:func:`tps_system`), control (M, K, 2).
+        index: (B,) long, the system each output copies; scale: (B,) > 0.
+    Returns:
+        :class:`ThinPlateSystem` of B problems.
+    """
+    scale = torch.as_tensor(scale, dtype=system.control.dtype, device=system.control.device).reshape(-1)
+    if index.shape != scale.shape:
+        raise ValueError(f"index {tuple(index.shape)} and scale {tuple(scale.shape)} must both be (B,)")
+    if bool((scale <= 0).any()):
+        raise ValueError("scale must be > 0")
+    with torch.no_grad():
+        c, mask = system.control[index], system.mask[index]
+        m = mask.unsqueeze(-1).to(c.dtype)
+        s2 = scale.square()[:, None, None]
+        s2log = (s2 * torch.log(scale)[:, None, None])
+        pair = m * m.transpose(1, 2)
+        dist = (c.unsqueeze(-2) - c.unsqueeze(-3)).square().sum(-1) * pair  # (B, K, K)
+        pad = 1.0 - pair.diagonal(dim1=1, dim2=2)  # (B, K) padded diagonal entries stay 1
+        kernel = s2 * (system.kernel[index] - torch.diag_embed(pad)) + s2log * dist + torch.diag_embed(pad)
+        modes = system.modes[index]
+        norms = (c.square().sum(-1) * mask.to(c.dtype)).unsqueeze(1)  # (B, 1, K) |c|^2
+        kernel_modes = s2 * system.kernel_modes[index] + s2log * m * (norms @ modes)
+        control = c * scale[:, None, None]
+        hom = torch.cat([torch.ones_like(control[..., :1]), control], -1) * m
+        return ThinPlateSystem(control, mask, hom, kernel, system.basis[index], s2 * system.reduced[index],
+                               system.gram[index], scale.square()[:, None] * system.eigval[index],
+                               system.eigvec[index], modes, kernel_modes)
 
 
 def _as_batch(value: float | Tensor, like: Tensor) -> Tensor:

@@ -44,7 +44,7 @@ import torch
 from torch import Tensor, nn
 
 from .score import ScoreWeights, matching_score
-from .tps import tps_solve, tps_system
+from .tps import ThinPlateSystem, tps_solve, tps_system
 
 __all__ = ["TPSRPMConfig", "TPSRPMResult", "AnnealState", "TPSRPM", "tps_rpm", "anneal"]
 
@@ -204,6 +204,7 @@ def anneal(
     stereo: bool = False,
     steps: slice | None = None,
     state: AnnealState | None = None,
+    system: ThinPlateSystem | None = None,
 ) -> TPSRPMResult:
     """The annealing loop on placed model points; see :func:`tps_rpm` for the arguments.
 
@@ -225,7 +226,11 @@ def anneal(
     v0 = (control - centre) * rm.unsqueeze(-1)
     s = (scene - centre) * cm.unsqueeze(-1)
     r0_sq = v0.square().sum((-2, -1)) / n_model  # (B,)
-    system = tps_system(v0, model_mask)
+    if system is None:
+        system = tps_system(v0, model_mask)
+    elif tuple(system.control.shape) != (B, K, 2) or not torch.allclose(
+            system.control * rm.unsqueeze(-1), v0, rtol=1e-4, atol=1e-4 * float(v0.abs().max())):
+        raise ValueError("system: not the TPS system of the placed model points about their centroid")
     log_out = -torch.log(cfg.outlier_temperature * r0_sq) - 1.0  # (B,) outlier entries, kept fixed
 
     s_sq = s.square().sum(-1)  # (B, N)
@@ -400,6 +405,7 @@ def tps_rpm(
     deformation: tuple[Tensor, Tensor] | None = None,
     steps: slice | None = None,
     state: AnnealState | None = None,
+    system: ThinPlateSystem | None = None,
     **config: float,
 ) -> TPSRPMResult:
     """Match B model point sets to B scenes with TPS-RPM.
@@ -421,6 +427,10 @@ def tps_rpm(
             problems and ``init``, or :meth:`AnnealState.select` of them): continues that run, so
             ``steps=slice(0, k)`` then ``slice(k, None)`` gives the same match as one run, and the
             problems worth finishing can be picked in between (coarse-to-fine seed pruning).
+        system: the :class:`~graspnet_affordance.matching.tps.ThinPlateSystem` of the placed model
+            points about their centroid, if the caller has it (e.g. from
+            :func:`~graspnet_affordance.matching.tps.scaled_system`: many placements of one model share
+            one eigendecomposition); computed otherwise.
         **config: fields of :class:`TPSRPMConfig`.
     Returns:
         :class:`TPSRPMResult`.
@@ -433,7 +443,7 @@ def tps_rpm(
     mm, sm = _prepare(model, scene, model_mask, scene_mask, model_orientation, scene_orientation, scene_strength)
     control = _place(model, mm, init)
     return anneal(control, scene, mm, sm, cfg, model_orientation, scene_orientation, scene_strength, deformation,
-                  steps=steps, state=state)
+                  steps=steps, state=state, system=system)
 
 
 class TPSRPM(nn.Module):

@@ -25,6 +25,7 @@ from graspnet_affordance.data.folds import leave_one_object_out
 from graspnet_affordance.errors import UserError
 from graspnet_affordance.io import atomic_json_and_torch
 from graspnet_affordance.matching.hough import HoughGrid, HoughHypotheses, hough_hypotheses
+from graspnet_affordance.matching.tps import scaled_system, tps_system
 from graspnet_affordance.matching.tps_rpm import TPSRPMConfig, tps_rpm
 from graspnet_affordance.tasks.base import RunContext, log, progress
 from graspnet_affordance.vision.codebook import learn_codebook, soft_assign
@@ -170,12 +171,17 @@ def match_bank(models: list[dict], contours, book, hypotheses: int = 3, scale_ra
         model_of].sum(1, keepdim=True)
     dm, db = deformation_at_scale(dmean[model_of], dbasis[model_of], scale)
     valid = hyp.valid.reshape(-1)
+    # One TPS eigendecomposition per model, shared by its seeds (the system scales with the placement).
+    w = pmask.unsqueeze(-1).to(dt)
+    systems = scaled_system(tps_system((pts - (pts * w).sum(1, keepdim=True) / w.sum(1, keepdim=True)) * w, pmask),
+                            model_of, scale)
 
     def anneal(rows, steps=None, state=None):  # TPS-RPM on the (model, seed) problems ``rows``
         return tps_rpm(pts[model_of[rows]], scene[sel[rows]], pmask[model_of[rows]], smask[rows],
                        (placed_centre[rows], scale[rows]), model_orientation=ori[model_of[rows]],
                        scene_orientation=sori[sel[rows]], deformation=(dm[rows], db[rows]), steps=steps,
-                       state=state, max_anisotropy=max_anisotropy, **DETECT)
+                       state=state, system=type(systems)(*(x[rows] for x in systems)),
+                       max_anisotropy=max_anisotropy, **DETECT)
 
     def scores(res, rows, keep):
         return torch.where(valid[rows], res.score, torch.full_like(res.score, -np.inf)).view(M, keep)

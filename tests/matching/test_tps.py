@@ -135,3 +135,27 @@ def test_system_is_reusable_for_many_lambdas():
     assert sys_.eigval.shape == (2, c.shape[1] - 3)
     # Q2^T Phi Q2 is positive definite for distinct points (r^2 log r is CPD of order 2).
     assert (sys_.eigval > 0).all()
+
+
+def test_scaled_system_equals_the_system_of_the_scaled_points():
+    # One eigendecomposition per model, many placements: scaled_system must solve exactly as tps_system does.
+    from graspnet_affordance.matching.tps import scaled_system, tps_solve
+
+    g = torch.Generator().manual_seed(0)
+    c = torch.randn(3, 9, 2, generator=g, dtype=torch.float64) + 2.0  # not centred
+    mask = torch.ones(3, 9, dtype=torch.bool)
+    mask[1, 6:] = False  # padded
+    base = tps_system(c, mask)
+    index = torch.tensor([0, 1, 1, 2, 0])
+    scale = torch.tensor([0.3, 1.0, 40.0, 7.5, 120.0], dtype=torch.float64)
+    got = scaled_system(base, index, scale)
+    ref = tps_system(c[index] * scale[:, None, None], mask[index])
+    for name in ("control", "hom", "kernel"):
+        torch.testing.assert_close(getattr(got, name), getattr(ref, name))
+    target = torch.randn(5, 9, 2, generator=g, dtype=torch.float64) * scale[:, None, None]
+    lam1 = torch.tensor([0.0, 0.1, 1.0, 3.0, 10.0], dtype=torch.float64) * scale**2
+    for a, b in zip(tps_solve(got, target, lam1, 0.05, True), tps_solve(ref, target, lam1, 0.05, True), strict=True):
+        torch.testing.assert_close(a * mask[index, :, None] if a.shape[1] == 9 else a,
+                                   b * mask[index, :, None] if b.shape[1] == 9 else b, rtol=1e-7, atol=1e-8)
+    with pytest.raises(ValueError, match="scale"):
+        scaled_system(base, index, -scale)
