@@ -126,7 +126,7 @@ def make_figures(root: Path, out: Path) -> None:
     plt.close(fig)
 
 
-def agreement(objects: int, views: int, workers: int, noise_free: bool) -> None:
+def agreement(objects: int, views: int, workers: int, noise_free: bool, neighbours: tuple = (1,)) -> None:
     """Synthesised (nearest other demonstration of the same type) vs extracted boxes."""
     agree_root = Path(tempfile.mkdtemp(prefix="agree-bench-"))
     noise = {"position_noise": 0.0, "orientation_noise_deg": 0.0, "girdle_jitter_deg": 0.0} if noise_free else {}
@@ -140,14 +140,16 @@ def agreement(objects: int, views: int, workers: int, noise_free: bool) -> None:
     rows = np.flatnonzero(np.isfinite(adm.region_boxes[:, 0]).all(-1))
     up = np.array([ad.meta["synthetic"]["objects"][o]["grasp_types"][g]["placement"] == "upside_down"
                    for o, g in zip(ad.object_id, ad.grasp_label, strict=True)])
-    syn = synthesize_boxes(adm.region_boxes, ad.object_id, gi, ad.obj_p, ad.obj_q,
-                           np.stack([ad.camera.P_left, ad.camera.P_right]), up, targets=rows,
-                           n_types=len(adm.vocabulary), exclude_self=True)
-    iou = box_iou(syn.boxes[np.arange(len(rows)), gi[rows]], adm.region_boxes[rows])
-    both = np.isfinite(iou)
     what = "noise-free demonstrations" if noise_free else "default demonstration noise"
-    print(f"synthesised vs extracted ({what}; {objects} object(s) per category, 240 samples per type): "
-          f"{both.sum()} image boxes, median IoU {np.median(iou[both]):.3f}, IoU>=0.5 {np.mean(iou[both] >= 0.5):.2f}")
+    for k in neighbours:
+        syn = synthesize_boxes(adm.region_boxes, ad.object_id, gi, ad.obj_p, ad.obj_q,
+                               np.stack([ad.camera.P_left, ad.camera.P_right]), up, targets=rows,
+                               n_types=len(adm.vocabulary), exclude_self=True, neighbours=k)
+        iou = box_iou(syn.boxes[np.arange(len(rows)), gi[rows]], adm.region_boxes[rows])
+        both = np.isfinite(iou)
+        print(f"synthesised vs extracted ({what}; {objects} object(s) per category, 240 samples per type; "
+              f"{k} neighbour(s)): {both.sum()} image boxes, median IoU {np.median(iou[both]):.3f}, "
+              f"IoU>=0.5 {np.mean(iou[both] >= 0.5):.2f}")
     shutil.rmtree(agree_root, ignore_errors=True)
 
 
@@ -160,13 +162,15 @@ def main() -> None:
     ap.add_argument("--root", type=Path, default=None)
     ap.add_argument("--agreement-objects", type=int, default=1)
     ap.add_argument("--agreement-only", action="store_true", help="skip the default data set")
+    ap.add_argument("--neighbours", type=lambda x: tuple(int(v) for v in x.split(",")), default=(1,),
+                    help="synthesis neighbours to compare, e.g. 1,3,5")
     ap.add_argument("--no-agreement", action="store_true", help="skip the agreement data sets")
     ap.add_argument("--evaluate", action="store_true", help="reuse the images already rendered in --root")
     ap.add_argument("--noise", type=float, default=None, help="sensor noise std (default: add_images' default)")
     args = ap.parse_args()
     if args.agreement_only:
         for noise_free in (False, True):
-            agreement(args.agreement_objects, args.views, args.workers, noise_free)
+            agreement(args.agreement_objects, args.views, args.workers, noise_free, args.neighbours)
         return
     if args.figures_from is not None:
         make_figures(args.figures_from, args.figures)
@@ -220,7 +224,7 @@ def main() -> None:
           f"its object) pairs; clusters: {len(dm.clusters)} (group, aspect) sets")
 
     for noise_free in () if args.no_agreement else (False, True):
-        agreement(args.agreement_objects, args.views, args.workers, noise_free)
+        agreement(args.agreement_objects, args.views, args.workers, noise_free, args.neighbours)
     if args.root is None:
         shutil.rmtree(root, ignore_errors=True)
 

@@ -103,7 +103,7 @@ def synthesize_boxes(boxes: np.ndarray, object_id: np.ndarray, type_index: np.nd
                      obj_q: np.ndarray, P: np.ndarray, upside_down: np.ndarray, targets: np.ndarray | None = None,
                      n_types: int | None = None, alpha_deg: float = 10.0, beta_deg: float = 25.0,
                      partners: np.ndarray | None = None, exclude_self: bool = False,
-                     chunk: int = 1024) -> SynthesizedBoxes:
+                     chunk: int = 1024, neighbours: int = 1) -> SynthesizedBoxes:
     """Ground-truth boxes of every type in every target image from its nearest aspect neighbour.
 
     Args:
@@ -117,6 +117,9 @@ def synthesize_boxes(boxes: np.ndarray, object_id: np.ndarray, type_index: np.nd
         alpha_deg, beta_deg: viewing-angle and in-plane-rotation thresholds.
         partners: (G,) type sharing its grasp region with each type (-1 none), see :func:`shared_partners`.
         exclude_self: never use a target as its own neighbour (for checking synthesis against extraction).
+        neighbours: combine the moved boxes of those of the type's ``neighbours`` nearest samples (viewing
+            angle) that pass the alpha / beta / upside-down rule (coordinate-wise median); 1 is the seed's
+            rule. More average out the demonstrations' own spread (where the hand held the object that time).
     Returns:
         :class:`SynthesizedBoxes`.
     """
@@ -128,6 +131,8 @@ def synthesize_boxes(boxes: np.ndarray, object_id: np.ndarray, type_index: np.nd
     P = np.asarray(P, float)
     if P.shape != (2, 3, 4):
         raise ValueError(f"expected P of shape (2, 3, 4), got {P.shape}")
+    if neighbours < 1:
+        raise ValueError(f"neighbours must be >= 1, got {neighbours}")
     targets = np.arange(S) if targets is None else np.asarray(targets)
     G_ = int(n_types if n_types is not None else np.max(type_index) + 1)
     _, obj_idx = np.unique(object_id, return_inverse=True)
@@ -155,18 +160,23 @@ def synthesize_boxes(boxes: np.ndarray, object_id: np.ndarray, type_index: np.nd
             ok = same & torch.as_tensor(np.isfinite(boxes[:, v]).all(-1))[None]
             key = torch.where(ok, 1.0 - cos, torch.full_like(cos, 3.0)) + 4.0 * types[None].to(cos.dtype)
             order = torch.argsort(key, dim=1, stable=True)
-            j = order[:, start.clamp_max(S - 1)]  # (R, G) nearest candidate of each type
-            found = (counts > 0)[None] & ok.gather(1, j)
-            close = found & (cos.gather(1, j) >= cos_a)
-            close &= in_plane_rotation(q[rows][:, None].expand(-1, G_, -1), q[j]) <= beta
-            close &= torch.as_tensor(upside_down)[rows][:, None] == torch.as_tensor(upside_down)[j]
+            rank = torch.arange(neighbours)
+            # (R, G, k) the k nearest candidates of each type (the type's block, in viewing-angle order)
+            j = order[:, (start[:, None] + rank).clamp_max(S - 1)]
+            found = (rank[None] < counts[:, None])[None] & ok.gather(1, j.flatten(1)).view(j.shape)
+            close = found & (cos.gather(1, j.flatten(1)).view(j.shape) >= cos_a)
+            close &= in_plane_rotation(q[rows][:, None, None].expand(*j.shape, 4), q[j]) <= beta
+            close &= torch.as_tensor(upside_down)[rows][:, None, None] == torch.as_tensor(upside_down)[j]
             jr, rr = j.numpy(), rows.numpy()
-            s = (depth[jr, v] / depth[rr, v][:, None])[..., None]  # (R, G, 1) Z1 / Z2
-            p1, p2 = np.tile(pix[jr, v], 2), np.tile(pix[rr, v], 2)[:, None]
-            moved = p2 + s * (boxes[jr, v] - p1)
-            cl = close.numpy()
-            out[c0:c0 + len(rr), :, v][cl] = moved[cl]
-            nb[c0:c0 + len(rr), :, v][cl] = jr[cl]
+            s = (depth[jr, v] / depth[rr, v][:, None, None])[..., None]  # (R, G, k, 1) Z1 / Z2
+            p1, p2 = np.tile(pix[jr, v], 2), np.tile(pix[rr, v], 2)[:, None, None]
+            moved = np.where(close.numpy()[..., None], p2 + s * (boxes[jr, v] - p1), np.nan)
+            cl = close.numpy().any(-1)
+            with np.errstate(all="ignore"):
+                combined = moved[..., 0, :] if neighbours == 1 else np.nanmedian(moved, axis=2)
+            out[c0:c0 + len(rr), :, v][cl] = combined[cl]
+            first = np.argmax(close.numpy(), -1)  # the nearest one that passed
+            nb[c0:c0 + len(rr), :, v][cl] = np.take_along_axis(jr, first[..., None], -1)[..., 0][cl]
     if partners is not None:
         partners = np.asarray(partners)
         has = partners >= 0

@@ -93,6 +93,31 @@ def test_translation_and_depth_scaling_match_projection():
     assert np.allclose(out.boxes[0, 1, 0], ref)
 
 
+def test_several_neighbours_give_the_median_of_their_boxes():
+    # Target 0 (type 0); four type-1 samples at the target's position: views 1, 2, 3 degrees away and one 4
+    # degrees away and rolled 40 degrees (fails beta). neighbours=1: the nearest's box; 4: the median of the three that pass.
+    base = Rotation.from_euler("x", -100, degrees=True)
+    rots = [base] + [base * Rotation.from_euler("z", v, degrees=True) for v in (1.0, 2.0, 3.0)]
+    rots.append(Rotation.from_euler("z", 40, degrees=True) * base * Rotation.from_euler("z", 4.0, degrees=True))
+    kw = dict(object_id=np.array(["a"] * 5), type_index=np.array([0, 1, 1, 1, 1]),
+              obj_p=np.tile([0.0, 0.0, 0.8], (5, 1)), obj_q=np.stack([_wxyz(r) for r in rots]), P=P,
+              upside_down=np.zeros(5, bool))
+    boxes = np.full((5, 2, 4), np.nan)
+    boxes[1:, :] = np.array([[150, 100, 170, 130], [154, 96, 170, 128], [140, 104, 176, 134],
+                             [0, 0, 300, 200]], float)[:, None]
+    one = synthesize_boxes(boxes, **kw, targets=np.array([0]))
+    many = synthesize_boxes(boxes, **kw, targets=np.array([0]), neighbours=4)
+    # same sensor pose: the boxes move by nothing (views differ by a turn about the sensor origin)
+    assert np.allclose(one.boxes[0, 1], [150, 100, 170, 130])
+    assert np.allclose(many.boxes[0, 1], [150, 100, 170, 130])  # the median of the three: 150, 100, 170, 130
+    boxes[1, :] = [146, 92, 160, 120]
+    many = synthesize_boxes(boxes, **kw, targets=np.array([0]), neighbours=4)
+    assert np.allclose(many.boxes[0, 1], [146, 96, 170, 128])
+    assert (many.neighbour[0, 1] == 1).all()  # the nearest that passed
+    with pytest.raises(ValueError, match="neighbours"):
+        synthesize_boxes(boxes, **kw, neighbours=0)
+
+
 def test_shared_regions_lend_missing_boxes():
     vocab = ["spatula/handle_overhand", "spatula/handle_underhand", "mug/top", "hammer/top_overhand",
              "hand_drill/barrel_overhand", "hand_drill/barrel_underhand", "hammer/top_underhand"]
