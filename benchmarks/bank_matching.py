@@ -5,8 +5,8 @@
 RUN_DIR: a run with a finished ``visual_learning`` stage and its data set (``RUN_DIR/dataset``, or
 ``--data DIR``). The kept models (both filters passed; ``--all-models``: every learned model) of the
 category with most of them are repeated to ``--models`` models, each with its own threshold t*; one imaged
-view of that category is the stereo pair. Every variant is ``GraspProposer.match_contours`` on the pair's
-PAS (extracted once, timed apart), so they differ only in the matching:
+view of that category (``--view``) is the stereo pair. Every variant is ``GraspProposer.match_contours``
+on the pair's PAS (extracted once, timed apart), so they differ only in the matching:
 
 * ``full``: no seed pruning, every model matched in both images;
 * ``pruned``: the bank's seed pruning (``prune_after``, ``keep_seeds``), every model in both images;
@@ -40,6 +40,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--loop-models", type=int, default=20, help="models timed in the loop (scaled to --models)")
     ap.add_argument("--all-models", action="store_true", help="every learned model, not only the kept ones")
+    ap.add_argument("--view", type=int, default=0, help="which imaged view of the category (0: the first)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     bank = torch.load(args.run_dir / "visual_learning" / "bank.pt", weights_only=True)
@@ -53,7 +54,7 @@ def main() -> None:
     base = [m for m in pool if m["category"] == cat]
     rep = {"models": [base[i % len(base)] for i in range(args.models)], "codebooks": {cat: bank["codebooks"][cat]},
            "codebook_threshold": bank["codebook_threshold"]}
-    r = int(np.flatnonzero((d.images["img_obj_left"] != "") & (d.category == cat))[0])
+    r = int(np.flatnonzero((d.images["img_obj_left"] != "") & (d.category == cat))[args.view])
     t_pas = median_seconds(lambda: [object_contours(d, f"img_obj_{s}", r, options) for s in ("left", "right")],
                            args.repeats)
     left, right = (object_contours(d, f"img_obj_{s}", r, options) for s in ("left", "right"))
@@ -75,8 +76,9 @@ def main() -> None:
           f"{max(len(m['points']) for m in base)} points; {options['hypotheses']} seeds per model; pruning after "
           f"{options['prune_after']:.0%} of the temperatures to {options['keep_seeds']} seed(s); {args.threads} "
           f"threads")
-    print(f"models above t*: {int((s_prop[:, 0] > t_star).sum())} (unpruned: {int((s_full[:, 0] > t_star).sum())})"
-          f", matched in the right image by propose: {int(torch.isfinite(s_prop[:, 1]).sum())}")
+    print(f"view: row {r} ({d.sample_id[r]}); models above t*: {int((s_prop[:, 0] > t_star).sum())} (unpruned: "
+          f"{int((s_full[:, 0] > t_star).sum())}), matched in the right image by propose: "
+          f"{int(torch.isfinite(s_prop[:, 1]).sum())}")
     print(f"PAS extraction of the pair (background suppression, PNG reads): {t_pas * 1e3:.0f} ms")
     for k, v in times.items():
         print(f"{k:8s} {v:6.2f} s ({v / args.models * 1e3:5.1f} ms per model)  full / {k} = {times['full'] / v:.2f}")

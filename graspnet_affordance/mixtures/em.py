@@ -161,19 +161,22 @@ def _coefficients(m: PoseMixture) -> tuple[Tensor, Tensor, int, int]:
     return folded, idx, S, K
 
 
-def e_step(mixture: PoseMixture, features: Tensor) -> tuple[Tensor, Tensor]:
+def e_step(mixture: PoseMixture, features: Tensor, *, out: Tensor | None = None) -> tuple[Tensor, Tensor]:
     """Responsibilities and log-likelihood of every batch element.
 
     Args:
         mixture: PoseMixture with batch shape (...) and K components.
         features: (N, 101) from ``pose_features``.
+        out: optional (K·S, N) buffer (S the flattened batch size) the responsibilities are computed
+            in, reused across EM steps (a fresh array of that size per step costs more in page faults
+            than its arithmetic); its contents are overwritten and ``resp`` is a view of it.
     Returns:
         resp: (..., N, K) responsibilities, exactly 0 for components of weight 0
             (a view of a (K, ..., N) tensor, the layout ``m_step`` multiplies
             without a copy);
         log_lik: (...) total log-likelihood Σₙ log Σₖ πₖ fₖ(xₙ).
     """
-    log_joint = _log_joint(mixture, features)  # (K, S, N)
+    log_joint = _log_joint(mixture, features, out)  # (K, S, N)
     # A softmax with one exp: shift by the maximum over components, exponentiate, normalise, in
     # place. In the (K, S, N) layout each reduction over K is an elementwise pass over K
     # contiguous (S, N) slabs. exp on CPU takes a slow path below -708 and subnormal
@@ -198,15 +201,21 @@ def _component_major(flat: Tensor, S: int, K: int) -> Tensor:
     return (flat % K) * S + flat // K
 
 
-def _log_joint(mixture: PoseMixture, features: Tensor) -> Tensor:
+def _log_joint(mixture: PoseMixture, features: Tensor, out: Tensor | None = None) -> Tensor:
     """(K, S, N) ``log π_k + log f_k(x_n)`` for the flattened batch S; ``-1e30`` for weight 0.
 
     Only components of nonzero weight are evaluated (one matrix product); the
     others get ``-1e30``, not ``-inf``, as ``exp(-inf)`` is slow on CPU.
+    ``out``: a (K·S, N) buffer to fill instead of a new tensor.
     """
     G, idx, S, K = _coefficients(mixture)
     N = features.shape[0]
-    out = features.new_full((K * S, N), -1e30)
+    if out is None:
+        out = features.new_full((K * S, N), -1e30)
+    elif tuple(out.shape) != (K * S, N) or out.dtype != features.dtype:
+        raise ValueError(f"out: expected {(K * S, N)} {features.dtype}, got {tuple(out.shape)} {out.dtype}")
+    else:
+        out.fill_(-1e30)
     out[_component_major(idx, S, K)] = G @ features.T
     return out.reshape(K, S, N)
 
@@ -388,11 +397,12 @@ def run_em(
         family_penalty = 0.5 * math.log(max(p.shape[0], 1))
     m = _shifted(init, -shift)
     history = []
+    buffer = F.new_empty(m.log_weights.numel(), F.shape[0])  # the E-step's (K·S, N), reused
     for _ in range(steps):
-        resp, ll = e_step(m, F)
+        resp, ll = e_step(m, F, out=buffer)
         history.append(ll)
         m = m_step(m, F, resp, family_penalty=family_penalty, **m_step_options)
-    history.append(e_step(m, F)[1])
+    history.append(e_step(m, F, out=buffer)[1])
     return _shifted(m, shift).cast(dtype), torch.stack(history)
 
 
