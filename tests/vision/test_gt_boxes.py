@@ -95,7 +95,8 @@ def test_translation_and_depth_scaling_match_projection():
 
 def test_several_neighbours_give_the_median_of_their_boxes():
     # Target 0 (type 0); four type-1 samples at the target's position: views 1, 2, 3 degrees away and one 4
-    # degrees away and rolled 40 degrees (fails beta). neighbours=1: the nearest's box; 4: the median of the three that pass.
+    # degrees away and rolled 40 degrees (fails beta). neighbours=1: the nearest's box; 4: the median of the
+    # three that pass.
     base = Rotation.from_euler("x", -100, degrees=True)
     rots = [base] + [base * Rotation.from_euler("z", v, degrees=True) for v in (1.0, 2.0, 3.0)]
     rots.append(Rotation.from_euler("z", 40, degrees=True) * base * Rotation.from_euler("z", 4.0, degrees=True))
