@@ -5,7 +5,7 @@ Error = mean over template points of |f(x_a) - y_a| against the clean target
 batch; pycpd (DeformableRegistration, alpha=beta=2, tolerance 1e-8, 1000 iterations)
 runs on the first ``--cpd-trials`` trials of each level because it is slow.
 
-    python benchmarks/tps_rpm_chui.py [--threads 1] [--cpd-trials 10] [--plot docs/figures/tps_rpm_chui.png]
+    python benchmarks/tps_rpm_chui.py [--threads 1] [--cpd-trials 10] [--device cpu] [--plot docs/figures/tps_rpm_chui.png]
     python benchmarks/tps_rpm_chui.py --cpd-trials 0 --plot "" --config '{"lambda1": 2.0}'   # another setting
 """
 
@@ -57,6 +57,7 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--cpd-trials", type=int, default=10)
     ap.add_argument("--dtype", default="float32")
+    ap.add_argument("--device", default="cpu", help="torch device, e.g. cuda (timings synchronise it)")
     ap.add_argument("--plot", default="docs/figures/tps_rpm_chui.png")
     ap.add_argument("--only", default=None, help="run one level, e.g. chinese:outlier:5")
     ap.add_argument("--config", default="{}", help='TPSRPM settings as JSON, e.g. \'{"lambda1": 2.0}\'')
@@ -72,9 +73,11 @@ def main() -> None:
         return
     torch.set_num_threads(args.threads)
     dtype = getattr(torch, args.dtype)
+    dev = torch.device(args.device)
+    sync = torch.cuda.synchronize if dev.type == "cuda" else (lambda: None)
     matcher = TPSRPM(**json.loads(args.config))  # one configuration for every level and both shapes
     rows = []
-    print(f"threads={args.threads} dtype={args.dtype} config: {matcher.extra_repr()}")
+    print(f"threads={args.threads} dtype={args.dtype} device={dev} config: {matcher.extra_repr()}")
     hdr = (f"{'shape':8s}{'test':8s}{'lvl':>4s}{'ours100':>9s}{'ours5':>8s}{'orig5':>8s}{'cpd':>8s}{'ours10':>8s}"
            f"{'cpd/ours':>9s}{'ms/match':>9s}{'cpd ms':>8s}{'speedup':>8s}{'KxN MB':>8s}")
     print(hdr)
@@ -84,14 +87,16 @@ def main() -> None:
                 if args.only and args.only != f"{shape}:{test}:{level}":
                     continue
                 x, y, truth = load(shape, test, level)
-                model = torch.tensor(x, dtype=dtype).expand(100, -1, -1).contiguous()
-                scene = torch.tensor(y, dtype=dtype)
+                model = torch.tensor(x, dtype=dtype, device=dev).expand(100, -1, -1).contiguous()
+                scene = torch.tensor(y, dtype=dtype, device=dev)
                 with torch.no_grad():
                     matcher(model[:2], scene[:2])  # warm-up
+                    sync()
                     t0 = time.perf_counter()
                     res = matcher(model, scene)
+                    sync()
                     ms = (time.perf_counter() - t0) / 100 * 1e3
-                err = (res.warped.double() - torch.tensor(truth)).norm(dim=-1).mean(-1).numpy()
+                err = (res.warped.double().cpu() - torch.tensor(truth)).norm(dim=-1).mean(-1).numpy()
                 cpd_err, cpd_s = run_cpd(x, y, truth, args.cpd_trials) if args.cpd_trials else (np.array([np.nan]), 0)
                 orig = ORIGINAL.get((test, level), np.nan) if shape == "fish" else np.nan
                 n_cpd = max(len(cpd_err), 1)
