@@ -52,6 +52,8 @@ MATCH_OPTIONS = ("max_anisotropy", "prune_after", "keep_seeds")  # options of ma
 def match_options(opts: dict) -> dict:
     """The :func:`match_bank` keywords in a visual-learning options dict (defaults where missing)."""
     return {k: opts.get(k, DEFAULTS[k]) for k in MATCH_OPTIONS}
+
+
 DETECT = dict(t_init=0.05, t_final=0.002, anneal_rate=0.85, orientation_weight=1.0)
 
 
