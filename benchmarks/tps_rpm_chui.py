@@ -5,7 +5,8 @@ Error = mean over template points of |f(x_a) - y_a| against the clean target
 batch; pycpd (DeformableRegistration, alpha=beta=2, tolerance 1e-8, 1000 iterations)
 runs on the first ``--cpd-trials`` trials of each level because it is slow.
 
-    python benchmarks/tps_rpm_chui.py [--threads 1] [--cpd-trials 10] [--device cpu] [--plot docs/figures/tps_rpm_chui.png]
+    python benchmarks/tps_rpm_chui.py [--threads 1] [--cpd-trials 10] [--plot docs/figures/tps_rpm_chui.png]
+    python benchmarks/tps_rpm_chui.py --device cuda --cpd-trials 0 --plot ""   # a GPU, where there is one
     python benchmarks/tps_rpm_chui.py --cpd-trials 0 --plot "" --config '{"lambda1": 2.0}'   # another setting
 """
 
