@@ -157,21 +157,23 @@ class GraspProposer:
             ids (M,) model indices; score (M, 2) left/right (-inf: no hypothesis, or not matched in the
             right image); box (M, 2, 4) (NaN where not matched in the right image).
         """
-        if category is not None and category not in self.books:
-            raise ValueError(f"no shape models for category {category!r}; the bank has {sorted(self.books)}")
-        contours = [self._contours(left, background_left), self._contours(right, background_right)]
-        return self.match_contours(contours[0], contours[1], category, threshold)
+        self._categories(category)  # before the (slower) PAS extraction
+        return self.match_contours(self._contours(left, background_left), self._contours(right, background_right),
+                                   category, threshold)
 
-    def match_contours(self, left, right, category: str | None = None, threshold: float | str | None = None):
-        """:meth:`match` on the images' PAS (:func:`~graspnet_affordance.vision.pas.extract_pas` with the
-        bank's PAS options), e.g. to match several banks against one extraction."""
+    def _categories(self, category: str | None) -> list[str]:
         cats = [category] if category is not None else sorted(self._by_category)
         unknown = [c for c in cats if c not in self.books]
         if unknown:
             raise ValueError(f"no shape models for category {unknown[0]!r}; the bank has {sorted(self.books)}")
+        return cats
+
+    def match_contours(self, left, right, category: str | None = None, threshold: float | str | None = None):
+        """:meth:`match` on the images' PAS (:func:`~graspnet_affordance.vision.pas.extract_pas` with the
+        bank's PAS options), e.g. to match several banks against one extraction."""
+        cats = self._categories(category)
         if isinstance(threshold, str) and threshold != "model":
             raise ValueError(f"threshold: a number, 'model' or None, got {threshold!r}")
-        contours = [left, right]
         shifts = self._disparities()
         opts = match_options(self.options)
         hyps = self.options["hypotheses"]
@@ -181,7 +183,7 @@ class GraspProposer:
             if not idx:
                 continue
             models = [self.models[i] for i in idx]
-            lm = match_bank(models, contours[0], self.books[c], hyps, **opts)
+            lm = match_bank(models, left, self.books[c], hyps, **opts)
             go = torch.isfinite(lm.score)
             if threshold is not None:
                 t = torch.tensor([m["threshold"] for m in models], dtype=lm.score.dtype) \
@@ -191,10 +193,10 @@ class GraspProposer:
             r_score = torch.full_like(lm.score, -np.inf)
             r_box = torch.full_like(lm.box, np.nan)
             if sel and shifts is None:  # no rig: the right image on its own
-                rm = match_bank(sel, contours[1], self.books[c], hyps, **opts)
+                rm = match_bank(sel, right, self.books[c], hyps, **opts)
             elif sel:  # stereo: seeds on the left match's epipolar line, over the workspace's disparities
                 centre = lm.seed_centre[go, None, :] - torch.stack([shifts, torch.zeros_like(shifts)], -1)[None]
-                rm = match_bank(sel, contours[1], self.books[c],
+                rm = match_bank(sel, right, self.books[c],
                                 seeds=(centre, lm.seed_scale[go, None].expand(-1, len(shifts))), **opts)
             if sel:
                 r_score[go], r_box[go] = rm.score, rm.box

@@ -175,14 +175,13 @@ def match_bank(models: list[dict], contours, book, hypotheses: int = 3, scale_ra
     valid = hyp.valid.reshape(-1)
     # One TPS eigendecomposition per model, shared by its seeds (the system scales with the placement).
     w = pmask.unsqueeze(-1).to(dt)
-    systems = scaled_system(tps_system((pts - (pts * w).sum(1, keepdim=True) / w.sum(1, keepdim=True)) * w, pmask),
-                            model_of, scale)
+    systems = tps_system((pts - (pts * w).sum(1, keepdim=True) / w.sum(1, keepdim=True)) * w, pmask)
 
     def anneal(rows, steps=None, state=None):  # TPS-RPM on the (model, seed) problems ``rows``
         return tps_rpm(pts[model_of[rows]], scene[sel[rows]], pmask[model_of[rows]], smask[rows],
                        (placed_centre[rows], scale[rows]), model_orientation=ori[model_of[rows]],
                        scene_orientation=sori[sel[rows]], deformation=(dm[rows], db[rows]), steps=steps,
-                       state=state, system=type(systems)(*(x[rows] for x in systems)),
+                       state=state, system=scaled_system(systems, model_of[rows], scale[rows]),
                        max_anisotropy=max_anisotropy, **DETECT)
 
     def scores(res, rows, keep):
