@@ -49,6 +49,50 @@ def test_measures_of_a_hand_made_list():
     assert none["coverage"] == 0 and math.isnan(none["precision"]) and none["success"] == 0
 
 
+def test_validation_labels_judge_girdle_types_by_their_circle_and_balls_by_iou():
+    # Step II (model filtering) labels matches against the same ground truth as evaluation. A glass-side match
+    # whose training hands are the neighbour's hand turned 90 degrees about the glass axis is correct (the
+    # grasp is the same); the same turn on a mug handle is wrong; a ball match is correct whatever its
+    # orientation. Plain HOE against the neighbour's hand would call the glass match wrong.
+    from types import SimpleNamespace
+
+    from graspnet_affordance.assessment import assess_matches
+    from graspnet_affordance.data.images import ImageDataModule
+    from graspnet_affordance.tasks.visual_learning import validation_verdicts
+
+    g = torch.Generator().manual_seed(3)
+    hand = G.random_quaternion((3,), generator=g, dtype=torch.float64)
+    meta = {"objects": {
+        "glass_1": {"sensor_in_canonical": {"q": [1.0, 0, 0, 0], "p": [0.0, 0, 0]},
+                    "grasp_types": {"side": {"symmetric": True, "axis": [0.0, 0.0, 1.0]}}},
+        "ball_1": {"sensor_in_canonical": {"q": [1.0, 0, 0, 0], "p": [0.0, 0, 0]},
+                   "grasp_types": {"ball": {"symmetric": False}}},
+        "mug_1": {"sensor_in_canonical": {"q": [1.0, 0, 0, 0], "p": [0.0, 0, 0]},
+                  "grasp_types": {"handle": {"symmetric": False}}}}}  # fmt: skip
+    obj_q = G.axis_angle_to_quat(torch.tensor([[0.3, -0.2, 0.5]] * 3, dtype=torch.float64))
+    d = SimpleNamespace(meta={"synthetic": meta}, obj_q=obj_q.numpy(), hand_q=hand.numpy(),
+                        object_id=np.array(["glass_1", "ball_1", "mug_1"]),
+                        grasp_label=np.array(["side", "ball", "handle"]))
+    dm = ImageDataModule(d)
+    dm.vocabulary = np.array(["glass/side", "ball/ball", "mug/handle"])
+    boxes = np.array([[10.0, 10, 50, 50], [100, 100, 140, 140], [200, 100, 240, 140]])
+    dm.gt_boxes = np.repeat(boxes[None, :, None], 2, 2)  # (1 image, 3 types, 2 cameras, 4)
+    dm.gt_neighbour = np.array([[[0], [1], [2]]])
+    q_cam = G.quat_multiply(obj_q, hand)  # the neighbours' hands in the camera frame
+    # the glass axis in the camera frame is R(obj_q) z; turning about it by 90 degrees
+    z = G.quat_rotate(obj_q[0], torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64))
+    turn = G.axis_angle_to_quat(z * math.pi / 2)
+    mug_z = G.quat_rotate(obj_q[2], torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64))
+    q_est = torch.stack([G.quat_multiply(turn, q_cam[0]), G.random_quaternion((), generator=g, dtype=torch.float64),
+                         G.quat_multiply(G.axis_angle_to_quat(mug_z * math.pi / 2), q_cam[2])])[:, None]
+    score = np.zeros(3)
+    verdict = validation_verdicts(dm, 0, score, boxes + 1.0, q_est.numpy(), np.ones((3, 1), bool))
+    assert verdict.tolist() == [CORRECT, CORRECT, WRONG]
+    plain = assess_matches(score, -np.inf, boxes + 1.0, q_est.numpy(), np.repeat(dm.gt_boxes[0][None, :, 0], 3, 0),
+                           np.repeat(q_cam.numpy()[None], 3, 0))
+    assert plain[0] == WRONG  # what step II did before it shared evaluation's ground truth
+
+
 def test_evaluate_on_a_tiny_imaged_set(tmp_path):
     from test_stage_tasks import config
 

@@ -430,6 +430,38 @@ class ImageDataModule(pl.LightningDataModule):
                                beta_deg=self.beta_deg, partners=shared_partners(cats, labs, list(self.vocabulary)))
         self.gt_boxes, self.gt_neighbour = syn.boxes, syn.neighbour
 
+    def ground_truth(self, k: int):
+        """Ground truth of test image ``k`` (an index into ``test_rows``) per grasp type of the vocabulary (G):
+        boxes (G, 2, 4) in both images (NaN where the type has no neighbour), the neighbour's camera-frame hand
+        orientation (G, 4), girdle flag (G,) with the girdle's axes (G, 2, 4) for rotationally symmetric types
+        (their symmetry axis in the left camera frame), and an orientation-free flag (G,) (balls: IoU only).
+        What Algorithm 9 compares a match with, in validation (model filtering) and in evaluation alike."""
+        from graspnet_affordance.assessment import girdle_axes
+
+        d = self.data
+        meta = (d.meta.get("synthetic") or {}).get("objects", {})
+        nb = self.gt_neighbour[k, :, 0]
+        Gn = len(self.vocabulary)
+        q = np.zeros((Gn, 4))
+        girdle = np.zeros(Gn, bool)
+        free = np.zeros(Gn, bool)
+        axes = np.zeros((Gn, 2, 4))
+        for g in np.flatnonzero(nb >= 0):
+            j = int(nb[g])
+            q_cam = G.quat_multiply(torch.as_tensor(d.obj_q[j]), torch.as_tensor(d.hand_q[j]))
+            q[g] = q_cam.numpy()
+            o = meta.get(str(d.object_id[j]), {})
+            info = o.get("grasp_types", {}).get(str(d.grasp_label[j]), {})
+            if info.get("symmetric"):
+                # the symmetry axis: canonical frame -> object (sensor) frame -> left camera frame
+                axis = torch.as_tensor(info.get("axis", [0.0, 0.0, 1.0]), dtype=torch.float64)
+                frame_q = torch.as_tensor(o["sensor_in_canonical"]["q"], dtype=torch.float64)
+                axis = G.quat_rotate(torch.as_tensor(d.obj_q[j]), G.quat_rotate(G.quat_conjugate(frame_q), axis))
+                girdle[g] = True
+                axes[g] = girdle_axes(q_cam, axis).numpy()
+            free[g] = str(self.vocabulary[g]).partition("/")[0] == "ball"
+        return self.gt_boxes[k], q, girdle, axes, free
+
     def _from_meta(self, meta: dict, groups: np.ndarray):
         """Symmetry, axes, placement and the canonical (aspect) frame per sample, where the meta has them."""
         d = self.data

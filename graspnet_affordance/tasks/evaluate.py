@@ -29,7 +29,7 @@ import numpy as np
 import torch
 
 from graspnet_affordance import geometry as G
-from graspnet_affordance.assessment import CORRECT, INVALID, assess_matches, girdle_axes
+from graspnet_affordance.assessment import CORRECT, INVALID, assess_matches
 from graspnet_affordance.config import EvaluateConfig
 from graspnet_affordance.io import atomic_write_json, atomic_write_text
 from graspnet_affordance.tasks.base import RunContext, log, progress
@@ -38,33 +38,6 @@ STAGE = "evaluate"
 TOP = ("top1", "top2", "top3", "top_all")
 BASELINES = ("random_orientation", "random_boxes", "random_boxes_stereo")
 DEFAULTS = asdict(EvaluateConfig())
-
-
-def _ground_truth(d, dm, k: int, vocab: list[str]):
-    """Per grasp type of test image k: boxes (G, 2, 4), camera-frame hand orientation (G, 4), girdle flag,
-    girdle axes (G, 2, 4) and orientation-free flag (balls)."""
-    meta = (d.meta.get("synthetic") or {}).get("objects", {})
-    nb = dm.gt_neighbour[k, :, 0]
-    Gn = len(vocab)
-    q = np.zeros((Gn, 4))
-    girdle = np.zeros(Gn, bool)
-    free = np.zeros(Gn, bool)
-    axes = np.zeros((Gn, 2, 4))
-    for g in np.flatnonzero(nb >= 0):
-        j = int(nb[g])
-        q_cam = G.quat_multiply(torch.as_tensor(d.obj_q[j]), torch.as_tensor(d.hand_q[j]))
-        q[g] = q_cam.numpy()
-        o = meta.get(str(d.object_id[j]), {})
-        info = o.get("grasp_types", {}).get(str(d.grasp_label[j]), {})
-        if info.get("symmetric"):
-            # the symmetry axis: canonical frame -> object (sensor) frame -> left camera frame
-            axis = torch.as_tensor(info.get("axis", [0.0, 0.0, 1.0]), dtype=torch.float64)
-            frame_q = torch.as_tensor(o["sensor_in_canonical"]["q"], dtype=torch.float64)
-            axis = G.quat_rotate(torch.as_tensor(d.obj_q[j]), G.quat_rotate(G.quat_conjugate(frame_q), axis))
-            girdle[g] = True
-            axes[g] = girdle_axes(q_cam, axis).numpy()
-        free[g] = vocab[g].partition("/")[0] == "ball"
-    return dm.gt_boxes[k], q, girdle, axes, free
 
 
 def _verdicts(boxes, q_est, q_mask, gt, opts):
@@ -107,7 +80,6 @@ def run_evaluate(ctx: RunContext, **overrides) -> dict:
     proposer = GraspProposer.from_run(ctx.stage_dir(VL).parent, camera=d.camera)
     dm = ImageDataModule(d, workers=min(8, os.cpu_count() or 1))
     dm.setup()
-    vocab = list(dm.vocabulary)
     split = object_split(d, int(ctx.cfg.data.get("test_object", 0)))
     test = {o for s in split.values() for o in s["test"]}
     index = {int(r): k for k, r in enumerate(dm.test_rows)}
@@ -128,7 +100,7 @@ def run_evaluate(ctx: RunContext, **overrides) -> dict:
         hyps = proposer.propose(img["left"], img["right"], bg["left"], bg["right"], category=cat) \
             if cat in proposer.books else []  # a category without models: no match
         hyps = [h for h in hyps if h.box_right is not None]
-        gt = _ground_truth(d, dm, index[r], vocab)
+        gt = dm.ground_truth(index[r])
         rec = {"row": r, "sample_id": str(d.sample_id[r]), "category": cat, "group": f"{cat}/{d.grasp_label[r]}",
                "hypotheses": len(hyps)}
         if hyps:

@@ -217,6 +217,17 @@ def match_bank(models: list[dict], contours, book, hypotheses: int = 3, scale_ra
     return BankMatch(*(x.to(torch.float64) for x in out))
 
 
+def validation_verdicts(dm, k: int, score, box, q_est, q_mask) -> np.ndarray:
+    """Algorithm 9 for M matches in the left image of test image ``k`` (an index into ``dm.test_rows``), against
+    the ground truth evaluation uses (:meth:`ImageDataModule.ground_truth`: girdle types by their circle, balls
+    by IoU only): step II's labels. score (M,), box (M, 4), q_est (M, S, 4), q_mask (M, S) -> (M,) verdicts."""
+    gt_box, gt_q, girdle, axes, free = dm.ground_truth(k)
+    M = len(box)
+    rep = lambda a: np.repeat(a[None], M, 0)  # noqa: E731
+    return assess_matches(score, -np.inf, box, q_est, rep(gt_box[:, 0]), rep(gt_q), gt_girdle=rep(girdle),
+                          gt_axes=rep(axes), orientation_free=rep(free), q_mask=q_mask)
+
+
 def _figures(ctx, d, region_boxes, models, meta, keep1, keep2, sweep, groups, gidx, opts, out) -> None:
     """Fig. 7.4 (models over a training fragment, per category), Fig. 7.5 (criterion vs threshold per
     grasp type), model counts per filter step: PNGs in ``out`` and the same in TensorBoard."""
@@ -337,7 +348,6 @@ def run_visual_learning(ctx: RunContext, **overrides) -> dict:
     keep1 = energy_filter(energy, gidx, girdle) if len(models) else torch.zeros(0, dtype=torch.bool)
 
     # Step II: match the step-I survivors to the validation object's images of their category.
-    vocab = list(dm.vocabulary)
     test_index = {int(r): k for k, r in enumerate(dm.test_rows)}
     M = len(models)
     n_val = opts["max_validation_images"]
@@ -362,13 +372,7 @@ def run_visual_learning(ctx: RunContext, **overrides) -> dict:
             bar.update(1)
             s, box, *_ = match_bank([models[i] for i in ids], contours("img_obj_left", r), books[cat],
                                    opts["hypotheses"], **match_options(opts))
-            k = test_index[int(r)]
-            nb = dm.gt_neighbour[k, :, 0]
-            gq = torch.zeros(len(vocab), 4, dtype=torch.float64)
-            gq[torch.as_tensor(nb >= 0)] = _camera_hand(d, nb[nb >= 0])
-            verdict = assess_matches(s.numpy(), -np.inf, box.numpy(), qe.numpy(),
-                                     np.repeat(dm.gt_boxes[k][None, :, 0], len(ids), 0),
-                                     np.repeat(gq.numpy()[None], len(ids), 0), q_mask=qm.numpy())
+            verdict = validation_verdicts(dm, test_index[int(r)], s.numpy(), box.numpy(), qe.numpy(), qm.numpy())
             score[ids, v] = s
             label[ids, v] = torch.as_tensor(np.where(verdict == CORRECT, 1, np.where(verdict == WRONG, 0, -1)))
     bar.close()
@@ -400,5 +404,5 @@ def run_visual_learning(ctx: RunContext, **overrides) -> dict:
     return summary
 
 
-__all__ = ["run_visual_learning", "match_bank", "BankMatch", "object_contours", "object_split", "STAGE", "DEFAULTS",
-           "PAS_OPTIONS"]
+__all__ = ["run_visual_learning", "match_bank", "validation_verdicts", "BankMatch", "object_contours", "object_split",
+           "STAGE", "DEFAULTS", "PAS_OPTIONS"]

@@ -9,8 +9,12 @@ boxes of both stereo images. All models are learnt together, as padded tensors:
    (type, x, y, log s) cell and the cells one bin above (a 2x2x2 block: "about the same
    place"); each fragment counts once per cell (max over its PAS), so a cell's height
    is the number of fragments that have such a PAS. Local maxima present in at least
-   ``min_repeat`` of the fragments are model parts; parts that share most of their
-   occurrences (same PAS) are suppressed in favour of the stronger (fixed-point NMS).
+   ``min_repeat`` of the fragments are model parts; a model none of whose cells gets there
+   (plain, textured objects such as glasses: no PAS of theirs recurs in 30 % of the fragments)
+   takes its cells within ``relative_repeat`` of its best one, if that best reaches
+   ``fallback_repeat``, so that every aspect gets a model and the filters judge it.
+   Parts that share most of their occurrences (same PAS) are suppressed in favour of the
+   stronger (fixed-point NMS).
 3. **Initial model.** Each part's most central occurrence contributes its two segments;
    the connected component of parts (segment ends within ``link_radius``) with the
    largest total strength is kept; its segments are sampled into edgel points with
@@ -78,6 +82,8 @@ class ShapeModelParams:
     bin_xy: float = 0.06  # of the box diagonal
     bin_log_scale: float = 0.3
     min_repeat: float = 0.3  # share of fragments a part must recur in
+    fallback_repeat: float = 0.15  # a model with no cell at min_repeat: its best cell must reach this share
+    relative_repeat: float = 0.8  # ... and its parts are the cells within this factor of its best
     max_parts: int = 12
     occurrence_overlap: float = 0.5  # parts sharing more occurrences than this are duplicates
     link_radius: float = 0.06  # segment ends closer than this connect two parts
@@ -209,7 +215,12 @@ def _parts(frags: list[Fragment], owner: Tensor, n_models: int, book: PASCodeboo
     frag_u, rest = uniq // (T * C), uniq % (T * C)
     acc = torch.zeros(n_models * T * C, dtype=dt).index_add_(0, owner[frag_u] * T * C + rest, present)
     vol = acc.view(n_models * T, 1, *nb.tolist())
-    peak = (vol == torch.nn.functional.max_pool3d(vol, 3, 1, 1)) & (vol >= p.min_repeat * n_frag.repeat_interleave(
+    # Per model the recurrence a part needs: min_repeat of its fragments, or (no cell there) the fallback.
+    best_share = acc.view(n_models, -1).amax(1) / n_frag.clamp_min(1)
+    need = torch.where(best_share >= p.min_repeat, torch.full_like(best_share, p.min_repeat),
+                       torch.where(best_share >= p.fallback_repeat, p.relative_repeat * best_share,
+                                   torch.full_like(best_share, math.inf)))
+    peak = (vol == torch.nn.functional.max_pool3d(vol, 3, 1, 1)) & (vol >= (need * n_frag).repeat_interleave(
         T).view(-1, 1, 1, 1, 1)) & (vol >= 2)
     mt, _, cx, cy, cs = torch.nonzero(peak, as_tuple=True)
     height = vol[mt, 0, cx, cy, cs] / n_frag[mt // T]

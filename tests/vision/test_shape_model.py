@@ -71,6 +71,44 @@ def test_model_points_lie_on_the_planted_shape():
     assert model["mean_energy"] >= 0 and len(model["energy"]) == 12
 
 
+def _clutter(n, seed):
+    """Fragments with the clutter strokes of :func:`_fragments` but no planted shape."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        img = np.full((160, 200), 40, np.uint8)
+        for _ in range(4):
+            a = rng.uniform([0, 0], [200, 160])
+            b = a + rng.normal(0, 25, 2)
+            cv2.line(img, tuple(a.astype(int)), tuple(b.astype(int)), int(rng.integers(120, 255)), 2)
+        out.append((img, np.array([50.0, 44.0, 150.0, 116.0])))
+    return out
+
+
+def test_a_shape_in_few_fragments_gets_a_model_only_through_the_fallback():
+    # The planted shape in 5 of 24 fragments (21 %, under min_repeat = 30 %), clutter in the rest: the plain
+    # rule learns nothing; the fallback (best cell >= 15 %) learns the planted shape, not the clutter.
+    from graspnet_affordance.vision.shape_model import ShapeModelParams
+
+    data = _fragments(5, 3) + _clutter(19, 4)
+    frags = [fragment_from_contours(extract_pas(img), box) for img, box in data]
+    book = learn_codebook(torch.cat([f.pas_descriptor for f in frags]), torch.cat([f.pas_strength for f in frags]),
+                          threshold=1.0, max_types=30)
+    (none,) = learn_shape_models([frags], book, ShapeModelParams(fallback_repeat=1.0))
+    assert none is None
+    (model,) = learn_shape_models([frags], book)
+    assert model is not None
+    d = _polyline_distance(model["points"].numpy(), SHAPE)
+    assert np.mean(d < 0.03) > 0.8, np.sort(d)[-10:]
+    # a model that reaches min_repeat is learnt as before (the fallback does not apply)
+    full = [fragment_from_contours(extract_pas(img), box) for img, box in _fragments(12, 0)]
+    book12 = learn_codebook(torch.cat([f.pas_descriptor for f in full]), torch.cat([f.pas_strength for f in full]),
+                            threshold=1.0, max_types=30)
+    (a,) = learn_shape_models([full], book12)
+    (b,) = learn_shape_models([full], book12, ShapeModelParams(fallback_repeat=1.0))
+    torch.testing.assert_close(a["points"], b["points"])
+
+
 def test_deformation_at_scale_keeps_the_warp_consistent():
     # The interpolating TPS of a scaled problem (points and targets times s) has the same linear part and
     # warp coefficients divided by s: what deformation_at_scale does to a unit-frame deformation model.
