@@ -14,6 +14,10 @@ on the pair's PAS (extracted once, timed apart), so they differ only in the matc
 * ``loop``: ``propose``'s matching called once per model (extrapolated from ``--loop-models``).
 
 Median of ``--repeats`` runs after a warm-up, all variants in one process.
+
+``--sweep N``: ``propose`` alone on N views spread evenly over the category's imaged views (median of
+``--repeats`` per view), a line per view (edgels, models above t*, seconds) and the distribution: how the
+time depends on the view.
 """
 
 from __future__ import annotations
@@ -41,6 +45,7 @@ def main() -> None:
     ap.add_argument("--loop-models", type=int, default=20, help="models timed in the loop (scaled to --models)")
     ap.add_argument("--all-models", action="store_true", help="every learned model, not only the kept ones")
     ap.add_argument("--view", type=int, default=0, help="which imaged view of the category (0: the first)")
+    ap.add_argument("--sweep", type=int, default=0, help="time propose on this many views instead")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     bank = torch.load(args.run_dir / "visual_learning" / "bank.pt", weights_only=True)
@@ -54,7 +59,11 @@ def main() -> None:
     base = [m for m in pool if m["category"] == cat]
     rep = {"models": [base[i % len(base)] for i in range(args.models)], "codebooks": {cat: bank["codebooks"][cat]},
            "codebook_threshold": bank["codebook_threshold"]}
-    r = int(np.flatnonzero((d.images["img_obj_left"] != "") & (d.category == cat))[args.view])
+    views = np.flatnonzero((d.images["img_obj_left"] != "") & (d.category == cat))
+    if args.sweep:
+        sweep(args, d, rep, options, cat, views)
+        return
+    r = int(views[args.view])
     t_pas = median_seconds(lambda: [object_contours(d, f"img_obj_{s}", r, options) for s in ("left", "right")],
                            args.repeats)
     left, right = (object_contours(d, f"img_obj_{s}", r, options) for s in ("left", "right"))
@@ -82,6 +91,28 @@ def main() -> None:
     print(f"PAS extraction of the pair (background suppression, PNG reads): {t_pas * 1e3:.0f} ms")
     for k, v in times.items():
         print(f"{k:8s} {v:6.2f} s ({v / args.models * 1e3:5.1f} ms per model)  full / {k} = {times['full'] / v:.2f}")
+
+
+def sweep(args, d, rep, options, cat, views) -> None:
+    pick = views[np.linspace(0, len(views) - 1, args.sweep).round().astype(int)]
+    prop = GraspProposer(rep, d.camera, options, only_kept=False)
+    t_star = torch.tensor([float(m["threshold"]) for m in rep["models"]], dtype=torch.float64)
+    print(f"bank: kept {cat} models repeated to {args.models}; propose (pruned seeds, right image above t*); "
+          f"{args.threads} threads; {len(pick)} views of {len(views)}")
+    print("| view | sample | edgels (left) | above t* | seconds |")
+    print("|---|---|---|---|---|")
+    times = []
+    for r in pick.tolist():
+        left, right = (object_contours(d, f"img_obj_{s}", r, options) for s in ("left", "right"))
+        t = median_seconds(lambda left=left, right=right: prop.match_contours(left, right, cat, "model"),
+                           args.repeats)
+        _, sc, _ = prop.match_contours(left, right, cat, "model")
+        times.append(t)
+        print(f"| {r} | {d.sample_id[r]} | {len(left.segments.back) * 4} | {int((sc[:, 0] > t_star).sum())} | "
+              f"{t:.2f} |", flush=True)
+    ts = np.array(times)
+    print(f"seconds: median {np.median(ts):.2f}, mean {ts.mean():.2f}, max {ts.max():.2f}; under 2 s: "
+          f"{int((ts < 2).sum())} of {len(ts)}")
 
 
 if __name__ == "__main__":
