@@ -32,8 +32,18 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
-__all__ = ["ThinPlateSystem", "tps_kernel", "tps_system", "scaled_system", "tps_solve", "tps_fit", "tps_warp",
-           "bending_energy"]
+__all__ = ["thin_matmul", "ThinPlateSystem", "tps_kernel", "tps_system", "scaled_system", "tps_solve", "tps_fit",
+           "tps_warp", "bending_energy"]
+
+
+def thin_matmul(a: Tensor, b: Tensor) -> Tensor:
+    """``a @ b`` for (..., m, n) ``a`` and a (..., n, c) ``b`` of few columns, computed as ``(bᵀ aᵀ)ᵀ``.
+
+    The same products, summed in another order. On CPU a batched matrix times a few columns (MKL's
+    batched GEMM with a thin right operand) is 2-4x slower than a few contiguous rows times the transposed
+    matrix, in float32 and float64 alike (BENCHMARKS.md, bank matching); the result is a transposed view.
+    """
+    return (b.transpose(-1, -2).contiguous() @ a.transpose(-1, -2)).transpose(-1, -2)
 
 
 def _check_points(x: Tensor, name: str) -> None:
@@ -215,14 +225,14 @@ def tps_solve(
     target = target * system.mask.unsqueeze(-1).to(target.dtype)
     inv_diag = (1.0 / (system.eigval + lam1.detach()[:, None])).unsqueeze(-1)
     # In the eigenbasis of Q2^T Phi Q2: coefficients z = (diag + lambda1)^-1 (Q2 V)^T Y.
-    z = inv_diag * (system.modes.transpose(1, 2) @ target)  # (B, K-3, 2)
+    z = inv_diag * (target.transpose(1, 2) @ system.modes).transpose(1, 2)  # (B, K-3, 2) = (Q2 V)^T Y
     if torch.is_grad_enabled() and (system.reduced.requires_grad or lam1.requires_grad):
         # First-order correction: zero in value, exact derivative of the inverse.
         vec = system.eigvec
         matrix = system.reduced + lam1[:, None, None] * system.gram
         z = z - inv_diag * (vec.transpose(1, 2) @ ((matrix - matrix.detach()) @ (vec @ z)))
-    warp = system.modes @ z
-    kernel_warp = system.kernel_modes @ z
+    warp = thin_matmul(system.modes, z)
+    kernel_warp = thin_matmul(system.kernel_modes, z)
     residual = target - kernel_warp
     xtx = system.hom.transpose(1, 2) @ system.hom
     select = torch.diag(torch.tensor([0.0, 1.0, 1.0], dtype=target.dtype, device=target.device))

@@ -44,7 +44,7 @@ import torch
 from torch import Tensor, nn
 
 from .score import ScoreWeights, matching_score
-from .tps import ThinPlateSystem, tps_solve, tps_system
+from .tps import ThinPlateSystem, thin_matmul, tps_solve, tps_system
 
 __all__ = ["TPSRPMConfig", "TPSRPMResult", "AnnealState", "TPSRPM", "tps_rpm", "anneal"]
 
@@ -185,9 +185,9 @@ def _project(
     of ``theta`` without a (K x K) product. Returns the projected parameters and their ``Phi w``.
     """
     mean, basis, pinv, kernel_mean, kernel_basis = deform
-    coords = pinv @ (theta - mean).unsqueeze(-1)  # (B, q, 1)
-    proj = mean + (basis @ coords).squeeze(-1)
-    kernel_proj = kernel_mean + (kernel_basis @ coords).reshape(kernel_warp.shape)
+    coords = thin_matmul(pinv, (theta - mean).unsqueeze(-1))  # (B, q, 1)
+    proj = mean + thin_matmul(basis, coords).squeeze(-1)
+    kernel_proj = kernel_mean + thin_matmul(kernel_basis, coords).reshape(kernel_warp.shape)
     return theta + strength * (proj - theta), kernel_warp + strength * (kernel_proj - kernel_warp)
 
 
@@ -300,10 +300,14 @@ def anneal(
             out_row = torch.exp(log_out[:, None] + f)  # outlier-column entry of each model row
             out_col = torch.exp(log_out[:, None] + g)  # outlier-row entry of each scene column
             v = cm
+            # Row sums as (1 x N) @ (N x K) on the transposed view: the same products as kernel @ v, about
+            # 3x faster on CPU (a row vector times a matrix streams the kernel once); likewise the sums.
+            kern_t = kern.transpose(1, 2)
             for _ in range(cfg.sinkhorn_iters):
-                u = rm / (torch.bmm(kern, v.unsqueeze(-1)).squeeze(-1) + out_row)
+                u = rm / (torch.bmm(v.unsqueeze(1), kern_t).squeeze(1) + out_row)
                 v = cm / (torch.bmm(u.unsqueeze(1), kern).squeeze(1) + out_col)
-            sums = torch.bmm(kern, torch.cat([v.unsqueeze(-1) * s, v.unsqueeze(-1)], -1))  # (B, K, 3)
+            lhs = torch.cat([(v.unsqueeze(-1) * s).transpose(1, 2), v.unsqueeze(1)], 1)  # (B, 3, N)
+            sums = torch.bmm(lhs, kern_t).transpose(1, 2)  # (B, K, 3): sum_i k_ai v_i [s_i, 1]
             mass = u * sums[..., 2]
             # A row that went entirely to the outlier keeps its current position.
             target = (u.unsqueeze(-1) * sums[..., :2] + eps * warped) / (mass + eps).unsqueeze(-1)
@@ -331,7 +335,7 @@ def anneal(
                 # Γ as a pull strength needs to live in [0, 1/2]: use Γ / Γ_init.
                 rho = cfg.stereo_coupling * t / cfg.t_init
                 affine, warp = _couple(affine, warp, rho)
-                kernel_warp = system.kernel @ warp  # the pair's warps mixed: the other view's control points
+                kernel_warp = thin_matmul(system.kernel, warp)  # the pair's warps mixed: the other view's
             warped = (affine[:, :1] + v0 @ affine[:, 1:] + kernel_warp) * rm.unsqueeze(-1)
 
     assignment = u.unsqueeze(-1) * kern * v.unsqueeze(1)

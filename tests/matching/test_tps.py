@@ -159,3 +159,16 @@ def test_scaled_system_equals_the_system_of_the_scaled_points():
                                    b * mask[index, :, None] if b.shape[1] == 9 else b, rtol=1e-7, atol=1e-8)
     with pytest.raises(ValueError, match="scale"):
         scaled_system(base, index, -scale)
+
+
+def test_thin_matmul_is_the_product():
+    from graspnet_affordance.matching.tps import thin_matmul
+
+    g = torch.Generator().manual_seed(0)
+    for dtype in (torch.float32, torch.float64):
+        a = torch.randn(3, 4, 7, 9, generator=g, dtype=dtype)
+        b = torch.randn(3, 4, 9, 2, generator=g, dtype=dtype)
+        torch.testing.assert_close(thin_matmul(a, b), a @ b)
+        # non-contiguous operands (transposed views), broadcast batch
+        at = torch.randn(3, 1, 9, 7, generator=g, dtype=dtype).transpose(-1, -2)
+        torch.testing.assert_close(thin_matmul(at, b), at @ b)

@@ -294,7 +294,9 @@ def test_deformation_model_is_the_same_whatever_the_padding_in_float32():
     padded = tps_rpm(mp, scene, (torch.arange(K2) < 12).expand(2, K2), deformation=(mean2, basis2),
                      steps=slice(0, 1), **FAST)
     assert plain.warp.abs().max() > 1e-9  # the small directions are used ...
-    torch.testing.assert_close(padded.warp[:, :12], plain.warp, rtol=1e-2, atol=1e-11)  # ... padded or not
+    # ... padded or not (dropped directions would give 0; the projection onto them amplifies float32 round-off
+    # of the unconstrained warp, so a few per cent)
+    torch.testing.assert_close(padded.warp[:, :12], plain.warp, rtol=0.1, atol=1e-11)
     torch.testing.assert_close(padded.warped[:, :12], plain.warped, rtol=1e-4, atol=1e-4)
 
 
