@@ -88,6 +88,10 @@ def test_validation_labels_judge_girdle_types_by_their_circle_and_balls_by_iou()
     score = np.zeros(3)
     verdict = validation_verdicts(dm, 0, score, boxes + 1.0, q_est.numpy(), np.ones((3, 1), bool))
     assert verdict.tolist() == [CORRECT, CORRECT, WRONG]
+    # evaluation's thresholds pass through: a 90-degree tolerance accepts the turned mug handle
+    loose = validation_verdicts(dm, 0, score, boxes + 1.0, q_est.numpy(), np.ones((3, 1), bool),
+                                hoe_threshold_deg=100.0)
+    assert loose.tolist() == [CORRECT, CORRECT, CORRECT]
     plain = assess_matches(score, -np.inf, boxes + 1.0, q_est.numpy(), np.repeat(dm.gt_boxes[0][None, :, 0], 3, 0),
                            np.repeat(q_cam.numpy()[None], 3, 0))
     assert plain[0] == WRONG  # what step II did before it shared evaluation's ground truth
