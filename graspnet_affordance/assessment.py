@@ -40,7 +40,7 @@ from graspnet_affordance import geometry as G
 from graspnet_affordance.vision.boxes import box_iou
 
 __all__ = ["CORRECT", "WRONG", "INVALID", "NOT_FOUND", "VERDICTS", "box_iou", "girdle_axes", "project_to_girdle",
-           "hand_orientation_error", "assess_matches"]
+           "hand_orientation_error", "assess_matches", "assess_against"]
 
 CORRECT, WRONG, INVALID, NOT_FOUND = 0, 1, 2, 3
 VERDICTS = ("correct", "wrong", "invalid", "not found")
@@ -161,3 +161,22 @@ def assess_matches(score, threshold, match_box, q_est, gt_box, gt_q, gt_girdle=N
     valid = has_box.any(-1)
     out = np.where(correct, CORRECT, np.where(valid, WRONG, INVALID))
     return np.where(found, out, NOT_FOUND).astype(np.int64)
+
+
+def assess_against(gt, box, q_est, q_mask=None, camera: int = 0, iou_threshold: float = 0.2,
+                   hoe_threshold_deg: float = 30.0) -> np.ndarray:
+    """Algorithm 9 for M found matches in one image against that image's ground truth.
+
+    Args:
+        gt: ``(boxes (G, 2, 4), q (G, 4), girdle (G,), axes (G, 2, 4), orientation_free (G,))`` of the
+            image, as :meth:`~graspnet_affordance.data.images.ImageDataModule.ground_truth` gives it.
+        box: (M, 4) match boxes in camera ``camera`` (0 left, 1 right); q_est (M, S, 4), q_mask (M, S).
+    Returns:
+        (M,) verdicts (every match counts as found).
+    """
+    gt_box, gt_q, girdle, axes, free = gt
+    M = len(box)
+    rep = lambda a: np.repeat(np.asarray(a)[None], M, 0)  # noqa: E731
+    return assess_matches(np.zeros(M), -np.inf, box, q_est, rep(gt_box[:, camera]), rep(gt_q), gt_girdle=rep(girdle),
+                          gt_axes=rep(axes), orientation_free=rep(free), q_mask=q_mask, iou_threshold=iou_threshold,
+                          hoe_threshold_deg=hoe_threshold_deg)

@@ -56,9 +56,8 @@ def test_validation_labels_judge_girdle_types_by_their_circle_and_balls_by_iou()
     # orientation. Plain HOE against the neighbour's hand would call the glass match wrong.
     from types import SimpleNamespace
 
-    from graspnet_affordance.assessment import assess_matches
+    from graspnet_affordance.assessment import assess_against, assess_matches
     from graspnet_affordance.data.images import ImageDataModule
-    from graspnet_affordance.tasks.visual_learning import validation_verdicts
 
     g = torch.Generator().manual_seed(3)
     hand = G.random_quaternion((3,), generator=g, dtype=torch.float64)
@@ -86,11 +85,11 @@ def test_validation_labels_judge_girdle_types_by_their_circle_and_balls_by_iou()
     q_est = torch.stack([G.quat_multiply(turn, q_cam[0]), G.random_quaternion((), generator=g, dtype=torch.float64),
                          G.quat_multiply(G.axis_angle_to_quat(mug_z * math.pi / 2), q_cam[2])])[:, None]
     score = np.zeros(3)
-    verdict = validation_verdicts(dm, 0, score, boxes + 1.0, q_est.numpy(), np.ones((3, 1), bool))
+    verdict = assess_against(dm.ground_truth(0), boxes + 1.0, q_est.numpy(), np.ones((3, 1), bool))
     assert verdict.tolist() == [CORRECT, CORRECT, WRONG]
     # evaluation's thresholds pass through: a 90-degree tolerance accepts the turned mug handle
-    loose = validation_verdicts(dm, 0, score, boxes + 1.0, q_est.numpy(), np.ones((3, 1), bool),
-                                hoe_threshold_deg=100.0)
+    loose = assess_against(dm.ground_truth(0), boxes + 1.0, q_est.numpy(), np.ones((3, 1), bool),
+                           hoe_threshold_deg=100.0)
     assert loose.tolist() == [CORRECT, CORRECT, CORRECT]
     plain = assess_matches(score, -np.inf, boxes + 1.0, q_est.numpy(), np.repeat(dm.gt_boxes[0][None, :, 0], 3, 0),
                            np.repeat(q_cam.numpy()[None], 3, 0))

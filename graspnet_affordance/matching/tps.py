@@ -225,7 +225,7 @@ def tps_solve(
     target = target * system.mask.unsqueeze(-1).to(target.dtype)
     inv_diag = (1.0 / (system.eigval + lam1.detach()[:, None])).unsqueeze(-1)
     # In the eigenbasis of Q2^T Phi Q2: coefficients z = (diag + lambda1)^-1 (Q2 V)^T Y.
-    z = inv_diag * (target.transpose(1, 2) @ system.modes).transpose(1, 2)  # (B, K-3, 2) = (Q2 V)^T Y
+    z = inv_diag * thin_matmul(system.modes.transpose(1, 2), target)  # (B, K-3, 2) = (Q2 V)^T Y
     if torch.is_grad_enabled() and (system.reduced.requires_grad or lam1.requires_grad):
         # First-order correction: zero in value, exact derivative of the inverse.
         vec = system.eigvec

@@ -29,7 +29,7 @@ import numpy as np
 import torch
 
 from graspnet_affordance import geometry as G
-from graspnet_affordance.assessment import CORRECT, INVALID, assess_matches
+from graspnet_affordance.assessment import CORRECT, INVALID, assess_against
 from graspnet_affordance.config import EvaluateConfig
 from graspnet_affordance.io import atomic_write_json, atomic_write_text
 from graspnet_affordance.tasks.base import RunContext, log, progress
@@ -42,14 +42,9 @@ DEFAULTS = asdict(EvaluateConfig())
 
 def _verdicts(boxes, q_est, q_mask, gt, opts):
     """(H,) Algorithm 9 in both images: correct only when the left and the right box both are."""
-    gt_box, gt_q, girdle, axes, free = gt
-    H = len(boxes)
-    rep = lambda a: np.repeat(a[None], H, 0)  # noqa: E731
-    common = dict(gt_q=rep(gt_q), gt_girdle=rep(girdle), gt_axes=rep(axes), orientation_free=rep(free),
-                  q_mask=q_mask, iou_threshold=opts["iou_threshold"], hoe_threshold_deg=opts["hoe_threshold_deg"])
-    score = np.zeros(H)
-    left = assess_matches(score, -np.inf, boxes[:, 0], q_est, rep(gt_box[:, 0]), **common)
-    right = assess_matches(score, -np.inf, boxes[:, 1], q_est, rep(gt_box[:, 1]), **common)
+    th = {k: opts[k] for k in ("iou_threshold", "hoe_threshold_deg")}
+    left = assess_against(gt, boxes[:, 0], q_est, q_mask, 0, **th)
+    right = assess_against(gt, boxes[:, 1], q_est, q_mask, 1, **th)
     return np.where((left == CORRECT) & (right == CORRECT), CORRECT, np.where(left == INVALID, INVALID, 1))
 
 

@@ -19,8 +19,8 @@ import numpy as np
 import torch
 
 from graspnet_affordance import geometry as G
-from graspnet_affordance.assessment import CORRECT, WRONG, assess_matches
-from graspnet_affordance.config import VisualLearningConfig
+from graspnet_affordance.assessment import CORRECT, WRONG, assess_against
+from graspnet_affordance.config import EvaluateConfig, VisualLearningConfig
 from graspnet_affordance.data.folds import leave_one_object_out
 from graspnet_affordance.errors import UserError
 from graspnet_affordance.io import atomic_json_and_torch
@@ -217,20 +217,6 @@ def match_bank(models: list[dict], contours, book, hypotheses: int = 3, scale_ra
     return BankMatch(*(x.to(torch.float64) for x in out))
 
 
-def validation_verdicts(dm, k: int, score, box, q_est, q_mask, iou_threshold: float = 0.2,
-                        hoe_threshold_deg: float = 30.0) -> np.ndarray:
-    """Algorithm 9 for M matches in the left image of test image ``k`` (an index into ``dm.test_rows``), against
-    the ground truth evaluation uses (:meth:`ImageDataModule.ground_truth`: girdle types by their circle, balls
-    by IoU only): step II's labels. score (M,), box (M, 4), q_est (M, S, 4), q_mask (M, S) -> (M,) verdicts.
-    The thresholds: evaluation's (``evaluate.iou_threshold``, ``evaluate.hoe_threshold_deg``)."""
-    gt_box, gt_q, girdle, axes, free = dm.ground_truth(k)
-    M = len(box)
-    rep = lambda a: np.repeat(a[None], M, 0)  # noqa: E731
-    return assess_matches(score, -np.inf, box, q_est, rep(gt_box[:, 0]), rep(gt_q), gt_girdle=rep(girdle),
-                          gt_axes=rep(axes), orientation_free=rep(free), q_mask=q_mask, iou_threshold=iou_threshold,
-                          hoe_threshold_deg=hoe_threshold_deg)
-
-
 def _figures(ctx, d, region_boxes, models, meta, keep1, keep2, sweep, groups, gidx, opts, out) -> None:
     """Fig. 7.4 (models over a training fragment, per category), Fig. 7.5 (criterion vs threshold per
     grasp type), model counts per filter step: PNGs in ``out`` and the same in TensorBoard."""
@@ -354,8 +340,8 @@ def run_visual_learning(ctx: RunContext, **overrides) -> dict:
     test_index = {int(r): k for k, r in enumerate(dm.test_rows)}
     M = len(models)
     n_val = opts["max_validation_images"]
-    ev = dict(ctx.cfg.get("evaluate", {}) or {})  # step II labels matches as evaluation will
-    thresholds = {k: float(ev.get(k, v)) for k, v in (("iou_threshold", 0.2), ("hoe_threshold_deg", 30.0))}
+    ev = {**asdict(EvaluateConfig()), **dict(ctx.cfg.get("evaluate", {}) or {})}  # evaluation's thresholds
+    thresholds = {k: float(ev[k]) for k in ("iou_threshold", "hoe_threshold_deg")}
     val_rows = {cat: [r for r in dm.test_rows if d.object_id[r] in val and str(d.category[r]) == cat][:n_val]
                 for cat in books}
     V = max([len(v) for v in val_rows.values()] + [1])
@@ -377,8 +363,9 @@ def run_visual_learning(ctx: RunContext, **overrides) -> dict:
             bar.update(1)
             s, box, *_ = match_bank([models[i] for i in ids], contours("img_obj_left", r), books[cat],
                                    opts["hypotheses"], **match_options(opts))
-            verdict = validation_verdicts(dm, test_index[int(r)], s.numpy(), box.numpy(), qe.numpy(), qm.numpy(),
-                                          **thresholds)
+            # labelled against evaluation's ground truth (girdle types by their circle, balls by IoU only)
+            verdict = assess_against(dm.ground_truth(test_index[int(r)]), box.numpy(), qe.numpy(), qm.numpy(),
+                                     **thresholds)
             score[ids, v] = s
             label[ids, v] = torch.as_tensor(np.where(verdict == CORRECT, 1, np.where(verdict == WRONG, 0, -1)))
     bar.close()
@@ -410,5 +397,5 @@ def run_visual_learning(ctx: RunContext, **overrides) -> dict:
     return summary
 
 
-__all__ = ["run_visual_learning", "match_bank", "validation_verdicts", "BankMatch", "object_contours", "object_split",
+__all__ = ["run_visual_learning", "match_bank", "BankMatch", "object_contours", "object_split",
            "STAGE", "DEFAULTS", "PAS_OPTIONS"]
