@@ -23,6 +23,7 @@ family penalty (all three documented below, all switchable off).
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import torch
 from torch import Tensor
@@ -114,20 +115,20 @@ def _precision(L: Tensor) -> Tensor:
     return torch.stack((p00, p01, p02, p01, p11, p12, p02, p12, p22), dim=-1).reshape(L.shape)
 
 
-def _coefficients(m: PoseMixture) -> tuple[Tensor, Tensor, int, int]:
-    """Coefficients ``G`` with ``log π_k f_k(x) = F(x)·G_k`` of the components of nonzero weight.
+def _coefficients(m: PoseMixture, idx: Tensor) -> Tensor:
+    """Coefficients ``G`` with ``log π_k f_k(x) = F(x)·G_k`` of the components ``idx``.
 
     The coefficient of the constant feature holds the normalisers and the log
-    weight. Components of weight 0 (padding) are left out.
+    weight (``-1e30`` for a component of weight 0: a finite stand-in for
+    ``-inf`` that stays finite in the matrix product and exponentiates to 0).
 
+    Args:
+        m: PoseMixture, batch (...), K components; idx: (A,) flat indices ``s·K + k``.
     Returns:
-        (G, idx, S, K): G (A, 101) for the A components of finite log weight, idx (A,)
-        their flat indices ``s·K + k``, S the flattened batch size, K the components.
+        G (A, 101).
     """
-    K = m.num_components
-    flat_w = m.log_weights.reshape(-1)
-    S = flat_w.numel() // K
-    idx = torch.isfinite(flat_w).nonzero()[:, 0]
+    flat_w = m.log_weights.reshape(-1)[idx]
+    flat_w = torch.where(torch.isfinite(flat_w), flat_w, torch.full_like(flat_w, -1e30))
     A = idx.numel()
     L = m.scale_tril.reshape(-1, 3, 3)[idx]
     mu = m.mean.reshape(-1, 3)[idx]
@@ -144,7 +145,7 @@ def _coefficients(m: PoseMixture) -> tuple[Tensor, Tensor, int, int]:
         -0.5 * (Pf[:, :, None] * (o[:, :, None] * o[:, None, :]).reshape(A, 1, 9)).reshape(A, 81),
     ]
     log_det = 2.0 * torch.log(L.diagonal(dim1=-2, dim2=-1)).sum(-1)
-    const = -0.5 * (mu * Pmu).sum(-1) - 0.5 * log_det - 1.5 * _LOG_2PI + flat_w[idx]
+    const = -0.5 * (mu * Pmu).sum(-1) - 0.5 * log_det - 1.5 * _LOG_2PI + flat_w
     if m.orientation:
         ax = m.axes.reshape(-1, 4, 2)[idx]
         gird = m.girdle.reshape(-1)[idx]
@@ -158,7 +159,80 @@ def _coefficients(m: PoseMixture) -> tuple[Tensor, Tensor, int, int]:
     G[0] = const[:, None]
     G = torch.cat(G, dim=-1)
     folded = G.new_zeros(A, NUM_FEATURES).index_add_(-1, _EXPAND_M.to(G.device), G)
-    return folded, idx, S, K
+    return folded
+
+
+class _Layout(NamedTuple):
+    """Where the components of nonzero weight of a flattened batch of S mixtures sit in (A, N) arrays.
+
+    ``perm`` (A,): flat indices ``s·K + k`` of the laid-out components. ``blocks``: per component
+    count c present, ``(start, c, rows)``: the batch elements ``rows`` (S_c,) have c components of
+    nonzero weight, stored in rows ``start .. start + c·S_c`` component-major (a (c, S_c) grid),
+    so every reduction over an element's components is an elementwise pass over c contiguous
+    (S_c, N) slabs, and the padding of a (restarts, sizes) grid (about half of it) takes no room.
+    """
+
+    perm: Tensor
+    blocks: tuple[tuple[int, int, Tensor], ...]
+    S: int
+    K: int
+
+
+def _layout(log_weights: Tensor) -> _Layout:
+    """The ``_Layout`` of the components of finite log weight; log_weights (..., K)."""
+    K = log_weights.shape[-1]
+    live = torch.isfinite(log_weights.reshape(-1, K))  # (S, K)
+    count = live.sum(1)
+    first = torch.argsort((~live).to(torch.uint8), dim=1, stable=True)  # live components first, in order
+    perm, blocks, start = [], [], 0
+    for c in torch.unique(count).tolist():  # one block per component count (at most K)
+        if c == 0:
+            continue
+        rows = (count == c).nonzero()[:, 0]
+        perm.append((rows[:, None] * K + first[rows, :c]).T.reshape(-1))
+        blocks.append((start, c, rows))
+        start += c * rows.numel()
+    empty = torch.empty(0, dtype=torch.long, device=log_weights.device)
+    return _Layout(torch.cat(perm) if perm else empty, tuple(blocks), live.shape[0], K)
+
+
+def _laid_log_joint(m: PoseMixture, features: Tensor, layout: _Layout, out: Tensor | None = None) -> Tensor:
+    """(A, N) ``log π_k + log f_k(x_n)`` of the laid-out components: one matrix product (into ``out``)."""
+    G = _coefficients(m, layout.perm)
+    if out is None or G.requires_grad or features.requires_grad:
+        return G @ features.T
+    return torch.mm(G, features.T, out=out)
+
+
+def _normalise(x: Tensor, layout: _Layout) -> tuple[Tensor, Tensor]:
+    """Log joints (A, N) to responsibilities (in place unless they need gradients) and (S,) log-likelihoods.
+
+    A softmax with one exp per block: shift by the maximum over the element's components,
+    exponentiate, normalise. exp on CPU takes a slow path below -708 and subnormal
+    responsibilities slow the M-step's matrix product about eightfold, so the shifted logits are
+    clamped at -600 and exponentials below 1e-250 of the best component (weight 0, and any more
+    than e^575 below it) are set to exactly 0. Elements without components get log-likelihood -inf.
+    """
+    ll = x.new_full((layout.S,), -math.inf)
+    inplace = not x.requires_grad
+    parts = []
+    for start, c, rows in layout.blocks:
+        xb = x[start : start + c * rows.numel()].view(c, rows.numel(), -1)
+        if c == 1:  # one component: responsibility 1, log-likelihood the log joint
+            ll = ll.index_put((rows,), xb[0].sum(-1))
+            parts.append(xb.fill_(1.0) if inplace else torch.ones_like(xb))
+            continue
+        top = xb.amax(0, keepdim=True)
+        if inplace:
+            e = torch.nn.functional.threshold_(xb.sub_(top).clamp_min_(-600.0).exp_(), 1e-250, 0.0)
+        else:
+            e = torch.nn.functional.threshold((xb - top).clamp_min(-600.0).exp(), 1e-250, 0.0)
+        total = e.sum(0, keepdim=True)
+        ll = ll.index_put((rows,), (top + torch.log(total))[0].sum(-1))
+        parts.append(e.div_(total) if inplace else e / total)
+    if inplace:
+        return x, ll
+    return (torch.cat([p.reshape(-1, x.shape[1]) for p in parts]) if parts else x), ll
 
 
 def e_step(mixture: PoseMixture, features: Tensor, *, out: Tensor | None = None) -> tuple[Tensor, Tensor]:
@@ -167,33 +241,25 @@ def e_step(mixture: PoseMixture, features: Tensor, *, out: Tensor | None = None)
     Args:
         mixture: PoseMixture with batch shape (...) and K components.
         features: (N, 101) from ``pose_features``.
-        out: optional (K·S, N) buffer (S the flattened batch size) the responsibilities are computed
-            in, reused across EM steps (a fresh array of that size per step costs more in page faults
-            than its arithmetic); its contents are overwritten and ``resp`` is a view of it.
+        out: optional (K·S, N) buffer (S the flattened batch size) the responsibilities are
+            written to; its contents are overwritten and ``resp`` is a view of it.
     Returns:
         resp: (..., N, K) responsibilities, exactly 0 for components of weight 0
-            (a view of a (K, ..., N) tensor, the layout ``m_step`` multiplies
-            without a copy);
+            (a view of a (K, ..., N) tensor, the layout ``m_step`` gathers from);
         log_lik: (...) total log-likelihood Σₙ log Σₖ πₖ fₖ(xₙ).
     """
-    log_joint = _log_joint(mixture, features, out)  # (K, S, N)
-    # A softmax with one exp: shift by the maximum over components, exponentiate, normalise, in
-    # place. In the (K, S, N) layout each reduction over K is an elementwise pass over K
-    # contiguous (S, N) slabs. exp on CPU takes a slow path below -708 and subnormal
-    # responsibilities slow the M-step's matrix product about eightfold, so the shifted logits
-    # are clamped at -600 and exponentials below 1e-250 (relative to the best component: padded
-    # components, and any more than e^575 below it) are set to 0.
-    top = log_joint.amax(0, keepdim=True)
-    if log_joint.requires_grad:
-        e = torch.nn.functional.threshold((log_joint - top).clamp_min(-600.0).exp(), 1e-250, 0.0)
-    else:
-        e = torch.nn.functional.threshold_(log_joint.sub_(top).clamp_min_(-600.0).exp_(), 1e-250, 0.0)
-    total = e.sum(0, keepdim=True)
-    ll_n = (top + torch.log(total))[0]  # (S, N)
-    resp = e / total if e.requires_grad else e.div_(total)
+    layout = _layout(mixture.log_weights)
+    r, ll = _normalise(_laid_log_joint(mixture, features, layout), layout)
     batch, K = mixture.batch_shape, mixture.num_components
     N = features.shape[0]
-    return resp.permute(1, 2, 0).reshape(batch + (N, K)), ll_n.sum(-1).reshape(batch)
+    rows = _component_major(layout.perm, layout.S, K)
+    if out is not None and not r.requires_grad:
+        if tuple(out.shape) != (K * layout.S, N) or out.dtype != features.dtype:
+            raise ValueError(f"out: expected {(K * layout.S, N)} {features.dtype}, got {tuple(out.shape)} {out.dtype}")
+        dense = out.zero_().index_put_((rows,), r)
+    else:
+        dense = r.new_zeros(K * layout.S, N).index_put((rows,), r)
+    return dense.reshape(K, layout.S, N).permute(1, 2, 0).reshape(batch + (N, K)), ll.reshape(batch)
 
 
 def _component_major(flat: Tensor, S: int, K: int) -> Tensor:
@@ -208,7 +274,10 @@ def _log_joint(mixture: PoseMixture, features: Tensor, out: Tensor | None = None
     others get ``-1e30``, not ``-inf``, as ``exp(-inf)`` is slow on CPU.
     ``out``: a (K·S, N) buffer to fill instead of a new tensor.
     """
-    G, idx, S, K = _coefficients(mixture)
+    K = mixture.num_components
+    S = mixture.log_weights.numel() // K
+    idx = torch.isfinite(mixture.log_weights.reshape(-1)).nonzero()[:, 0]
+    G = _coefficients(mixture, idx)
     N = features.shape[0]
     if out is None:
         out = features.new_full((K * S, N), -1e30)
@@ -257,14 +326,23 @@ def m_step(
         raise ValueError(f"min_support: expected > 0 effective samples, got {min_support}")
     if families not in ("both", "watson", "girdle"):
         raise ValueError(f"families: expected 'both', 'watson' or 'girdle', got {families!r}")
-    batch, K = mixture.batch_shape, mixture.num_components
+    K = mixture.num_components
     N = features.shape[0]
     r = resp.reshape((-1, N, K)).permute(2, 0, 1).reshape(-1, N)  # (K·S, N): a view for e_step's layout
-    S = r.shape[0] // K
     # Components of weight 0 (padding: about half of a (restarts, sizes) grid) have no
     # responsibility and keep weight 0; the others are gathered into one flat batch of A.
-    act = torch.isfinite(mixture.log_weights.reshape(-1)).nonzero()[:, 0]  # flat indices s·K + k
-    Ta = r[_component_major(act, S, K)] @ features  # (A, 101) weighted sums
+    layout = _layout(mixture.log_weights)
+    return _m_step_laid(mixture, features, r[_component_major(layout.perm, layout.S, K)], layout,
+                        covariance_floor=covariance_floor, offset_prior_scale=offset_prior_scale,
+                        family_penalty=family_penalty, families=families, min_support=min_support)
+
+
+def _m_step_laid(mixture: PoseMixture, features: Tensor, r: Tensor, layout: _Layout, *, covariance_floor: float,
+                 offset_prior_scale: float, family_penalty: float, families: str, min_support: float) -> PoseMixture:
+    """``m_step`` on responsibilities r (A, N) of the components ``layout.perm``; the others get weight 0."""
+    batch, K, S, N = mixture.batch_shape, layout.K, layout.S, features.shape[0]
+    act = layout.perm  # flat indices s·K + k
+    Ta = r @ features  # (A, 101) weighted sums
     W = Ta.new_zeros(S * K)
     W[act] = Ta[:, 0]
     W = W.reshape(S, K)  # effective sample counts
@@ -393,16 +471,18 @@ def run_em(
     p, q, init = p.double(), q.double(), init.cast(torch.float64)
     shift = p.mean(0)
     F = pose_features(p - shift, q)
-    if family_penalty is None:
-        family_penalty = 0.5 * math.log(max(p.shape[0], 1))
     m = _shifted(init, -shift)
+    opts = _m_step_defaults({**m_step_options, "family_penalty": family_penalty}, p.shape[0])
+    # The components of nonzero weight at the start, laid out once: a component that loses its
+    # weight on the way keeps its place (weight 0, responsibility 0) and is never revived.
+    layout = _layout(m.log_weights)
+    buffer = F.new_empty(layout.perm.numel(), F.shape[0])  # the (A, N) log joints, reused every step
     history = []
-    buffer = F.new_empty(m.log_weights.numel(), F.shape[0])  # the E-step's (K·S, N), reused
     for _ in range(steps):
-        resp, ll = e_step(m, F, out=buffer)
-        history.append(ll)
-        m = m_step(m, F, resp, family_penalty=family_penalty, **m_step_options)
-    history.append(e_step(m, F, out=buffer)[1])
+        resp, ll = _normalise(_laid_log_joint(m, F, layout, out=buffer), layout)
+        history.append(ll.reshape(m.batch_shape))
+        m = _m_step_laid(m, F, resp, layout, **opts)
+    history.append(_normalise(_laid_log_joint(m, F, layout, out=buffer), layout)[1].reshape(m.batch_shape))
     return _shifted(m, shift).cast(dtype), torch.stack(history)
 
 
@@ -464,13 +544,13 @@ def initial_mixtures(
         d = dist[seeds]  # (n_seeded, B, N)
         d = d.masked_fill(torch.arange(B, device=p.device)[None, :, None] >= size[:n_seeded, None, None], math.inf)
         labels[:n_seeded] = d.min(1).indices  # (argmin over a middle dimension is 10x slower)
-    resp = torch.nn.functional.one_hot(labels, B).to(p.dtype).reshape(restarts, B, N, B)
     cov = torch.cov(p.T, correction=0).reshape(3, 3) + 1e-6 * torch.eye(3, **dd)
     scatter = (q.T @ q) / N
     axes0 = torch.linalg.eigh(scatter)[1][:, [3, 2]]
     shape = (restarts, B, B)
+    live = torch.arange(B, device=p.device) < size[:, None]  # (S, B): element (r, b) has b + 1 components
     neutral = PoseMixture(
-        torch.zeros(shape, **dd),
+        torch.zeros(S, B, **dd).masked_fill(~live, -math.inf).reshape(shape),
         p.mean(0).expand(shape + (3,)),
         torch.linalg.cholesky(cov).expand(shape + (3, 3)),
         torch.zeros(shape + (3,), **dd),
@@ -483,5 +563,22 @@ def initial_mixtures(
     )
     shift = p.mean(0)
     F = pose_features(p - shift, q)
-    m_step_options.setdefault("family_penalty", 0.5 * math.log(N))
-    return _shifted(m_step(_shifted(neutral, -shift), F, resp, **m_step_options), shift).cast(dtype)
+    layout = _layout(neutral.log_weights)
+    hard = (labels[layout.perm // B] == (layout.perm % B)[:, None]).to(p.dtype)  # (A, N) one-hot, laid out
+    opts = _m_step_defaults(m_step_options, N)
+    return _shifted(_m_step_laid(_shifted(neutral, -shift), F, hard, layout, **opts), shift).cast(dtype)
+
+
+def _m_step_defaults(options: dict, n: int) -> dict:
+    """``m_step``'s keyword options with their defaults (``family_penalty``: ½ log n), checked."""
+    opts = {"covariance_floor": 1e-6, "offset_prior_scale": 0.25, "families": "both", "min_support": 1.0,
+            "family_penalty": 0.5 * math.log(max(n, 1))}
+    unknown = set(options) - set(opts)
+    if unknown:
+        raise TypeError(f"unexpected m_step options {sorted(unknown)}")
+    opts.update({k: v for k, v in options.items() if v is not None})
+    if opts["min_support"] <= 0:
+        raise ValueError(f"min_support: expected > 0 effective samples, got {opts['min_support']}")
+    if opts["families"] not in ("both", "watson", "girdle"):
+        raise ValueError(f"families: expected 'both', 'watson' or 'girdle', got {opts['families']!r}")
+    return opts
