@@ -74,6 +74,21 @@ def _m_step_order() -> Tensor:
 _EXPAND_M = _m_step_order()
 
 
+def _fold_map() -> tuple[Tensor, Tensor]:
+    """For stored column j: one M-order full column ``rep[j]`` that maps to it and how many do.
+
+    Coefficients of symmetric pairs of full columns are equal (P, o oᵀ and κ A are symmetric),
+    so summing them into the stored column is ``G[:, rep] * count``: a gather, not a scatter.
+    """
+    count = torch.bincount(_EXPAND_M, minlength=NUM_FEATURES)
+    rep = torch.full((NUM_FEATURES,), -1, dtype=torch.long).scatter_reduce(
+        0, _EXPAND_M, torch.arange(_FULL), "amin", include_self=False)
+    return rep, count
+
+
+_FOLD_REP, _FOLD_COUNT = _fold_map()
+
+
 def pose_features(p: Tensor, q: Tensor) -> Tensor:
     """Per-sample features in which the pose log density and the M-step statistics are linear.
 
@@ -158,7 +173,7 @@ def _coefficients(m: PoseMixture, idx: Tensor) -> Tensor:
         G.append(mu.new_zeros(A, 16))
     G[0] = const[:, None]
     G = torch.cat(G, dim=-1)
-    folded = G.new_zeros(A, NUM_FEATURES).index_add_(-1, _EXPAND_M.to(G.device), G)
+    folded = G[:, _FOLD_REP.to(G.device)] * _FOLD_COUNT.to(G.device, G.dtype)
     return folded
 
 
@@ -210,8 +225,9 @@ def _normalise(x: Tensor, layout: _Layout) -> tuple[Tensor, Tensor]:
     A softmax with one exp per block: shift by the maximum over the element's components,
     exponentiate, normalise. exp on CPU takes a slow path below -708 and subnormal
     responsibilities slow the M-step's matrix product about eightfold, so the shifted logits are
-    clamped at -600 and exponentials below 1e-250 of the best component (weight 0, and any more
-    than e^575 below it) are set to exactly 0. Elements without components get log-likelihood -inf.
+    clamped at -600: every responsibility is at least about e^-600 (3e-261, a normal float) of the
+    best component's, and ``_m_step_laid`` treats a component whose responsibilities sum to less
+    than 1e-250 per sample as having none. Elements without components get log-likelihood -inf.
     """
     ll = x.new_full((layout.S,), -math.inf)
     inplace = not x.requires_grad
@@ -224,9 +240,9 @@ def _normalise(x: Tensor, layout: _Layout) -> tuple[Tensor, Tensor]:
             continue
         top = xb.amax(0, keepdim=True)
         if inplace:
-            e = torch.nn.functional.threshold_(xb.sub_(top).clamp_min_(-600.0).exp_(), 1e-250, 0.0)
+            e = xb.sub_(top).clamp_min_(-600.0).exp_()
         else:
-            e = torch.nn.functional.threshold((xb - top).clamp_min(-600.0).exp(), 1e-250, 0.0)
+            e = (xb - top).clamp_min(-600.0).exp()
         total = e.sum(0, keepdim=True)
         ll = ll.index_put((rows,), (top + torch.log(total))[0].sum(-1))
         parts.append(e.div_(total) if inplace else e / total)
@@ -344,7 +360,7 @@ def _m_step_laid(mixture: PoseMixture, features: Tensor, r: Tensor, layout: _Lay
     act = layout.perm  # flat indices s·K + k
     Ta = r @ features  # (A, 101) weighted sums
     W = Ta.new_zeros(S * K)
-    W[act] = Ta[:, 0]
+    W[act] = torch.where(Ta[:, 0] < 1e-250 * N, 0.0, Ta[:, 0])  # only the e^-600 floor: no support
     W = W.reshape(S, K)  # effective sample counts
     upd = Ta[:, 0] >= min_support  # only components with enough support are updated
     idx, Ta = act[upd], Ta[upd][:, _EXPAND_M.to(r.device)]  # (A', 146), M-step column order
