@@ -13,6 +13,7 @@ from graspnet_affordance.mixtures import (
     e_step,
     fit_pose_mixture,
     initial_mixtures,
+    m_step,
     pose_features,
     run_em,
     split_samples,
@@ -90,6 +91,41 @@ def test_m_step_leaves_padded_and_unsupported_components_untouched():
     padded = ~m.active()
     for name in ("mean", "scale_tril", "offset", "axes", "kappa"):
         assert torch.equal(getattr(m, name)[padded], getattr(init, name)[padded]), name
+
+
+def test_each_batch_element_fits_as_if_alone_and_as_by_the_public_steps():
+    """run_em lays the components out once in blocks by component count; an element's fit must not
+    depend on its neighbours (sizes 1..5, one element whose second component starts with weight 0 and
+    one whose component dies on the way), and must equal e_step/m_step applied step by step."""
+    g = torch.Generator().manual_seed(11)
+    p, q = planted(30, THREE_TYPES, g)
+    init = initial_mixtures(p, q, restarts=3, max_components=5, generator=g)
+    lw = init.log_weights.clone()
+    lw[1, 3, 1] = -math.inf  # an element of 4 components with a hole: 3 of nonzero weight
+    lw[2, 4, 4] = -700.0  # a component with (almost) no weight: it loses its support and dies
+    init = PoseMixture(lw, init.mean, init.scale_tril, init.offset, init.girdle, init.axes, init.kappa)
+    steps = 6
+    batched, hist = run_em(p, q, init, steps=steps)
+    assert not bool(torch.isfinite(batched.log_weights[2, 4, 4]))  # dead, and stays dead
+    assert bool(torch.isfinite(batched.log_weights).sum() == torch.isfinite(init.log_weights).sum() - 1)
+    for r, b in ((0, 0), (0, 4), (1, 3), (2, 4), (2, 1)):
+        one = PoseMixture(*(getattr(init, n)[r, b][None] for n in ("log_weights", "mean", "scale_tril", "offset",
+                                                                     "girdle", "axes", "kappa")))
+        alone, h = run_em(p, q, one, steps=steps)
+        torch.testing.assert_close(hist[:, r, b], h[:, 0], rtol=1e-10, atol=1e-8)
+        for name in ("log_weights", "mean", "offset", "kappa"):
+            torch.testing.assert_close(getattr(batched, name)[r, b], getattr(alone, name)[0], rtol=1e-8, atol=1e-10)
+    # the public steps, which rebuild the layout from the weights every step (centred as run_em does)
+    shift = p.mean(0)
+    F = pose_features(p - shift, q)
+    m = PoseMixture(init.log_weights, init.mean - shift, init.scale_tril, init.offset, init.girdle, init.axes,
+                    init.kappa, validate=False)
+    for t in range(steps):
+        resp, ll = e_step(m, F)
+        torch.testing.assert_close(ll, hist[t], rtol=1e-10, atol=1e-8)
+        m = m_step(m, F, resp, family_penalty=0.5 * math.log(p.shape[0]))
+    torch.testing.assert_close(m.mean + shift, batched.mean, rtol=1e-8, atol=1e-10)
+    torch.testing.assert_close(m.log_weights, batched.log_weights, rtol=1e-8, atol=1e-10)
 
 
 def test_position_only_matches_sklearn_gaussian_mixture():
