@@ -90,6 +90,7 @@ class VisualLearningConfig:
     max_anisotropy: float = 0.0  # detection: keep each match's linear part near a similarity (ratio; 0: off)
     prune_after: float = 0.2  # detection: all seeds annealed over this fraction of the temperatures (0: off),
     keep_seeds: int = 1  # then only each model's best seeds (this many) to the end
+    max_box_shift: float = 0.1  # detection: a match's region box stays within this x seed scale of its seed
     max_validation_images: int = 40  # per category
     measure: str = "kappa"  # kappa | ksd (step II's threshold criterion, seed §8.4.2)
     kappa_threshold: float = 0.1  # step II drops models whose best criterion is below this

@@ -10,6 +10,8 @@ Artefacts in ``<run_dir>/visual_learning``: ``bank.pt`` (plain tensors and lists
 
 from __future__ import annotations
 
+import math
+
 import os
 import time
 from dataclasses import asdict
@@ -46,7 +48,7 @@ DEFAULTS = asdict(VisualLearningConfig())
 # PAS extraction on the 320 x 240 renders: objects span 40-80 pixels, so thresholds and lengths are lower
 # than extract_pas' defaults (its defaults find a handful of segments on an object).
 PAS_OPTIONS = {k: DEFAULTS[k] for k in ("low", "high", "sigma", "min_length", "min_link_edgels")}
-MATCH_OPTIONS = ("max_anisotropy", "prune_after", "keep_seeds")  # options of match_bank
+MATCH_OPTIONS = ("max_anisotropy", "prune_after", "keep_seeds", "max_box_shift")  # options of match_bank
 
 
 def match_options(opts: dict) -> dict:
@@ -96,7 +98,7 @@ class BankMatch(NamedTuple):
 def match_bank(models: list[dict], contours, book, hypotheses: int = 3, scale_range: tuple | None = (0.7, 1.4),
                seeds: tuple | None = None, dtype: torch.dtype = torch.float32,
                max_anisotropy: float = DEFAULTS["max_anisotropy"], prune_after: float = DEFAULTS["prune_after"],
-               keep_seeds: int = DEFAULTS["keep_seeds"]) -> BankMatch:
+               keep_seeds: int = DEFAULTS["keep_seeds"], max_box_shift: float = DEFAULTS["max_box_shift"]) -> BankMatch:
     """Best match of every model in one image: Hough seeds, then TPS-RPM for all (model, seed) pairs at once.
 
     ``scale_range``: the Hough scales searched, relative to the models' training window diagonals (the
@@ -109,9 +111,15 @@ def match_bank(models: list[dict], contours, book, hypotheses: int = 3, scale_ra
     ``prune_after``, ``keep_seeds``: coarse-to-fine seed pruning: all seeds are annealed over the first
     ``prune_after`` of the temperatures (a fraction; 0: no pruning), then only each model's
     ``keep_seeds`` best (by the matching score there) are annealed to the end.
+    ``max_box_shift``: how far the match's region box may move from where its seed placed it, as a
+    fraction of the seed's scale (``inf``: follow the fit). The box is the model's region carried by the
+    fit's affine part, an extrapolation from the model's points; on held-out views that move was
+    unreliable (docs/shape_models.md: the seed's placement hit the region more often than the fitted box).
     """
     if not 0 <= prune_after < 1 or keep_seeds < 1:
         raise ValueError(f"need 0 <= prune_after < 1 and keep_seeds >= 1, got {prune_after}, {keep_seeds}")
+    if not max_box_shift >= 0:
+        raise ValueError(f"max_box_shift: expected >= 0 (a fraction of the seed scale), got {max_box_shift}")
     M = len(models)
     pas = contours.pas
     dt = dtype
@@ -209,6 +217,10 @@ def match_bank(models: list[dict], contours, book, hypotheses: int = 3, scale_ra
     seed_half = scale[:, None] * (region[:, 2:] - region[:, :2]) / 2
     A = res.affine[rb]  # (M, 3, 2) in image coordinates: x -> A[0] + x A[1:]
     mid = A[:, 0] + (seed_mid[b].unsqueeze(1) @ A[:, 1:]).squeeze(1)
+    if math.isfinite(max_box_shift):  # at most max_box_shift x scale away from the seed's placement
+        move = mid - seed_mid[b]
+        limit = max_box_shift * scale[b]
+        mid = seed_mid[b] + move * (limit / move.norm(dim=1).clamp_min(1e-12)).clamp_max(1.0)[:, None]
     half = seed_half[b] * torch.linalg.det(A[:, 1:]).abs().sqrt().clamp(0.5, 2.0)[:, None]
     box = torch.cat([mid - half, mid + half], 1)
     seed_boxes = torch.cat([seed_mid - seed_half, seed_mid + seed_half], 1).view(M, H, 4)
