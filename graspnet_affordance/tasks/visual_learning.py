@@ -11,7 +11,6 @@ Artefacts in ``<run_dir>/visual_learning``: ``bank.pt`` (plain tensors and lists
 from __future__ import annotations
 
 import math
-
 import os
 import time
 from dataclasses import asdict

@@ -177,6 +177,39 @@ def test_seed_pruning_finishes_the_best_seeds_of_each_model():
         match_bank([model], c, book, prune_after=1.0)
 
 
+def test_region_box_moves_at_most_max_box_shift_from_its_seed():
+    # A seed off the planted shape: the fit pulls the model onto the shape, and the region box follows it
+    # (inf), or follows it along the same direction but at most max_box_shift x scale (0.1), or stays
+    # where the seed put it (0; then it is the seed's box), its size unchanged.
+    from graspnet_affordance.tasks.visual_learning import match_bank
+
+    frags = [fragment_from_contours(extract_pas(img), box) for img, box in _fragments(12, 0)]
+    book = learn_codebook(torch.cat([f.pas_descriptor for f in frags]), torch.cat([f.pas_strength for f in frags]),
+                          threshold=1.0, max_types=30)
+    (model,) = learn_shape_models([frags], book)
+    img = np.full((240, 320), 40, np.uint8)
+    cv2.polylines(img, [(np.array([160.0, 120.0]) + SHAPE * 120).round().astype(np.int32)], True, 220, 2)
+    c = extract_pas(img)
+    scale = 120.0
+    seeds = (torch.tensor([[[160.0 + 0.25 * scale, 120.0]]]), torch.tensor([[scale]]))
+    free, capped, fixed = (match_bank([model], c, book, seeds=seeds, prune_after=0.0, max_box_shift=x)
+                           for x in (float("inf"), 0.1, 0.0))
+    seed_mid = (free.seed_boxes[0, 0, :2] + free.seed_boxes[0, 0, 2:]) / 2
+    mid = {k: (m.box[0, :2] + m.box[0, 2:]) / 2 for k, m in (("free", free), ("capped", capped), ("fixed", fixed))}
+    move = mid["free"] - seed_mid
+    assert float(move.norm()) > 0.15 * scale  # the fit moved the box towards the shape
+    assert float(move[0]) < 0
+    close = {"rtol": 1e-5, "atol": 1e-4}  # float32 matching
+    torch.testing.assert_close((mid["capped"] - seed_mid).norm(), torch.tensor(0.1 * scale, dtype=torch.float64),
+                               **close)
+    torch.testing.assert_close((mid["capped"] - seed_mid) / (0.1 * scale), move / move.norm(), **close)
+    half = (free.box[0, 2:] - free.box[0, :2]) / 2
+    torch.testing.assert_close(fixed.box[0], torch.cat([seed_mid - half, seed_mid + half]), **close)
+    torch.testing.assert_close(capped.score, free.score)
+    with pytest.raises(ValueError, match="max_box_shift"):
+        match_bank([model], c, book, max_box_shift=-1.0)
+
+
 def test_fragment_window_fixes_the_frame_whatever_the_box():
     img = np.full((160, 200), 40, np.uint8)
     cv2.rectangle(img, (70, 50), (130, 110), 220, 2)
