@@ -8,8 +8,10 @@ Both steps go through per-sample features ``F_n = [1, p, R, p⊗p, R⊗p, R⊗R,
 q⊗q]`` (146 numbers, 101 distinct, ``R = R(q_n)``): the component log density of the pose
 model is linear in them (the Mahalanobis distance of ``p + R o − μ`` and
 ``κ qᵀAq`` are quadratic forms), and so are the M-step's sufficient
-statistics. Each step is therefore one (N x 101) x (101 x batch·K) matrix
-product instead of (batch, N, K, 3) elementwise work.
+statistics. Each step is therefore one (A x 101) x (101 x N) matrix
+product instead of (batch, N, K, 3) elementwise work, A the components of
+nonzero weight: ``run_em`` lays them out once (``_Layout``, one block per
+component count), so the padding of the grid takes neither time nor memory.
 
 The M-step is a conditional maximisation (ECM): weights; then mean and
 offset given the previous covariance (generalised least squares with a
