@@ -14,6 +14,8 @@ binomial test against the chance rate. It also measures the seeding step on its 
 (model, image) pairs where any of the model's Hough seeds, before TPS-RPM, places the model's region box
 with IoU > 0.2 (``seed_recall``), against the same number of random boxes of the seeds' sizes.
 ``--objects train`` runs on the models' own training objects instead of the held-out one.
+``--max-box-shift X`` overrides the run's ``visual_learning.max_box_shift`` (runs written before that
+option existed get the current default; ``inf`` gives their behaviour).
 """
 
 from __future__ import annotations
@@ -44,6 +46,7 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("--draws", type=int, default=200)
     ap.add_argument("--objects", choices=("test", "train"), default="test", help="whose images to match")
+    ap.add_argument("--max-box-shift", type=float, default=None, help="override the run's max_box_shift")
     args = ap.parse_args()
     bank = torch.load(args.run_dir / "visual_learning" / "bank.pt", weights_only=True)
     summary = json.loads((args.run_dir / "visual_learning" / "bank.json").read_text())
@@ -57,6 +60,9 @@ def main() -> None:
     types = bank["codebooks"][cat]
     book = PASCodebook(types, torch.zeros(len(types), dtype=torch.long), torch.zeros(len(types), dtype=torch.long),
                        float(bank["codebook_threshold"]))
+    opts = match_options(summary["options"])
+    if args.max_box_shift is not None:
+        opts["max_box_shift"] = args.max_box_shift
     dm = ImageDataModule(d, workers=min(8, os.cpu_count() or 1))
     dm.setup()
     groups = np.char.add(np.char.add(d.category.astype(str), "/"), d.grasp_label.astype(str))
@@ -71,7 +77,7 @@ def main() -> None:
         fg = np.abs(img.astype(np.int16) - bg).max(-1) > 20
         fbox = box_from_mask(fg)
         match = match_bank(models, object_contours(d, "img_obj_left", r, summary["options"]), book,
-                           summary["options"]["hypotheses"], **match_options(summary["options"]))
+                           summary["options"]["hypotheses"], **opts)
         score, box = match.score, match.box
         truth = dm.region_boxes[r, 0]
         for k in range(len(models)):  # the seeds alone: any of the H seed boxes on the region?
