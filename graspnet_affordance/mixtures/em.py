@@ -24,6 +24,7 @@ family penalty (all three documented below, all switchable off).
 
 from __future__ import annotations
 
+import inspect
 import math
 from typing import NamedTuple
 
@@ -238,19 +239,18 @@ def _normalise(x: Tensor, layout: _Layout) -> tuple[Tensor, Tensor]:
         xb = x[start : start + c * rows.numel()].view(c, rows.numel(), -1)
         if c == 1:  # one component: responsibility 1, log-likelihood the log joint
             ll = ll.index_put((rows,), xb[0].sum(-1))
-            parts.append(xb.fill_(1.0) if inplace else torch.ones_like(xb))
-            continue
-        top = xb.amax(0, keepdim=True)
-        if inplace:
-            e = xb.sub_(top).clamp_min_(-600.0).exp_()
+            resp = xb.fill_(1.0) if inplace else torch.ones_like(xb)
         else:
-            e = (xb - top).clamp_min(-600.0).exp()
-        total = e.sum(0, keepdim=True)
-        ll = ll.index_put((rows,), (top + torch.log(total))[0].sum(-1))
-        parts.append(e.div_(total) if inplace else e / total)
-    if inplace:
+            top = xb.amax(0, keepdim=True)
+            e = xb.sub_(top).clamp_min_(-600.0).exp_() if inplace else (xb - top).clamp_min(-600.0).exp()
+            total = e.sum(0, keepdim=True)
+            ll = ll.index_put((rows,), (top + torch.log(total))[0].sum(-1))
+            resp = e.div_(total) if inplace else e / total
+        if not inplace:
+            parts.append(resp.reshape(-1, x.shape[1]))
+    if inplace or not parts:
         return x, ll
-    return (torch.cat([p.reshape(-1, x.shape[1]) for p in parts]) if parts else x), ll
+    return torch.cat(parts), ll
 
 
 def e_step(mixture: PoseMixture, features: Tensor, *, out: Tensor | None = None) -> tuple[Tensor, Tensor]:
@@ -285,25 +285,16 @@ def _component_major(flat: Tensor, S: int, K: int) -> Tensor:
     return (flat % K) * S + flat // K
 
 
-def _log_joint(mixture: PoseMixture, features: Tensor, out: Tensor | None = None) -> Tensor:
+def _log_joint(mixture: PoseMixture, features: Tensor) -> Tensor:
     """(K, S, N) ``log π_k + log f_k(x_n)`` for the flattened batch S; ``-1e30`` for weight 0.
 
     Only components of nonzero weight are evaluated (one matrix product); the
     others get ``-1e30``, not ``-inf``, as ``exp(-inf)`` is slow on CPU.
-    ``out``: a (K·S, N) buffer to fill instead of a new tensor.
     """
-    K = mixture.num_components
-    S = mixture.log_weights.numel() // K
-    idx = torch.isfinite(mixture.log_weights.reshape(-1)).nonzero()[:, 0]
-    G = _coefficients(mixture, idx)
-    N = features.shape[0]
-    if out is None:
-        out = features.new_full((K * S, N), -1e30)
-    elif tuple(out.shape) != (K * S, N) or out.dtype != features.dtype:
-        raise ValueError(f"out: expected {(K * S, N)} {features.dtype}, got {tuple(out.shape)} {out.dtype}")
-    else:
-        out.fill_(-1e30)
-    out[_component_major(idx, S, K)] = G @ features.T
+    layout = _layout(mixture.log_weights)
+    K, S, N = layout.K, layout.S, features.shape[0]
+    out = features.new_full((K * S, N), -1e30)
+    out[_component_major(layout.perm, S, K)] = _laid_log_joint(mixture, features, layout)
     return out.reshape(K, S, N)
 
 
@@ -340,19 +331,15 @@ def m_step(
         A new PoseMixture of the same shape. Components of weight 0 (padding)
         keep weight 0 and their parameters, whatever ``resp`` gives them.
     """
-    if min_support <= 0:
-        raise ValueError(f"min_support: expected > 0 effective samples, got {min_support}")
-    if families not in ("both", "watson", "girdle"):
-        raise ValueError(f"families: expected 'both', 'watson' or 'girdle', got {families!r}")
     K = mixture.num_components
     N = features.shape[0]
     r = resp.reshape((-1, N, K)).permute(2, 0, 1).reshape(-1, N)  # (K·S, N): a view for e_step's layout
     # Components of weight 0 (padding: about half of a (restarts, sizes) grid) have no
     # responsibility and keep weight 0; the others are gathered into one flat batch of A.
     layout = _layout(mixture.log_weights)
-    return _m_step_laid(mixture, features, r[_component_major(layout.perm, layout.S, K)], layout,
-                        covariance_floor=covariance_floor, offset_prior_scale=offset_prior_scale,
-                        family_penalty=family_penalty, families=families, min_support=min_support)
+    opts = _m_step_defaults({"covariance_floor": covariance_floor, "offset_prior_scale": offset_prior_scale,
+                             "family_penalty": family_penalty, "families": families, "min_support": min_support}, N)
+    return _m_step_laid(mixture, features, r[_component_major(layout.perm, layout.S, K)], layout, **opts)
 
 
 def _m_step_laid(mixture: PoseMixture, features: Tensor, r: Tensor, layout: _Layout, *, covariance_floor: float,
@@ -588,9 +575,10 @@ def initial_mixtures(
 
 
 def _m_step_defaults(options: dict, n: int) -> dict:
-    """``m_step``'s keyword options with their defaults (``family_penalty``: ½ log n), checked."""
-    opts = {"covariance_floor": 1e-6, "offset_prior_scale": 0.25, "families": "both", "min_support": 1.0,
-            "family_penalty": 0.5 * math.log(max(n, 1))}
+    """``m_step``'s keyword options (``None``: the default), checked."""
+    # m_step's keyword defaults, except the family penalty: run_em's ½ log n (BIC's price) where not given
+    opts = {k: v.default for k, v in inspect.signature(m_step).parameters.items() if v.kind is v.KEYWORD_ONLY}
+    opts["family_penalty"] = 0.5 * math.log(max(n, 1))
     unknown = set(options) - set(opts)
     if unknown:
         raise TypeError(f"unexpected m_step options {sorted(unknown)}")

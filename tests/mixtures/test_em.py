@@ -70,6 +70,18 @@ def test_e_step_agrees_with_direct_log_prob():
     resp, ll = e_step(m.cast(torch.float64), pose_features(p, q))
     assert torch.allclose(ll, m.log_prob(p, q).sum(-1), rtol=1e-9)
     assert torch.allclose(resp, m.responsibilities(p, q), atol=1e-9)
+    # with parameters that need gradients (the out-of-place path): same values, and the gradient of the
+    # log-likelihood equals that of the direct log_prob
+    mean = m.mean.detach().clone().requires_grad_(True)
+    fields = [m.log_weights, mean, m.scale_tril, m.offset, m.girdle, m.axes, m.kappa]
+    resp_g, ll_g = e_step(PoseMixture(*fields, validate=False), pose_features(p, q))
+    torch.testing.assert_close(resp_g.detach(), resp, rtol=1e-9, atol=1e-12)
+    (grad,) = torch.autograd.grad(ll_g.sum(), mean)
+    mean2 = m.mean.detach().clone().requires_grad_(True)
+    fields[1] = mean2
+    (ref,) = torch.autograd.grad(PoseMixture(*fields, validate=False).log_prob(p, q).sum(), mean2)
+    assert float(ref.abs().max()) > 1.0
+    torch.testing.assert_close(grad, ref, rtol=1e-6, atol=1e-6)
 
 
 def test_closed_form_precision_equals_lapack():
