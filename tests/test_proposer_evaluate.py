@@ -153,8 +153,9 @@ def test_evaluate_on_a_tiny_imaged_set(tmp_path):
     above = every[:, 0] > cut
     assert above.any() and (~above).any()
     torch.testing.assert_close(some[:, 0], every[:, 0])
-    # (a smaller batch pads less: float32 round-off, which the annealing amplifies a little)
-    torch.testing.assert_close(some[above], every[above], rtol=1e-3, atol=1e-3)
+    # (a smaller batch pads less: float32 round-off, which the annealing amplifies a little; most on poor
+    # matches: 1.2e-3 relative on a right-image score of -114, measured)
+    torch.testing.assert_close(some[above], every[above], rtol=3e-3, atol=1e-3)
     torch.testing.assert_close(box_some[above], box_every[above], rtol=1e-3, atol=0.5)
     assert torch.isinf(some[~above, 1]).all() and torch.isnan(box_some[~above, 1]).all()
     with pytest.raises(ValueError, match="threshold"):

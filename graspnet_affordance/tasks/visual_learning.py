@@ -27,7 +27,7 @@ from graspnet_affordance.errors import UserError
 from graspnet_affordance.io import atomic_json_and_torch
 from graspnet_affordance.matching.hough import HoughGrid, HoughHypotheses, hough_hypotheses
 from graspnet_affordance.matching.tps import scaled_system, tps_system
-from graspnet_affordance.matching.tps_rpm import TPSRPMConfig, tps_rpm
+from graspnet_affordance.matching.tps_rpm import AnnealState, TPSRPMConfig, tps_rpm
 from graspnet_affordance.tasks.base import RunContext, log, progress
 from graspnet_affordance.vision.codebook import learn_codebook, soft_assign
 from graspnet_affordance.vision.contact import read_rgb, suppress_background
@@ -92,6 +92,21 @@ class BankMatch(NamedTuple):
     seed_centre: torch.Tensor
     seed_scale: torch.Tensor
     seed_boxes: torch.Tensor
+
+
+class _Annealed(NamedTuple):
+    """What :func:`match_bank` keeps of a TPS-RPM run: score (B,), affine (B, 3, 2), warped (B, K, 2), state."""
+
+    score: torch.Tensor
+    affine: torch.Tensor
+    warped: torch.Tensor
+    state: AnnealState
+
+
+def _pad_state(state: AnnealState, n: int) -> AnnealState:
+    """``state`` with its scene potentials g (B, N') padded with zeros to (B, n) (masked points have g = 0)."""
+    g = state.g
+    return state._replace(g=torch.cat([g, g.new_zeros(len(g), n - g.shape[1])], 1)) if g.shape[1] < n else state
 
 
 def match_bank(models: list[dict], contours, book, hypotheses: int = 3, scale_range: tuple | None = (0.7, 1.4),
@@ -182,14 +197,37 @@ def match_bank(models: list[dict], contours, book, hypotheses: int = 3, scale_ra
     valid = hyp.valid.reshape(-1)
     # One TPS eigendecomposition per model, shared by its seeds (the system scales with the placement).
     w = pmask.unsqueeze(-1).to(dt)
-    systems = tps_system((pts - (pts * w).sum(1, keepdim=True) / w.sum(1, keepdim=True)) * w, pmask)
+    centred = (pts - (pts * w).sum(1, keepdim=True) / w.sum(1, keepdim=True)) * w  # (M, K, 2)
+    systems = tps_system(centred, pmask)
 
-    def anneal(rows, steps=None, state=None):  # TPS-RPM on the (model, seed) problems ``rows``
-        return tps_rpm(pts[model_of[rows]], scene[sel[rows]], pmask[model_of[rows]], smask[rows],
+    def anneal_rows(rows, n, steps, state):  # TPS-RPM on the (model, seed) problems ``rows``, n scene points
+        return tps_rpm(pts[model_of[rows]], scene[sel[rows, :n]], pmask[model_of[rows]], smask[rows, :n],
                        (placed_centre[rows], scale[rows]), model_orientation=ori[model_of[rows]],
-                       scene_orientation=sori[sel[rows]], deformation=(dm[rows], db[rows]), steps=steps,
+                       scene_orientation=sori[sel[rows, :n]], deformation=(dm[rows], db[rows]), steps=steps,
                        state=state, system=scaled_system(systems, model_of[rows], scale[rows]),
                        max_anisotropy=max_anisotropy, **DETECT)
+
+    def anneal(rows, steps=None, state=None):
+        """TPS-RPM on the problems ``rows``; those of invalid seeds (a model with fewer Hough peaks than H)
+        are skipped (their score is -inf either way) and keep the seed's placement."""
+        B = len(rows)
+        v0 = scale[rows, None, None] * centred[model_of[rows]]
+        ident = torch.eye(3, dtype=dt)[:, 1:].expand(B, 3, 2)
+        out = _Annealed(torch.full((B,), -np.inf, dtype=dt), ident.clone(),
+                        (placed_centre[rows, None] + v0) * w[model_of[rows]],
+                        AnnealState(torch.zeros(B, K, dtype=dt), torch.zeros(B, sel.shape[1], dtype=dt), v0,
+                                    ident.clone(), torch.zeros_like(v0)))
+        live = torch.nonzero(valid[rows]).squeeze(1)
+        if len(live):
+            # Only the columns of ``sel`` that some problem uses (inside points rank first, so a prefix about
+            # as wide as the largest scene among them): padded columns cost as much as real ones.
+            n = int(smask[rows[live]].any(0).nonzero().max()) + 1
+            st = None if state is None else state.select(live)._replace(g=state.g[live, :n])
+            res = anneal_rows(rows[live], n, steps, st)
+            got = (res.score, res.affine, res.warped, *_pad_state(res.state, sel.shape[1]))
+            for x, y in zip((*out[:3], *out.state), got, strict=True):
+                x[live] = y
+        return out
 
     def scores(res, rows, keep):
         return torch.where(valid[rows], res.score, torch.full_like(res.score, -np.inf)).view(M, keep)

@@ -228,3 +228,32 @@ def test_fragment_window_fixes_the_frame_whatever_the_box():
     assert wide.diagonal == pytest.approx(48 * np.sqrt(2))
     with pytest.raises(ValueError):
         fragment_from_contours(c, np.array([10.0, 10, 10, 20]))
+
+
+def test_a_models_match_does_not_depend_on_the_rest_of_the_batch_nor_on_missing_peaks():
+    # match_bank anneals only the seeds of Hough peaks that exist (a model with fewer peaks than asked for
+    # gets invalid seeds, score -inf) on the scene columns the batch uses: a model's match must be the same
+    # alone, beside a larger model (wider scenes), and with more seeds asked for than it has peaks.
+    from graspnet_affordance.tasks.visual_learning import match_bank
+
+    frags = [fragment_from_contours(extract_pas(img), box) for img, box in _fragments(12, 0)]
+    book = learn_codebook(torch.cat([f.pas_descriptor for f in frags]), torch.cat([f.pas_strength for f in frags]),
+                          threshold=1.0, max_types=30)
+    (model,) = learn_shape_models([frags], book)
+    big = {**model, "part_scale": model["part_scale"] / 1.5}  # its seeds are 1.5x larger
+    img = np.full((240, 320), 40, np.uint8)
+    cv2.polylines(img, [(np.array([160.0, 120.0]) + SHAPE * 120).round().astype(np.int32)], True, 220, 2)
+    for a, b in (((95, 60), (95, 180)), ((225, 60), (225, 180)), ((100, 68), (220, 68)), ((100, 172), (220, 172))):
+        cv2.line(img, a, b, 180, 2)  # a frame the larger model's seed boxes take in, the model's do not
+    c = extract_pas(img)
+    many = match_bank([model, big], c, book, hypotheses=60, prune_after=0.0)
+    peaks = int(torch.isfinite(many.seed_boxes[0, :, 0]).sum())
+    assert 0 < peaks < 60  # some seeds of the first model are invalid
+    alone = match_bank([model], c, book, hypotheses=peaks, prune_after=0.0)
+    assert torch.isfinite(alone.seed_boxes).all()
+    close = {"rtol": 1e-4, "atol": 1e-4}  # float32 matching, other batch shapes
+    torch.testing.assert_close(many.score[:1], alone.score, **close)
+    torch.testing.assert_close(many.box[:1], alone.box, rtol=1e-4, atol=1e-3)
+    torch.testing.assert_close(many.warped[:1, : len(model["points"])], alone.warped, rtol=1e-4, atol=1e-3)
+    pruned = match_bank([model, big], c, book, hypotheses=60, prune_after=0.3, keep_seeds=2)
+    assert torch.isfinite(pruned.score).all() and (pruned.score <= many.score + 1e-4).all()
