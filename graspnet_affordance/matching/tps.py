@@ -179,9 +179,9 @@ def scaled_system(system: ThinPlateSystem, index: Tensor, scale: Tensor) -> Thin
         m = mask.unsqueeze(-1).to(c.dtype)
         s2 = scale.square()[:, None, None]
         s2log = (s2 * torch.log(scale)[:, None, None])
-        pair = m * m.transpose(1, 2)
-        dist = (c.unsqueeze(-2) - c.unsqueeze(-3)).square().sum(-1) * pair  # (B, K, K)
-        pad = 1.0 - pair.diagonal(dim1=1, dim2=2)  # (B, K) padded diagonal entries stay 1
+        c0, m0 = system.control, system.mask.unsqueeze(-1).to(c.dtype)  # per system, then copied: B >> M
+        dist = ((c0.unsqueeze(-2) - c0.unsqueeze(-3)).square().sum(-1) * (m0 * m0.transpose(1, 2)))[index]
+        pad = 1.0 - m.squeeze(-1)  # (B, K) padded diagonal entries stay 1
         kernel = s2 * (system.kernel[index] - torch.diag_embed(pad)) + s2log * dist + torch.diag_embed(pad)
         modes = system.modes[index]
         norms = (c.square().sum(-1) * mask.to(c.dtype)).unsqueeze(1)  # (B, 1, K) |c|^2

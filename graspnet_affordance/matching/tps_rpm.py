@@ -169,7 +169,11 @@ def _unit_pairs(theta: Tensor) -> Tensor:
     ``(c_a c_i + s_a s_i)^2 = c_a^2 c_i^2 + 2 c_a s_a c_i s_i + s_a^2 s_i^2``, so the cross term carries
     ``sqrt(2)`` on each side.
     """
-    c, s = torch.cos(theta), torch.sin(theta)
+    return _direction_pairs(torch.cos(theta), torch.sin(theta))
+
+
+def _direction_pairs(c: Tensor, s: Tensor) -> Tensor:
+    """:func:`_unit_pairs` from the components ``(c, s)`` of unit directions, each (..., P)."""
     return torch.stack([c * c, math.sqrt(2.0) * c * s, s * s], dim=-1)
 
 
@@ -272,23 +276,30 @@ def anneal(
         f, g, warped, affine, warp = state
     eps = 1e-6
     floor = 0.9 * math.log(torch.finfo(dtype).tiny)
+    ones_k, ones_n = torch.ones_like(rm).unsqueeze(-1), torch.ones_like(cm).unsqueeze(-1)
+    neg_col = -(s_sq + col_static)  # (B, N), the scene's part of the column constant
+    if deformation is not None:  # the normal matrix of the affine refit below, factorised once
+        normal_lu = torch.linalg.lu_factor(system.hom.transpose(1, 2) @ system.hom
+                                           + 1e-9 * torch.eye(3, dtype=dtype, device=control.device))
     for t in temperatures:
         gamma = t * r0_sq  # (B,)
         inv2g = 0.5 / gamma
         lam1 = cfg.lambda1 * n_model * gamma
         lam2 = cfg.lambda2 * n_model * gamma
+        row_offset = (-torch.log(gamma))[:, None]  # (B, 1)
+        if use_orient:
+            c_o = (cfg.orientation_weight * r0_sq * inv2g)[:, None, None]  # sin^2 = 1 - (n_a . n_i)^2
+            row_offset = row_offset - c_o[:, :, 0]
         for _ in range(cfg.iters_per_temperature):
             # log k_ai + f_a + g_i = row_a . col_i  (Eq. 2.1 expanded)
-            row_const = -warped.square().sum(-1) * inv2g[:, None] - torch.log(gamma)[:, None] + f
-            row = [2 * inv2g[:, None, None] * warped, row_const.unsqueeze(-1), torch.ones_like(f).unsqueeze(-1)]
-            col = [s, torch.ones_like(g).unsqueeze(-1), (-(s_sq + col_static) * inv2g[:, None] + g).unsqueeze(-1)]
+            row_const = -warped.square().sum(-1) * inv2g[:, None] + row_offset + f
+            row = [2 * inv2g[:, None, None] * warped, row_const.unsqueeze(-1), ones_k]
+            col = [s, ones_n, (neg_col * inv2g[:, None] + g).unsqueeze(-1)]
             if use_orient:
                 # Model edgel directions follow the current linear part of the TPS.
                 n_a = model_dir @ affine[:, 1:]
                 n_a = n_a / n_a.norm(dim=-1, keepdim=True).clamp_min(torch.finfo(dtype).tiny)
-                c_o = cfg.orientation_weight * r0_sq * inv2g  # sin^2 = 1 - (n_a . n_i)^2
-                row[1] = row[1] - c_o[:, None, None]
-                row.append(c_o[:, None, None] * _unit_pairs(torch.atan2(n_a[..., 1], n_a[..., 0])))
+                row.append(c_o * _direction_pairs(n_a[..., 0], n_a[..., 1]))
                 col.append(scene_pairs)
             # Entries below exp(floor) are clamped there: they are 1e-35 of the outlier entry or less,
             # and subnormal floats would make every product with the kernel several times slower.
@@ -322,10 +333,8 @@ def anneal(
                 # the warp is constrained it no longer does (a rigid shape with the warp removed drifts away,
                 # measured). Refit the affine to the targets given the constrained warp, then project again.
                 warp = theta[:, 6:].reshape(B, K, 2)
-                hom = system.hom
                 resid = (target - kernel_warp) * rm.unsqueeze(-1)
-                normal = hom.transpose(1, 2) @ hom + 1e-9 * torch.eye(3, dtype=dtype, device=control.device)
-                affine = torch.linalg.solve(normal, hom.transpose(1, 2) @ resid)
+                affine = torch.linalg.lu_solve(*normal_lu, system.hom.transpose(1, 2) @ resid)
                 theta, kernel_warp = _project(torch.cat([affine.flatten(1), warp.flatten(1)], -1), kernel_warp,
                                               deform, cfg.deformation_strength)
                 affine, warp = theta[:, :6].reshape(B, 3, 2), theta[:, 6:].reshape(B, K, 2)
