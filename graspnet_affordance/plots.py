@@ -8,6 +8,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.ticker import MaxNLocator  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
@@ -57,7 +58,7 @@ def pose_mixture_figure(model, p: torch.Tensor, q: torch.Tensor, title: str = ""
     ax.set_ylabel("y [m]")
     ax.set_zlabel("z [m]")
     for axis in (ax.xaxis, ax.yaxis, ax.zaxis):  # few ticks: each costs in every draw of 3-D axes
-        axis.set_major_locator(matplotlib.ticker.MaxNLocator(4))
+        axis.set_major_locator(MaxNLocator(4))
     ax.set_title(title, fontsize=9)
     # A fixed layout: tight_layout on 3-D axes lays the ticks out twice (half the figure's cost, measured)
     fig.subplots_adjust(left=0.0, right=0.96, bottom=0.03, top=0.94)

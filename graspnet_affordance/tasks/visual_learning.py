@@ -82,7 +82,8 @@ def object_contours(d, col: str, i: int, opts: dict):
 
 class BankMatch(NamedTuple):
     """Best match per model: score (M,) (-inf without a hypothesis), region box (M, 4), warped model points
-    (M, K, 2), and the seed it came from: centre (M, 2) and scale (M,) pixels. ``seed_boxes`` (M, H, 4):
+    (M, K, 2), and the seed it came from: centre (M, 2) and scale (M,) pixels (a model without any Hough
+    peak keeps its first seed's placement, unmatched, with score -inf). ``seed_boxes`` (M, H, 4):
     the model's region box at every seed's placement before matching, NaN for invalid seeds (what the
     hypotheses alone would propose; for diagnosing the seeding step)."""
 

@@ -233,7 +233,9 @@ def test_fragment_window_fixes_the_frame_whatever_the_box():
 def test_a_models_match_does_not_depend_on_the_rest_of_the_batch_nor_on_missing_peaks():
     # match_bank anneals only the seeds of Hough peaks that exist (a model with fewer peaks than asked for
     # gets invalid seeds, score -inf) on the scene columns the batch uses: a model's match must be the same
-    # alone, beside a larger model (wider scenes), and with more seeds asked for than it has peaks.
+    # alone, beside a model with larger seeds (wider scenes, so the batch runs on more columns), with more
+    # seeds asked for than it has peaks, and when pruning carries invalid seeds into the second phase.
+    # float64 so that the comparisons across batch shapes are tight.
     from graspnet_affordance.tasks.visual_learning import match_bank
 
     frags = [fragment_from_contours(extract_pas(img), box) for img, box in _fragments(12, 0)]
@@ -246,14 +248,22 @@ def test_a_models_match_does_not_depend_on_the_rest_of_the_batch_nor_on_missing_
     for a, b in (((95, 60), (95, 180)), ((225, 60), (225, 180)), ((100, 68), (220, 68)), ((100, 172), (220, 172))):
         cv2.line(img, a, b, 180, 2)  # a frame the larger model's seed boxes take in, the model's do not
     c = extract_pas(img)
-    many = match_bank([model, big], c, book, hypotheses=60, prune_after=0.0)
-    peaks = int(torch.isfinite(many.seed_boxes[0, :, 0]).sum())
+    f64 = {"dtype": torch.float64}
+    many = match_bank([model, big], c, book, hypotheses=60, prune_after=0.0, **f64)
+    valid = torch.isfinite(many.seed_boxes[..., 0])
+    peaks = int(valid[0].sum())
     assert 0 < peaks < 60  # some seeds of the first model are invalid
-    alone = match_bank([model], c, book, hypotheses=peaks, prune_after=0.0)
+    size = (many.seed_boxes[..., 2] - many.seed_boxes[..., 0]).nan_to_num(0.0)
+    assert float(size[1].max()) > 1.1 * float(size[0].max())  # the larger model's seeds reach further
+    alone = match_bank([model], c, book, hypotheses=peaks, prune_after=0.0, **f64)
     assert torch.isfinite(alone.seed_boxes).all()
-    close = {"rtol": 1e-4, "atol": 1e-4}  # float32 matching, other batch shapes
+    close = {"rtol": 1e-7, "atol": 1e-7}
     torch.testing.assert_close(many.score[:1], alone.score, **close)
-    torch.testing.assert_close(many.box[:1], alone.box, rtol=1e-4, atol=1e-3)
-    torch.testing.assert_close(many.warped[:1, : len(model["points"])], alone.warped, rtol=1e-4, atol=1e-3)
-    pruned = match_bank([model, big], c, book, hypotheses=60, prune_after=0.3, keep_seeds=2)
-    assert torch.isfinite(pruned.score).all() and (pruned.score <= many.score + 1e-4).all()
+    torch.testing.assert_close(many.box[:1], alone.box, **close)
+    torch.testing.assert_close(many.warped[:1, : len(model["points"])], alone.warped, **close)
+    # Pruning to 59 of 60 seeds keeps every valid seed of both models and some invalid ones: their matches
+    # are the unpruned ones (the second phase continues the live problems' states, skips the others).
+    assert int(valid.sum(1).max()) <= 59
+    pruned = match_bank([model, big], c, book, hypotheses=60, prune_after=0.3, keep_seeds=59, **f64)
+    torch.testing.assert_close(pruned.score, many.score, **close)
+    torch.testing.assert_close(pruned.box, many.box, **close)
