@@ -104,12 +104,6 @@ class _Annealed(NamedTuple):
     state: AnnealState
 
 
-def _pad_state(state: AnnealState, n: int) -> AnnealState:
-    """``state`` with its scene potentials g (B, N') padded with zeros to (B, n) (masked points have g = 0)."""
-    g = state.g
-    return state._replace(g=torch.cat([g, g.new_zeros(len(g), n - g.shape[1])], 1)) if g.shape[1] < n else state
-
-
 def match_bank(models: list[dict], contours, book, hypotheses: int = 3, scale_range: tuple | None = (0.7, 1.4),
                seeds: tuple | None = None, dtype: torch.dtype = torch.float32,
                max_anisotropy: float = DEFAULTS["max_anisotropy"], prune_after: float = DEFAULTS["prune_after"],
@@ -225,25 +219,22 @@ def match_bank(models: list[dict], contours, book, hypotheses: int = 3, scale_ra
             n = int(smask[rows[live]].any(0).nonzero().max()) + 1
             st = None if state is None else state.select(live)._replace(g=state.g[live, :n])
             res = anneal_rows(rows[live], n, steps, st)
-            got = (res.score, res.affine, res.warped, *_pad_state(res.state, sel.shape[1]))
-            for x, y in zip((*out[:3], *out.state), got, strict=True):
-                x[live] = y
+            out.score[live] = res.score
+            for x, y in zip((*out[1:3], *out.state), (res.affine, res.warped, *res.state), strict=True):
+                x[live, : y.shape[1]] = y  # g (B, n) fills the first n columns; the rest stay 0 (masked points)
         return out
-
-    def scores(res, rows, keep):
-        return torch.where(valid[rows], res.score, torch.full_like(res.score, -np.inf)).view(M, keep)
 
     kept = torch.arange(M * H).view(M, H)  # (M, kept seeds) problem indices
     n_temp = len(TPSRPMConfig(**DETECT).temperatures)
     k = round(prune_after * n_temp)
     if keep_seeds < H and 0 < k < n_temp:
         first = anneal(kept.reshape(-1), slice(0, k))
-        top = scores(first, kept.reshape(-1), H).topk(keep_seeds, 1).indices  # (M, keep_seeds)
+        top = first.score.view(M, H).topk(keep_seeds, 1).indices  # (M, keep_seeds)
         kept = kept.gather(1, top)
         res = anneal(kept.reshape(-1), slice(k, None), first.state.select(kept.reshape(-1)))
     else:
         res = anneal(kept.reshape(-1))
-    score = scores(res, kept.reshape(-1), kept.shape[1])
+    score = res.score.view(M, kept.shape[1])
     j = score.argmax(1)
     b = kept.gather(1, j[:, None]).squeeze(1)  # the best problem of each model
     rb = torch.arange(M) * kept.shape[1] + j  # ... its row in ``res``
