@@ -11,7 +11,11 @@ model is linear in them (the Mahalanobis distance of ``p + R o − μ`` and
 statistics. Each step is therefore one (A x 101) x (101 x N) matrix
 product instead of (batch, N, K, 3) elementwise work, A the components of
 nonzero weight: ``run_em`` lays them out once (``_Layout``, one block per
-component count), so the padding of the grid takes neither time nor memory.
+component count), so the padding of the grid takes neither time nor memory,
+and keeps their parameters component-last (``_Flat``: A innermost) for the
+whole run, so the per-component 3x3 and 4x4 algebra of both steps is
+elementwise passes over length-A arrays (no small-matrix ``bmm``, no gather or
+scatter inside the loop).
 
 The M-step is a conditional maximisation (ECM): weights; then mean and
 offset given the previous covariance (generalised least squares with a
@@ -33,7 +37,7 @@ from torch import Tensor
 
 from ..geometry import quat_to_matrix
 from .mixture import PoseMixture
-from .orientation import KAPPA_MAX, girdle_log_normalizer, solve_concentration, top_axes, watson_log_normalizer
+from .orientation import KAPPA_MAX, _top_axes_cl, girdle_log_normalizer, solve_concentration, watson_log_normalizer
 
 __all__ = ["pose_features", "e_step", "m_step", "run_em", "initial_mixtures", "NUM_FEATURES"]
 
@@ -122,62 +126,133 @@ def _precision(L: Tensor) -> Tensor:
     Equals ``torch.cholesky_inverse(L)`` (tested); on CPU a few elementwise passes over the
     batch are several times faster than one LAPACK call per 3x3 matrix.
     """
-    ia, ic, iF = 1.0 / L[..., 0, 0], 1.0 / L[..., 1, 1], 1.0 / L[..., 2, 2]
-    b, d, e = L[..., 1, 0], L[..., 2, 0], L[..., 2, 1]
+    return _precision_cl(L.movedim((-2, -1), (0, 1))).movedim((0, 1), (-2, -1))
+
+
+def _precision_cl(L: Tensor) -> Tensor:
+    """``_precision`` on component-last factors: L (3, 3, A) lower-triangular, returns (3, 3, A)."""
+    ia, ic, iF = 1.0 / L[0, 0], 1.0 / L[1, 1], 1.0 / L[2, 2]
+    b, d, e = L[1, 0], L[2, 0], L[2, 1]
     m10 = -b * ia * ic  # the entries of L⁻¹ below the diagonal
     m21 = -e * ic * iF
     m20 = -(d * ia + e * m10) * iF
     p00 = ia * ia + m10 * m10 + m20 * m20
     p01, p02 = m10 * ic + m20 * m21, m20 * iF
     p11, p12, p22 = ic * ic + m21 * m21, m21 * iF, iF * iF
-    return torch.stack((p00, p01, p02, p01, p11, p12, p02, p12, p22), dim=-1).reshape(L.shape)
+    return torch.stack((p00, p01, p02, p01, p11, p12, p02, p12, p22)).reshape(L.shape)
 
 
-def _coefficients(m: PoseMixture, idx: Tensor) -> Tensor:
-    """Coefficients ``G`` with ``log π_k f_k(x) = F(x)·G_k`` of the components ``idx``.
+def _cholesky_cl(C: Tensor, floor: float) -> Tensor:
+    """Lower Cholesky factors of symmetric (3, 3, A) ``C``, component-last, in closed form.
+
+    A matrix that is not numerically positive definite (a pivot ≤ 0 or NaN, as
+    LAPACK's ``info > 0``: float32 round-off on a singular cluster) gets the
+    square root of its diagonal, clamped at ``floor``, instead.
+    """
+    l00 = C[0, 0].sqrt()
+    l10, l20 = C[1, 0] / l00, C[2, 0] / l00
+    d1 = C[1, 1] - l10 * l10
+    l11 = d1.sqrt()
+    l21 = (C[2, 1] - l20 * l10) / l11
+    d2 = C[2, 2] - l20 * l20 - l21 * l21
+    ok = (C[0, 0] > 0) & (d1 > 0) & (d2 > 0)
+    zero = torch.zeros_like(l00)
+    L = torch.stack((l00, zero, zero, l10, l11, zero, l20, l21, d2.sqrt())).reshape(C.shape)
+    s0, s1, s2 = (C[i, i].clamp_min(floor).sqrt() for i in range(3))
+    diag = torch.stack((s0, zero, zero, zero, s1, zero, zero, zero, s2)).reshape(C.shape)
+    return torch.where(ok, L, diag)
+
+
+def _mm_cl(X: Tensor, Y: Tensor) -> Tensor:
+    """Matrix products of component-last stacks: X (i, k, A), Y (k, j, A) -> (i, j, A).
+
+    Broadcast products and a sum over k keep the length-A dimension innermost, so every pass
+    is vectorised; CPU ``bmm`` on thousands of 3x3 matrices is several times slower.
+    """
+    return (X[:, :, None] * Y[None]).sum(1)
+
+
+class _Flat(NamedTuple):
+    """The A laid-out components of a mixture batch, component-last (A innermost, contiguous).
+
+    ``log_w`` (A,), ``mean`` (3, A), ``L`` (3, 3, A) Cholesky factors, ``offset`` (3, A),
+    ``girdle`` (A,) bool, ``axes`` (2, 4, A) (rows u1, u2), ``kappa`` (A,). Keeping EM's state
+    in this layout makes the per-component algebra of both steps elementwise passes over
+    length-A arrays and leaves no gather or scatter inside the EM loop.
+    """
+
+    log_w: Tensor
+    mean: Tensor
+    L: Tensor
+    offset: Tensor
+    girdle: Tensor
+    axes: Tensor
+    kappa: Tensor
+
+
+def _gather(m: PoseMixture, idx: Tensor) -> _Flat:
+    """The components ``idx`` (A,) (flat indices ``s·K + k``) of ``m`` as a ``_Flat``."""
+    def pick(x: Tensor, event: int) -> Tensor:
+        x = x.reshape((-1,) + x.shape[x.dim() - event :])[idx]
+        return x.permute(tuple(range(1, event + 1)) + (0,)).contiguous() if event else x
+
+    offset = pick(m.offset, 1) if m.offsets else m.mean.new_zeros(3, idx.numel())
+    axes = pick(m.axes, 2).transpose(0, 1).contiguous()  # (4, 2, A) -> (2, 4, A)
+    return _Flat(pick(m.log_weights, 0), pick(m.mean, 1), pick(m.scale_tril, 2), offset, pick(m.girdle, 0),
+                 axes, pick(m.kappa, 0))  # fmt: skip
+
+
+def _scatter(m: PoseMixture, flat: _Flat, layout: _Layout) -> PoseMixture:
+    """``m`` with the laid-out components replaced by ``flat``; every other component gets weight 0."""
+    batch, K, idx = m.batch_shape, layout.K, layout.perm
+    log_w = flat.log_w.new_full((layout.S * K,), -math.inf)
+    log_w[idx] = flat.log_w
+    values = {"mean": flat.mean.movedim(-1, 0), "scale_tril": flat.L.movedim(-1, 0), "offset": flat.offset.T,
+              "girdle": flat.girdle, "axes": flat.axes.permute(2, 1, 0), "kappa": flat.kappa}  # fmt: skip
+    new = {}
+    for name, value in values.items():
+        full = getattr(m, name)
+        full = full.reshape((layout.S * K,) + full.shape[len(batch) + 1 :]).clone()
+        if name != "offset" or m.offsets:
+            full[idx] = value.to(full.dtype)
+        new[name] = full.reshape(batch + (K,) + full.shape[1:])
+    return PoseMixture(log_w.reshape(batch + (K,)), *(new[n] for n in values), orientation=m.orientation,
+                       offsets=m.offsets, validate=False)  # fmt: skip
+
+
+def _flat_coefficients(c: _Flat, orientation: bool) -> Tensor:
+    """Coefficients ``G`` with ``log π_k f_k(x) = F(x)·G_k``, component-last: (101, A).
 
     The coefficient of the constant feature holds the normalisers and the log
     weight (``-1e30`` for a component of weight 0: a finite stand-in for
     ``-inf`` that stays finite in the matrix product and exponentiates to 0).
-
-    Args:
-        m: PoseMixture, batch (...), K components; idx: (A,) flat indices ``s·K + k``.
-    Returns:
-        G (A, 101).
     """
-    flat_w = m.log_weights.reshape(-1)[idx]
-    flat_w = torch.where(torch.isfinite(flat_w), flat_w, torch.full_like(flat_w, -1e30))
-    A = idx.numel()
-    L = m.scale_tril.reshape(-1, 3, 3)[idx]
-    mu = m.mean.reshape(-1, 3)[idx]
-    o = m.offset.reshape(-1, 3)[idx] if m.offsets else mu.new_zeros(A, 3)
-    P = _precision(L)  # (A, 3, 3)
-    Pmu = (P @ mu[..., None])[..., 0]
-    Pf = P.reshape(A, 9)
+    A = c.log_w.shape[0]
+    w = torch.where(torch.isfinite(c.log_w), c.log_w, torch.full_like(c.log_w, -1e30))
+    mu, o = c.mean, c.offset
+    P = _precision_cl(c.L)  # (3, 3, A)
+    Pmu = (P * mu[None]).sum(1)  # (3, A)
+    Pf = P.reshape(9, 1, A)
     G = [  # the blocks of the full features, R⊗p and R⊗R in the M-step's order (see _EXPAND_M)
         None,  # the constant feature: filled below
         Pmu,
-        (Pmu[:, :, None] * o[:, None, :]).reshape(A, 9),  # R_ab: (Pμ)_a o_b
-        -0.5 * Pf,
-        -(Pf[:, :, None] * o[:, None, :]).reshape(A, 27),  # [(a, c), b] = -P_ac o_b
-        -0.5 * (Pf[:, :, None] * (o[:, :, None] * o[:, None, :]).reshape(A, 1, 9)).reshape(A, 81),
+        (Pmu[:, None] * o[None]).reshape(9, A),  # R_ab: (Pμ)_a o_b
+        -0.5 * P.reshape(9, A),
+        -(Pf * o[None]).reshape(27, A),  # [(a, c), b] = -P_ac o_b
+        -0.5 * (Pf * (o[:, None] * o[None]).reshape(1, 9, A)).reshape(81, A),
     ]
-    log_det = 2.0 * torch.log(L.diagonal(dim1=-2, dim2=-1)).sum(-1)
-    const = -0.5 * (mu * Pmu).sum(-1) - 0.5 * log_det - 1.5 * _LOG_2PI + flat_w
-    if m.orientation:
-        ax = m.axes.reshape(-1, 4, 2)[idx]
-        gird = m.girdle.reshape(-1)[idx]
-        kap = m.kappa.reshape(-1)[idx]
-        u1, u2 = ax[:, :, 0], ax[:, :, 1]
-        Aq = u1[:, :, None] * u1[:, None, :] + gird.to(mu.dtype)[:, None, None] * u2[:, :, None] * u2[:, None, :]
-        G.append((kap[:, None, None] * Aq).reshape(A, 16))
-        const = const - torch.where(gird, girdle_log_normalizer(kap), watson_log_normalizer(kap))
+    log_det = 2.0 * (torch.log(c.L[0, 0]) + torch.log(c.L[1, 1]) + torch.log(c.L[2, 2]))
+    const = -0.5 * (mu * Pmu).sum(0) - 0.5 * log_det - 1.5 * _LOG_2PI + w
+    if orientation:
+        u1, u2 = c.axes[0], c.axes[1]
+        Aq = u1[:, None] * u1[None] + c.girdle.to(mu.dtype) * (u2[:, None] * u2[None])  # (4, 4, A)
+        G.append(c.kappa * Aq.reshape(16, A))
+        const = const - torch.where(c.girdle, girdle_log_normalizer(c.kappa), watson_log_normalizer(c.kappa))
     else:
-        G.append(mu.new_zeros(A, 16))
-    G[0] = const[:, None]
-    G = torch.cat(G, dim=-1)
-    folded = G[:, _FOLD_REP.to(G.device)] * _FOLD_COUNT.to(G.device, G.dtype)
-    return folded
+        G.append(mu.new_zeros(16, A))
+    G[0] = const[None]
+    G = torch.cat(G)  # (146, A)
+    return G.index_select(0, _FOLD_REP.to(G.device)) * _FOLD_COUNT.to(G.device, G.dtype)[:, None]
 
 
 class _Layout(NamedTuple):
@@ -214,9 +289,9 @@ def _layout(log_weights: Tensor) -> _Layout:
     return _Layout(torch.cat(perm) if perm else empty, tuple(blocks), live.shape[0], K)
 
 
-def _laid_log_joint(m: PoseMixture, features: Tensor, layout: _Layout, out: Tensor | None = None) -> Tensor:
+def _laid_log_joint(c: _Flat, orientation: bool, features: Tensor, out: Tensor | None = None) -> Tensor:
     """(A, N) ``log π_k + log f_k(x_n)`` of the laid-out components: one matrix product (into ``out``)."""
-    G = _coefficients(m, layout.perm)
+    G = _flat_coefficients(c, orientation).T  # (A, 101), a transposed view: BLAS reads it as is
     if out is None or G.requires_grad or features.requires_grad:
         return G @ features.T
     return torch.mm(G, features.T, out=out)
@@ -267,7 +342,7 @@ def e_step(mixture: PoseMixture, features: Tensor, *, out: Tensor | None = None)
         log_lik: (...) total log-likelihood Σₙ log Σₖ πₖ fₖ(xₙ).
     """
     layout = _layout(mixture.log_weights)
-    r, ll = _normalise(_laid_log_joint(mixture, features, layout), layout)
+    r, ll = _normalise(_laid_log_joint(_gather(mixture, layout.perm), mixture.orientation, features), layout)
     batch, K = mixture.batch_shape, mixture.num_components
     N = features.shape[0]
     rows = _component_major(layout.perm, layout.S, K)
@@ -294,7 +369,8 @@ def _log_joint(mixture: PoseMixture, features: Tensor) -> Tensor:
     layout = _layout(mixture.log_weights)
     K, S, N = layout.K, layout.S, features.shape[0]
     out = features.new_full((K * S, N), -1e30)
-    out[_component_major(layout.perm, S, K)] = _laid_log_joint(mixture, features, layout)
+    rows = _component_major(layout.perm, S, K)
+    out[rows] = _laid_log_joint(_gather(mixture, layout.perm), mixture.orientation, features)
     return out.reshape(K, S, N)
 
 
@@ -342,105 +418,117 @@ def m_step(
     return _m_step_laid(mixture, features, r[_component_major(layout.perm, layout.S, K)], layout, **opts)
 
 
-def _m_step_laid(mixture: PoseMixture, features: Tensor, r: Tensor, layout: _Layout, *, covariance_floor: float,
-                 offset_prior_scale: float, family_penalty: float, families: str, min_support: float) -> PoseMixture:
+def _m_step_laid(mixture: PoseMixture, features: Tensor, r: Tensor, layout: _Layout, **opts) -> PoseMixture:
     """``m_step`` on responsibilities r (A, N) of the components ``layout.perm``; the others get weight 0."""
-    batch, K, S, N = mixture.batch_shape, layout.K, layout.S, features.shape[0]
-    act = layout.perm  # flat indices s·K + k
-    Ta = r @ features  # (A, 101) weighted sums
-    W = Ta.new_zeros(S * K)
-    W[act] = torch.where(Ta[:, 0] < 1e-250 * N, 0.0, Ta[:, 0])  # only the e^-600 floor: no support
-    W = W.reshape(S, K)  # effective sample counts
-    upd = Ta[:, 0] >= min_support  # only components with enough support are updated
-    idx, Ta = act[upd], Ta[upd][:, _EXPAND_M.to(r.device)]  # (A', 146), M-step column order
-    names = ("mean", "scale_tril", "offset", "girdle", "axes", "kappa")
-    new = {n: getattr(mixture, n).flatten(0, len(batch)).clone() for n in names}  # (S·K, ...)
-    if idx.numel():
-        parts = _update_components(Ta, {n: v[idx] for n, v in new.items()}, mixture.orientation, mixture.offsets,
-                                   covariance_floor, offset_prior_scale, family_penalty, families)  # fmt: skip
-        for name, value in parts.items():
-            new[name][idx] = value
-    log_w = torch.log(W / N)  # padded components have W = 0: -inf
-    return PoseMixture(
-        log_w.reshape(batch + (K,)),
-        *(new[n].reshape(batch + (K,) + new[n].shape[1:]) for n in names),
-        orientation=mixture.orientation,
-        offsets=mixture.offsets,
-        validate=False,
-    )
+    flat = _m_step_flat(_gather(mixture, layout.perm), features, r, mixture.orientation, mixture.offsets, **opts)
+    return _scatter(mixture, flat, layout)
+
+
+def _m_step_flat(c: _Flat, features: Tensor, r: Tensor, orientation: bool, offsets: bool, *,
+                 covariance_floor: float, offset_prior_scale: float, family_penalty: float, families: str,
+                 min_support: float) -> _Flat:  # fmt: skip
+    """The M-step of the laid-out components ``c`` given their responsibilities r (A, N).
+
+    A component whose responsibilities sum to less than 1e-250 per sample (only the e^-600 floor
+    of ``_normalise``) gets weight 0; one with fewer than ``min_support`` effective samples keeps
+    its parameters (its weight follows the data).
+    """
+    N = features.shape[0]
+    T = torch.mm(features.T, r.T)  # (101, A) weighted sums, component-last
+    W = T[0]  # effective sample counts
+    log_w = torch.log(torch.where(W < 1e-250 * N, 0.0, W) / N)
+    upd = W >= min_support
+    weight = torch.where(upd, W, 1.0)
+    T = T.index_select(0, _EXPAND_M.to(T.device)) / weight  # (146, A) weighted means, M order
+    new = _update_components(T, weight, c, orientation, offsets, covariance_floor, offset_prior_scale,
+                             family_penalty, families)  # fmt: skip
+    return _Flat(log_w, *(torch.where(upd, v, old) for v, old in zip(new, c[1:])))
 
 
 def _update_components(
     T: Tensor,
-    old: dict[str, Tensor],
+    weight: Tensor,
+    old: _Flat,
     orientation: bool,
     offsets: bool,
     covariance_floor: float,
     offset_prior_scale: float,
     family_penalty: float,
     families: str,
-) -> dict[str, Tensor]:
-    """The conditional maximisation of ``m_step`` for a flat batch of A supported components.
+) -> tuple[Tensor, ...]:
+    """The conditional maximisation of ``m_step`` for the A laid-out components, component-last.
 
     Args:
-        T: (A, 146) weighted feature sums in ``_EXPAND_M`` order (R⊗p as
-            ``[(a, c), b]`` and R⊗R as ``[(a, c), (b, d)]``, so that the offset's
-            contractions with the precision and with o are matrix products).
-        old: the components' current ``mean`` (A, 3), ``scale_tril`` (A, 3, 3),
-            ``offset`` (A, 3), ``girdle`` (A,), ``axes`` (A, 4, 2), ``kappa`` (A,).
+        T: (146, A) responsibility-weighted means of the full features in ``_EXPAND_M`` order
+            (R⊗p as ``[(a, c), b]`` and R⊗R as ``[(a, c), (b, d)]``, so that the offset's
+            contractions with the precision and with o are sums over leading dimensions).
+        weight: (A,) the effective sample counts T's sums were divided by.
+        old: the components' current parameters (the precision of the mean/offset step, the
+            eigen-solver's warm start).
+        family_penalty: nats the girdle must gain over the Watson fit (over all its samples).
     Returns:
-        The updated parameters, same keys and shapes.
+        The new ``mean`` (3, A), ``L`` (3, 3, A), ``offset`` (3, A), ``girdle`` (A,), ``axes``
+        (2, 4, A) and ``kappa`` (A,) (the fields of ``_Flat`` after the log weight).
     """
-    A = T.shape[0]
-    W = T[:, 0]
-    Ws = W[:, None]
-    Sp, SR = T[:, _S["p"]], T[:, _S["R"]].reshape(A, 3, 3)
-    Spp = T[:, _S["pp"]].reshape(A, 3, 3)
-    SRp = T[:, _S["Rp"]].reshape(A, 9, 3)  # [(a, c), b] = Σ r R_ab p_c
-    SRR = T[:, _S["RR"]].reshape(A, 9, 9)  # [(a, c), (b, d)] = Σ r R_ab R_cd
-    eye3 = torch.eye(3, dtype=T.dtype, device=T.device)
+    A = T.shape[1]
+    Sp, SR = T[_S["p"]], T[_S["R"]].reshape(3, 3, A)
+    Spp = T[_S["pp"]].reshape(3, 3, A)
+    SRp = T[_S["Rp"]].reshape(9, 3, A)  # [(a, c), b] = E[R_ab p_c]
+    SRR = T[_S["RR"]].reshape(9, 9, A)  # [(a, c), (b, d)] = E[R_ab R_cd]
+    eye3 = torch.eye(3, dtype=T.dtype, device=T.device)[:, :, None]
     if offsets:
-        # argmin Σ r |p + R o − μ|²_P + |o|²/τ²: μ = p̄ + R̄ o, then normal equations in o.
-        P = _precision(old["scale_tril"])
-        Pf = P.reshape(A, 1, 9)
-        PSR = P @ SR
-        H = (Pf @ SRR).reshape(A, 3, 3) - SR.mT @ PSR / Ws[..., None]  # H_bd = Σ_ac P_ac SRR_abcd − ...
-        g = (Pf @ SRp)[:, 0] - (PSR.mT @ Sp[..., None])[..., 0] / Ws  # g_b = Σ_ac P_ac SRp_abc − ...
+        # argmin Σ r |p + R o − μ|²_P + |o|²/τ²: μ = p̄ + R̄ o, then normal equations in o
+        # (per unit weight: T holds means, so the prior's λ is divided by the weight).
+        P = _precision_cl(old.L)
+        Pf = P.reshape(9, 1, A)
+        PSR = _mm_cl(P, SR)
+        H = (Pf * SRR).sum(0).reshape(3, 3, A) - _mm_cl(SR.transpose(0, 1), PSR)  # H_bd = Σ_ac P_ac SRR_abcd − ...
+        g = (Pf * SRp).sum(0) - (PSR * Sp[:, None]).sum(0)  # g_b = Σ_ac P_ac SRp_abc − ...
         lam = 0.0 if math.isinf(offset_prior_scale) else 1.0 / offset_prior_scale**2
-        H = 0.5 * (H + H.mT) + lam * eye3 + 1e-12 * H.diagonal(dim1=-2, dim2=-1).sum(-1)[..., None, None] * eye3
-        o = -torch.linalg.solve(H, g)
+        H = 0.5 * (H + H.transpose(0, 1))
+        H = H + (lam / weight + 1e-12 * (H[0, 0] + H[1, 1] + H[2, 2])) * eye3
+        o = -_solve3_cl(H, g)
     else:
-        o = torch.zeros_like(old["offset"])
-    mu = (Sp + (SR @ o[..., None])[..., 0]) / Ws
-    X = (SRp @ o[..., None]).reshape(A, 3, 3)  # [c, a] = Σ_d SRp_cda o_d
-    oo = (o[:, :, None] * o[:, None, :]).reshape(A, 9, 1)
-    Scc = Spp + X + X.mT + (SRR @ oo).reshape(A, 3, 3)
-    cov = Scc / Ws[..., None] - mu[..., :, None] * mu[..., None, :]
-    cov = 0.5 * (cov + cov.mT) + covariance_floor * eye3
-    L, info = torch.linalg.cholesky_ex(cov)
-    bad = info > 0  # float32 round-off on a singular cluster: fall back to its diagonal
-    if bool(bad.any()):
-        diag = torch.diag_embed(cov.diagonal(dim1=-2, dim2=-1).clamp_min(covariance_floor).sqrt())
-        L = torch.where(bad[..., None, None], diag, L)
-    out = {"mean": mu, "scale_tril": L, "offset": o}
-    if orientation:
-        Tq = T[:, _S["qq"]].reshape(A, 4, 4) / Ws[..., None]
-        axes = top_axes(0.5 * (Tq + Tq.mT), old["axes"])
-        quot = axes.mT @ Tq @ axes  # (A, 2, 2) Rayleigh quotients on the diagonal
-        r1 = quot[:, 0, 0]
-        r2 = r1 + quot[:, 1, 1]
-        if families == "both":
-            k_w = solve_concentration(r1, torch.zeros_like(bad)).clamp(0.0, KAPPA_MAX)
-            k_g = solve_concentration(r2, torch.ones_like(bad)).clamp(0.0, KAPPA_MAX)
-            ll_w = W * (k_w * r1 - watson_log_normalizer(k_w))
-            ll_g = W * (k_g * r2 - girdle_log_normalizer(k_g))
-            girdle = ll_g - ll_w > family_penalty
-            kappa = torch.where(girdle, k_g, k_w)
-        else:
-            girdle = torch.full_like(bad, families == "girdle")
-            kappa = solve_concentration(r2 if families == "girdle" else r1, girdle).clamp(0.0, KAPPA_MAX)
-        out.update(axes=axes, kappa=kappa, girdle=girdle)
-    return out
+        o = torch.zeros_like(old.offset)
+    mu = Sp + (SR * o[None]).sum(1)
+    X = (SRp * o[None]).sum(1).reshape(3, 3, A)  # [a, c] = Σ_b E[R_ab p_c] o_b
+    oo = (o[:, None] * o[None]).reshape(1, 9, A)
+    Scc = Spp + X + X.transpose(0, 1) + (SRR * oo).sum(1).reshape(3, 3, A)
+    cov = Scc - mu[:, None] * mu[None]
+    cov = 0.5 * (cov + cov.transpose(0, 1)) + covariance_floor * eye3
+    L = _cholesky_cl(cov, covariance_floor)
+    if not orientation:
+        return mu, L, o, old.girdle, old.axes, old.kappa
+    Tq = T[_S["qq"]].reshape(4, 4, A)
+    Tq = 0.5 * (Tq + Tq.transpose(0, 1))
+    axes = _top_axes_cl(Tq, old.axes)  # (2, 4, A)
+    SU = _mm_cl(axes, Tq)  # rows u1ᵀ Tq, u2ᵀ Tq
+    r1 = (axes[0] * SU[0]).sum(0)  # Rayleigh quotients
+    r2 = r1 + (axes[1] * SU[1]).sum(0)
+    if families == "both":
+        zero = torch.zeros_like(old.girdle)
+        k_w = solve_concentration(r1, zero).clamp(0.0, KAPPA_MAX)
+        k_g = solve_concentration(r2, ~zero).clamp(0.0, KAPPA_MAX)
+        ll_w = k_w * r1 - watson_log_normalizer(k_w)  # per sample
+        ll_g = k_g * r2 - girdle_log_normalizer(k_g)
+        girdle = weight * (ll_g - ll_w) > family_penalty
+        kappa = torch.where(girdle, k_g, k_w)
+    else:
+        girdle = torch.full_like(old.girdle, families == "girdle")
+        kappa = solve_concentration(r2 if families == "girdle" else r1, girdle).clamp(0.0, KAPPA_MAX)
+    return mu, L, o, girdle, axes, kappa
+
+
+def _solve3_cl(H: Tensor, g: Tensor) -> Tensor:
+    """``H⁻¹ g`` for symmetric (3, 3, A) ``H`` and (3, A) ``g``, by the adjugate (elementwise)."""
+    h00, h01, h02, h11, h12, h22 = H[0, 0], H[0, 1], H[0, 2], H[1, 1], H[1, 2], H[2, 2]
+    c00, c01, c02 = h11 * h22 - h12 * h12, h02 * h12 - h01 * h22, h01 * h12 - h02 * h11
+    c11, c12, c22 = h00 * h22 - h02 * h02, h01 * h02 - h00 * h12, h00 * h11 - h01 * h01
+    det = h00 * c00 + h01 * c01 + h02 * c02
+    x0 = c00 * g[0] + c01 * g[1] + c02 * g[2]
+    x1 = c01 * g[0] + c11 * g[1] + c12 * g[2]
+    x2 = c02 * g[0] + c12 * g[1] + c22 * g[2]
+    return torch.stack((x0, x1, x2)) / det
 
 
 def run_em(
@@ -481,14 +569,15 @@ def run_em(
     # The components of nonzero weight at the start, laid out once: a component that loses its
     # weight on the way keeps its place (weight 0, responsibility 0) and is never revived.
     layout = _layout(m.log_weights)
+    flat = _gather(m, layout.perm)  # the state the loop updates, component-last
     buffer = F.new_empty(layout.perm.numel(), F.shape[0])  # the (A, N) log joints, reused every step
     history = []
     for _ in range(steps):
-        resp, ll = _normalise(_laid_log_joint(m, F, layout, out=buffer), layout)
+        resp, ll = _normalise(_laid_log_joint(flat, m.orientation, F, out=buffer), layout)
         history.append(ll.reshape(m.batch_shape))
-        m = _m_step_laid(m, F, resp, layout, **opts)
-    history.append(_normalise(_laid_log_joint(m, F, layout, out=buffer), layout)[1].reshape(m.batch_shape))
-    return _shifted(m, shift).cast(dtype), torch.stack(history)
+        flat = _m_step_flat(flat, F, resp, m.orientation, m.offsets, **opts)
+    history.append(_normalise(_laid_log_joint(flat, m.orientation, F, out=buffer), layout)[1].reshape(m.batch_shape))
+    return _shifted(_scatter(m, flat, layout), shift).cast(dtype), torch.stack(history)
 
 
 def _shifted(m: PoseMixture, shift: Tensor) -> PoseMixture:

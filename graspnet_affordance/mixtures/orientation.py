@@ -232,6 +232,12 @@ def top_axes(scatter: Tensor, start: Tensor, squarings: int = 1, sweeps: int = 5
     """
     batch = scatter.shape[:-2]
     S0 = scatter.reshape(-1, 4, 4).permute(1, 2, 0).contiguous()  # (4, 4, B)
+    U = _top_axes_cl(S0, start.reshape(-1, 4, 2).permute(2, 1, 0), squarings, sweeps)
+    return U.permute(2, 1, 0).reshape(batch + (4, 2))
+
+
+def _top_axes_cl(S0: Tensor, start: Tensor, squarings: int = 1, sweeps: int = 5) -> Tensor:
+    """``top_axes`` component-first: S0 (4, 4, B), start (2, 4, B) rows; returns (2, 4, B) rows."""
     M = S0 / S0.diagonal(dim1=0, dim2=1).sum(-1).clamp_min(1e-30)
     for _ in range(squarings):
         M = (M[:, :, None] * M[None]).sum(1)  # M @ M
@@ -242,7 +248,7 @@ def top_axes(scatter: Tensor, start: Tensor, squarings: int = 1, sweeps: int = 5
         take = col[j] > top
         best, top = torch.where(take, M[:, j], best), torch.where(take, col[j], top)
     tol = 1e-12 * top
-    V = _orthonormal_rows(start.reshape(-1, 4, 2).permute(2, 1, 0), tol, best)  # (2, 4, B)
+    V = _orthonormal_rows(start, tol, best)  # (2, 4, B)
     for i in range(sweeps):
         V = (V[:, :, None] * M[None]).sum(1)  # rows times a symmetric M: the power step
         V = _orthonormal_rows(V, tol, best) if i in (0, sweeps - 1) else _orthonormal_rows(V)
@@ -252,8 +258,7 @@ def top_axes(scatter: Tensor, start: Tensor, squarings: int = 1, sweeps: int = 5
     a, b, c = (v1 * SV[0]).sum(0), (v1 * SV[1]).sum(0), (v2 * SV[1]).sum(0)
     theta = 0.5 * torch.atan2(2.0 * b, a - c)
     cos, sin = torch.cos(theta), torch.sin(theta)
-    U = torch.stack((cos * v1 + sin * v2, cos * v2 - sin * v1))  # (2, 4, B)
-    return U.permute(2, 1, 0).reshape(batch + (4, 2))
+    return torch.stack((cos * v1 + sin * v2, cos * v2 - sin * v1))  # (2, 4, B)
 
 
 def sample_axial(

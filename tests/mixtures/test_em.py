@@ -18,7 +18,7 @@ from graspnet_affordance.mixtures import (
     run_em,
     split_samples,
 )
-from graspnet_affordance.mixtures.em import _precision
+from graspnet_affordance.mixtures.em import _cholesky_cl, _precision, _solve3_cl
 
 S2 = 1 / math.sqrt(2)
 
@@ -92,6 +92,24 @@ def test_closed_form_precision_equals_lapack():
     ref = torch.cholesky_inverse(L)
     assert torch.allclose(_precision(L), ref, rtol=1e-9, atol=1e-9 * float(ref.abs().max()))
     assert torch.allclose(_precision(L) @ C, torch.eye(3, dtype=torch.float64).expand(200, 3, 3), atol=1e-8)
+
+
+def test_closed_form_cholesky_and_solve_equal_lapack():
+    # EM's M-step factorises and solves thousands of 3x3 systems stored component-last (3, 3, A).
+    g = torch.Generator().manual_seed(7)
+    A = torch.randn(300, 3, 3, generator=g, dtype=torch.float64)
+    C = A @ A.mT + 1e-3 * torch.eye(3, dtype=torch.float64)
+    C[:10] *= 1e-6  # mm-sized clusters
+    b = torch.randn(300, 3, generator=g, dtype=torch.float64)
+    L = _cholesky_cl(C.permute(1, 2, 0), 1e-9).permute(2, 0, 1)
+    torch.testing.assert_close(L, torch.linalg.cholesky(C), rtol=1e-10, atol=1e-12)
+    x = _solve3_cl(C.permute(1, 2, 0), b.T).T
+    torch.testing.assert_close(x, torch.linalg.solve(C, b), rtol=1e-8, atol=1e-8)
+    # Not positive definite (what LAPACK reports as info > 0): the square root of the diagonal, floored.
+    bad = torch.tensor([[[1.0, 2.0, 0.0], [2.0, 1.0, 0.0], [0.0, 0.0, -1.0]]], dtype=torch.float64)
+    assert int(torch.linalg.cholesky_ex(bad).info[0]) > 0
+    Lb = _cholesky_cl(bad.permute(1, 2, 0), 1e-4).permute(2, 0, 1)
+    torch.testing.assert_close(Lb[0], torch.diag(torch.tensor([1.0, 1.0, 1e-2], dtype=torch.float64)))
 
 
 def test_m_step_leaves_padded_and_unsupported_components_untouched():
