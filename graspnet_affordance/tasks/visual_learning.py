@@ -356,7 +356,7 @@ def run_visual_learning(ctx: RunContext, **overrides) -> dict:
         clusters.append({**c, "rows": np.asarray(rows)})
         frags.append(fs)
     models, meta = [], []
-    params = ShapeModelParams()
+    params = ShapeModelParams(part_region=float(opts["part_region"]))
     books = {}
     for cat in sorted({c["group"].partition("/")[0] for c in clusters}):
         idx = [k for k, c in enumerate(clusters) if c["group"].startswith(cat + "/")]

@@ -94,6 +94,7 @@ class ShapeModelParams:
     relaxation: float = 3.0
     max_scene_points: int = 400
     min_spread: float = 0.01  # minor-axis std of a model's points, box diagonals; flatter models are dropped
+    part_region: float = 0.0  # parts lie in the mean grasp-region box scaled by this about its centre (0: anywhere)
 
 
 def sample_segments(back: np.ndarray, front: np.ndarray, n: int = 6) -> tuple[np.ndarray, np.ndarray]:
@@ -226,6 +227,14 @@ def _parts(frags: list[Fragment], owner: Tensor, n_models: int, book: PASCodeboo
     height = vol[mt, 0, cx, cy, cs] / n_frag[mt // T]
     centre = lo + (torch.stack([cx, cy, cs], 1).to(dt) + 0.5) * bins  # (Q, 3)
     q_model, q_type = mt // T, mt % T
+    if p.part_region > 0:  # only parts on or near the grasped part (the fragments' grasp-region boxes)
+        own = owner.tolist()
+        region = torch.stack([_mean_region([f for f, o in zip(frags, own) if o == m], dt)
+                              for m in range(n_models)])  # (M, 4)
+        mid, half = (region[:, :2] + region[:, 2:]) / 2, (region[:, 2:] - region[:, :2]) / 2 * p.part_region
+        inside = ((centre[:, :2] - mid[q_model]).abs() <= half[q_model]).all(1)
+        mt, cx, cy, cs, height, centre, q_model, q_type = (x[inside] for x in (mt, cx, cy, cs, height, centre,
+                                                                               q_model, q_type))
     # Occurrences: in each fragment of the part's model, the PAS of the part's type nearest the cell centre.
     dist = ((u[None, :, :] - ((centre - lo) / bins)[:, None, :]).abs()).amax(-1)  # (Q, N) in bins
     ok = (w[:, q_type].T > 0) & (owner[frag_of][None, :] == q_model[:, None]) & (dist <= 1.0)

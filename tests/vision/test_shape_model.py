@@ -109,6 +109,36 @@ def test_a_shape_in_few_fragments_gets_a_model_only_through_the_fallback():
     torch.testing.assert_close(a["points"], b["points"])
 
 
+def test_part_region_keeps_the_model_on_the_grasp_region():
+    # The grasp region is the cup's top edge; the window (fixed size) holds the whole cup. Without the
+    # bound the parts spread over the outline; with part_region=1 every part lies in the region box and
+    # the model's points follow the top edge.
+    from graspnet_affordance.vision.shape_model import ShapeModelParams
+
+    frags = []
+    for img, box in _fragments(12, 0):
+        diag = float(np.hypot(*(box[2:] - box[:2])))
+        mid = (box[:2] + box[2:]) / 2 + np.array([0.0, 0.22 * diag])  # the top edge (SHAPE y = 0.22)
+        half = np.array([0.3, 0.08]) * diag
+        frags.append(fragment_from_contours(extract_pas(img), np.concatenate([mid - half, mid + half]), window=diag))
+    book = learn_codebook(torch.cat([f.pas_descriptor for f in frags]), torch.cat([f.pas_strength for f in frags]),
+                          threshold=1.0, max_types=30)
+    region = torch.stack([f.region for f in frags]).mean(0)  # centred on the frame's origin
+    (free,) = learn_shape_models([frags], book)
+    (bound,) = learn_shape_models([frags], book, ShapeModelParams(part_region=1.0))
+    assert free is not None and bound is not None
+
+    def in_region(xy, scale):
+        return ((xy.abs() <= region[2:] * scale).all(1)).to(torch.float64).mean().item()
+
+    assert in_region(free["part_pos"], 1.0) < 0.7  # the free model has parts elsewhere on the cup
+    assert in_region(bound["part_pos"], 1.0) == 1.0
+    # its points stay near the top edge (a part's PAS lies in the box, its two segments may run down the sides):
+    # measured 0.71 against 0.38 for the free model
+    assert in_region(bound["points"], 1.5) > 0.6
+    assert in_region(bound["points"], 1.5) > in_region(free["points"], 1.5) + 0.2
+
+
 def test_deformation_at_scale_keeps_the_warp_consistent():
     # The interpolating TPS of a scaled problem (points and targets times s) has the same linear part and
     # warp coefficients divided by s: what deformation_at_scale does to a unit-frame deformation model.
