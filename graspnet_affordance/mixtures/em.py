@@ -520,7 +520,12 @@ def _update_components(
 
 
 def _solve3_cl(H: Tensor, g: Tensor) -> Tensor:
-    """``H⁻¹ g`` for symmetric (3, 3, A) ``H`` and (3, A) ``g``, by the adjugate (elementwise)."""
+    """``H⁻¹ g`` for symmetric (3, 3, A) ``H`` and (3, A) ``g``, by the adjugate (elementwise).
+
+    A singular system (determinant exactly 0, or a result that is not finite) gives 0: the offset's
+    normal equations are singular only without the prior (``offset_prior_scale=inf``) when the hand
+    orientations do not vary, where the offset is not identifiable (LAPACK's solve raised there).
+    """
     h00, h01, h02, h11, h12, h22 = H[0, 0], H[0, 1], H[0, 2], H[1, 1], H[1, 2], H[2, 2]
     c00, c01, c02 = h11 * h22 - h12 * h12, h02 * h12 - h01 * h22, h01 * h12 - h02 * h11
     c11, c12, c22 = h00 * h22 - h02 * h02, h01 * h02 - h00 * h12, h00 * h11 - h01 * h01
@@ -528,7 +533,9 @@ def _solve3_cl(H: Tensor, g: Tensor) -> Tensor:
     x0 = c00 * g[0] + c01 * g[1] + c02 * g[2]
     x1 = c01 * g[0] + c11 * g[1] + c12 * g[2]
     x2 = c02 * g[0] + c12 * g[1] + c22 * g[2]
-    return torch.stack((x0, x1, x2)) / det
+    x = torch.stack((x0, x1, x2)) / det
+    good = (det != 0) & torch.isfinite(x).all(0)
+    return torch.where(good, x, torch.zeros_like(x))
 
 
 def run_em(

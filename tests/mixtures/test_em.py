@@ -112,6 +112,20 @@ def test_closed_form_cholesky_and_solve_equal_lapack():
     torch.testing.assert_close(Lb[0], torch.diag(torch.tensor([1.0, 1.0, 1e-2], dtype=torch.float64)))
 
 
+def test_no_offset_prior_on_identical_orientations_gives_a_finite_model():
+    # Without the offset prior the offset is not identifiable when every hand orientation is the same
+    # (its normal equations are singular): the fit must stay defined (offset 0), not NaN.
+    noise = torch.randn(20, 3, generator=torch.Generator().manual_seed(2), dtype=torch.float64)
+    p = 0.1 + 1e-3 * noise
+    q = torch.tensor([[1.0, 0.0, 0.0, 0.0]], dtype=torch.float64).expand(20, 4).clone()
+    init = initial_mixtures(p, q, 2, 3, torch.Generator().manual_seed(0), offset_prior_scale=float("inf"))
+    m, hist = run_em(p, q, init, 3, offset_prior_scale=float("inf"))
+    assert torch.isfinite(hist).all()
+    live = m.active()
+    assert torch.isfinite(m.mean[live]).all() and torch.isfinite(m.offset[live]).all()
+    assert float(m.offset[live].abs().max()) == 0.0
+
+
 def test_m_step_leaves_padded_and_unsupported_components_untouched():
     g = torch.Generator().manual_seed(6)
     p, q = planted(30, THREE_TYPES, g)
