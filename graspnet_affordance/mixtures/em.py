@@ -120,17 +120,12 @@ def pose_features(p: Tensor, q: Tensor) -> Tensor:
     return torch.cat(cols, dim=1)[:, _KEEP.to(p.device)]
 
 
-def _precision(L: Tensor) -> Tensor:
-    """``(L Lᵀ)⁻¹`` for lower-triangular (..., 3, 3) ``L`` with a positive diagonal, in closed form.
-
-    Equals ``torch.cholesky_inverse(L)`` (tested); on CPU a few elementwise passes over the
-    batch are several times faster than one LAPACK call per 3x3 matrix.
-    """
-    return _precision_cl(L.movedim((-2, -1), (0, 1))).movedim((0, 1), (-2, -1))
-
-
 def _precision_cl(L: Tensor) -> Tensor:
-    """``_precision`` on component-last factors: L (3, 3, A) lower-triangular, returns (3, 3, A)."""
+    """``(L Lᵀ)⁻¹`` for component-last lower-triangular ``L`` (3, 3, A) with a positive diagonal: (3, 3, A).
+
+    In closed form (equals ``torch.cholesky_inverse``, tested); on CPU a few elementwise passes over
+    the batch are several times faster than one LAPACK call per 3x3 matrix.
+    """
     ia, ic, iF = 1.0 / L[0, 0], 1.0 / L[1, 1], 1.0 / L[2, 2]
     b, d, e = L[1, 0], L[2, 0], L[2, 1]
     m10 = -b * ia * ic  # the entries of L⁻¹ below the diagonal

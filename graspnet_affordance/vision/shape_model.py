@@ -183,8 +183,12 @@ def back_match(points: Tensor, orient: Tensor, mask: Tensor, owner: Tensor, frag
     return res, scene, smask
 
 
-def _parts(frags: list[Fragment], owner: Tensor, n_models: int, book: PASCodebook, p: ShapeModelParams):
-    """Model parts: (Q,) model, type, cell centre (Q, 3) = (x, y, log s), strength, and each part's central PAS."""
+def _parts(frags: list[Fragment], owner: Tensor, n_models: int, book: PASCodebook, p: ShapeModelParams,
+           regions: Tensor):
+    """Model parts: (Q,) model, type, cell centre (Q, 3) = (x, y, log s), strength, and each part's central PAS.
+
+    ``regions`` (M, 4): the models' mean grasp-region boxes (``_model_regions``), for ``p.part_region``.
+    """
     dt = frags[0].points.dtype
     loc = torch.cat([f.pas_location for f in frags])
     logs = torch.cat([f.pas_scale for f in frags]).clamp_min(1e-9).log()
@@ -227,14 +231,10 @@ def _parts(frags: list[Fragment], owner: Tensor, n_models: int, book: PASCodeboo
     height = vol[mt, 0, cx, cy, cs] / n_frag[mt // T]
     centre = lo + (torch.stack([cx, cy, cs], 1).to(dt) + 0.5) * bins  # (Q, 3)
     q_model, q_type = mt // T, mt % T
-    if p.part_region > 0:  # only parts on or near the grasped part (the fragments' grasp-region boxes)
-        own = owner.tolist()
-        region = torch.stack([_mean_region([f for f, o in zip(frags, own) if o == m], dt)
-                              for m in range(n_models)])  # (M, 4)
-        mid, half = (region[:, :2] + region[:, 2:]) / 2, (region[:, 2:] - region[:, :2]) / 2 * p.part_region
+    if p.part_region > 0:  # only parts on or near the grasped part (the models' mean grasp-region boxes)
+        mid, half = (regions[:, :2] + regions[:, 2:]) / 2, (regions[:, 2:] - regions[:, :2]) / 2 * p.part_region
         inside = ((centre[:, :2] - mid[q_model]).abs() <= half[q_model]).all(1)
-        mt, cx, cy, cs, height, centre, q_model, q_type = (x[inside] for x in (mt, cx, cy, cs, height, centre,
-                                                                               q_model, q_type))
+        height, centre, q_model, q_type = (x[inside] for x in (height, centre, q_model, q_type))
     # Occurrences: in each fragment of the part's model, the PAS of the part's type nearest the cell centre.
     dist = ((u[None, :, :] - ((centre - lo) / bins)[:, None, :]).abs()).amax(-1)  # (Q, N) in bins
     ok = (w[:, q_type].T > 0) & (owner[frag_of][None, :] == q_model[:, None]) & (dist <= 1.0)
@@ -298,12 +298,15 @@ def _merge_points(model_of: Tensor, pts: Tensor, ori: Tensor, spacing: float):
     return m, mean, torch.remainder(torch.atan2(v[:, 1], v[:, 0]) / 2, math.pi)
 
 
-def _mean_region(frags: list[Fragment], dtype) -> Tensor:
-    """(4,) mean grasp-region box of the fragments in their frames (the whole box frame if none recorded)."""
-    regions = [f.region for f in frags if f.region is not None]
-    if not regions:
-        return torch.tensor([-0.4, -0.3, 0.4, 0.3], dtype=dtype)
-    return torch.stack(regions).to(dtype).mean(0)
+def _model_regions(frags: list[Fragment], owner: Tensor, n_models: int, dtype) -> Tensor:
+    """(M, 4) mean grasp-region box of each model's fragments in their frames (the whole box frame if
+    none of them recorded one); owner (F,) the model of each fragment."""
+    has = torch.tensor([f.region is not None for f in frags], dtype=torch.bool)
+    boxes = torch.stack([f.region.to(dtype) if f.region is not None else torch.zeros(4, dtype=dtype) for f in frags])
+    total = torch.zeros(n_models, 4, dtype=dtype).index_add_(0, owner, boxes)
+    count = torch.zeros(n_models, dtype=dtype).index_add_(0, owner, has.to(dtype))
+    whole = torch.tensor([-0.4, -0.3, 0.4, 0.3], dtype=dtype)
+    return torch.where(count[:, None] > 0, total / count.clamp_min(1)[:, None], whole)
 
 
 def _spread(points: Tensor, mask: Tensor) -> Tensor:
@@ -375,7 +378,8 @@ def learn_shape_models(fragments: list[list[Fragment]], codebook: PASCodebook,
     frags = [f for fs in fragments for f in fs]
     M = len(fragments)
     owner = torch.cat([torch.full((len(fs),), m) for m, fs in enumerate(fragments)])
-    q_model, q_type, centre, height, seg_pts, seg_ori = _parts(frags, owner, M, codebook, p)
+    regions = _model_regions(frags, owner, M, frags[0].points.dtype)
+    q_model, q_type, centre, height, seg_pts, seg_ori = _parts(frags, owner, M, codebook, p, regions)
     out: list[dict | None] = [None] * M
     if len(q_model) == 0:
         return out
@@ -441,6 +445,6 @@ def learn_shape_models(fragments: list[list[Fragment]], codebook: PASCodebook,
             "deformation_mean": torch.cat([theta[:, :6].mean(0), mu]), "deformation_basis": basis,
             "energy": energy[b].clone(), "mean_energy": float(energy[b].mean()),
             "box_diagonal": float(np.mean([f.diagonal for f in fragments[m]])),
-            "region": _mean_region(fragments[m], points2.dtype),
+            "region": regions[m].to(points2.dtype),
         }
     return out

@@ -18,7 +18,7 @@ from graspnet_affordance.mixtures import (
     run_em,
     split_samples,
 )
-from graspnet_affordance.mixtures.em import _cholesky_cl, _precision, _solve3_cl
+from graspnet_affordance.mixtures.em import _cholesky_cl, _precision_cl, _solve3_cl
 
 S2 = 1 / math.sqrt(2)
 
@@ -90,8 +90,9 @@ def test_closed_form_precision_equals_lapack():
     C = A @ A.mT + 1e-3 * torch.eye(3, dtype=torch.float64)
     L = torch.linalg.cholesky(C)
     ref = torch.cholesky_inverse(L)
-    assert torch.allclose(_precision(L), ref, rtol=1e-9, atol=1e-9 * float(ref.abs().max()))
-    assert torch.allclose(_precision(L) @ C, torch.eye(3, dtype=torch.float64).expand(200, 3, 3), atol=1e-8)
+    P = _precision_cl(L.permute(1, 2, 0)).permute(2, 0, 1)  # component-last in and out
+    assert torch.allclose(P, ref, rtol=1e-9, atol=1e-9 * float(ref.abs().max()))
+    assert torch.allclose(P @ C, torch.eye(3, dtype=torch.float64).expand(200, 3, 3), atol=1e-8)
 
 
 def test_closed_form_cholesky_and_solve_equal_lapack():
