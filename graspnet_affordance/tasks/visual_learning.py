@@ -110,6 +110,9 @@ def match_bank(models: list[dict], contours, book, hypotheses: int = 3, scale_ra
                keep_seeds: int = DEFAULTS["keep_seeds"], max_box_shift: float = DEFAULTS["max_box_shift"]) -> BankMatch:
     """Best match of every model in one image: Hough seeds, then TPS-RPM for all (model, seed) pairs at once.
 
+    ``contours``: the image's :class:`ImageContours` or its :meth:`~ImageContours.light` form (segments, PAS
+    and image size are all that is read).
+
     ``scale_range``: the Hough scales searched, relative to the models' training window diagonals (the
     camera sees the table from a known distance); ``None`` searches 8 to 400 pixels.
     ``seeds``: ``(centre (M, H, 2), scale (M, H))`` placements to match from instead of Hough voting
@@ -155,7 +158,7 @@ def match_bank(models: list[dict], contours, book, hypotheses: int = 3, scale_ra
         return BankMatch(torch.full((M,), -np.inf, dtype=f64), torch.zeros(M, 4, dtype=f64), pts.to(f64),
                          torch.zeros(M, 2, dtype=f64), torch.ones(M, dtype=f64),
                          torch.full((M, 0, 4), np.nan, dtype=f64))
-    h, w = contours.edges.mask.shape
+    h, w = contours.shape
     if scale_range is None:
         grid = HoughGrid(w, h, bin_xy=8.0, scale_min=8.0, scale_max=400.0)
     else:
@@ -334,7 +337,7 @@ def run_visual_learning(ctx: RunContext, **overrides) -> dict:
 
     def contours(col, i):
         if (col, i) not in cache:
-            cache[(col, i)] = object_contours(d, col, i, opts)
+            cache[(col, i)] = object_contours(d, col, i, opts).light()  # edge maps and chains are not read
         return cache[(col, i)]
 
     f_px = float(d.camera.P_left[0, 0])

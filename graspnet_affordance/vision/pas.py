@@ -40,7 +40,7 @@ from torch import Tensor
 
 from graspnet_affordance.vision.edges import EdgelChains, EdgeMap, Segments, chain_edgels, chain_segments, edge_map
 
-__all__ = ["PASFeatures", "ImageContours", "segment_network", "describe_pas", "extract_pas", "pas_distance",
+__all__ = ["PASFeatures", "ImageContours", "PASImage", "segment_network", "describe_pas", "extract_pas", "pas_distance",
            "ORDER_THRESHOLD"]
 
 ORDER_THRESHOLD = 0.2  # |r_x| / N_d above which the left segment comes first (the seed's ordering rule)
@@ -87,6 +87,26 @@ class ImageContours:
     segments: Segments
     network: np.ndarray
     pas: PASFeatures
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(H, W) of the image."""
+        return tuple(self.edges.mask.shape)
+
+    def light(self) -> PASImage:
+        """What fragments and matching read (segments, PAS, image size), without the edge map and chains:
+        a fraction of the memory, for keeping many images' contours at once."""
+        return PASImage(segments=self.segments, pas=self.pas, shape=self.shape)
+
+
+@dataclass
+class PASImage:
+    """Segments and PAS of one image of size ``shape`` (H, W): an :class:`ImageContours` without the edge map,
+    chains and network (see :meth:`ImageContours.light`); accepted wherever only segments and PAS are read."""
+
+    segments: Segments
+    pas: PASFeatures
+    shape: tuple[int, int]
 
 
 def _segment_cover(chains: EdgelChains, segments: Segments, offsets: np.ndarray) -> np.ndarray:

@@ -44,7 +44,7 @@ from torch import Tensor
 
 from graspnet_affordance.matching.tps_rpm import tps_rpm
 from graspnet_affordance.vision.codebook import PASCodebook, soft_assign
-from graspnet_affordance.vision.pas import ImageContours
+from graspnet_affordance.vision.pas import ImageContours, PASImage
 
 __all__ = ["Fragment", "ShapeModelParams", "fragment_from_contours", "sample_segments", "learn_shape_models",
            "deformation_at_scale", "back_match", "BACK_MATCH"]
@@ -105,7 +105,7 @@ def sample_segments(back: np.ndarray, front: np.ndarray, n: int = 6) -> tuple[np
     return pts, np.mod(np.arctan2(d[:, 1], d[:, 0]), np.pi)
 
 
-def fragment_from_contours(c: ImageContours, box: np.ndarray, margin: float = 0.1, context: float = 0.0,
+def fragment_from_contours(c: ImageContours | PASImage, box: np.ndarray, margin: float = 0.1, context: float = 0.0,
                            min_window: float = 0.0, window: float | None = None, per_segment: int = 6,
                            dtype=torch.float64) -> Fragment:
     """The PAS and edgel points of an image around ``box``, in the frame of its window.
@@ -120,7 +120,8 @@ def fragment_from_contours(c: ImageContours, box: np.ndarray, margin: float = 0.
     the fragments of one aspect one scale.
 
     Args:
-        c: contours of the image (or of a crop: then ``box`` is in crop coordinates).
+        c: contours of the image, full or :meth:`~ImageContours.light` (or of a crop: then ``box`` is in crop
+            coordinates).
         box: (4,) [x0, y0, x1, y1] pixels.
     """
     box = np.asarray(box, float)

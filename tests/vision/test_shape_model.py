@@ -297,3 +297,32 @@ def test_a_models_match_does_not_depend_on_the_rest_of_the_batch_nor_on_missing_
     pruned = match_bank([model, big], c, book, hypotheses=60, prune_after=0.3, keep_seeds=59, **f64)
     torch.testing.assert_close(pruned.score, many.score, **close)
     torch.testing.assert_close(pruned.box, many.box, **close)
+
+
+def test_light_contours_give_the_same_fragments_and_matches():
+    # The task caches ImageContours.light() (segments, PAS, size): fragments and matches must be those of the
+    # full contours, at a fraction of the memory (no edge map, no chains).
+    import dataclasses
+    import pickle
+
+    from graspnet_affordance.tasks.visual_learning import match_bank
+
+    data = _fragments(12, 0)
+    full = [extract_pas(img) for img, _ in data]
+    light = [c.light() for c in full]
+    for c, lc, (img, box) in zip(full, light, data, strict=True):
+        assert lc.shape == img.shape[:2]
+        a, b = fragment_from_contours(c, box), fragment_from_contours(lc, box)
+        for x, y in zip(dataclasses.astuple(a), dataclasses.astuple(b), strict=True):
+            if isinstance(x, torch.Tensor):
+                torch.testing.assert_close(x, y, rtol=0, atol=0)
+            else:
+                assert x == y
+    frags = [fragment_from_contours(c, box) for c, (_, box) in zip(full, data, strict=True)]
+    book = learn_codebook(torch.cat([f.pas_descriptor for f in frags]), torch.cat([f.pas_strength for f in frags]),
+                          threshold=1.0, max_types=30)
+    (model,) = learn_shape_models([frags], book)
+    m_full, m_light = match_bank([model], full[3], book), match_bank([model], light[3], book)
+    for x, y in zip(m_full, m_light, strict=True):
+        torch.testing.assert_close(x, y, rtol=0, atol=0, equal_nan=True)
+    assert len(pickle.dumps(light[3])) < 0.2 * len(pickle.dumps(full[3]))
