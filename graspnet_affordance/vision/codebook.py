@@ -11,7 +11,8 @@ every untaken PAS with D < ``threshold``; then alternate "medoid of every
 cluster" and "every PAS to its nearest medoid within the threshold" a few
 times; drop clusters smaller than ``min_size``. The leader pass is sequential by
 nature (a loop over clusters, each step one vector operation over all PAS); the
-refinement is fully vectorised. The seed's settings (Table 8.1) are a difference
+refinement is vectorised, in blocks of bounded memory (the N x N dissimilarities of
+a category's tens of thousands of PAS are never held at once). The seed's settings (Table 8.1) are a difference
 threshold of 4.0 and 30 PAS types, which ``threshold`` and ``max_types`` set.
 
 Test-time assignment is soft: a PAS matches every type with D < ``tau`` with
@@ -20,6 +21,7 @@ weight ``1 - D / tau``, the weighting used for Hough votes.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -69,19 +71,69 @@ def cluster_medoids(dist: Tensor, labels: Tensor, n_clusters: int) -> Tensor:
         (n_clusters,) int medoid indices (-1 for an empty cluster).
     """
     same = (labels[:, None] == labels[None, :]) & (labels[:, None] >= 0)
-    cost = torch.where(same, dist, torch.zeros_like(dist)).sum(1)  # (N,)
+    return _medoids_from_cost(torch.where(same, dist, torch.zeros_like(dist)).sum(1), labels, n_clusters)
+
+
+def _medoids_from_cost(cost: Tensor, labels: Tensor, n_clusters: int) -> Tensor:
+    """(n_clusters,) the member of least ``cost`` (N,) per cluster, the lowest index on ties; -1 if empty."""
     cost = torch.where(labels >= 0, cost, torch.full_like(cost, float("inf")))
     best = torch.full((n_clusters,), float("inf"), dtype=cost.dtype, device=cost.device)
     lab = labels.clamp_min(0)
     best = best.scatter_reduce(0, lab, cost, reduce="amin")
-    # Ties go to the lowest index: among members at their cluster's minimum cost, take the smallest index.
     at_min = (labels >= 0) & (cost == best[lab])
-    n = dist.shape[0]
-    idx = torch.where(at_min, torch.arange(n, device=dist.device), torch.full_like(labels, n))
+    n = cost.shape[0]
+    idx = torch.where(at_min, torch.arange(n, device=cost.device), torch.full_like(labels, n))
     med = torch.full((n_clusters,), n, dtype=labels.dtype, device=labels.device).scatter_reduce(
         0, lab, idx, reduce="amin"
     )
     return torch.where(med < n, med, torch.full_like(med, -1))
+
+
+class _Dissimilarity:
+    """D between blocks of the descriptors ``d`` (N, 6): ``dist(rows, cols)`` -> (len(rows), len(cols)).
+    D is symmetric, so one direction serves both (to the last bit only up to rounding: the vectorised and the
+    scalar path of an elementwise op can differ by an ulp, so a block's layout can decide an exact tie)."""
+
+    def __init__(self, d: Tensor, w_r: float, w_theta: float, rotation_invariant: bool):
+        self.d, self.kw = d, {"w_r": w_r, "w_theta": w_theta, "rotation_invariant": rotation_invariant}
+
+    def __call__(self, rows: Tensor | slice, cols: Tensor | slice) -> Tensor:
+        return pas_distance(self.d[rows], self.d[cols], **self.kw)
+
+
+def _nearest(dist: _Dissimilarity, n: int, targets: Tensor, chunk: int) -> tuple[Tensor, Tensor]:
+    """(n,) D to the nearest of ``targets`` (K,) and its position in ``targets``, in row blocks of ``chunk``
+    elements."""
+    rows = max(1, chunk // max(1, targets.numel()))
+    parts = [dist(slice(i, i + rows), targets).min(1) for i in range(0, n, rows)]
+    return torch.cat([p.values for p in parts]), torch.cat([p.indices for p in parts])
+
+
+def _cluster_cost(dist: _Dissimilarity, labels: Tensor, chunk: int) -> Tensor:
+    """(N,) summed D from each clustered PAS to the members of its cluster (inf where unclustered).
+
+    Members sorted by cluster make the same-cluster pairs a block diagonal; each block of rows is
+    compared with the columns its clusters span, so no more than about ``chunk`` elements at once."""
+    n = labels.shape[0]
+    cost = torch.full((n,), float("inf"), dtype=dist.d.dtype, device=labels.device)
+    member = torch.nonzero(labels >= 0).flatten()
+    if member.numel() == 0:
+        return cost
+    order = member[torch.sort(labels[member], stable=True).indices]
+    lab = labels[order]
+    size = torch.bincount(lab)
+    end = torch.cumsum(size, 0)
+    start = end - size
+    m = int(size.max())
+    rows = max(1, math.isqrt(m * m + chunk) - m)  # a block spans at most rows + 2 m columns: rows (rows + 2 m) <= chunk
+    out = torch.empty(order.numel(), dtype=cost.dtype, device=cost.device)
+    for i in range(0, order.numel(), rows):  # a loop over memory blocks, not over clusters
+        r = slice(i, min(i + rows, order.numel()))
+        c0, c1 = int(start[lab[r.start]]), int(end[lab[r.stop - 1]])
+        block = dist(order[r], order[c0:c1])
+        same = lab[r, None] == lab[None, c0:c1]
+        out[r] = torch.where(same, block, torch.zeros_like(block)).sum(1)
+    return cost.index_put((order,), out)
 
 
 def learn_codebook(
@@ -94,6 +146,7 @@ def learn_codebook(
     rotation_invariant: bool = False,
     w_r: float = 4.0,
     w_theta: float = 2.0,
+    chunk_elements: int = 1 << 16,
 ) -> PASCodebook:
     """Cluster PAS descriptors into types (leader clustering + medoid refinement).
 
@@ -104,6 +157,10 @@ def learn_codebook(
         iterations: medoid / reassignment rounds after the leader pass.
         min_size: smaller clusters are dropped.
         max_types: keep at most this many types, largest clusters first (the seed: 30).
+        chunk_elements: dissimilarities are computed in blocks of about this many (the N x N matrix of a large
+            category, tens of thousands of PAS, would not fit in memory; blocks that stay in cache are also
+            several times faster than whole planes); the result does not depend on it (up to exact ties at
+            the last bit).
     Returns:
         :class:`PASCodebook`.
     """
@@ -114,6 +171,8 @@ def learn_codebook(
         raise ValueError(f"descriptors: expected (N, 6), got {tuple(d.shape)}")
     if threshold <= 0:
         raise ValueError(f"threshold must be positive, got {threshold}")
+    if chunk_elements < 1:
+        raise ValueError(f"chunk_elements must be >= 1, got {chunk_elements}")
     n = d.shape[0]
     if n == 0:
         raise ValueError("descriptors: need at least one PAS to learn a codebook")
@@ -124,28 +183,27 @@ def learn_codebook(
         if s.shape != (n,):
             raise ValueError(f"strength: expected ({n},), got {tuple(s.shape)}")
         order = torch.sort(-s.to(d.dtype), stable=True).indices
-    dist = pas_distance(d, d, w_r, w_theta, rotation_invariant=rotation_invariant)  # (N, N)
-    dist = torch.minimum(dist, dist.T)  # the order-ambiguity fallback can break exact symmetry
+    dist = _Dissimilarity(d, w_r, w_theta, rotation_invariant)
 
     labels = torch.full((n,), -1, dtype=torch.long, device=d.device)
     leaders = []
-    close = dist < threshold
     taken = torch.zeros(n, dtype=torch.bool, device=d.device)
     while not bool(taken.all()):  # one step per cluster: the leader takes every untaken PAS within the threshold
         i = int(order[~taken[order]][0])
-        members = close[i] & ~taken
-        members[i] = True
+        free = torch.nonzero(~taken).flatten()
+        members = free[dist(slice(i, i + 1), free)[0] < threshold]
         labels[members] = len(leaders)
-        taken |= members
+        labels[i] = len(leaders)
+        taken[members] = True
+        taken[i] = True
         leaders.append(i)
     k = len(leaders)
     medoid = torch.tensor(leaders, dtype=torch.long, device=d.device)
     for _ in range(iterations):
-        to_medoid = dist[:, medoid]  # (N, K)
-        nearest, lab = to_medoid.min(1)
+        nearest, lab = _nearest(dist, n, medoid, chunk_elements)
         labels = torch.where(nearest < threshold, lab, torch.full_like(lab, -1))
         labels[medoid] = torch.arange(k, device=d.device)  # a medoid always stays in its own cluster
-        medoid = cluster_medoids(dist, labels, k)
+        medoid = _medoids_from_cost(_cluster_cost(dist, labels, chunk_elements), labels, k)
     size = torch.bincount(labels[labels >= 0], minlength=k)
     keep = torch.nonzero(size >= min_size).flatten()
     keep = keep[torch.sort(-size[keep], stable=True).indices]

@@ -316,12 +316,17 @@ def _swap_order(d: Tensor, rotation_invariant: bool) -> Tensor:
 
 
 def _raw_distance(a: Tensor, b: Tensor, w_r: float, w_theta: float) -> Tensor:
-    a, b = a.unsqueeze(-2), b.unsqueeze(-3)  # (..., Na, 1, 6), (..., 1, Nb, 6)
-    pos = (a[..., :2] - b[..., :2]).norm(dim=-1)
-    dth = (a[..., 2:4] - b[..., 2:4]).abs().remainder(math.pi)
-    ori = torch.minimum(dth, math.pi - dth).sum(-1)
+    """(..., Na, Nb) D of (..., Na, 6) and (..., Nb, 6) in the given segment orders. Per coordinate on
+    (Na, Nb) planes (reductions over a trailing pair are slow); ``min(d, pi - d) = pi/2 - |d - pi/2|`` for the
+    angle difference d in [0, pi) of angles reduced mod pi, logs of the lengths taken once per descriptor."""
+    h = math.pi / 2
+    ta, tb = a[..., 2:4].remainder(math.pi).unsqueeze(-2), b[..., 2:4].remainder(math.pi).unsqueeze(-3)
     tiny = torch.finfo(a.dtype).tiny
-    length = (a[..., 4:6].clamp_min(tiny).log() - b[..., 4:6].clamp_min(tiny).log()).abs().sum(-1)
+    la, lb = a[..., 4:6].clamp_min(tiny).log().unsqueeze(-2), b[..., 4:6].clamp_min(tiny).log().unsqueeze(-3)
+    ra, rb = a[..., :2].unsqueeze(-2), b[..., :2].unsqueeze(-3)
+    pos = torch.hypot(ra[..., 0] - rb[..., 0], ra[..., 1] - rb[..., 1])
+    ori = (h - ((ta[..., 0] - tb[..., 0]).abs() - h).abs()) + (h - ((ta[..., 1] - tb[..., 1]).abs() - h).abs())
+    length = (la[..., 0] - lb[..., 0]).abs() + (la[..., 1] - lb[..., 1]).abs()
     return w_r * pos + w_theta * ori + length
 
 

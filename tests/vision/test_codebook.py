@@ -87,3 +87,33 @@ def test_cluster_medoids_brute_force():
             assert med[c] == -1
         else:
             assert med[c] == members[np.argmin(dist[np.ix_(members, members)].sum(1))]
+
+
+def test_blocked_dissimilarities_give_the_same_codebook(monkeypatch):
+    # learn_codebook never holds the N x N dissimilarities: blocks of about chunk_elements (rows of N in the
+    # sequential leader pass). Small blocks must give the codebook of one block per step.
+    import graspnet_affordance.vision.codebook as cb
+
+    desc, _, _ = _planted(seed=3, n_types=5, per_type=40)
+    rng = np.random.default_rng(7)
+    noise = np.stack([np.cos(a := rng.uniform(-3, 3, 60)), np.sin(a), rng.uniform(0, np.pi, 60),
+                      rng.uniform(0, np.pi, 60), rng.uniform(0.3, 3, 60), rng.uniform(0.3, 3, 60)], 1)
+    desc = np.concatenate([desc, noise])  # 200 planted + 60 scattered (small clusters, singletons)
+    strength = torch.tensor(rng.uniform(0.2, 1.0, len(desc)))
+    whole = learn_codebook(desc, strength, threshold=1.5, chunk_elements=1 << 30)
+    sizes = []
+    real = cb.pas_distance
+
+    def spy(a, b, **kw):
+        out = real(a, b, **kw)
+        sizes.append(out.numel())
+        return out
+
+    monkeypatch.setattr(cb, "pas_distance", spy)
+    small = learn_codebook(desc, strength, threshold=1.5, chunk_elements=600)
+    assert max(sizes) <= 600 and len(sizes) > 3 * 20
+    assert torch.equal(small.medoid, whole.medoid) and torch.equal(small.size, whole.size)
+    torch.testing.assert_close(small.types, whole.types, rtol=0, atol=0)
+    assert len(whole) >= 5
+    with pytest.raises(ValueError, match="chunk_elements"):
+        learn_codebook(desc, threshold=1.5, chunk_elements=0)

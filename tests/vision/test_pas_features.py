@@ -207,6 +207,24 @@ def test_distance_tries_both_orders_near_the_ordering_boundary():
     assert strict[0, 0] == pytest.approx(_reference_distance(a, b_swapped))
 
 
+@pytest.mark.parametrize("rotation_invariant", [False, True])
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_distance_is_symmetric(dtype, rotation_invariant):
+    # learn_codebook computes each block of D in one direction only: D(a, b) must equal D(b, a) (to rounding),
+    # also where the order-ambiguity fallback applies (a quarter of these sit near the ordering boundary).
+    g = torch.Generator().manual_seed(0)
+    d = torch.rand(400, 6, generator=g, dtype=dtype)
+    d[:, :2] = d[:, :2] * 2 - 1
+    d[:, 2:4] *= 7  # angles beyond [0, pi) too
+    d[:, 4:] += 0.05
+    d[:100, 0] = 0.2 + (torch.rand(100, generator=g, dtype=dtype) - 0.5) * 0.05
+    d[100:150, 5] = d[100:150, 4] * (1 + (torch.rand(50, generator=g, dtype=dtype) - 0.5) * 0.05)
+    a, b = d[:170], d[170:]
+    ab = pas_distance(a, b, rotation_invariant=rotation_invariant)
+    torch.testing.assert_close(ab, pas_distance(b, a, rotation_invariant=rotation_invariant).T)
+    assert (ab > 0.05).float().mean() > 0.99  # not all zeros
+
+
 def test_distance_rejects_bad_shapes():
     with pytest.raises(ValueError):
         pas_distance(torch.zeros(3, 5), torch.zeros(2, 6))
