@@ -328,7 +328,9 @@ def run_visual_learning(ctx: RunContext, **overrides) -> dict:
     d = ctx.dataset()
     if "img_obj_left" not in d.images or not (np.asarray(d.images["img_obj_left"]) != "").any():
         raise UserError("visual_learning needs an imaged data set (run add_images / data with images)")
-    dm = ImageDataModule(d, workers=min(8, os.cpu_count() or 1))
+    dm = ImageDataModule(d, workers=min(8, os.cpu_count() or 1),
+                         bandwidth_unidirectional=float(opts["bandwidth_unidirectional"]),
+                         bandwidth_symmetric=float(opts["bandwidth_symmetric"]))
     dm.setup()
     split = object_split(d, int(ctx.cfg.data.get("test_object", 0)))
     train = {o for s in split.values() for o in s["train"]}
