@@ -40,7 +40,7 @@ import torch
 from graspnet_affordance import geometry as G
 from graspnet_affordance.assessment import project_to_girdle
 from graspnet_affordance.data.format import Camera, read_dataset
-from graspnet_affordance.tasks.visual_learning import DEFAULTS, PAS_OPTIONS, match_bank, match_options
+from graspnet_affordance.tasks.visual_learning import DEFAULTS, PAS_OPTIONS, match_bank, match_options, shadow_model
 from graspnet_affordance.vision.codebook import PASCodebook
 from graspnet_affordance.vision.contact import suppress_background
 from graspnet_affordance.vision.pas import extract_pas
@@ -144,7 +144,7 @@ class GraspProposer:
 
     def _contours(self, image, background):
         if background is not None:
-            image = suppress_background(image, background)
+            image = suppress_background(image, background, shadow=shadow_model(self.options))
         return extract_pas(image, **{k: self.options[k] for k in PAS_OPTIONS})
 
     def match(self, left, right, background_left=None, background_right=None, category: str | None = None,

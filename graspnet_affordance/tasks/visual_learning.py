@@ -30,7 +30,7 @@ from graspnet_affordance.matching.tps import scaled_system, tps_system
 from graspnet_affordance.matching.tps_rpm import AnnealState, TPSRPMConfig, tps_rpm
 from graspnet_affordance.tasks.base import RunContext, log, progress
 from graspnet_affordance.vision.codebook import learn_codebook, soft_assign
-from graspnet_affordance.vision.contact import read_rgb, suppress_background
+from graspnet_affordance.vision.contact import ColourModel, read_rgb, suppress_background
 from graspnet_affordance.vision.filtering import energy_filter, sweep_thresholds
 from graspnet_affordance.vision.pas import extract_pas
 from graspnet_affordance.vision.shape_model import (
@@ -76,8 +76,16 @@ def object_contours(d, col: str, i: int, opts: dict):
     img = read_rgb(d.image_path(col, i), d.sample_id[i], col)
     if opts.get("suppress_background", True):
         bg = col.replace("img_obj_", "img_bg_")
-        img = suppress_background(img, read_rgb(d.image_path(bg, i), d.sample_id[i], bg))
+        img = suppress_background(img, read_rgb(d.image_path(bg, i), d.sample_id[i], bg), shadow=shadow_model(opts))
     return extract_pas(img, **{k: opts.get(k, v) for k, v in PAS_OPTIONS.items()})
+
+
+def shadow_model(opts: dict) -> ColourModel | None:
+    """The shadow colour model background suppression uses: ``opts["shadow_model"]`` (a
+    :meth:`ColourModel.to_dict`, put there from the data set's ``vision.shadow_model`` when
+    ``suppress_shadow`` is on, and saved with the bank's options), else None."""
+    m = opts.get("shadow_model") if opts.get("suppress_shadow", False) else None
+    return ColourModel.from_dict(m) if m else None
 
 
 class BankMatch(NamedTuple):
@@ -328,6 +336,11 @@ def run_visual_learning(ctx: RunContext, **overrides) -> dict:
     d = ctx.dataset()
     if "img_obj_left" not in d.images or not (np.asarray(d.images["img_obj_left"]) != "").any():
         raise UserError("visual_learning needs an imaged data set (run add_images / data with images)")
+    if opts["suppress_shadow"]:
+        model = (d.meta.get("vision") or {}).get("shadow_model")
+        if not model:
+            raise UserError("visual_learning.suppress_shadow: the data set has no vision.shadow_model in its meta")
+        opts["shadow_model"] = model
     dm = ImageDataModule(d, workers=min(8, os.cpu_count() or 1),
                          bandwidth_unidirectional=float(opts["bandwidth_unidirectional"]),
                          bandwidth_symmetric=float(opts["bandwidth_symmetric"]))

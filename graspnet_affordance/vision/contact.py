@@ -190,12 +190,16 @@ class ImageProblem(ValueError):
 
 
 def suppress_background(image: np.ndarray, background: np.ndarray, threshold: float = 20.0, grow: int = 5,
-                        fill: int = 128) -> np.ndarray:
+                        fill: int = 128, shadow: ColourModel | None = None,
+                        shadow_threshold: float = 9.0) -> np.ndarray:
     """The image with everything that matches the background set to a flat grey.
 
     Edges of the table texture and of static clutter vanish, the object's outline stays (it now
     borders the grey). Object pixels: max channel difference to the background above ``threshold``,
     opened with a 3x3 square and grown by a ``grow`` x ``grow`` square so the outline is kept whole.
+    With a ``shadow`` model (on :func:`shadow_features`), pixels it explains (squared Mahalanobis
+    distance at most ``shadow_threshold``) count as background too: the object's cast shadow, a
+    darkening of the table with its chroma kept, goes grey with the table.
 
     Args:
         image, background: (H, W, 3) uint8 of one camera.
@@ -204,6 +208,8 @@ def suppress_background(image: np.ndarray, background: np.ndarray, threshold: fl
     """
     _check_images(image, background)
     fg = np.abs(image.astype(np.int16) - background.astype(np.int16)).max(-1) > threshold
+    if shadow is not None:
+        fg &= shadow.mahalanobis2(shadow_features(image, background)) > shadow_threshold
     fg = cv2.morphologyEx(fg.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
     if grow > 1:
         fg = cv2.dilate(fg, np.ones((grow, grow), np.uint8))
