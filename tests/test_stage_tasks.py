@@ -169,3 +169,32 @@ def test_visual_learning_learns_filters_and_saves_a_bank(tmp_path):
     done = json.loads((tmp_path / "visual_learning" / "done.json").read_text())
     kept = sum(m["kept"] for m in bank["models"])
     assert (done["models_learned"], done["after_kappa"]) == (len(bank["models"]), kept)
+
+
+def test_visual_learning_with_shadow_suppression_saves_the_model_for_the_proposer(tmp_path):
+    # suppress_shadow: the data set's shadow model travels with the bank's options, and the proposer built
+    # from the run greys out test images with it; a data set without one is a clear error.
+    from graspnet_affordance.errors import UserError
+    from graspnet_affordance.proposer import GraspProposer
+    from graspnet_affordance.tasks.visual_learning import run_visual_learning, shadow_model
+    from graspnet_affordance.vision.contact import ColourModel
+
+    overrides = ["data.synthetic.categories=[mug]", "data.synthetic.objects_per_category=3",
+                 "data.synthetic.views_per_type=8", "progress=false", "visual_learning.figures=false",
+                 "visual_learning.max_validation_images=4", "visual_learning.min_fragments=2",
+                 "visual_learning.suppress_shadow=true"]
+    ctx = RunContext(config(overrides), tmp_path / "run")
+    run_visual_learning(ctx)
+    data = ctx.dataset()
+    ctx.close()
+    opts = json.loads((tmp_path / "run" / "visual_learning" / "bank.json").read_text())["options"]
+    assert opts["shadow_model"] == data.meta["vision"]["shadow_model"]
+    model = shadow_model(GraspProposer.from_run(tmp_path / "run", camera=data.camera).options)
+    assert isinstance(model, ColourModel)
+    np.testing.assert_allclose(model.mean, data.meta["vision"]["shadow_model"]["mean"])
+    assert shadow_model({**opts, "suppress_shadow": False}) is None
+    ctx = RunContext(config(overrides), tmp_path / "bare")
+    ctx.dataset().meta["vision"].pop("shadow_model")
+    with pytest.raises(UserError, match="shadow_model"):
+        run_visual_learning(ctx)
+    ctx.close()

@@ -57,6 +57,33 @@ def test_suppress_background_keeps_the_object_and_flattens_the_rest():
         suppress_background(img, stripes[:, :10])
 
 
+def test_shadow_model_greys_out_the_cast_shadow():
+    # A dark object and its cast shadow (the striped table at 55 % brightness, chroma kept): with the shadow
+    # model the shadow goes grey with the table and its outline edges vanish; the object stays whole.
+    from graspnet_affordance.vision.contact import shadow_features
+
+    rng = np.random.default_rng(3)
+    H, W = 120, 160
+    stripes = np.zeros((H, W, 3), np.uint8)
+    stripes[:] = (120, 90, 60)
+    stripes[:, (np.arange(W) // 6 % 2) == 1] = (150, 110, 75)
+    img = stripes.copy()
+    img[20:70, 40:80] = (40, 40, 160)  # the object
+    shadow = (slice(70, 100), slice(30, 110))
+    img[shadow] = (stripes[shadow] * 0.55).astype(np.uint8)
+    img = np.clip(img.astype(int) + rng.integers(-2, 3, img.shape), 0, 255).astype(np.uint8)
+    train = stripes[::3, ::3].reshape(-1, 3)  # labelled shadow pixels: darkened 40-50 %, with the image noise
+    dark = (train * rng.uniform(0.5, 0.6, (len(train), 1))).astype(int) + rng.integers(-2, 3, train.shape)
+    model = fit_colour_model(shadow_features(dark, train))
+    plain, cleaned = suppress_background(img, stripes), suppress_background(img, stripes, shadow=model)
+    inner = (slice(74, 96), slice(34, 106))  # the shadow beyond the grown border
+    assert (plain[inner] != 128).all(-1).mean() > 0.95  # without the model the shadow is kept as object
+    assert (cleaned[inner] == 128).all()
+    assert (cleaned[20:70, 40:80] == img[20:70, 40:80]).all()
+    grad = np.abs(np.diff(cleaned[..., 0].astype(int), axis=0))
+    assert grad[97:102, 34:106].max() == 0  # the shadow's lower edge is gone
+
+
 def test_planted_overlap_is_found():
     rng = np.random.default_rng(0)
     bg, obj, grasp = _planted(rng)
