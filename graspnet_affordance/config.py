@@ -84,7 +84,7 @@ class VisualLearningConfig:
     context: float = 1.0  # without object poses: the grasp-region box widened by this (x size)
     min_window: float = 48.0  # and at least this many pixels wide and high
     suppress_background: bool = True  # PAS from the object image with the triplet's background greyed out
-    suppress_shadow: bool = False  # ... and the object's cast shadow (the data set's shadow colour model)
+    suppress_shadow: bool = True  # ... and the object's cast shadow (the data set's shadow colour model, if any)
     low: float = 0.02  # edge thresholds, smoothing and segment lengths of PAS extraction (320 x 240 images)
     high: float = 0.05
     sigma: float = 0.8

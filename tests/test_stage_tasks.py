@@ -171,10 +171,9 @@ def test_visual_learning_learns_filters_and_saves_a_bank(tmp_path):
     assert (done["models_learned"], done["after_kappa"]) == (len(bank["models"]), kept)
 
 
-def test_visual_learning_with_shadow_suppression_saves_the_model_for_the_proposer(tmp_path):
+def test_visual_learning_with_shadow_suppression_saves_the_model_for_the_proposer(tmp_path, caplog):
     # suppress_shadow: the data set's shadow model travels with the bank's options, and the proposer built
-    # from the run greys out test images with it; a data set without one is a clear error.
-    from graspnet_affordance.errors import UserError
+    # from the run greys out test images with it; a data set without one gets a warning and no model.
     from graspnet_affordance.proposer import GraspProposer
     from graspnet_affordance.tasks.visual_learning import run_visual_learning, shadow_model
     from graspnet_affordance.vision.contact import ColourModel
@@ -195,6 +194,9 @@ def test_visual_learning_with_shadow_suppression_saves_the_model_for_the_propose
     assert shadow_model({**opts, "suppress_shadow": False}) is None
     ctx = RunContext(config(overrides), tmp_path / "bare")
     ctx.dataset().meta["vision"].pop("shadow_model")
-    with pytest.raises(UserError, match="shadow_model"):
+    with caplog.at_level("WARNING", logger="graspnet_affordance"):
         run_visual_learning(ctx)
     ctx.close()
+    assert "no vision.shadow_model" in caplog.text
+    bare = json.loads((tmp_path / "bare" / "visual_learning" / "bank.json").read_text())["options"]
+    assert "shadow_model" not in bare and shadow_model(bare) is None

@@ -338,9 +338,11 @@ def run_visual_learning(ctx: RunContext, **overrides) -> dict:
         raise UserError("visual_learning needs an imaged data set (run add_images / data with images)")
     if opts["suppress_shadow"]:
         model = (d.meta.get("vision") or {}).get("shadow_model")
-        if not model:
-            raise UserError("visual_learning.suppress_shadow: the data set has no vision.shadow_model in its meta")
-        opts["shadow_model"] = model
+        if model:
+            opts["shadow_model"] = model
+        else:
+            log.warning("visual_learning.suppress_shadow: the data set has no vision.shadow_model in its meta; "
+                        "cast shadows are kept (background suppression only)")
     dm = ImageDataModule(d, workers=min(8, os.cpu_count() or 1),
                          bandwidth_unidirectional=float(opts["bandwidth_unidirectional"]),
                          bandwidth_symmetric=float(opts["bandwidth_symmetric"]))
