@@ -148,7 +148,9 @@ def test_evaluate_on_a_tiny_imaged_set(tmp_path):
     # the right image is matched only for the models above the threshold (propose keeps no other)
     args = (img["left"], img["right"], bg["left"], bg["right"], "mug")
     ids, every, box_every = proposer.match(*args)
-    cut = float(every[:, 0][torch.isfinite(every[:, 0])].median())
+    finite = torch.sort(every[:, 0][torch.isfinite(every[:, 0])]).values
+    assert len(finite) >= 1 and len(every) >= 2
+    cut = float((finite[-1] + finite[-2]) / 2) if len(finite) >= 2 else float(finite[-1]) - 1.0  # between two
     _, some, box_some = proposer.match(*args, threshold=cut)
     above = every[:, 0] > cut
     assert above.any() and (~above).any()
