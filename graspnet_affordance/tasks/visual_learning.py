@@ -37,6 +37,7 @@ from graspnet_affordance.vision.shape_model import (
     ShapeModelParams,
     deformation_at_scale,
     fragment_from_contours,
+    fragment_window,
     learn_shape_models,
     sample_segments,
 )
@@ -269,9 +270,12 @@ def match_bank(models: list[dict], contours, book, hypotheses: int = 3, scale_ra
     return BankMatch(*(x.to(torch.float64) for x in out))
 
 
-def _figures(ctx, d, region_boxes, models, meta, keep1, keep2, sweep, groups, gidx, opts, out) -> None:
+def _figures(ctx, d, region_boxes, models, meta, keep1, keep2, sweep, groups, gidx, opts, out, window) -> None:
     """Fig. 7.4 (models over a training fragment, per category), Fig. 7.5 (criterion vs threshold per
-    grasp type), model counts per filter step: PNGs in ``out`` and the same in TensorBoard."""
+    grasp type), model counts per filter step: PNGs in ``out`` and the same in TensorBoard.
+
+    ``window(r)``: the fragment window of row r in pixels (None: from the box), as learning used it, so
+    each model is drawn in the frame of that training fragment (origin the box centre, unit its diagonal)."""
     from graspnet_affordance import plots
 
     w = ctx.writer
@@ -291,8 +295,7 @@ def _figures(ctx, d, region_boxes, models, meta, keep1, keep2, sweep, groups, gi
             box = region_boxes[r, 0]
             img = read_rgb(d.image_path("img_obj_left", r), d.sample_id[r], "img_obj_left")
             m = models[i]
-            size = np.asarray(box[2:], float) - box[:2]
-            unit = float(np.hypot(*np.maximum(size * (1 + opts["context"]), opts["min_window"])))
+            unit = float(np.hypot(*fragment_window(box, opts["context"], opts["min_window"], window(r))))
             state = "kept" if bool(keep2[i]) else ("step II drop" if bool(keep1[i]) else "step I drop")
             panels.append({"image": img, "box": np.asarray(box, float), "unit": unit, "points": m["points"].numpy(),
                            "orientation": m["orientation"].numpy(),
@@ -452,7 +455,8 @@ def run_visual_learning(ctx: RunContext, **overrides) -> dict:
         for step, key in enumerate(("learned", "after_energy", "after_kappa")):
             w.add_scalar(f"visual_learning_models/{g}", counts[g][key], step)
     if opts["figures"] and M:
-        _figures(ctx, d, dm.region_boxes, models, meta, keep1, keep2, sweep, groups, gidx, opts, out / "figures")
+        _figures(ctx, d, dm.region_boxes, models, meta, keep1, keep2, sweep, groups, gidx, opts, out / "figures",
+                 window)
     log.info("visual learning: %s", {k: summary[k] for k in ("models_learned", "after_energy", "after_kappa")})
     ctx.mark_done(STAGE, summary, started)
     return summary

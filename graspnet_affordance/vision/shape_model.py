@@ -46,8 +46,8 @@ from graspnet_affordance.matching.tps_rpm import tps_rpm
 from graspnet_affordance.vision.codebook import PASCodebook, soft_assign
 from graspnet_affordance.vision.pas import ImageContours, PASImage
 
-__all__ = ["Fragment", "ShapeModelParams", "fragment_from_contours", "sample_segments", "learn_shape_models",
-           "deformation_at_scale", "back_match", "BACK_MATCH"]
+__all__ = ["Fragment", "ShapeModelParams", "fragment_from_contours", "fragment_window", "sample_segments",
+           "learn_shape_models", "deformation_at_scale", "back_match", "BACK_MATCH"]
 
 # Back-matching starts from the box placement, so annealing starts colder than Chui's generic setting.
 BACK_MATCH = dict(t_init=0.02, t_final=0.001, anneal_rate=0.85, orientation_weight=1.0)
@@ -105,6 +105,15 @@ def sample_segments(back: np.ndarray, front: np.ndarray, n: int = 6) -> tuple[np
     return pts, np.mod(np.arctan2(d[:, 1], d[:, 0]), np.pi)
 
 
+def fragment_window(box: np.ndarray, context: float = 0.0, min_window: float = 0.0,
+                    window: float | None = None) -> np.ndarray:
+    """(2,) width and height in pixels of the fragment window of ``fragment_from_contours`` around ``box``."""
+    box = np.asarray(box, float)
+    if window is not None:
+        return np.full(2, float(window))
+    return np.maximum((box[2:] - box[:2]) * (1 + context), min_window)
+
+
 def fragment_from_contours(c: ImageContours | PASImage, box: np.ndarray, margin: float = 0.1, context: float = 0.0,
                            min_window: float = 0.0, window: float | None = None, per_segment: int = 6,
                            dtype=torch.float64) -> Fragment:
@@ -129,7 +138,7 @@ def fragment_from_contours(c: ImageContours | PASImage, box: np.ndarray, margin:
     size = box[2:] - box[:2]
     if not (size > 0).all():
         raise ValueError(f"box must have positive size, got {box}")
-    window = np.full(2, float(window)) if window is not None else np.maximum(size * (1 + context), min_window)
+    window = fragment_window(box, context, min_window, window)
     diag = float(np.hypot(*window))
     half = window / 2 * (1 + margin)
     seg = c.segments

@@ -11,6 +11,7 @@ from graspnet_affordance.vision.pas import extract_pas
 from graspnet_affordance.vision.shape_model import (
     deformation_at_scale,
     fragment_from_contours,
+    fragment_window,
     learn_shape_models,
 )
 
@@ -256,6 +257,14 @@ def test_fragment_window_fixes_the_frame_whatever_the_box():
     assert box.diagonal == pytest.approx(30 * np.sqrt(2))
     wide = fragment_from_contours(c, np.array([95.0, 75, 105, 85]), context=1.0, min_window=48.0)
     assert wide.diagonal == pytest.approx(48 * np.sqrt(2))
+    # fragment_window gives the frame (the figures draw models with it): its diagonal is the fragment's
+    for f, args in ((small, (0.0, 0.0, 60.0)), (box, ()), (wide, (1.0, 48.0))):
+        b = np.array([95.0, 75, 105, 85]) if f is not box else np.array([85.0, 65, 115, 95])
+        assert np.hypot(*fragment_window(b, *args)) == pytest.approx(f.diagonal)
+    # ... and maps the frame back to pixels: the points lie on the drawn rectangle's outline
+    px = np.array([100.0, 80]) + small.diagonal * small.points.numpy()
+    on_edge = np.minimum(np.abs(px[:, 0:1] - [70, 130]).min(1), np.abs(px[:, 1:2] - [50, 110]).min(1))
+    assert len(px) > 20 and on_edge.max() < 2.5
     with pytest.raises(ValueError):
         fragment_from_contours(c, np.array([10.0, 10, 10, 20]))
 
