@@ -79,7 +79,7 @@ class VisualLearningConfig:
     min_fragments: int = 3  # an aspect cluster needs this many training images to learn a model
     bandwidth_unidirectional: float = 0.45  # aspect clustering (mean shift, §7.1): 6-D chordal bandwidth,
     bandwidth_symmetric: float = 0.26  # and latitude bandwidth [rad] of rotationally symmetric types
-    part_region: float = 0.0  # model parts only in the grasp-region box scaled by this about its centre (0: anywhere)
+    part_region: float = 2.0  # model parts only in the grasp-region box scaled by this about its centre (0: anywhere)
     window_metres: float = 0.15  # a fragment's window: this size at the object's depth (0: from the box)
     context: float = 1.0  # without object poses: the grasp-region box widened by this (x size)
     min_window: float = 48.0  # and at least this many pixels wide and high

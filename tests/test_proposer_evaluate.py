@@ -106,7 +106,8 @@ def test_evaluate_on_a_tiny_imaged_set(tmp_path):
 
     overrides = ["data.synthetic.categories=[mug]", "data.synthetic.objects_per_category=3",
                  "data.synthetic.views_per_type=8", "progress=false", "visual_learning.max_validation_images=8",
-                 "visual_learning.min_fragments=2", "visual_learning.kappa_threshold=-1", "evaluate.draws=5"]
+                 "visual_learning.min_fragments=2", "visual_learning.kappa_threshold=-1", "evaluate.draws=5",
+                 "visual_learning.part_region=0"]  # parts anywhere: this tiny set then learns >= 2 models (1 at 2.0)
     cfg = config(overrides)
     ctx = RunContext(cfg, tmp_path)
     import shutil
