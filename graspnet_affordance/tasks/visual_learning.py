@@ -37,8 +37,8 @@ from graspnet_affordance.vision.shape_model import (
     ShapeModelParams,
     deformation_at_scale,
     fragment_from_contours,
-    fragment_window,
     learn_shape_models,
+    match_onto,
     sample_segments,
 )
 
@@ -270,12 +270,14 @@ def match_bank(models: list[dict], contours, book, hypotheses: int = 3, scale_ra
     return BankMatch(*(x.to(torch.float64) for x in out))
 
 
-def _figures(ctx, d, region_boxes, models, meta, keep1, keep2, sweep, groups, gidx, opts, out, window) -> None:
+def _figures(ctx, d, region_boxes, models, meta, keep1, keep2, sweep, groups, gidx, opts, out, window, contours,
+             params) -> None:
     """Fig. 7.4 (models over a training fragment, per category), Fig. 7.5 (criterion vs threshold per
     grasp type), model counts per filter step: PNGs in ``out`` and the same in TensorBoard.
 
-    ``window(r)``: the fragment window of row r in pixels (None: from the box), as learning used it, so
-    each model is drawn in the frame of that training fragment (origin the box centre, unit its diagonal)."""
+    Each model is drawn matched onto one of its training fragments (``match_onto``: the back-matching whose
+    energies make its mean energy), in that fragment's frame: ``window(r)`` the window of row r in pixels as
+    learning used it (None: from the box), ``contours(col, r)`` its contours, ``params`` learning's."""
     from graspnet_affordance import plots
 
     w = ctx.writer
@@ -287,7 +289,7 @@ def _figures(ctx, d, region_boxes, models, meta, keep1, keep2, sweep, groups, gi
         for i in ids:
             by_type.setdefault(meta[i]["group"], []).append(i)
         order = [v[k] for k in range(max(len(v) for v in by_type.values())) for v in by_type.values() if k < len(v)]
-        panels = []
+        panels, frags, shown = [], [], []
         for i in order[:12]:
             r = next((r for r in meta[i]["rows"] if np.isfinite(region_boxes[r, 0]).all()), None)
             if r is None:
@@ -295,13 +297,19 @@ def _figures(ctx, d, region_boxes, models, meta, keep1, keep2, sweep, groups, gi
             box = region_boxes[r, 0]
             img = read_rgb(d.image_path("img_obj_left", r), d.sample_id[r], "img_obj_left")
             m = models[i]
-            unit = float(np.hypot(*fragment_window(box, opts["context"], opts["min_window"], window(r))))
+            frags.append(fragment_from_contours(contours("img_obj_left", r), box, context=opts["context"],
+                                                min_window=opts["min_window"], window=window(r)))
+            shown.append(i)
             state = "kept" if bool(keep2[i]) else ("step II drop" if bool(keep1[i]) else "step I drop")
-            panels.append({"image": img, "box": np.asarray(box, float), "unit": unit, "points": m["points"].numpy(),
+            panels.append({"image": img, "box": np.asarray(box, float), "unit": frags[-1].diagonal,
                            "orientation": m["orientation"].numpy(),
                            "label": f"{meta[i]['group'].partition('/')[2]} a{meta[i]['cluster']}\n"
                                     f"E={m['mean_energy']:.3f} {state}"})
-        fig = plots.shape_model_montage(panels, 4, f"{cat}: shape models over a training image (green)")
+        matched = match_onto([models[i]["points"] for i in shown], [models[i]["orientation"] for i in shown], frags,
+                             params)
+        for panel, pts in zip(panels, matched, strict=True):
+            panel["points"] = pts.numpy()
+        fig = plots.shape_model_montage(panels, 4, f"{cat}: shape models matched onto a training image (green)")
         w.add_figure(f"visual_learning_models/{cat}", fig, 0, close=False)
         plots.save(fig, out / f"models_{cat}.png")
     label = "Cohen's kappa" if opts["measure"] == "kappa" else "KSD"
@@ -456,7 +464,7 @@ def run_visual_learning(ctx: RunContext, **overrides) -> dict:
             w.add_scalar(f"visual_learning_models/{g}", counts[g][key], step)
     if opts["figures"] and M:
         _figures(ctx, d, dm.region_boxes, models, meta, keep1, keep2, sweep, groups, gidx, opts, out / "figures",
-                 window)
+                 window, contours, params)
     log.info("visual learning: %s", {k: summary[k] for k in ("models_learned", "after_energy", "after_kappa")})
     ctx.mark_done(STAGE, summary, started)
     return summary

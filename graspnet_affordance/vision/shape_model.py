@@ -47,7 +47,7 @@ from graspnet_affordance.vision.codebook import PASCodebook, soft_assign
 from graspnet_affordance.vision.pas import ImageContours, PASImage
 
 __all__ = ["Fragment", "ShapeModelParams", "fragment_from_contours", "fragment_window", "sample_segments",
-           "learn_shape_models", "deformation_at_scale", "back_match", "BACK_MATCH"]
+           "learn_shape_models", "deformation_at_scale", "back_match", "match_onto", "BACK_MATCH"]
 
 # Back-matching starts from the box placement, so annealing starts colder than Chui's generic setting.
 BACK_MATCH = dict(t_init=0.02, t_final=0.001, anneal_rate=0.85, orientation_weight=1.0)
@@ -191,6 +191,26 @@ def back_match(points: Tensor, orient: Tensor, mask: Tensor, owner: Tensor, frag
     res = tps_rpm(points[owner], scene, mask[owner], smask, model_orientation=orient[owner],
                   scene_orientation=sori, deformation=deformation, **{**BACK_MATCH, **config})
     return res, scene, smask
+
+
+def match_onto(points: list[Tensor], orient: list[Tensor], fragments: list[Fragment],
+               params: ShapeModelParams | None = None) -> list[Tensor]:
+    """Model i matched onto fragment i (the back-matching of learning: TPS-RPM from the box placement).
+
+    Args:
+        points: per model (K_i, 2) points and orient (K_i,) orientations, in the fragments' frame;
+        fragments: one per model.
+    Returns:
+        per model the (K_i, 2) warped points, in the fragment's frame (what its energy was measured on).
+    """
+    if not (len(points) == len(orient) == len(fragments)):
+        raise ValueError(f"match_onto: {len(points)} models, {len(orient)} orientations, {len(fragments)} fragments")
+    if not points:
+        return []
+    pts, mask = _pad(list(points))
+    ori, _ = _pad(list(orient))
+    res, _, _ = back_match(pts, ori, mask, torch.arange(len(points)), fragments, params or ShapeModelParams())
+    return [res.warped[i, : len(q)] for i, q in enumerate(points)]
 
 
 def _parts(frags: list[Fragment], owner: Tensor, n_models: int, book: PASCodebook, p: ShapeModelParams,

@@ -13,6 +13,7 @@ from graspnet_affordance.vision.shape_model import (
     fragment_from_contours,
     fragment_window,
     learn_shape_models,
+    match_onto,
 )
 
 # A cup-like outline in box units (box = [-0.5, 0.5] x [-0.35, 0.35] scaled below), as a closed polyline.
@@ -335,3 +336,28 @@ def test_light_contours_give_the_same_fragments_and_matches():
     for x, y in zip(m_full, m_light, strict=True):
         torch.testing.assert_close(x, y, rtol=0, atol=0, equal_nan=True)
     assert len(pickle.dumps(light[3])) < 0.2 * len(pickle.dumps(full[3]))
+
+
+def test_match_onto_puts_the_model_on_the_fragments_edges():
+    # The figures draw each model matched onto a training fragment: on a fragment whose shape is stretched
+    # and moved against its box, the matched points lie on the drawn outline, the model's own do not.
+    frags = [fragment_from_contours(extract_pas(img), box) for img, box in _fragments(12, 0)]
+    book = learn_codebook(torch.cat([f.pas_descriptor for f in frags]), torch.cat([f.pas_strength for f in frags]),
+                          threshold=1.0, max_types=30)
+    (model,) = learn_shape_models([frags], book)
+    img = np.full((160, 200), 40, np.uint8)
+    diag, centre = 120.0, np.array([100.0, 80.0])
+    drawn = SHAPE * [1.2, 0.9] + [0.06, -0.04]  # in box units about the box centre
+    cv2.polylines(img, [(centre + drawn * diag).round().astype(np.int32)], True, 220, 2)
+    size = np.array([0.8, 0.6]) * diag / np.hypot(0.8, 0.6)
+    frag = fragment_from_contours(extract_pas(img), np.concatenate([centre - size / 2, centre + size / 2]))
+    (warped,) = match_onto([model["points"]], [model["orientation"]], [frag])
+    assert warped.shape == model["points"].shape
+    before = _polyline_distance(model["points"].numpy(), drawn)
+    after = _polyline_distance(warped.numpy(), drawn)
+    # (the 2 px line's edgels lie about 1 px = 0.008 units off its centre line)
+    assert np.median(after) < 0.015 and np.median(after) < 0.4 * np.median(before), (np.median(after),
+                                                                                      np.median(before))
+    assert match_onto([], [], []) == []
+    with pytest.raises(ValueError, match="match_onto"):
+        match_onto([model["points"]], [], [frag])
