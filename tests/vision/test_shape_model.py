@@ -48,6 +48,15 @@ def _fragments(n, seed):
     return out
 
 
+def _drawn_model():
+    """A model learned from 12 drawn fragments of SHAPE with clutter: (fragments, codebook, model)."""
+    frags = [fragment_from_contours(extract_pas(img), box) for img, box in _fragments(12, 0)]
+    book = learn_codebook(torch.cat([f.pas_descriptor for f in frags]), torch.cat([f.pas_strength for f in frags]),
+                          threshold=1.0, max_types=30)
+    (model,) = learn_shape_models([frags], book)
+    return frags, book, model
+
+
 def test_model_points_lie_on_the_planted_shape():
     frags = []
     for img, box in _fragments(12, 0):
@@ -163,10 +172,7 @@ def test_learned_model_finds_the_shape_in_a_new_image():
     from graspnet_affordance.tasks.visual_learning import match_bank
     from graspnet_affordance.vision.boxes import box_iou
 
-    frags = [fragment_from_contours(extract_pas(img), box) for img, box in _fragments(12, 0)]
-    book = learn_codebook(torch.cat([f.pas_descriptor for f in frags]), torch.cat([f.pas_strength for f in frags]),
-                          threshold=1.0, max_types=30)
-    (model,) = learn_shape_models([frags], book)
+    frags, book, model = _drawn_model()
     rng = np.random.default_rng(5)
     ious = []
     for _ in range(4):
@@ -189,10 +195,7 @@ def test_seed_pruning_finishes_the_best_seeds_of_each_model():
     # must be that seed's full match (match_bank from that seed alone), for each model of a batch.
     from graspnet_affordance.tasks.visual_learning import match_bank
 
-    frags = [fragment_from_contours(extract_pas(img), box) for img, box in _fragments(12, 0)]
-    book = learn_codebook(torch.cat([f.pas_descriptor for f in frags]), torch.cat([f.pas_strength for f in frags]),
-                          threshold=1.0, max_types=30)
-    (model,) = learn_shape_models([frags], book)
+    frags, book, model = _drawn_model()
     shifted = {**model, "points": model["points"] * 1.1, "region": model["region"] * 1.1}
     img = np.full((240, 320), 40, np.uint8)
     cv2.polylines(img, [(np.array([160.0, 120.0]) + SHAPE * 120).round().astype(np.int32)], True, 220, 2)
@@ -215,10 +218,7 @@ def test_region_box_moves_at_most_max_box_shift_from_its_seed():
     # where the seed put it (0; then it is the seed's box), its size unchanged.
     from graspnet_affordance.tasks.visual_learning import match_bank
 
-    frags = [fragment_from_contours(extract_pas(img), box) for img, box in _fragments(12, 0)]
-    book = learn_codebook(torch.cat([f.pas_descriptor for f in frags]), torch.cat([f.pas_strength for f in frags]),
-                          threshold=1.0, max_types=30)
-    (model,) = learn_shape_models([frags], book)
+    frags, book, model = _drawn_model()
     img = np.full((240, 320), 40, np.uint8)
     cv2.polylines(img, [(np.array([160.0, 120.0]) + SHAPE * 120).round().astype(np.int32)], True, 220, 2)
     c = extract_pas(img)
@@ -278,10 +278,7 @@ def test_a_models_match_does_not_depend_on_the_rest_of_the_batch_nor_on_missing_
     # float64 so that the comparisons across batch shapes are tight.
     from graspnet_affordance.tasks.visual_learning import match_bank
 
-    frags = [fragment_from_contours(extract_pas(img), box) for img, box in _fragments(12, 0)]
-    book = learn_codebook(torch.cat([f.pas_descriptor for f in frags]), torch.cat([f.pas_strength for f in frags]),
-                          threshold=1.0, max_types=30)
-    (model,) = learn_shape_models([frags], book)
+    frags, book, model = _drawn_model()
     big = {**model, "part_scale": model["part_scale"] / 1.5}  # its seeds are 1.5x larger
     img = np.full((240, 320), 40, np.uint8)
     cv2.polylines(img, [(np.array([160.0, 120.0]) + SHAPE * 120).round().astype(np.int32)], True, 220, 2)
@@ -341,10 +338,7 @@ def test_light_contours_give_the_same_fragments_and_matches():
 def test_match_onto_puts_the_model_on_the_fragments_edges():
     # The figures draw each model matched onto a training fragment: on a fragment whose shape is stretched
     # and moved against its box, the matched points lie on the drawn outline, the model's own do not.
-    frags = [fragment_from_contours(extract_pas(img), box) for img, box in _fragments(12, 0)]
-    book = learn_codebook(torch.cat([f.pas_descriptor for f in frags]), torch.cat([f.pas_strength for f in frags]),
-                          threshold=1.0, max_types=30)
-    (model,) = learn_shape_models([frags], book)
+    frags, book, model = _drawn_model()
     img = np.full((160, 200), 40, np.uint8)
     diag, centre = 120.0, np.array([100.0, 80.0])
     drawn = SHAPE * [1.2, 0.9] + [0.06, -0.04]  # in box units about the box centre
