@@ -270,14 +270,14 @@ def match_bank(models: list[dict], contours, book, hypotheses: int = 3, scale_ra
     return BankMatch(*(x.to(torch.float64) for x in out))
 
 
-def _figures(ctx, d, region_boxes, models, meta, keep1, keep2, sweep, groups, gidx, opts, out, window, contours,
+def _figures(ctx, d, region_boxes, models, meta, keep1, keep2, sweep, groups, gidx, opts, out, fragment,
              params) -> None:
     """Fig. 7.4 (models over a training fragment, per category), Fig. 7.5 (criterion vs threshold per
     grasp type), model counts per filter step: PNGs in ``out`` and the same in TensorBoard.
 
     Each model is drawn matched onto one of its training fragments (``match_onto``: the back-matching whose
-    energies make its mean energy), in that fragment's frame: ``window(r)`` the window of row r in pixels as
-    learning used it (None: from the box), ``contours(col, r)`` its contours, ``params`` learning's."""
+    energies make its mean energy), in that fragment's frame: ``fragment(r, 0)`` the left-image fragment of
+    row r as learning built it, ``params`` learning's."""
     from graspnet_affordance import plots
 
     w = ctx.writer
@@ -297,8 +297,7 @@ def _figures(ctx, d, region_boxes, models, meta, keep1, keep2, sweep, groups, gi
             box = region_boxes[r, 0]
             img = read_rgb(d.image_path("img_obj_left", r), d.sample_id[r], "img_obj_left")
             m = models[i]
-            frags.append(fragment_from_contours(contours("img_obj_left", r), box, context=opts["context"],
-                                                min_window=opts["min_window"], window=window(r)))
+            frags.append(fragment(r, 0))
             shown.append(i)
             state = "kept" if bool(keep2[i]) else ("step II drop" if bool(keep1[i]) else "step I drop")
             panels.append({"image": img, "box": np.asarray(box, float), "unit": frags[-1].diagonal,
@@ -376,14 +375,18 @@ def run_visual_learning(ctx: RunContext, **overrides) -> dict:
             return opts["window_metres"] * f_px / float(d.obj_p[r, 2])
         return None
 
+    def fragment(r, v):
+        """The training fragment of row r in view v (0 left, 1 right): its region box in that view's contours."""
+        side = ("left", "right")[v]
+        return fragment_from_contours(contours(f"img_obj_{side}", r), dm.region_boxes[r, v], context=opts["context"],
+                                      min_window=opts["min_window"], window=window(r))
+
     clusters, frags = [], []
     for c in dm.clusters:
         rows = [r for r in c["rows"] if d.object_id[r] in train]
         if len(rows) < opts["min_fragments"]:
             continue
-        fs = [fragment_from_contours(contours(f"img_obj_{s}", r), dm.region_boxes[r, v], context=opts["context"],
-                                     min_window=opts["min_window"], window=window(r))
-              for r in rows for v, s in enumerate(("left", "right")) if np.isfinite(dm.region_boxes[r, v]).all()]
+        fs = [fragment(r, v) for r in rows for v in (0, 1) if np.isfinite(dm.region_boxes[r, v]).all()]
         clusters.append({**c, "rows": np.asarray(rows)})
         frags.append(fs)
     models, meta = [], []
@@ -464,7 +467,7 @@ def run_visual_learning(ctx: RunContext, **overrides) -> dict:
             w.add_scalar(f"visual_learning_models/{g}", counts[g][key], step)
     if opts["figures"] and M:
         _figures(ctx, d, dm.region_boxes, models, meta, keep1, keep2, sweep, groups, gidx, opts, out / "figures",
-                 window, contours, params)
+                 fragment, params)
     log.info("visual learning: %s", {k: summary[k] for k in ("models_learned", "after_energy", "after_kappa")})
     ctx.mark_done(STAGE, summary, started)
     return summary
