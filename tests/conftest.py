@@ -19,8 +19,9 @@ def cli_env(tmp_path_factory):
 
 
 def pytest_configure(config):
-    # The suite's tensors are small: one intra-op thread avoids oversubscription when
-    # pytest shares the 2 cores with anything else, and keeps timings stable.
+    # The suite's tensors are small: one intra-op thread avoids oversubscription when pytest shares the
+    # cores with anything else. GRASPNET_TEST_THREADS=2 runs it with two, so that results which depend on
+    # how reductions are split across threads show up (.ci/run does one such pass).
     import torch
 
-    torch.set_num_threads(1)
+    torch.set_num_threads(int(os.environ.get("GRASPNET_TEST_THREADS", "1")))

@@ -8,14 +8,6 @@ from test_tps_rpm import FAST, _planted
 from graspnet_affordance.matching import epipolar_error, stereo_candidate_pairs, stereo_tps_rpm, tps_rpm
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def test_candidate_pairs_equal_brute_force_eq_7_3():
     g = torch.Generator().manual_seed(0)
     lc, rc = torch.rand(7, 2, generator=g).double() * 10, torch.rand(5, 2, generator=g).double() * 10

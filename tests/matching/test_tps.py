@@ -8,15 +8,6 @@ from scipy.interpolate import RBFInterpolator
 from graspnet_affordance.matching import bending_energy, tps_fit, tps_system, tps_warp
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    # Tiny problems: thread start-up and contention cost more than they save.
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 DTYPES = [torch.float32, torch.float64]
 
 

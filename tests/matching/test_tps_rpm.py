@@ -8,15 +8,6 @@ import torch
 from graspnet_affordance.matching import TPSRPM, matching_score, tps_fit, tps_rpm, tps_warp
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    # Tiny problems: thread start-up and contention cost more than they save.
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 # A fast schedule (rate 0.85 instead of 0.93) for small planted problems; it needs Chui's
 # full warp regularisation (lambda1 = K T), not the default's half, to stay out of local minima.
 FAST = dict(t_final=0.005, anneal_rate=0.85, lambda1=2.0)
@@ -250,14 +241,29 @@ def test_annealing_in_stages_equals_one_run_and_continues_on_a_subset():
     first = tps_rpm(model, scene, init=init, steps=slice(0, n // 3), **kw)
     assert not torch.allclose(first.warped, full.warped)
     rest = tps_rpm(model, scene, init=init, steps=slice(n // 3, None), state=first.state, **kw)
+    # The same program on the same batch: bitwise equal.
     for a, b in zip(rest[:9], full[:9], strict=True):
-        torch.testing.assert_close(a, b)
+        assert torch.equal(a, b)
     idx = torch.tensor([3, 1])
     sub = tps_rpm(model[idx], scene[idx], init=(init[0][idx], init[1][idx]), steps=slice(n // 3, None),
                   state=first.state.select(idx), model_orientation=ori_m[idx], scene_orientation=ori_s[idx],
                   deformation=(mean, basis), orientation_weight=0.5, **FAST)
-    torch.testing.assert_close(sub.warped, full.warped[idx])
-    torch.testing.assert_close(sub.score, full.score[idx])
+    # A subset is another batch: LAPACK (eigh, LU) rounds with the batch's memory alignment and the
+    # vectorised elementwise kernels with its size, so the two differ at the ulp level from the first step;
+    # the cold end of the annealing, with a subspace that does not hold the planted warp, amplifies such
+    # differences by ~1e9. Compare at the precision the algorithm itself has: the spread of the full run
+    # when its scene is perturbed by 4 ulps (3 draws; a wrong continuation, e.g. state of other problems,
+    # moves points by 1e-2 or more).
+    gen = torch.Generator().manual_seed(11)
+    spread_w = spread_s = 0.0
+    for _ in range(3):
+        u = torch.rand(scene.shape, generator=gen, dtype=scene.dtype) * 2 - 1
+        pert = tps_rpm(model, scene * (1 + 4 * torch.finfo(scene.dtype).eps * u), init=init, **kw)
+        spread_w = max(spread_w, float((pert.warped - full.warped).abs().max()))
+        spread_s = max(spread_s, float((pert.score - full.score).abs().max()))
+    assert 0 < spread_w < 1e-3
+    assert float((sub.warped - full.warped[idx]).abs().max()) <= spread_w
+    assert float((sub.score - full.score[idx]).abs().max()) <= spread_s
     with pytest.raises(ValueError, match="selects none"):
         tps_rpm(model, scene, steps=slice(n, None), **FAST)
     with pytest.raises(ValueError, match="state.g"):
@@ -293,11 +299,27 @@ def test_deformation_model_is_the_same_whatever_the_padding_in_float32():
     mp = torch.cat([model, torch.zeros(2, K2 - 12, 2)], 1)
     padded = tps_rpm(mp, scene, (torch.arange(K2) < 12).expand(2, K2), deformation=(mean2, basis2),
                      steps=slice(0, 1), **FAST)
-    assert plain.warp.abs().max() > 1e-9  # the small directions are used ...
-    # ... padded or not (dropped directions would give 0; the projection onto them amplifies float32 round-off
-    # of the unconstrained warp, so a few per cent)
-    torch.testing.assert_close(padded.warp[:, :12], plain.warp, rtol=0.1, atol=1e-11)
-    torch.testing.assert_close(padded.warped[:, :12], plain.warped, rtol=1e-4, atol=1e-4)
+    # The reference: the same two runs in float64, where padding changes nothing beyond round-off.
+    ref, ref_padded = (tps_rpm(m.double(), scene.double(), mk, deformation=(mu.double(), bs.double()),
+                               steps=slice(0, 1), **FAST)
+                       for m, mk, mu, bs in ((model, None, mean, basis),
+                                             (mp, (torch.arange(K2) < 12).expand(2, K2), mean2, basis2)))
+    eps64, eps32 = torch.finfo(torch.float64).eps, torch.finfo(torch.float32).eps
+    w_ref = ref.warp
+    assert w_ref.abs().max() > 1e-9  # the small directions are used
+    # Round-off of the solve is relative to the whole parameter vector (the affine part, ~1), not to the warp.
+    theta = float(ref.parameters.abs().max())
+    torch.testing.assert_close(ref_padded.warp[:, :12], w_ref, rtol=0, atol=1e3 * eps64 * theta)
+    # In float32 that round-off, projected onto warp directions ~3e-8 of the affine part's size, is large
+    # relative to the warp (0.2-1.6 % on this problem, under every CPU capability tried). Dropped directions
+    # would give a zero warp, a relative error of 1: each run, padded or not, must stay well below that.
+    for got in (plain.warp, padded.warp[:, :12]):
+        rel = (got.double() - w_ref).flatten(1).norm(dim=1) / w_ref.flatten(1).norm(dim=1)
+        assert (rel < 0.1).all(), rel
+    # The warped points are dominated by the affine part: float32 round-off of a few hundred operations.
+    scale = float(ref.warped.abs().max())
+    for got in (plain.warped, padded.warped[:, :12]):
+        torch.testing.assert_close(got.double(), ref.warped, rtol=0, atol=1e3 * eps32 * scale)
 
 
 def test_degenerate_inputs_raise_or_are_defined():
