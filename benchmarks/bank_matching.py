@@ -23,7 +23,7 @@ time depends on the view.
 from __future__ import annotations
 
 import argparse
-import json
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -31,8 +31,9 @@ import torch
 from _timing import median_seconds
 
 from graspnet_affordance.data.format import read_dataset
+from graspnet_affordance.data.images import view_contours
+from graspnet_affordance.detection import ShapeModelBank
 from graspnet_affordance.proposer import GraspProposer
-from graspnet_affordance.tasks.visual_learning import DEFAULTS, object_contours
 
 
 def main() -> None:
@@ -48,43 +49,39 @@ def main() -> None:
     ap.add_argument("--sweep", type=int, default=0, help="time propose on this many views instead")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
-    bank = torch.load(args.run_dir / "visual_learning" / "bank.pt", weights_only=True)
-    options = {**DEFAULTS, **json.loads((args.run_dir / "visual_learning" / "bank.json").read_text())["options"]}
+    bank = ShapeModelBank.load(args.run_dir / "visual_learning" / "bank.pt")
     d = read_dataset(args.data or args.run_dir / "dataset")
-    pool = [m for m in bank["models"] if args.all_models or m.get("kept", True)]
-    counts: dict = {}
-    for m in pool:
-        counts[m["category"]] = counts.get(m["category"], 0) + 1
-    cat = max(counts, key=counts.get)
-    base = [m for m in pool if m["category"] == cat]
-    rep = {"models": [base[i % len(base)] for i in range(args.models)], "codebooks": {cat: bank["codebooks"][cat]},
-           "codebook_threshold": bank["codebook_threshold"]}
+    pool = bank if args.all_models else bank.select(kept=True)
+    cat = max(pool.categories, key=pool.category.count)
+    base = pool.select(category=cat)
+    rep = base.select([i % len(base) for i in range(args.models)])
+    det = bank.detection
     views = np.flatnonzero((d.images["img_obj_left"] != "") & (d.category == cat))
     if args.sweep:
-        sweep(args, d, rep, options, cat, views)
+        sweep(args, d, rep, cat, views)
         return
     r = int(views[args.view])
-    t_pas = median_seconds(lambda: [object_contours(d, f"img_obj_{s}", r, options) for s in ("left", "right")],
+    shadow = bank.colour_shadow()
+    t_pas = median_seconds(lambda: [view_contours(d, f"img_obj_{s}", r, bank.pas, shadow) for s in ("left", "right")],
                            args.repeats)
-    left, right = (object_contours(d, f"img_obj_{s}", r, options) for s in ("left", "right"))
+    left, right = (view_contours(d, f"img_obj_{s}", r, bank.pas, shadow) for s in ("left", "right"))
 
     def proposer(bank_, **opts):
-        return GraspProposer(bank_, d.camera, {**options, **opts}, only_kept=False)
+        return GraspProposer(bank_, d.camera, detection=dataclasses.replace(det, **opts), only_kept=False)
 
     full, pruned = proposer(rep, prune_after=0.0), proposer(rep)
     times = {"full": median_seconds(lambda: full.match_contours(left, right, cat), args.repeats),
              "pruned": median_seconds(lambda: pruned.match_contours(left, right, cat), args.repeats),
              "propose": median_seconds(lambda: pruned.match_contours(left, right, cat, "model"), args.repeats)}
-    singles = [proposer({**rep, "models": [m]}) for m in rep["models"][: args.loop_models]]
+    singles = [proposer(rep.select([i])) for i in range(min(args.loop_models, len(rep)))]
     times["loop"] = median_seconds(lambda: [p.match_contours(left, right, cat, "model") for p in singles], 1) \
         * args.models / len(singles)
     _, s_full, _ = full.match_contours(left, right, cat)
     _, s_prop, _ = pruned.match_contours(left, right, cat, "model")
-    t_star = torch.tensor([float(m["threshold"]) for m in rep["models"]], dtype=torch.float64)
+    t_star = rep.threshold
     print(f"bank: {len(base)} {'' if args.all_models else 'kept '}{cat} models repeated to {args.models}; K up to "
-          f"{max(len(m['points']) for m in base)} points; {options['hypotheses']} seeds per model; pruning after "
-          f"{options['prune_after']:.0%} of the temperatures to {options['keep_seeds']} seed(s); {args.threads} "
-          f"threads")
+          f"{base.points.shape[1]} points; {det.hypotheses} seeds per model; pruning after "
+          f"{det.prune_after:.0%} of the temperatures to {det.keep_seeds} seed(s); {args.threads} threads")
     print(f"view: row {r} ({d.sample_id[r]}); models above t*: {int((s_prop[:, 0] > t_star).sum())} (unpruned: "
           f"{int((s_full[:, 0] > t_star).sum())}), matched in the right image by propose: "
           f"{int(torch.isfinite(s_prop[:, 1]).sum())}")
@@ -93,17 +90,18 @@ def main() -> None:
         print(f"{k:8s} {v:6.2f} s ({v / args.models * 1e3:5.1f} ms per model)  full / {k} = {times['full'] / v:.2f}")
 
 
-def sweep(args, d, rep, options, cat, views) -> None:
+def sweep(args, d, rep, cat, views) -> None:
     pick = views[np.linspace(0, len(views) - 1, args.sweep).round().astype(int)]
-    prop = GraspProposer(rep, d.camera, options, only_kept=False)
-    t_star = torch.tensor([float(m["threshold"]) for m in rep["models"]], dtype=torch.float64)
+    prop = GraspProposer(rep, d.camera, only_kept=False)
+    t_star = rep.threshold
+    shadow = rep.colour_shadow()
     print(f"bank: kept {cat} models repeated to {args.models}; propose (pruned seeds, right image above t*); "
           f"{args.threads} threads; {len(pick)} views of {len(views)}")
     print("| view | sample | edgels (left) | above t* | seconds |")
     print("|---|---|---|---|---|")
     times = []
     for r in pick.tolist():
-        left, right = (object_contours(d, f"img_obj_{s}", r, options) for s in ("left", "right"))
+        left, right = (view_contours(d, f"img_obj_{s}", r, rep.pas, shadow) for s in ("left", "right"))
         t = median_seconds(lambda left=left, right=right: prop.match_contours(left, right, cat, "model"),
                            args.repeats)
         _, sc, _ = prop.match_contours(left, right, cat, "model")

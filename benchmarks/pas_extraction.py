@@ -23,7 +23,7 @@ import numpy as np
 import torch
 from _timing import median_seconds
 
-from graspnet_affordance.matching.hough import HoughGrid, hough_hypotheses
+from graspnet_affordance.matching.hough import HoughGrid, ImagePAS, ModelPAS, hough_hypotheses
 from graspnet_affordance.vision.codebook import learn_codebook, soft_assign
 from graspnet_affordance.vision.edges import chain_edgels, chain_segments, edge_map
 from graspnet_affordance.vision.pas import describe_pas, segment_network
@@ -99,7 +99,8 @@ def time_extraction(images, repeats=3):
 def time_object_images(root, n=20, repeats=3):
     """Per object image: suppression + extract_pas with the visual-learning settings, best of ``repeats``."""
     from graspnet_affordance.data.format import read_dataset
-    from graspnet_affordance.tasks.visual_learning import DEFAULTS, object_contours
+    from graspnet_affordance.data.images import view_contours
+    from graspnet_affordance.detection import PASConfig
 
     d = read_dataset(root)
     rows = np.flatnonzero(d.images["img_obj_left"] != "")
@@ -109,7 +110,7 @@ def time_object_images(root, n=20, repeats=3):
         best = math.inf
         for _ in range(repeats):
             t = time.perf_counter()
-            c = object_contours(d, "img_obj_left", int(r), DEFAULTS)  # reads the two PNGs too
+            c = view_contours(d, "img_obj_left", int(r), PASConfig())  # reads the two PNGs too
             best = min(best, time.perf_counter() - t)
         ms.append(best * 1e3)
         segs.append(len(c.segments.back))
@@ -171,17 +172,17 @@ def main():
             scale = torch.rand(m, k, generator=g, dtype=f32) * 40 + 10
             types = torch.randint(0, len(book), (m, k), generator=g)
             angle = torch.rand(m, k, generator=g, dtype=f32) * 2 * math.pi
-            rot = dict(model_angle=angle, image_angle=i_angle) if rot_bins > 1 else {}
+            image = ImagePAS(i_pos, i_scale, match, i_strength, i_angle if rot_bins > 1 else None)
 
-            def batched(pos=pos, scale=scale, types=types, rot=rot, grid=grid):
-                return hough_hypotheses(pos, scale, types, i_pos, i_scale, match, grid, image_strength=i_strength,
-                                        **rot)
+            def batched(pos=pos, scale=scale, types=types, angle=angle, grid=grid, rot_bins=rot_bins, image=image):
+                model = ModelPAS(pos, scale, types, angle=angle if rot_bins > 1 else None)
+                return hough_hypotheses(model, image, grid)
 
-            def loop(pos=pos, scale=scale, types=types, angle=angle, grid=grid, rot_bins=rot_bins, m=m):
+            def loop(pos=pos, scale=scale, types=types, angle=angle, grid=grid, rot_bins=rot_bins, m=m, image=image):
                 for j in range(m):
-                    r = dict(model_angle=angle[j : j + 1], image_angle=i_angle) if rot_bins > 1 else {}
-                    hough_hypotheses(pos[j : j + 1], scale[j : j + 1], types[j : j + 1], i_pos, i_scale, match,
-                                     grid, image_strength=i_strength, **r)
+                    a = angle[j : j + 1] if rot_bins > 1 else None
+                    hough_hypotheses(ModelPAS(pos[j : j + 1], scale[j : j + 1], types[j : j + 1], angle=a), image,
+                                     grid)
 
             tb, tl = median_seconds(batched) * 1e3, median_seconds(loop) * 1e3
             name = "3-D" if rot_bins == 1 else f"4-D/{rot_bins}"

@@ -28,7 +28,7 @@ import numpy as np
 from graspnet_affordance.data.format import read_dataset, write_dataset
 from graspnet_affordance.data.images import ImageDataModule, add_images
 from graspnet_affordance.data.synthetic import SyntheticSpec, generate
-from graspnet_affordance.vision.boxes import box_from_mask, box_iou, synthesize_boxes
+from graspnet_affordance.vision.boxes import BoxSamples, BoxSynthesis, box_from_mask, box_iou, synthesize_boxes
 
 
 def _reference_box(mask):
@@ -142,9 +142,9 @@ def agreement(objects: int, views: int, workers: int, noise_free: bool, neighbou
                    for o, g in zip(ad.object_id, ad.grasp_label, strict=True)])
     what = "noise-free demonstrations" if noise_free else "default demonstration noise"
     for k in neighbours:
-        syn = synthesize_boxes(adm.region_boxes, ad.object_id, gi, ad.obj_p, ad.obj_q,
-                               np.stack([ad.camera.P_left, ad.camera.P_right]), up, targets=rows,
-                               n_types=len(adm.vocabulary), exclude_self=True, neighbours=k)
+        syn = synthesize_boxes(BoxSamples(adm.region_boxes, ad.object_id, gi, ad.obj_p, ad.obj_q, up),
+                               np.stack([ad.camera.P_left, ad.camera.P_right]), targets=rows,
+                               n_types=len(adm.vocabulary), config=BoxSynthesis(exclude_self=True, neighbours=k))
         iou = box_iou(syn.boxes[np.arange(len(rows)), gi[rows]], adm.region_boxes[rows])
         both = np.isfinite(iou)
         print(f"synthesised vs extracted ({what}; {objects} object(s) per category, 240 samples per type; "

@@ -1,4 +1,4 @@
-"""Does a shape model learned on some mugs find the rim of a held-out mug?  (issue: shape models)
+"""Does a shape model learned on some mugs find the rim of a held-out mug?
 
     python experiments/heldout_rim.py RUN_DIR [--group mug/top] [--out docs/figures/heldout_rim.json]
 
@@ -14,13 +14,13 @@ binomial test against the chance rate. It also measures the seeding step on its 
 (model, image) pairs where any of the model's Hough seeds, before TPS-RPM, places the model's region box
 with IoU > 0.2 (``seed_recall``), against the same number of random boxes of the seeds' sizes.
 ``--objects train`` runs on the models' own training objects instead of the held-out one.
-``--max-box-shift X`` overrides the run's ``visual_learning.max_box_shift`` (runs written before that
-option existed get the current default; ``inf`` gives their behaviour).
+``--max-box-shift X`` overrides the bank's ``max_box_shift`` (``inf``: the box follows the fit).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 from pathlib import Path
@@ -30,11 +30,9 @@ import torch
 from scipy import stats
 
 from graspnet_affordance.data.format import read_dataset
-from graspnet_affordance.data.images import ImageDataModule
-from graspnet_affordance.tasks.visual_learning import match_bank, match_options, object_contours
+from graspnet_affordance.data.images import ImageDataModule, read_view, view_contours
+from graspnet_affordance.detection import ShapeModelBank, match_bank
 from graspnet_affordance.vision.boxes import box_from_mask, box_iou
-from graspnet_affordance.vision.codebook import PASCodebook
-from graspnet_affordance.vision.contact import read_rgb
 
 
 def main() -> None:
@@ -48,21 +46,19 @@ def main() -> None:
     ap.add_argument("--objects", choices=("test", "train"), default="test", help="whose images to match")
     ap.add_argument("--max-box-shift", type=float, default=None, help="override the run's max_box_shift")
     args = ap.parse_args()
-    bank = torch.load(args.run_dir / "visual_learning" / "bank.pt", weights_only=True)
+    bank = ShapeModelBank.load(args.run_dir / "visual_learning" / "bank.pt")
     summary = json.loads((args.run_dir / "visual_learning" / "bank.json").read_text())
     d = read_dataset(args.data or args.run_dir / "dataset")
     cat = args.group.partition("/")[0]
-    models = [m for m in bank["models"] if m["group"] == args.group]
-    if not models:
+    models = bank.select(torch.tensor([g == args.group for g in bank.group], dtype=torch.bool))
+    if not len(models):
         raise SystemExit(f"no model of {args.group} in the bank")
     split = summary["split"][cat]
     test = set(split[args.objects])
-    types = bank["codebooks"][cat]
-    book = PASCodebook(types, torch.zeros(len(types), dtype=torch.long), torch.zeros(len(types), dtype=torch.long),
-                       float(bank["codebook_threshold"]))
-    opts = match_options(summary["options"])
+    det = bank.detection
     if args.max_box_shift is not None:
-        opts["max_box_shift"] = args.max_box_shift
+        det = dataclasses.replace(det, max_box_shift=args.max_box_shift)
+    shadow = bank.colour_shadow()
     dm = ImageDataModule(d, workers=min(8, os.cpu_count() or 1))
     dm.setup()
     groups = np.char.add(np.char.add(d.category.astype(str), "/"), d.grasp_label.astype(str))
@@ -72,12 +68,10 @@ def main() -> None:
     best_hit, all_hit, chance_best, chance_all, ious = [], [], [], [], []
     seed_hit, seed_chance = [], []
     for r in rows:
-        img = read_rgb(d.image_path("img_obj_left", r), d.sample_id[r], "img_obj_left")
-        bg = read_rgb(d.image_path("img_bg_left", r), d.sample_id[r], "img_bg_left")
+        img, bg = read_view(d, "img_obj_left", r), read_view(d, "img_bg_left", r)
         fg = np.abs(img.astype(np.int16) - bg).max(-1) > 20
         fbox = box_from_mask(fg)
-        match = match_bank(models, object_contours(d, "img_obj_left", r, summary["options"]), book,
-                           summary["options"]["hypotheses"], **opts)
+        match = match_bank(models, view_contours(d, "img_obj_left", r, bank.pas, shadow), det)
         score, box = match.score, match.box
         truth = dm.region_boxes[r, 0]
         for k in range(len(models)):  # the seeds alone: any of the H seed boxes on the region?

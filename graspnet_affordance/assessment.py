@@ -31,6 +31,7 @@ Pure numpy / torch: everything is batched over matches with leading dims.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -39,11 +40,27 @@ from torch import Tensor
 from graspnet_affordance import geometry as G
 from graspnet_affordance.vision.boxes import box_iou
 
-__all__ = ["CORRECT", "WRONG", "INVALID", "NOT_FOUND", "VERDICTS", "box_iou", "girdle_axes", "project_to_girdle",
-           "hand_orientation_error", "assess_matches", "assess_against"]
+__all__ = ["CORRECT", "WRONG", "INVALID", "NOT_FOUND", "VERDICTS", "GroundTruth", "box_iou", "girdle_axes",
+           "project_to_girdle", "hand_orientation_error", "assess_matches", "assess_against"]
 
 CORRECT, WRONG, INVALID, NOT_FOUND = 0, 1, 2, 3
 VERDICTS = ("correct", "wrong", "invalid", "not found")
+
+
+class GroundTruth(NamedTuple):
+    """What a match is compared with, per ground-truth grasp type (G types, leading dims ``...``).
+
+    box: (..., G, 4) or, for both cameras, (..., G, 2, 4) boxes, NaN where a type has none;
+    q: (..., G, 4) hand orientations (the box's source sample, camera frame);
+    girdle: (..., G) bool rotationally symmetric ground truth, with axes (..., G, 2, 4) its circle;
+    orientation_free: (..., G) bool, judged by IoU only (balls). None: all False.
+    """
+
+    box: np.ndarray
+    q: np.ndarray
+    girdle: np.ndarray | None = None
+    axes: np.ndarray | None = None
+    orientation_free: np.ndarray | None = None
 
 
 def girdle_axes(q_gt: Tensor, axis: Tensor) -> Tensor:
@@ -117,8 +134,7 @@ def hand_orientation_error(q_est: Tensor, q_gt: Tensor, girdle: Tensor | None = 
     return torch.where(n > 0, total / n.clamp_min(1), torch.full_like(total, math.nan))
 
 
-def assess_matches(score, threshold, match_box, q_est, gt_box, gt_q, gt_girdle=None, gt_axes=None,
-                   orientation_free=None, q_mask=None, iou_threshold: float = 0.2,
+def assess_matches(score, threshold, match_box, q_est, truth: GroundTruth, q_mask=None, iou_threshold: float = 0.2,
                    hoe_threshold_deg: float = 30.0) -> np.ndarray:
     """Algorithm 9 for M matches at once, each against the G ground-truth types of its image.
 
@@ -126,14 +142,12 @@ def assess_matches(score, threshold, match_box, q_est, gt_box, gt_q, gt_girdle=N
         score: (M,) match scores; threshold: (M,) or scalar model thresholds t*.
         match_box: (M, 4) match boxes [x0, y0, x1, y1].
         q_est: (M, S, 4) hand orientations of each model's training samples; q_mask: (M, S) bool.
-        gt_box: (M, G, 4) ground-truth boxes of the match's image, NaN rows where a type has none.
-        gt_q: (M, G, 4) ground-truth hand orientations.
-        gt_girdle: (M, G) bool symmetric ground truth; gt_axes: (M, G, 2, 4) its axes.
-        orientation_free: (M, G) bool, judge by IoU only (balls).
+        truth: the match's image's :class:`GroundTruth`, boxes (M, G, 4) in the match's camera.
         iou_threshold, hoe_threshold_deg: the seed's 0.2 and 30 degrees.
     Returns:
         (M,) int verdicts: CORRECT, WRONG, INVALID or NOT_FOUND (see :data:`VERDICTS`).
     """
+    gt_box, gt_q, gt_girdle, gt_axes, orientation_free = truth
     score = np.asarray(score, float).reshape(-1)
     M = score.shape[0]
     gt_box = np.asarray(gt_box, float)
@@ -168,15 +182,14 @@ def assess_against(gt, box, q_est, q_mask=None, camera: int = 0, iou_threshold: 
     """Algorithm 9 for M found matches in one image against that image's ground truth.
 
     Args:
-        gt: ``(boxes (G, 2, 4), q (G, 4), girdle (G,), axes (G, 2, 4), orientation_free (G,))`` of the
-            image, as :meth:`~graspnet_affordance.data.images.ImageDataModule.ground_truth` gives it.
+        gt: the image's :class:`GroundTruth` with boxes (G, 2, 4) in both cameras, as
+            :meth:`~graspnet_affordance.data.images.ImageDataModule.ground_truth` gives it.
         box: (M, 4) match boxes in camera ``camera`` (0 left, 1 right); q_est (M, S, 4), q_mask (M, S).
     Returns:
         (M,) verdicts (every match counts as found).
     """
     gt_box, gt_q, girdle, axes, free = gt
     M = len(box)
-    rep = lambda a: np.repeat(np.asarray(a)[None], M, 0)  # noqa: E731
-    return assess_matches(np.zeros(M), -np.inf, box, q_est, rep(gt_box[:, camera]), rep(gt_q), gt_girdle=rep(girdle),
-                          gt_axes=rep(axes), orientation_free=rep(free), q_mask=q_mask, iou_threshold=iou_threshold,
-                          hoe_threshold_deg=hoe_threshold_deg)
+    rep = lambda a: None if a is None else np.repeat(np.asarray(a)[None], M, 0)  # noqa: E731
+    truth = GroundTruth(rep(gt_box[:, camera]), rep(gt_q), rep(girdle), rep(axes), rep(free))
+    return assess_matches(np.zeros(M), -np.inf, box, q_est, truth, q_mask, iou_threshold, hoe_threshold_deg)

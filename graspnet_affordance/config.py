@@ -6,12 +6,42 @@ value of the wrong type fails at start with Hydra's own message.
 
 from __future__ import annotations
 
+import dataclasses
+import typing
 from dataclasses import dataclass, field
-from typing import Optional
+from typing import Optional, TypeVar
 
 from hydra.core.config_store import ConfigStore
+from omegaconf import DictConfig, OmegaConf
 
 from graspnet_affordance.data.objects import CATEGORIES
+from graspnet_affordance.detection import config as D
+
+R = TypeVar("R")
+
+
+def _node(record: type) -> type:
+    """A structured-config node with the fields, types and defaults of a frozen library record.
+
+    The library's records are frozen (a setting does not change under a running computation), which
+    Hydra cannot override; this copies them into a mutable dataclass, so the defaults live in one place.
+    """
+    hints = typing.get_type_hints(record)
+    fields = [(f.name, hints[f.name], field(default=f.default)) for f in dataclasses.fields(record)]
+    return dataclasses.make_dataclass(record.__name__ + "Node", fields)
+
+
+def to_record(record: type[R], node: DictConfig | dict | None) -> R:
+    """The library record ``record`` from its config node (missing keys keep the record's defaults)."""
+    if node is None:
+        return record()
+    values = OmegaConf.to_container(node, resolve=True) if isinstance(node, DictConfig) else dict(node)
+    return record(**values)
+
+
+PASNode, AspectNode, LearningNode = _node(D.PASConfig), _node(D.AspectConfig), _node(D.LearningConfig)
+DetectionNode, FilterNode = _node(D.DetectionConfig), _node(D.FilterConfig)
+AssessmentNode, ProposerNode = _node(D.AssessmentConfig), _node(D.ProposerConfig)
 
 
 @dataclass
@@ -74,39 +104,21 @@ class CategorizeConfig:
 
 @dataclass
 class VisualLearningConfig:
-    codebook_threshold: float = 1.0  # PAS descriptor distance at which codebook clusters stop merging
-    max_types: int = 30  # PAS types per category codebook
-    min_fragments: int = 3  # an aspect cluster needs this many training images to learn a model
-    bandwidth_unidirectional: float = 0.45  # aspect clustering (mean shift, §7.1): 6-D chordal bandwidth,
-    bandwidth_symmetric: float = 0.26  # and latitude bandwidth [rad] of rotationally symmetric types
-    part_region: float = 2.0  # model parts only in the grasp-region box scaled by this about its centre (0: anywhere)
-    window_metres: float = 0.15  # a fragment's window: this size at the object's depth (0: from the box)
-    context: float = 1.0  # without object poses: the grasp-region box widened by this (x size)
-    min_window: float = 48.0  # and at least this many pixels wide and high
-    suppress_background: bool = True  # PAS from the object image with the triplet's background greyed out
-    suppress_shadow: bool = True  # ... and the object's cast shadow (the data set's shadow colour model, if any)
-    low: float = 0.02  # edge thresholds, smoothing and segment lengths of PAS extraction (320 x 240 images)
-    high: float = 0.05
-    sigma: float = 0.8
-    min_length: float = 6.0
-    min_link_edgels: int = 8
-    hypotheses: int = 5  # Hough seeds matched per model and validation image
-    max_anisotropy: float = 0.0  # detection: keep each match's linear part near a similarity (ratio; 0: off)
-    prune_after: float = 0.2  # detection: all seeds annealed over this fraction of the temperatures (0: off),
-    keep_seeds: int = 1  # then only each model's best seeds (this many) to the end
-    max_box_shift: float = 0.1  # detection: a match's region box stays within this x seed scale of its seed
-    max_validation_images: int = 40  # per category
-    measure: str = "kappa"  # kappa | ksd (step II's threshold criterion, seed §8.4.2)
-    kappa_threshold: float = 0.1  # step II drops models whose best criterion is below this
+    """``visual_learning.*``: one group per concern; the defaults are the library records' (detection.config)."""
+
+    pas: PASNode = field(default_factory=PASNode)  # image -> PAS: edge thresholds, segment lengths, foreground
+    aspects: AspectNode = field(default_factory=AspectNode)  # mean-shift bandwidths of the aspect clustering
+    learning: LearningNode = field(default_factory=LearningNode)  # codebooks and shape models
+    detection: DetectionNode = field(default_factory=DetectionNode)  # matching in an image (step II and test time)
+    filtering: FilterNode = field(default_factory=FilterNode)  # step II: validation images, criterion, threshold
     figures: bool = True
 
 
 @dataclass
 class EvaluateConfig:
-    iou_threshold: float = 0.2  # Algorithm 9: a match box is correct above this IoU (both images)
-    hoe_threshold_deg: float = 30.0  # and a hand-orientation error below this
     draws: int = 20  # random draws per image for the random baselines
     max_images: int = 0  # evaluate at most this many test views (0: all)
+    proposer: ProposerNode = field(default_factory=ProposerNode)  # stereo pairing and 3-D location
 
 
 @dataclass
@@ -122,6 +134,7 @@ class Config:
     categorize: CategorizeConfig = field(default_factory=CategorizeConfig)
     visual_learning: VisualLearningConfig = field(default_factory=VisualLearningConfig)
     evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
+    assessment: AssessmentNode = field(default_factory=AssessmentNode)  # Algorithm 9 (step II and evaluation)
     summarize: SummarizeConfig = field(default_factory=SummarizeConfig)
     seed: int = 0
     from_run: Optional[str] = None  # read earlier stages' artefacts from this run directory

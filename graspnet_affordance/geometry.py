@@ -351,6 +351,28 @@ def triangulate(P_left: Tensor, P_right: Tensor, x_left: Tensor, x_right: Tensor
     return h[..., :3] / h[..., 3:4]
 
 
+def rectified_disparity(P_left: Tensor, P_right: Tensor, depth: Tensor) -> Tensor | None:
+    """Horizontal disparity ``x_left - x_right`` (pixels) of points at ``depth`` for a rectified rig.
+
+    A rig is rectified with a horizontal baseline when both cameras share ``K R`` (the first three
+    columns of P) and the right camera is shifted along x only: ``P_right = P_left - [0 | f b e_x]``,
+    so a point at depth Z appears ``f b / Z`` pixels further left in the right image.
+
+    Args:
+        P_left, P_right: (3, 4) projection matrices; depth: (...) depths in the rig's units.
+    Returns:
+        (...) disparities, or None when the rig is not rectified that way (then use the epipolar geometry).
+    """
+    P_left, P_right = torch.as_tensor(P_left, dtype=torch.float64), torch.as_tensor(P_right, dtype=torch.float64)
+    if P_left.shape != (3, 4) or P_right.shape != (3, 4):
+        raise ValueError(f"expected (3, 4) projection matrices, got {tuple(P_left.shape)}, {tuple(P_right.shape)}")
+    if not torch.allclose(P_right[:, :3], P_left[:, :3]) or not torch.allclose(P_right[1:, 3], P_left[1:, 3],
+                                                                                  atol=1e-9):
+        return None
+    fb = -P_right[0, 3] + P_left[0, 3]  # f x baseline
+    return fb / torch.as_tensor(depth, dtype=torch.float64)
+
+
 def rotation_grid(n: int, dtype: torch.dtype | None = None, device=None) -> Tensor:
     """Deterministic, roughly uniform set of ``n`` rotations.
 
@@ -376,4 +398,4 @@ def rotation_grid(n: int, dtype: torch.dtype | None = None, device=None) -> Tens
     return quat_normalize(q).to(dtype)
 
 
-__all__.append("rotation_grid")
+__all__ += ["rectified_disparity", "rotation_grid"]

@@ -206,3 +206,57 @@ def kappa_figure(thresholds: np.ndarray, values: dict, chosen: dict, ylabel: str
     ax.grid(alpha=0.3)
     fig.tight_layout()
     return fig
+
+
+def threshold_figures(sweep, groups: list[str], gidx, candidates, cluster, measure: str = "kappa") -> dict:
+    """Fig. 7.5 per grasp type: step II's criterion against each model's threshold (``sweep``: a
+    :class:`~graspnet_affordance.vision.filtering.ThresholdSweep` of M models; ``gidx`` (M,) their type
+    among ``groups``; ``candidates`` (M,) bool the step-I survivors; ``cluster`` (M,) their aspects)."""
+    label = "Cohen's kappa" if measure == "kappa" else "KSD"
+    curve = sweep.kappa if measure == "kappa" else sweep.ksd
+    out = {}
+    for n, g in enumerate(groups):
+        ids = [i for i in range(len(gidx)) if int(gidx[i]) == n and bool(candidates[i])]
+        if not ids:
+            continue
+        names = [f"a{cluster[i]}" for i in ids]
+        out[g] = kappa_figure({k: sweep.thresholds[i].numpy() for k, i in zip(names, ids)},
+                              {k: curve[i].numpy() for k, i in zip(names, ids)},
+                              {k: (float(sweep.threshold[i]), float(sweep.value[i])) for k, i in zip(names, ids)},
+                              label)
+    return out
+
+
+def model_counts_figure(groups: list[str], gidx, kept_energy, kept):
+    """Shape models per grasp type as learned, after step I and after step II (bars)."""
+    gidx = torch.as_tensor(gidx)
+    steps = {"learned": torch.ones(len(gidx), dtype=torch.bool), "after step I": torch.as_tensor(kept_energy),
+             "after step II": torch.as_tensor(kept)}
+    x = np.arange(len(groups))
+    fig, ax = plt.subplots(figsize=(max(6, 0.3 * len(groups)), 3.6))
+    for k, (name, keep) in enumerate(steps.items()):
+        ax.bar(x + (k - 1) * 0.28, [int((keep & (gidx == n)).sum()) for n in range(len(groups))], 0.28, label=name)
+    ax.set_xticks(x, groups, rotation=75, fontsize=6)
+    ax.set_ylabel("shape models")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
+def precision_figure(categories: dict, names: list[str], baselines: tuple[str, ...]):
+    """Fig. 8.32: precision per category of each measure in ``names`` (``categories``: per category a dict
+    of measures, each with a ``precision``); the random ``baselines`` in reds, the Top N in blues."""
+    cats = list(categories)
+    fig, ax = plt.subplots(figsize=(max(6, 0.9 * len(cats)), 3.6))
+    x = np.arange(len(cats))
+    wdt = 0.8 / len(names)
+    for k, n in enumerate(names):
+        vals = [categories[c][n]["precision"] for c in cats]
+        ax.bar(x + (k - len(names) / 2 + 0.5) * wdt, np.nan_to_num(vals), wdt, label=n.replace("_", " "),
+               color=plt.cm.Reds(0.35 + 0.2 * k) if n in baselines else plt.cm.Blues(0.4 + 0.15 * (k - 3)))
+    ax.set_xticks(x, cats, rotation=30, fontsize=7)
+    ax.set_ylabel("precision")
+    ax.set_ylim(0, 1)
+    ax.legend(fontsize=6, ncol=2)
+    fig.tight_layout()
+    return fig

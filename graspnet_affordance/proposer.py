@@ -24,13 +24,13 @@ threshold t* are kept, and each becomes a :class:`GraspHypothesis`:
 Usage::
 
     proposer = GraspProposer.from_run("outputs/2026-12-15/10-00-00")
+    left, right = read_rgb("left.png"), read_rgb("right.png")  # RGB (H, W, 3) uint8
     for h in proposer.propose(left, right, background_left=bg_l, background_right=bg_r, category="mug")[:3]:
         print(h.group, h.score, h.location, h.orientation)
 """
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -40,12 +40,10 @@ import torch
 from graspnet_affordance import geometry as G
 from graspnet_affordance.assessment import project_to_girdle
 from graspnet_affordance.data.format import Camera, read_dataset
-from graspnet_affordance.tasks.visual_learning import DEFAULTS, PAS_OPTIONS, match_bank, match_options, shadow_model
-from graspnet_affordance.vision.codebook import PASCodebook
-from graspnet_affordance.vision.contact import suppress_background
-from graspnet_affordance.vision.pas import extract_pas
+from graspnet_affordance.detection import DetectionConfig, ProposerConfig, ShapeModelBank, image_pas, match_bank
+from graspnet_affordance.vision.contact import read_rgb
 
-__all__ = ["GraspHypothesis", "GraspProposer", "mean_orientation"]
+__all__ = ["GraspHypothesis", "GraspProposer", "mean_orientation", "read_rgb"]
 
 
 def mean_orientation(q: torch.Tensor, mask: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
@@ -85,120 +83,152 @@ class GraspHypothesis:
     extra: dict = field(default_factory=dict)
 
 
+def _check_image(image, name: str, like: np.ndarray | None = None) -> np.ndarray:
+    """An RGB (H, W, 3) uint8 array, or a ValueError that says what is wrong with it."""
+    if not isinstance(image, np.ndarray):
+        raise ValueError(f"{name}: expected an RGB (H, W, 3) uint8 numpy array, got {type(image).__name__}")
+    if image.dtype != np.uint8:
+        raise ValueError(f"{name}: expected uint8 pixels (0-255), got {image.dtype}; e.g. "
+                         "(np.clip(x, 0, 1) * 255).round().astype(np.uint8) for floats in [0, 1]")
+    if image.ndim != 3 or image.shape[2] != 3:
+        raise ValueError(f"{name}: expected RGB (H, W, 3), got shape {image.shape} (grey images: "
+                         "np.repeat(x[..., None], 3, 2); RGBA: x[..., :3])")
+    if image.shape[0] == 0 or image.shape[1] == 0:
+        raise ValueError(f"{name}: an empty image, shape {image.shape}")
+    if like is not None and image.shape != like.shape:
+        raise ValueError(f"{name}: shape {image.shape} differs from the left image's {like.shape}")
+    return image
+
+
 class GraspProposer:
-    """Ranked grasp hypotheses from a shape-model bank (``visual_learning/bank.pt`` of a run).
+    """Ranked grasp hypotheses from a :class:`~graspnet_affordance.detection.ShapeModelBank`.
 
     Args:
-        bank: the bank dict (``torch.load(..., weights_only=True)``).
+        bank: the learned bank (``ShapeModelBank.load(<run>/visual_learning/bank.pt)``).
         camera: the stereo rig (P matrices for triangulation; without it no 3-D location).
-        options: visual-learning options (PAS settings, hypotheses per model; defaults: the task's).
+        config: the stereo settings; detection: the matching settings (default: the bank's own, those its
+            thresholds t* were chosen under).
         only_kept: use the models that passed both filters (default), else every learned model.
     """
 
-    def __init__(self, bank: dict, camera: Camera | None = None, options: dict | None = None,
-                 only_kept: bool = True):
-        self.options = {**DEFAULTS, "epipolar_tolerance": 6.0, "depth_range": (0.5, 1.2), **(options or {})}
+    def __init__(self, bank: ShapeModelBank, camera: Camera | None = None, config: ProposerConfig | None = None,
+                 detection: DetectionConfig | None = None, only_kept: bool = True):
+        if not isinstance(bank, ShapeModelBank):
+            raise TypeError(f"bank: expected a ShapeModelBank, got {type(bank).__name__} "
+                            "(ShapeModelBank.load(path) reads a saved one)")
+        self.bank = bank.select(kept=True) if only_kept else bank
         self.camera = camera
-        models = [m for m in bank["models"] if m.get("kept", True) or not only_kept]
-        self.models = models
-        self.books = {c: PASCodebook(t, torch.zeros(len(t), dtype=torch.long), torch.zeros(len(t), dtype=torch.long),
-                                     float(bank["codebook_threshold"])) for c, t in bank["codebooks"].items()}
+        self.config = config or ProposerConfig()
+        self.detection = detection or bank.detection
+        self._shadow = bank.colour_shadow()
         self._by_category: dict[str, list[int]] = {}
-        for i, m in enumerate(models):
-            self._by_category.setdefault(m["category"], []).append(i)
-        S = max([len(m["hand_q"]) for m in models] + [1])
-        q = torch.zeros(len(models), S, 4, dtype=torch.float64)
-        qm = torch.zeros(len(models), S, dtype=torch.bool)
-        for i, m in enumerate(models):  # ragged training orientations into one padded batch
-            q[i, : len(m["hand_q"])], qm[i, : len(m["hand_q"])] = m["hand_q"], True
-        self.hand_q, self.hand_mask = q, qm
-        self.mean_q, self.girdle_axes = mean_orientation(q, qm) if len(models) else (q[:, 0], q[:, :2])
+        for i, c in enumerate(self.bank.category):
+            self._by_category.setdefault(c, []).append(i)
+        self.hand_q, self.hand_mask = self.bank.hand_q, self.bank.hand_mask  # (M, S, 4), (M, S)
+        if len(self.bank) and self.hand_q.shape[1]:
+            self.mean_q, self.girdle_axes = mean_orientation(self.hand_q, self.hand_mask)
+        else:
+            self.mean_q, self.girdle_axes = torch.zeros(len(self.bank), 4), torch.zeros(len(self.bank), 2, 4)
 
     @classmethod
-    def from_run(cls, run_dir: str | Path, only_kept: bool = True, camera: Camera | None = None) -> GraspProposer:
-        """The bank of a run (``<run>/visual_learning``) and the camera of its data set (``<run>/dataset``,
-        unless ``camera`` is given)."""
+    def from_run(cls, run_dir: str | Path, only_kept: bool = True, camera: Camera | None = None,
+                 config: ProposerConfig | None = None) -> GraspProposer:
+        """The bank of a run (``<run>/visual_learning/bank.pt``) and the camera of its data set
+        (``<run>/dataset``, unless ``camera`` is given)."""
         run_dir = Path(run_dir)
-        stage = run_dir / "visual_learning"
-        if not (stage / "bank.pt").is_file():
-            raise FileNotFoundError(f"{stage / 'bank.pt'}: no shape-model bank (run task=visual_learning first)")
-        bank = torch.load(stage / "bank.pt", weights_only=True)
-        options = json.loads((stage / "bank.json").read_text()).get("options", {})
-        if camera is None and (run_dir / "dataset").is_dir():
+        path = run_dir / "visual_learning" / "bank.pt"
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: no shape-model bank (run task=visual_learning first)")
+        bank = ShapeModelBank.load(path)
+        if camera is None and (run_dir / "dataset" / "dataset.yaml").is_file():
             camera = read_dataset(run_dir / "dataset").camera
-        return cls(bank, camera, options, only_kept)
+        return cls(bank, camera, config, only_kept=only_kept)
 
     def __len__(self) -> int:
-        return len(self.models)
+        return len(self.bank)
+
+    @property
+    def categories(self) -> list[str]:
+        """The categories the proposer has models of."""
+        return sorted(self._by_category)
 
     def _disparities(self) -> torch.Tensor | None:
-        """Horizontal disparities (pixels) of a rectified rig over ``depth_range`` metres, in 5 steps."""
+        """Horizontal disparities (pixels) of a rectified rig over the workspace's depths."""
         if self.camera is None:
             return None
-        P = np.asarray(self.camera.P_right, float)
-        if not np.allclose(P[:, :3], np.asarray(self.camera.P_left, float)[:, :3]) or abs(P[1, 3]) > 1e-9:
-            return None  # not rectified with a horizontal baseline
-        fb = -P[0, 3]  # f x baseline
-        near, far = self.options["depth_range"]
-        return torch.linspace(fb / far, fb / near, 5, dtype=torch.float64)
+        c = self.config
+        d = G.rectified_disparity(self.camera.P_left, self.camera.P_right, torch.tensor([c.depth_far, c.depth_near]))
+        return None if d is None else torch.linspace(float(d[0]), float(d[1]), c.disparity_steps,
+                                                     dtype=torch.float64)
 
-    def _contours(self, image, background):
-        if background is not None:
-            image = suppress_background(image, background, shadow=shadow_model(self.options))
-        return extract_pas(image, **{k: self.options[k] for k in PAS_OPTIONS})
+    def contours(self, image: np.ndarray, background: np.ndarray | None = None):
+        """The PAS of an RGB image, extracted as the bank's training images were."""
+        return image_pas(image, background, self.bank.pas, self._shadow)
+
+    def _checked(self, left, right, background_left, background_right):
+        left = _check_image(left, "left")
+        if self.bank.image_size is not None and tuple(left.shape[1::-1]) != tuple(self.bank.image_size):
+            w, h = self.bank.image_size
+            raise ValueError(f"left: a {left.shape[1]} x {left.shape[0]} image, the bank was learned on {w} x {h} "
+                             "images: its scales and thresholds hold for that size (resize, e.g. cv2.resize)")
+        right = _check_image(right, "right", left)
+        for bg, name in ((background_left, "background_left"), (background_right, "background_right")):
+            if bg is not None:
+                _check_image(bg, name, left)
+        return left, right
 
     def match(self, left, right, background_left=None, background_right=None, category: str | None = None,
               threshold: float | str | None = None):
         """Match the models (of ``category``, or all) in both images.
 
-        ``threshold``: match in the right image only the models whose left score is above it: a number,
-        ``"model"`` (each model's own t*; what :meth:`propose` keeps), or None (every model).
+        Args:
+            left, right: RGB (H, W, 3) uint8 images of the rig (``read_rgb(path)`` reads a file so);
+                background_left/right: the same views without the object (optional).
+            threshold: match in the right image only the models whose left score is above it: a number,
+                ``"model"`` (each model's own t*; what :meth:`propose` keeps), or None (every model).
         Returns:
             ids (M,) model indices; score (M, 2) left/right (-inf: no hypothesis, or not matched in the
             right image); box (M, 2, 4) (NaN where not matched in the right image).
         """
+        left, right = self._checked(left, right, background_left, background_right)
         self._categories(category)  # before the (slower) PAS extraction
-        return self.match_contours(self._contours(left, background_left), self._contours(right, background_right),
+        return self.match_contours(self.contours(left, background_left), self.contours(right, background_right),
                                    category, threshold)
 
     def _categories(self, category: str | None) -> list[str]:
-        cats = [category] if category is not None else sorted(self._by_category)
-        unknown = [c for c in cats if c not in self.books]
+        cats = [category] if category is not None else self.categories
+        unknown = [c for c in cats if c not in self._by_category]
         if unknown:
-            raise ValueError(f"no shape models for category {unknown[0]!r}; the bank has {sorted(self.books)}")
+            raise ValueError(f"no shape models for category {unknown[0]!r}; the bank has {self.categories}")
         return cats
 
     def match_contours(self, left, right, category: str | None = None, threshold: float | str | None = None):
-        """:meth:`match` on the images' PAS (:func:`~graspnet_affordance.vision.pas.extract_pas` with the
-        bank's PAS options), e.g. to match several banks against one extraction."""
+        """:meth:`match` on the images' PAS (:meth:`contours`), e.g. to match several banks against one
+        extraction."""
         cats = self._categories(category)
         if isinstance(threshold, str) and threshold != "model":
             raise ValueError(f"threshold: a number, 'model' or None, got {threshold!r}")
         shifts = self._disparities()
-        opts = match_options(self.options)
-        hyps = self.options["hypotheses"]
         ids, scores, boxes = [], [], []
         for c in cats:
-            idx = self._by_category.get(c, [])
-            if not idx:
-                continue
-            models = [self.models[i] for i in idx]
-            lm = match_bank(models, left, self.books[c], hyps, **opts)
+            idx = self._by_category[c]
+            sub = self.bank.select(idx)
+            lm = match_bank(sub, left, self.detection)
             go = torch.isfinite(lm.score)
             if threshold is not None:
-                t = torch.tensor([m["threshold"] for m in models], dtype=lm.score.dtype) \
-                    if threshold == "model" else torch.full_like(lm.score, float(threshold))
+                t = sub.threshold.to(lm.score.dtype) if threshold == "model" else torch.full_like(lm.score,
+                                                                                                  float(threshold))
                 go &= lm.score > t
-            sel = [m for m, g in zip(models, go.tolist(), strict=True) if g]
             r_score = torch.full_like(lm.score, -np.inf)
             r_box = torch.full_like(lm.box, np.nan)
-            if sel and shifts is None:  # no rig: the right image on its own
-                rm = match_bank(sel, right, self.books[c], hyps, **opts)
-            elif sel:  # stereo: seeds on the left match's epipolar line, over the workspace's disparities
-                centre = lm.seed_centre[go, None, :] - torch.stack([shifts, torch.zeros_like(shifts)], -1)[None]
-                rm = match_bank(sel, right, self.books[c],
-                                seeds=(centre, lm.seed_scale[go, None].expand(-1, len(shifts))), **opts)
-            if sel:
+            if bool(go.any()):
+                sel = sub.select(go)
+                if shifts is None:  # no rectified rig: the right image on its own
+                    rm = match_bank(sel, right, self.detection)
+                else:  # stereo: seeds on the left match's epipolar line, over the workspace's disparities
+                    centre = lm.seed_centre[go, None, :] - torch.stack([shifts, torch.zeros_like(shifts)], -1)[None]
+                    rm = match_bank(sel, right, self.detection,
+                                    seeds=(centre, lm.seed_scale[go, None].expand(-1, len(shifts))))
                 r_score[go], r_box[go] = rm.score, rm.box
             ids += idx
             scores.append(torch.stack([lm.score, r_score], 1))
@@ -212,7 +242,7 @@ class GraspProposer:
         """Ranked hypotheses, best first.
 
         Args:
-            left, right: (H, W, 3) uint8 images of the rig; background_left/right: the same views without
+            left, right: RGB (H, W, 3) uint8 images of the rig; background_left/right: the same views without
                 the object (optional; suppresses everything but the object).
             category: match only this category's models (match-within-class).
             current_q: (4,) the hand's current orientation (left camera frame): picks the member of a
@@ -223,21 +253,13 @@ class GraspProposer:
                                      "model" if threshold is None else threshold)
         if len(ids) == 0:
             return []
-        t = torch.tensor([self.models[int(i)]["threshold"] if threshold is None else threshold for i in ids],
-                         dtype=score.dtype)
+        t = self.bank.threshold[ids].to(score.dtype) if threshold is None else torch.full((len(ids),), threshold,
+                                                                                        dtype=score.dtype)
         keep = torch.isfinite(score[:, 0]) & (score[:, 0] > t)
         ids, score, box = ids[keep], score[keep], box[keep]
         order = torch.argsort(score[:, 0], descending=True)
         ids, score, box = ids[order], score[order], box[order]
-        location = None
-        stereo_ok = torch.isfinite(score[:, 1])
-        if self.camera is not None and len(ids):
-            P = torch.as_tensor(np.stack([self.camera.P_left, self.camera.P_right]), dtype=torch.float64)
-            centre = (box[..., :2] + box[..., 2:]) / 2  # (n, 2, 2)
-            location = G.triangulate(P[0], P[1], centre[:, 0], centre[:, 1])
-            # stereo constraint: the two box centres must be images of one point (reprojection within tolerance)
-            err = torch.stack([(G.project(P[v], location) - centre[:, v]).norm(dim=-1) for v in range(2)], 1)
-            stereo_ok &= (err.amax(1) <= self.options["epipolar_tolerance"]) & (location[:, 2] > 0)
+        location, stereo_ok = self._locate(box, torch.isfinite(score[:, 1]))
         q = self.mean_q[ids]
         axes = self.girdle_axes[ids]
         if current_q is not None:
@@ -245,16 +267,26 @@ class GraspProposer:
             q_near = G.quat_canonical(project_to_girdle(cur, axes))
         else:
             q_near = axes[:, 0]
+        b = self.bank
         out = []
         for k, i in enumerate(ids.tolist()):  # packaging the (few) hypotheses; the matching above is batched
-            m = self.models[i]
-            girdle = bool(m.get("girdle", False))
-            right_ok = bool(stereo_ok[k])
+            girdle, right_ok = bool(b.girdle[i]), bool(stereo_ok[k])
             out.append(GraspHypothesis(
-                group=m["group"], category=m["category"], grasp_type=m["group"].partition("/")[2],
-                aspect=int(m["cluster"]), model=i, score=float(score[k, 0]), box_left=box[k, 0].numpy(),
+                group=b.group[i], category=b.category[i], grasp_type=b.group[i].partition("/")[2],
+                aspect=int(b.cluster[i]), model=i, score=float(score[k, 0]), box_left=box[k, 0].numpy(),
                 box_right=box[k, 1].numpy() if right_ok else None,
                 location=location[k].numpy() if location is not None and right_ok else None,
                 orientation=(q_near[k] if girdle else q[k]).numpy(), girdle=girdle,
                 axes=axes[k].numpy() if girdle else None, right_score=float(score[k, 1])))
         return out
+
+    def _locate(self, box: torch.Tensor, stereo_ok: torch.Tensor):
+        """3-D grasp locations (n, 3) of (n, 2, 4) box pairs, and which pairs keep the stereo constraint: the
+        two box centres must be images of one point (reprojection within ``epipolar_tolerance``) in front."""
+        if self.camera is None or not len(box):
+            return None, stereo_ok
+        P = torch.as_tensor(np.stack([self.camera.P_left, self.camera.P_right]), dtype=torch.float64)
+        centre = (box[..., :2] + box[..., 2:]) / 2  # (n, 2, 2)
+        location = G.triangulate(P[0], P[1], centre[:, 0], centre[:, 1])
+        err = torch.stack([(G.project(P[v], location) - centre[:, v]).norm(dim=-1) for v in range(2)], 1)
+        return location, stereo_ok & (err.amax(1) <= self.config.epipolar_tolerance) & (location[:, 2] > 0)

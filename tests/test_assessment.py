@@ -12,6 +12,7 @@ from graspnet_affordance.assessment import (
     INVALID,
     NOT_FOUND,
     WRONG,
+    GroundTruth,
     assess_matches,
     box_iou,
     girdle_axes,
@@ -112,18 +113,20 @@ def test_verdict_table():
     gt_box = np.array([c[4] for c in cases], float)
     gt_q = torch.stack([torch.stack(list(c[5])) for c in cases]).numpy()
     free = np.array([c[6] for c in cases])
-    got = assess_matches(score, thr, mbox, q_est.numpy(), gt_box, gt_q, orientation_free=free)
+    got = assess_matches(score, thr, mbox, q_est.numpy(), GroundTruth(gt_box, gt_q, orientation_free=free))
     np.testing.assert_array_equal(got, [c[7] for c in cases])
     # the thresholds are parameters: a stricter IoU turns the half-overlap case wrong
-    got = assess_matches(score, thr, mbox, q_est.numpy(), gt_box, gt_q, orientation_free=free, iou_threshold=0.5)
+    got = assess_matches(score, thr, mbox, q_est.numpy(), GroundTruth(gt_box, gt_q, orientation_free=free),
+                         iou_threshold=0.5)
     assert got[1] == WRONG
-    got = assess_matches(score, thr, mbox, q_est.numpy(), gt_box, gt_q, orientation_free=free,
+    got = assess_matches(score, thr, mbox, q_est.numpy(), GroundTruth(gt_box, gt_q, orientation_free=free),
                          hoe_threshold_deg=60.0)
     assert got[2] == CORRECT
 
 
 def test_bad_shapes_raise():
     with pytest.raises(ValueError):
-        assess_matches([1.0], 0.0, np.zeros((1, 3)), np.zeros((1, 1, 4)), np.zeros((1, 1, 4)), np.zeros((1, 1, 4)))
+        assess_matches([1.0], 0.0, np.zeros((1, 3)), np.zeros((1, 1, 4)),
+                       GroundTruth(np.zeros((1, 1, 4)), np.zeros((1, 1, 4))))
     with pytest.raises(ValueError):
         hand_orientation_error(torch.zeros(4), torch.zeros(4))

@@ -10,8 +10,8 @@ import torch
 
 from graspnet_affordance import geometry as G
 from graspnet_affordance.assessment import CORRECT, WRONG, girdle_axes, project_to_girdle
+from graspnet_affordance.detection.measures import detection_measures as _measures
 from graspnet_affordance.proposer import mean_orientation
-from graspnet_affordance.tasks.evaluate import _measures
 
 
 def test_mean_orientation_is_sign_free_and_finds_the_girdle():
@@ -56,7 +56,7 @@ def test_validation_labels_judge_girdle_types_by_their_circle_and_balls_by_iou()
     # orientation. Plain HOE against the neighbour's hand would call the glass match wrong.
     from types import SimpleNamespace
 
-    from graspnet_affordance.assessment import assess_against, assess_matches
+    from graspnet_affordance.assessment import GroundTruth, assess_against, assess_matches
     from graspnet_affordance.data.images import ImageDataModule
 
     g = torch.Generator().manual_seed(3)
@@ -91,8 +91,8 @@ def test_validation_labels_judge_girdle_types_by_their_circle_and_balls_by_iou()
     loose = assess_against(dm.ground_truth(0), boxes + 1.0, q_est.numpy(), np.ones((3, 1), bool),
                            hoe_threshold_deg=100.0)
     assert loose.tolist() == [CORRECT, CORRECT, CORRECT]
-    plain = assess_matches(score, -np.inf, boxes + 1.0, q_est.numpy(), np.repeat(dm.gt_boxes[0][None, :, 0], 3, 0),
-                           np.repeat(q_cam.numpy()[None], 3, 0))
+    truth = GroundTruth(np.repeat(dm.gt_boxes[0][None, :, 0], 3, 0), np.repeat(q_cam.numpy()[None], 3, 0))
+    plain = assess_matches(score, -np.inf, boxes + 1.0, q_est.numpy(), truth)
     assert plain[0] == WRONG  # what step II did before it shared evaluation's ground truth
 
 
@@ -105,9 +105,10 @@ def test_evaluate_on_a_tiny_imaged_set(tmp_path):
     from graspnet_affordance.vision.contact import read_rgb
 
     overrides = ["data.synthetic.categories=[mug]", "data.synthetic.objects_per_category=3",
-                 "data.synthetic.views_per_type=8", "progress=false", "visual_learning.max_validation_images=8",
-                 "visual_learning.min_fragments=2", "visual_learning.kappa_threshold=-1", "evaluate.draws=5",
-                 "visual_learning.part_region=0"]  # parts anywhere: this tiny set then learns >= 2 models (1 at 2.0)
+                 "data.synthetic.views_per_type=8", "progress=false",
+                 "visual_learning.filtering.max_validation_images=8", "visual_learning.learning.min_fragments=2",
+                 "visual_learning.filtering.kappa_threshold=-1", "evaluate.draws=5",
+                 "visual_learning.learning.part_region=0"]  # parts anywhere: this tiny set learns >= 2 (1 at 2.0)
     cfg = config(overrides)
     ctx = RunContext(cfg, tmp_path)
     import shutil

@@ -1,6 +1,7 @@
 """Protograsps and categorize stages end to end on small data, and the multirun summary."""
 
 import csv
+import dataclasses
 import json
 
 import numpy as np
@@ -139,11 +140,12 @@ def test_figures_reach_tensorboard(tmp_path):
 def test_visual_learning_learns_filters_and_saves_a_bank(tmp_path):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
+    from graspnet_affordance.detection import ShapeModelBank
     from graspnet_affordance.tasks.visual_learning import run_visual_learning
 
     overrides = ["data.synthetic.categories=[mug]", "data.synthetic.objects_per_category=3",
                  "data.synthetic.views_per_type=8", "progress=false",
-                 "visual_learning.max_validation_images=8", "visual_learning.min_fragments=2"]
+                 "visual_learning.filtering.max_validation_images=8", "visual_learning.learning.min_fragments=2"]
     ctx = RunContext(config(overrides), tmp_path)
     summary = run_visual_learning(ctx)
     ctx.close()
@@ -151,52 +153,57 @@ def test_visual_learning_learns_filters_and_saves_a_bank(tmp_path):
     assert summary["models_learned"] >= 1
     split = summary["split"]["mug"]
     assert len(split["train"]) == 1 and len(split["val"]) == 1 and len(split["test"]) == 1
-    bank = torch.load(tmp_path / "visual_learning" / "bank.pt", weights_only=True)
+    assert torch.load(tmp_path / "visual_learning" / "bank.pt", weights_only=True)["format"].startswith(
+        "graspnet_affordance.ShapeModelBank")
+    bank = ShapeModelBank.load(tmp_path / "visual_learning" / "bank.pt")
     data = ctx.dataset()
-    for m in bank["models"]:
-        K = m["points"].shape[0]
-        assert m["points"].shape == (K, 2) and m["orientation"].shape == (K,) and m["region"].shape == (4,)
-        assert m["deformation_mean"].shape == (6 + 2 * K,) and m["deformation_basis"].shape[0] == 6 + 2 * K
-        assert m["hand_q"].shape == (len(m["rows"]), 4)
+    assert bank.image_size == tuple(data.camera.image_size) and bank.categories == ["mug"]
+    for i in range(len(bank)):
+        K = int(bank.point_mask[i].sum())
+        assert K >= 3 and bool(bank.point_mask[i, :K].all())  # real points lead, padding follows
+        assert float(bank.deformation_mean[i, 6 + 2 * K:].abs().sum()) == 0
+        assert int(bank.hand_mask[i].sum()) == len(bank.rows[i])
         # learned from training objects only; kept = passed both filters
-        assert set(data.object_id[m["rows"]]) <= set(split["train"])
-        assert m["kept"] == (m["kept_energy"] and m["kappa"] >= 0.1)
+        assert set(data.object_id[list(bank.rows[i])]) <= set(split["train"])
+        assert bool(bank.kept[i]) == (bool(bank.kept_energy[i]) and float(bank.kappa[i]) >= 0.1)
     figures = tmp_path / "visual_learning" / "figures"
     assert (figures / "models_mug.png").is_file() and (figures / "model_counts.png").is_file()
     acc = EventAccumulator(str(tmp_path / "tensorboard"), size_guidance={"images": 0})
     acc.Reload()
     assert {"visual_learning_models/mug", "visual_learning/model_counts"} <= set(acc.Tags()["images"])
     done = json.loads((tmp_path / "visual_learning" / "done.json").read_text())
-    kept = sum(m["kept"] for m in bank["models"])
-    assert (done["models_learned"], done["after_kappa"]) == (len(bank["models"]), kept)
+    kept = int(bank.kept.sum())
+    assert (done["models_learned"], done["after_kappa"]) == (len(bank), kept)
 
 
 def test_visual_learning_with_shadow_suppression_saves_the_model_for_the_proposer(tmp_path, caplog):
-    # suppress_shadow: the data set's shadow model travels with the bank's options, and the proposer built
-    # from the run greys out test images with it; a data set without one gets a warning and no model.
+    # suppress_shadow: the data set's shadow model travels with the bank, and the proposer built from the run
+    # greys out test images with it; a data set without one gets a warning and no model.
+    from graspnet_affordance.detection import ShapeModelBank
     from graspnet_affordance.proposer import GraspProposer
-    from graspnet_affordance.tasks.visual_learning import run_visual_learning, shadow_model
+    from graspnet_affordance.tasks.visual_learning import run_visual_learning
     from graspnet_affordance.vision.contact import ColourModel
 
     overrides = ["data.synthetic.categories=[mug]", "data.synthetic.objects_per_category=3",
                  "data.synthetic.views_per_type=8", "progress=false", "visual_learning.figures=false",
-                 "visual_learning.max_validation_images=4", "visual_learning.min_fragments=2",
-                 "visual_learning.suppress_shadow=true"]
+                 "visual_learning.filtering.max_validation_images=4", "visual_learning.learning.min_fragments=2",
+                 "visual_learning.pas.suppress_shadow=true"]
     ctx = RunContext(config(overrides), tmp_path / "run")
     run_visual_learning(ctx)
     data = ctx.dataset()
     ctx.close()
-    opts = json.loads((tmp_path / "run" / "visual_learning" / "bank.json").read_text())["options"]
-    assert opts["shadow_model"] == data.meta["vision"]["shadow_model"]
-    model = shadow_model(GraspProposer.from_run(tmp_path / "run", camera=data.camera).options)
+    bank = ShapeModelBank.load(tmp_path / "run" / "visual_learning" / "bank.pt")
+    assert bank.shadow_model == data.meta["vision"]["shadow_model"]
+    model = GraspProposer.from_run(tmp_path / "run", camera=data.camera, only_kept=False)._shadow
     assert isinstance(model, ColourModel)
     np.testing.assert_allclose(model.mean, data.meta["vision"]["shadow_model"]["mean"])
-    assert shadow_model({**opts, "suppress_shadow": False}) is None
+    off = dataclasses.replace(bank, pas=dataclasses.replace(bank.pas, suppress_shadow=False))
+    assert off.colour_shadow() is None
     ctx = RunContext(config(overrides), tmp_path / "bare")
     ctx.dataset().meta["vision"].pop("shadow_model")
     with caplog.at_level("WARNING", logger="graspnet_affordance"):
         run_visual_learning(ctx)
     ctx.close()
     assert "no vision.shadow_model" in caplog.text
-    bare = json.loads((tmp_path / "bare" / "visual_learning" / "bank.json").read_text())["options"]
-    assert "shadow_model" not in bare and shadow_model(bare) is None
+    bare = ShapeModelBank.load(tmp_path / "bare" / "visual_learning" / "bank.pt")
+    assert bare.shadow_model is None and bare.colour_shadow() is None

@@ -14,7 +14,9 @@ categorize:
   n_starts: 12
   steps: 40
 visual_learning:
-  max_validation_images: 15
-  min_fragments: 2
+  filtering:
+    max_validation_images: 15
+  learning:
+    min_fragments: 2
 evaluate:
   max_images: 40

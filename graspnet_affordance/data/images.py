@@ -38,7 +38,7 @@ from graspnet_affordance.data.format import GraspDataset
 from graspnet_affordance.io import atomic_write
 from graspnet_affordance.vision import render as R
 from graspnet_affordance.vision.aspects import camera_in_object, cluster_aspects, farthest_point_sampling, pad_groups
-from graspnet_affordance.vision.boxes import shared_partners, synthesize_boxes
+from graspnet_affordance.vision.boxes import BoxSamples, BoxSynthesis, shared_partners, synthesize_boxes
 from graspnet_affordance.vision.contact import (
     ContactParams,
     extract_regions,
@@ -48,7 +48,8 @@ from graspnet_affordance.vision.contact import (
     skin_features,
 )
 
-__all__ = ["add_images", "select_views", "write_png", "ImageDataModule", "CONTACT_COLUMNS"]
+__all__ = ["add_images", "select_views", "write_png", "read_view", "view_contours", "ImageDataModule",
+           "CONTACT_COLUMNS"]
 
 CONTACT_COLUMNS = ("mask_contact_left", "mask_contact_right")
 _SIDES = ("left", "right")
@@ -75,6 +76,23 @@ def write_png(path: Path, image: np.ndarray, durable: bool = False) -> None:
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+
+
+def read_view(data: GraspDataset, column: str, row: int) -> np.ndarray:
+    """The RGB (H, W, 3) uint8 image ``column`` (e.g. ``img_obj_left``) of sample ``row``."""
+    return read_rgb(data.image_path(column, row), data.sample_id[row], column)
+
+
+def view_contours(data: GraspDataset, column: str, row: int, pas=None, shadow=None):
+    """The PAS of the object image ``column`` (``img_obj_left|right``) of sample ``row``, with its triplet's
+    background (and, given a ``shadow`` colour model, the cast shadow) greyed out as ``pas``
+    (:class:`~graspnet_affordance.detection.PASConfig`) says."""
+    from graspnet_affordance.detection import PASConfig, image_pas
+
+    pas = pas or PASConfig()
+    bg = column.replace("img_obj_", "img_bg_")
+    background = read_view(data, bg, row) if pas.suppress_background else None
+    return image_pas(read_view(data, column, row), background, pas, shadow)
 
 
 def _protocol_cells(tilt_deg: np.ndarray, turn_deg: np.ndarray) -> np.ndarray:
@@ -425,9 +443,10 @@ class ImageDataModule(pl.LightningDataModule):
         cats = np.array([v.partition("/")[0] for v in self.vocabulary])
         labs = np.array([v.partition("/")[2] for v in self.vocabulary])
         P = np.stack([d.camera.P_left, d.camera.P_right])
-        syn = synthesize_boxes(self.region_boxes, d.object_id, gidx, d.obj_p, d.obj_q, P, upside,
-                               targets=self.test_rows, n_types=len(self.vocabulary), alpha_deg=self.alpha_deg,
-                               beta_deg=self.beta_deg, partners=shared_partners(cats, labs, list(self.vocabulary)))
+        syn = synthesize_boxes(BoxSamples(self.region_boxes, d.object_id, gidx, d.obj_p, d.obj_q, upside), P,
+                               targets=self.test_rows, n_types=len(self.vocabulary),
+                               partners=shared_partners(cats, labs, list(self.vocabulary)),
+                               config=BoxSynthesis(alpha_deg=self.alpha_deg, beta_deg=self.beta_deg))
         self.gt_boxes, self.gt_neighbour = syn.boxes, syn.neighbour
 
     def ground_truth(self, k: int):
@@ -436,7 +455,7 @@ class ImageDataModule(pl.LightningDataModule):
         orientation (G, 4), girdle flag (G,) with the girdle's axes (G, 2, 4) for rotationally symmetric types
         (their symmetry axis in the left camera frame), and an orientation-free flag (G,) (balls: IoU only).
         What Algorithm 9 compares a match with, in validation (model filtering) and in evaluation alike."""
-        from graspnet_affordance.assessment import girdle_axes
+        from graspnet_affordance.assessment import GroundTruth, girdle_axes
 
         d = self.data
         meta = (d.meta.get("synthetic") or {}).get("objects", {})
@@ -460,7 +479,7 @@ class ImageDataModule(pl.LightningDataModule):
                 girdle[g] = True
                 axes[g] = girdle_axes(q_cam, axis).numpy()
             free[g] = str(self.vocabulary[g]).partition("/")[0] == "ball"
-        return self.gt_boxes[k], q, girdle, axes, free
+        return GroundTruth(self.gt_boxes[k], q, girdle, axes, free)
 
     def _from_meta(self, meta: dict, groups: np.ndarray):
         """Symmetry, axes, placement and the canonical (aspect) frame per sample, where the meta has them."""

@@ -31,8 +31,8 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
-__all__ = ["HoughGrid", "HoughVotes", "HoughHypotheses", "pas_votes", "accumulate_votes", "find_peaks",
-           "hough_hypotheses"]
+__all__ = ["HoughGrid", "ModelPAS", "ImagePAS", "HoughVotes", "HoughHypotheses", "pas_votes", "accumulate_votes",
+           "find_peaks", "hough_hypotheses"]
 
 
 @dataclass(frozen=True)
@@ -83,6 +83,37 @@ class HoughGrid:
         return centre, scale, rotation
 
 
+class ModelPAS(NamedTuple):
+    """The PAS parts of M models, padded to a common K.
+
+    pos: (M, K, 2) positions relative to the model centre (model units); scale: (M, K) scales (> 0 where
+    valid); type: (M, K) long PAS type in [0, T); weight: (M, K) e.g. part repeatability (None: 1);
+    mask: (M, K) bool, False on padding (None: all real); angle: (M, K) canonical PAS angles, for rotation
+    voting (None: 3-D voting).
+    """
+
+    pos: Tensor
+    scale: Tensor
+    type: Tensor
+    weight: Tensor | None = None
+    mask: Tensor | None = None
+    angle: Tensor | None = None
+
+
+class ImagePAS(NamedTuple):
+    """The N PAS of one image, matched to a codebook of T types.
+
+    pos: (N, 2) locations (pixels); scale: (N,) scales (> 0); match: (N, T) soft type weights (e.g.
+    ``1 - D / tau`` clamped at 0); strength: (N,) (None: 1); angle: (N,) canonical angles (rotation voting).
+    """
+
+    pos: Tensor
+    scale: Tensor
+    match: Tensor
+    strength: Tensor | None = None
+    angle: Tensor | None = None
+
+
 class HoughVotes(NamedTuple):
     """V votes: model (V,) int, centre (V, 2), log_scale (V,), rotation (V,), weight (V,),
     and the indices of the image PAS (V,) and model PAS (V,) that cast them."""
@@ -111,35 +142,17 @@ def _check(x: Tensor, shape: tuple, name: str) -> None:
         raise ValueError(f"{name}: expected shape {tuple(shape)}, got {tuple(x.shape)}")
 
 
-def pas_votes(
-    model_pos: Tensor,
-    model_scale: Tensor,
-    model_type: Tensor,
-    image_pos: Tensor,
-    image_scale: Tensor,
-    image_match: Tensor,
-    image_strength: Tensor | None = None,
-    model_weight: Tensor | None = None,
-    model_mask: Tensor | None = None,
-    model_angle: Tensor | None = None,
-    image_angle: Tensor | None = None,
-) -> HoughVotes:
+def pas_votes(model: ModelPAS, image: ImagePAS) -> HoughVotes:
     """Votes of every (model, image PAS, model PAS) match with non-zero weight.
 
     Args:
-        model_pos: (M, K, 2) model PAS positions relative to the model centre (model units).
-        model_scale: (M, K) model PAS scales (> 0 where valid).
-        model_type: (M, K) int PAS type of each model PAS, in [0, T).
-        image_pos: (N, 2) image PAS locations (pixels).
-        image_scale: (N,) image PAS scales (> 0).
-        image_match: (N, T) soft type weights of the image PAS (e.g. ``1 - D / tau``, clamped at 0).
-        image_strength: (N,) image PAS strengths (default 1).
-        model_weight: (M, K) model PAS weights, e.g. part repeatability (default 1).
-        model_mask: (M, K) bool, False on padding (default all True).
-        model_angle, image_angle: (M, K) and (N,) canonical PAS angles for rotation voting; both or neither.
+        model: the models' parts (:class:`ModelPAS`, shapes (M, K, ...)).
+        image: the image's PAS (:class:`ImagePAS`, shapes (N, ...)); angles in both or neither.
     Returns:
         :class:`HoughVotes` (rotation 0 without angles).
     """
+    model_pos, model_scale, model_type, model_weight, model_mask, model_angle = model
+    image_pos, image_scale, image_match, image_strength, image_angle = image
     if model_pos.dim() != 3 or model_pos.shape[-1] != 2:
         raise ValueError(f"model_pos: expected (M, K, 2), got {tuple(model_pos.shape)}")
     if image_pos.dim() != 2 or image_pos.shape[-1] != 2:
@@ -288,38 +301,23 @@ def find_peaks(acc: Tensor, grid: HoughGrid, top_k: int = 10, min_score: float =
     return HoughHypotheses(centre, scale, rotation, torch.where(valid, top, torch.zeros_like(top)), valid)
 
 
-def hough_hypotheses(
-    model_pos: Tensor,
-    model_scale: Tensor,
-    model_type: Tensor,
-    image_pos: Tensor,
-    image_scale: Tensor,
-    image_match: Tensor,
-    grid: HoughGrid,
-    image_strength: Tensor | None = None,
-    model_weight: Tensor | None = None,
-    model_mask: Tensor | None = None,
-    model_angle: Tensor | None = None,
-    image_angle: Tensor | None = None,
-    top_k: int = 10,
-    min_score: float = 0.0,
-) -> HoughHypotheses:
+def hough_hypotheses(model: ModelPAS, image: ImagePAS, grid: HoughGrid, top_k: int = 10,
+                     min_score: float = 0.0) -> HoughHypotheses:
     """Model centre / scale (/ rotation) hypotheses in one image for M models at once.
 
-    Arguments as in :func:`pas_votes` (shapes (M, K, ...) for models, (N, ...) for the image), the grid, and
-    ``top_k`` / ``min_score`` as in :func:`find_peaks`. Rotation voting needs the angles and
-    ``grid.rotation_bins > 1``.
-
+    Args:
+        model, image: as in :func:`pas_votes`; grid: the voting space; ``top_k`` / ``min_score`` as in
+            :func:`find_peaks`. Rotation voting needs the angles and ``grid.rotation_bins > 1``.
     Returns:
         :class:`HoughHypotheses`: centre (M, H, 2) pixels, scale (M, H), rotation (M, H), score (M, H), valid (M, H).
 
     Example:
         >>> grid = HoughGrid(320, 240)
-        >>> hyp = hough_hypotheses(pos, scale, types, loc, img_scale, soft_weights, grid)  # doctest: +SKIP
+        >>> hyp = hough_hypotheses(ModelPAS(pos, scale, types), ImagePAS(loc, img_scale, soft_weights), grid)
     """
+    model_angle = model.angle
     if (model_angle is not None) and grid.rotation_bins == 1:
         raise ValueError("rotation voting needs grid.rotation_bins > 1")
-    votes = pas_votes(model_pos, model_scale, model_type, image_pos, image_scale, image_match, image_strength,
-                      model_weight, model_mask, model_angle, image_angle)
-    acc = accumulate_votes(votes, grid, model_pos.shape[0])
+    votes = pas_votes(model, image)
+    acc = accumulate_votes(votes, grid, model.pos.shape[0])
     return find_peaks(acc, grid, top_k=top_k, min_score=min_score)

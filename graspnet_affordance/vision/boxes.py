@@ -21,6 +21,7 @@ lend each other their boxes where one is missing.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -28,7 +29,8 @@ import torch
 from graspnet_affordance import geometry as G
 from graspnet_affordance.vision.aspects import camera_in_object
 
-__all__ = ["box_from_mask", "box_iou", "in_plane_rotation", "synthesize_boxes", "SynthesizedBoxes",
+__all__ = ["box_from_mask", "box_iou", "in_plane_rotation", "BoxSamples", "BoxSynthesis", "synthesize_boxes",
+           "SynthesizedBoxes",
            "SEED_SHARED_REGIONS", "shared_partners"]
 
 # Seed §4.3, "special cases": the two hand orientations of these types share grasp regions.
@@ -90,6 +92,41 @@ def in_plane_rotation(q_a: torch.Tensor, q_b: torch.Tensor) -> torch.Tensor:
     return torch.remainder(twist + torch.pi, 2 * torch.pi).sub(torch.pi).abs()
 
 
+class BoxSamples(NamedTuple):
+    """The S samples box synthesis reads.
+
+    boxes: (S, 2, 4) extracted grasp-region boxes [left, right] per sample (NaN where none);
+    object_id: (S,) object of each sample; type_index: (S,) long grasp type (vocabulary index);
+    obj_p, obj_q: (S, 3), (S, 4) object (sensor) pose in the left camera frame;
+    upside_down: (S,) bool, True where the object was presented upside down.
+    """
+
+    boxes: np.ndarray
+    object_id: np.ndarray
+    type_index: np.ndarray
+    obj_p: np.ndarray
+    obj_q: np.ndarray
+    upside_down: np.ndarray
+
+
+@dataclass(frozen=True)
+class BoxSynthesis:
+    """§4.3's rule: a neighbour passes within ``alpha_deg`` of viewing angle and ``beta_deg`` of in-plane
+    rotation, in the same placement; ``neighbours`` > 1 takes the coordinate-wise median of the moved boxes
+    of those of the type's ``neighbours`` nearest samples that pass (1 is the seed's rule: more average out
+    the demonstrations' own spread). ``exclude_self``: never use a target as its own neighbour (to check
+    synthesis against extraction)."""
+
+    alpha_deg: float = 10.0
+    beta_deg: float = 25.0
+    neighbours: int = 1
+    exclude_self: bool = False
+
+    def __post_init__(self) -> None:
+        if self.neighbours < 1:
+            raise ValueError(f"neighbours must be >= 1, got {self.neighbours}")
+
+
 @dataclass
 class SynthesizedBoxes:
     """``boxes`` (T, G, 2, 4) per target row, vocabulary type and camera (NaN where none);
@@ -99,30 +136,25 @@ class SynthesizedBoxes:
     neighbour: np.ndarray
 
 
-def synthesize_boxes(boxes: np.ndarray, object_id: np.ndarray, type_index: np.ndarray, obj_p: np.ndarray,
-                     obj_q: np.ndarray, P: np.ndarray, upside_down: np.ndarray, targets: np.ndarray | None = None,
-                     n_types: int | None = None, alpha_deg: float = 10.0, beta_deg: float = 25.0,
-                     partners: np.ndarray | None = None, exclude_self: bool = False,
-                     chunk: int = 1024, neighbours: int = 1) -> SynthesizedBoxes:
+def synthesize_boxes(samples: BoxSamples, P: np.ndarray, targets: np.ndarray | None = None, n_types: int | None = None,
+                     partners: np.ndarray | None = None, config: BoxSynthesis | None = None,
+                     chunk: int = 1024) -> SynthesizedBoxes:
     """Ground-truth boxes of every type in every target image from its nearest aspect neighbour.
 
     Args:
-        boxes: (S, 2, 4) extracted grasp-region boxes [left, right] per sample (NaN where none).
-        object_id: (S,) object of each sample; type_index: (S,) long type (vocabulary index).
-        obj_p, obj_q: (S, 3), (S, 4) object (sensor) pose in the left camera frame.
+        samples: the S samples (:class:`BoxSamples`).
         P: (2, 3, 4) projection matrices of the left and right cameras.
-        upside_down: (S,) bool, True where the object was presented upside down.
         targets: (T,) rows to synthesise boxes for (default all rows).
         n_types: vocabulary size G (default ``type_index.max() + 1``).
-        alpha_deg, beta_deg: viewing-angle and in-plane-rotation thresholds.
         partners: (G,) type sharing its grasp region with each type (-1 none), see :func:`shared_partners`.
-        exclude_self: never use a target as its own neighbour (for checking synthesis against extraction).
-        neighbours: combine the moved boxes of those of the type's ``neighbours`` nearest samples (viewing
-            angle) that pass the alpha / beta / upside-down rule (coordinate-wise median); 1 is the seed's
-            rule. More average out the demonstrations' own spread (where the hand held the object that time).
+        config: the neighbour rule (:class:`BoxSynthesis`, default the seed's).
+        chunk: target rows per block (memory).
     Returns:
         :class:`SynthesizedBoxes`.
     """
+    boxes, object_id, type_index, obj_p, obj_q, upside_down = samples
+    c = config or BoxSynthesis()
+    alpha_deg, beta_deg, neighbours, exclude_self = c.alpha_deg, c.beta_deg, c.neighbours, c.exclude_self
     S = len(object_id)
     boxes = np.asarray(boxes, float)
     if boxes.shape != (S, 2, 4) or obj_p.shape != (S, 3) or obj_q.shape != (S, 4) or len(type_index) != S:
@@ -131,8 +163,6 @@ def synthesize_boxes(boxes: np.ndarray, object_id: np.ndarray, type_index: np.nd
     P = np.asarray(P, float)
     if P.shape != (2, 3, 4):
         raise ValueError(f"expected P of shape (2, 3, 4), got {P.shape}")
-    if neighbours < 1:
-        raise ValueError(f"neighbours must be >= 1, got {neighbours}")
     targets = np.arange(S) if targets is None else np.asarray(targets)
     G_ = int(n_types if n_types is not None else np.max(type_index) + 1)
     _, obj_idx = np.unique(object_id, return_inverse=True)

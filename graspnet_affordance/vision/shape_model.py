@@ -46,7 +46,7 @@ from graspnet_affordance.matching.tps_rpm import tps_rpm
 from graspnet_affordance.vision.codebook import PASCodebook, soft_assign
 from graspnet_affordance.vision.pas import ImageContours, PASImage
 
-__all__ = ["Fragment", "ShapeModelParams", "fragment_from_contours", "fragment_window", "sample_segments",
+__all__ = ["Fragment", "ShapeModel", "ShapeModelParams", "fragment_from_contours", "fragment_window", "sample_segments",
            "learn_shape_models", "deformation_at_scale", "back_match", "match_onto", "BACK_MATCH"]
 
 # Back-matching starts from the box placement, so annealing starts colder than Chui's generic setting.
@@ -73,6 +73,34 @@ class Fragment:
     pas_orientation: Tensor
     diagonal: float
     region: Tensor | None = None
+
+
+@dataclass(frozen=True)
+class ShapeModel:
+    """One learned shape model, in the box frame of its training fragments (origin = box centre, unit = the
+    fragments' window diagonal).
+
+    points: (K, 2) edgel points; orientation: (K,) radians mod pi.
+    part_pos: (Q, 2), part_scale: (Q,), part_type: (Q,) long, part_weight: (Q,) repeatability: the PAS parts
+    that vote for the model's centre and scale.
+    deformation_mean: (6 + 2K,), deformation_basis: (6 + 2K, 6 + q): the TPS parameter subspace
+    ``[affine, warp]`` of its training matches (see :func:`learn_shape_models`).
+    energy: (F,) matching energy on each training fragment; mean_energy: its mean (step I's criterion).
+    box_diagonal: mean window diagonal of its fragments, pixels; region: (4,) the mean grasp-region box.
+    """
+
+    points: Tensor
+    orientation: Tensor
+    part_pos: Tensor
+    part_scale: Tensor
+    part_type: Tensor
+    part_weight: Tensor
+    deformation_mean: Tensor
+    deformation_basis: Tensor
+    energy: Tensor
+    mean_energy: float
+    box_diagonal: float
+    region: Tensor
 
 
 @dataclass(frozen=True)
@@ -391,18 +419,14 @@ def deformation_at_scale(mean: Tensor, basis: Tensor, scale: Tensor) -> tuple[Te
 
 
 def learn_shape_models(fragments: list[list[Fragment]], codebook: PASCodebook,
-                       params: ShapeModelParams | None = None) -> list[dict]:
+                       params: ShapeModelParams | None = None) -> list[ShapeModel | None]:
     """Learn one shape model per fragment list (all models at once).
 
     Args:
         fragments: per model, its training fragments (both stereo images).
         codebook: PAS types.
     Returns:
-        per model a dict of tensors: ``points`` (K, 2) and ``orientation`` (K,) in box units,
-        ``part_pos`` (Q, 2), ``part_scale`` (Q,), ``part_type`` (Q,), ``part_weight`` (Q,),
-        ``deformation_mean`` (6 + 2K,), ``deformation_basis`` (6 + 2K, 6 + q), ``energy`` (F,)
-        per fragment, ``mean_energy``, ``box_diagonal`` (mean training box diagonal in pixels);
-        ``None`` for a model with no part.
+        per model a :class:`ShapeModel`, ``None`` for a model with no part.
     """
     p = params or ShapeModelParams()
     frags = [f for fs in fragments for f in fs]
@@ -410,7 +434,7 @@ def learn_shape_models(fragments: list[list[Fragment]], codebook: PASCodebook,
     owner = torch.cat([torch.full((len(fs),), m) for m, fs in enumerate(fragments)])
     regions = _model_regions(frags, owner, M, frags[0].points.dtype)
     q_model, q_type, centre, height, seg_pts, seg_ori = _parts(frags, owner, M, codebook, p, regions)
-    out: list[dict | None] = [None] * M
+    out: list[ShapeModel | None] = [None] * M
     if len(q_model) == 0:
         return out
     keep = _connected(q_model, seg_pts, height, p.link_radius)
@@ -468,13 +492,13 @@ def learn_shape_models(fragments: list[list[Fragment]], codebook: PASCodebook,
         basis[:6, :6] = torch.eye(6, dtype=warp.dtype)
         basis[6:, 6:] = vec[:, :q] * (p.relaxation * lam[:q].sqrt())
         sel_q = q_model == m
-        out[m] = {
-            "points": points2[i, :k].clone(), "orientation": orient2[i, :k].clone(),
-            "part_pos": centre[sel_q, :2].clone(), "part_scale": centre[sel_q, 2].exp(),
-            "part_type": q_type[sel_q].clone(), "part_weight": height[sel_q].clone(),
-            "deformation_mean": torch.cat([theta[:, :6].mean(0), mu]), "deformation_basis": basis,
-            "energy": energy[b].clone(), "mean_energy": float(energy[b].mean()),
-            "box_diagonal": float(np.mean([f.diagonal for f in fragments[m]])),
-            "region": regions[m].to(points2.dtype),
-        }
+        out[m] = ShapeModel(
+            points=points2[i, :k].clone(), orientation=orient2[i, :k].clone(),
+            part_pos=centre[sel_q, :2].clone(), part_scale=centre[sel_q, 2].exp(),
+            part_type=q_type[sel_q].clone(), part_weight=height[sel_q].clone(),
+            deformation_mean=torch.cat([theta[:, :6].mean(0), mu]), deformation_basis=basis,
+            energy=energy[b].clone(), mean_energy=float(energy[b].mean()),
+            box_diagonal=float(np.mean([f.diagonal for f in fragments[m]])),
+            region=regions[m].to(points2.dtype),
+        )
     return out

@@ -10,6 +10,8 @@ import torch
 from graspnet_affordance.matching.hough import (
     HoughGrid,
     HoughVotes,
+    ImagePAS,
+    ModelPAS,
     accumulate_votes,
     find_peaks,
     hough_hypotheses,
@@ -95,8 +97,8 @@ def test_planted_model_found_among_clutter(device, dtype):
     (pos, m_scale, m_type, _), (i_pos, i_scale, match, _) = _scene(1, dtype=dtype)
     grid = HoughGrid(320, 240)
     to = lambda x: x.to(device)[None]  # noqa: E731
-    hyp = hough_hypotheses(to(pos), to(m_scale), to(m_type), i_pos.to(device), i_scale.to(device), match.to(device),
-                           grid, top_k=5)
+    hyp = hough_hypotheses(ModelPAS(to(pos), to(m_scale), to(m_type)),
+                           ImagePAS(i_pos.to(device), i_scale.to(device), match.to(device)), grid, top_k=5)
     assert hyp.centre.device.type == device and hyp.centre.dtype == dtype
     assert torch.linalg.norm(hyp.centre[0, 0].cpu() - torch.tensor([170.0, 110.0], dtype=dtype)) < 3.0
     assert abs(hyp.scale[0, 0].item() / 1.3 - 1) < 0.1
@@ -107,13 +109,14 @@ def test_planted_rotated_model_found_in_4d():
     rotation = 2.1
     (pos, m_scale, m_type, m_angle), (i_pos, i_scale, match, i_angle) = _scene(2, rotation=rotation, scale=0.8)
     grid = HoughGrid(320, 240, rotation_bins=16)
-    hyp = hough_hypotheses(pos[None], m_scale[None], m_type[None], i_pos, i_scale, match, grid,
-                           model_angle=m_angle[None], image_angle=i_angle, top_k=3)
+    hyp = hough_hypotheses(ModelPAS(pos[None], m_scale[None], m_type[None], angle=m_angle[None]),
+                           ImagePAS(i_pos, i_scale, match, angle=i_angle), grid, top_k=3)
     assert torch.linalg.norm(hyp.centre[0, 0] - torch.tensor([170.0, 110.0], dtype=torch.float64)) < 3.0
     assert abs(hyp.scale[0, 0].item() / 0.8 - 1) < 0.1
     assert abs(math.remainder(hyp.rotation[0, 0].item() - rotation, 2 * math.pi)) < 0.1
     # Without rotation voting the same rotated model gives no clear peak at the planted centre.
-    flat = hough_hypotheses(pos[None], m_scale[None], m_type[None], i_pos, i_scale, match, HoughGrid(320, 240))
+    flat = hough_hypotheses(ModelPAS(pos[None], m_scale[None], m_type[None]), ImagePAS(i_pos, i_scale, match),
+                            HoughGrid(320, 240))
     assert flat.score[0, 0] < 0.5 * hyp.score[0, 0]
 
 
@@ -132,11 +135,12 @@ def test_batched_equals_per_model(rotation_bins):
     grid = HoughGrid(320, 240, rotation_bins=rotation_bins)
     rot = rotation_bins > 1
     kw = dict(top_k=4)
-    together = hough_hypotheses(batch[0], batch[1], batch[2], i_pos, i_scale, match, grid, model_mask=mask,
-                                model_angle=batch[3] if rot else None, image_angle=i_angle if rot else None, **kw)
+    image = ImagePAS(i_pos, i_scale, match, angle=i_angle if rot else None)
+    together = hough_hypotheses(ModelPAS(batch[0], batch[1], batch[2], mask=mask, angle=batch[3] if rot else None),
+                                image, grid, **kw)
     for i, m in enumerate(models):
-        alone = hough_hypotheses(m[0][None], m[1][None], m[2][None], i_pos, i_scale, match, grid,
-                                 model_angle=m[3][None] if rot else None, image_angle=i_angle if rot else None, **kw)
+        alone = hough_hypotheses(ModelPAS(m[0][None], m[1][None], m[2][None], angle=m[3][None] if rot else None),
+                                 image, grid, **kw)
         for a, b in zip(together, alone, strict=True):
             torch.testing.assert_close(a[i], b[0], rtol=1e-9, atol=1e-9)
 
@@ -146,7 +150,8 @@ def test_weights_multiply_and_mask_drops_votes():
     strength = torch.linspace(0.5, 1.0, 5, dtype=torch.float64)
     m_weight = torch.linspace(1.0, 2.0, 5, dtype=torch.float64)[None]
     mask = torch.tensor([[True, True, False, True, True]])
-    votes = pas_votes(pos[None], m_scale[None], m_type[None], i_pos, i_scale, match, strength, m_weight, mask)
+    votes = pas_votes(ModelPAS(pos[None], m_scale[None], m_type[None], m_weight, mask),
+                      ImagePAS(i_pos, i_scale, match, strength))
     # Reference: every (image n, model k) with the same type votes with strength_n * weight_k.
     ref = {(n, k): strength[n].item() * m_weight[0, k].item()
            for n in range(5) for k in range(5) if m_type[n] == m_type[k] and mask[0, k]}
@@ -160,12 +165,13 @@ def test_weights_multiply_and_mask_drops_votes():
 def test_bad_arguments():
     (pos, m_scale, m_type, m_angle), (i_pos, i_scale, match, i_angle) = _scene(7, k=5, clutter=3)
     grid = HoughGrid(320, 240)
+    image = ImagePAS(i_pos, i_scale, match)
     with pytest.raises(ValueError):
-        hough_hypotheses(pos, m_scale[None], m_type[None], i_pos, i_scale, match, grid)
+        hough_hypotheses(ModelPAS(pos, m_scale[None], m_type[None]), image, grid)
     with pytest.raises(ValueError):
-        hough_hypotheses(pos[None], m_scale[None], m_type[None] + 100, i_pos, i_scale, match, grid)
-    with pytest.raises(ValueError):
-        hough_hypotheses(pos[None], m_scale[None], m_type[None], i_pos, i_scale, match, grid,
-                         model_angle=m_angle[None], image_angle=i_angle)  # rotation voting on a 3-D grid
+        hough_hypotheses(ModelPAS(pos[None], m_scale[None], m_type[None] + 100), image, grid)
+    with pytest.raises(ValueError):  # rotation voting on a 3-D grid
+        hough_hypotheses(ModelPAS(pos[None], m_scale[None], m_type[None], angle=m_angle[None]),
+                         image._replace(angle=i_angle), grid)
     with pytest.raises(ValueError):
         HoughGrid(320, 240, scale_min=2.0, scale_max=1.0)

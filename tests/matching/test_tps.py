@@ -7,7 +7,6 @@ from scipy.interpolate import RBFInterpolator
 
 from graspnet_affordance.matching import bending_energy, tps_fit, tps_system, tps_warp
 
-
 DTYPES = [torch.float32, torch.float64]
 
 

@@ -7,7 +7,6 @@ import torch
 
 from graspnet_affordance.matching import TPSRPM, matching_score, tps_fit, tps_rpm, tps_warp
 
-
 # A fast schedule (rate 0.85 instead of 0.93) for small planted problems; it needs Chui's
 # full warp regularisation (lambda1 = K T), not the default's half, to stay out of local minima.
 FAST = dict(t_final=0.005, anneal_rate=0.85, lambda1=2.0)

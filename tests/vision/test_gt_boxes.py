@@ -9,6 +9,8 @@ from graspnet_affordance.data.format import read_dataset, write_dataset
 from graspnet_affordance.data.images import ImageDataModule, add_images
 from graspnet_affordance.data.synthetic import SyntheticSpec, generate, stereo_rig
 from graspnet_affordance.vision.boxes import (
+    BoxSamples,
+    BoxSynthesis,
     box_from_mask,
     box_iou,
     in_plane_rotation,
@@ -41,6 +43,12 @@ def test_iou_matches_pixel_counting(seed):
         assert np.array_equal(box_from_mask(A), ba)
 
 
+def _synthesize(kw, targets=None, n_types=None, partners=None, **rule):
+    """synthesize_boxes on a dict of the sample arrays and P (as _two_views gives them)."""
+    samples = BoxSamples(kw["boxes"], kw["object_id"], kw["type_index"], kw["obj_p"], kw["obj_q"], kw["upside_down"])
+    return synthesize_boxes(samples, kw["P"], targets, n_types, partners, BoxSynthesis(**rule))
+
+
 def _two_views(view_deg=0.0, roll_deg=0.0, upside=(False, False), shift=(0.0, 0.0, 0.0)):
     """Sample 0 (type 0) is the target; sample 1 (type 1) its neighbour, seen `view_deg` away
     (a turn about the object's vertical) and rolled `roll_deg` about the optical axis."""
@@ -58,7 +66,7 @@ def _two_views(view_deg=0.0, roll_deg=0.0, upside=(False, False), shift=(0.0, 0.
 @pytest.mark.parametrize("view,roll,ok", [(9.0, 0.0, True), (11.0, 0.0, False), (0.0, 24.0, True),
                                           (0.0, 26.0, False), (5.0, -20.0, True)])
 def test_alpha_beta_rule(view, roll, ok):
-    out = synthesize_boxes(**_two_views(view, roll), targets=np.array([0]))
+    out = _synthesize(_two_views(view, roll), np.array([0]))
     assert np.isfinite(out.boxes[0, 1]).all() == ok
     assert (out.neighbour[0, 1] == 1).all() == ok
 
@@ -73,9 +81,9 @@ def test_in_plane_rotation_is_the_roll_about_the_optical_axis():
 
 
 def test_upside_down_samples_are_never_neighbours_of_upright_ones():
-    out = synthesize_boxes(**_two_views(upside=(False, True)), targets=np.array([0]))
+    out = _synthesize(_two_views(upside=(False, True)), np.array([0]))
     assert np.isnan(out.boxes[0, 1]).all()
-    out = synthesize_boxes(**_two_views(upside=(True, True)), targets=np.array([0]))
+    out = _synthesize(_two_views(upside=(True, True)), np.array([0]))
     assert np.isfinite(out.boxes[0, 1]).all()
 
 
@@ -89,7 +97,7 @@ def test_translation_and_depth_scaling_match_projection():
     kw["boxes"][0, 0] = kw["boxes"][1, 0]
     h0 = proj(kw["obj_p"][0])
     ref = np.concatenate(h0[:, :2] / h0[:, 2:]).reshape(2, 2).ravel()
-    out = synthesize_boxes(**kw, targets=np.array([0]), exclude_self=True)
+    out = _synthesize(kw, np.array([0]), exclude_self=True)
     assert np.allclose(out.boxes[0, 1, 0], ref)
 
 
@@ -106,17 +114,18 @@ def test_several_neighbours_give_the_median_of_their_boxes():
     boxes = np.full((5, 2, 4), np.nan)
     boxes[1:, :] = np.array([[150, 100, 170, 130], [154, 96, 170, 128], [140, 104, 176, 134],
                              [0, 0, 300, 200]], float)[:, None]
-    one = synthesize_boxes(boxes, **kw, targets=np.array([0]))
-    many = synthesize_boxes(boxes, **kw, targets=np.array([0]), neighbours=4)
+    kw["boxes"] = boxes
+    one = _synthesize(kw, np.array([0]))
+    many = _synthesize(kw, np.array([0]), neighbours=4)
     # same sensor pose: the boxes move by nothing (views differ by a turn about the sensor origin)
     assert np.allclose(one.boxes[0, 1], [150, 100, 170, 130])
     assert np.allclose(many.boxes[0, 1], [150, 100, 170, 130])  # the median of the three: 150, 100, 170, 130
     boxes[1, :] = [146, 92, 160, 120]
-    many = synthesize_boxes(boxes, **kw, targets=np.array([0]), neighbours=4)
+    many = _synthesize(kw, np.array([0]), neighbours=4)
     assert np.allclose(many.boxes[0, 1], [146, 96, 170, 128])
     assert (many.neighbour[0, 1] == 1).all()  # the nearest that passed
     with pytest.raises(ValueError, match="neighbours"):
-        synthesize_boxes(boxes, **kw, neighbours=0)
+        BoxSynthesis(neighbours=0)
 
 
 def test_shared_regions_lend_missing_boxes():
@@ -127,7 +136,7 @@ def test_shared_regions_lend_missing_boxes():
     kw = _two_views(view_deg=30.0)  # too far: no box of its own
     kw["type_index"] = np.array([0, 1])
     kw["boxes"][0] = [10, 10, 20, 20]
-    out = synthesize_boxes(**kw, targets=np.array([0]), n_types=2, partners=partners[:2])
+    out = _synthesize(kw, np.array([0]), n_types=2, partners=partners[:2])
     assert np.allclose(out.boxes[0, 1], [10, 10, 20, 20])  # borrowed from its own handle_overhand box
 
 
@@ -142,8 +151,8 @@ def test_rendered_synthesis_agrees_with_extraction(tmp_path):
     _, gidx = np.unique(np.char.add(np.char.add(d.category, "/"), d.grasp_label), return_inverse=True)
     rows = np.flatnonzero(np.isfinite(dm.region_boxes[:, 0]).all(-1))
     upside = np.zeros(len(d), bool)
-    syn = synthesize_boxes(dm.region_boxes, d.object_id, gidx, d.obj_p, d.obj_q, P, upside, targets=rows,
-                           n_types=len(dm.vocabulary), exclude_self=True)
+    syn = synthesize_boxes(BoxSamples(dm.region_boxes, d.object_id, gidx, d.obj_p, d.obj_q, upside), P, targets=rows,
+                           n_types=len(dm.vocabulary), config=BoxSynthesis(exclude_self=True))
     own = syn.boxes[np.arange(len(rows)), gidx[rows]]  # (R, 2, 4)
     iou = box_iou(own, dm.region_boxes[rows])
     both = np.isfinite(iou)

@@ -1,10 +1,13 @@
 """Shape-model learning on drawn fragments with a planted common shape (seed §7.2, FJS10 §4)."""
 
+import dataclasses
+
 import cv2
 import numpy as np
 import pytest
 import torch
 
+from graspnet_affordance.detection import DetectionConfig, ShapeModelBank, match_bank
 from graspnet_affordance.matching.tps import tps_fit
 from graspnet_affordance.vision.codebook import learn_codebook
 from graspnet_affordance.vision.pas import extract_pas
@@ -57,6 +60,14 @@ def _drawn_model():
     return frags, book, model
 
 
+def _bank(models, book, **detection):
+    """Models of one drawn category as a bank (hand orientations: the identity), matched with ``detection``."""
+    n = len(models)
+    return ShapeModelBank.from_models(list(models), ["drawn/cup"] * n, list(range(n)), [[0]] * n,
+                                      [torch.tensor([[1.0, 0, 0, 0]], dtype=torch.float64)] * n, [False] * n,
+                                      {"drawn": book}, detection=DetectionConfig(**detection))
+
+
 def test_model_points_lie_on_the_planted_shape():
     frags = []
     for img, box in _fragments(12, 0):
@@ -65,7 +76,7 @@ def test_model_points_lie_on_the_planted_shape():
     book = learn_codebook(desc, torch.cat([f.pas_strength for f in frags]), threshold=1.0, max_types=30)
     (model,) = learn_shape_models([frags], book)
     assert model is not None
-    pts = model["points"].numpy()
+    pts = model.points.numpy()
     # the box unit is the diagonal, the planted shape was drawn in those units about the box centre
     d = _polyline_distance(pts, SHAPE)
     assert len(pts) >= 20
@@ -77,9 +88,9 @@ def test_model_points_lie_on_the_planted_shape():
     assert np.mean(covered < 0.05) > 0.5
     # deformation model: mean and basis in the form tps_rpm expects (P = 6 + 2K)
     K = len(pts)
-    assert model["deformation_mean"].shape == (6 + 2 * K,)
-    assert model["deformation_basis"].shape[0] == 6 + 2 * K
-    assert model["mean_energy"] >= 0 and len(model["energy"]) == 12
+    assert model.deformation_mean.shape == (6 + 2 * K,)
+    assert model.deformation_basis.shape[0] == 6 + 2 * K
+    assert model.mean_energy >= 0 and len(model.energy) == 12
 
 
 def _clutter(n, seed):
@@ -109,7 +120,7 @@ def test_a_shape_in_few_fragments_gets_a_model_only_through_the_fallback():
     assert none is None
     (model,) = learn_shape_models([frags], book)
     assert model is not None
-    d = _polyline_distance(model["points"].numpy(), SHAPE)
+    d = _polyline_distance(model.points.numpy(), SHAPE)
     assert np.mean(d < 0.03) > 0.8, np.sort(d)[-10:]
     # a model that reaches min_repeat is learnt as before (the fallback does not apply)
     full = [fragment_from_contours(extract_pas(img), box) for img, box in _fragments(12, 0)]
@@ -117,7 +128,7 @@ def test_a_shape_in_few_fragments_gets_a_model_only_through_the_fallback():
                             threshold=1.0, max_types=30)
     (a,) = learn_shape_models([full], book12)
     (b,) = learn_shape_models([full], book12, ShapeModelParams(fallback_repeat=1.0))
-    torch.testing.assert_close(a["points"], b["points"])
+    torch.testing.assert_close(a.points, b.points)
 
 
 def test_part_region_keeps_the_model_on_the_grasp_region():
@@ -142,12 +153,12 @@ def test_part_region_keeps_the_model_on_the_grasp_region():
     def in_region(xy, scale):
         return ((xy.abs() <= region[2:] * scale).all(1)).to(torch.float64).mean().item()
 
-    assert in_region(free["part_pos"], 1.0) < 0.7  # the free model has parts elsewhere on the cup
-    assert in_region(bound["part_pos"], 1.0) == 1.0
+    assert in_region(free.part_pos, 1.0) < 0.7  # the free model has parts elsewhere on the cup
+    assert in_region(bound.part_pos, 1.0) == 1.0
     # its points stay near the top edge (a part's PAS lies in the box, its two segments may run down the sides):
     # measured 0.71 against 0.38 for the free model
-    assert in_region(bound["points"], 1.5) > 0.6
-    assert in_region(bound["points"], 1.5) > in_region(free["points"], 1.5) + 0.2
+    assert in_region(bound.points, 1.5) > 0.6
+    assert in_region(bound.points, 1.5) > in_region(free.points, 1.5) + 0.2
 
 
 def test_deformation_at_scale_keeps_the_warp_consistent():
@@ -169,7 +180,6 @@ def test_deformation_at_scale_keeps_the_warp_consistent():
 def test_learned_model_finds_the_shape_in_a_new_image():
     # Learn from drawn fragments, then detect in images where the shape sits elsewhere (Hough seeds + TPS-RPM):
     # the predicted grasp-region box follows the planted shape.
-    from graspnet_affordance.tasks.visual_learning import match_bank
     from graspnet_affordance.vision.boxes import box_iou
 
     frags, book, model = _drawn_model()
@@ -184,7 +194,7 @@ def test_learned_model_finds_the_shape_in_a_new_image():
         cv2.line(img, (10, 10), (60, 40), 180, 2)
         size = np.array([0.8, 0.6]) * diag / np.hypot(0.8, 0.6)
         truth = np.concatenate([centre - size / 2, centre + size / 2])
-        score, box, *_ = match_bank([model], extract_pas(img), book)
+        score, box, *_ = match_bank(_bank([model], book), extract_pas(img))
         assert torch.isfinite(score).all()
         ious.append(float(box_iou(box[0].numpy(), truth)))
     assert min(ious) > 0.5, ious
@@ -193,38 +203,36 @@ def test_learned_model_finds_the_shape_in_a_new_image():
 def test_seed_pruning_finishes_the_best_seeds_of_each_model():
     # Pruned: every seed annealed over the first temperatures, only each model's best to the end. The result
     # must be that seed's full match (match_bank from that seed alone), for each model of a batch.
-    from graspnet_affordance.tasks.visual_learning import match_bank
-
     frags, book, model = _drawn_model()
-    shifted = {**model, "points": model["points"] * 1.1, "region": model["region"] * 1.1}
+    shifted = dataclasses.replace(model, points=model.points * 1.1, region=model.region * 1.1)
     img = np.full((240, 320), 40, np.uint8)
     cv2.polylines(img, [(np.array([160.0, 120.0]) + SHAPE * 120).round().astype(np.int32)], True, 220, 2)
     cv2.line(img, (10, 10), (60, 40), 180, 2)
     c = extract_pas(img)
-    pruned = match_bank([model, shifted], c, book, hypotheses=5, prune_after=0.3, keep_seeds=1)
-    full = match_bank([model, shifted], c, book, hypotheses=5, prune_after=0.0)
-    alone = match_bank([model, shifted], c, book, seeds=(pruned.seed_centre[:, None], pruned.seed_scale[:, None]),
-                       prune_after=0.0)
+    two = _bank([model, shifted], book)
+    pruned = match_bank(two, c, DetectionConfig(hypotheses=5, prune_after=0.3, keep_seeds=1))
+    full = match_bank(two, c, DetectionConfig(hypotheses=5, prune_after=0.0))
+    alone = match_bank(two, c, DetectionConfig(prune_after=0.0),
+                       seeds=(pruned.seed_centre[:, None], pruned.seed_scale[:, None]))
     torch.testing.assert_close(pruned.score, alone.score, rtol=1e-4, atol=1e-4)
     torch.testing.assert_close(pruned.box, alone.box, rtol=1e-4, atol=1e-3)
     assert (pruned.score <= full.score + 1e-4).all()  # a subset of the seeds finished
     with pytest.raises(ValueError, match="prune_after"):
-        match_bank([model], c, book, prune_after=1.0)
+        DetectionConfig(prune_after=1.0)
 
 
 def test_region_box_moves_at_most_max_box_shift_from_its_seed():
     # A seed off the planted shape: the fit pulls the model onto the shape, and the region box follows it
     # (inf), or follows it along the same direction but at most max_box_shift x scale (0.1), or stays
     # where the seed put it (0; then it is the seed's box), its size unchanged.
-    from graspnet_affordance.tasks.visual_learning import match_bank
-
     frags, book, model = _drawn_model()
     img = np.full((240, 320), 40, np.uint8)
     cv2.polylines(img, [(np.array([160.0, 120.0]) + SHAPE * 120).round().astype(np.int32)], True, 220, 2)
     c = extract_pas(img)
     scale = 120.0
+    one = _bank([model], book)
     seeds = (torch.tensor([[[160.0 + 0.25 * scale, 120.0]]]), torch.tensor([[scale]]))
-    free, capped, fixed = (match_bank([model], c, book, seeds=seeds, prune_after=0.0, max_box_shift=x)
+    free, capped, fixed = (match_bank(one, c, DetectionConfig(prune_after=0.0, max_box_shift=x), seeds=seeds)
                            for x in (float("inf"), 0.1, 0.0))
     seed_mid = (free.seed_boxes[0, 0, :2] + free.seed_boxes[0, 0, 2:]) / 2
     mid = {k: (m.box[0, :2] + m.box[0, 2:]) / 2 for k, m in (("free", free), ("capped", capped), ("fixed", fixed))}
@@ -239,7 +247,7 @@ def test_region_box_moves_at_most_max_box_shift_from_its_seed():
     torch.testing.assert_close(fixed.box[0], torch.cat([seed_mid - half, seed_mid + half]), **close)
     torch.testing.assert_close(capped.score, free.score)
     with pytest.raises(ValueError, match="max_box_shift"):
-        match_bank([model], c, book, max_box_shift=-1.0)
+        DetectionConfig(max_box_shift=-1.0)
 
 
 def test_fragment_window_fixes_the_frame_whatever_the_box():
@@ -276,32 +284,31 @@ def test_a_models_match_does_not_depend_on_the_rest_of_the_batch_nor_on_missing_
     # alone, beside a model with larger seeds (wider scenes, so the batch runs on more columns), with more
     # seeds asked for than it has peaks, and when pruning carries invalid seeds into the second phase.
     # float64 so that the comparisons across batch shapes are tight.
-    from graspnet_affordance.tasks.visual_learning import match_bank
-
     frags, book, model = _drawn_model()
-    big = {**model, "part_scale": model["part_scale"] / 1.5}  # its seeds are 1.5x larger
+    big = dataclasses.replace(model, part_scale=model.part_scale / 1.5)  # its seeds are 1.5x larger
     img = np.full((240, 320), 40, np.uint8)
     cv2.polylines(img, [(np.array([160.0, 120.0]) + SHAPE * 120).round().astype(np.int32)], True, 220, 2)
     for a, b in (((95, 60), (95, 180)), ((225, 60), (225, 180)), ((100, 68), (220, 68)), ((100, 172), (220, 172))):
         cv2.line(img, a, b, 180, 2)  # a frame the larger model's seed boxes take in, the model's do not
     c = extract_pas(img)
-    f64 = {"dtype": torch.float64}
-    many = match_bank([model, big], c, book, hypotheses=60, prune_after=0.0, **f64)
+    f64 = {"dtype": "float64"}
+    both, alone_bank = _bank([model, big], book), _bank([model], book)
+    many = match_bank(both, c, DetectionConfig(hypotheses=60, prune_after=0.0, **f64))
     valid = torch.isfinite(many.seed_boxes[..., 0])
     peaks = int(valid[0].sum())
     assert 0 < peaks < 60  # some seeds of the first model are invalid
     size = (many.seed_boxes[..., 2] - many.seed_boxes[..., 0]).nan_to_num(0.0)
     assert float(size[1].max()) > 1.1 * float(size[0].max())  # the larger model's seeds reach further
-    alone = match_bank([model], c, book, hypotheses=peaks, prune_after=0.0, **f64)
+    alone = match_bank(alone_bank, c, DetectionConfig(hypotheses=peaks, prune_after=0.0, **f64))
     assert torch.isfinite(alone.seed_boxes).all()
     close = {"rtol": 1e-7, "atol": 1e-7}
     torch.testing.assert_close(many.score[:1], alone.score, **close)
     torch.testing.assert_close(many.box[:1], alone.box, **close)
-    torch.testing.assert_close(many.warped[:1, : len(model["points"])], alone.warped, **close)
+    torch.testing.assert_close(many.warped[:1, : len(model.points)], alone.warped, **close)
     # Pruning to 59 of 60 seeds keeps every valid seed of both models and some invalid ones: their matches
     # are the unpruned ones (the second phase continues the live problems' states, skips the others).
     assert int(valid.sum(1).max()) <= 59
-    pruned = match_bank([model, big], c, book, hypotheses=60, prune_after=0.3, keep_seeds=59, **f64)
+    pruned = match_bank(both, c, DetectionConfig(hypotheses=60, prune_after=0.3, keep_seeds=59, **f64))
     torch.testing.assert_close(pruned.score, many.score, **close)
     torch.testing.assert_close(pruned.box, many.box, **close)
 
@@ -311,8 +318,6 @@ def test_light_contours_give_the_same_fragments_and_matches():
     # full contours, at a fraction of the memory (no edge map, no chains).
     import dataclasses
     import pickle
-
-    from graspnet_affordance.tasks.visual_learning import match_bank
 
     data = _fragments(12, 0)
     full = [extract_pas(img) for img, _ in data]
@@ -329,7 +334,8 @@ def test_light_contours_give_the_same_fragments_and_matches():
     book = learn_codebook(torch.cat([f.pas_descriptor for f in frags]), torch.cat([f.pas_strength for f in frags]),
                           threshold=1.0, max_types=30)
     (model,) = learn_shape_models([frags], book)
-    m_full, m_light = match_bank([model], full[3], book), match_bank([model], light[3], book)
+    bank = _bank([model], book)
+    m_full, m_light = match_bank(bank, full[3]), match_bank(bank, light[3])
     for x, y in zip(m_full, m_light, strict=True):
         torch.testing.assert_close(x, y, rtol=0, atol=0, equal_nan=True)
     assert len(pickle.dumps(light[3])) < 0.2 * len(pickle.dumps(full[3]))
@@ -345,13 +351,13 @@ def test_match_onto_puts_the_model_on_the_fragments_edges():
     cv2.polylines(img, [(centre + drawn * diag).round().astype(np.int32)], True, 220, 2)
     size = np.array([0.8, 0.6]) * diag / np.hypot(0.8, 0.6)
     frag = fragment_from_contours(extract_pas(img), np.concatenate([centre - size / 2, centre + size / 2]))
-    (warped,) = match_onto([model["points"]], [model["orientation"]], [frag])
-    assert warped.shape == model["points"].shape
-    before = _polyline_distance(model["points"].numpy(), drawn)
+    (warped,) = match_onto([model.points], [model.orientation], [frag])
+    assert warped.shape == model.points.shape
+    before = _polyline_distance(model.points.numpy(), drawn)
     after = _polyline_distance(warped.numpy(), drawn)
     # (the 2 px line's edgels lie about 1 px = 0.008 units off its centre line)
     assert np.median(after) < 0.015 and np.median(after) < 0.4 * np.median(before), (np.median(after),
                                                                                       np.median(before))
     assert match_onto([], [], []) == []
     with pytest.raises(ValueError, match="match_onto"):
-        match_onto([model["points"]], [], [frag])
+        match_onto([model.points], [], [frag])

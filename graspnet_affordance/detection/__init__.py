@@ -1,0 +1,28 @@
+"""Detection: learned shape-model banks matched in images (seed Ch. 7).
+
+Where things live:
+
+* :mod:`.config` - every setting of the visual half, one frozen record per concern;
+* :mod:`.bank` - :class:`ShapeModelBank`, the learned models as one typed, padded record (save, load, select);
+* :mod:`.match` - matching a bank in one image (:func:`match_bank`: seeds, seed scenes, staged annealing,
+  region boxes) and turning an image into PAS (:func:`image_pas`);
+* :mod:`.learning` - codebooks and models from training fragments, the two filter steps;
+* :mod:`.measures` - Algorithm 9 in both images, Top N, rate of coverage, precision and the random baselines.
+
+:class:`~graspnet_affordance.proposer.GraspProposer` puts them together for a stereo pair.
+"""
+
+from .bank import ShapeModelBank
+from .config import (
+    AspectConfig,
+    AssessmentConfig,
+    DetectionConfig,
+    FilterConfig,
+    LearningConfig,
+    PASConfig,
+    ProposerConfig,
+)
+from .match import BankMatch, image_pas, match_bank
+
+__all__ = ["ShapeModelBank", "AspectConfig", "AssessmentConfig", "DetectionConfig", "FilterConfig", "LearningConfig",
+           "PASConfig", "ProposerConfig", "BankMatch", "image_pas", "match_bank"]

@@ -1,0 +1,169 @@
+"""The settings of the visual half, one frozen record per concern (seed Ch. 7, Table 8.1).
+
+These records are the single source of every default: the Hydra schema
+(:mod:`graspnet_affordance.config`) is generated from them, and the library's
+functions take them as arguments. Where a value differs from the seed's
+Table 8.1, ``docs/reproduction.md`` says why.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+__all__ = ["PASConfig", "AspectConfig", "LearningConfig", "DetectionConfig", "FilterConfig", "AssessmentConfig",
+           "ProposerConfig"]
+
+
+@dataclass(frozen=True)
+class PASConfig:
+    """Image -> PAS (:func:`~graspnet_affordance.vision.pas.extract_pas`), with the foreground isolated.
+
+    The thresholds and lengths suit 320 x 240 images whose objects span 40-80 pixels; ``extract_pas``'s
+    own defaults find only a handful of segments on such an object.
+    """
+
+    low: float = 0.02  # Canny hysteresis thresholds on the normalised gradient magnitude
+    high: float = 0.05
+    sigma: float = 0.8  # Gaussian smoothing before the gradient, pixels
+    min_length: float = 6.0  # shortest segment kept, pixels
+    min_link_edgels: int = 8  # shortest edgel chain linked into the segment network
+    suppress_background: bool = True  # grey out what the triplet's background image explains
+    suppress_shadow: bool = True  # ... and the cast shadow (the data set's shadow colour model, where it has one)
+
+    def extract_kwargs(self) -> dict:
+        """The keywords of :func:`~graspnet_affordance.vision.pas.extract_pas`."""
+        return {"low": self.low, "high": self.high, "sigma": self.sigma, "min_length": self.min_length,
+                "min_link_edgels": self.min_link_edgels}
+
+
+@dataclass(frozen=True)
+class AspectConfig:
+    """Aspect clustering by mean shift on the view sphere (seed §7.1)."""
+
+    bandwidth_unidirectional: float = 0.45  # 6-D chordal bandwidth of unidirectional (Watson) types
+    bandwidth_symmetric: float = 0.26  # latitude bandwidth, radians, of rotationally symmetric (girdle) types
+
+    def __post_init__(self) -> None:
+        if not (self.bandwidth_unidirectional > 0 and self.bandwidth_symmetric > 0):
+            raise ValueError(f"aspect bandwidths must be > 0, got {self}")
+
+
+@dataclass(frozen=True)
+class LearningConfig:
+    """PAS codebooks and shape-model learning (seed §7.2)."""
+
+    codebook_threshold: float = 1.0  # PAS descriptor distance at which codebook clusters stop merging
+    max_types: int = 30  # PAS types per category codebook
+    min_fragments: int = 3  # an aspect cluster needs this many training images to learn a model
+    part_region: float = 2.0  # model parts only in the grasp-region box scaled by this about its centre (0: anywhere)
+    window_metres: float = 0.15  # a fragment's window: this size at the object's depth (0: from the box)
+    context: float = 1.0  # without object poses: the grasp-region box widened by this (x size)
+    min_window: float = 48.0  # ... and at least this many pixels wide and high
+
+    def __post_init__(self) -> None:
+        if self.min_fragments < 1 or self.max_types < 1 or self.codebook_threshold <= 0 or self.part_region < 0:
+            raise ValueError(f"need min_fragments, max_types >= 1, codebook_threshold > 0, part_region >= 0: {self}")
+
+
+@dataclass(frozen=True)
+class DetectionConfig:
+    """Matching a bank of shape models in one image (seed §7.3): seeds, then TPS-RPM from each.
+
+    ``hypotheses`` seeds per model from Hough voting; each seed's scene is the image's edgel points in the
+    seed's box (at most ``max_scene_points``, a random subset shared by all seeds); all (model, seed)
+    problems are annealed together from ``t_init`` to ``t_final`` relative to the model's squared radius;
+    with ``prune_after`` > 0 all seeds run over that fraction of the temperatures and only each model's
+    ``keep_seeds`` best go on. The match's grasp region is the model's region box carried by the fit's
+    affine part, at most ``max_box_shift`` x the seed's scale from where the seed put it.
+    """
+
+    hypotheses: int = 5  # seeds per model and image
+    scale_low: float = 0.7  # Hough scales searched, relative to the model's training window diagonal
+    scale_high: float = 1.4  # (scale_low = 0: search 8 to 400 pixels, for images of unknown scale)
+    max_scene_points: int = 300
+    t_init: float = 0.05  # TPS-RPM schedule: seeds place the model, so annealing starts cold
+    t_final: float = 0.002
+    anneal_rate: float = 0.85
+    orientation_weight: float = 1.0
+    max_anisotropy: float = 0.0  # keep each match's linear part near a similarity (singular-value ratio; 0: off)
+    prune_after: float = 0.2  # all seeds annealed over this fraction of the temperatures (0: no pruning) ...
+    keep_seeds: int = 1  # ... then only each model's best this many to the end
+    max_box_shift: float = 0.1  # a match's region box stays within this x seed scale of its seed (inf: free)
+    dtype: str = "float32"  # of the matching; about half the time of float64 for the same best matches
+
+    def __post_init__(self) -> None:
+        if self.hypotheses < 1 or self.max_scene_points < 1:
+            raise ValueError(f"hypotheses and max_scene_points must be >= 1, got {self.hypotheses}, "
+                             f"{self.max_scene_points}")
+        if not 0 <= self.prune_after < 1 or self.keep_seeds < 1:
+            raise ValueError(f"need 0 <= prune_after < 1 and keep_seeds >= 1, got {self.prune_after}, "
+                             f"{self.keep_seeds}")
+        if not self.max_box_shift >= 0:
+            raise ValueError(f"max_box_shift: expected >= 0 (a fraction of the seed scale), got {self.max_box_shift}")
+        if self.scale_low != 0 and not 0 < self.scale_low < self.scale_high:
+            raise ValueError(f"need 0 < scale_low < scale_high (or scale_low = 0), got {self.scale_low}, "
+                             f"{self.scale_high}")
+        if self.dtype not in ("float32", "float64"):
+            raise ValueError(f"dtype: float32 or float64, got {self.dtype!r}")
+
+    @property
+    def torch_dtype(self) -> torch.dtype:
+        return getattr(torch, self.dtype)
+
+    @property
+    def scale_range(self) -> tuple[float, float] | None:
+        return None if self.scale_low == 0 else (self.scale_low, self.scale_high)
+
+    def annealing(self) -> dict:
+        """The TPS-RPM keywords (:class:`~graspnet_affordance.matching.tps_rpm.TPSRPMConfig` fields)."""
+        return {"t_init": self.t_init, "t_final": self.t_final, "anneal_rate": self.anneal_rate,
+                "orientation_weight": self.orientation_weight, "max_anisotropy": self.max_anisotropy}
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    """Model filtering (seed §7.2, §8.4.2): step I by mean energy, step II by kappa (or KSD) on validation."""
+
+    max_validation_images: int = 40  # per category
+    measure: str = "kappa"  # kappa | ksd: step II's criterion
+    kappa_threshold: float = 0.1  # step II drops models whose best criterion is below this
+
+    def __post_init__(self) -> None:
+        if self.measure not in ("kappa", "ksd"):
+            raise ValueError(f"measure: kappa or ksd, got {self.measure!r}")
+        if self.max_validation_images < 1:
+            raise ValueError(f"max_validation_images must be >= 1, got {self.max_validation_images}")
+
+
+@dataclass(frozen=True)
+class AssessmentConfig:
+    """Algorithm 9's thresholds: a match is correct with IoU above one and hand-orientation error below the other.
+
+    Step II's validation labels and the evaluation share them.
+    """
+
+    iou_threshold: float = 0.2
+    hoe_threshold_deg: float = 30.0
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.iou_threshold < 1 or not self.hoe_threshold_deg > 0:
+            raise ValueError(f"need 0 <= iou_threshold < 1 and hoe_threshold_deg > 0, got {self}")
+
+
+@dataclass(frozen=True)
+class ProposerConfig:
+    """Stereo grasp proposals (seed §7.3.1, §7.4)."""
+
+    epipolar_tolerance: float = 6.0  # pixels: a right match must reproject with the left one within this
+    depth_near: float = 0.5  # metres: the workspace's depth range, for the right image's seeds ...
+    depth_far: float = 1.2
+    disparity_steps: int = 5  # ... at this many disparities on the left match's epipolar line
+
+    def __post_init__(self) -> None:
+        if not (0 < self.depth_near < self.depth_far < math.inf) or self.disparity_steps < 1:
+            raise ValueError(f"need 0 < depth_near < depth_far and disparity_steps >= 1, got {self}")
+        if not self.epipolar_tolerance > 0:
+            raise ValueError(f"epipolar_tolerance must be > 0, got {self.epipolar_tolerance}")

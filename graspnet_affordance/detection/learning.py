@@ -1,0 +1,128 @@
+"""Learning and filtering a shape-model bank (seed §7.2): codebooks, models, step I and step II.
+
+The data stay with the caller: learning takes the training fragments of every (grasp type, aspect)
+cluster, step II takes functions that give a validation image's PAS and ground truth. So the same
+code serves a task reading a data set from disk and a test drawing its own images.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import NamedTuple
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from graspnet_affordance.assessment import CORRECT, WRONG, assess_against
+from graspnet_affordance.detection.bank import ShapeModelBank
+from graspnet_affordance.detection.config import AssessmentConfig, DetectionConfig, FilterConfig, LearningConfig
+from graspnet_affordance.detection.match import match_bank
+from graspnet_affordance.vision.codebook import PASCodebook, learn_codebook
+from graspnet_affordance.vision.filtering import ThresholdSweep, energy_filter, sweep_thresholds
+from graspnet_affordance.vision.shape_model import Fragment, ShapeModel, ShapeModelParams, learn_shape_models
+
+__all__ = ["LearnedModels", "learn_models", "group_index", "step_one", "ValidationMatches", "validation_matches",
+           "step_two", "label_verdicts"]
+
+
+class LearnedModels(NamedTuple):
+    """Models learned from clusters: ``models`` (M,), ``cluster`` (M,) the index of the input cluster each
+    came from (clusters that gave no model have none), and the PAS ``codebooks`` per category."""
+
+    models: list[ShapeModel]
+    cluster: list[int]
+    codebooks: dict[str, PASCodebook]
+
+
+def learn_models(fragments: Sequence[list[Fragment]], groups: Sequence[str], config: LearningConfig) -> LearnedModels:
+    """One codebook per category from all its clusters' PAS, then one shape model per cluster.
+
+    Args:
+        fragments: per cluster its training fragments (both stereo images).
+        groups: per cluster its ``category/grasp type``.
+    """
+    if len(fragments) != len(groups):
+        raise ValueError(f"learn_models: {len(fragments)} fragment lists for {len(groups)} groups")
+    params = ShapeModelParams(part_region=float(config.part_region))
+    models, owner, books = [], [], {}
+    for cat in sorted({g.partition("/")[0] for g in groups}):
+        idx = [k for k, g in enumerate(groups) if g.startswith(cat + "/")]
+        desc = torch.cat([f.pas_descriptor for k in idx for f in fragments[k]])
+        strength = torch.cat([f.pas_strength for k in idx for f in fragments[k]])
+        books[cat] = learn_codebook(desc, strength, threshold=config.codebook_threshold, max_types=config.max_types)
+        for k, m in zip(idx, learn_shape_models([fragments[k] for k in idx], books[cat], params), strict=True):
+            if m is not None:
+                models.append(m)
+                owner.append(k)
+    return LearnedModels(models, owner, books)
+
+
+def group_index(bank: ShapeModelBank) -> tuple[list[str], Tensor]:
+    """The bank's grasp types, sorted, and each model's index among them (M,)."""
+    groups = sorted(set(bank.group))
+    return groups, torch.tensor([groups.index(g) for g in bank.group], dtype=torch.long)
+
+
+def step_one(bank: ShapeModelBank) -> Tensor:
+    """Step I: the k lowest-energy models of every grasp type (M,) bool (see
+    :func:`~graspnet_affordance.vision.filtering.energy_filter`)."""
+    if not len(bank):
+        return torch.zeros(0, dtype=torch.bool)
+    return energy_filter(bank.mean_energy, group_index(bank)[1], bank.girdle)
+
+
+def label_verdicts(verdict: np.ndarray) -> Tensor:
+    """Algorithm 9's verdicts as step II's labels: 1 correct, 0 wrong, -1 left out (invalid: no ground truth)."""
+    return torch.as_tensor(np.where(verdict == CORRECT, 1, np.where(verdict == WRONG, 0, -1)))
+
+
+class ValidationMatches(NamedTuple):
+    """Step II's data: score (M, V) of every model on the V validation images of its category (-inf: not
+    matched, or not a survivor of step I), label (M, V) of those matches (see :func:`label_verdicts`)."""
+
+    score: Tensor
+    label: Tensor
+
+
+def validation_matches(bank: ShapeModelBank, candidates: Tensor, rows: dict[str, list[int]],
+                       contours: Callable[[int], object], truth: Callable[[int], tuple],
+                       detection: DetectionConfig | None = None, assessment: AssessmentConfig | None = None,
+                       step: Callable[[], None] | None = None) -> ValidationMatches:
+    """Match the ``candidates`` (M,) bool models to the validation images of their category.
+
+    Args:
+        rows: per category its validation images (ids passed to ``contours`` and ``truth``).
+        contours: image id -> its PAS (:func:`~graspnet_affordance.detection.match.image_pas`).
+        truth: image id -> its ground truth as :func:`~graspnet_affordance.assessment.assess_against` reads it.
+        detection: the matching settings (default the bank's); assessment: Algorithm 9's thresholds.
+        step: called once per image (progress).
+    """
+    assessment = assessment or AssessmentConfig()
+    M = len(bank)
+    V = max([len(v) for v in rows.values()] + [1])
+    score = torch.full((M, V), -np.inf, dtype=torch.float64)
+    label = torch.full((M, V), -1, dtype=torch.long)
+    for cat, images in rows.items():
+        ids = [i for i in range(M) if bank.category[i] == cat and bool(candidates[i])]
+        if not ids:
+            continue
+        sub = bank.select(ids)
+        for v, r in enumerate(images):  # one image at a time: all its models in one batched match
+            if step is not None:
+                step()
+            match = match_bank(sub, contours(r), detection)
+            # labelled against evaluation's ground truth (girdle types by their circle, balls by IoU only)
+            verdict = assess_against(truth(r), match.box.numpy(), sub.hand_q.numpy(), sub.hand_mask.numpy(),
+                                     iou_threshold=assessment.iou_threshold,
+                                     hoe_threshold_deg=assessment.hoe_threshold_deg)
+            score[ids, v] = match.score
+            label[ids, v] = label_verdicts(verdict)
+    return ValidationMatches(score, label)
+
+
+def step_two(matches: ValidationMatches, candidates: Tensor, config: FilterConfig) -> tuple[ThresholdSweep, Tensor]:
+    """Step II: per model the threshold t* that maximises kappa (or KSD) on its validation matches, and
+    which candidates reach ``config.kappa_threshold`` (M,) bool."""
+    sweep = sweep_thresholds(matches.score, matches.label, config.measure)
+    return sweep, candidates & (sweep.value >= config.kappa_threshold)

@@ -1,0 +1,266 @@
+"""Matching a shape-model bank in one image (seed §7.3): every model at once, in four named steps.
+
+1. :func:`seed_hypotheses`: placements (centre, scale) per model, from Hough voting of the image's PAS
+   (or given, e.g. along the epipolar line of a match in the other image);
+2. :func:`seed_scenes`: each seed's scene, the image's edgel points inside the seed's box;
+3. :func:`anneal_seeds`: TPS-RPM for all (model, seed) problems in one batch; coarse-to-fine, all seeds
+   over the first temperatures, then only each model's best to the end;
+4. :func:`region_boxes`: each model's best match and its grasp-region box.
+
+:func:`match_bank` runs the four; :func:`image_pas` turns an image into the PAS they read, with the
+foreground isolated the way the bank was learned.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from graspnet_affordance.detection.bank import ShapeModelBank
+from graspnet_affordance.detection.config import DetectionConfig, PASConfig
+from graspnet_affordance.matching.hough import HoughGrid, HoughHypotheses, ImagePAS, ModelPAS, hough_hypotheses
+from graspnet_affordance.matching.tps import scaled_system, tps_system
+from graspnet_affordance.matching.tps_rpm import AnnealState, TPSRPMConfig, tps_rpm
+from graspnet_affordance.vision.codebook import PASCodebook, soft_assign
+from graspnet_affordance.vision.contact import ColourModel, suppress_background
+from graspnet_affordance.vision.pas import ImageContours, PASImage, extract_pas
+from graspnet_affordance.vision.shape_model import deformation_at_scale, sample_segments
+
+__all__ = ["BankMatch", "SeedScenes", "image_pas", "seed_hypotheses", "seed_scenes", "anneal_seeds", "region_boxes",
+           "match_bank"]
+
+
+class BankMatch(NamedTuple):
+    """Best match per model: score (M,) (-inf without a hypothesis), region box (M, 4), warped model points
+    (M, K, 2), and the seed it came from: centre (M, 2) and scale (M,) pixels (a model without any Hough
+    peak keeps its first seed's placement, unmatched, with score -inf). ``seed_boxes`` (M, H, 4):
+    the model's region box at every seed's placement before matching, NaN for invalid seeds (what the
+    hypotheses alone would propose; for diagnosing the seeding step). All float64."""
+
+    score: Tensor
+    box: Tensor
+    warped: Tensor
+    seed_centre: Tensor
+    seed_scale: Tensor
+    seed_boxes: Tensor
+
+
+class SeedScenes(NamedTuple):
+    """The scene of every (model, seed) problem: the image's edgel points (N, 2) with their orientations
+    (N,), and per problem the columns it uses, ``index`` (M·H, n) into them, with ``mask`` (M·H, n)."""
+
+    points: Tensor
+    orientation: Tensor
+    index: Tensor
+    mask: Tensor
+
+
+class _Annealed(NamedTuple):
+    """What is kept of a TPS-RPM run: score (B,), affine (B, 3, 2), warped (B, K, 2), state."""
+
+    score: Tensor
+    affine: Tensor
+    warped: Tensor
+    state: AnnealState
+
+
+def image_pas(image: np.ndarray, background: np.ndarray | None = None, config: PASConfig | None = None,
+              shadow: ColourModel | None = None) -> ImageContours:
+    """The PAS of an RGB (H, W, 3) uint8 image; with its ``background`` image (the same view without the
+    object) everything else is greyed out first (``config.suppress_background``), and with a ``shadow``
+    colour model the cast shadow too (``config.suppress_shadow``)."""
+    config = config or PASConfig()
+    if background is not None and config.suppress_background:
+        image = suppress_background(image, background, shadow=shadow if config.suppress_shadow else None)
+    return extract_pas(image, **config.extract_kwargs())
+
+
+def _as(x: Tensor, dtype: torch.dtype) -> Tensor:
+    return x.to(dtype) if x.is_floating_point() else x
+
+
+def seed_hypotheses(bank: ShapeModelBank, contours: ImageContours | PASImage, codebook: PASCodebook,
+                    config: DetectionConfig, seeds: tuple[Tensor, Tensor] | None = None) -> HoughHypotheses:
+    """Step 1: ``config.hypotheses`` placements per model from Hough voting (centre (M, H, 2), scale (M, H)
+    pixels, valid (M, H): False where a model has fewer peaks), or the given ``seeds`` (centre (M, H, 2),
+    scale (M, H)), all valid.
+
+    The scales searched are ``config.scale_range`` x the models' training window diagonals (the camera sees
+    the table from a known distance); without a range 8 to 400 pixels."""
+    dt = config.torch_dtype
+    if seeds is not None:
+        sc, ss = (torch.as_tensor(x, dtype=dt) for x in seeds)
+        return HoughHypotheses(sc, ss, torch.zeros_like(ss), torch.ones_like(ss), torch.ones_like(ss, dtype=torch.bool))
+    h, w = contours.shape
+    if config.scale_range is None:
+        grid = HoughGrid(w, h, bin_xy=8.0, scale_min=8.0, scale_max=400.0)
+    else:
+        lo, hi = config.scale_range
+        diag = bank.box_diagonal
+        grid = HoughGrid(w, h, bin_xy=4.0, scale_min=lo * float(diag.min()), scale_max=hi * float(diag.max()),
+                         bin_log_scale=0.1)
+    pas = contours.pas
+    model = ModelPAS(_as(bank.part_pos, dt), _as(bank.part_scale, dt), bank.part_type, _as(bank.part_weight, dt),
+                     bank.part_mask)
+    image = ImagePAS(torch.as_tensor(pas.location, dtype=dt), torch.as_tensor(pas.scale, dtype=dt),
+                     soft_assign(codebook, pas.descriptor).to(dt), torch.as_tensor(pas.strength, dtype=dt))
+    return hough_hypotheses(model, image, grid, top_k=config.hypotheses)
+
+
+def seed_scenes(contours: ImageContours | PASImage, hyp: HoughHypotheses, config: DetectionConfig) -> SeedScenes:
+    """Step 2: per (model, seed) problem the image's edgel points inside the seed's box, at most
+    ``config.max_scene_points`` of them; an invalid seed, or a box with no point, keeps one (outlier) point."""
+    dt = config.torch_dtype
+    seg_pts, seg_ori = sample_segments(contours.segments.back, contours.segments.front, 4)
+    scene = torch.as_tensor(seg_pts.reshape(-1, 2), dtype=dt)
+    sori = torch.as_tensor(np.repeat(seg_ori, 4), dtype=dt)
+    centre, scale = hyp.centre.reshape(-1, 2), hyp.scale.reshape(-1)
+    lo = centre - 0.5 * scale[:, None]
+    inside = ((scene[None] >= lo[:, None]) & (scene[None] <= (lo + scale[:, None])[:, None])).all(-1)
+    # One random order of the image's points, shared by every seed: a seed's scene does not depend on the
+    # other models or seeds in the batch.
+    rank = torch.rand(len(scene), generator=torch.Generator().manual_seed(0), dtype=dt) + inside.to(dt)
+    sel = rank.topk(min(config.max_scene_points, len(scene)), dim=1).indices
+    smask = inside.gather(1, sel) & hyp.valid.reshape(-1, 1)
+    smask[:, 0] |= ~smask.any(1)
+    return SeedScenes(scene, sori, sel, smask)
+
+
+def anneal_seeds(bank: ShapeModelBank, hyp: HoughHypotheses, scenes: SeedScenes,
+                 config: DetectionConfig) -> tuple[_Annealed, Tensor]:
+    """Step 3: TPS-RPM from every valid seed, all (model, seed) problems in one batch.
+
+    With ``config.prune_after`` > 0 every seed is annealed over that fraction of the temperatures, then
+    only each model's ``config.keep_seeds`` best (by the matching score there) to the end, continuing their
+    state. Problems of invalid seeds are not annealed: score -inf, the seed's placement.
+    Returns the annealed problems (rows of ``kept``) and ``kept`` (M, kept seeds), their problem indices
+    (model m's seed h is problem ``m H + h``).
+    """
+    dt = config.torch_dtype
+    M, H = hyp.scale.shape
+    pts, ori, pmask = _as(bank.points, dt), _as(bank.orientation, dt), bank.point_mask
+    K = pts.shape[1]
+    centre, scale, valid = hyp.centre.reshape(-1, 2), hyp.scale.reshape(-1), hyp.valid.reshape(-1)
+    model_of = torch.arange(M).repeat_interleave(H)
+    placed_centre = centre + scale[:, None] * (pts[model_of] * pmask[model_of, :, None]).sum(1) / pmask[
+        model_of].sum(1, keepdim=True)
+    dm, db = deformation_at_scale(_as(bank.deformation_mean, dt)[model_of], _as(bank.deformation_basis, dt)[model_of],
+                                  scale)
+    # One TPS eigendecomposition per model, shared by its seeds (the system scales with the placement).
+    w = pmask.unsqueeze(-1).to(dt)
+    centred = (pts - (pts * w).sum(1, keepdim=True) / w.sum(1, keepdim=True)) * w  # (M, K, 2)
+    systems = tps_system(centred, pmask)
+    sel, smask = scenes.index, scenes.mask
+    schedule = config.annealing()
+
+    def run(rows, steps=None, state=None):
+        B = len(rows)
+        v0 = scale[rows, None, None] * centred[model_of[rows]]
+        ident = torch.eye(3, dtype=dt)[:, 1:].expand(B, 3, 2)
+        out = _Annealed(torch.full((B,), -np.inf, dtype=dt), ident.clone(),
+                        (placed_centre[rows, None] + v0) * w[model_of[rows]],
+                        AnnealState(torch.zeros(B, K, dtype=dt), torch.zeros(B, sel.shape[1], dtype=dt), v0,
+                                    ident.clone(), torch.zeros_like(v0)))
+        live = torch.nonzero(valid[rows]).squeeze(1)
+        if not len(live):
+            return out
+        r = rows[live]
+        # Only the columns of ``index`` that some problem uses (inside points rank first, so a prefix about
+        # as wide as the largest scene among them): padded columns cost as much as real ones.
+        n = int(smask[r].any(0).nonzero().max()) + 1
+        st = None if state is None else state.select(live)._replace(g=state.g[live, :n])
+        m = model_of[r]
+        res = tps_rpm(pts[m], scenes.points[sel[r, :n]], pmask[m], smask[r, :n], (placed_centre[r], scale[r]),
+                      model_orientation=ori[m], scene_orientation=scenes.orientation[sel[r, :n]],
+                      deformation=(dm[r], db[r]), steps=steps, state=st,
+                      system=scaled_system(systems, m, scale[r]), **schedule)
+        out.score[live] = res.score
+        for x, y in zip((*out[1:3], *out.state), (res.affine, res.warped, *res.state), strict=True):
+            x[live, : y.shape[1]] = y  # g (B, n) fills the first n columns; the rest stay 0 (masked points)
+        return out
+
+    kept = torch.arange(M * H).view(M, H)
+    n_temp = len(TPSRPMConfig(**schedule).temperatures)
+    k = round(config.prune_after * n_temp)
+    if config.keep_seeds < H and 0 < k < n_temp:
+        first = run(kept.reshape(-1), slice(0, k))
+        top = first.score.view(M, H).topk(config.keep_seeds, 1).indices  # (M, keep_seeds)
+        kept = kept.gather(1, top)
+        return run(kept.reshape(-1), slice(k, None), first.state.select(kept.reshape(-1))), kept
+    return run(kept.reshape(-1)), kept
+
+
+def region_boxes(bank: ShapeModelBank, hyp: HoughHypotheses, res: _Annealed, kept: Tensor,
+                 config: DetectionConfig) -> BankMatch:
+    """Step 4: each model's best match and its grasp region.
+
+    The region is the model's region box placed by the seed, then moved and scaled by the affine part of
+    the fitted TPS (its centre through the affine map, at most ``config.max_box_shift`` x the seed's scale
+    from where the seed put it; its size by sqrt |det A|). The warp is left out: the region's corners can
+    lie away from the model's points, where a TPS extrapolates badly; on held-out views the seed's
+    placement hit the region more often than the freely fitted box (docs/shape_models.md).
+    """
+    dt = config.torch_dtype
+    M, H = hyp.scale.shape
+    centre, scale = hyp.centre.reshape(-1, 2), hyp.scale.reshape(-1)
+    model_of = torch.arange(M).repeat_interleave(H)
+    score = res.score.view(M, kept.shape[1])
+    j = score.argmax(1)
+    b = kept.gather(1, j[:, None]).squeeze(1)  # the best problem of each model
+    rb = torch.arange(M) * kept.shape[1] + j  # ... its row in ``res``
+    region = bank.region.to(dt)[model_of]  # (M·H, 4)
+    seed_mid = centre + scale[:, None] * (region[:, :2] + region[:, 2:]) / 2  # (M·H, 2) pixels
+    seed_half = scale[:, None] * (region[:, 2:] - region[:, :2]) / 2
+    A = res.affine[rb]  # (M, 3, 2) in image coordinates: x -> A[0] + x A[1:]
+    mid = A[:, 0] + (seed_mid[b].unsqueeze(1) @ A[:, 1:]).squeeze(1)
+    if math.isfinite(config.max_box_shift):
+        move = mid - seed_mid[b]
+        limit = config.max_box_shift * scale[b]
+        mid = seed_mid[b] + move * (limit / move.norm(dim=1).clamp_min(1e-12)).clamp_max(1.0)[:, None]
+    half = seed_half[b] * torch.linalg.det(A[:, 1:]).abs().sqrt().clamp(0.5, 2.0)[:, None]
+    box = torch.cat([mid - half, mid + half], 1)
+    seed_boxes = torch.cat([seed_mid - seed_half, seed_mid + seed_half], 1).view(M, H, 4)
+    seed_boxes = torch.where(hyp.valid.view(M, H, 1), seed_boxes, torch.full_like(seed_boxes, float("nan")))
+    out = (score.max(1).values, box, res.warped[rb], centre[b], scale[b], seed_boxes)
+    return BankMatch(*(x.to(torch.float64) for x in out))
+
+
+def _no_match(bank: ShapeModelBank, dtype: torch.dtype) -> BankMatch:
+    M, f64 = len(bank), torch.float64
+    return BankMatch(torch.full((M,), -np.inf, dtype=f64), torch.zeros(M, 4, dtype=f64),
+                     bank.points.to(dtype).to(f64),
+                     torch.zeros(M, 2, dtype=f64), torch.ones(M, dtype=f64), torch.full((M, 0, 4), np.nan, dtype=f64))
+
+
+def match_bank(bank: ShapeModelBank, contours: ImageContours | PASImage, config: DetectionConfig | None = None,
+               seeds: tuple[Tensor, Tensor] | None = None, codebook: PASCodebook | None = None) -> BankMatch:
+    """Best match of every model of ``bank`` in one image (steps 1-4 above).
+
+    Args:
+        bank: models sharing one PAS codebook (one category: ``bank.select(category=...)``).
+        contours: the image's :class:`~graspnet_affordance.vision.pas.ImageContours` or its
+            :meth:`~graspnet_affordance.vision.pas.ImageContours.light` form (segments, PAS and image size
+            are all that is read), e.g. from :func:`image_pas`.
+        config: the detection settings (default: the bank's own, those its thresholds were chosen under).
+        seeds: ``(centre (M, H, 2), scale (M, H))`` placements to match from instead of Hough voting.
+        codebook: the models' codebook (default: the bank's codebook of its one category).
+    Returns:
+        :class:`BankMatch`.
+    """
+    config = config or bank.detection
+    if not len(bank):
+        raise ValueError("match_bank: the bank has no models")
+    if codebook is None:
+        if len(bank.categories) != 1:
+            raise ValueError(f"match_bank: models of {bank.categories} share no codebook; select one category")
+        codebook = bank.codebook(bank.categories[0])
+    if len(contours.segments.back) == 0 or (len(contours.pas) == 0 and seeds is None):
+        return _no_match(bank, config.torch_dtype)
+    hyp = seed_hypotheses(bank, contours, codebook, config, seeds)
+    scenes = seed_scenes(contours, hyp, config)
+    res, kept = anneal_seeds(bank, hyp, scenes, config)
+    return region_boxes(bank, hyp, res, kept, config)
