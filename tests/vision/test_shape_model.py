@@ -6,8 +6,9 @@ import cv2
 import numpy as np
 import pytest
 import torch
+from drawn_shapes import SHAPE, drawn_bank, drawn_model, fragments, polyline_distance
 
-from graspnet_affordance.detection import DetectionConfig, ShapeModelBank, match_bank
+from graspnet_affordance.detection import DetectionConfig, match_bank
 from graspnet_affordance.matching.tps import tps_fit
 from graspnet_affordance.vision.codebook import learn_codebook
 from graspnet_affordance.vision.pas import extract_pas
@@ -19,58 +20,10 @@ from graspnet_affordance.vision.shape_model import (
     match_onto,
 )
 
-# A cup-like outline in box units (box = [-0.5, 0.5] x [-0.35, 0.35] scaled below), as a closed polyline.
-SHAPE = np.array([[-0.3, -0.2], [-0.22, 0.22], [0.22, 0.22], [0.3, -0.2], [0.1, -0.2], [0.1, -0.05],
-                  [-0.1, -0.05], [-0.1, -0.2]])
-
-
-def _polyline_distance(p, poly):
-    a, b = poly, np.roll(poly, -1, 0)
-    ab = b - a
-    t = np.clip(((p[:, None] - a) * ab).sum(-1) / (ab * ab).sum(-1), 0, 1)
-    return np.linalg.norm(p[:, None] - (a + t[..., None] * ab), axis=-1).min(1)
-
-
-def _fragments(n, seed):
-    rng = np.random.default_rng(seed)
-    out = []
-    for _ in range(n):
-        img = np.full((160, 200), 40, np.uint8)
-        diag = rng.uniform(110, 130)
-        centre = np.array([100, 80]) + rng.normal(0, 3, 2)
-        jitter = SHAPE + rng.normal(0, 0.008, SHAPE.shape)
-        pts = (centre + jitter * diag).round().astype(np.int32)
-        cv2.polylines(img, [pts], True, 220, 2)
-        for _ in range(3):  # clutter strokes at random places
-            a = rng.uniform([0, 0], [200, 160])
-            b = a + rng.normal(0, 25, 2)
-            cv2.line(img, tuple(a.astype(int)), tuple(b.astype(int)), int(rng.integers(120, 255)), 2)
-        size = np.array([0.8, 0.6]) * diag / np.hypot(0.8, 0.6)
-        box = np.concatenate([centre - size / 2, centre + size / 2])
-        out.append((img, box))
-    return out
-
-
-def _drawn_model():
-    """A model learned from 12 drawn fragments of SHAPE with clutter: (fragments, codebook, model)."""
-    frags = [fragment_from_contours(extract_pas(img), box) for img, box in _fragments(12, 0)]
-    book = learn_codebook(torch.cat([f.pas_descriptor for f in frags]), torch.cat([f.pas_strength for f in frags]),
-                          threshold=1.0, max_types=30)
-    (model,) = learn_shape_models([frags], book)
-    return frags, book, model
-
-
-def _bank(models, book, **detection):
-    """Models of one drawn category as a bank (hand orientations: the identity), matched with ``detection``."""
-    n = len(models)
-    return ShapeModelBank.from_models(list(models), ["drawn/cup"] * n, list(range(n)), [[0]] * n,
-                                      [torch.tensor([[1.0, 0, 0, 0]], dtype=torch.float64)] * n, [False] * n,
-                                      {"drawn": book}, detection=DetectionConfig(**detection))
-
 
 def test_model_points_lie_on_the_planted_shape():
     frags = []
-    for img, box in _fragments(12, 0):
+    for img, box in fragments(12, 0):
         frags.append(fragment_from_contours(extract_pas(img), box))
     desc = torch.cat([f.pas_descriptor for f in frags])
     book = learn_codebook(desc, torch.cat([f.pas_strength for f in frags]), threshold=1.0, max_types=30)
@@ -78,7 +31,7 @@ def test_model_points_lie_on_the_planted_shape():
     assert model is not None
     pts = model.points.numpy()
     # the box unit is the diagonal, the planted shape was drawn in those units about the box centre
-    d = _polyline_distance(pts, SHAPE)
+    d = polyline_distance(pts, SHAPE)
     assert len(pts) >= 20
     assert np.mean(d < 0.03) > 0.9, np.sort(d)[-10:]
     # the model covers much of the planted outline, not just one corner
@@ -112,7 +65,7 @@ def test_a_shape_in_few_fragments_gets_a_model_only_through_the_fallback():
     # rule learns nothing; the fallback (best cell >= 15 %) learns the planted shape, not the clutter.
     from graspnet_affordance.vision.shape_model import ShapeModelParams
 
-    data = _fragments(5, 3) + _clutter(19, 4)
+    data = fragments(5, 3) + _clutter(19, 4)
     frags = [fragment_from_contours(extract_pas(img), box) for img, box in data]
     book = learn_codebook(torch.cat([f.pas_descriptor for f in frags]), torch.cat([f.pas_strength for f in frags]),
                           threshold=1.0, max_types=30)
@@ -120,10 +73,10 @@ def test_a_shape_in_few_fragments_gets_a_model_only_through_the_fallback():
     assert none is None
     (model,) = learn_shape_models([frags], book)
     assert model is not None
-    d = _polyline_distance(model.points.numpy(), SHAPE)
+    d = polyline_distance(model.points.numpy(), SHAPE)
     assert np.mean(d < 0.03) > 0.8, np.sort(d)[-10:]
     # a model that reaches min_repeat is learnt as before (the fallback does not apply)
-    full = [fragment_from_contours(extract_pas(img), box) for img, box in _fragments(12, 0)]
+    full = [fragment_from_contours(extract_pas(img), box) for img, box in fragments(12, 0)]
     book12 = learn_codebook(torch.cat([f.pas_descriptor for f in full]), torch.cat([f.pas_strength for f in full]),
                             threshold=1.0, max_types=30)
     (a,) = learn_shape_models([full], book12)
@@ -138,7 +91,7 @@ def test_part_region_keeps_the_model_on_the_grasp_region():
     from graspnet_affordance.vision.shape_model import ShapeModelParams
 
     frags = []
-    for img, box in _fragments(12, 0):
+    for img, box in fragments(12, 0):
         diag = float(np.hypot(*(box[2:] - box[:2])))
         mid = (box[:2] + box[2:]) / 2 + np.array([0.0, 0.22 * diag])  # the top edge (SHAPE y = 0.22)
         half = np.array([0.3, 0.08]) * diag
@@ -182,7 +135,7 @@ def test_learned_model_finds_the_shape_in_a_new_image():
     # the predicted grasp-region box follows the planted shape.
     from graspnet_affordance.vision.boxes import box_iou
 
-    frags, book, model = _drawn_model()
+    frags, book, model = drawn_model()
     rng = np.random.default_rng(5)
     ious = []
     for _ in range(4):
@@ -194,7 +147,7 @@ def test_learned_model_finds_the_shape_in_a_new_image():
         cv2.line(img, (10, 10), (60, 40), 180, 2)
         size = np.array([0.8, 0.6]) * diag / np.hypot(0.8, 0.6)
         truth = np.concatenate([centre - size / 2, centre + size / 2])
-        score, box, *_ = match_bank(_bank([model], book), extract_pas(img))
+        score, box, *_ = match_bank(drawn_bank([model], book), extract_pas(img))
         assert torch.isfinite(score).all()
         ious.append(float(box_iou(box[0].numpy(), truth)))
     assert min(ious) > 0.5, ious
@@ -203,13 +156,13 @@ def test_learned_model_finds_the_shape_in_a_new_image():
 def test_seed_pruning_finishes_the_best_seeds_of_each_model():
     # Pruned: every seed annealed over the first temperatures, only each model's best to the end. The result
     # must be that seed's full match (match_bank from that seed alone), for each model of a batch.
-    frags, book, model = _drawn_model()
+    frags, book, model = drawn_model()
     shifted = dataclasses.replace(model, points=model.points * 1.1, region=model.region * 1.1)
     img = np.full((240, 320), 40, np.uint8)
     cv2.polylines(img, [(np.array([160.0, 120.0]) + SHAPE * 120).round().astype(np.int32)], True, 220, 2)
     cv2.line(img, (10, 10), (60, 40), 180, 2)
     c = extract_pas(img)
-    two = _bank([model, shifted], book)
+    two = drawn_bank([model, shifted], book)
     pruned = match_bank(two, c, DetectionConfig(hypotheses=5, prune_after=0.3, keep_seeds=1))
     full = match_bank(two, c, DetectionConfig(hypotheses=5, prune_after=0.0))
     alone = match_bank(two, c, DetectionConfig(prune_after=0.0),
@@ -225,12 +178,12 @@ def test_region_box_moves_at_most_max_box_shift_from_its_seed():
     # A seed off the planted shape: the fit pulls the model onto the shape, and the region box follows it
     # (inf), or follows it along the same direction but at most max_box_shift x scale (0.1), or stays
     # where the seed put it (0; then it is the seed's box), its size unchanged.
-    frags, book, model = _drawn_model()
+    frags, book, model = drawn_model()
     img = np.full((240, 320), 40, np.uint8)
     cv2.polylines(img, [(np.array([160.0, 120.0]) + SHAPE * 120).round().astype(np.int32)], True, 220, 2)
     c = extract_pas(img)
     scale = 120.0
-    one = _bank([model], book)
+    one = drawn_bank([model], book)
     seeds = (torch.tensor([[[160.0 + 0.25 * scale, 120.0]]]), torch.tensor([[scale]]))
     free, capped, fixed = (match_bank(one, c, DetectionConfig(prune_after=0.0, max_box_shift=x), seeds=seeds)
                            for x in (float("inf"), 0.1, 0.0))
@@ -284,7 +237,7 @@ def test_a_models_match_does_not_depend_on_the_rest_of_the_batch_nor_on_missing_
     # alone, beside a model with larger seeds (wider scenes, so the batch runs on more columns), with more
     # seeds asked for than it has peaks, and when pruning carries invalid seeds into the second phase.
     # float64 so that the comparisons across batch shapes are tight.
-    frags, book, model = _drawn_model()
+    frags, book, model = drawn_model()
     big = dataclasses.replace(model, part_scale=model.part_scale / 1.5)  # its seeds are 1.5x larger
     img = np.full((240, 320), 40, np.uint8)
     cv2.polylines(img, [(np.array([160.0, 120.0]) + SHAPE * 120).round().astype(np.int32)], True, 220, 2)
@@ -292,7 +245,7 @@ def test_a_models_match_does_not_depend_on_the_rest_of_the_batch_nor_on_missing_
         cv2.line(img, a, b, 180, 2)  # a frame the larger model's seed boxes take in, the model's do not
     c = extract_pas(img)
     f64 = {"dtype": "float64"}
-    both, alone_bank = _bank([model, big], book), _bank([model], book)
+    both, alone_bank = drawn_bank([model, big], book), drawn_bank([model], book)
     many = match_bank(both, c, DetectionConfig(hypotheses=60, prune_after=0.0, **f64))
     valid = torch.isfinite(many.seed_boxes[..., 0])
     peaks = int(valid[0].sum())
@@ -319,7 +272,7 @@ def test_light_contours_give_the_same_fragments_and_matches():
     import dataclasses
     import pickle
 
-    data = _fragments(12, 0)
+    data = fragments(12, 0)
     full = [extract_pas(img) for img, _ in data]
     light = [c.light() for c in full]
     for c, lc, (img, box) in zip(full, light, data, strict=True):
@@ -334,7 +287,7 @@ def test_light_contours_give_the_same_fragments_and_matches():
     book = learn_codebook(torch.cat([f.pas_descriptor for f in frags]), torch.cat([f.pas_strength for f in frags]),
                           threshold=1.0, max_types=30)
     (model,) = learn_shape_models([frags], book)
-    bank = _bank([model], book)
+    bank = drawn_bank([model], book)
     m_full, m_light = match_bank(bank, full[3]), match_bank(bank, light[3])
     for x, y in zip(m_full, m_light, strict=True):
         torch.testing.assert_close(x, y, rtol=0, atol=0, equal_nan=True)
@@ -344,7 +297,7 @@ def test_light_contours_give_the_same_fragments_and_matches():
 def test_match_onto_puts_the_model_on_the_fragments_edges():
     # The figures draw each model matched onto a training fragment: on a fragment whose shape is stretched
     # and moved against its box, the matched points lie on the drawn outline, the model's own do not.
-    frags, book, model = _drawn_model()
+    frags, book, model = drawn_model()
     img = np.full((160, 200), 40, np.uint8)
     diag, centre = 120.0, np.array([100.0, 80.0])
     drawn = SHAPE * [1.2, 0.9] + [0.06, -0.04]  # in box units about the box centre
@@ -353,8 +306,8 @@ def test_match_onto_puts_the_model_on_the_fragments_edges():
     frag = fragment_from_contours(extract_pas(img), np.concatenate([centre - size / 2, centre + size / 2]))
     (warped,) = match_onto([model.points], [model.orientation], [frag])
     assert warped.shape == model.points.shape
-    before = _polyline_distance(model.points.numpy(), drawn)
-    after = _polyline_distance(warped.numpy(), drawn)
+    before = polyline_distance(model.points.numpy(), drawn)
+    after = polyline_distance(warped.numpy(), drawn)
     # (the 2 px line's edgels lie about 1 px = 0.008 units off its centre line)
     assert np.median(after) < 0.015 and np.median(after) < 0.4 * np.median(before), (np.median(after),
                                                                                       np.median(before))

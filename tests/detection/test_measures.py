@@ -1,0 +1,78 @@
+"""The Ch. 8 measures and random baselines: hand-made cases and closed forms."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from graspnet_affordance import geometry as G
+from graspnet_affordance.assessment import CORRECT, INVALID, WRONG, GroundTruth
+from graspnet_affordance.detection import AssessmentConfig
+from graspnet_affordance.detection.measures import detection_measures, random_baselines, stereo_verdicts, top_n
+
+
+def test_measures_of_a_hand_made_list():
+    m = detection_measures([CORRECT, WRONG, None, CORRECT, None])
+    assert (m["tp"], m["fp"], m["images"]) == (2, 1, 5)
+    assert m["coverage"] == pytest.approx(3 / 5) and m["precision"] == pytest.approx(2 / 3)
+    assert m["success"] == pytest.approx(2 / 5)  # Eq. 8.1: coverage x precision = TP / images
+    none = detection_measures([None, None])
+    assert none["coverage"] == 0 and math.isnan(none["precision"]) and none["success"] == 0
+    assert top_n(np.array([WRONG, WRONG, CORRECT]), 2) == WRONG and top_n(np.array([WRONG, CORRECT]), 2) == CORRECT
+
+
+def _truth(box_left, box_right, q):
+    """One grasp type, both cameras."""
+    return GroundTruth(np.array([[box_left, box_right]], float), q[None].numpy(), np.zeros(1, bool),
+                       np.zeros((1, 2, 4)), np.zeros(1, bool))
+
+
+def test_stereo_verdicts_need_both_images():
+    q = torch.tensor([1.0, 0, 0, 0], dtype=torch.float64)
+    gt = _truth([10, 10, 30, 30], [5, 10, 25, 30], q)
+    hands = q.expand(3, 1, 4).numpy()
+    boxes = np.array([[[10, 10, 30, 30], [5, 10, 25, 30]],  # both right
+                      [[10, 10, 30, 30], [60, 10, 80, 30]],  # right image wrong
+                      [[60, 60, 80, 80], [5, 10, 25, 30]]], float)  # left image wrong
+    assert stereo_verdicts(boxes, hands, None, gt).tolist() == [CORRECT, WRONG, WRONG]
+    empty = _truth([np.nan] * 4, [np.nan] * 4, q)
+    assert stereo_verdicts(boxes, hands, None, empty).tolist() == [INVALID] * 3
+
+
+def test_random_baselines_follow_their_closed_forms():
+    # The ground-truth box fills the image, so every random box of the top-1's size overlaps it by its area
+    # share (0.6; at least 0.49 for a right box shifted 15 px over the image's edge, > 0.2): random boxes are
+    # correct exactly when the orientation is. With the model's hands
+    # equal to the ground truth that is always; a uniform random rotation is within 30 degrees of it with
+    # probability (theta - sin theta) / pi (the angle of a uniform rotation has density (1 - cos t) / pi).
+    W, H = 100, 80
+    q = G.random_quaternion((), generator=torch.Generator().manual_seed(4), dtype=torch.float64)
+    gt = _truth([0, 0, W, H], [0, 0, W, H], q)
+    top = np.array([[10, 10, 90, 70], [0, 10, 80, 70]], float)
+    hands = (q.expand(1, 1, 4).numpy(), np.ones((1, 1), bool))
+    n = 40000
+    out = random_baselines(top, hands, gt, (W, H), (5.0, 15.0), n, np.random.default_rng(0))
+    assert out["random_boxes"] == 1.0 and out["random_boxes_stereo"] == 1.0
+    theta = math.radians(30)
+    p = (theta - math.sin(theta)) / math.pi
+    assert abs(out["random_orientation"] - p) < 5 * math.sqrt(p * (1 - p) / n)
+    # a box far smaller than the ground truth is never correct wherever it lands; no rig: no stereo baseline
+    small = np.array([[0, 0, 5, 5], [0, 0, 5, 5]], float)
+    out = random_baselines(small, hands, gt, (W, H), None, 50, np.random.default_rng(1),
+                           AssessmentConfig(iou_threshold=0.2))
+    assert out["random_boxes"] == 0.0 and math.isnan(out["random_boxes_stereo"])
+
+
+def test_stereo_baseline_keeps_rows_and_draws_the_disparity():
+    # ground truth: a box on the left and the same box shifted by exactly 10 px on the right; a disparity range
+    # around 10 px puts the random right box on it whenever the left one is (IoU of a 1-px shift of a 40-px box).
+    W, H = 60, 50
+    q = torch.tensor([1.0, 0, 0, 0], dtype=torch.float64)
+    gt = _truth([0, 0, W, H], [-10, 0, W - 10, H], q)
+    top = np.array([[0, 0, 40, 40], [0, 0, 40, 40]], float)
+    hands = (q.expand(1, 1, 4).numpy(), None)
+    out = random_baselines(top, hands, gt, (W, H), (9.5, 10.5), 200, np.random.default_rng(2))
+    assert out["random_boxes_stereo"] == 1.0
+    far = random_baselines(top, hands, gt, (W, H), (45.0, 50.0), 200, np.random.default_rng(2))
+    assert far["random_boxes_stereo"] < out["random_boxes_stereo"]

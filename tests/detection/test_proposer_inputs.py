@@ -1,0 +1,62 @@
+"""GraspProposer refuses bad images with a clear ValueError before any matching."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+from drawn_shapes import drawn_bank, drawn_model
+
+import graspnet_affordance.proposer as proposer_module
+from graspnet_affordance.proposer import GraspProposer
+
+
+@pytest.fixture(scope="module")
+def proposer():
+    _, book, model = drawn_model()
+    bank = drawn_bank([model], book)
+    bank = dataclasses.replace(bank, image_size=(64, 48), threshold=torch.zeros(1, dtype=torch.float64))
+    return GraspProposer(bank, only_kept=False)
+
+
+def _never(*args, **kwargs):
+    raise AssertionError("a bad input reached the matching")
+
+
+GOOD = np.zeros((48, 64, 3), np.uint8)
+BAD = [
+    (np.zeros((48, 64), np.uint8), "RGB \\(H, W, 3\\)"),  # grey
+    (np.zeros((48, 64, 4), np.uint8), "RGB \\(H, W, 3\\)"),  # RGBA
+    (np.zeros((48, 64, 3), np.float32), "uint8"),  # float
+    (np.full((48, 64, 3), np.nan), "uint8"),  # NaN can only come as floats
+    (np.zeros((0, 0, 3), np.uint8), "empty"),
+    ([[0, 0, 0]], "numpy array"),
+    (np.zeros((96, 128, 3), np.uint8), "learned on 64 x 48"),  # another size than the bank's
+]
+
+
+@pytest.mark.parametrize("left,message", BAD)
+def test_bad_left_images_are_refused(proposer, monkeypatch, left, message):
+    monkeypatch.setattr(proposer_module, "match_bank", _never)
+    with pytest.raises(ValueError, match=message):
+        proposer.propose(left, GOOD)
+
+
+def test_mismatched_pairs_and_backgrounds_are_refused(proposer, monkeypatch):
+    monkeypatch.setattr(proposer_module, "match_bank", _never)
+    with pytest.raises(ValueError, match="right: shape"):
+        proposer.propose(GOOD, np.zeros((48, 60, 3), np.uint8))
+    with pytest.raises(ValueError, match="background_right: shape"):
+        proposer.propose(GOOD, GOOD, GOOD, np.zeros((40, 64, 3), np.uint8))
+    with pytest.raises(ValueError, match="right: expected uint8"):
+        proposer.propose(GOOD, GOOD.astype(np.float64))
+    with pytest.raises(TypeError, match="ShapeModelBank"):
+        GraspProposer({"models": []})
+
+
+def test_a_good_pair_reaches_the_matching(proposer, monkeypatch):
+    calls = []
+    real = proposer_module.match_bank
+    monkeypatch.setattr(proposer_module, "match_bank", lambda *a, **k: calls.append(1) or real(*a, **k))
+    assert proposer.propose(GOOD, GOOD) == []  # a blank image: no edges, no match
+    assert calls

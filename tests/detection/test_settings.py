@@ -1,0 +1,64 @@
+"""One default per setting: the Hydra schema is the library's records, field for field."""
+
+import dataclasses
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+from graspnet_affordance import geometry as G
+from graspnet_affordance.cli import CONF_DIR
+from graspnet_affordance.config import register_configs, to_record
+from graspnet_affordance.detection import config as D
+from graspnet_affordance.tasks.visual_learning import VisualSettings
+
+NODES = {"visual_learning.pas": D.PASConfig, "visual_learning.aspects": D.AspectConfig,
+         "visual_learning.learning": D.LearningConfig, "visual_learning.detection": D.DetectionConfig,
+         "visual_learning.filtering": D.FilterConfig, "evaluate.proposer": D.ProposerConfig,
+         "assessment": D.AssessmentConfig}
+
+
+def _compose(overrides=()):
+    register_configs()
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        return compose(config_name="config", overrides=list(overrides))
+
+
+def test_every_record_field_is_a_config_key_with_the_same_default():
+    cfg = _compose()
+    for path, record in NODES.items():
+        node = cfg
+        for part in path.split("."):
+            node = node[part]
+        defaults = dataclasses.asdict(record())
+        assert dict(node) == defaults, path
+        assert to_record(record, node) == record()
+
+
+def test_overrides_reach_the_records_and_bad_values_are_refused():
+    cfg = _compose(["visual_learning.detection.hypotheses=7", "assessment.hoe_threshold_deg=45",
+                    "visual_learning.pas.suppress_shadow=false"])
+    s = VisualSettings.from_config(cfg)
+    assert s.detection.hypotheses == 7 and s.assessment.hoe_threshold_deg == 45 and not s.pas.suppress_shadow
+    from graspnet_affordance.errors import UserError
+
+    with pytest.raises(UserError, match="prune_after"):
+        VisualSettings.from_config(_compose(["visual_learning.detection.prune_after=1.5"]))
+    with pytest.raises(Exception, match="hypothesis"):  # a misspelt key fails at composition
+        _compose(["visual_learning.detection.hypothesis=7"])
+
+
+def test_rectified_disparity_is_what_the_two_cameras_see():
+    from graspnet_affordance.data.synthetic import stereo_rig
+
+    cam = stereo_rig(320, 240)
+    P = torch.as_tensor(cam.P_left), torch.as_tensor(cam.P_right)
+    X = torch.tensor([[0.05, -0.02, 0.6], [-0.1, 0.03, 1.1]], dtype=torch.float64)
+    xl, xr = G.project(P[0], X), G.project(P[1], X)
+    torch.testing.assert_close(xl[:, 1], xr[:, 1])  # rows agree
+    eps = torch.finfo(torch.float64).eps
+    torch.testing.assert_close(G.rectified_disparity(*P, X[:, 2]), xl[:, 0] - xr[:, 0], rtol=64 * eps, atol=0)
+    turned = P[1].clone()
+    turned[:, :3] = turned[:, :3] @ G.quat_to_matrix(G.axis_angle_to_quat(torch.tensor([0.0, 0.1, 0.0],
+                                                                                         dtype=torch.float64)))
+    assert G.rectified_disparity(P[0], turned, X[:, 2]) is None

@@ -1,0 +1,58 @@
+"""Drawn shapes for the detection tests: a planted cup outline among clutter strokes, and a model of it."""
+
+import cv2
+import numpy as np
+import torch
+
+from graspnet_affordance.detection import DetectionConfig, ShapeModelBank
+from graspnet_affordance.vision.codebook import learn_codebook
+from graspnet_affordance.vision.pas import extract_pas
+from graspnet_affordance.vision.shape_model import fragment_from_contours, learn_shape_models
+
+# A cup-like outline in box units (box = [-0.5, 0.5] x [-0.35, 0.35] scaled below), as a closed polyline.
+SHAPE = np.array([[-0.3, -0.2], [-0.22, 0.22], [0.22, 0.22], [0.3, -0.2], [0.1, -0.2], [0.1, -0.05],
+                  [-0.1, -0.05], [-0.1, -0.2]])
+
+
+def polyline_distance(p, poly):
+    a, b = poly, np.roll(poly, -1, 0)
+    ab = b - a
+    t = np.clip(((p[:, None] - a) * ab).sum(-1) / (ab * ab).sum(-1), 0, 1)
+    return np.linalg.norm(p[:, None] - (a + t[..., None] * ab), axis=-1).min(1)
+
+
+def fragments(n, seed):
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        img = np.full((160, 200), 40, np.uint8)
+        diag = rng.uniform(110, 130)
+        centre = np.array([100, 80]) + rng.normal(0, 3, 2)
+        jitter = SHAPE + rng.normal(0, 0.008, SHAPE.shape)
+        pts = (centre + jitter * diag).round().astype(np.int32)
+        cv2.polylines(img, [pts], True, 220, 2)
+        for _ in range(3):  # clutter strokes at random places
+            a = rng.uniform([0, 0], [200, 160])
+            b = a + rng.normal(0, 25, 2)
+            cv2.line(img, tuple(a.astype(int)), tuple(b.astype(int)), int(rng.integers(120, 255)), 2)
+        size = np.array([0.8, 0.6]) * diag / np.hypot(0.8, 0.6)
+        box = np.concatenate([centre - size / 2, centre + size / 2])
+        out.append((img, box))
+    return out
+
+
+def drawn_model():
+    """A model learned from 12 drawn fragments of SHAPE with clutter: (fragments, codebook, model)."""
+    frags = [fragment_from_contours(extract_pas(img), box) for img, box in fragments(12, 0)]
+    book = learn_codebook(torch.cat([f.pas_descriptor for f in frags]), torch.cat([f.pas_strength for f in frags]),
+                          threshold=1.0, max_types=30)
+    (model,) = learn_shape_models([frags], book)
+    return frags, book, model
+
+
+def drawn_bank(models, book, **detection):
+    """Models of one drawn category as a bank (hand orientations: the identity), matched with ``detection``."""
+    n = len(models)
+    return ShapeModelBank.from_models(list(models), ["drawn/cup"] * n, list(range(n)), [[0]] * n,
+                                      [torch.tensor([[1.0, 0, 0, 0]], dtype=torch.float64)] * n, [False] * n,
+                                      {"drawn": book}, detection=DetectionConfig(**detection))
