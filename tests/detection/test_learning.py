@@ -33,7 +33,7 @@ def test_validation_labels_come_from_the_planted_ground_truth():
     q = torch.tensor([1.0, 0, 0, 0], dtype=torch.float64)
     views = [_view((150, 120)), _view((170, 110)), _view((140, 125))]
     truths = []
-    for k, (img, box) in enumerate(views):
+    for k, (_, box) in enumerate(views):
         b = box if k == 0 else (box + np.array([200, 150, 200, 150]) if k == 1 else np.full(4, np.nan))
         truths.append(GroundTruth(np.array([[b, b]]), q[None].numpy(), np.zeros(1, bool), np.zeros((1, 2, 4)),
                                   np.zeros(1, bool)))
