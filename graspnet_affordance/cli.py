@@ -13,7 +13,9 @@ from omegaconf import DictConfig
 from graspnet_affordance.config import register_configs
 from graspnet_affordance.errors import UserError
 
-CONF_DIR = os.environ.get("GRASPNET_CONF", str(Path(__file__).resolve().parent.parent / "conf"))
+# The configs ship inside the package (``conf/`` at the top of a checkout links here), so an installed
+# wheel finds them from any directory; GRASPNET_CONF points elsewhere.
+CONF_DIR = os.environ.get("GRASPNET_CONF", str(Path(__file__).resolve().parent / "conf"))
 
 
 @hydra.main(config_path=CONF_DIR, config_name="config", version_base="1.3")
