@@ -80,7 +80,7 @@ def main() -> None:
     _, s_prop, _ = pruned.match_contours(left, right, cat, "model")
     t_star = rep.threshold
     print(f"bank: {len(base)} {'' if args.all_models else 'kept '}{cat} models repeated to {args.models}; K up to "
-          f"{base.points.shape[1]} points; {det.hypotheses} seeds per model; pruning after "
+          f"{base.points.shape[1]} points; {det.initial_matches} seeds per model; pruning after "
           f"{det.prune_after:.0%} of the temperatures to {det.keep_seeds} seed(s); {args.threads} threads")
     print(f"view: row {r} ({d.sample_id[r]}); models above t*: {int((s_prop[:, 0] > t_star).sum())} (unpruned: "
           f"{int((s_full[:, 0] > t_star).sum())}), matched in the right image by propose: "

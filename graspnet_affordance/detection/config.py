@@ -72,7 +72,7 @@ class LearningConfig:
 class DetectionConfig:
     """Matching a bank of shape models in one image (seed §7.3): seeds, then TPS-RPM from each.
 
-    ``hypotheses`` seeds per model from Hough voting; each seed's scene is the image's edgel points in the
+    ``initial_matches`` seeds per model from Hough voting; each seed's scene is the image's edgel points in the
     seed's box (at most ``max_scene_points``, a random subset shared by all seeds); all (model, seed)
     problems are annealed together from ``t_init`` to ``t_final`` relative to the model's squared radius;
     with ``prune_after`` > 0 all seeds run over that fraction of the temperatures and only each model's
@@ -80,7 +80,7 @@ class DetectionConfig:
     affine part, at most ``max_box_shift`` x the seed's scale from where the seed put it.
     """
 
-    hypotheses: int = 5  # seeds per model and image
+    initial_matches: int = 5  # seeds per model and image (the seed's Table 8.1: 10)
     scale_low: float = 0.7  # Hough scales searched, relative to the model's training window diagonal
     scale_high: float = 1.4  # (scale_low = 0: search 8 to 400 pixels, for images of unknown scale)
     max_scene_points: int = 300
@@ -95,8 +95,8 @@ class DetectionConfig:
     dtype: str = "float32"  # of the matching; about half the time of float64 for the same best matches
 
     def __post_init__(self) -> None:
-        if self.hypotheses < 1 or self.max_scene_points < 1:
-            raise ValueError(f"hypotheses and max_scene_points must be >= 1, got {self.hypotheses}, "
+        if self.initial_matches < 1 or self.max_scene_points < 1:
+            raise ValueError(f"initial_matches and max_scene_points must be >= 1, got {self.initial_matches}, "
                              f"{self.max_scene_points}")
         if not 0 <= self.prune_after < 1 or self.keep_seeds < 1:
             raise ValueError(f"need 0 <= prune_after < 1 and keep_seeds >= 1, got {self.prune_after}, "

@@ -85,7 +85,7 @@ def _as(x: Tensor, dtype: torch.dtype) -> Tensor:
 
 def seed_hypotheses(bank: ShapeModelBank, contours: ImageContours | PASImage, codebook: PASCodebook,
                     config: DetectionConfig, seeds: tuple[Tensor, Tensor] | None = None) -> HoughHypotheses:
-    """Step 1: ``config.hypotheses`` placements per model from Hough voting (centre (M, H, 2), scale (M, H)
+    """Step 1: ``config.initial_matches`` placements per model from Hough voting (centre (M, H, 2), scale (M, H)
     pixels, valid (M, H): False where a model has fewer peaks), or the given ``seeds`` (centre (M, H, 2),
     scale (M, H)), all valid.
 
@@ -108,7 +108,7 @@ def seed_hypotheses(bank: ShapeModelBank, contours: ImageContours | PASImage, co
                      bank.part_mask)
     image = ImagePAS(torch.as_tensor(pas.location, dtype=dt), torch.as_tensor(pas.scale, dtype=dt),
                      soft_assign(codebook, pas.descriptor).to(dt), torch.as_tensor(pas.strength, dtype=dt))
-    return hough_hypotheses(model, image, grid, top_k=config.hypotheses)
+    return hough_hypotheses(model, image, grid, top_k=config.initial_matches)
 
 
 def seed_scenes(contours: ImageContours | PASImage, hyp: HoughHypotheses, config: DetectionConfig) -> SeedScenes:

@@ -31,7 +31,7 @@ def _bank(g=None):
                             torch.zeros(7, dtype=torch.long), 1.0) for c in ("mug", "glass")}
     bank = ShapeModelBank.from_models(models, groups, [0, 1, 0, 2], [[1, 2, 3], list(range(7)), [5, 6], [8] * 5],
                                       hands, [False, False, True, False], books, pas=PASConfig(low=0.03),
-                                      detection=DetectionConfig(hypotheses=4), image_size=(320, 240))
+                                      detection=DetectionConfig(initial_matches=4), image_size=(320, 240))
     return bank, models, hands
 
 

@@ -36,16 +36,16 @@ def test_every_record_field_is_a_config_key_with_the_same_default():
 
 
 def test_overrides_reach_the_records_and_bad_values_are_refused():
-    cfg = _compose(["visual_learning.detection.hypotheses=7", "assessment.hoe_threshold_deg=45",
+    cfg = _compose(["visual_learning.detection.initial_matches=7", "assessment.hoe_threshold_deg=45",
                     "visual_learning.pas.suppress_shadow=false"])
     s = VisualSettings.from_config(cfg)
-    assert s.detection.hypotheses == 7 and s.assessment.hoe_threshold_deg == 45 and not s.pas.suppress_shadow
+    assert s.detection.initial_matches == 7 and s.assessment.hoe_threshold_deg == 45 and not s.pas.suppress_shadow
     from graspnet_affordance.errors import UserError
 
     with pytest.raises(UserError, match="prune_after"):
         VisualSettings.from_config(_compose(["visual_learning.detection.prune_after=1.5"]))
-    with pytest.raises(Exception, match="hypothesis"):  # a misspelt key fails at composition
-        _compose(["visual_learning.detection.hypothesis=7"])
+    with pytest.raises(Exception, match="initial_match"):  # a misspelt key fails at composition
+        _compose(["visual_learning.detection.initial_match=7"])
 
 
 def test_rectified_disparity_is_what_the_two_cameras_see():

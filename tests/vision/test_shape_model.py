@@ -163,8 +163,8 @@ def test_seed_pruning_finishes_the_best_seeds_of_each_model():
     cv2.line(img, (10, 10), (60, 40), 180, 2)
     c = extract_pas(img)
     two = drawn_bank([model, shifted], book)
-    pruned = match_bank(two, c, DetectionConfig(hypotheses=5, prune_after=0.3, keep_seeds=1))
-    full = match_bank(two, c, DetectionConfig(hypotheses=5, prune_after=0.0))
+    pruned = match_bank(two, c, DetectionConfig(initial_matches=5, prune_after=0.3, keep_seeds=1))
+    full = match_bank(two, c, DetectionConfig(initial_matches=5, prune_after=0.0))
     alone = match_bank(two, c, DetectionConfig(prune_after=0.0),
                        seeds=(pruned.seed_centre[:, None], pruned.seed_scale[:, None]))
     torch.testing.assert_close(pruned.score, alone.score, rtol=1e-4, atol=1e-4)
@@ -246,13 +246,13 @@ def test_a_models_match_does_not_depend_on_the_rest_of_the_batch_nor_on_missing_
     c = extract_pas(img)
     f64 = {"dtype": "float64"}
     both, alone_bank = drawn_bank([model, big], book), drawn_bank([model], book)
-    many = match_bank(both, c, DetectionConfig(hypotheses=60, prune_after=0.0, **f64))
+    many = match_bank(both, c, DetectionConfig(initial_matches=60, prune_after=0.0, **f64))
     valid = torch.isfinite(many.seed_boxes[..., 0])
     peaks = int(valid[0].sum())
     assert 0 < peaks < 60  # some seeds of the first model are invalid
     size = (many.seed_boxes[..., 2] - many.seed_boxes[..., 0]).nan_to_num(0.0)
     assert float(size[1].max()) > 1.1 * float(size[0].max())  # the larger model's seeds reach further
-    alone = match_bank(alone_bank, c, DetectionConfig(hypotheses=peaks, prune_after=0.0, **f64))
+    alone = match_bank(alone_bank, c, DetectionConfig(initial_matches=peaks, prune_after=0.0, **f64))
     assert torch.isfinite(alone.seed_boxes).all()
     close = {"rtol": 1e-7, "atol": 1e-7}
     torch.testing.assert_close(many.score[:1], alone.score, **close)
@@ -261,7 +261,7 @@ def test_a_models_match_does_not_depend_on_the_rest_of_the_batch_nor_on_missing_
     # Pruning to 59 of 60 seeds keeps every valid seed of both models and some invalid ones: their matches
     # are the unpruned ones (the second phase continues the live problems' states, skips the others).
     assert int(valid.sum(1).max()) <= 59
-    pruned = match_bank(both, c, DetectionConfig(hypotheses=60, prune_after=0.3, keep_seeds=59, **f64))
+    pruned = match_bank(both, c, DetectionConfig(initial_matches=60, prune_after=0.3, keep_seeds=59, **f64))
     torch.testing.assert_close(pruned.score, many.score, **close)
     torch.testing.assert_close(pruned.box, many.box, **close)
 
