@@ -19,6 +19,8 @@ from graspnet_affordance.categorize import (
 )
 from graspnet_affordance.mixtures import PoseMixture
 
+EPS = torch.finfo(torch.float64).eps
+
 
 def prototype(K, gen):
     g = lambda *s: torch.randn(*s, generator=gen, dtype=torch.float64)  # noqa: E731
@@ -80,16 +82,23 @@ def test_weighted_adjacency_brute_force():
                 den = max(s[i, i] - t, s[j, j] - t)
                 if i != j and den > 0:
                     expect[i, j] = max(s[i, j] - t, 0.0) / den
-        np.testing.assert_allclose(weighted_adjacency(torch.tensor(s), t).numpy(), expect, atol=1e-12)
+        # Weights in [0, 1] from one subtraction and one division on either side (at most 2 eps).
+        np.testing.assert_allclose(weighted_adjacency(torch.tensor(s), t).numpy(), expect, rtol=0, atol=16 * EPS)
 
 
 def test_gap_normalisation_is_unit_free(planted):
     *_, L = planted
     s = similarity_matrix(L)
     # Metres -> centimetres shifts every log-density by -3 log 100.
-    shifted = s - 3 * np.log(100.0)
-    torch.testing.assert_close(log_likelihood_gap(shifted), log_likelihood_gap(s))
-    torch.testing.assert_close(gap_adjacency(shifted, 2.0), gap_adjacency(s, 2.0))
+    shift = 3 * np.log(100.0)
+    shifted = s - shift
+    # Equal up to the rounding of the shifted scores (eps/2 of |s| + shift each; a gap is a difference
+    # of two, then rounded once more; exp of a gap <= 0 has slope at most 1 and rounds once): at most
+    # about 1.5 eps of |s| + shift, so 16 eps of it leaves a margin of 10. Units that leaked into the gaps
+    # would move them by the whole shift, 13.8 nats.
+    tol = 16 * EPS * (float(s.abs().max()) + shift)
+    torch.testing.assert_close(log_likelihood_gap(shifted), log_likelihood_gap(s), rtol=0, atol=tol)
+    torch.testing.assert_close(gap_adjacency(shifted, 2.0), gap_adjacency(s, 2.0), rtol=0, atol=tol)
     assert not torch.allclose(weighted_adjacency(shifted), weighted_adjacency(s))
 
 
@@ -99,7 +108,14 @@ def test_reference_log_density_against_scipy():
     ref = reference_log_density(torch.tensor(p))
     for j in range(3):
         mu, cov = p[j].mean(0), np.cov(p[j].T, bias=True)
-        assert float(ref[j]) == pytest.approx(multivariate_normal(mu, cov).logpdf(p[j]).mean(), rel=1e-9)
+        expect = multivariate_normal(mu, cov).logpdf(p[j]).mean()
+        # The package floors the ML covariance by 1e-12 tr(Sigma) I inside its closed form's log det, which
+        # lowers the value by 0.5e-12 tr(Sigma) tr(Sigma^-1) to first order (~2e-11 here, far above
+        # round-off; the second order is ~1e-22). Round-off: the log-determinant of a 3x3 matrix loses
+        # about cond(Sigma) eps, the sum of the O(1) terms a few eps of its size.
+        expect -= 0.5e-12 * np.trace(cov) * np.trace(np.linalg.inv(cov))
+        tol = 64 * EPS * (abs(expect) + np.linalg.cond(cov))
+        assert float(ref[j]) == pytest.approx(expect, abs=tol, rel=0)
 
 
 def test_unified_model_recovers_planted_grasp_types(planted):
