@@ -18,6 +18,8 @@ from graspnet_affordance.categorize import (
 from graspnet_affordance.geometry import quat_angle, random_quaternion
 from graspnet_affordance.mixtures import PoseMixture
 
+EPS = torch.finfo(torch.float64).eps
+
 
 class GaussWatson:
     """Closed-form test density: sum_k w_k N(p + R(q) o_k; mu_k, sigma^2 I) Watson(q; u_k, kappa).
@@ -98,7 +100,9 @@ def test_scales_stay_in_bounds():
     model, p1, q1, p2, q2, *_ = planted_problem(rng, B=2, N=60, dtype=torch.float64)
     aligner = ObjectAligner(n_starts=8, steps=60, explore_steps=0)
     found = aligner(model.log_prob, 4.0 * p2, q2, target_centroid=p1.mean(-2))  # would need s = 1/4
-    assert bool(((found.scales >= 0.5 - 1e-9) & (found.scales <= 2.0 + 1e-9)).all())
+    # s = 0.5 * 4 ** sigmoid(z): in the bounds up to the rounding of one power (an ulp or two of 2).
+    slack = 8 * EPS * 2.0
+    assert bool(((found.scales >= 0.5 - slack) & (found.scales <= 2.0 + slack)).all())
     assert float(found.scales.mean()) < 0.75  # shrinking as far as the bounds allow helps
 
 
@@ -109,20 +113,23 @@ def test_apply_alignment_and_matrices_against_numpy():
     t, s = torch.tensor(rng.normal(size=(3, 3))), torch.tensor(rng.uniform(0.5, 2, (3, 3)))
     p, q = torch.tensor(rng.normal(size=(3, 5, 3))), random_quaternion((3, 5), dtype=torch.float64)
     y, qy = apply_alignment(p, q, rot, t, r, s)
+    # Round-off of two rotations, a translation and a scaling is relative to |s| (|p| + |t|) (~10 here).
+    scale = float(s.max() * (p.norm(dim=-1).max() + t.norm(dim=-1).max()))
     Rq = Rotation.from_quat(rot.numpy(), scalar_first=True).as_matrix()
     Rr = Rotation.from_quat(r.numpy(), scalar_first=True).as_matrix()
     A = np.einsum("bji,bj,bjk->bik", Rr, s.numpy(), Rr)
     expect = np.einsum("bij,bnj->bni", A, np.einsum("bij,bnj->bni", Rq, p.numpy()) + t.numpy()[:, None])
-    np.testing.assert_allclose(y.numpy(), expect, atol=1e-12)
+    np.testing.assert_allclose(y.numpy(), expect, rtol=0, atol=64 * EPS * scale)
     for b in range(3):
         e = Rotation.from_quat(rot[b].numpy(), scalar_first=True) * Rotation.from_quat(q[b].numpy(), scalar_first=True)
-        assert float(quat_angle(qy[b], torch.tensor(e.as_quat(scalar_first=True))).max()) < 1e-6
+        # A product of unit quaternions (a few eps per component); the angle is about twice that.
+        assert float(quat_angle(qy[b], torch.tensor(e.as_quat(scalar_first=True))).max()) < 128 * EPS
     from graspnet_affordance.categorize import Alignment
 
     T, R4, S4 = Alignment(rot, t, r, s, torch.zeros(3)).matrices()
     h = torch.cat((p, torch.ones_like(p[..., :1])), -1)
     via = ((R4.transpose(-1, -2) @ S4 @ R4 @ T).unsqueeze(1) @ h.unsqueeze(-1)).squeeze(-1)[..., :3]
-    np.testing.assert_allclose(via.numpy(), expect, atol=1e-12)
+    np.testing.assert_allclose(via.numpy(), expect, rtol=0, atol=64 * EPS * scale)
 
 
 def random_mixture(K, gen, dtype=torch.float64):
@@ -146,14 +153,27 @@ def test_fast_density_equals_pose_mixture_and_stacking_pads(dtype):
     p = (0.05 * torch.randn(4, 3, 20, 3, generator=gen, dtype=torch.float64)).to(dtype).requires_grad_(True)
     q = random_quaternion((4, 3, 20), generator=gen, dtype=torch.float64).to(dtype).requires_grad_(True)
     fast, ref = mixture_log_prob_fn(stacked)(p, q), stacked.log_prob(p, q)
-    tol = 1e-9 if dtype == torch.float64 else 2e-3
-    torch.testing.assert_close(fast, ref, atol=tol * ref.abs().max().item(), rtol=0)
-    for b, m in enumerate(mixtures):  # padding changes nothing
-        torch.testing.assert_close(ref[:, b], m.log_prob(p[:, b], q[:, b]), atol=tol * 100, rtol=1e-5)
+    # The two evaluators sum the same terms in other orders: their round-off is relative to the largest
+    # component log-joint X (~300 here: far components, whose quadratic forms cancel least), ~30
+    # operations deep, so 64 eps (1 + X).
+    joint = stacked.log_joint(p, q)  # (4, 3, 20, 5), -inf for padded components
+    live = torch.isfinite(joint)
+    X = float(joint.detach()[live].abs().max())
+    eps = torch.finfo(dtype).eps
+    torch.testing.assert_close(fast, ref, rtol=0, atol=64 * eps * (1 + X))
+    for b, m in enumerate(mixtures):  # padding changes nothing (components of weight 0 add exact zeros)
+        torch.testing.assert_close(ref[:, b], m.log_prob(p[:, b], q[:, b]), rtol=0, atol=64 * eps * (1 + X))
+    # The gradient of a logsumexp is sum_k r_k grad x_k with r_k = exp(x_k - logsumexp): a round-off of
+    # eps X in the log-joints moves each r_k by that relative amount, and the gradient by up to it times
+    # the largest component gradient G. (A wrong term in either gradient is off by O(G).)
+    G = 0.0
+    for k in range(joint.shape[-1]):
+        for g in torch.autograd.grad(joint[..., k].masked_fill(~live[..., k], 0.0).sum(), (p, q), retain_graph=True):
+            G = max(G, float(g.abs().max()))
     g_fast = torch.autograd.grad(fast.sum(), (p, q))
     g_ref = torch.autograd.grad(ref.sum(), (p, q))
     for a, b in zip(g_fast, g_ref, strict=True):
-        torch.testing.assert_close(a, b, atol=tol * b.abs().max().item(), rtol=0)
+        torch.testing.assert_close(a, b, rtol=0, atol=64 * eps * (1 + X) * G)
 
 
 def test_align_to_pose_mixture_recovers_rigid_transform():
