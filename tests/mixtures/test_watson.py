@@ -20,30 +20,66 @@ from graspnet_affordance.mixtures import (
 )
 
 KAPPAS = [0.0, 1e-6, 0.3, 2.0, 17.0, 150.0, 700.0, 3000.0, 1e4]
+EPS = torch.finfo(torch.float64).eps
+
+
+def _beta_moments(kappa, a, b, powers=(0,)):
+    """E[(1 - t)^j e^{κ(t - 1)}] for t ~ Beta(a, b) and j in ``powers``, by scipy quadrature, with the
+    largest relative error quad estimates.
+
+    For κ >= 1 in the variable u = κ (1 - t), where the integrand e^{-u} pdf(1 - u/κ) / κ is spread over
+    u of O(1) whatever κ (in t it is a spike of width 1/κ, whose error quad misjudged at κ = 1e4).
+    """
+    vals, err = [], 0.0
+    for j in powers:
+        if kappa < 1.0:
+            f = lambda t: (1.0 - t) ** j * math.exp(kappa * (t - 1.0)) * st.beta.pdf(t, a, b)  # noqa: E731
+            v, e = si.quad(f, 0.0, 1.0, limit=400, epsabs=0, epsrel=1e-12)
+        else:
+            f = lambda u: (u / kappa) ** j * math.exp(-u) * st.beta.pdf(1.0 - u / kappa, a, b) / kappa  # noqa: E731
+            v, e = si.quad(f, 0.0, kappa, points=[x for x in (1.0, 20.0) if x < kappa], limit=400, epsabs=0,
+                           epsrel=1e-12)
+        vals.append(v)
+        err = max(err, e / v)
+    return vals, err
 
 
 def _beta_expectation_log(kappa, a, b):
-    """log E[exp(κ t)] for t ~ Beta(a, b), by scipy quadrature in the scaled form e^{κ(t-1)}."""
-    f = lambda t: math.exp(kappa * (t - 1.0)) * st.beta.pdf(t, a, b)  # noqa: E731
-    pts = [max(0.0, 1.0 - 20.0 / max(kappa, 1e-9)), 1.0 - 1.0 / max(kappa, 1.0)]
-    val = si.quad(f, 0.0, 1.0, points=[x for x in pts if 0 < x < 1], limit=400, epsabs=0, epsrel=1e-11)[0]
-    return kappa + math.log(val)
+    """log E[exp(κ t)] for t ~ Beta(a, b), and quad's estimate of its absolute error."""
+    (val,), err = _beta_moments(kappa, a, b)
+    return kappa + math.log(val), err
+
+
+def _variance_of_t(kappa, a, b):
+    """Var(t) when t has density ∝ e^{κ t} Beta(a, b): the Fisher information of κ per sample."""
+    (m0, m1, m2), _ = _beta_moments(kappa, a, b, (0, 1, 2))  # moments of 1 - t: no cancellation near t = 1
+    return m2 / m0 - (m1 / m0) ** 2
+
+
+def _normaliser_tolerance(got, quad_error):
+    # The reference's error (10 times quad's estimate), and the normaliser's own round-off: a few eps
+    # relative to the value (κ plus a logarithm; the Bessel difference cancels to ~1/κ of its terms,
+    # but it is formed in float64 before the log). 64 eps (1 + |value|): a margin of 10 or more.
+    return 10 * quad_error + 64 * EPS * (1 + abs(got))
 
 
 @pytest.mark.parametrize("kappa", KAPPAS)
 def test_watson_normaliser_matches_hyp1f1_and_quadrature(kappa):
     got = float(watson_log_normalizer(torch.tensor(kappa, dtype=torch.float64)))
-    assert got == pytest.approx(_beta_expectation_log(kappa, 0.5, 1.5), abs=1e-7, rel=1e-9)
-    if kappa <= 700:
-        assert got == pytest.approx(math.log(sp.hyp1f1(0.5, 2.0, kappa)), abs=1e-9, rel=1e-9)
+    ref, err = _beta_expectation_log(kappa, 0.5, 1.5)
+    assert got == pytest.approx(ref, abs=_normaliser_tolerance(got, err), rel=0)
+    if kappa <= 700:  # scipy's 1F1 overflows beyond; to an ulp or two of its value below
+        assert got == pytest.approx(math.log(sp.hyp1f1(0.5, 2.0, kappa)), abs=_normaliser_tolerance(got, 0.0), rel=0)
 
 
 @pytest.mark.parametrize("kappa", KAPPAS)
 def test_girdle_normaliser_matches_closed_form_and_quadrature(kappa):
     got = float(girdle_log_normalizer(torch.tensor(kappa, dtype=torch.float64)))
-    assert got == pytest.approx(_beta_expectation_log(kappa, 1.0, 1.0), abs=1e-7, rel=1e-9)
+    ref, err = _beta_expectation_log(kappa, 1.0, 1.0)
+    assert got == pytest.approx(ref, abs=_normaliser_tolerance(got, err), rel=0)
     ref = 0.0 if kappa == 0 else kappa + math.log(-math.expm1(-kappa)) - math.log(kappa)
-    assert got == pytest.approx(ref, abs=1e-12)
+    # The closed form's terms (κ and log κ) cancel for small κ: round-off relative to their size.
+    assert got == pytest.approx(ref, abs=64 * EPS * (1 + kappa + abs(math.log(max(kappa, 1e-300)))), rel=0)
 
 
 def test_normalisers_differentiable_float32():
@@ -63,13 +99,15 @@ def test_densities_integrate_to_one_monte_carlo(kappa):
     U = _frame(g)
     q = random_quaternion(200_000, g, dtype=torch.float64)
     for d in (DimrothWatson(U[:, 0], kappa), Girdle(U, kappa)):
-        mean = d.log_prob(q).exp().mean().item()
-        assert mean == pytest.approx(1.0, abs=0.02)
+        f = d.log_prob(q).exp()
+        # 5 standard errors of the sample mean (the density is 1 exactly at κ = 0: round-off only).
+        se = float(f.std()) / math.sqrt(f.numel())
+        assert f.mean().item() == pytest.approx(1.0, abs=5 * se + 64 * EPS, rel=0)
 
 
-def _graded_nodes():
-    """Gauss-Legendre nodes and weights on y in [0, 1], graded towards y = 0 (log-spaced panels)."""
-    x, w = np.polynomial.legendre.leggauss(40)
+def _graded_nodes(n=40):
+    """Gauss-Legendre nodes (n per panel) and weights on y in [0, 1], graded towards y = 0 (log-spaced panels)."""
+    x, w = np.polynomial.legendre.leggauss(n)
     edges = np.concatenate(([0.0], np.geomspace(1e-9, 1.0, 19)))
     ys, ws = [], []
     for lo, hi in zip(edges[:-1], edges[1:], strict=True):
@@ -85,14 +123,22 @@ def test_densities_integrate_to_one_beta_quadrature(kappa):
     # against the Beta law with panels graded towards t = 1 (where the mass sits for large κ).
     U = _frame(torch.Generator().manual_seed(2))
     w_perp = torch.linalg.qr(torch.cat((U, torch.randn(4, 2, dtype=torch.float64)), 1))[0][:, 2]
-    y, wy = _graded_nodes()
-    t = (1.0 - y) ** 2  # t = w², w = 1 − y: removes the t^(-1/2) end point singularity
-    wy = wy * 2.0 * (1.0 - y)
-    q = torch.as_tensor(np.sqrt(t))[:, None] * U[:, 0] + torch.as_tensor(np.sqrt(1 - t))[:, None] * w_perp
+
+    def integral(d, a, b, n):
+        y, wy = _graded_nodes(n)
+        t = (1.0 - y) ** 2  # t = w², w = 1 − y: removes the t^(-1/2) end point singularity
+        wy = wy * 2.0 * (1.0 - y)
+        q = torch.as_tensor(np.sqrt(t))[:, None] * U[:, 0] + torch.as_tensor(np.sqrt(1 - t))[:, None] * w_perp
+        return float((d.log_prob(q).exp().numpy() * st.beta.pdf(t, a, b) * wy).sum())
+
     for d, (a, b) in ((DimrothWatson(U[:, 0], kappa), (0.5, 1.5)), (Girdle(U, kappa), (1.0, 1.0))):
-        dens = d.log_prob(q).exp().numpy()
-        val = float((dens * st.beta.pdf(t, a, b) * wy).sum())
-        assert val == pytest.approx(1.0, abs=1e-5)
+        val = integral(d, a, b, 40)
+        # The rule's error, estimated against twice the nodes (x10), and round-off: t is formed from q
+        # (a few eps relative), κ t and the normaliser round at eps κ each, exp makes that absolute
+        # error in the log a relative one in the density: about 6 eps (1 + κ); 128 leaves a margin of 20.
+        # A wrong normaliser or density convention is off by a factor (2π² between measures).
+        tol = 10 * abs(val - integral(d, a, b, 80)) + 128 * EPS * (1 + kappa)
+        assert val == pytest.approx(1.0, abs=tol, rel=0)
 
 
 def _watson_cdf(kappa):
@@ -125,7 +171,7 @@ def test_samplers_goodness_of_fit(kappa):
     # along the great circle the girdle is uniform (the angle of q within the plane, mod π)
     phi = (torch.atan2(proj[:, 1], proj[:, 0]) % math.pi).numpy()
     assert st.kstest(phi, st.uniform(0, math.pi).cdf).pvalue > 1e-3
-    assert torch.allclose(x.norm(dim=-1), torch.ones(n, dtype=torch.float64))
+    torch.testing.assert_close(x.norm(dim=-1), torch.ones(n, dtype=torch.float64), rtol=0, atol=64 * EPS)  # unit, to a few eps
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
@@ -133,13 +179,21 @@ def test_samplers_goodness_of_fit(kappa):
 def test_m_steps_recover_planted_parameters(kappa, dtype):
     g = torch.Generator().manual_seed(4)
     U = _frame(g)
-    x = DimrothWatson(U[:, 0], kappa).sample((20000,), generator=g).to(dtype)
+    n = 20000
+    x = DimrothWatson(U[:, 0], kappa).sample((n,), generator=g).to(dtype)
     w = fit_watson(x)
-    assert float(w.concentration) == pytest.approx(kappa, rel=0.05)
+    # The ML estimate of κ has standard error 1 / sqrt(n Var_κ(t)) (Var(t), the Fisher information per
+    # sample, by quadrature); 5 of them, plus the round-off of the mean resultant (relative, from sums
+    # in dtype) that κ = r^-1(t̄) amplifies by 1 / Var(t): 64 eps / Var(t).
+    var = _variance_of_t(kappa, 0.5, 1.5)
+    tol = 5 / math.sqrt(n * var) + 64 * torch.finfo(dtype).eps / var
+    assert float(w.concentration) == pytest.approx(kappa, abs=tol, rel=0)
     assert float((w.axis.double() @ U[:, 0]).abs()) > 1 - 5 / kappa
-    y = Girdle(U, kappa).sample((20000,), generator=g).to(dtype)
+    y = Girdle(U, kappa).sample((n,), generator=g).to(dtype)
     gd = fit_girdle(y)
-    assert float(gd.concentration) == pytest.approx(kappa, rel=0.05)
+    var = _variance_of_t(kappa, 1.0, 1.0)
+    tol = 5 / math.sqrt(n * var) + 64 * torch.finfo(dtype).eps / var
+    assert float(gd.concentration) == pytest.approx(kappa, abs=tol, rel=0)
     proj = gd.axes.double() @ gd.axes.double().T
     assert torch.linalg.matrix_norm(proj - U @ U.T) < 3 / math.sqrt(kappa)
 
@@ -150,7 +204,11 @@ def test_weighted_fit_matches_duplicated_samples():
     reps = torch.randint(1, 4, (300,), generator=g)
     a = fit_watson(x, reps.double())
     b = fit_watson(x.repeat_interleave(reps, 0))
-    assert float(a.concentration) == pytest.approx(float(b.concentration), rel=1e-8)
+    # The two scatter matrices are sums of up to 900 O(1) products in other orders (worst case n eps,
+    # some tens of eps in practice: 256 eps), and κ = r^-1(λ) moves by δλ / Var(t). Counting a
+    # duplicate once (a wrong weight) changes κ by percent.
+    k = float(b.concentration)
+    assert float(a.concentration) == pytest.approx(k, abs=256 * EPS / _variance_of_t(k, 0.5, 1.5), rel=0)
 
 
 def test_validation_errors():
@@ -170,5 +228,5 @@ def test_antipodal_symmetry_and_batch_shapes():
     d = Girdle(axes, torch.rand(5, generator=g) * 10)
     q = random_quaternion((7, 5), g)
     assert d.batch_shape == (5,) and d.log_prob(q).shape == (7, 5)
-    assert torch.allclose(d.log_prob(q), d.log_prob(-q))
+    assert torch.equal(d.log_prob(q), d.log_prob(-q))  # negation is exact: the same products, negated, squared
     assert d.sample((3,), generator=g).shape == (3, 5, 4)
