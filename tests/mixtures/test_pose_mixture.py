@@ -12,6 +12,8 @@ import torch
 from graspnet_affordance.geometry import quat_to_matrix, random_quaternion
 from graspnet_affordance.mixtures import PoseMixture
 
+EPS = torch.finfo(torch.float64).eps
+
 
 def _random_mixture(batch=(2,), K=3, seed=0, dtype=torch.float64):
     g = torch.Generator().manual_seed(seed)
@@ -64,9 +66,14 @@ def test_log_prob_matches_scipy_reference():
     q = random_quaternion((2, 6), g, dtype=torch.float64)
     got = m.log_prob(p, q)
     assert got.shape == (2, 6)
-    np.testing.assert_allclose(got.numpy(), _reference_log_prob(m, p, q), rtol=1e-9, atol=1e-9)
+    # Round-off relative to the largest component log-joint X (~300: the quadratic forms of far components;
+    # both sides take a few dozen operations): 64 eps (1 + X). A wrong term is off by O(1) or more.
+    joint = m.log_joint(p, q)
+    X = float(joint[torch.isfinite(joint)].abs().max())
+    np.testing.assert_allclose(got.numpy(), _reference_log_prob(m, p, q), rtol=0, atol=64 * EPS * (1 + X))
     r = m.responsibilities(p, q)
-    assert r.shape == (2, 6, 3) and torch.allclose(r.sum(-1), torch.ones(2, 6, dtype=torch.float64))
+    assert r.shape == (2, 6, 3)
+    torch.testing.assert_close(r.sum(-1), torch.ones(2, 6, dtype=torch.float64), rtol=0, atol=64 * EPS)  # K terms
     assert (r[..., -1] == 0).all()
 
 
@@ -90,29 +97,39 @@ def test_state_dict_round_trip_weights_only():
     assert m2.offsets is False and m2.orientation is True
     g = torch.Generator().manual_seed(3)
     p, q = torch.randn(3, 4, 3, generator=g, dtype=torch.float64), random_quaternion((3, 4), g, dtype=torch.float64)
-    assert torch.equal(m.log_prob(p, q), m2.log_prob(p, q))
+    assert torch.equal(m.log_prob(p, q), m2.log_prob(p, q))  # the same program on the same numbers
     sel = m.select(1)
-    assert sel.batch_shape == () and torch.equal(sel.log_prob(p[1], q[1]), m.log_prob(p, q)[1])
+    assert sel.batch_shape == ()
+    # One element is another batch (vectorised exp and log treat its shorter arrays with other code paths):
+    # equal up to round-off of the component log-joints.
+    joint = m.log_joint(p, q)
+    X = float(joint[torch.isfinite(joint)].abs().max())
+    torch.testing.assert_close(sel.log_prob(p[1], q[1]), m.log_prob(p, q)[1], rtol=0, atol=64 * EPS * (1 + X))
 
 
 def test_sample_statistics_match_components():
     m = _random_mixture(batch=(), K=3, seed=4)
-    p, q = m.sample(20000, generator=torch.Generator().manual_seed(5))
-    assert p.shape == (20000, 3) and q.shape == (20000, 4)
-    # assign each sample to its generating component via the responsibilities: weights match
+    n = 20000
+    p, q = m.sample(n, generator=torch.Generator().manual_seed(5))
+    assert p.shape == (n, 3) and q.shape == (n, 4)
+    # E[responsibility of k] = w_k: the mean responsibilities match the weights to 5 standard errors
     w = m.log_weights.exp()
-    share = m.responsibilities(p, q).mean(0)
-    assert torch.allclose(share, w, atol=0.02)
+    resp = m.responsibilities(p, q)
+    se = resp.std(0) / math.sqrt(n)
+    assert ((resp.mean(0) - w).abs() <= 5 * se + 64 * EPS).all()
     # per component: the grasp centres p + R(q) o_k are N(μ_k, Σ_k) (moments vs planted values)
     one = m.select(...)
     for k in range(2):
         single = PoseMixture(torch.zeros(1, dtype=torch.float64), *(getattr(one, n)[k : k + 1] for n in
                              ("mean", "scale_tril", "offset", "girdle", "axes", "kappa")))  # fmt: skip
-        pk, qk = single.sample(20000, generator=torch.Generator().manual_seed(7 + k))
+        pk, qk = single.sample(n, generator=torch.Generator().manual_seed(7 + k))
         c = pk + (quat_to_matrix(qk) @ single.offset[0])
         cov = single.scale_tril[0] @ single.scale_tril[0].T
-        assert torch.allclose(c.mean(0), single.mean[0], atol=4 * cov.diagonal().max().sqrt() / 100)
-        assert torch.allclose(torch.cov(c.T), cov, atol=0.05 * cov.diagonal().max())
+        # 5 standard errors: sqrt(S_ii / n) for the mean, sqrt((S_ii S_jj + S_ij^2) / n) for the covariance
+        d = cov.diagonal()
+        assert ((c.mean(0) - single.mean[0]).abs() <= 5 * (d / n).sqrt()).all()
+        se_cov = ((d[:, None] * d[None] + cov**2) / n).sqrt()
+        assert ((torch.cov(c.T) - cov).abs() <= 5 * se_cov).all()
 
 
 def test_num_parameters():
