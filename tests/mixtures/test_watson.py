@@ -33,10 +33,10 @@ def _beta_moments(kappa, a, b, powers=(0,)):
     vals, err = [], 0.0
     for j in powers:
         if kappa < 1.0:
-            f = lambda t: (1.0 - t) ** j * math.exp(kappa * (t - 1.0)) * st.beta.pdf(t, a, b)  # noqa: E731
+            f = lambda t, j=j: (1.0 - t) ** j * math.exp(kappa * (t - 1.0)) * st.beta.pdf(t, a, b)  # noqa: E731
             v, e = si.quad(f, 0.0, 1.0, limit=400, epsabs=0, epsrel=1e-12)
         else:
-            f = lambda u: (u / kappa) ** j * math.exp(-u) * st.beta.pdf(1.0 - u / kappa, a, b) / kappa  # noqa: E731
+            f = lambda u, j=j: (u / kappa) ** j * math.exp(-u) * st.beta.pdf(1.0 - u / kappa, a, b) / kappa  # noqa: E731
             v, e = si.quad(f, 0.0, kappa, points=[x for x in (1.0, 20.0) if x < kappa], limit=400, epsabs=0,
                            epsrel=1e-12)
         vals.append(v)
@@ -171,7 +171,8 @@ def test_samplers_goodness_of_fit(kappa):
     # along the great circle the girdle is uniform (the angle of q within the plane, mod π)
     phi = (torch.atan2(proj[:, 1], proj[:, 0]) % math.pi).numpy()
     assert st.kstest(phi, st.uniform(0, math.pi).cdf).pvalue > 1e-3
-    torch.testing.assert_close(x.norm(dim=-1), torch.ones(n, dtype=torch.float64), rtol=0, atol=64 * EPS)  # unit, to a few eps
+    # unit vectors, to the few eps of a normalisation
+    torch.testing.assert_close(x.norm(dim=-1), torch.ones(n, dtype=torch.float64), rtol=0, atol=64 * EPS)
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
