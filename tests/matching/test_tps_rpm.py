@@ -7,6 +7,7 @@ import torch
 
 from graspnet_affordance.matching import TPSRPM, matching_score, tps_fit, tps_rpm, tps_warp
 
+EPS64 = torch.finfo(torch.float64).eps
 
 # A fast schedule (rate 0.85 instead of 0.93) for small planted problems; it needs Chui's
 # full warp regularisation (lambda1 = K T), not the default's half, to stay out of local minima.
@@ -34,6 +35,33 @@ def _planted(B=4, K=30, n_out=15, dtype=torch.float64, seed=0):
     return model.to(dtype), scene.to(dtype), truth.to(dtype), perm
 
 
+def _spread(run, scene, draws=3, ulps=4, seed=11):
+    """The precision TPS-RPM has on a problem: ``run(scene)``, and the largest change of its warped points,
+    assignment and score when the scene is scaled by 1 + ``ulps`` eps u, u uniform in [-1, 1] (``draws`` draws).
+
+    Another batch (one problem of it, a padded one), another code path or another device rounds
+    differently at the ulp level in every iteration (LAPACK and BLAS round with the batch's sizes and
+    alignment, vectorised kernels treat array tails with other code), and the annealing amplifies that
+    as it amplifies the perturbation, which also enters every iteration: both effects are of one order.
+    Comparisons use 30 times the spread, plus a floor of 64 eps of the compared values' size for a
+    problem that amplifies nothing; a wrong correspondence or state leaking between problems moves
+    points by 1e-2 or more.
+    """
+    base = run(scene)
+    gen = torch.Generator().manual_seed(seed)
+    spread = dict.fromkeys(("warped", "assignment", "score"), 0.0)
+    for _ in range(draws):
+        u = (torch.rand(scene.shape, generator=gen, dtype=torch.float64) * 2 - 1).to(scene.device, scene.dtype)
+        pert = run(scene * (1 + ulps * torch.finfo(scene.dtype).eps * u))
+        for name in spread:
+            spread[name] = max(spread[name], float((getattr(pert, name) - getattr(base, name)).abs().max()))
+    return base, spread
+
+
+def _tol(spread, value):
+    return 30 * spread + 64 * torch.finfo(value.dtype).eps * float(value.abs().max())
+
+
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 def test_recovers_planted_warp_and_correspondence(dtype):
     model, scene, truth, perm = _planted(dtype=dtype)
@@ -50,18 +78,19 @@ def test_recovers_planted_warp_and_correspondence(dtype):
 
 def test_batch_equals_one_problem_at_a_time_and_padding_is_inert():
     model, scene, _, _ = _planted(B=3)
-    res = tps_rpm(model, scene, **FAST)
+    res, spread = _spread(lambda sc: tps_rpm(model, sc, **FAST), scene)
+    tol_w, tol_a = _tol(spread["warped"], res.warped), _tol(spread["assignment"], res.assignment)
     for b in range(3):
         one = tps_rpm(model[b : b + 1], scene[b : b + 1], **FAST)
-        torch.testing.assert_close(one.warped[0], res.warped[b])
+        torch.testing.assert_close(one.warped[0], res.warped[b], rtol=0, atol=tol_w)
     # pad the model with 4 and the scene with 7 junk points
     mp = torch.cat([model, torch.randn(3, 4, 2, dtype=model.dtype)], 1)
     sp = torch.cat([scene, torch.randn(3, 7, 2, dtype=model.dtype)], 1)
     mm = torch.arange(34) < 30
     sm = torch.arange(52) < 45
     pad = tps_rpm(mp, sp, mm.expand(3, 34), sm.expand(3, 52), **FAST)
-    torch.testing.assert_close(pad.warped[:, :30], res.warped)
-    torch.testing.assert_close(pad.assignment[:, :30, :45], res.assignment)
+    torch.testing.assert_close(pad.warped[:, :30], res.warped, rtol=0, atol=tol_w)
+    torch.testing.assert_close(pad.assignment[:, :30, :45], res.assignment, rtol=0, atol=tol_a)
     assert pad.assignment[:, 30:].abs().max() == 0 and pad.assignment[:, :, 45:].abs().max() == 0
 
 
@@ -72,7 +101,8 @@ def test_initial_similarity_places_the_model():
     centre = model.mean(1)
     res = tps_rpm(small, scene, init=(centre, torch.full((2,), 4.0, dtype=model.dtype)), **FAST)
     assert ((res.warped - truth).norm(dim=-1).mean(-1) < 0.03).all()
-    torch.testing.assert_close(res.control, model)
+    # the placement undone: round-off of the placed points (|small| ~ 6, scaled by 4)
+    torch.testing.assert_close(res.control, model, rtol=0, atol=64 * EPS64 * 4 * float(small.abs().max()))
 
 
 def test_outliers_go_to_the_outlier_row():
@@ -91,7 +121,8 @@ def test_deformation_model_with_empty_basis_forces_the_mean():
     mean = torch.cat([shift, lin.flatten(), torch.zeros(2 * K, dtype=model.dtype)])
     res = tps_rpm(model, scene, deformation=(mean, torch.zeros(6 + 2 * K, 0, dtype=model.dtype)), **FAST)
     c = model.mean(1, keepdim=True)
-    torch.testing.assert_close(res.warped, c + (model - c) @ lin + torch.tensor([0.1, -0.2], dtype=model.dtype))
+    expect = c + (model - c) @ lin + torch.tensor([0.1, -0.2], dtype=model.dtype)
+    torch.testing.assert_close(res.warped, expect, rtol=0, atol=64 * EPS64 * float(model.abs().max()))
 
 
 def test_affine_only_deformation_model_recovers_a_moved_rigid_shape():
@@ -108,7 +139,11 @@ def test_affine_only_deformation_model_recovers_a_moved_rigid_shape():
     res = tps_rpm(model, scene, None, None, init, deformation=affine_only, t_init=0.05, t_final=0.002,
                   anneal_rate=0.85)
     assert float((res.warped - scene).norm(dim=-1).max()) < 0.5
-    torch.testing.assert_close(res.warp, torch.zeros_like(res.warp))
+    # the warp is held at zero: round-off of the projection, relative to the parameters (~100 px)
+    torch.testing.assert_close(res.warp, torch.zeros_like(res.warp), rtol=0,
+                               atol=64 * EPS64 * float(res.parameters.abs().max()))
+    # a match quality, not round-off: the soft assignment at the final temperature leaves ~4e-4 here; the
+    # drifted match of the bug above had a linear part far from the identity
     torch.testing.assert_close(res.affine[0, 1:], torch.eye(2, dtype=torch.float64), atol=5e-3, rtol=0)
 
 
@@ -134,6 +169,7 @@ def test_score_terms_match_a_direct_computation():
     model, scene, _, _ = _planted(B=2)
     res = tps_rpm(model, scene, **FAST)
     N = scene.shape[1]
+    score_tol = []
     for b in range(2):
         m = res.assignment[b]
         good = m.max(-1).values > 1 / N
@@ -145,14 +181,23 @@ def test_score_terms_match_a_direct_computation():
         c = res.control[b]
         rr = torch.cdist(c, c)
         phi = torch.where(rr > 0, rr**2 * torch.log(torch.where(rr > 0, rr, 1)), 0)
-        bend = torch.trace(res.warp[b].T @ phi @ res.warp[b]) / r2
+        w = res.warp[b]
+        bend = torch.trace(w.T @ phi @ w) / r2
+        # The same formulas in other orders (the package forms Phi w from its modes). Round-off bounds:
+        # the distance is a sum of 30 non-negative terms (rounding at most ~40 eps of it in either order);
+        # the affine term squares differences of O(1) entries; the kernel is indefinite, so the bending
+        # energy is what is left of terms summing to E = sum |w| |Phi| |w| / r2, and Phi w carries the
+        # round-off of the TPS solve, a few eps of |Phi| |w|.
+        E = float((w.abs().T @ phi.abs() @ w.abs()).trace() / r2)
+        tols = {"distance": 128 * EPS64 * float(dist), "affine": 64 * EPS64 * (1 + float(A.abs().max())) ** 2,
+                "bending": 64 * EPS64 * E}
         assert res.terms["matched"][b] == good.sum()
-        torch.testing.assert_close(res.terms["distance"][b], dist)
-        torch.testing.assert_close(res.terms["affine"][b], aff)
-        torch.testing.assert_close(res.terms["bending"][b], bend)
-        torch.testing.assert_close(res.score[b], good.sum() / 30 - dist - aff - bend)
+        for name, value in (("distance", dist), ("affine", aff), ("bending", bend)):
+            torch.testing.assert_close(res.terms[name][b], value, rtol=0, atol=tols[name])
+        score_tol.append(sum(tols.values()) + 64 * EPS64)
+        torch.testing.assert_close(res.score[b], good.sum() / 30 - dist - aff - bend, rtol=0, atol=score_tol[-1])
     s2, _ = matching_score(res.assignment, res.warped, res.target, res.affine, res.warp, res.control)
-    torch.testing.assert_close(s2, res.score)
+    assert ((s2 - res.score).abs() <= torch.tensor(score_tol, dtype=s2.dtype)).all()
 
 
 def test_gradcheck_to_model_points():
@@ -170,7 +215,8 @@ def test_orientation_features_give_the_squared_cosine():
     g = torch.Generator().manual_seed(7)
     a, b = (torch.rand(500, generator=g, dtype=torch.float64) * 2 * math.pi for _ in range(2))
     dot = (_unit_pairs(a) * _unit_pairs(b)).sum(-1)
-    torch.testing.assert_close(dot, torch.cos(a - b) ** 2)  # (n_a . n_i)^2, at most 1
+    # (n_a . n_i)^2, at most 1: a few products of sines and cosines on either side
+    torch.testing.assert_close(dot, torch.cos(a - b) ** 2, rtol=0, atol=64 * EPS64)
 
 
 def test_orientation_term_stays_finite_in_float32_at_low_temperature():
@@ -183,9 +229,16 @@ def test_orientation_term_stays_finite_in_float32_at_low_temperature():
     mm[:, 10:] = False
     sm = mm.clone()
     theta = torch.full((1, 12), math.pi / 4)
-    res = tps_rpm(model, model * 1.05, mm, sm, model_orientation=theta, scene_orientation=theta,
-                  orientation_weight=1.0, t_init=0.05, t_final=0.002, anneal_rate=0.85)
+    kw = dict(orientation_weight=1.0, t_init=0.05, t_final=0.002, anneal_rate=0.85)
+    res, spread = _spread(lambda sc: tps_rpm(model, sc, mm, sm, model_orientation=theta, scene_orientation=theta,
+                                             **kw), model * 1.05)  # fmt: skip
     assert torch.isfinite(res.score).all() and torch.isfinite(res.warped).all()
+    # The same match in float64, at float32's precision on this problem (see _spread).
+    ref = tps_rpm(model.double(), model.double() * 1.05, mm, sm, model_orientation=theta.double(),
+                  scene_orientation=theta.double(), **kw)  # fmt: skip
+    torch.testing.assert_close(res.warped.double(), ref.warped, rtol=0, atol=_tol(spread["warped"], res.warped))
+    # And a match quality: the soft assignment at the final temperature leaves ~1e-5 (in float64 too); a
+    # match that an overflow broke puts points on neighbours or keeps them, ~0.05 to 0.5 away.
     torch.testing.assert_close(res.warped[:, :10], model[:, :10] * 1.05, atol=0.02, rtol=0.0)
 
 
@@ -196,11 +249,12 @@ def test_near_similarity_bounds_anisotropy_and_removes_reflections():
     A = torch.randn(200, 2, 2, generator=g, dtype=torch.float64)
     B = _near_similarity(A, 1.5)
     s = torch.linalg.svdvals(B)
-    assert (torch.linalg.det(B) > 0).all() and (s[:, 0] / s[:, 1] <= 2.25 + 1e-9).all()
-    # a rotation times a scale is already a similarity: unchanged
+    # the ratio of singular values, each computed to a few eps relative
+    assert (torch.linalg.det(B) > 0).all() and (s[:, 0] / s[:, 1] <= 2.25 * (1 + 64 * EPS64)).all()
+    # a rotation times a scale is already a similarity: unchanged, to round-off of entries of size 1.7
     th = torch.rand(50, generator=g, dtype=torch.float64) * 6.28
     R = torch.stack([torch.cos(th), -torch.sin(th), torch.sin(th), torch.cos(th)], -1).reshape(50, 2, 2) * 1.7
-    torch.testing.assert_close(_near_similarity(R, 1.5), R)
+    torch.testing.assert_close(_near_similarity(R, 1.5), R, rtol=0, atol=64 * EPS64 * 1.7)
     # a collapsed, mirrored map is opened up and turned into a rotation-like map
     C = _near_similarity(torch.tensor([[[1.0, 0.0], [0.0, -0.05]]], dtype=torch.float64), 1.5)
     assert torch.linalg.det(C).item() > 0.2
@@ -214,10 +268,11 @@ def test_in_place_kernel_path_equals_the_autograd_path():
     model = _shape(12, g)[None].repeat(3, 1, 1)
     scene = model * 1.2 + 0.03 * torch.randn(3, 12, 2, generator=g, dtype=model.dtype)
     with torch.no_grad():
-        plain = tps_rpm(model, scene, **FAST)
+        plain, spread = _spread(lambda sc: tps_rpm(model, sc, **FAST), scene)
     tracked = tps_rpm(model.clone().requires_grad_(True), scene, **FAST)
-    torch.testing.assert_close(tracked.warped.detach(), plain.warped)
-    torch.testing.assert_close(tracked.assignment.detach(), plain.assignment)
+    torch.testing.assert_close(tracked.warped.detach(), plain.warped, rtol=0, atol=_tol(spread["warped"], plain.warped))
+    torch.testing.assert_close(tracked.assignment.detach(), plain.assignment, rtol=0,
+                               atol=_tol(spread["assignment"], plain.assignment))
     assert tracked.warped.requires_grad
 
 
@@ -334,9 +389,12 @@ def test_degenerate_inputs_raise_or_are_defined():
     with pytest.raises(ValueError, match="expected"):
         tps_rpm(model[0], scene, **FAST)
     # fully masked and empty scenes: identity match, nothing matched, no NaN
+    # (the identity is refit in each of the schedule's iterations, each adding a few eps of round-off)
+    iterations = len(TPSRPM(**FAST).config.temperatures) * TPSRPM(**FAST).config.iters_per_temperature
     for sc, sm in ((scene, torch.zeros(1, 10, dtype=torch.bool)), (scene[:, :0], None)):
         res = tps_rpm(model, sc, scene_mask=sm, **FAST)
-        torch.testing.assert_close(res.warped, model)
+        torch.testing.assert_close(res.warped, model, rtol=0,
+                                   atol=64 * EPS64 * iterations * float(model.abs().max()))
         assert res.terms["matched"].item() == 0 and torch.isfinite(res.score).all()
     # duplicated model and scene points
     dup = torch.cat([model, model[:, :3]], 1)
@@ -354,7 +412,10 @@ def test_same_result_on_every_device(device):
     # On CPU this is the float32-vs-float64 agreement; with a GPU, CUDA against the CPU result.
     model, scene, _, _ = _planted(B=3)
     ref = tps_rpm(model, scene, **FAST)
-    res = tps_rpm(model.to(device, torch.float32), scene.to(device, torch.float32), **FAST)
+    m32 = model.to(device, torch.float32)
+    res, spread = _spread(lambda sc: tps_rpm(m32, sc, **FAST), scene.to(device, torch.float32))
     assert res.warped.device.type == device and res.warped.dtype == torch.float32
-    torch.testing.assert_close(res.warped.cpu().double(), ref.warped, atol=2e-3, rtol=0)
-    torch.testing.assert_close(res.score.cpu().double(), ref.score, atol=1e-2, rtol=1e-3)
+    # At float32's precision on this problem (see _spread): rounding the inputs to float32 is a
+    # perturbation of half an ulp, and every step rounds in float32.
+    torch.testing.assert_close(res.warped.cpu().double(), ref.warped, rtol=0, atol=_tol(spread["warped"], res.warped))
+    torch.testing.assert_close(res.score.cpu().double(), ref.score, rtol=0, atol=_tol(spread["score"], res.score))
