@@ -3,9 +3,11 @@
 import numpy as np
 import pytest
 import torch
-from test_tps_rpm import FAST, _planted
+from test_tps_rpm import FAST, _planted, _spread, _tol
 
 from graspnet_affordance.matching import epipolar_error, stereo_candidate_pairs, stereo_tps_rpm, tps_rpm
+
+EPS = np.finfo(np.float64).eps
 
 
 def test_candidate_pairs_equal_brute_force_eq_7_3():
@@ -17,7 +19,8 @@ def test_candidate_pairs_equal_brute_force_eq_7_3():
                      for j in range(5)] for i in range(7)])
     order = np.argsort(ref, axis=None)[:6]
     np.testing.assert_array_equal(li.numpy() * 5 + ri.numpy(), order)
-    np.testing.assert_allclose(cost.numpy(), ref.flatten()[order], rtol=1e-10)
+    # exp of a log cost (up to ~25 here) formed in other operations: relative round-off ~ eps |log cost|
+    np.testing.assert_allclose(cost.numpy(), ref.flatten()[order], rtol=64 * EPS * (1 + np.log(ref.max())), atol=0)
     with pytest.raises(ValueError):
         stereo_candidate_pairs(lc, -ls, rc, rs, k=2)
 
@@ -29,23 +32,26 @@ def test_epipolar_error_equals_direct_formula():
     hl = np.c_[left[1].numpy(), np.ones(9)]
     hr = np.c_[right[1].numpy(), np.ones(9)]
     ref = np.sqrt(sum((hl[a] @ F.numpy() @ hr[a]) ** 2 for a in range(9)))
-    np.testing.assert_allclose(epipolar_error(left, right, F)[1].item(), ref, rtol=1e-10)
+    # each residual hl^T F hr cancels from terms of total size |hl|^T |F| |hr|: round-off relative to those
+    size = np.sqrt(sum((np.abs(hl[a]) @ np.abs(F.numpy()) @ np.abs(hr[a])) ** 2 for a in range(9)))
+    np.testing.assert_allclose(epipolar_error(left, right, F)[1].item(), ref, rtol=0, atol=64 * EPS * size)
     # rectified default: the y difference
-    np.testing.assert_allclose(
-        epipolar_error(left, right)[0].item(), (left[0, :, 1] - right[0, :, 1]).norm().item(), rtol=1e-10
-    )
+    expect = (left[0, :, 1] - right[0, :, 1]).norm().item()
+    np.testing.assert_allclose(epipolar_error(left, right)[0].item(), expect, rtol=64 * EPS, atol=0)
 
 
 def test_uncoupled_stereo_is_two_single_matches_and_score_adds_up():
     model, scene, _, _ = _planted(B=2)
     right = scene + torch.tensor([0.3, 0.0], dtype=scene.dtype)  # horizontal disparity
     res = stereo_tps_rpm(model, scene, right[:, :40], stereo_coupling=0.0, epipolar_weight=0.7, **FAST)
-    lone = tps_rpm(model, scene, **FAST)
-    rone = tps_rpm(model, right[:, :40], **FAST)
-    torch.testing.assert_close(res.left.warped, lone.warped)
-    torch.testing.assert_close(res.right.warped, rone.warped)
+    # The stereo match runs both views in one program: compare at each single match's precision (_spread).
+    lone, s_left = _spread(lambda sc: tps_rpm(model, sc, **FAST), scene)
+    rone, s_right = _spread(lambda sc: tps_rpm(model, sc, **FAST), right[:, :40])
+    torch.testing.assert_close(res.left.warped, lone.warped, rtol=0, atol=_tol(s_left["warped"], lone.warped))
+    torch.testing.assert_close(res.right.warped, rone.warped, rtol=0, atol=_tol(s_right["warped"], rone.warped))
     assert res.right.assignment.shape == (2, 30, 40)
-    torch.testing.assert_close(res.score, lone.score + rone.score - 0.7 * res.epipolar)
+    tol = _tol(s_left["score"], lone.score) + _tol(s_right["score"], rone.score) + 64 * EPS * float(res.epipolar.max())
+    torch.testing.assert_close(res.score, lone.score + rone.score - 0.7 * res.epipolar, rtol=0, atol=tol)
 
 
 def test_coupling_pulls_the_two_warps_together():
