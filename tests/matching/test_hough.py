@@ -34,10 +34,14 @@ def test_lone_vote_recovered_exactly(dtype, rotation_bins):
     rot = 1.234 if rotation_bins > 1 else 0.0
     votes = _vote([[123.4, 87.9]], [math.log(1.37)], [rot], [2.0], dtype)
     hyp = find_peaks(accumulate_votes(votes, grid, 1), grid, top_k=1)
-    tol = 1e-3 if dtype == torch.float32 else 1e-9
-    np.testing.assert_allclose(hyp.centre[0, 0].numpy(), [123.4, 87.9], atol=100 * tol)
-    assert hyp.scale[0, 0].item() == pytest.approx(1.37, abs=tol)
-    assert hyp.rotation[0, 0].item() == pytest.approx(rot, abs=tol)
+    # Exact up to round-off, relative to the size of each coordinate and of the bin origin it is measured
+    # from: the centre (~120 px), the log scale (|log 1.37| + |log scale_min|), the angle (below 2 pi).
+    # A centroid off by a bin's share (wrong tent weights) is off by a good fraction of a bin.
+    eps = torch.finfo(dtype).eps
+    np.testing.assert_allclose(hyp.centre[0, 0].numpy(), [123.4, 87.9], rtol=0, atol=64 * eps * 123.4)
+    log_size = abs(math.log(1.37)) + abs(math.log(grid.scale_min))
+    assert hyp.scale[0, 0].item() == pytest.approx(1.37, abs=64 * eps * log_size * 1.37, rel=0)
+    assert hyp.rotation[0, 0].item() == pytest.approx(rot, abs=64 * eps * 2 * math.pi, rel=0)
     assert bool(hyp.valid[0, 0])
 
 
@@ -65,7 +69,10 @@ def test_accumulation_matches_brute_force(rotation_bins):
     rot = rng.uniform(0, 2 * math.pi, 6)
     w = rng.uniform(0.1, 1.0, 6)
     acc = accumulate_votes(_vote(centre, ls, rot, w, torch.float64), grid, 1)[0].numpy()
-    np.testing.assert_allclose(acc, _brute_force_grid(centre, ls, rot, w, grid), atol=1e-12)
+    # a bin sums at most 6 products of a weight and three or four tents (each in [0, 1], formed from
+    # coordinates of size ~50 / bin): round-off relative to the coordinates' size times the total weight
+    eps = np.finfo(np.float64).eps
+    np.testing.assert_allclose(acc, _brute_force_grid(centre, ls, rot, w, grid), rtol=0, atol=64 * eps * 10 * w.sum())
 
 
 def _scene(seed, n_types=10, k=25, clutter=150, scale=1.3, centre=(170.0, 110.0), rotation=0.0, dtype=torch.float64):
@@ -134,11 +141,18 @@ def test_batched_equals_per_model(rotation_bins):
     kw = dict(top_k=4)
     together = hough_hypotheses(batch[0], batch[1], batch[2], i_pos, i_scale, match, grid, model_mask=mask,
                                 model_angle=batch[3] if rot else None, image_angle=i_angle if rot else None, **kw)
+    # A bin sums at most K N votes (every model PAS with every image PAS), in an order that the batch
+    # may change: round-off up to 2 K N eps of each quantity's size. Votes of another model in the same
+    # grid would change scores by whole votes.
+    bound = 2 * k_max * len(i_pos) * torch.finfo(torch.float64).eps
     for i, m in enumerate(models):
         alone = hough_hypotheses(m[0][None], m[1][None], m[2][None], i_pos, i_scale, match, grid,
                                  model_angle=m[3][None] if rot else None, image_angle=i_angle if rot else None, **kw)
         for a, b in zip(together, alone, strict=True):
-            torch.testing.assert_close(a[i], b[0], rtol=1e-9, atol=1e-9)
+            if b.is_floating_point():
+                torch.testing.assert_close(a[i], b[0], rtol=0, atol=bound * max(float(b.abs().max()), 1.0))
+            else:
+                assert torch.equal(a[i], b[0])
 
 
 def test_weights_multiply_and_mask_drops_votes():
@@ -154,7 +168,7 @@ def test_weights_multiply_and_mask_drops_votes():
     got = {(n, k): w for n, k, w in cast}
     assert got.keys() == ref.keys()
     for key in ref:
-        assert got[key] == pytest.approx(ref[key])
+        assert got[key] == pytest.approx(ref[key], rel=4 * torch.finfo(torch.float64).eps, abs=0)  # one product
 
 
 def test_bad_arguments():
