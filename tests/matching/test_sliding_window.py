@@ -12,6 +12,8 @@ from graspnet_affordance.matching.window import (
     window_hypotheses,
 )
 
+EPS = np.finfo(np.float64).eps
+
 
 def test_histograms_match_a_brute_force_count():
     g = torch.Generator().manual_seed(0)
@@ -25,7 +27,8 @@ def test_histograms_match_a_brute_force_count():
             if x0 <= x < x1 and y0 <= y < y1:
                 ref[int((x - x0) / (x1 - x0) * 2), int((y - y0) / (y1 - y0) * 3)] += wt
         ref = ref.reshape(-1)
-        np.testing.assert_allclose(h[k].numpy(), ref / np.linalg.norm(ref), atol=1e-12)
+        # sums of at most 50 weights in [0, 1], normalised: a few dozen eps of values at most 1, either side
+        np.testing.assert_allclose(h[k].numpy(), ref / np.linalg.norm(ref), rtol=0, atol=128 * EPS)
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
@@ -41,7 +44,42 @@ def test_linear_svm_agrees_with_scikit_learn(dtype):
     theirs = ref.decision_function(x)
     assert np.mean(np.sign(ours) == np.sign(theirs)) > 0.98
     assert abs(np.mean(np.sign(ours) == y) - ref.score(x, y)) < 0.02
-    np.testing.assert_allclose(svm.w.double().numpy(), ref.coef_[0], atol=0.05, rtol=0.05)
+    # f(w, b) = |w|^2 / 2 + C sum max(0, 1 - y (x w + b))^2 is ours; scikit-learn's differs by (b / 100)^2 / 2.
+    # f is quadratic wherever the set of margin violators is fixed, so Newton steps on that set reach its
+    # minimiser theta* to round-off: the float64 reference.
+    X1 = np.c_[x, np.ones(n)]
+
+    def gradient_and_hessian(t):
+        m = 1 - y * (X1 @ t)
+        act = m > 0
+        g = np.r_[t[:d], 0.0] - 2 * ((m * y)[act, None] * X1[act]).sum(0)
+        return g, np.diag(np.r_[np.ones(d), 0.0]) + 2 * X1[act].T @ X1[act], act
+
+    def f(t):
+        return 0.5 * t[:d] @ t[:d] + (np.maximum(0, 1 - y * (X1 @ t)) ** 2).sum()
+
+    best = np.zeros(d + 1)
+    for _ in range(10):
+        g, H, _ = gradient_and_hessian(best)
+        best = best - np.linalg.solve(H, g)
+    g, H, act = gradient_and_hessian(best)
+    assert np.linalg.norm(g) <= 64 * EPS * n * np.abs(X1).max() * (1 + np.abs(best).sum())  # stationary
+    # Ours minimises f as far as its stopping rule reaches: L-BFGS stops once the loss changes by less than
+    # 1e-12, or by less than the loss's round-off in dtype (a sum of n terms: n eps f), and converges
+    # superlinearly, so the gap left is of the order of that change (100 of it allowed). A wrong C or a
+    # missing intercept leaves a gap of order 1.
+    ours = np.r_[svm.w.double().numpy(), float(svm.b)]
+    gap = f(ours) - f(best)  # >= 0 up to the round-off of evaluating f in float64
+    assert -n * EPS * f(best) <= gap <= 100 * max(1e-12, n * torch.finfo(dtype).eps * f(best))
+    # And scikit-learn's solution against ours: where two points have the same violators so does the segment
+    # between them (margins are affine along it), f is quadratic there with Hessian H, and
+    # |theta_1 - theta_2| <= (|grad f(theta_1)| + |grad f(theta_2)|) / lambda_min(H).
+    theirs = np.r_[ref.coef_[0], ref.intercept_[0]]
+    (g_ours, _, act_ours), (g_theirs, _, act_theirs) = gradient_and_hessian(ours), gradient_and_hessian(theirs)
+    assert (act_ours == act).all() and (act_theirs == act).all()
+    roundoff = 64 * EPS * n * np.abs(X1).max() * (1 + np.abs(best).sum())  # of the float64 gradients
+    bound = (np.linalg.norm(g_ours) + np.linalg.norm(g_theirs) + 2 * roundoff) / np.linalg.eigvalsh(H)[0]
+    assert np.linalg.norm(ours - theirs) <= bound
 
 
 def test_separable_planted_histograms_are_separated():
@@ -83,5 +121,10 @@ def test_scanning_finds_the_planted_window():
     hyp = window_hypotheses(svm, torch.tensor(loc), torch.nn.functional.one_hot(torch.tensor(t), T).double(),
                             windows, scales, top_k=5)
     assert np.linalg.norm(hyp.centre[0].numpy() - [140, 80]) <= 10  # a quarter window
-    assert float(hyp.scale[0]) == pytest.approx(1.0, abs=0.3)
+    # The scale: every scanned scale (0.8, 1, 1.25) is within 0.3 of 1, so that cannot fail; instead the
+    # detection criterion of PASCAL VOC, an intersection over union of at least 1/2 with the planted window.
+    half = 20.0 * float(hyp.scale[0])
+    (cx, cy), (x0, y0, x1, y1) = hyp.centre[0].tolist(), (120.0, 60.0, 160.0, 100.0)
+    inter = max(0.0, min(cx + half, x1) - max(cx - half, x0)) * max(0.0, min(cy + half, y1) - max(cy - half, y0))
+    assert inter / ((2 * half) ** 2 + 40.0**2 - inter) >= 0.5
     assert bool((hyp.score[:-1] >= hyp.score[1:]).all())
