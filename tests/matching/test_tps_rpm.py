@@ -206,6 +206,8 @@ def test_gradcheck_to_model_points():
     scene = (_shape(6, g)[None] * 1.1 + 0.05).detach()
     cfg = dict(t_init=1.0, t_final=0.5, anneal_rate=0.8, iters_per_temperature=2)
     fn = lambda m: tps_rpm(m, scene, **cfg).warped  # noqa: E731
+    # Central differences with h = 1e-6 are accurate to ~h^2 |f'''| + |round-off of f| / h (~1e-9 here, the
+    # few iterations amplifying nothing): atol 1e-5 is far above that, far below a wrong derivative (O(1)).
     assert torch.autograd.gradcheck(fn, (model,), atol=1e-5)
 
 
