@@ -85,7 +85,7 @@ def test_em_never_lowers_training_log_likelihood():
     _, hist = run_em(p, q, init, steps=15, **opts)
     assert torch.isfinite(hist).all()
     # Monotone up to the round-off of two evaluations of a sum of N log-joints, each a few eps S (16 eps S;
-    # components collapse towards the floor, S ~ 3e10 here, so the bound is ~1e-2 nats; the model after t
+    # components collapse towards the floor, S ~ 3e10 here, so the bound is ~3e-2 nats; the model after t
     # steps is the t-step run's). A wrong update loses nats, not hundredths of one.
     S = max(expanded_form_scale(run_em(p, q, init, steps=t, **opts)[0], p)[0] for t in range(16))
     assert (hist.diff(dim=0) >= -2 * 16 * EPS * S * p.shape[0]).all()
@@ -204,10 +204,10 @@ def test_each_batch_element_fits_as_if_alone_and_as_by_the_public_steps():
     # An element alone is another layout: the feature matrix product (BLAS) rounds each row with the
     # blocking of its matrix, so the two runs differ at the ulp level from the first step, and EM's
     # steps amplify that. Compare at the precision EM itself has on this batch: the spread of the batched
-    # run when its positions are perturbed by 4 ulps (3 draws), times 30: the layout adds round-off of that
-    # size at each of the 7 evaluations where the perturbation enters once (up to ~7 times the spread),
-    # with a margin of 4. Leaking neighbours or a wrong element's state would move means by millimetres
-    # and log weights by percent.
+    # run when its positions are perturbed by 4 ulps (3 draws). The layout rounds afresh at every step, the
+    # perturbation shifts the features for the whole run: both enter every step, and their effects are of
+    # one order; 30 times the spread leaves a wide margin. Leaking neighbours or a wrong element's state
+    # would move means by millimetres and log weights by percent.
     compared = ("hist", "log_weights", "mean", "offset", "kappa")
     spread = dict.fromkeys(compared, 0.0)
     gen = torch.Generator().manual_seed(12)
