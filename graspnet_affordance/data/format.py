@@ -15,6 +15,8 @@ of the first problem, so a command-line user sees one clear line.
 from __future__ import annotations
 
 import csv
+import hashlib
+import io
 import math
 import os
 from dataclasses import dataclass, field
@@ -43,6 +45,11 @@ IMAGE_COLUMNS = (
 REQUIRED_COLUMNS = ("sample_id", "object_id") + HAND_POSITION + HAND_ORIENTATION
 OPTIONAL_LABELS = ("category", "grasp_label")
 QUAT_NORM_TOLERANCE = 1e-3
+# Positions are metres: a value beyond a kilometre is a unit or export error, and would overflow
+# float32 (which the categorisation runs in) when squared.
+MAX_ABS_POSITION = 1e3
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_PNG_END = b"\x00\x00\x00\x00IEND\xaeB`\x82"
 
 
 class DatasetFormatError(UserError, ValueError):
@@ -101,6 +108,7 @@ class GraspDataset:
     camera: Camera | None = None
     extra_columns: dict[str, np.ndarray] = field(default_factory=dict)
     meta: dict = field(default_factory=dict)  # other keys of dataset.yaml, kept verbatim
+    digest: str | None = None  # sha256 of dataset.yaml and samples.csv as read (None: built in memory)
 
     def __len__(self) -> int:
         return len(self.sample_id)
@@ -125,24 +133,55 @@ def _fail(file, message, row=None, column=None):
     raise DatasetFormatError(file, message, row=row, column=column)
 
 
-def _read_yaml(root: Path) -> dict:
+def _show(value, limit: int = 60) -> str:
+    """``repr`` of a value for an error message: one line, at most ``limit`` characters."""
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _read_text(path: Path) -> tuple[str, bytes]:
+    """The text of a UTF-8 file (a leading byte-order mark is allowed) and its bytes."""
+    try:
+        raw = path.read_bytes()
+    except OSError as err:
+        _fail(path, f"cannot be read: {err.strerror or err}")
+    nul = raw.find(b"\x00")
+    if nul >= 0:
+        wide = raw[:2] in (b"\xff\xfe", b"\xfe\xff") or raw[1:2] == b"\x00" or raw[:1] == b"\x00"
+        hint = " (UTF-16 or UTF-32? save it as UTF-8)" if wide else ""
+        _fail(path, f"not a text file: NUL byte at offset {nul}{hint}")
+    try:
+        return raw.decode("utf-8-sig"), raw
+    except UnicodeDecodeError as err:
+        _fail(path, f"not UTF-8 text: byte 0x{raw[err.start]:02x} at offset {err.start}")
+
+
+def _read_yaml(root: Path) -> tuple[dict, bytes]:
     path = root / "dataset.yaml"
     if not path.is_file():
         _fail(path, "file not found (every format-v1 data set has one)")
+    text, raw = _read_text(path)
     try:
-        meta = yaml.safe_load(path.read_text())
+        meta = yaml.safe_load(text)
     except yaml.YAMLError as err:
         _fail(path, f"not valid YAML: {str(err).splitlines()[0]}")
+    except RecursionError:
+        _fail(path, "not valid YAML: nested too deeply")
+    except (ValueError, OverflowError) as err:  # a scalar of an impossible value, e.g. the date 2001-02-30
+        _fail(path, f"not valid YAML: {str(err).splitlines()[0] if str(err) else type(err).__name__}")
     if not isinstance(meta, dict):
         _fail(path, "expected a mapping at the top level")
     for key in ("format", "name", "units"):
         if key not in meta:
             _fail(path, f"missing required key {key!r}", column=key)
     if meta["format"] != FORMAT_ID:
-        _fail(path, f"format must be {FORMAT_ID!r}, got {meta['format']!r}", column="format")
+        _fail(path, f"format must be {FORMAT_ID!r}, got {_show(meta['format'])}", column="format")
+    name = meta["name"]
+    if isinstance(name, bool) or not isinstance(name, (str, int, float)) or not str(name).strip():
+        _fail(path, f"name must be a non-empty string, got {_show(name)}", column="name")
     if meta["units"] != "metres":
-        _fail(path, f"units must be 'metres', got {meta['units']!r}", column="units")
-    return meta
+        _fail(path, f"units must be 'metres', got {_show(meta['units'])}", column="units")
+    return meta, raw
 
 
 def _read_camera(path: Path, spec) -> Camera:
@@ -152,13 +191,15 @@ def _read_camera(path: Path, spec) -> Camera:
         if key not in spec:
             _fail(path, f"camera is missing {key!r}", column=f"camera.{key}")
     size = spec["image_size"]
-    if not (isinstance(size, list) and len(size) == 2 and all(isinstance(v, int) and v > 0 for v in size)):
-        _fail(path, f"image_size must be [width, height] positive integers, got {size!r}", column="camera.image_size")
+    if not (isinstance(size, list) and len(size) == 2
+            and all(isinstance(v, int) and not isinstance(v, bool) and 0 < v < 2**31 for v in size)):
+        _fail(path, f"image_size must be [width, height] positive integers, got {_show(size)}",
+              column="camera.image_size")
     mats = {}
     for key in ("P_left", "P_right"):
         try:
             m = np.asarray(spec[key], dtype=float)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             _fail(path, "must be a 3x4 matrix of numbers", column=f"camera.{key}")
         if m.shape != (3, 4) or not np.isfinite(m).all():
             _fail(path, f"must be a finite 3x4 matrix, got shape {m.shape}", column=f"camera.{key}")
@@ -166,7 +207,7 @@ def _read_camera(path: Path, spec) -> Camera:
     return Camera(tuple(size), mats["P_left"], mats["P_right"])
 
 
-def _parse_floats(path, rows, ids, columns, optional: bool) -> np.ndarray:
+def _parse_floats(path, rows, ids, columns, optional: bool, limit: float | None = None) -> np.ndarray:
     out = np.full((len(rows), len(columns)), np.nan)
     for i, row in enumerate(rows):
         for j, col in enumerate(columns):
@@ -178,9 +219,11 @@ def _parse_floats(path, rows, ids, columns, optional: bool) -> np.ndarray:
             try:
                 value = float(cell)
             except ValueError:
-                _fail(path, f"not a number: {cell!r}", row=ids[i], column=col)
+                _fail(path, f"not a number: {_show(cell)}", row=ids[i], column=col)
             if not math.isfinite(value):
-                _fail(path, f"not a finite number: {cell!r}", row=ids[i], column=col)
+                _fail(path, f"not a finite number: {_show(cell)}", row=ids[i], column=col)
+            if limit is not None and abs(value) > limit:
+                _fail(path, f"{_show(cell)} is out of range (|value| <= {limit:g} metres)", row=ids[i], column=col)
             out[i, j] = value
     return out
 
@@ -195,7 +238,8 @@ def _check_quaternions(path, q: np.ndarray, ids, columns, allow_missing: bool) -
     present = ~missing.any(1)
     if not allow_missing and not present.all():
         _fail(path, "missing quaternion", row=ids[int(np.flatnonzero(~present)[0])], column=columns[0])
-    norm = np.linalg.norm(np.where(present[:, None], q, 1.0), axis=1)
+    with np.errstate(over="ignore"):  # a norm of huge components overflows to inf: rejected below
+        norm = np.linalg.norm(np.where(present[:, None], q, 1.0), axis=1)
     bad = present & (np.abs(norm - 1.0) > QUAT_NORM_TOLERANCE)
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
@@ -206,31 +250,46 @@ def _check_quaternions(path, q: np.ndarray, ids, columns, allow_missing: bool) -
 
 def _check_image_path(root: Path, path, rel: str, sample: str, column: str) -> None:
     if os.path.isabs(rel):
-        _fail(path, f"image path must be relative to the data root, got {rel!r}", row=sample, column=column)
-    resolved = (root / rel).resolve()
-    if not resolved.is_relative_to(root.resolve()):
-        _fail(path, f"image path escapes the data root: {rel!r}", row=sample, column=column)
-    if not resolved.is_file():
-        _fail(path, f"image file does not exist: {rel!r}", row=sample, column=column)
+        _fail(path, f"image path must be relative to the data root, got {_show(rel)}", row=sample, column=column)
+    try:
+        resolved = (root / rel).resolve()
+        inside = resolved.is_relative_to(root.resolve())
+        exists = inside and resolved.is_file()
+    except (OSError, RuntimeError) as err:  # a name too long, a symlink loop
+        _fail(path, f"image path cannot be resolved ({type(err).__name__}): {_show(rel)}", row=sample, column=column)
+    if not inside:
+        _fail(path, f"image path escapes the data root: {_show(rel)}", row=sample, column=column)
+    if not exists:
+        _fail(path, f"image file does not exist: {_show(rel)}", row=sample, column=column)
 
 
 def _image_size(file: Path) -> tuple[int, int] | None:
-    """(width, height) from the header of PNG files; None for other formats (checked on decode)."""
-    with open(file, "rb") as fh:
-        head = fh.read(24)
-    if head[:8] == b"\x89PNG\r\n\x1a\n" and len(head) >= 24:
-        return int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
-    return None
+    """(width, height) of an image, from the header of a whole PNG, else by decoding; None if unreadable.
 
+    A PNG is read no further than its header and its last 12 bytes (the IEND chunk that a cut-off
+    file lacks), so thousands of images are checked in well under a second.
+    """
+    try:
+        with open(file, "rb") as fh:
+            head = fh.read(24)
+            if head[:8] == _PNG_SIGNATURE:
+                fh.seek(0, os.SEEK_END)
+                if len(head) < 24 or head[12:16] != b"IHDR" or fh.tell() < 45:
+                    return None
+                fh.seek(-12, os.SEEK_END)
+                if fh.read(12) != _PNG_END:
+                    return None
+                return int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
+        import cv2  # only for other formats
 
-def _stereo_size(root: Path, rel: str) -> tuple[int, int] | None:
-    size = _image_size(root / rel)
-    if size is None:
-        import cv2  # only for non-PNG images
-
-        img = cv2.imread(str(root / rel), cv2.IMREAD_UNCHANGED)
-        size = None if img is None else (img.shape[1], img.shape[0])
-    return size
+        img = cv2.imdecode(np.fromfile(file, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+    except (OSError, ValueError):
+        return None
+    except Exception as err:  # cv2.error from a corrupt header
+        if type(err).__name__ != "error":
+            raise
+        return None
+    return None if img is None else (img.shape[1], img.shape[0])
 
 
 def read_dataset(root: str | os.PathLike, check_images: bool = True) -> GraspDataset:
@@ -246,30 +305,35 @@ def read_dataset(root: str | os.PathLike, check_images: bool = True) -> GraspDat
     root = Path(root)
     if not root.is_dir():
         _fail(root, "data set directory does not exist")
-    meta = _read_yaml(root)
+    meta, yaml_bytes = _read_yaml(root)
     camera = _read_camera(root / "dataset.yaml", meta["camera"]) if "camera" in meta else None
     path = root / "samples.csv"
     if not path.is_file():
         _fail(path, "file not found (every format-v1 data set has one)")
-    with open(path, newline="") as fh:
-        reader = csv.DictReader(fh)
-        header = reader.fieldnames
-        if not header:
-            _fail(path, "empty file: a header row is required")
-        rows = list(reader)
-    header = [h.strip() for h in header]
+    text, csv_bytes = _read_text(path)
+    reader = csv.reader(io.StringIO(text, newline=""))
+    try:
+        lines = [(reader.line_num, cells) for cells in reader if cells]
+    except csv.Error as err:
+        _fail(path, f"not valid CSV near line {reader.line_num}: {err}")
+    if not lines:
+        _fail(path, "empty file: a header row is required")
+    header = [h.strip() for h in lines[0][1]]
     for col in REQUIRED_COLUMNS:
         if col not in header:
             _fail(path, "missing required column", column=col)
     if len(set(header)) != len(header):
         dup = next(h for h in header if header.count(h) > 1)
         _fail(path, "duplicate column in the header", column=dup)
-    rows = [{(k or "").strip(): v for k, v in row.items()} for row in rows]
-    if not rows:
+    if len(lines) == 1:
         _fail(path, "no samples: the file has a header but no rows")
-    for line, row in enumerate(rows, start=2):
-        if None in row:
-            _fail(path, f"line {line} has more cells than the header", row=row.get("sample_id"))
+    rows = []
+    for line, cells in lines[1:]:
+        if len(cells) != len(header):
+            sid = cells[header.index("sample_id")].strip() if header.index("sample_id") < len(cells) else None
+            more = "more" if len(cells) > len(header) else "fewer"
+            _fail(path, f"line {line} has {more} cells ({len(cells)}) than the header ({len(header)})", row=sid or None)
+        rows.append(dict(zip(header, cells)))
     ids = [(row.get("sample_id") or "").strip() for row in rows]
     for i, sid in enumerate(ids):
         if sid == "":
@@ -284,22 +348,29 @@ def read_dataset(root: str | os.PathLike, check_images: bool = True) -> GraspDat
         if obj == "":
             _fail(path, "empty cell in a required column", row=sid, column="object_id")
 
-    hand_p = _parse_floats(path, rows, ids, HAND_POSITION, optional=False)
+    hand_p = _parse_floats(path, rows, ids, HAND_POSITION, optional=False, limit=MAX_ABS_POSITION)
     hand_q = _check_quaternions(path, _parse_floats(path, rows, ids, HAND_ORIENTATION, optional=False), ids,
                                 HAND_ORIENTATION, allow_missing=False)
     data = GraspDataset(
         root=root, name=str(meta["name"]), units=meta["units"], sample_id=np.array(ids), object_id=np.array(objects),
         hand_p=hand_p, hand_q=hand_q, camera=camera,
         meta={k: v for k, v in meta.items() if k not in ("format", "name", "units", "camera")},
+        digest=hashlib.sha256(hashlib.sha256(yaml_bytes).digest() + hashlib.sha256(csv_bytes).digest()).hexdigest(),
     )
     for col in OPTIONAL_LABELS:
         if col in header:
             setattr(data, col, np.array([(row.get(col) or "").strip() for row in rows]))
     if all(c in header for c in OBJECT_POSITION + OBJECT_ORIENTATION):
-        data.obj_p = _parse_floats(path, rows, ids, OBJECT_POSITION, optional=True)
+        data.obj_p = _parse_floats(path, rows, ids, OBJECT_POSITION, optional=True, limit=MAX_ABS_POSITION)
         data.obj_q = _check_quaternions(path, _parse_floats(path, rows, ids, OBJECT_ORIENTATION, optional=True), ids,
                                         OBJECT_ORIENTATION, allow_missing=True)
-        partial = np.isnan(data.obj_p).any(1) != np.isnan(data.obj_q).any(1)
+        missing = np.isnan(data.obj_p)
+        partial = missing.any(1) & ~missing.all(1)
+        if partial.any():
+            i = int(np.flatnonzero(partial)[0])
+            _fail(path, "object position partly given (all three cells or none)", row=ids[i],
+                  column=OBJECT_POSITION[int(np.flatnonzero(missing[i])[0])])
+        partial = missing.any(1) != np.isnan(data.obj_q).any(1)
         if partial.any():
             _fail(path, "object pose partly given (position and orientation go together)",
                   row=ids[int(np.flatnonzero(partial)[0])], column="obj_px")
@@ -325,6 +396,7 @@ def _validate_images(data: GraspDataset, path: Path) -> None:
         for sid, rel in zip(data.sample_id, rels):
             if rel:
                 _check_image_path(root, path, rel, sid, col)
+    expected = tuple(data.camera.image_size) if data.camera is not None else None
     for kind in ("bg", "obj", "grasp"):
         left, right = f"img_{kind}_left", f"img_{kind}_right"
         if left not in data.images or right not in data.images:
@@ -333,11 +405,31 @@ def _validate_images(data: GraspDataset, path: Path) -> None:
             if bool(a) != bool(b):
                 _fail(path, "stereo pair has only one image", row=sid, column=right if a else left)
             if a and b:
-                sa, sb = _stereo_size(root, a), _stereo_size(root, b)
+                sa, sb = _image_size(root / a), _image_size(root / b)
                 if sa is None or sb is None:
-                    _fail(path, "image cannot be decoded", row=sid, column=left if sa is None else right)
+                    what = a if sa is None else b
+                    _fail(path, f"image cannot be decoded (not an image, or cut off): {_show(what)}", row=sid,
+                          column=left if sa is None else right)
                 if sa != sb:
                     _fail(path, f"stereo pair sizes disagree: {sa} vs {sb}", row=sid, column=right)
+                if expected is not None and sa != expected:
+                    _fail(path, f"images are {sa[0]}x{sa[1]} pixels but dataset.yaml's camera.image_size is "
+                          f"{expected[0]}x{expected[1]}", row=sid, column=left)
+    if expected is None:
+        return
+    for col, rels in data.images.items():  # images outside a complete pair: their size against the camera
+        kind = col.rsplit("_", 1)[0]
+        if f"{kind}_left" in data.images and f"{kind}_right" in data.images:
+            continue
+        for sid, rel in zip(data.sample_id, rels):
+            if rel:
+                size = _image_size(root / rel)
+                if size is None:
+                    _fail(path, f"image cannot be decoded (not an image, or cut off): {_show(rel)}", row=sid,
+                          column=col)
+                if size != expected:
+                    _fail(path, f"image is {size[0]}x{size[1]} pixels but dataset.yaml's camera.image_size is "
+                          f"{expected[0]}x{expected[1]}", row=sid, column=col)
 
 
 def _fmt(v: float) -> str:

@@ -140,7 +140,7 @@ def test_missing_files(tmp_path, written):
         read_dataset(written)
 
 
-def with_images(root, left_size=(32, 24), right_size=(32, 24), right_path=None):
+def with_images(root, left_size=(320, 240), right_size=(320, 240), right_path=None):
     (root / "images").mkdir(exist_ok=True)
     cv2.imwrite(str(root / "images" / "l.png"), np.zeros(left_size[::-1] + (3,), np.uint8))
     cv2.imwrite(str(root / "images" / "r.png"), np.zeros(right_size[::-1] + (3,), np.uint8))
@@ -175,6 +175,118 @@ def test_image_escape_rejected(written, tmp_path):
 
 
 def test_stereo_sizes_disagree(written):
-    with_images(written, right_size=(40, 24))
+    with_images(written, right_size=(400, 240))
     with pytest.raises(DatasetFormatError, match=r"row sample_id='s0', column 'img_obj_right': stereo pair sizes"):
         read_dataset(written)
+
+
+# Inputs that once escaped as tracebacks or loaded wrongly; each now fails with one line naming the file.
+def _replace_bytes(root, name, fn):
+    (root / name).write_bytes(fn((root / name).read_bytes()))
+
+
+@pytest.mark.parametrize(
+    "name, fn, match",
+    [
+        ("samples.csv", lambda b: b[:40] + b"\xff\xfe" + b[40:], r"samples.csv: not UTF-8 text: byte 0xff at offset 4"),
+        ("samples.csv", lambda b: b.decode().encode("utf-16"), r"samples.csv: not a text file: NUL .*UTF-16"),
+        ("samples.csv", lambda b: b[:60] + b"\x00" + b[60:], r"samples.csv: not a text file: NUL byte at offset 60"),
+        ("dataset.yaml", lambda b: b.replace(b"tiny", b"t\xe9"), r"dataset.yaml: not UTF-8 text"),
+        ("dataset.yaml", lambda b: b + b"when: 2001-02-30\n", r"dataset.yaml: not valid YAML: day is out of range"),
+        ("dataset.yaml", lambda b: b + b"extra: !!int abc\n", r"dataset.yaml: not valid YAML"),
+        ("dataset.yaml", lambda b: b + b"extra: " + b"[" * 20000 + b"]" * 20000 + b"\n", r"nested too deeply"),
+        ("dataset.yaml", lambda b: b.replace(b"name: tiny", b"name:"), r"column 'name': name must be a non-empty"),
+        ("samples.csv", lambda b: b.replace(b"n3", b"n" * 200_000), r"samples.csv: not valid CSV near line 5"),
+    ],
+)
+def test_undecodable_files(written, name, fn, match):
+    _replace_bytes(written, name, fn)
+    with pytest.raises(DatasetFormatError, match=match) as err:
+        read_dataset(written)
+    assert "\n" not in str(err.value)
+
+
+def test_byte_order_mark_and_crlf_are_read(written):
+    _replace_bytes(written, "samples.csv", lambda b: b"\xef\xbb\xbf" + b.replace(b"\n", b"\r\n"))
+    _replace_bytes(written, "dataset.yaml", lambda b: b"\xef\xbb\xbf" + b)
+    got = read_dataset(written)
+    np.testing.assert_array_equal(got.hand_p, small_dataset().hand_p)
+    assert got.name == "tiny"
+
+
+@pytest.mark.parametrize("extra, match", [(1, r"line 3 has more cells \(13\) than the header \(12\)"),
+                                          (-1, r"line 3 has fewer cells \(11\)")])
+def test_ragged_rows(written, extra, match):
+    edit_csv(written, lambda rows: [r + ["x"] * extra if k == 2 and extra > 0 else (r[:extra] if k == 2 else r)
+                                    for k, r in enumerate(rows)])
+    with pytest.raises(DatasetFormatError, match=r"row sample_id='s1'.*" + match):
+        read_dataset(written)
+
+
+def test_positions_beyond_a_kilometre_rejected(written):
+    set_cell(written, 2, "hand_py", "1e39")  # finite in float64, inf in float32
+    with pytest.raises(DatasetFormatError, match=r"row sample_id='s2', column 'hand_py': '1e39' is out of range"):
+        read_dataset(written)
+
+
+def test_huge_quaternion_rejected_without_warnings(written, recwarn):
+    set_cell(written, 1, "hand_qw", "1e300")
+    with pytest.raises(DatasetFormatError, match="quaternion norm inf"):
+        read_dataset(written)
+    assert not recwarn.list
+
+
+def test_camera_matrix_entry_beyond_float_range(written):
+    meta = yaml.safe_load((written / "dataset.yaml").read_text())
+    meta["camera"]["P_left"][0][0] = 10**400
+    (written / "dataset.yaml").write_text(yaml.safe_dump(meta))
+    with pytest.raises(DatasetFormatError, match=r"column 'camera.P_left': must be a 3x4 matrix of numbers"):
+        read_dataset(written)
+
+
+def test_object_position_partly_given(written):
+    def fn(rows):
+        add = ["obj_px", "obj_py", "obj_pz", "obj_qw", "obj_qx", "obj_qy", "obj_qz"]
+        rows[0] += add
+        for r in rows[1:]:
+            r += ["0.1", "0.2", "0.8", "1", "0", "0", "0"]
+        rows[3][rows[0].index("obj_pz")] = ""
+        for c in add[3:]:
+            rows[3][rows[0].index(c)] = ""
+        return rows
+
+    edit_csv(written, fn)
+    with pytest.raises(DatasetFormatError, match=r"row sample_id='s2', column 'obj_pz': object position partly"):
+        read_dataset(written)
+
+
+@pytest.mark.parametrize("rel, match", [("images/a\x00b.png", r"samples.csv: not a text file: NUL byte"),
+                                        ("images/" + "a" * 300 + ".png",
+                                         r"column 'img_obj_right': image path cannot be resolved")])
+def test_image_paths_the_system_cannot_open(written, rel, match):
+    with_images(written, right_path=rel)
+    with pytest.raises(DatasetFormatError, match=match):
+        read_dataset(written)
+
+
+def test_cut_off_png_rejected(written):
+    with_images(written)
+    png = (written / "images" / "r.png").read_bytes()
+    (written / "images" / "r.png").write_bytes(png[: len(png) // 2])
+    with pytest.raises(DatasetFormatError, match=r"column 'img_obj_right': image cannot be decoded"):
+        read_dataset(written)
+
+
+def test_images_of_another_size_than_the_camera(written):
+    with_images(written, left_size=(32, 24), right_size=(32, 24))
+    with pytest.raises(DatasetFormatError, match=r"images are 32x24 pixels but dataset.yaml's camera.image_size is "
+                                                 r"320x240"):
+        read_dataset(written)
+
+
+def test_digest_follows_the_content(written, tmp_path):
+    a = read_dataset(written).digest
+    shutil.copytree(written, tmp_path / "copy")
+    assert read_dataset(tmp_path / "copy").digest == a and len(a) == 64
+    set_cell(written, 0, "note", "changed")
+    assert read_dataset(written).digest != a
