@@ -1,10 +1,15 @@
 """What every task shares: the run directory, TensorBoard, data loading, stage bookkeeping.
 
 A stage writes its artefacts into ``<run_dir>/<stage>/`` and, last of all, a
-``done.json`` marker (atomically). A run that is started again in the same
-directory (``hydra.run.dir=...``) skips the stages whose marker exists, so an
-interrupted pipeline resumes where it stopped; ``from_run=PATH`` reads finished
-stages from another run directory instead of recomputing them.
+``done.json`` marker (atomically) that lists them with their sizes and sha256 and
+holds the digest of the data set they were computed from. A run that is started again in
+the same directory (``hydra.run.dir=...``) skips the stages whose marker exists,
+so an interrupted pipeline resumes where it stopped; ``from_run=PATH`` reads
+finished stages from another run directory instead of recomputing them. A marker
+whose artefacts are missing or changed, or whose data set is not this run's,
+stops the run with one line naming the file and the stage to rerun
+(:func:`graspnet_affordance.artefacts.check_finished`): a finished stage is never
+silently reused on other data, nor silently recomputed.
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
+from graspnet_affordance.artefacts import check_finished, stage_record
 from graspnet_affordance.data.format import GraspDataset, read_dataset
 from graspnet_affordance.data.synthetic import SyntheticSpec, load_or_generate
 from graspnet_affordance.errors import UserError
@@ -54,20 +60,37 @@ class RunContext:
     def stage_dir(self, stage: str) -> Path:
         """Where a finished stage's artefacts are: this run, else ``from_run``; else a new dir here."""
         here = self.run_dir / stage
-        if (here / "done.json").is_file():
+        if self.is_done_in(here, stage):
             return here
-        if self.from_run is not None and (self.from_run / stage / "done.json").is_file():
+        if self.from_run is not None and self.is_done_in(self.from_run / stage, stage):
             return self.from_run / stage
         here.mkdir(parents=True, exist_ok=True)
         return here
 
     def is_done(self, stage: str) -> bool:
-        """Whether the stage has finished here or in ``from_run`` (creates nothing)."""
+        """Whether the stage has finished here or in ``from_run`` (creates nothing).
+
+        Raises :class:`~graspnet_affordance.artefacts.ArtefactError` where a marker is found whose
+        artefacts are missing or changed, or whose data set is not this run's.
+        """
         dirs = [self.run_dir] + ([self.from_run] if self.from_run is not None else [])
-        return any((d / stage / "done.json").is_file() for d in dirs)
+        return any(self.is_done_in(d / stage, stage) for d in dirs)
+
+    def is_done_in(self, stage_dir: Path, stage: str) -> bool:
+        """Whether ``stage_dir`` holds the stage finished (checked as for :meth:`is_done`)."""
+        if not (stage_dir / "done.json").exists():
+            return False
+        if stage == "dataset" and self.cfg.data.source == "synthetic":  # known by its spec, before it is read
+            want = self.synthetic_spec().digest()
+            return check_finished(stage_dir, stage, expect=lambda done: None if done.get("digest") == want else (
+                f"the stage holds synthetic data set {done.get('digest')}, this run's configuration gives {want}"))
+        return check_finished(stage_dir, stage, self.dataset().digest) is not None
 
     def mark_done(self, stage: str, summary: dict[str, Any], started: float) -> None:
-        summary = {"stage": stage, "seconds": round(time.time() - started, 3), **summary}
+        """Write ``<stage>/done.json``: the summary, the seconds taken, the data set's digest and the size and
+        sha256 of every artefact in the stage directory."""
+        summary = {"stage": stage, "seconds": round(time.time() - started, 3), **summary,
+                   "dataset_digest": self.dataset().digest, "artefacts": stage_record(self.run_dir / stage)}
         atomic_write_json(self.run_dir / stage / "done.json", summary)
 
     # --- data --------------------------------------------------------------------------
@@ -77,11 +100,17 @@ class RunContext:
         return SyntheticSpec(**s)
 
     def dataset(self) -> GraspDataset:
-        """The configured data set, read through format v1 (cached synthetic or a directory)."""
+        """The configured data set, read through format v1 (the run's own copy of the synthetic data set, else
+        the cached one; or a directory)."""
         if self._dataset is None:
             d = self.cfg.data
             if d.source == "synthetic":
-                self._dataset = load_or_generate(self.synthetic_spec(), d.synthetic.cache_dir)
+                # a run that has written its data set reads it from there, not from the cache
+                here = self.run_dir / "dataset"
+                if self.is_done_in(here, "dataset"):
+                    self._dataset = read_dataset(here)
+                else:
+                    self._dataset = load_or_generate(self.synthetic_spec(), d.synthetic.cache_dir)
             elif d.source == "directory":
                 if not d.root:
                     raise UserError("data.root must name a format-v1 directory when data=directory")

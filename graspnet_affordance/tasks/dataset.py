@@ -90,13 +90,14 @@ def run_generate(ctx: RunContext) -> dict:
     spec = ctx.synthetic_spec()
     cached = load_or_generate(spec, ctx.cfg.data.synthetic.cache_dir)
     target = ctx.run_dir / "dataset"
-    if not (target / "done.json").is_file():
+    if not ctx.is_done_in(target, "dataset"):  # a finished copy of another spec stops here
         tmp = ctx.run_dir / ".dataset.tmp"
         shutil.rmtree(tmp, ignore_errors=True)
         shutil.copytree(cached.root, tmp, copy_function=_link_or_copy)  # images: hard links where possible
         shutil.rmtree(target, ignore_errors=True)
         tmp.rename(target)
     data = read_dataset(target)
+    ctx._dataset = data
     s = summarise(data)
     cache = ctx.cfg.data.synthetic.cache_dir or default_cache_dir()
     log.info("synthetic data set %s (cache %s) written to %s", spec.digest(), cache, target)

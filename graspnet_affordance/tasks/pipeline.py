@@ -76,11 +76,11 @@ def run_pipeline(ctx: RunContext) -> dict:
 
 def headline(ctx: RunContext) -> str:
     """The headline figures of the finished stages, as a few lines of Markdown."""
-    import json
+    from graspnet_affordance.artefacts import load_json
 
     def load(stage, name):
         path = ctx.stage_dir(stage) / name if ctx.is_done(stage) else None
-        return json.loads(path.read_text()) if path is not None and path.is_file() else None
+        return load_json(path, stage) if path is not None and path.is_file() else None
 
     lines = []
     pg = load("protograsps", "done.json")

@@ -2,8 +2,9 @@
 
 Run by a Lightning ``Trainer.predict`` over the GraspDataModule: one object per
 step, so the Trainer's progress bar counts objects. Each object's fit is written
-to ``protograsps/objects/<object_id>.pt`` as soon as it is done, so an
-interrupted stage resumes with the objects it had finished.
+to ``protograsps/objects/<object_id>.pt`` as soon as it is done, with the digest of
+the data set it was fitted on, so an interrupted stage resumes with the objects it
+had finished (and stops, naming the file, if the data set has changed since).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import numpy as np
 import pytorch_lightning as pl
 import torch
 
+from graspnet_affordance.artefacts import check_pose_mixtures, inputs_changed, load_pose_mixtures, load_torch
 from graspnet_affordance.data.datamodule import GraspDataModule
 from graspnet_affordance.io import atomic_json_and_torch, atomic_torch_save
 from graspnet_affordance.mixtures import PoseMixture, fit_pose_mixture
@@ -52,26 +54,44 @@ class ProtoGraspTask(pl.LightningModule):
             k-means++ share of restarts.
         seed: base seed; each object's generator is seeded by (seed, object id).
         writer: optional TensorBoard SummaryWriter for curves and figures.
+        dataset_digest: the data set's digest, stored with each object's fit and checked on resume.
     """
 
     def __init__(self, out_dir: Path, max_components=10, restarts=40, steps=20, zeta=5.0, seeded_fraction=0.5,
-                 seed=0, writer=None, figures=True):
+                 seed=0, writer=None, figures=True, dataset_digest: str | None = None):
         super().__init__()
         self.out_dir = Path(out_dir)
         self.options = dict(max_components=max_components, restarts=restarts, steps=steps, zeta=zeta,
                             seeded_fraction=seeded_fraction)
         self.seed, self.writer, self.figures = seed, writer, figures
+        self.dataset_digest = dataset_digest
         self.automatic_optimization = False
 
     def _path(self, object_id: str) -> Path:
         return self.out_dir / "objects" / f"{object_id.replace('/', '_')}.pt"
 
+    def _resume(self, path: Path, object_id: str):
+        """An earlier fit of this object: checked to be one, of this object, on this data set."""
+
+        def check(saved):
+            if not isinstance(saved, dict) or not isinstance(saved.get("record"), dict):
+                raise KeyError("no fit record")
+            if saved["record"].get("object_id") != object_id:
+                raise ValueError(f"the fit of object {saved['record'].get('object_id')!r}, not {object_id!r}")
+            check_pose_mixtures({object_id: saved.get("model")})
+
+        saved = load_torch(path, STAGE, check)
+        found = saved.get("dataset_digest")
+        if self.dataset_digest is not None and found is not None and found != self.dataset_digest:
+            raise inputs_changed(path, STAGE, f"fitted on another data set (digest {found[:12]}, this run's is "
+                                 f"{self.dataset_digest[:12]})", self.out_dir)
+        return saved["record"], saved["model"]
+
     def predict_step(self, batch, batch_idx):
         object_id = batch["object_id"]
         path = self._path(object_id)
         if path.is_file():
-            saved = torch.load(path, weights_only=True)
-            return saved["record"], saved["model"]
+            return self._resume(path, object_id)
         started = time.perf_counter()
         g = torch.Generator().manual_seed((self.seed * 1_000_003 + zlib.crc32(object_id.encode())) % 2**63)
         with torch.no_grad():
@@ -90,7 +110,7 @@ class ProtoGraspTask(pl.LightningModule):
             "components": component_records(fit.model),
         }
         model = {k: v.clone() if torch.is_tensor(v) else v for k, v in fit.model.state_dict().items()}
-        atomic_torch_save(path, {"record": record, "model": model})
+        atomic_torch_save(path, {"record": record, "model": model, "dataset_digest": self.dataset_digest})
         self._log(record, fit.model, batch)
         return record, model
 
@@ -118,7 +138,8 @@ def run_protograsps(ctx: RunContext) -> dict:
     dm = GraspDataModule(ctx.dataset, fold=d.fold, n_train_folds=d.n_train_folds, n_folds=d.n_folds,
                          split_seed=d.split_seed)
     task = ProtoGraspTask(out, cfg.max_components, cfg.restarts, cfg.steps, cfg.zeta, cfg.kmeanspp_fraction,
-                          seed=ctx.cfg.seed, writer=ctx.writer, figures=cfg.figures)
+                          seed=ctx.cfg.seed, writer=ctx.writer, figures=cfg.figures,
+                          dataset_digest=ctx.dataset().digest)
     trainer = pl.Trainer(accelerator="cpu", devices=1, logger=False, enable_checkpointing=False,
                          enable_model_summary=False, enable_progress_bar=ctx.cfg.progress, inference_mode=False)
     results = trainer.predict(task, datamodule=dm)
@@ -143,9 +164,9 @@ def run_protograsps(ctx: RunContext) -> dict:
 
 
 def load_models(stage_dir: Path) -> dict[str, PoseMixture]:
-    """The per-object PoseMixtures written by the stage (``torch.load(weights_only=True)``)."""
-    states = torch.load(Path(stage_dir) / "models.pt", weights_only=True)
-    return {k: PoseMixture.from_state_dict(v) for k, v in states.items()}
+    """The per-object PoseMixtures written by the stage (``torch.load(weights_only=True)``, checked: a missing,
+    cut-off or foreign ``models.pt`` is an :class:`~graspnet_affordance.artefacts.ArtefactError`)."""
+    return load_pose_mixtures(Path(stage_dir) / "models.pt", STAGE)
 
 
 __all__ = ["ProtoGraspTask", "run_protograsps", "load_models", "component_records"]

@@ -12,12 +12,12 @@ Rand and adjusted Rand index against the number of training folds (Fig. 6.17) to
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 import yaml
 
+from graspnet_affordance.artefacts import load_json
 from graspnet_affordance.errors import UserError
 from graspnet_affordance.io import atomic_write_json, atomic_write_text
 from graspnet_affordance.tasks.base import RunContext
@@ -33,7 +33,7 @@ def collect(sweep_dir: Path) -> list[dict]:
         cfg = yaml.safe_load(cfg_path.read_text()) if cfg_path.is_file() else {}
         data = cfg.get("data", {})
         jobs.append({"job": job.name, "fold": data.get("fold"), "n_train_folds": data.get("n_train_folds"),
-                     **json.loads(metrics.read_text())})
+                     **load_json(metrics, "categorize")})
     return jobs
 
 
@@ -65,7 +65,7 @@ def summarise_evaluation(sweep_dir: Path) -> dict | None:
         cfg_path = path.parent.parent / ".hydra" / "config.yaml"
         cfg = yaml.safe_load(cfg_path.read_text()) if cfg_path.is_file() else {}
         runs.append({"job": path.parent.parent.name, "test_object": cfg.get("data", {}).get("test_object"),
-                     **json.loads(path.read_text())})
+                     **load_json(path, "evaluate")})
     if not runs:
         return None
     cats = sorted({c for r in runs for c in r["categories"]})
