@@ -122,3 +122,47 @@ def test_slurm_launcher_config_composes():
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
         cfg = compose(config_name="config", overrides=["hydra/launcher=slurm"], return_hydra_config=True)
         assert cfg.hydra.launcher._target_.endswith("SlurmLauncher") and cfg.hydra.launcher.cpus_per_task == 2
+
+
+def one_error_line(r) -> str:
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    errors = [line for line in r.stderr.splitlines() if line.strip()]
+    assert len(errors) == 1 and errors[0].startswith("error: "), r.stderr
+    return errors[0]
+
+
+@pytest.mark.slow
+def test_binary_samples_csv_one_line(tmp_path, cli_env):
+    root = foreign_dataset(tmp_path / "set")
+    raw = (root / "samples.csv").read_bytes()
+    (root / "samples.csv").write_bytes(raw[:500] + bytes(range(128, 256)) + raw[500:])
+    r = run_cli(["task=describe", "data=directory", f"data.root={root}", f"hydra.run.dir={tmp_path / 'r'}"],
+                cli_env, tmp_path)
+    assert "samples.csv: not UTF-8 text: byte 0x80 at offset 500" in one_error_line(r)
+
+
+@pytest.mark.slow
+def test_damaged_or_outdated_stage_one_line_naming_file_and_stage(tmp_path, cli_env):
+    from graspnet_affordance.tasks import RunContext
+    from graspnet_affordance.tasks.protograsps import run_protograsps
+
+    root = foreign_dataset(tmp_path / "set")
+    args = ["task=categorize", "data=directory", f"data.root={root}", f"hydra.run.dir={tmp_path / 'run'}"]
+    register_configs()
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        cfg = compose(config_name="config", overrides=args[1:3] + ["protograsps.restarts=2", "protograsps.steps=4",
+                                                                   "protograsps.max_components=2", "progress=false",
+                                                                   "protograsps.figures=false"])
+    ctx = RunContext(cfg, tmp_path / "run")
+    run_protograsps(ctx)
+    ctx.close()
+    models = tmp_path / "run" / "protograsps" / "models.pt"
+    intact = models.read_bytes()
+    models.write_bytes(intact[: len(intact) // 2])
+    line = one_error_line(run_cli(args, cli_env, tmp_path))
+    assert f"{models}: " in line and "rerun stage 'protograsps'" in line, line
+    # intact again, but the data set changed since the stage ran: not reused
+    models.write_bytes(intact)
+    (root / "samples.csv").write_text((root / "samples.csv").read_text().replace("pliers0-0-0,", "pliers0-0-0b,"))
+    line = one_error_line(run_cli(args, cli_env, tmp_path))
+    assert "protograsps/done.json: the stage ran on another data set" in line and "rerun stage 'protograsps'" in line

@@ -19,8 +19,10 @@ axis-angle components on the hand orientation.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
+import logging
 import math
 import os
 import shutil
@@ -36,6 +38,7 @@ from graspnet_affordance.data.format import Camera, DatasetFormatError, GraspDat
 from graspnet_affordance.data.objects import CATEGORIES, ObjectModel, make_object
 
 GENERATOR_VERSION = 1
+log = logging.getLogger("graspnet_affordance")
 
 __all__ = ["SyntheticSpec", "generate", "load_or_generate", "stereo_rig", "GENERATOR_VERSION"]
 
@@ -249,25 +252,21 @@ def default_cache_dir() -> Path:
 def load_or_generate(spec: SyntheticSpec, cache_dir: str | os.PathLike | None = None) -> GraspDataset:
     """The data set for ``spec``: read from the cache, or generated into it on first use.
 
-    The cache directory is named by the spec's hash. A cached copy whose content no
-    longer matches its manifest is an error, never silently regenerated.
+    The cache directory is named by the spec's hash. It is generated into a temporary directory
+    that is renamed into place when whole, by one process at a time (a lock file beside it), so
+    that jobs of a multirun asking for the same data set at once generate it once and all read
+    the same copy; a generation that was killed leaves a temporary directory that the next one
+    removes. A cached copy whose content no longer matches its manifest is an error, never
+    silently regenerated.
     """
     spec.validate()
     base = Path(cache_dir) if cache_dir is not None else default_cache_dir()
     root = base / spec.digest()
     if not root.exists():
         base.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(dir=base, prefix=f".{spec.digest()}."))
-        try:
-            write_synthetic(spec, tmp)
-            os.replace(tmp, root)
-        except OSError:
-            shutil.rmtree(tmp, ignore_errors=True)
-            if not root.exists():
-                raise
-        except BaseException:
-            shutil.rmtree(tmp, ignore_errors=True)
-            raise
+        with _exclusive(base / f".{spec.digest()}.lock"):
+            if not root.exists():  # not written by another process while this one waited
+                _generate_into(spec, base, root)
     manifest_path = root / "manifest.json"
     if not manifest_path.is_file():
         raise DatasetFormatError(manifest_path, "cached synthetic data set has no manifest; delete the directory")
@@ -276,3 +275,39 @@ def load_or_generate(spec: SyntheticSpec, cache_dir: str | os.PathLike | None = 
         raise DatasetFormatError(root / "samples.csv", "cached synthetic data set differs from its manifest "
                                  f"(modified after generation?); delete {root} to regenerate")
     return read_dataset(root)
+
+
+def _generate_into(spec: SyntheticSpec, base: Path, root: Path) -> None:
+    prefix = f".{spec.digest()}."
+    for stale in base.glob(prefix + "*"):  # left by a generation that was killed (the lock is ours)
+        if stale.is_dir():
+            shutil.rmtree(stale, ignore_errors=True)
+    log.info("generating synthetic data set %s into %s", spec.digest(), base)
+    tmp = Path(tempfile.mkdtemp(dir=base, prefix=prefix))
+    try:
+        write_synthetic(spec, tmp)
+        os.replace(tmp, root)
+    except OSError:
+        shutil.rmtree(tmp, ignore_errors=True)
+        if not root.exists():
+            raise
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+@contextlib.contextmanager
+def _exclusive(lock_path: Path):
+    """Hold an exclusive lock on ``lock_path`` (``flock``: released when the process dies, so a killed
+    holder never blocks the others). Without ``fcntl`` the atomic rename alone keeps the cache whole."""
+    try:
+        import fcntl
+    except ImportError:
+        yield
+        return
+    with open(lock_path, "a") as fh:
+        fcntl.flock(fh.fileno(), fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_UN)

@@ -148,3 +148,54 @@ def test_spec_with_views_renders_images_into_the_cache(tmp_path):
     assert (data.images["img_obj_left"][~imaged] == "").all()
     with pytest.raises(ValueError, match="views_per_type"):
         SyntheticSpec(views_per_type=-1).validate()
+
+
+RACER = """
+import json, logging, sys, time
+from pathlib import Path
+logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(message)s")
+from graspnet_affordance.data.synthetic import SyntheticSpec, load_or_generate
+barrier, me = Path(sys.argv[2]), sys.argv[3]
+(barrier / me).touch()
+while len(list(barrier.iterdir())) < 2:  # both imported: start together
+    time.sleep(0.005)
+spec = SyntheticSpec(categories=["mug"], objects_per_category=2, samples_per_type=10, views_per_type=2)
+data = load_or_generate(spec, sys.argv[1])
+print(json.dumps({"root": str(data.root), "digest": data.digest}))
+"""
+
+
+@pytest.mark.slow
+def test_two_processes_generating_one_data_set_leave_one_intact_entry(tmp_path):
+    # two jobs of a multirun asking for the same (imaged) synthetic set at the same moment
+    import subprocess
+    import sys
+
+    cache, barrier = tmp_path / "cache", tmp_path / "barrier"
+    barrier.mkdir()
+    jobs = [subprocess.Popen([sys.executable, "-c", RACER, str(cache), str(barrier), str(k)], stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True) for k in range(2)]
+    outs = [job.communicate(timeout=600) for job in jobs]
+    for job, (_, err) in zip(jobs, outs):
+        assert job.returncode == 0, err
+    got = [json.loads(out.strip().splitlines()[-1]) for out, _ in outs]
+    assert got[0] == got[1]
+    spec = SyntheticSpec(categories=["mug"], objects_per_category=2, samples_per_type=10, views_per_type=2)
+    entries = sorted(p.name for p in cache.iterdir())
+    assert entries == sorted([spec.digest(), f".{spec.digest()}.lock"])  # no half-written temporary directory
+    assert sum(err.count("generating synthetic data set") for _, err in outs) == 1  # the other one waited
+    root = cache / spec.digest()
+    stamp = (root / "samples.csv").stat().st_mtime_ns
+    data = load_or_generate(spec, cache)  # intact: its manifest matches, every image is there
+    assert (root / "samples.csv").stat().st_mtime_ns == stamp and data.digest == got[0]["digest"]
+    for col, rels in data.images.items():
+        assert all((root / r).is_file() for r in rels if r), col
+
+
+def test_a_killed_generation_leaves_nothing_behind(tmp_path):
+    spec = SyntheticSpec(categories=["mug"], objects_per_category=1, samples_per_type=5)
+    stale = tmp_path / f".{spec.digest()}.k1ll3d"  # the temporary directory of a generation that was killed
+    (stale / "images").mkdir(parents=True)
+    (stale / "samples.csv").write_text("sample_id\n")
+    load_or_generate(spec, tmp_path)
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([spec.digest(), f".{spec.digest()}.lock"])
