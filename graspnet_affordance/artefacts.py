@@ -72,7 +72,8 @@ def _stage_dir_of(path: Path, stage: str) -> Path:
 
 
 def _first_line(err: BaseException, limit: int = 120) -> str:
-    text = (str(err).strip().splitlines() or [type(err).__name__])[0]
+    text = str(err.args[0]) if isinstance(err, KeyError) and err.args else str(err)  # KeyError quotes its text
+    text = (text.strip().splitlines() or [type(err).__name__])[0]
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 

@@ -297,3 +297,43 @@ def test_weights_only_refuses_code(tmp_path):
     path.write_bytes(pickle.dumps(Opaque()))
     with pytest.raises(ArtefactError, match=r"models.pt: cannot be read \(cut off, or not a torch file"):
         load_torch(path, "protograsps")
+
+
+def test_objects_fitted_on_another_data_set_are_not_resumed(tmp_path):
+    # protograsps killed after some objects (no done.json yet), restarted on a changed data set
+    from graspnet_affordance.tasks.protograsps import run_protograsps
+
+    rng = np.random.default_rng(1)
+    n = 3 * 40
+    q = rng.normal(size=(n, 4))
+    root = tmp_path / "set"
+    write_dataset(GraspDataset(root=None, name="poses", units="metres", sample_id=np.array([f"s{i}" for i in range(n)]),
+                               object_id=np.repeat(OBJECTS, 40), hand_p=rng.normal(0, 0.05, (n, 3)),
+                               hand_q=q / np.linalg.norm(q, axis=1, keepdims=True)), root)
+    register_configs()
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        cfg = compose(config_name="config", overrides=["data=directory", f"data.root={root}", "progress=false",
+                                                       "protograsps.restarts=2", "protograsps.steps=3",
+                                                       "protograsps.max_components=2", "protograsps.figures=false"])
+    run_protograsps(RunContext(cfg, tmp_path / "run"))
+    (tmp_path / "run" / "protograsps" / "done.json").unlink()
+    again = run_protograsps(RunContext(cfg, tmp_path / "run"))  # same data: every object resumed
+    assert again["objects"] == len(OBJECTS)
+    (tmp_path / "run" / "protograsps" / "done.json").unlink()
+    (root / "samples.csv").write_text((root / "samples.csv").read_text().replace("s0,", "s0b,"))
+    with pytest.raises(ArtefactError, match=r"objects/a1.pt: fitted on another data set .*start a new run "
+                                            r"directory, or delete .*/protograsps to rerun stage 'protograsps'"):
+        run_protograsps(RunContext(cfg, tmp_path / "run"))
+
+
+def test_synthetic_data_set_of_another_spec_is_not_resumed(tmp_path):
+    register_configs()
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        cfg = compose(config_name="config", overrides=["data.synthetic.samples_per_type=7"])
+    stage = tmp_path / "run" / "dataset"
+    stage.mkdir(parents=True)
+    (stage / "done.json").write_text(json.dumps({"stage": "dataset", "digest": "0123456789abcdef"}))
+    ctx = RunContext(cfg, tmp_path / "run")
+    with pytest.raises(ArtefactError, match=r"dataset/done.json: the stage holds synthetic data set 0123456789abcdef, "
+                                            rf"this run's configuration gives {ctx.synthetic_spec().digest()}"):
+        ctx.is_done("dataset")

@@ -1,15 +1,15 @@
 """What every task shares: the run directory, TensorBoard, data loading, stage bookkeeping.
 
 A stage writes its artefacts into ``<run_dir>/<stage>/`` and, last of all, a
-``done.json`` marker (atomically) that lists them with their sizes and sha256 and
-holds the digest of the data set they were computed from. A run that is started again in
-the same directory (``hydra.run.dir=...``) skips the stages whose marker exists,
-so an interrupted pipeline resumes where it stopped; ``from_run=PATH`` reads
-finished stages from another run directory instead of recomputing them. A marker
-whose artefacts are missing or changed, or whose data set is not this run's,
-stops the run with one line naming the file and the stage to rerun
-(:func:`graspnet_affordance.artefacts.check_finished`): a finished stage is never
-silently reused on other data, nor silently recomputed.
+``done.json`` marker (atomically) that lists them with their sizes and sha256
+and holds the digest of the data set they were computed from. A run that is
+started again in the same directory (``hydra.run.dir=...``) skips the stages
+whose marker exists, so an interrupted pipeline resumes where it stopped;
+``from_run=PATH`` reads finished stages from another run directory instead of
+recomputing them. A marker whose artefacts are missing or changed, or whose data
+set is not this run's, stops the run with one line naming the file and the stage
+to rerun (:func:`graspnet_affordance.artefacts.check_finished`): a finished stage
+is never silently reused on other data, nor silently recomputed.
 """
 
 from __future__ import annotations
