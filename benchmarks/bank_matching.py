@@ -23,13 +23,13 @@ time depends on the view.
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
 import torch
 from _timing import median_seconds
 
+from graspnet_affordance.artefacts import load_bank
 from graspnet_affordance.data.format import read_dataset
 from graspnet_affordance.proposer import GraspProposer
 from graspnet_affordance.tasks.visual_learning import DEFAULTS, object_contours
@@ -48,8 +48,8 @@ def main() -> None:
     ap.add_argument("--sweep", type=int, default=0, help="time propose on this many views instead")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
-    bank = torch.load(args.run_dir / "visual_learning" / "bank.pt", weights_only=True)
-    options = {**DEFAULTS, **json.loads((args.run_dir / "visual_learning" / "bank.json").read_text())["options"]}
+    bank, summary = load_bank(args.run_dir / "visual_learning")
+    options = {**DEFAULTS, **summary["options"]}
     d = read_dataset(args.data or args.run_dir / "dataset")
     pool = [m for m in bank["models"] if args.all_models or m.get("kept", True)]
     counts: dict = {}

@@ -29,6 +29,7 @@ import numpy as np
 import torch
 from scipy import stats
 
+from graspnet_affordance.artefacts import load_bank
 from graspnet_affordance.data.format import read_dataset
 from graspnet_affordance.data.images import ImageDataModule
 from graspnet_affordance.tasks.visual_learning import match_bank, match_options, object_contours
@@ -48,8 +49,7 @@ def main() -> None:
     ap.add_argument("--objects", choices=("test", "train"), default="test", help="whose images to match")
     ap.add_argument("--max-box-shift", type=float, default=None, help="override the run's max_box_shift")
     args = ap.parse_args()
-    bank = torch.load(args.run_dir / "visual_learning" / "bank.pt", weights_only=True)
-    summary = json.loads((args.run_dir / "visual_learning" / "bank.json").read_text())
+    bank, summary = load_bank(args.run_dir / "visual_learning")
     d = read_dataset(args.data or args.run_dir / "dataset")
     cat = args.group.partition("/")[0]
     models = [m for m in bank["models"] if m["group"] == args.group]
