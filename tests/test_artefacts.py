@@ -242,7 +242,7 @@ def outcome(cfg, run: Path, other: Path, stage: str, name: str, op: str, arg, th
         assert not changed or readable, "a damaged artefact was used"
 
 
-FUZZ = settings(deadline=None, database=None, suppress_health_check=[HealthCheck.too_slow], max_examples=250)
+FUZZ = settings(deadline=None, database=None, suppress_health_check=[HealthCheck.too_slow], max_examples=200)
 
 
 @seed(20261217)

@@ -299,14 +299,19 @@ def _generate_into(spec: SyntheticSpec, base: Path, root: Path) -> None:
 @contextlib.contextmanager
 def _exclusive(lock_path: Path):
     """Hold an exclusive lock on ``lock_path`` (``flock``: released when the process dies, so a killed
-    holder never blocks the others). Without ``fcntl`` the atomic rename alone keeps the cache whole."""
+    holder never blocks the others). Without ``fcntl`` or file locks the atomic rename alone keeps the
+    cache whole (two processes may then both generate)."""
     try:
         import fcntl
     except ImportError:
         yield
         return
     with open(lock_path, "a") as fh:
-        fcntl.flock(fh.fileno(), fcntl.LOCK_EX)
+        try:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_EX)
+        except OSError:  # a file system without locks (some network mounts): the rename still keeps it whole
+            yield
+            return
         try:
             yield
         finally:

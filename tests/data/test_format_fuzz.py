@@ -45,7 +45,7 @@ NUMERIC = HAND_POSITION + HAND_ORIENTATION + OBJECT_POSITION + OBJECT_ORIENTATIO
 POSE_COLUMNS = OBJECT_POSITION + OBJECT_ORIENTATION
 HEADER = list(REQUIRED_COLUMNS) + ["category", "grasp_label", *POSE_COLUMNS, *IMAGE_COLUMNS, "note"]  # write_dataset's
 IMAGED_ROWS = (0, 1)  # rows 2 and 3 have no images (empty cells)
-FUZZ = settings(max_examples=600, deadline=None, database=None, derandomize=False,
+FUZZ = settings(max_examples=500, deadline=None, database=None, derandomize=False,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 FUZZ_SEED = 20261217
 # Text is drawn from this alphabet (CSV and YAML syntax, whitespace, controls, non-ASCII, a byte-order

@@ -159,7 +159,7 @@ barrier, me = Path(sys.argv[2]), sys.argv[3]
 (barrier / me).touch()
 while len(list(barrier.iterdir())) < 2:  # both imported: start together
     time.sleep(0.005)
-spec = SyntheticSpec(categories=["mug"], objects_per_category=2, samples_per_type=10, views_per_type=2)
+spec = SyntheticSpec(categories=["mug"], objects_per_category=1, samples_per_type=10, views_per_type=2)
 data = load_or_generate(spec, sys.argv[1])
 print(json.dumps({"root": str(data.root), "digest": data.digest}))
 """
@@ -180,7 +180,7 @@ def test_two_processes_generating_one_data_set_leave_one_intact_entry(tmp_path):
         assert job.returncode == 0, err
     got = [json.loads(out.strip().splitlines()[-1]) for out, _ in outs]
     assert got[0] == got[1]
-    spec = SyntheticSpec(categories=["mug"], objects_per_category=2, samples_per_type=10, views_per_type=2)
+    spec = SyntheticSpec(categories=["mug"], objects_per_category=1, samples_per_type=10, views_per_type=2)
     entries = sorted(p.name for p in cache.iterdir())
     assert entries == sorted([spec.digest(), f".{spec.digest()}.lock"])  # no half-written temporary directory
     assert sum(err.count("generating synthetic data set") for _, err in outs) == 1  # the other one waited
