@@ -135,11 +135,10 @@ class GraspProposer:
                  config: ProposerConfig | None = None) -> GraspProposer:
         """The bank of a run (``<run>/visual_learning/bank.pt``) and the camera of its data set
         (``<run>/dataset``, unless ``camera`` is given)."""
+        from graspnet_affordance.artefacts import load_bank
+
         run_dir = Path(run_dir)
-        path = run_dir / "visual_learning" / "bank.pt"
-        if not path.is_file():
-            raise FileNotFoundError(f"{path}: no shape-model bank (run task=visual_learning first)")
-        bank = ShapeModelBank.load(path)
+        bank, _ = load_bank(run_dir / "visual_learning")  # one-line errors naming the file and the stage
         if camera is None and (run_dir / "dataset" / "dataset.yaml").is_file():
             camera = read_dataset(run_dir / "dataset").camera
         return cls(bank, camera, config, only_kept=only_kept)

@@ -58,6 +58,20 @@ _PADDED = {
     "kept_energy": {}, "kept": {}, "hand_q": {1: "S"}, "hand_mask": {1: "S"}, "girdle": {},
 }
 _LISTS = ("group", "category", "cluster", "rows")
+_FLOAT, _BOOL, _LONG = torch.Tensor.is_floating_point, lambda x: x.dtype == torch.bool, lambda x: x.dtype == torch.long
+_KIND_NAMES = {_FLOAT: "floating", _BOOL: "bool", _LONG: "long"}
+# Every per-model tensor's dimensions (M models, K points, Q parts, P = 6 + 2K parameters, D basis columns,
+# F fragments, S training samples) and kind.
+_SHAPES = {
+    "points": (("M", "K", "2"), _FLOAT), "orientation": (("M", "K"), _FLOAT), "point_mask": (("M", "K"), _BOOL),
+    "part_pos": (("M", "Q", "2"), _FLOAT), "part_scale": (("M", "Q"), _FLOAT), "part_type": (("M", "Q"), _LONG),
+    "part_weight": (("M", "Q"), _FLOAT), "part_mask": (("M", "Q"), _BOOL),
+    "deformation_mean": (("M", "P"), _FLOAT), "deformation_basis": (("M", "P", "D"), _FLOAT),
+    "deformation_rank": (("M",), _LONG), "region": (("M", "4"), _FLOAT), "box_diagonal": (("M",), _FLOAT),
+    "energy": (("M", "F"), _FLOAT), "mean_energy": (("M",), _FLOAT), "threshold": (("M",), _FLOAT),
+    "kappa": (("M",), _FLOAT), "kept_energy": (("M",), _BOOL), "kept": (("M",), _BOOL),
+    "hand_q": (("M", "S", "4"), _FLOAT), "hand_mask": (("M", "S"), _BOOL), "girdle": (("M",), _BOOL),
+}
 
 
 def _pad(seqs: list[Tensor], dtype: torch.dtype, fill: float = 0.0) -> tuple[Tensor, Tensor]:
@@ -111,14 +125,27 @@ class ShapeModelBank:
 
     def __post_init__(self) -> None:
         M = len(self.group)
-        for name in (*_PADDED, *_LISTS):
-            value = getattr(self, name)
-            if len(value) != M:
-                raise ValueError(f"ShapeModelBank.{name}: {len(value)} entries for {M} models")
-        K = self.points.shape[1]
-        if self.deformation_mean.shape[1] != 6 + 2 * K or self.deformation_basis.shape[1] != 6 + 2 * K:
-            raise ValueError(f"ShapeModelBank: deformation model of {self.deformation_mean.shape[1]} parameters "
-                             f"for {K} points (expected 6 + 2K)")
+        for name in _LISTS:
+            if not isinstance(getattr(self, name), tuple) or len(getattr(self, name)) != M:
+                raise ValueError(f"ShapeModelBank.{name}: not {M} entries (one per model)")
+        size: dict = {"M": M}
+        for name, (dims, kind) in _SHAPES.items():
+            x = getattr(self, name)
+            if not torch.is_tensor(x) or x.dim() != len(dims) or not kind(x):
+                raise ValueError(f"ShapeModelBank.{name}: expected a {len(dims)}-d {_KIND_NAMES[kind]} tensor "
+                                 f"({', '.join(dims)}), got {tuple(x.shape) if torch.is_tensor(x) else type(x)}")
+            for d, n in zip(dims, x.shape, strict=True):
+                if d.isdigit():
+                    want = int(d)
+                elif d == "P":  # points come first: K is known
+                    want = 6 + 2 * size["K"]
+                else:
+                    want = size.setdefault(d, n)
+                if n != want:
+                    raise ValueError(f"ShapeModelBank.{name}: shape {tuple(x.shape)} does not fit the other fields "
+                                     f"({d} = {want})")
+        if any(not torch.is_tensor(t) or t.dim() != 2 or t.shape[1] != 6 for t in self.codebooks.values()):
+            raise ValueError("ShapeModelBank.codebooks: expected (T, 6) type tensors per category")
         missing = sorted(set(self.category) - set(self.codebooks))
         if missing:
             raise ValueError(f"ShapeModelBank: no codebook for categories {missing}")
@@ -283,8 +310,10 @@ class ShapeModelBank:
                        pas=PASConfig(**state["pas"]), shadow_model=state["shadow_model"],
                        detection=DetectionConfig(**state["detection"]),
                        image_size=None if state.get("image_size") is None else tuple(state["image_size"]))
-        except (KeyError, TypeError) as err:
+        except (KeyError, TypeError, AttributeError) as err:
             raise ValueError(f"{source}: a damaged shape-model bank ({type(err).__name__}: {err})") from err
+        except ValueError as err:
+            raise ValueError(f"{source}: {err}") from err
 
     def save(self, path: str | Path) -> Path:
         """Write the bank atomically (temporary file, rename)."""

@@ -112,8 +112,14 @@ def test_foreign_and_damaged_files_are_refused_by_name(tmp_path):
     state.pop("hand_q")
     with pytest.raises(ValueError, match="damaged"):
         ShapeModelBank.from_state_dict(state, "x")
-    with pytest.raises(ValueError, match="entries for 4 models"):
-        ShapeModelBank(**{**{k: getattr(bank, k) for k in bank.__dataclass_fields__}, "kept": torch.ones(3)})
+    with pytest.raises(ValueError, match=r"kept: shape \(3,\) does not fit the other fields \(M = 4\)"):
+        ShapeModelBank(**{**{k: getattr(bank, k) for k in bank.__dataclass_fields__},
+                          "kept": torch.ones(3, dtype=torch.bool)})
+    with pytest.raises(ValueError, match=r"hand_q: expected a 3-d floating tensor"):
+        ShapeModelBank(**{**{k: getattr(bank, k) for k in bank.__dataclass_fields__}, "hand_q": bank.hand_q[..., None]})
+    with pytest.raises(ValueError, match=r"deformation_basis: shape .* \(P = 46\)"):
+        ShapeModelBank(**{**{k: getattr(bank, k) for k in bank.__dataclass_fields__},
+                          "deformation_basis": bank.deformation_basis[:, 1:]})
 
 
 def test_to_converts_floating_tensors_and_keeps_the_rest():
