@@ -31,6 +31,7 @@ Usage::
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -39,11 +40,11 @@ import torch
 
 from graspnet_affordance import geometry as G
 from graspnet_affordance.assessment import project_to_girdle
-from graspnet_affordance.data.format import Camera, read_dataset
+from graspnet_affordance.data.format import Camera, camera_from_yaml, read_camera
 from graspnet_affordance.detection import DetectionConfig, ProposerConfig, ShapeModelBank, image_pas, match_bank
 from graspnet_affordance.vision.contact import read_rgb
 
-__all__ = ["GraspHypothesis", "GraspProposer", "mean_orientation", "read_rgb"]
+__all__ = ["GraspHypothesis", "GraspProposer", "mean_orientation", "read_rgb", "run_chain", "run_camera"]
 
 
 def mean_orientation(q: torch.Tensor, mask: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
@@ -100,6 +101,33 @@ def _check_image(image, name: str, like: np.ndarray | None = None) -> np.ndarray
     return image
 
 
+def run_chain(run_dir: str | Path) -> list[Path]:
+    """A run directory and the runs it took finished stages from (``from_run=``, as its data-set record says)."""
+    runs = [Path(run_dir)]
+    while len(runs) < 32:
+        record = runs[-1] / "dataset" / "source.json"
+        try:
+            nxt = json.loads(record.read_text()).get("from_run") if record.is_file() else None
+        except (OSError, ValueError):
+            nxt = None
+        if not nxt or Path(nxt) in runs:
+            break
+        runs.append(Path(nxt))
+    return runs
+
+
+def run_camera(run_dir: str | Path) -> Camera | None:
+    """The stereo rig of a run's data set: its copy in ``<run>/dataset``, else the record of the data set it read."""
+    here = Path(run_dir) / "dataset"
+    if (here / "dataset.yaml").is_file():
+        return read_camera(here)
+    record = here / "source.json"
+    if record.is_file():
+        spec = json.loads(record.read_text()).get("camera")
+        return camera_from_yaml(spec, record) if spec else None
+    return None
+
+
 class GraspProposer:
     """Ranked grasp hypotheses from a :class:`~graspnet_affordance.detection.ShapeModelBank`.
 
@@ -133,14 +161,20 @@ class GraspProposer:
     @classmethod
     def from_run(cls, run_dir: str | Path, only_kept: bool = True, camera: Camera | None = None,
                  config: ProposerConfig | None = None) -> GraspProposer:
-        """The bank of a run (``<run>/visual_learning/bank.pt``) and the camera of its data set
-        (``<run>/dataset``, unless ``camera`` is given)."""
+        """The bank of a run and the camera of its data set (unless ``camera`` is given).
+
+        The bank is ``<run>/visual_learning/bank.pt``, or that of the run the run took its finished stages
+        from (``from_run=``, followed along a chain); the camera is that of the run's data set: its copy in
+        ``<run>/dataset`` or the record of the data set it read (``<run>/dataset/source.json``).
+        """
         from graspnet_affordance.artefacts import load_bank
 
-        run_dir = Path(run_dir)
-        bank, _ = load_bank(run_dir / "visual_learning")  # one-line errors naming the file and the stage
-        if camera is None and (run_dir / "dataset" / "dataset.yaml").is_file():
-            camera = read_dataset(run_dir / "dataset").camera
+        runs = run_chain(run_dir)
+        stage = next((r / "visual_learning" for r in runs if (r / "visual_learning" / "done.json").is_file()),
+                     runs[0] / "visual_learning")
+        bank, _ = load_bank(stage)  # one-line errors naming the file and the stage to rerun
+        if camera is None:
+            camera = next((c for c in map(run_camera, runs) if c is not None), None)
         return cls(bank, camera, config, only_kept=only_kept)
 
     def __len__(self) -> int:

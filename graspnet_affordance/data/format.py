@@ -292,6 +292,17 @@ def _image_size(file: Path) -> tuple[int, int] | None:
     return None if img is None else (img.shape[1], img.shape[0])
 
 
+def read_camera(root: str | os.PathLike) -> Camera | None:
+    """The stereo rig of a format-v1 data set (``dataset.yaml`` alone, validated), None without one."""
+    meta, _ = _read_yaml(Path(root))
+    return _read_camera(Path(root) / "dataset.yaml", meta["camera"]) if "camera" in meta else None
+
+
+def camera_from_yaml(spec: dict, source: str | os.PathLike = "camera") -> Camera:
+    """A :class:`Camera` from its :meth:`Camera.to_yaml` form, validated as ``dataset.yaml``'s camera is."""
+    return _read_camera(Path(source), spec)
+
+
 def read_dataset(root: str | os.PathLike, check_images: bool = True) -> GraspDataset:
     """Load and validate a format-v1 data set.
 

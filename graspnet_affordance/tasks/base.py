@@ -117,7 +117,26 @@ class RunContext:
                 self._dataset = read_dataset(d.root)
             else:
                 raise UserError(f"data.source must be 'synthetic' or 'directory', got {d.source!r}")
+            self.record_dataset(self._dataset)
         return self._dataset
+
+    def record_dataset(self, data: GraspDataset) -> None:
+        """``<run>/dataset/source.json``: the data set this run reads (root, name, digest, camera) and the run it
+        takes finished stages from, so that a run directory says what it was computed from (a proposer built from
+        it finds its camera). A run holding its own copy of the data set (``<run>/dataset/done.json``) needs none."""
+        here = self.run_dir / "dataset"
+        if (here / "done.json").exists():
+            return
+        record = {"root": str(data.root) if data.root is not None else None, "name": data.name,
+                  "digest": data.digest, "camera": data.camera.to_yaml() if data.camera is not None else None,
+                  "from_run": str(self.from_run) if self.from_run is not None else None}
+        path = here / "source.json"
+        try:
+            if json.loads(path.read_text()) == record:
+                return
+        except (OSError, ValueError):
+            pass
+        atomic_write_json(path, record)
 
 
 def progress(iterable, desc: str, enabled: bool = True, total: int | None = None):
