@@ -36,6 +36,9 @@ def to_record(record: type[R], node: DictConfig | dict | None) -> R:
     if node is None:
         return record()
     values = OmegaConf.to_container(node, resolve=True) if isinstance(node, DictConfig) else dict(node)
+    for f in dataclasses.fields(record):  # YAML has lists where the record has tuples
+        if isinstance(f.default, tuple) and isinstance(values.get(f.name), list):
+            values[f.name] = tuple(values[f.name])
     return record(**values)
 
 

@@ -351,6 +351,22 @@ def triangulate(P_left: Tensor, P_right: Tensor, x_left: Tensor, x_right: Tensor
     return h[..., :3] / h[..., 3:4]
 
 
+def mean_orientation(q: Tensor, mask: Tensor | None = None) -> tuple[Tensor, Tensor]:
+    """Sign-free mean of unit quaternions and the plane of the best girdle through them.
+
+    Args:
+        q: (..., S, 4); mask: (..., S) bool (default all real).
+    Returns:
+        mean (..., 4): principal eigenvector of ``sum q q^T`` (canonical sign);
+        axes (..., 2, 4): the two leading eigenvectors (u1 = mean, u2), spanning the girdle.
+    """
+    w = torch.ones(q.shape[:-1], dtype=q.dtype, device=q.device) if mask is None else mask.to(q.dtype)
+    scatter = (q.unsqueeze(-1) * q.unsqueeze(-2) * w[..., None, None]).sum(-3)
+    _, vec = torch.linalg.eigh(scatter)
+    u1, u2 = quat_canonical(vec[..., :, -1]), vec[..., :, -2]
+    return u1, torch.stack([u1, u2], -2)
+
+
 def rectified_disparity(P_left: Tensor, P_right: Tensor, depth: Tensor) -> Tensor | None:
     """Horizontal disparity ``x_left - x_right`` (pixels) of points at ``depth`` for a rectified rig.
 
@@ -398,4 +414,4 @@ def rotation_grid(n: int, dtype: torch.dtype | None = None, device=None) -> Tens
     return quat_normalize(q).to(dtype)
 
 
-__all__ += ["rectified_disparity", "rotation_grid"]
+__all__ += ["mean_orientation", "rectified_disparity", "rotation_grid"]

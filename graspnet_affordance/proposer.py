@@ -42,25 +42,10 @@ from graspnet_affordance import geometry as G
 from graspnet_affordance.assessment import project_to_girdle
 from graspnet_affordance.data.format import Camera, camera_from_yaml, read_camera
 from graspnet_affordance.detection import DetectionConfig, ProposerConfig, ShapeModelBank, image_pas, match_bank
+from graspnet_affordance.geometry import mean_orientation
 from graspnet_affordance.vision.contact import read_rgb
 
 __all__ = ["GraspHypothesis", "GraspProposer", "mean_orientation", "read_rgb", "run_chain", "run_camera"]
-
-
-def mean_orientation(q: torch.Tensor, mask: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-    """Sign-free mean of unit quaternions and the plane of the best girdle through them.
-
-    Args:
-        q: (..., S, 4); mask: (..., S) bool (default all real).
-    Returns:
-        mean (..., 4): principal eigenvector of ``sum q q^T`` (canonical sign);
-        axes (..., 2, 4): the two leading eigenvectors (u1 = mean, u2), spanning the girdle.
-    """
-    w = torch.ones(q.shape[:-1], dtype=q.dtype, device=q.device) if mask is None else mask.to(q.dtype)
-    scatter = (q.unsqueeze(-1) * q.unsqueeze(-2) * w[..., None, None]).sum(-3)
-    _, vec = torch.linalg.eigh(scatter)
-    u1, u2 = G.quat_canonical(vec[..., :, -1]), vec[..., :, -2]
-    return u1, torch.stack([u1, u2], -2)
 
 
 @dataclass

@@ -73,6 +73,11 @@ def test_validation_labels_judge_girdle_types_by_their_circle_and_balls_by_iou()
                         object_id=np.array(["glass_1", "ball_1", "mug_1"]),
                         grasp_label=np.array(["side", "ball", "handle"]))
     dm = ImageDataModule(d)
+    # what setup() estimates from the poses: the glass side type is symmetric about the object's z
+    from graspnet_affordance.vision.type_geometry import TypeGeometry
+
+    dm.geometry = TypeGeometry(np.array([True, False, False]), np.array([[0.0, 0.0, 1.0]] * 3), np.zeros(3, int),
+                               np.array([True, False, False]), np.ones(3))
     dm.vocabulary = np.array(["glass/side", "ball/ball", "mug/handle"])
     boxes = np.array([[10.0, 10, 50, 50], [100, 100, 140, 140], [200, 100, 240, 140]])
     dm.gt_boxes = np.repeat(boxes[None, :, None], 2, 2)  # (1 image, 3 types, 2 cameras, 4)

@@ -47,6 +47,7 @@ from graspnet_affordance.vision.contact import (
     shadow_features,
     skin_features,
 )
+from graspnet_affordance.vision.type_geometry import estimate_type_geometry
 
 __all__ = ["add_images", "select_views", "write_png", "read_view", "view_contours", "ImageDataModule",
            "CONTACT_COLUMNS"]
@@ -375,30 +376,47 @@ def _first(batch):
     return batch[0]
 
 
+def _aspect_frames(hand_q: np.ndarray, object_id: np.ndarray, groups: np.ndarray, symmetric: np.ndarray) -> np.ndarray:
+    """(S, 4) per sample the rotation from its object's frame into the frame aspects are measured in: the
+    sign-free mean hand orientation of its (object, type) for unidirectional types (conjugated), the identity
+    for symmetric ones."""
+    _, pair = np.unique(np.char.add(np.asarray(object_id).astype(str), "\x00" + np.asarray(groups).astype(str)),
+                        return_inverse=True)
+    _, row, col, mask = pad_groups(torch.as_tensor(pair))
+    q = torch.zeros(*mask.shape, 4, dtype=torch.float64)
+    q[row, col] = torch.as_tensor(np.asarray(hand_q, float))
+    mean, _ = G.mean_orientation(q, mask)  # (P, 4)
+    frame = G.quat_conjugate(mean)[torch.as_tensor(pair)]
+    return np.where(np.asarray(symmetric, bool)[:, None], np.array([1.0, 0.0, 0.0, 0.0]), frame.numpy())
+
+
 class ImageDataModule(pl.LightningDataModule):
     """Grasp-region fragments per (group, aspect cluster) and test images with all their boxes.
 
     Args:
         data: an imaged data set (``add_images`` output, written and read back).
         groups: (S,) grouping labels (default ``category/grasp_label``; learned grasp types may be passed).
-        symmetric: (S,) bool rotationally symmetric type per sample (default from the synthetic meta).
-        axis: (S, 3) symmetry axis in the aspect frame (default from the synthetic meta).
+        symmetric: (S,) bool rotationally symmetric type per sample, and axis: (S, 3) its symmetry axis in the
+            object frame (default: estimated from the hand and object poses, :mod:`~graspnet_affordance.vision.
+            type_geometry`; the synthetic generator's metadata is never read).
         test_rows: rows served as test images (default every imaged row).
         params: Algorithm 1 parameters; alpha_deg, beta_deg: §4.3 thresholds;
         bandwidth_unidirectional, bandwidth_symmetric: mean-shift bandwidths (§7.1).
         workers: processes for grasp-region extraction.
+        orientation_free: categories whose grasps are judged by IoU only (the seed's balls).
     """
 
     def __init__(self, data: GraspDataset, groups: np.ndarray | None = None, symmetric: np.ndarray | None = None,
                  axis: np.ndarray | None = None, test_rows: np.ndarray | None = None, params=None,
                  alpha_deg: float = 10.0, beta_deg: float = 25.0, bandwidth_unidirectional: float = 0.45,
-                 bandwidth_symmetric: float = 0.26, workers: int = 1):
+                 bandwidth_symmetric: float = 0.26, workers: int = 1, orientation_free: tuple[str, ...] = ("ball",)):
         super().__init__()
         self.workers = workers
         self.data, self.params = data, params or ContactParams()
         self._groups, self._symmetric, self._axis, self._test_rows = groups, symmetric, axis, test_rows
         self.alpha_deg, self.beta_deg = alpha_deg, beta_deg
         self.bandwidths = (bandwidth_unidirectional, bandwidth_symmetric)
+        self.orientation_free = tuple(orientation_free)
 
     def setup(self, stage: str | None = None) -> None:
         if getattr(self, "clusters", None) is not None:
@@ -413,20 +431,24 @@ class ImageDataModule(pl.LightningDataModule):
         groups = np.asarray(groups).astype(str)
         if groups.shape != (S,):
             raise ValueError(f"groups must have shape ({S},), got {groups.shape}")
-        meta = (d.meta.get("synthetic") or {}).get("objects", {})
-        sym, axis, upside, frame_p, frame_q = self._from_meta(meta, groups)
-        sym = sym if self._symmetric is None else np.asarray(self._symmetric, bool)
-        axis = axis if self._axis is None else np.asarray(self._axis, float)
+        if d.obj_q is None or d.hand_q is None:
+            raise ValueError("the visual stages need object poses in the camera frame (obj_* columns)")
+        self.geometry = estimate_type_geometry(d.obj_q, d.hand_q, d.object_id, groups)
+        sym = self.geometry.girdle if self._symmetric is None else np.asarray(self._symmetric, bool)
+        axis = self.geometry.axis if self._axis is None else np.asarray(self._axis, float)
+        frame_q = _aspect_frames(d.hand_q, d.object_id, groups, sym)
         table = extract_regions(d, self.params, workers=self.workers)
         self.region_boxes = table.boxes  # (S, 2, 4)
         self.problems = table.problems
         have = np.isfinite(table.boxes[:, 0]).all(-1)
         rows = np.flatnonzero(have)
-        # Aspect frame: the canonical one (z = symmetry axis) where known; the sensor origin, a few cm
-        # from the object centre, is the centre of the aspect sphere.
-        fp = torch.as_tensor(frame_p[rows])
-        direction, x_dir = camera_in_object(torch.as_tensor(d.obj_p[rows]), torch.as_tensor(d.obj_q[rows]), fp,
-                                            torch.as_tensor(frame_q[rows]), centre=fp)
+        # Aspect frame: the camera's position and X direction seen from the object frame's origin, turned into
+        # the type's mean hand frame on that object for unidirectional types (it aligns the objects of a
+        # category: the hand grasps the same part alike), kept in the object frame for symmetric ones (only
+        # the latitude about their axis counts).
+        fq = torch.as_tensor(frame_q[rows])
+        direction, x_dir = camera_in_object(torch.as_tensor(d.obj_p[rows]), torch.as_tensor(d.obj_q[rows]),
+                                            torch.zeros(len(rows), 3, dtype=fq.dtype), fq)
         self.vocabulary, gidx = np.unique(groups, return_inverse=True)
         cl = cluster_aspects(direction, x_dir, torch.as_tensor(gidx[rows]), torch.as_tensor(sym[rows]),
                              torch.as_tensor(axis[rows]), *self.bandwidths).numpy()
@@ -443,7 +465,8 @@ class ImageDataModule(pl.LightningDataModule):
         cats = np.array([v.partition("/")[0] for v in self.vocabulary])
         labs = np.array([v.partition("/")[2] for v in self.vocabulary])
         P = np.stack([d.camera.P_left, d.camera.P_right])
-        syn = synthesize_boxes(BoxSamples(self.region_boxes, d.object_id, gidx, d.obj_p, d.obj_q, upside), P,
+        syn = synthesize_boxes(BoxSamples(self.region_boxes, d.object_id, gidx, d.obj_p, d.obj_q,
+                                          self.geometry.placement), P,
                                targets=self.test_rows, n_types=len(self.vocabulary),
                                partners=shared_partners(cats, labs, list(self.vocabulary)),
                                config=BoxSynthesis(alpha_deg=self.alpha_deg, beta_deg=self.beta_deg))
@@ -458,51 +481,21 @@ class ImageDataModule(pl.LightningDataModule):
         from graspnet_affordance.assessment import GroundTruth, girdle_axes
 
         d = self.data
-        meta = (d.meta.get("synthetic") or {}).get("objects", {})
         nb = self.gt_neighbour[k, :, 0]
         Gn = len(self.vocabulary)
         q = np.zeros((Gn, 4))
         girdle = np.zeros(Gn, bool)
-        free = np.zeros(Gn, bool)
+        free = np.array([str(v).partition("/")[0] in self.orientation_free for v in self.vocabulary])
         axes = np.zeros((Gn, 2, 4))
         for g in np.flatnonzero(nb >= 0):
             j = int(nb[g])
             q_cam = G.quat_multiply(torch.as_tensor(d.obj_q[j]), torch.as_tensor(d.hand_q[j]))
             q[g] = q_cam.numpy()
-            o = meta.get(str(d.object_id[j]), {})
-            info = o.get("grasp_types", {}).get(str(d.grasp_label[j]), {})
-            if info.get("symmetric"):
-                # the symmetry axis: canonical frame -> object (sensor) frame -> left camera frame
-                axis = torch.as_tensor(info.get("axis", [0.0, 0.0, 1.0]), dtype=torch.float64)
-                frame_q = torch.as_tensor(o["sensor_in_canonical"]["q"], dtype=torch.float64)
-                axis = G.quat_rotate(torch.as_tensor(d.obj_q[j]), G.quat_rotate(G.quat_conjugate(frame_q), axis))
+            if self.geometry.girdle[j]:  # the neighbour's symmetry axis: object frame -> left camera frame
+                axis = G.quat_rotate(torch.as_tensor(d.obj_q[j]), torch.as_tensor(self.geometry.axis[j]))
                 girdle[g] = True
                 axes[g] = girdle_axes(q_cam, axis).numpy()
-            free[g] = str(self.vocabulary[g]).partition("/")[0] == "ball"
         return GroundTruth(self.gt_boxes[k], q, girdle, axes, free)
-
-    def _from_meta(self, meta: dict, groups: np.ndarray):
-        """Symmetry, axes, placement and the canonical (aspect) frame per sample, where the meta has them."""
-        d = self.data
-        S = len(d)
-        sym, upside = np.zeros(S, bool), np.zeros(S, bool)
-        axis = np.tile([0.0, 0.0, 1.0], (S, 1))
-        frame_p, frame_q = np.zeros((S, 3)), np.tile([1.0, 0, 0, 0], (S, 1))
-        labels = d.grasp_label if d.grasp_label is not None else np.full(S, "")
-        for i in range(S):
-            o = meta.get(str(d.object_id[i]))
-            if not o:
-                continue
-            g = o.get("grasp_types", {}).get(str(labels[i]), {})
-            sym[i] = bool(g.get("symmetric", False))
-            axis[i] = g.get("axis", [0.0, 0.0, 1.0])
-            upside[i] = g.get("placement") == "upside_down"
-            frame_q[i], frame_p[i] = o["sensor_in_canonical"]["q"], o["sensor_in_canonical"]["p"]
-        if not meta:
-            # No geometry: judge upside down from the object's up axis against the camera's up (-y).
-            R = G.quat_to_matrix(torch.as_tensor(d.obj_q)).numpy()
-            upside = R[:, 1, 2] > 0
-        return sym, axis, upside, frame_p, frame_q
 
     def train_dataloader(self):
         return torch.utils.data.DataLoader(_Fragments(self), batch_size=1, shuffle=False, collate_fn=_first)

@@ -147,6 +147,7 @@ class AssessmentConfig:
 
     iou_threshold: float = 0.2
     hoe_threshold_deg: float = 30.0
+    orientation_free: tuple[str, ...] = ("ball",)  # categories judged by IoU only (any hand orientation fits)
 
     def __post_init__(self) -> None:
         if not 0 <= self.iou_threshold < 1 or not self.hoe_threshold_deg > 0:

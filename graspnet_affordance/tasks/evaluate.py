@@ -117,7 +117,7 @@ def run_evaluate(ctx: RunContext) -> dict:
     d = ctx.dataset()
     proposer = GraspProposer.from_run(ctx.stage_dir(VL).parent, camera=d.camera,
                                       config=to_record(ProposerConfig, opts.get("proposer")))
-    dm = ImageDataModule(d, workers=min(8, os.cpu_count() or 1))
+    dm = ImageDataModule(d, workers=min(8, os.cpu_count() or 1), orientation_free=assessment.orientation_free)
     dm.setup()
     split = object_split(d, int(ctx.cfg.data.get("test_object", 0)))
     index = {int(r): k for k, r in enumerate(dm.test_rows)}

@@ -114,11 +114,6 @@ def _camera_hand(d, rows) -> torch.Tensor:
     return G.quat_multiply(torch.as_tensor(d.obj_q[rows]), torch.as_tensor(d.hand_q[rows]))
 
 
-def _girdle(d, group: str, rows) -> bool:
-    obj = (d.meta.get("synthetic") or {}).get("objects", {}).get(str(d.object_id[rows[0]]), {})
-    return bool(obj.get("grasp_types", {}).get(group.partition("/")[2], {}).get("symmetric", False))
-
-
 def learn_bank(d, dm, views: ViewSource, train: set, s: VisualSettings, shadow: dict | None) -> ShapeModelBank:
     """Codebooks and one model per (grasp type, aspect) cluster with enough training images, as a bank."""
     clusters, frags = [], []
@@ -133,7 +128,7 @@ def learn_bank(d, dm, views: ViewSource, train: set, s: VisualSettings, shadow: 
     W, H = d.camera.image_size
     return ShapeModelBank.from_models(
         learned.models, [c["group"] for c in src], [c["cluster"] for c in src], [c["rows"] for c in src],
-        [_camera_hand(d, c["rows"]) for c in src], [_girdle(d, c["group"], c["rows"]) for c in src],
+        [_camera_hand(d, c["rows"]) for c in src], [bool(dm.geometry.girdle[c["rows"][0]]) for c in src],
         learned.codebooks, pas=s.pas, shadow_model=shadow, detection=s.detection, image_size=(int(W), int(H)))
 
 
@@ -183,7 +178,8 @@ def run_visual_learning(ctx: RunContext) -> dict:
     shadow = _shadow_model(d, s.pas)
     dm = ImageDataModule(d, workers=min(8, os.cpu_count() or 1),
                          bandwidth_unidirectional=s.aspects.bandwidth_unidirectional,
-                         bandwidth_symmetric=s.aspects.bandwidth_symmetric)
+                         bandwidth_symmetric=s.aspects.bandwidth_symmetric,
+                         orientation_free=s.assessment.orientation_free)
     dm.setup()
     split = object_split(d, int(ctx.cfg.data.get("test_object", 0)))
     views = ViewSource(d, dm.region_boxes, s, shadow)

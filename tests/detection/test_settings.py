@@ -30,7 +30,7 @@ def test_every_record_field_is_a_config_key_with_the_same_default():
         node = cfg
         for part in path.split("."):
             node = node[part]
-        defaults = dataclasses.asdict(record())
+        defaults = {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(record()).items()}
         assert dict(node) == defaults, path
         assert to_record(record, node) == record()
 
