@@ -189,7 +189,7 @@ class GraspProposer:
             w, h = self.bank.image_size
             raise ValueError(f"left: a {left.shape[1]} x {left.shape[0]} image, the bank was learned on {w} x {h} "
                              "images: its scales and thresholds hold for that size (resize, e.g. cv2.resize)")
-        right = _check_image(right, "right", left)
+        right = None if right is None else _check_image(right, "right", left)
         for bg, name in ((background_left, "background_left"), (background_right, "background_right")):
             if bg is not None:
                 _check_image(bg, name, left)
@@ -200,8 +200,8 @@ class GraspProposer:
         """Match the models (of ``category``, or all) in both images.
 
         Args:
-            left, right: RGB (H, W, 3) uint8 images of the rig (``read_rgb(path)`` reads a file so);
-                background_left/right: the same views without the object (optional).
+            left, right: RGB (H, W, 3) uint8 images of the rig (``read_rgb(path)`` reads a file so); ``right=None``
+                matches the left image alone; background_left/right: the same views without the object (optional).
             threshold: match in the right image only the models whose left score is above it: a number,
                 ``"model"`` (each model's own t*; what :meth:`propose` keeps), or None (every model).
         Returns:
@@ -210,8 +210,9 @@ class GraspProposer:
         """
         left, right = self._checked(left, right, background_left, background_right)
         self._categories(category)  # before the (slower) PAS extraction
-        return self.match_contours(self.contours(left, background_left), self.contours(right, background_right),
-                                   category, threshold)
+        return self.match_contours(self.contours(left, background_left),
+                                   None if right is None else self.contours(right, background_right), category,
+                                   threshold)
 
     def _categories(self, category: str | None) -> list[str]:
         cats = [category] if category is not None else self.categories
@@ -239,7 +240,7 @@ class GraspProposer:
                 go &= lm.score > t
             r_score = torch.full_like(lm.score, -np.inf)
             r_box = torch.full_like(lm.box, np.nan)
-            if bool(go.any()):
+            if bool(go.any()) and right is not None:
                 sel = sub.select(go)
                 if shifts is None:  # no rectified rig: the right image on its own
                     rm = match_bank(sel, right, self.detection)
@@ -260,8 +261,9 @@ class GraspProposer:
         """Ranked hypotheses, best first.
 
         Args:
-            left, right: RGB (H, W, 3) uint8 images of the rig; background_left/right: the same views without
-                the object (optional; suppresses everything but the object).
+            left, right: RGB (H, W, 3) uint8 images of the rig; ``right=None`` gives single-image proposals (left
+                boxes and hand orientations, no right box, no 3-D location); background_left/right: the same
+                views without the object (optional; suppresses everything but the object).
             category: match only this category's models (match-within-class).
             current_q: (4,) the hand's current orientation (left camera frame): picks the member of a
                 girdle type's circle nearest to it.

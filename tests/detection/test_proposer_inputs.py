@@ -60,3 +60,20 @@ def test_a_good_pair_reaches_the_matching(proposer, monkeypatch):
     monkeypatch.setattr(proposer_module, "match_bank", lambda *a, **k: calls.append(1) or real(*a, **k))
     assert proposer.propose(GOOD, GOOD) == []  # a blank image: no edges, no match
     assert calls
+
+
+def test_single_image_proposals_have_left_boxes_and_no_location():
+    import cv2
+    from drawn_shapes import SHAPE
+
+    _, book, model = drawn_model()
+    bank = dataclasses.replace(drawn_bank([model], book), threshold=torch.full((1,), -1e9, dtype=torch.float64))
+    img = np.full((240, 320, 3), 40, np.uint8)
+    cv2.polylines(img, [(np.array([160.0, 120.0]) + SHAPE * 120).round().astype(np.int32)], True, (220,) * 3, 2)
+    p = GraspProposer(bank, only_kept=False)
+    alone = p.propose(img, None)
+    pair = p.propose(img, img)
+    assert alone and all(h.box_right is None and h.location is None for h in alone)
+    assert [h.score for h in alone] == [h.score for h in pair]
+    np.testing.assert_array_equal(alone[0].box_left, pair[0].box_left)
+    assert np.isnan(alone[0].right_score) or alone[0].right_score == -np.inf
