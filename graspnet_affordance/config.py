@@ -14,8 +14,9 @@ from typing import Optional, TypeVar
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
-from graspnet_affordance.data.objects import CATEGORIES
+from graspnet_affordance.data.objects import DEFAULT_CATEGORIES
 from graspnet_affordance.detection import config as D
+from graspnet_affordance.mixtures.icl import ZETA_SINGLE, ZETA_UNIFIED
 
 R = TypeVar("R")
 
@@ -49,7 +50,7 @@ AssessmentNode, ProposerNode = _node(D.AssessmentConfig), _node(D.ProposerConfig
 
 @dataclass
 class SyntheticConfig:
-    categories: list[str] = field(default_factory=lambda: list(CATEGORIES))
+    categories: list[str] = field(default_factory=lambda: list(DEFAULT_CATEGORIES))
     objects_per_category: int = 5
     samples_per_type: int = 120
     position_noise: float = 0.008
@@ -61,6 +62,7 @@ class SyntheticConfig:
     seed: int = 0
     views_per_type: int = 12  # image triplets per (object, grasp type); 0: no images (no visual stages)
     image_noise: float = 0.0
+    size_spread: float = 1.0  # >1: objects scaled log-uniformly in [1/size_spread, size_spread] (docs/categorize.md)
     cache_dir: Optional[str] = None  # default: $GRASPNET_CACHE or ~/.cache/graspnet_affordance
 
 
@@ -87,22 +89,22 @@ class ProtoGraspConfig:
     max_components: int = 10
     restarts: int = 40
     steps: int = 20
-    zeta: float = 1.0  # ICL punishment; the seed's 5 merges types in this form (docs/mixtures.md)
+    zeta: float = ZETA_SINGLE  # ICL punishment; the seed's 5 merges types in this form (docs/mixtures.md)
     kmeanspp_fraction: float = 0.5  # share of restarts seeded k-means++-style
     figures: bool = True
 
 
 @dataclass
 class CategorizeConfig:
-    normalisation: str = "relative"  # relative | raw | gap (see tasks/categorize.py)
-    threshold: float = 0.0  # on the normalised similarity (nats per sample)
+    edge_rule: str = "relative"  # seed | relative | ratio | gap (categorize.edges, docs/categorize.md)
+    threshold: float = 0.0  # the rule's threshold (nats per sample; ratio: a share in [0, 1))
     n_starts: int = 32  # rotation-grid starts per pair (Algorithm 2)
     explore_steps: int = 20
     keep: int = 4
     steps: int = 80
     lr: float = 0.08
     max_samples: Optional[int] = 64  # samples per object the alignment search sees (L uses all)
-    unified_zeta: float = 2.6  # the seed's 13/5 ratio over the single-object zeta
+    unified_zeta: float = ZETA_UNIFIED  # the seed's 13/5 ratio over the single-object zeta
 
 
 @dataclass
@@ -114,6 +116,9 @@ class VisualLearningConfig:
     learning: LearningNode = field(default_factory=LearningNode)  # codebooks and shape models
     detection: DetectionNode = field(default_factory=DetectionNode)  # matching in an image (step II and test time)
     filtering: FilterNode = field(default_factory=FilterNode)  # step II: validation images, criterion, threshold
+    # What a grasp type is for the visual stages: labels (the data set's grasp_label column), learned (the unified
+    # category models' assignment, categorize/grasp_types.csv), auto (labels when the data set has them)
+    grasp_types: str = "auto"
     figures: bool = True
 
 

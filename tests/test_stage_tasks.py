@@ -16,6 +16,7 @@ from graspnet_affordance.tasks import RunContext
 from graspnet_affordance.tasks.categorize import run_categorize
 from graspnet_affordance.tasks.protograsps import load_models, run_protograsps
 from graspnet_affordance.tasks.summarize import run_summarize
+from graspnet_affordance.tasks.visual_learning import grasp_groups
 
 SMALL = ["data.synthetic.categories=[mug,hammer]", "data.synthetic.objects_per_category=3",
          "data.synthetic.samples_per_type=60", "protograsps.restarts=12", "protograsps.max_components=5",
@@ -70,7 +71,17 @@ def test_protograsps_then_categorize(tmp_path):
     align = torch.load(out / "alignments.pt", weights_only=True)
     assert align["T"].shape == (6, 6, 4, 4) and align["S"].shape == (6, 6, 4, 4)
     with open(out / "grasp_types.csv") as fh:
-        assert len(list(csv.DictReader(fh))) > 0
+        types = list(csv.DictReader(fh))
+    # Every sample of the data set has a learned grasp type, and they agree with the demonstrated labels.
+    d = ctx.dataset()
+    assert sorted(r["sample_id"] for r in types) == sorted(map(str, d.sample_id))
+    groups, mode = grasp_groups(ctx, d, "learned")
+    assert mode == "learned" and groups.shape == (len(d),)
+    from sklearn.metrics import adjusted_rand_score
+
+    truth = np.char.add(np.char.add(d.category.astype(str), "/"), d.grasp_label.astype(str))
+    assert adjusted_rand_score(truth, groups) > 0.9
+    assert grasp_groups(ctx, d, "auto") == (None, "labels")
     assert (out / "metrics.json").is_file() and list((tmp_path / "tensorboard").glob("events.*"))
 
 

@@ -4,12 +4,14 @@
   another object's affordance model (Algorithms 2 to 5).
 * ``similarity``: L for all ordered pairs, s = min(L, L^T) (Eq. 5.2), the
   weighted adjacency and unit-free normalisations.
+* ``edges``: the edge rules that turn L into the graph HCS cuts (``EdgeRule``).
 * ``hcs``: the modified Highly Connected Subgraphs clustering (Algorithms 6, 7).
 * ``metrics``: Rand and adjusted Rand index.
 * ``unified``: one model per found category, grasp types per sample (§5.4).
 """
 
 from .align import Alignment, ObjectAligner, align_to_mixture, apply_alignment, mixture_log_prob_fn, stack_mixtures
+from .edges import EDGE_RULES, EdgeRule, edge_weights
 from .hcs import HCSResult, HCSStep, edge_connectivity, edge_cut, modified_hcs
 from .metrics import adjusted_rand_index, contingency_table, rand_index
 from .similarity import (
@@ -24,9 +26,13 @@ from .similarity import (
     threshold_sweep,
     weighted_adjacency,
 )
-from .unified import UnifiedCategoryModel, grasp_type_agreement, unified_category_model
+from .unified import UnifiedCategoryModel, grasp_type_agreement, unified_category_model, unified_category_models
 
 __all__ = [
+    "EDGE_RULES",
+    "EdgeRule",
+    "edge_weights",
+    "unified_category_models",
     "Alignment",
     "HCSResult",
     "HCSStep",

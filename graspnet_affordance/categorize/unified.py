@@ -10,15 +10,16 @@ assigned to its maximum-a-posteriori component, its grasp type.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import torch
 from torch import Tensor, nn
 
-from .align import ObjectAligner, align_to_mixture
+from ..mixtures.icl import ZETA_UNIFIED
+from .align import Alignment, ObjectAligner, align_to_mixture
 from .metrics import adjusted_rand_index
 
-__all__ = ["UnifiedCategoryModel", "grasp_type_agreement", "unified_category_model"]
+__all__ = ["UnifiedCategoryModel", "grasp_type_agreement", "unified_category_model", "unified_category_models"]
 
 
 @dataclass
@@ -31,6 +32,8 @@ class UnifiedCategoryModel:
         member: (M,) index (into ``members``) of the object each sample came from.
         grasp_type: (M,) component index of each sample (its grasp type).
         log_likelihood: (len(members),) L of each member against the first's model.
+        alignments: per member the Alignment (batch shape ()) that maps its frame into the
+            first member's; None for the first member itself.
     """
 
     model: nn.Module
@@ -39,6 +42,20 @@ class UnifiedCategoryModel:
     member: Tensor
     grasp_type: Tensor
     log_likelihood: Tensor
+    alignments: list[Alignment | None] = field(default_factory=list)
+
+    def assign(self, k: int, p: Tensor, q: Tensor) -> Tensor:
+        """Grasp types of any samples of member k, given in that object's own frame.
+
+        Args:
+            k: index into ``members``; p: (N, 3), q: (N, 4) in member k's frame.
+        Returns:
+            (N,) the unified model's maximum-a-posteriori component of each sample.
+        """
+        a = self.alignments[k]
+        if a is not None:
+            p, q = a.apply(p.to(a.translation), q.to(a.translation))
+        return self.model.log_joint(p.to(self.p), q.to(self.q)).argmax(-1)
 
 
 def unified_category_model(
@@ -46,7 +63,7 @@ def unified_category_model(
     p_list: list[Tensor],
     q_list: list[Tensor],
     members,
-    zeta: float = 2.6,
+    zeta: float = ZETA_UNIFIED,
     aligner: ObjectAligner | None = None,
     generator: torch.Generator | None = None,
     **fit_options,
@@ -71,18 +88,20 @@ def unified_category_model(
         raise ValueError("members: need at least one object")
     ref = members[0]
     c1 = p_list[ref].mean(0)
-    ps, qs, Ls = [], [], []
+    ps, qs, Ls, found_all = [], [], [], []
     for m in members:  # one small alignment per member (a handful of objects)
         if m == ref:
             ps.append(p_list[m])
             qs.append(q_list[m])
             Ls.append(models[ref].log_prob(p_list[m], q_list[m]).mean())
+            found_all.append(None)
             continue
         found = align_to_mixture(models[ref], p_list[m], q_list[m], target_centroid=c1, aligner=aligner)
         y, qy = found.apply(p_list[m], q_list[m])
         ps.append(y)
         qs.append(qy)
         Ls.append(found.log_likelihood)
+        found_all.append(found)
     p, q = torch.cat(ps), torch.cat(qs)
     member = torch.cat([torch.full((len(x),), k, dtype=torch.long) for k, x in enumerate(ps)])
     # The seed's 2:1:1 split: half for EM, the rest as validation for ICL.
@@ -90,7 +109,39 @@ def unified_category_model(
     train, val = perm[: len(p) // 2], perm[len(p) // 2 :]
     fit = fit_pose_mixture(p[train], q[train], p[val], q[val], zeta=zeta, generator=generator, **fit_options)
     grasp_type = fit.model.log_joint(p, q).argmax(-1)
-    return UnifiedCategoryModel(fit.model, p, q, member, grasp_type, torch.stack(Ls))
+    return UnifiedCategoryModel(fit.model, p, q, member, grasp_type, torch.stack(Ls), found_all)
+
+
+def unified_category_models(
+    models: list[nn.Module],
+    p_list: list[Tensor],
+    q_list: list[Tensor],
+    labels,
+    zeta: float = ZETA_UNIFIED,
+    aligner: ObjectAligner | None = None,
+    generator: torch.Generator | None = None,
+    **fit_options,
+) -> list[UnifiedCategoryModel]:
+    """``unified_category_model`` for every found category, in the order of the labels 0, 1, ...
+
+    Args:
+        models, p_list, q_list: per object, as for ``unified_category_model``.
+        labels: (n,) category index of each object (``modified_hcs(...).labels``).
+        zeta, aligner, generator, **fit_options: as for ``unified_category_model``;
+            one generator runs through all categories.
+    Returns:
+        one UnifiedCategoryModel per category; its ``member`` indexes the category's objects
+        in increasing object order.
+    """
+    labels = torch.as_tensor(labels)
+    if labels.shape != (len(models),):
+        raise ValueError(f"labels: expected shape ({len(models)},), got {tuple(labels.shape)}")
+    out = []
+    for c in range(int(labels.max()) + 1):  # one EM fit per category: each its own sample count
+        members = torch.nonzero(labels == c).flatten().tolist()
+        out.append(unified_category_model(models, p_list, q_list, members, zeta=zeta, aligner=aligner,
+                                          generator=generator, **fit_options))
+    return out
 
 
 def grasp_type_agreement(grasp_type: Tensor, labels_true) -> float:

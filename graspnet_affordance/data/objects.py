@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["GraspType", "ObjectModel", "CATEGORIES", "make_object"]
+__all__ = ["GraspType", "ObjectModel", "CATEGORIES", "DEFAULT_CATEGORIES", "EXTRA_CATEGORIES", "make_object"]
 
 
 @dataclass
@@ -225,7 +225,49 @@ def _ball(rng):
     return {"radius": r}, parts, types
 
 
+def _jar(rng):
+    """Grasped at its top and its side: the nested category, a subset of the jug's grasp types."""
+    r, h = _u(rng, 0.04, 0.055), _u(rng, 0.10, 0.15)
+    parts = [{"kind": "revolve", "radii": [r, r, 0.8 * r], "heights": [0.0, 0.85 * h, h], "name": "body"}]
+    types = [_girdle("top", [0, 0, h + 0.01], -Z, X, 0.09),
+             _girdle("side", [0, 0, 0.45 * h], -X, Z, r + 0.06)]
+    return {"radius": r, "height": h}, parts, types
+
+
+def _jug(rng):
+    """A jar's body and grasps, plus a handle: the superset of the jar's grasp types."""
+    params, parts, types = _jar(rng)
+    r, h = params["radius"], params["height"]
+    hr = _u(rng, 0.3, 0.38) * h
+    parts.append({"kind": "tube", "centre": [r, 0.0, 0.55 * h], "radius": hr, "tube": 0.009, "normal": [0, 1, 0],
+                  "arc": [-90.0, 90.0], "name": "handle"})
+    types.append(_watson("handle", [r + 0.6 * hr, 0, 0.55 * h], -X, Z, 0.075))
+    return {**params, "handle_radius": hr}, parts, types
+
+
+def _kettle(rng):
+    """Shares the mug's top grasp and differs in its other grasp, a bail handle over the lid."""
+    r, h = _u(rng, 0.06, 0.08), _u(rng, 0.12, 0.16)
+    arch = _u(rng, 0.05, 0.07)
+    parts = [{"kind": "revolve", "radii": [r, r, 0.6 * r], "heights": [0.0, 0.8 * h, h], "name": "body"},
+             {"kind": "tube", "centre": [0.0, 0.0, h], "radius": arch, "tube": 0.008, "normal": [0, 1, 0],
+              "arc": [0.0, 180.0], "name": "handle"}]
+    types = [_girdle("top", [0, 0, h + 0.01], -Z, X, 0.09),
+             _watson("bail", [0, 0, h + arch], -Z, X, 0.08),
+             _watson("side", [0, 0, 0.4 * h], -Y, Z, r + 0.06)]
+    return {"radius": r, "height": h, "arch": arch}, parts, types
+
+
+DEFAULT_CATEGORIES = ("mug", "glass", "spray_bottle", "hammer", "hand_drill", "wine_bottle", "detergent_bottle",
+                      "bowl", "spatula", "ball")
+# Harder category structures, off by default (data.synthetic.categories): jar's grasp types are a subset of
+# jug's (nested); kettle shares the mug's top grasp and differs in the others.
+EXTRA_CATEGORIES = ("jar", "jug", "kettle")
+
 CATEGORIES = {
+    "jar": _jar,
+    "jug": _jug,
+    "kettle": _kettle,
     "mug": _mug,
     "glass": _glass,
     "spray_bottle": _spray_bottle,
@@ -239,11 +281,34 @@ CATEGORIES = {
 }
 
 
-def make_object(category: str, rng: np.random.Generator) -> ObjectModel:
-    """Draw one object of a category: shape parameters, solids, grasp types and colours."""
+_LENGTHS = ("radii", "heights", "centre", "size", "start", "end", "radius", "tube")
+
+
+def _scaled(params: dict, parts: list, types: list, s: float):
+    """The object uniformly scaled by s: its parameters, solids and grasp places (hand reach included)."""
+    params = {k: v * s for k, v in params.items()}
+    parts = [{k: (np.asarray(v, float) * s).tolist() if k in _LENGTHS else v for k, v in p.items()} for p in parts]
+    types = [GraspType(**{**t.__dict__, "centre": t.centre * s, "reach": t.reach * s,
+                          "axis_point": None if t.axis_point is None else t.axis_point * s}) for t in types]
+    return params, parts, types
+
+
+def make_object(category: str, rng: np.random.Generator, size_spread: float = 1.0) -> ObjectModel:
+    """Draw one object of a category: shape parameters, solids, grasp types and colours.
+
+    ``size_spread`` > 1 scales each object by a factor drawn log-uniformly from
+    [1 / size_spread, size_spread] (1: the category's own sizes, and no draw, so the
+    default data set is unchanged).
+    """
     if category not in CATEGORIES:
         raise ValueError(f"unknown category {category!r}; known: {', '.join(CATEGORIES)}")
+    if size_spread < 1.0:
+        raise ValueError(f"size_spread must be >= 1, got {size_spread}")
     params, parts, types = CATEGORIES[category](rng)
+    if size_spread > 1.0:
+        s = float(np.exp(rng.uniform(-np.log(size_spread), np.log(size_spread))))
+        params, parts, types = _scaled(params, parts, types, s)
+        params["scale"] = s
     # Each object its own colours: a category shares shape, not appearance (seed §4.1).
     colours = {"body": rng.uniform(0.1, 0.95, 3).round(3).tolist(),
                "accent": rng.uniform(0.1, 0.95, 3).round(3).tolist(), "stripes": int(rng.integers(0, 4))}

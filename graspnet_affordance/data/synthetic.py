@@ -35,7 +35,7 @@ import torch
 
 from graspnet_affordance import geometry as G
 from graspnet_affordance.data.format import Camera, DatasetFormatError, GraspDataset, read_dataset, write_dataset
-from graspnet_affordance.data.objects import CATEGORIES, ObjectModel, make_object
+from graspnet_affordance.data.objects import CATEGORIES, DEFAULT_CATEGORIES, ObjectModel, make_object
 
 GENERATOR_VERSION = 1
 log = logging.getLogger("graspnet_affordance")
@@ -47,7 +47,7 @@ __all__ = ["SyntheticSpec", "generate", "load_or_generate", "stereo_rig", "GENER
 class SyntheticSpec:
     """Everything that determines the synthetic data set's content (hashed for the cache)."""
 
-    categories: list[str] = field(default_factory=lambda: list(CATEGORIES))
+    categories: list[str] = field(default_factory=lambda: list(DEFAULT_CATEGORIES))
     objects_per_category: int = 5
     samples_per_type: int = 120
     position_noise: float = 0.008  # metres, std of the wrist position
@@ -59,6 +59,7 @@ class SyntheticSpec:
     seed: int = 0
     views_per_type: int = 0  # image triplets rendered per (object, grasp type); 0: no images
     image_noise: float = 0.0  # sensor noise std of the rendered images, grey levels
+    size_spread: float = 1.0  # >1: each object scaled by a log-uniform factor in [1/size_spread, size_spread]
 
     def validate(self) -> None:
         unknown = [c for c in self.categories if c not in CATEGORIES]
@@ -70,12 +71,16 @@ class SyntheticSpec:
             raise ValueError("noise levels must be >= 0")
         if self.views_per_type < 0 or self.image_noise < 0:
             raise ValueError("views_per_type and image_noise must be >= 0")
+        if self.size_spread < 1:
+            raise ValueError(f"size_spread must be >= 1, got {self.size_spread}")
 
     def digest(self) -> str:
         fields = asdict(self)
         if not self.views_per_type:  # data sets without images keep the digest they had before images existed
             fields.pop("views_per_type")
             fields.pop("image_noise")
+        if self.size_spread == 1.0:  # options added later keep the digests of data sets that do not use them
+            fields.pop("size_spread")
         payload = json.dumps({"version": GENERATOR_VERSION, **fields}, sort_keys=True)
         return hashlib.sha256(payload.encode()).hexdigest()[:16]
 
@@ -193,7 +198,7 @@ def generate(spec: SyntheticSpec) -> GraspDataset:
     objects_meta = {}
     for cat in spec.categories:
         for k in range(spec.objects_per_category):
-            obj = make_object(cat, rng)
+            obj = make_object(cat, rng, spec.size_spread)
             object_id = f"{cat}_{k + 1}"
             sensor_q = G.random_quaternion((), generator=torch.Generator().manual_seed(int(rng.integers(2**31))),
                                            dtype=torch.float64)

@@ -2,9 +2,10 @@
 
 1. L_ij for every ordered pair of objects (Eq. 5.1): object j's EM-training
    samples aligned to object i's proto-grasp model, all pairs and starts batched.
-2. s_ij = min(L_ij, L_ji) (Eq. 5.2) on a unit-free scale (``normalisation``),
-   the weighted adjacency, the modified HCS clustering (Algorithms 6 and 7).
-3. Per found category one unified model (ζ = 13) and a grasp type per sample.
+2. s_ij = min(L_ij, L_ji) (Eq. 5.2), the edge rule's weighted adjacency
+   (``categorize.edges``), the modified HCS clustering (Algorithms 6 and 7).
+3. Per found category one unified model (ζ = 13) and a grasp type for every sample
+   (each object's samples mapped through its alignment to the category's first object).
 
 Artefacts in ``<run>/categorize/``: ``similarity.csv`` (raw L, model i = row),
 ``categories.csv``, ``alignments.pt`` (+ ``alignments.json``), ``grasp_types.csv``,
@@ -21,20 +22,18 @@ import numpy as np
 import torch
 
 from graspnet_affordance.categorize import (
+    EdgeRule,
     ObjectAligner,
     adjusted_rand_index,
-    gap_adjacency,
+    edge_weights,
     grasp_type_agreement,
     modified_hcs,
     pad_samples,
     pairwise_log_likelihood,
     rand_index,
     reference_log_density,
-    relative_log_likelihood,
-    similarity_matrix,
     stack_mixtures,
-    unified_category_model,
-    weighted_adjacency,
+    unified_category_models,
 )
 from graspnet_affordance.data.datamodule import GraspDataModule
 from graspnet_affordance.errors import UserError
@@ -44,24 +43,6 @@ from graspnet_affordance.tasks.base import RunContext, log
 from graspnet_affordance.tasks.protograsps import component_records, load_models, run_protograsps
 
 STAGE = "categorize"
-NORMALISATIONS = ("relative", "raw", "gap")
-
-
-def adjacency(L: torch.Tensor, reference: torch.Tensor, normalisation: str, threshold: float) -> torch.Tensor:
-    """Weighted adjacency from raw L (n, n) and the per-object reference log-density (n,).
-
-    ``relative``: the seed's m_ij on L minus each data object's reference log-density (a
-    single Gaussian on its positions, uniform orientation), so threshold 0 means "no better
-    than a structureless blob" whatever the units; ``raw``: the seed's m_ij on L itself;
-    ``gap``: exp(s_ij - max(s_ii, s_jj)) for gaps under ``threshold`` nats per sample.
-    """
-    if normalisation == "relative":
-        return weighted_adjacency(similarity_matrix(relative_log_likelihood(L, reference)), threshold)
-    if normalisation == "raw":
-        return weighted_adjacency(similarity_matrix(L), threshold)
-    if normalisation == "gap":
-        return gap_adjacency(similarity_matrix(L), threshold)
-    raise UserError(f"categorize.normalisation must be one of {NORMALISATIONS}, got {normalisation!r}")
 
 
 def _csv(header, rows) -> str:
@@ -72,9 +53,16 @@ def _csv(header, rows) -> str:
     return buf.getvalue()
 
 
-def run_categorize(ctx: RunContext) -> dict:
-    started = time.time()
-    cfg = ctx.cfg.categorize
+def edge_rule(cfg) -> EdgeRule:
+    """The configured edge rule; a bad name or threshold is a one-line error."""
+    try:
+        return EdgeRule(cfg.edge_rule, float(cfg.threshold))
+    except ValueError as e:
+        raise UserError(f"categorize.edge_rule / categorize.threshold: {e}") from None
+
+
+def _inputs(ctx: RunContext):
+    """The datamodule, object ids, proto-grasp models and each object's EM-training samples."""
     if not ctx.is_done("protograsps"):
         run_protograsps(ctx)
     models = load_models(ctx.stage_dir("protograsps"))
@@ -90,65 +78,57 @@ def run_categorize(ctx: RunContext) -> dict:
         raise UserError("categorize needs at least two objects")
     # §6.2: the samples matched are each object's training half.
     parts = [o.part("em_train") for o in dm.objects]
+    return dm, objects, [models[o] for o in objects], parts
+
+
+def _aligner(cfg) -> ObjectAligner:
+    return ObjectAligner(n_starts=cfg.n_starts, steps=cfg.steps, explore_steps=cfg.explore_steps, keep=cfg.keep,
+                         lr=cfg.lr, max_samples=cfg.max_samples)
+
+
+def _pairwise(ctx: RunContext, models, parts):
+    """L for every ordered pair (float64), each object's reference log-density, the alignments."""
     # The search runs in float32: twice the speed, and L differs from float64 by far less
     # than the gaps between categories.
     p, q, mask = pad_samples([a.float() for a, _ in parts], [b.float() for _, b in parts])
-    stacked = stack_mixtures([models[o] for o in objects]).to(torch.float32)
-    aligner = ObjectAligner(n_starts=cfg.n_starts, steps=cfg.steps, explore_steps=cfg.explore_steps, keep=cfg.keep,
-                            lr=cfg.lr, max_samples=cfg.max_samples)
+    stacked = stack_mixtures(models).to(torch.float32)
     t0 = time.time()
     torch.manual_seed(ctx.cfg.seed)
-    L, alignment = pairwise_log_likelihood(stacked, p, q, mask, aligner=aligner)
-    align_seconds = time.time() - t0
-    L = L.double()
-    reference = reference_log_density(p.double(), mask)
-    m = adjacency(L, reference, cfg.normalisation, cfg.threshold)
-    hcs = modified_hcs(m, 0.0)
-    labels = hcs.labels
-    out = ctx.run_dir / STAGE
-    metrics = {"objects": len(objects), "categories_found": int(labels.max() + 1), "align_seconds": align_seconds,
-               "normalisation": cfg.normalisation, "threshold": cfg.threshold}
-    truth = None
-    if dm.dataset.category is not None:
-        truth = np.array([o.category for o in dm.objects])
-        metrics["rand_index"] = rand_index(truth, labels)
-        metrics["adjusted_rand_index"] = adjusted_rand_index(truth, labels)
-        metrics["categories_true"] = int(len(set(truth)))
+    L, alignment = pairwise_log_likelihood(stacked, p, q, mask, aligner=_aligner(ctx.cfg.categorize))
+    return L.double(), reference_log_density(p.double(), mask), alignment, time.time() - t0
 
-    # Unified category models (§5.4): every found category, aligned to its first object.
-    t1 = time.time()
-    g = torch.Generator().manual_seed(ctx.cfg.seed)
-    unified_rows, unified_states, type_agreement = [], {}, {}
-    for c in range(int(labels.max()) + 1):
-        members = [int(i) for i in np.flatnonzero(labels == c)]
-        u = unified_category_model([models[o] for o in objects], [a for a, _ in parts],
-                                   [b for _, b in parts], members, zeta=cfg.unified_zeta, aligner=aligner,
-                                   generator=g, max_components=ctx.cfg.protograsps.max_components,
-                                   restarts=ctx.cfg.protograsps.restarts, steps=ctx.cfg.protograsps.steps)
-        unified_states[str(c)] = {k: v for k, v in u.model.state_dict().items()}
-        offsets = np.cumsum([0] + [len(parts[i][0]) for i in members])
-        gt = u.grasp_type.numpy()
-        labels_true = []
-        for k, i in enumerate(members):
+
+def _unified(ctx: RunContext, dm, models, parts, labels):
+    """§5.4 per found category; (state dicts, grasp_types.csv rows, per-category type ARI)."""
+    pg = ctx.cfg.protograsps
+    unified = unified_category_models(
+        models, [a for a, _ in parts], [b for _, b in parts], labels, zeta=ctx.cfg.categorize.unified_zeta,
+        aligner=_aligner(ctx.cfg.categorize), generator=torch.Generator().manual_seed(ctx.cfg.seed),
+        max_components=pg.max_components, restarts=pg.restarts, steps=pg.steps)
+    states, rows, agreement = {}, [], {}
+    for c, u in enumerate(unified):
+        members = np.flatnonzero(labels == c)
+        states[str(c)] = dict(u.model.state_dict())
+        for k, i in enumerate(members):  # every sample of the member, through its alignment (§5.4)
             o = dm.objects[i]
-            ids = dm.dataset.sample_id[o.rows[o.em_train]]
-            for sid, t in zip(ids, gt[offsets[k]:offsets[k + 1]]):
-                unified_rows.append((sid, c, int(t)))
-            if o.labels is not None:
-                labels_true += [f"{o.category}/{lab}" for lab in o.labels[o.em_train]]
-        if labels_true:
-            type_agreement[str(c)] = grasp_type_agreement(u.grasp_type, np.array(labels_true))
+            rows += [(sid, c, t) for sid, t in zip(dm.dataset.sample_id[o.rows], u.assign(k, o.p, o.q).tolist())]
+        if all(dm.objects[i].labels is not None for i in members):
+            truth = [f"{dm.objects[i].category}/{lab}" for i in members
+                     for lab in dm.objects[i].labels[dm.objects[i].em_train]]
+            agreement[str(c)] = grasp_type_agreement(u.grasp_type, np.array(truth))
         log.info("category %d: %d objects, %d grasp types", c, len(members), int(u.model.active().sum()))
-        if ctx.cfg.protograsps.figures:  # Fig. 6.1 b: the unified model on all members' aligned samples
-            from graspnet_affordance.plots import pose_mixture_figure
+    if ctx.cfg.protograsps.figures:  # Fig. 6.1 b: the unified model on all members' aligned samples
+        from graspnet_affordance.plots import pose_mixture_figure
 
-            title = f"category {c} ({', '.join(objects[i] for i in members[:3])}{', ...' if len(members) > 3 else ''})"
+        names = [o.object_id for o in dm.objects]
+        for c, u in enumerate(unified):
+            members = [names[i] for i in np.flatnonzero(labels == c)]
+            title = f"category {c} ({', '.join(members[:3])}{', ...' if len(members) > 3 else ''})"
             ctx.writer.add_figure(f"categorize_unified/{c}", pose_mixture_figure(u.model, u.p, u.q, title), 0)
-    metrics["unified_seconds"] = time.time() - t1
-    if type_agreement:
-        metrics["grasp_type_ari_per_category"] = type_agreement
-        metrics["grasp_type_ari_mean"] = float(np.mean(list(type_agreement.values())))
+    return states, rows, agreement
 
+
+def _write(out, objects, L, reference, labels, alignment, unified_states, unified_rows) -> None:
     n = len(objects)
     atomic_write_text(out / "similarity.csv", _csv(["model_object", *objects],
                                                    [[objects[i], *map(float, L[i].tolist())] for i in range(n)]))
@@ -157,17 +137,43 @@ def run_categorize(ctx: RunContext) -> dict:
     atomic_write_text(out / "grasp_types.csv", _csv(["sample_id", "category", "grasp_type"], unified_rows))
     T, R, S = alignment.matrices()
     atomic_torch_save(out / "alignments.pt", {"objects": objects, "T": T, "R": R, "S": S, "L": L,
-                                              "rotation": alignment.rotation, "translation": alignment.translation,
+                                              "reference": reference, "rotation": alignment.rotation,
+                                              "translation": alignment.translation,
                                               "scale_axes": alignment.scale_axes, "scales": alignment.scales})
     atomic_torch_save(out / "unified_models.pt", unified_states)
     atomic_write_json(out / "unified_models.json",
                       {c: component_records(PoseMixture.from_state_dict(s)) for c, s in unified_states.items()})
+
+
+def run_categorize(ctx: RunContext) -> dict:
+    started = time.time()
+    rule = edge_rule(ctx.cfg.categorize)
+    dm, objects, models, parts = _inputs(ctx)
+    L, reference, alignment, align_seconds = _pairwise(ctx, models, parts)
+    m = edge_weights(L, reference, rule)
+    hcs = modified_hcs(m, 0.0)
+    labels = hcs.labels
+    metrics = {"objects": len(objects), "categories_found": int(labels.max() + 1), "align_seconds": align_seconds,
+               "edge_rule": rule.name, "threshold": rule.threshold}
+    truth = None
+    if dm.dataset.category is not None:
+        truth = np.array([o.category for o in dm.objects])
+        metrics.update(rand_index=rand_index(truth, labels), adjusted_rand_index=adjusted_rand_index(truth, labels),
+                       categories_true=int(len(set(truth))))
+    t1 = time.time()
+    unified_states, unified_rows, type_agreement = _unified(ctx, dm, models, parts, labels)
+    metrics["unified_seconds"] = time.time() - t1
+    if type_agreement:
+        metrics["grasp_type_ari_per_category"] = type_agreement
+        metrics["grasp_type_ari_mean"] = float(np.mean(list(type_agreement.values())))
+    out = ctx.run_dir / STAGE
+    _write(out, objects, L, reference, labels, alignment, unified_states, unified_rows)
     metrics["seconds"] = time.time() - started
     atomic_write_json(out / "metrics.json", metrics)
     _log(ctx, L, m, labels, objects, truth, hcs)
-    print(f"categorize: {metrics['categories_found']} categories from {n} objects"
-          + (f", Rand {metrics['rand_index']:.3f}, ARI {metrics['adjusted_rand_index']:.3f}" if truth is not None
-             else "") + f" (alignment {align_seconds:.0f} s)")
+    log.info("categorize: %d categories from %d objects%s (alignment %.0f s)", metrics["categories_found"],
+             len(objects), f", Rand {metrics['rand_index']:.3f}, ARI {metrics['adjusted_rand_index']:.3f}"
+             if truth is not None else "", align_seconds)
     ctx.mark_done(STAGE, metrics, started)
     return metrics
 

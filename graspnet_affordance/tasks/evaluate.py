@@ -26,6 +26,7 @@ import numpy as np
 import torch
 
 from graspnet_affordance import geometry as G
+from graspnet_affordance.artefacts import load_json
 from graspnet_affordance.config import to_record
 from graspnet_affordance.data.images import read_view
 from graspnet_affordance.detection import AssessmentConfig, ProposerConfig
@@ -107,7 +108,7 @@ def run_evaluate(ctx: RunContext) -> dict:
     from graspnet_affordance.data.images import ImageDataModule
     from graspnet_affordance.proposer import GraspProposer
     from graspnet_affordance.tasks.visual_learning import STAGE as VL
-    from graspnet_affordance.tasks.visual_learning import object_split, run_visual_learning
+    from graspnet_affordance.tasks.visual_learning import grasp_groups, object_split, run_visual_learning
 
     started = time.time()
     opts = ctx.cfg.get("evaluate") or {}
@@ -117,7 +118,11 @@ def run_evaluate(ctx: RunContext) -> dict:
     d = ctx.dataset()
     proposer = GraspProposer.from_run(ctx.stage_dir(VL).parent, camera=d.camera,
                                       config=to_record(ProposerConfig, opts.get("proposer")))
-    dm = ImageDataModule(d, workers=min(8, os.cpu_count() or 1), orientation_free=assessment.orientation_free)
+    # The grasp types the bank was learned with (older banks: the data set's labels).
+    mode = load_json(ctx.stage_dir(VL) / "bank.json", VL).get("grasp_types", "labels")
+    groups, _ = grasp_groups(ctx, d, mode)
+    dm = ImageDataModule(d, groups=groups, workers=min(8, os.cpu_count() or 1),
+                         orientation_free=assessment.orientation_free)
     dm.setup()
     split = object_split(d, int(ctx.cfg.data.get("test_object", 0)))
     index = {int(r): k for k, r in enumerate(dm.test_rows)}

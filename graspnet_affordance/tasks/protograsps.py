@@ -21,6 +21,7 @@ from graspnet_affordance.artefacts import check_pose_mixtures, inputs_changed, l
 from graspnet_affordance.data.datamodule import GraspDataModule
 from graspnet_affordance.io import atomic_json_and_torch, atomic_torch_save
 from graspnet_affordance.mixtures import PoseMixture, fit_pose_mixture
+from graspnet_affordance.mixtures.icl import ZETA_SINGLE
 from graspnet_affordance.tasks.base import RunContext, log
 
 STAGE = "protograsps"
@@ -57,7 +58,7 @@ class ProtoGraspTask(pl.LightningModule):
         dataset_digest: the data set's digest, stored with each object's fit and checked on resume.
     """
 
-    def __init__(self, out_dir: Path, max_components=10, restarts=40, steps=20, zeta=5.0, seeded_fraction=0.5,
+    def __init__(self, out_dir: Path, max_components=10, restarts=40, steps=20, zeta=ZETA_SINGLE, seeded_fraction=0.5,
                  seed=0, writer=None, figures=True, dataset_digest: str | None = None):
         super().__init__()
         self.out_dir = Path(out_dir)

@@ -11,6 +11,7 @@ data set, calls them and writes ``<run_dir>/visual_learning``: ``bank.pt`` (a
 
 from __future__ import annotations
 
+import csv
 import os
 import time
 from dataclasses import asdict, dataclass
@@ -63,6 +64,42 @@ class VisualSettings:
                        to_record(AssessmentConfig, cfg.get("assessment")))
         except ValueError as err:
             raise UserError(f"visual_learning: {err}") from err
+
+
+GRASP_TYPES = ("auto", "labels", "learned")
+
+
+def grasp_groups(ctx: RunContext, d, mode: str) -> tuple[np.ndarray | None, str]:
+    """The visual stages' grasp types: (S,) ``category/type`` group per sample (None: the data set's
+    ``category/grasp_label``) and the mode resolved (``auto``: labels when the data set has them).
+
+    ``learned`` takes every sample's grasp type from the unified category models (seed §5.4,
+    ``categorize/grasp_types.csv``; runs the categorisation first when it is not finished): ``type<k>``,
+    component k of its found category's model, under the data set's category (``category<c>`` without one).
+    """
+    if mode not in GRASP_TYPES:
+        raise UserError(f"visual_learning.grasp_types must be one of {GRASP_TYPES}, got {mode!r}")
+    if mode == "auto":
+        mode = "labels" if d.grasp_label is not None else "learned"
+    if mode == "labels":
+        if d.grasp_label is None:
+            raise UserError("visual_learning.grasp_types=labels: the data set has no grasp_label column "
+                            "(use visual_learning.grasp_types=learned)")
+        return None, mode
+    from graspnet_affordance.tasks.categorize import run_categorize
+
+    if not ctx.is_done("categorize"):
+        run_categorize(ctx)
+    path = ctx.stage_dir("categorize") / "grasp_types.csv"
+    with open(path, newline="", encoding="utf-8") as fh:
+        assigned = {r["sample_id"]: (r["category"], r["grasp_type"]) for r in csv.DictReader(fh)}
+    missing = [str(sid) for sid in d.sample_id if str(sid) not in assigned]
+    if missing:
+        raise UserError(f"{path}: no grasp type for {len(missing)} samples of this data set (first "
+                        f"{missing[0]!r}): rerun task=categorize on it")
+    found = [assigned[str(sid)] for sid in d.sample_id]
+    cats = d.category.astype(str) if d.category is not None else [f"category{c}" for c, _ in found]
+    return np.array([f"{c}/type{k}" for c, (_, k) in zip(cats, found, strict=True)]), mode
 
 
 def object_split(d, test_object: int) -> dict:
@@ -176,7 +213,8 @@ def run_visual_learning(ctx: RunContext) -> dict:
     if "img_obj_left" not in d.images or not (np.asarray(d.images["img_obj_left"]) != "").any():
         raise UserError("visual_learning needs an imaged data set (run add_images / data with images)")
     shadow = _shadow_model(d, s.pas)
-    dm = ImageDataModule(d, workers=min(8, os.cpu_count() or 1),
+    groups, mode = grasp_groups(ctx, d, str(ctx.cfg.visual_learning.get("grasp_types", "auto")))
+    dm = ImageDataModule(d, groups=groups, workers=min(8, os.cpu_count() or 1),
                          bandwidth_unidirectional=s.aspects.bandwidth_unidirectional,
                          bandwidth_symmetric=s.aspects.bandwidth_symmetric,
                          orientation_free=s.assessment.orientation_free)
@@ -185,7 +223,7 @@ def run_visual_learning(ctx: RunContext) -> dict:
     views = ViewSource(d, dm.region_boxes, s, shadow)
     bank = learn_bank(d, dm, views, {o for v in split.values() for o in v["train"]}, s, shadow)
     bank, sweep = filter_bank(ctx, dm, views, bank, {o for v in split.values() for o in v["val"]}, s)
-    summary = bank_summary(bank, split, s)
+    summary = {**bank_summary(bank, split, s), "grasp_types": mode}
     out = ctx.run_dir / STAGE
     bank.save(out / "bank.pt")
     atomic_write_json(out / "bank.json", summary)
@@ -249,5 +287,5 @@ def _figures(ctx: RunContext, views: ViewSource, bank: ShapeModelBank, sweep, me
     plots.save(fig, out / "model_counts.png")
 
 
-__all__ = ["run_visual_learning", "object_split", "learn_bank", "filter_bank", "bank_summary", "VisualSettings",
-           "ViewSource", "STAGE"]
+__all__ = ["run_visual_learning", "grasp_groups", "object_split", "learn_bank", "filter_bank", "bank_summary",
+           "VisualSettings", "ViewSource", "STAGE"]

@@ -131,3 +131,12 @@ def test_unified_model_recovers_planted_grasp_types(planted):
     from sklearn.metrics import adjusted_rand_score
 
     assert adjusted_rand_score(truth.numpy(), result.grasp_type.numpy()) > 0.8
+    # Any sample of a member, in its own frame, goes through that member's alignment: the training samples
+    # get the types the fit gave them, and new samples of a planted component agree with the planted one.
+    for k in range(3):
+        assert torch.equal(result.assign(k, p[k], q[k]), result.grasp_type[result.member == k])
+    fresh_p, fresh_q = objects[2].sample(200, generator=gen)
+    fresh = torch.cat([truth, objects[2].log_joint(fresh_p, fresh_q).argmax(-1)])
+    got = torch.cat([result.grasp_type, result.assign(2, fresh_p, fresh_q)])
+    assert adjusted_rand_score(fresh.numpy(), got.numpy()) > 0.8
+    assert result.alignments[0] is None and all(a.rotation.shape == (4,) for a in result.alignments[1:])

@@ -8,7 +8,8 @@ import torch
 
 from graspnet_affordance import geometry as G
 from graspnet_affordance.data.format import DatasetFormatError
-from graspnet_affordance.data.objects import CATEGORIES
+from graspnet_affordance.data.objects import DEFAULT_CATEGORIES as CATEGORIES
+from graspnet_affordance.data.objects import EXTRA_CATEGORIES, make_object
 from graspnet_affordance.data.synthetic import SyntheticSpec, generate, load_or_generate
 
 SMALL = dict(objects_per_category=2, samples_per_type=40)
@@ -56,7 +57,15 @@ def test_sensor_frames_differ_between_objects(data):
     assert off_diag.min() > np.radians(1.0)
 
 
-def test_symmetric_types_spread_about_axis_unidirectional_compact(data):
+@pytest.fixture(scope="module")
+def extra():
+    """The harder structures: nested (jar in jug), shared top (kettle, mug), objects 0.4 to 2.5 times their size."""
+    return generate(SyntheticSpec(categories=[*EXTRA_CATEGORIES, "mug"], size_spread=2.5, seed=5, **SMALL))
+
+
+@pytest.mark.parametrize("which", ["data", "extra"])
+def test_symmetric_types_spread_about_axis_unidirectional_compact(which, request):
+    data = request.getfixturevalue(which)
     checked = {"girdle": 0, "watson": 0}
     for obj in data.objects:
         meta = data.meta["synthetic"]["objects"][obj]["grasp_types"]
@@ -74,18 +83,49 @@ def test_symmetric_types_spread_about_axis_unidirectional_compact(data):
                 ang = torch.atan2(radial @ e2, radial @ e1)
                 resultant = torch.stack([ang.cos().mean(), ang.sin().mean()]).norm()
                 assert resultant < 0.5, (obj, label)
-                assert radial.norm(dim=1).std() < 0.02, (obj, label)
+                scale = data.meta["synthetic"]["objects"][obj]["params"].get("scale", 1.0)
+                assert radial.norm(dim=1).std() < 0.02 * scale, (obj, label)
                 # The hand's approach axis always points at the symmetry axis (the same
                 # point after the hand turns), so orientations are spread, not clustered.
                 spread = G.quat_angle(q[:, None], q[None]).max()
                 assert spread > np.radians(120), (obj, label)
                 checked["girdle"] += 1
             else:
-                assert (p - p.mean(0)).norm(dim=1).median() < 0.03, (obj, label)
-                qm = q[0]
-                assert G.quat_angle(q, qm).median() < np.radians(25), (obj, label)
+                scale = data.meta["synthetic"]["objects"][obj]["params"].get("scale", 1.0)
+                assert (p - p.mean(0)).norm(dim=1).median() < 0.03 * max(scale, 1.0), (obj, label)
+                # 7 degrees per axis-angle component: median angle to the mean about 11 degrees.
+                qm, _ = G.mean_orientation(q)
+                assert G.quat_angle(q, qm).median() < np.radians(20), (obj, label)
                 checked["watson"] += 1
-    assert checked["girdle"] > 10 and checked["watson"] > 10
+    assert checked["girdle"] > 4 and checked["watson"] > 4
+
+
+def test_nested_and_shared_categories(extra):
+    types = {c: set(extra.grasp_label[extra.category == c]) for c in (*EXTRA_CATEGORIES, "mug")}
+    assert types["jar"] < types["jug"] and types["mug"] < types["jug"]  # nested: a proper subset
+    assert types["kettle"] & types["mug"] == {"top"} and types["kettle"] - types["mug"]  # one shared type
+
+
+def test_size_spread_scales_whole_objects():
+    """With a spread the object is the category's own draw times one factor; without, nothing changes."""
+    for cat in CATEGORIES + EXTRA_CATEGORIES:
+        a = make_object(cat, np.random.default_rng(7))
+        b = make_object(cat, np.random.default_rng(7), size_spread=3.0)
+        s = b.params.pop("scale")
+        assert 1 / 3 <= s <= 3
+        for k, v in a.params.items():
+            assert b.params[k] == pytest.approx(s * v, rel=4 * np.finfo(float).eps)
+        for ta, tb in zip(a.grasp_types, b.grasp_types, strict=True):
+            np.testing.assert_allclose(tb.centre, s * ta.centre, rtol=4 * np.finfo(float).eps, atol=1e-300)
+            assert tb.reach == pytest.approx(s * ta.reach) and np.array_equal(tb.approach, ta.approach)
+        for pa, pb in zip(a.parts, b.parts, strict=True):
+            for key in ("radii", "heights", "size", "radius"):
+                if key in pa:
+                    np.testing.assert_allclose(pb[key], s * np.asarray(pa[key]), rtol=4 * np.finfo(float).eps)
+    assert SyntheticSpec(size_spread=1.0).digest() == SyntheticSpec().digest()
+    assert SyntheticSpec(size_spread=2.0).digest() != SyntheticSpec().digest()
+    with pytest.raises(ValueError, match="size_spread"):
+        SyntheticSpec(size_spread=0.5).validate()
 
 
 def test_grasp_centre_is_fixed_under_the_turn(data):

@@ -1,0 +1,120 @@
+"""Categorisation on a panel of harder generated data sets, for every edge rule (docs/categorize.md).
+
+The default data set cannot tell edge rules apart (every rule gives ARI 1.000 there). The panel's
+data sets are generated with the options that make categorisation hard (``data.synthetic.*``):
+nested categories (jar's grasp types are a subset of jug's, mug's of jug's), categories that share
+one grasp type (mug and kettle: the top), sizes beyond the alignment's scale range, 30 demonstrations
+per type, more pose noise, more objects per category. Each is categorised once by the CLI
+(``task=categorize``, poses only, fold 0, 9 training folds); every edge rule then reclusters the same
+L (HCS only), so the rules compare on identical alignments:
+
+    python experiments/categorize_panel.py --out outputs/panel            # runs what is not finished yet
+    python experiments/categorize_panel.py --out outputs/panel --default outputs/DATE/TIME
+
+``--default`` adds a finished run on the default data set as a row. Prints a Markdown table (ARI per
+data set and rule) and writes ``panel.json`` and ``panel.png`` (ARI against the ratio threshold).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from graspnet_affordance.artefacts import load_torch
+from graspnet_affordance.categorize import EdgeRule, adjusted_rand_index, edge_weights, modified_hcs
+from graspnet_affordance.data.format import read_dataset
+from graspnet_affordance.io import atomic_write_json
+
+PANEL = {
+    "nested": {"categories": "[jar,jug,mug,glass,bowl]", "seed": 11},
+    "shared": {"categories": "[mug,kettle,spatula,hammer,ball,jar]", "seed": 12},
+    "sizes": {"categories": "[jar,jug,mug,glass,wine_bottle]", "size_spread": 2.5, "seed": 13},
+    "sparse": {"categories": "[jar,jug,kettle,mug,glass]", "samples_per_type": 30, "seed": 14},
+    "noisy": {"categories": "[jar,jug,kettle,mug,spray_bottle]", "samples_per_type": 60, "position_noise": 0.016,
+              "orientation_noise_deg": 14.0, "seed": 15},
+    "many": {"categories": "[jar,jug,kettle,mug,detergent_bottle,glass]", "objects_per_category": 10, "seed": 16},
+}
+RATIO_GRID = np.round(np.arange(0.0, 0.71, 0.05), 2)
+RULES = ([EdgeRule("seed", 0.0), EdgeRule("relative", 0.0)] + [EdgeRule("ratio", float(t)) for t in RATIO_GRID[1:]]
+         + [EdgeRule("gap", t) for t in (1.0, 2.0, 4.0)])
+
+
+def run_set(name: str, options: dict, out: Path) -> Path:
+    """Categorise one panel data set with the CLI (skipped when its run is finished)."""
+    run = out / name
+    if (run / "categorize" / "done.json").exists():
+        return run
+    args = [sys.executable, "-m", "graspnet_affordance.cli", "task=categorize", "progress=false",
+            "protograsps.figures=false", "data.synthetic.views_per_type=0", f"hydra.run.dir={run}"]
+    args += [f"data.synthetic.{k}={v}" for k, v in options.items()]
+    print(f"{name}: {' '.join(args[3:])}", flush=True)
+    subprocess.run(args, check=True, env={**os.environ, "HYDRA_FULL_ERROR": "1"})
+    return run
+
+
+def rule_scores(run: Path) -> dict:
+    """ARI and cluster count of every rule on one finished run's L."""
+    saved = load_torch(run / "categorize" / "alignments.pt", "categorize")
+    data = read_dataset(run / "dataset") if (run / "dataset" / "samples.csv").exists() else None
+    if data is None:
+        source = json.loads((run / "dataset" / "source.json").read_text())
+        data = read_dataset(source["root"])
+    first = {o: c for o, c in zip(data.object_id[::-1], data.category[::-1])}
+    truth = np.array([first[o] for o in saved["objects"]])
+    scores = {}
+    for rule in RULES:
+        labels = modified_hcs(edge_weights(saved["L"], saved["reference"], rule), 0.0).labels
+        scores[str(rule)] = {"ari": adjusted_rand_index(truth, labels), "clusters": int(labels.max() + 1)}
+    return {"objects": len(truth), "categories": len(set(truth)), "rules": scores}
+
+
+def _figure(results: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    for name, r in results.items():
+        ax.plot(RATIO_GRID[1:], [r["rules"][f"ratio {t:g}"]["ari"] for t in RATIO_GRID[1:]], marker="o", ms=3,
+                label=f"{name} ({r['objects']} objects)")
+    ax.set_xlabel("ratio threshold t  (edge where m_ij > t)")
+    ax.set_ylabel("adjusted Rand index")
+    ax.set_ylim(0.0, 1.02)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    tmp = path.with_suffix(".tmp.png")
+    fig.savefig(tmp, dpi=120)
+    os.replace(tmp, path)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=Path("outputs/panel"))
+    ap.add_argument("--sets", nargs="*", default=list(PANEL), choices=list(PANEL))
+    ap.add_argument("--default", type=Path, help="a finished run (categorize stage) on the default data set")
+    a = ap.parse_args()
+    results = {name: rule_scores(run_set(name, PANEL[name], a.out)) for name in a.sets}
+    if a.default:
+        results["default"] = rule_scores(a.default)
+    shown = ["seed 0", "relative 0", "ratio 0.1", "ratio 0.2", "ratio 0.25", "ratio 0.3", "ratio 0.4", "ratio 0.5",
+             "gap 2"]
+    print("| data set | objects | categories | " + " | ".join(shown) + " |")
+    print("|---|---|---|" + "---|" * len(shown))
+    for name, r in results.items():
+        cells = [f"{r['rules'][k]['ari']:.3f} ({r['rules'][k]['clusters']})" for k in shown]
+        print(f"| {name} | {r['objects']} | {r['categories']} | " + " | ".join(cells) + " |")
+    atomic_write_json(a.out / "panel.json", results)
+    _figure(results, a.out / "panel.png")
+    print(f"wrote {a.out / 'panel.json'} and {a.out / 'panel.png'}")
+
+
+if __name__ == "__main__":
+    main()

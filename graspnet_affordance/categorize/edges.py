@@ -1,0 +1,78 @@
+"""Edge rules: from the pairwise L of Eq. 5.1 to the weighted graph that HCS cuts (§5.3).
+
+Every rule starts from ``s_ij = min(L_ij, L_ji)`` (Eq. 5.2), computed either on raw L or on
+L relative to a structureless reference (``relative_log_likelihood``: 0 means "no better than
+one Gaussian blob of the data's own size"), and returns a weighted adjacency m (n, n) in
+[0, 1] with an edge exactly where m > 0, so that ``modified_hcs(m, 0)`` clusters it.
+
+========== ============================================================ ====================
+rule       weight and edge                                               threshold's unit
+========== ============================================================ ====================
+seed       the seed's m_ij on raw L, edge where s_ij > t                 nats per sample
+relative   the seed's m_ij on relative L, edge where s_ij > t            nats per sample
+ratio      m_ij = max(s_ij, 0) / max(s_ii, s_jj) on relative L (the      none (0 to 1)
+           seed's own normalisation), edge where m_ij > t
+gap        exp(s_ij - max(s_ii, s_jj)), edge where the gap is under t    nats per sample
+========== ============================================================ ====================
+
+``seed`` is Eq. 5.2 with the seed's threshold 0; it depends on the units of the positions (a
+change of units shifts every L by one constant). ``relative`` and ``gap`` are invariant to
+that shift, ``ratio`` is also free of the scale of L: t is the share of the better self-fit's
+advantage over the blob that the pair must keep. That is what separates a nested category
+(one whose grasp types are a subset of another's): the subset's model explains the superset's
+handle grasps worse than a blob does per sample, but the superset's other grasps well enough
+that s_ij stays positive; its share of the self-fit is what falls (docs/categorize.md).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from .similarity import gap_adjacency, relative_log_likelihood, similarity_matrix, weighted_adjacency
+
+__all__ = ["EDGE_RULES", "EdgeRule", "edge_weights"]
+
+EDGE_RULES = ("seed", "relative", "ratio", "gap")
+
+
+@dataclass(frozen=True)
+class EdgeRule:
+    """One edge rule: ``name`` in ``EDGE_RULES`` and its threshold t (see the module's table)."""
+
+    name: str = "ratio"
+    threshold: float = 0.25
+
+    def __post_init__(self):
+        if self.name not in EDGE_RULES:
+            raise ValueError(f"edge rule: expected one of {EDGE_RULES}, got {self.name!r}")
+        if self.name == "ratio" and not 0.0 <= self.threshold < 1.0:
+            raise ValueError(f"edge rule 'ratio': threshold must be in [0, 1), got {self.threshold}")
+        if self.name == "gap" and self.threshold <= 0.0:
+            raise ValueError(f"edge rule 'gap': threshold must be > 0 nats per sample, got {self.threshold}")
+
+    def __str__(self) -> str:
+        return f"{self.name} {self.threshold:g}"
+
+
+def edge_weights(L: Tensor, reference: Tensor, rule: EdgeRule) -> Tensor:
+    """Weighted adjacency of a rule.
+
+    Args:
+        L: (n, n) mean log-density per sample, model i (row), data j (column).
+        reference: (n,) each object's reference mean log-density (``reference_log_density``).
+        rule: the edge rule.
+    Returns:
+        (n, n) symmetric weights in [0, 1], zero diagonal; an edge exactly where > 0.
+    """
+    if rule.name == "seed":
+        return weighted_adjacency(similarity_matrix(L), rule.threshold)
+    s = similarity_matrix(relative_log_likelihood(L, reference))
+    if rule.name == "relative":
+        return weighted_adjacency(s, rule.threshold)
+    if rule.name == "gap":
+        return gap_adjacency(s, rule.threshold)
+    m = weighted_adjacency(s, 0.0)
+    return torch.where(m > rule.threshold, m, torch.zeros_like(m))
