@@ -27,7 +27,15 @@ from pathlib import Path
 import numpy as np
 
 from graspnet_affordance.artefacts import load_torch
-from graspnet_affordance.categorize import EdgeRule, adjusted_rand_index, edge_weights, modified_hcs
+from graspnet_affordance.categorize import (
+    EdgeRule,
+    adjusted_rand_index,
+    edge_weights,
+    modified_hcs,
+    pad_samples,
+    reference_log_density,
+)
+from graspnet_affordance.data.datamodule import GraspDataModule
 from graspnet_affordance.data.format import read_dataset
 from graspnet_affordance.io import atomic_write_json
 
@@ -35,6 +43,9 @@ PANEL = {
     "nested": {"categories": "[jar,jug,mug,glass,bowl]", "seed": 11},
     "shared": {"categories": "[mug,kettle,spatula,hammer,ball,jar]", "seed": 12},
     "sizes": {"categories": "[jar,jug,mug,glass,wine_bottle]", "size_spread": 2.5, "seed": 13},
+    # The same data set, the alignment allowed scales in [0.2, 5] (pairwise size ratios reach 6.25 there).
+    "sizes_wide": {"categories": "[jar,jug,mug,glass,wine_bottle]", "size_spread": 2.5, "seed": 13,
+                   "+categorize.scale_bounds": "[0.2,5.0]"},
     "sparse": {"categories": "[jar,jug,kettle,mug,glass]", "samples_per_type": 30, "seed": 14},
     "noisy": {"categories": "[jar,jug,kettle,mug,spray_bottle]", "samples_per_type": 60, "position_noise": 0.016,
               "orientation_noise_deg": 14.0, "seed": 15},
@@ -52,7 +63,7 @@ def run_set(name: str, options: dict, out: Path) -> Path:
         return run
     args = [sys.executable, "-m", "graspnet_affordance.cli", "task=categorize", "progress=false",
             "protograsps.figures=false", "data.synthetic.views_per_type=0", f"hydra.run.dir={run}"]
-    args += [f"data.synthetic.{k}={v}" for k, v in options.items()]
+    args += [f"{k[1:]}={v}" if k.startswith("+") else f"data.synthetic.{k}={v}" for k, v in options.items()]
     print(f"{name}: {' '.join(args[3:])}", flush=True)
     subprocess.run(args, check=True, env={**os.environ, "HYDRA_FULL_ERROR": "1"})
     return run
@@ -67,6 +78,13 @@ def rule_scores(run: Path) -> dict:
         data = read_dataset(source["root"])
     first = {o: c for o, c in zip(data.object_id[::-1], data.category[::-1])}
     truth = np.array([first[o] for o in saved["objects"]])
+    if "reference" not in saved:  # runs from before the reference was stored: recomputed (default split)
+        dm = GraspDataModule(lambda: data)
+        dm.setup()
+        assert [o.object_id for o in dm.objects] == list(saved["objects"])
+        parts = [o.part("em_train") for o in dm.objects]
+        p, _, mask = pad_samples([a for a, _ in parts], [b for _, b in parts])
+        saved["reference"] = reference_log_density(p.double(), mask)
     scores = {}
     for rule in RULES:
         labels = modified_hcs(edge_weights(saved["L"], saved["reference"], rule), 0.0).labels

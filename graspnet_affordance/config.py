@@ -104,6 +104,7 @@ class CategorizeConfig:
     steps: int = 80
     lr: float = 0.08
     max_samples: Optional[int] = 64  # samples per object the alignment search sees (L uses all)
+    scale_bounds: list[float] = field(default_factory=lambda: [0.5, 2.0])  # the seed's s range per scale axis
     unified_zeta: float = ZETA_UNIFIED  # the seed's 13/5 ratio over the single-object zeta
 
 

@@ -241,7 +241,9 @@ def _jug(rng):
     hr = _u(rng, 0.3, 0.38) * h
     parts.append({"kind": "tube", "centre": [r, 0.0, 0.55 * h], "radius": hr, "tube": 0.009, "normal": [0, 1, 0],
                   "arc": [-90.0, 90.0], "name": "handle"})
-    types.append(_watson("handle", [r + 0.6 * hr, 0, 0.55 * h], -X, Z, 0.075))
+    # Held from the side through the loop (approach across the radial direction): a pose no side grasp of
+    # the jar takes, so the jar's model leaves these grasps unexplained.
+    types.append(_watson("handle", [r + 0.8 * hr, 0, 0.55 * h], -Y, Z, 0.075))
     return {**params, "handle_radius": hr}, parts, types
 
 
@@ -252,9 +254,10 @@ def _kettle(rng):
     parts = [{"kind": "revolve", "radii": [r, r, 0.6 * r], "heights": [0.0, 0.8 * h, h], "name": "body"},
              {"kind": "tube", "centre": [0.0, 0.0, h], "radius": arch, "tube": 0.008, "normal": [0, 1, 0],
               "arc": [0.0, 180.0], "name": "handle"}]
+    # The bail is held from the front with the thumb along it: neither the mug's top (from above) nor its
+    # handle grasp (thumb up, at half height) takes that pose.
     types = [_girdle("top", [0, 0, h + 0.01], -Z, X, 0.09),
-             _watson("bail", [0, 0, h + arch], -Z, X, 0.08),
-             _watson("side", [0, 0, 0.4 * h], -Y, Z, r + 0.06)]
+             _watson("bail", [0, 0, h + arch], Y, X, 0.08)]
     return {"radius": r, "height": h, "arch": arch}, parts, types
 
 

@@ -82,8 +82,11 @@ def _inputs(ctx: RunContext):
 
 
 def _aligner(cfg) -> ObjectAligner:
-    return ObjectAligner(n_starts=cfg.n_starts, steps=cfg.steps, explore_steps=cfg.explore_steps, keep=cfg.keep,
-                         lr=cfg.lr, max_samples=cfg.max_samples)
+    try:
+        return ObjectAligner(n_starts=cfg.n_starts, steps=cfg.steps, explore_steps=cfg.explore_steps, keep=cfg.keep,
+                             lr=cfg.lr, max_samples=cfg.max_samples, scale_bounds=tuple(cfg.scale_bounds))
+    except ValueError as e:
+        raise UserError(f"categorize: {e}") from None
 
 
 def _pairwise(ctx: RunContext, models, parts):
@@ -148,6 +151,7 @@ def _write(out, objects, L, reference, labels, alignment, unified_states, unifie
 def run_categorize(ctx: RunContext) -> dict:
     started = time.time()
     rule = edge_rule(ctx.cfg.categorize)
+    _aligner(ctx.cfg.categorize)  # bad search settings fail before the proto-grasps run
     dm, objects, models, parts = _inputs(ctx)
     L, reference, alignment, align_seconds = _pairwise(ctx, models, parts)
     m = edge_weights(L, reference, rule)
