@@ -51,7 +51,7 @@ PANEL = {
               "orientation_noise_deg": 14.0, "seed": 15},
     "many": {"categories": "[jar,jug,kettle,mug,detergent_bottle,glass]", "objects_per_category": 10, "seed": 16},
 }
-RATIO_GRID = np.round(np.arange(0.0, 0.71, 0.05), 2)
+RATIO_GRID = np.round(np.arange(0.0, 0.91, 0.05), 2)
 RULES = ([EdgeRule("seed", 0.0), EdgeRule("relative", 0.0)] + [EdgeRule("ratio", float(t)) for t in RATIO_GRID[1:]]
          + [EdgeRule("gap", t) for t in (1.0, 2.0, 4.0)])
 

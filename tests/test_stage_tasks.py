@@ -218,3 +218,24 @@ def test_visual_learning_with_shadow_suppression_saves_the_model_for_the_propose
     assert "no vision.shadow_model" in caplog.text
     bare = ShapeModelBank.load(tmp_path / "bare" / "visual_learning" / "bank.pt")
     assert bare.shadow_model is None and bare.colour_shadow() is None
+
+
+NESTED = ["data.synthetic.categories=[jar,jug]", "data.synthetic.objects_per_category=3",
+          "data.synthetic.samples_per_type=60", "protograsps.restarts=20", "protograsps.max_components=5",
+          "protograsps.figures=false", "progress=false", "data.synthetic.views_per_type=0", "data.synthetic.seed=3"]
+
+
+@pytest.mark.slow
+def test_nested_category_comes_out_as_its_own_cluster(tmp_path):
+    """Jars are grasped at the top and side, jugs at the top, side and handle: the jar's grasps are a subset of
+    the jug's. The default edge rule separates them; the earlier default (threshold 0 on relative L) merged them."""
+    from graspnet_affordance.artefacts import load_torch
+    from graspnet_affordance.categorize import EdgeRule, edge_weights, modified_hcs
+
+    ctx = RunContext(config(NESTED), tmp_path)
+    metrics = run_categorize(ctx)
+    ctx.close()
+    assert metrics["adjusted_rand_index"] == 1.0 and metrics["categories_found"] == 2
+    saved = load_torch(tmp_path / "categorize" / "alignments.pt", "categorize")
+    merged = modified_hcs(edge_weights(saved["L"], saved["reference"], EdgeRule("relative", 0.0)), 0.0).labels
+    assert len(set(merged.tolist())) == 1
