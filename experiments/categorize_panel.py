@@ -102,6 +102,7 @@ def _figure(results: dict, path: Path) -> None:
     for name, r in results.items():
         ax.plot(RATIO_GRID[1:], [r["rules"][f"ratio {t:g}"]["ari"] for t in RATIO_GRID[1:]], marker="o", ms=3,
                 label=f"{name} ({r['objects']} objects)")
+    ax.axvline(EdgeRule().threshold, color="k", lw=0.8, ls="--", label=f"default ({EdgeRule()})")
     ax.set_xlabel("ratio threshold t  (edge where m_ij > t)")
     ax.set_ylabel("adjusted Rand index")
     ax.set_ylim(0.0, 1.02)
@@ -122,8 +123,8 @@ def main() -> None:
     results = {name: rule_scores(run_set(name, PANEL[name], a.out)) for name in a.sets}
     if a.default:
         results["default"] = rule_scores(a.default)
-    shown = ["seed 0", "relative 0", "ratio 0.1", "ratio 0.2", "ratio 0.25", "ratio 0.3", "ratio 0.4", "ratio 0.5",
-             "gap 2"]
+    shown = ["seed 0", "relative 0", "ratio 0.5", "ratio 0.55", "ratio 0.6", "ratio 0.65", "ratio 0.7", "ratio 0.75",
+             "gap 1", "gap 2"]
     print("| data set | objects | categories | " + " | ".join(shown) + " |")
     print("|---|---|---|" + "---|" * len(shown))
     for name, r in results.items():

@@ -43,7 +43,7 @@ class EdgeRule:
     """One edge rule: ``name`` in ``EDGE_RULES`` and its threshold t (see the module's table)."""
 
     name: str = "ratio"
-    threshold: float = 0.25
+    threshold: float = 0.65
 
     def __post_init__(self):
         if self.name not in EDGE_RULES:
