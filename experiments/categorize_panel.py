@@ -93,25 +93,18 @@ def rule_scores(run: Path) -> dict:
 
 
 def _figure(results: dict, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from graspnet_affordance.plots import plt, save
 
     fig, ax = plt.subplots(figsize=(6.4, 4.0))
     for name, r in results.items():
         ax.plot(RATIO_GRID[1:], [r["rules"][f"ratio {t:g}"]["ari"] for t in RATIO_GRID[1:]], marker="o", ms=3,
                 label=f"{name} ({r['objects']} objects)")
     ax.axvline(EdgeRule().threshold, color="k", lw=0.8, ls="--", label=f"default ({EdgeRule()})")
-    ax.set_xlabel("ratio threshold t  (edge where m_ij > t)")
-    ax.set_ylabel("adjusted Rand index")
-    ax.set_ylim(0.0, 1.02)
+    ax.set(xlabel="ratio threshold t  (edge where m_ij > t)", ylabel="adjusted Rand index", ylim=(0.0, 1.02))
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
     fig.tight_layout()
-    tmp = path.with_suffix(".tmp.png")
-    fig.savefig(tmp, dpi=120)
-    os.replace(tmp, path)
+    save(fig, path)
 
 
 def main() -> None:
