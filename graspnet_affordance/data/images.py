@@ -249,6 +249,9 @@ def add_images(data: GraspDataset, root: str | os.PathLike, views_per_type: int 
         raise ValueError(f"no geometry in meta['synthetic']['objects'] for objects {missing[:5]}")
     imaged = select_views(data, views_per_type, seed)
     rows = np.flatnonzero(imaged)
+    if not len(rows):
+        raise ValueError(f"views_per_type={views_per_type}: no sample lies in the chosen views of the 10 x 12 "
+                         "protocol grid (too few samples per grasp type); raise views_per_type or samples_per_type")
     obj_pose, hand_pose = _object_poses(data, rows, objects_meta)
     scene = R.TableScene(seed=seed)
     labels = data.grasp_label if data.grasp_label is not None else np.full(len(data), "")

@@ -10,7 +10,7 @@ from graspnet_affordance import geometry as G
 from graspnet_affordance.data.format import DatasetFormatError
 from graspnet_affordance.data.objects import DEFAULT_CATEGORIES as CATEGORIES
 from graspnet_affordance.data.objects import EXTRA_CATEGORIES, make_object
-from graspnet_affordance.data.synthetic import SyntheticSpec, generate, load_or_generate
+from graspnet_affordance.data.synthetic import SyntheticSpec, generate, load_or_generate, write_synthetic
 
 SMALL = dict(objects_per_category=2, samples_per_type=40)
 
@@ -239,3 +239,9 @@ def test_a_killed_generation_leaves_nothing_behind(tmp_path):
     (stale / "samples.csv").write_text("sample_id\n")
     load_or_generate(spec, tmp_path)
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted([spec.digest(), f".{spec.digest()}.lock"])
+
+
+def test_views_that_no_sample_falls_in_are_a_clear_error(tmp_path):
+    spec = SyntheticSpec(categories=["jar"], objects_per_category=1, samples_per_type=8, views_per_type=1, seed=3)
+    with pytest.raises(ValueError, match="no sample lies in the chosen views"):
+        write_synthetic(spec, tmp_path / "d", progress=False)
