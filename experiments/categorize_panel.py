@@ -53,7 +53,7 @@ PANEL = {
 }
 RATIO_GRID = np.round(np.arange(0.0, 0.91, 0.05), 2)
 RULES = ([EdgeRule("seed", 0.0), EdgeRule("relative", 0.0)] + [EdgeRule("ratio", float(t)) for t in RATIO_GRID[1:]]
-         + [EdgeRule("gap", t) for t in (1.0, 2.0, 4.0)])
+         + [EdgeRule("gap", t) for t in (1.0, 2.0, 4.0)] + [EdgeRule("ratio_auto", 0.0)])
 
 
 def run_set(name: str, options: dict, out: Path) -> Path:
@@ -117,7 +117,7 @@ def main() -> None:
     if a.default:
         results["default"] = rule_scores(a.default)
     shown = ["seed 0", "relative 0", "ratio 0.5", "ratio 0.55", "ratio 0.6", "ratio 0.65", "ratio 0.7", "ratio 0.75",
-             "gap 1", "gap 2"]
+             "gap 1", "gap 2", "ratio_auto 0"]
     print("| data set | objects | categories | " + " | ".join(shown) + " |")
     print("|---|---|---|" + "---|" * len(shown))
     for name, r in results.items():

@@ -96,7 +96,7 @@ class ProtoGraspConfig:
 
 @dataclass
 class CategorizeConfig:
-    edge_rule: str = "ratio"  # seed | relative | ratio | gap (categorize.edges; calibrated on a panel, docs/categorize.md)
+    edge_rule: str = "ratio"  # seed, relative, ratio, gap, ratio_auto (categorize.edges; docs/categorize.md)
     threshold: float = 0.65  # the rule's threshold (ratio: a share in [0, 1); seed, relative, gap: nats per sample)
     n_starts: int = 32  # rotation-grid starts per pair (Algorithm 2)
     explore_steps: int = 20

@@ -11,7 +11,7 @@
 """
 
 from .align import Alignment, ObjectAligner, align_to_mixture, apply_alignment, mixture_log_prob_fn, stack_mixtures
-from .edges import EDGE_RULES, EdgeRule, edge_weights
+from .edges import EDGE_RULES, EdgeRule, edge_weights, largest_gap_threshold
 from .hcs import HCSResult, HCSStep, edge_connectivity, edge_cut, modified_hcs
 from .metrics import adjusted_rand_index, contingency_table, rand_index
 from .similarity import (
@@ -32,6 +32,7 @@ __all__ = [
     "EDGE_RULES",
     "EdgeRule",
     "edge_weights",
+    "largest_gap_threshold",
     "unified_category_models",
     "Alignment",
     "HCSResult",

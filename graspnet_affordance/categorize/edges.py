@@ -13,6 +13,9 @@ relative   the seed's m_ij on relative L, edge where s_ij > t            nats pe
 ratio      m_ij = max(s_ij, 0) / max(s_ii, s_jj) on relative L (the      none (0 to 1)
            seed's own normalisation), edge where m_ij > t
 gap        exp(s_ij - max(s_ii, s_jj)), edge where the gap is under t    nats per sample
+ratio_auto the ratio rule with t chosen from the data: the midpoint of    none (t is ignored)
+           the widest gap between consecutive sorted values of {0} and
+           the positive m_ij (``largest_gap_threshold``)
 ========== ============================================================ ====================
 
 ``seed`` is Eq. 5.2 with the seed's threshold 0; it depends on the units of the positions (a
@@ -33,9 +36,9 @@ from torch import Tensor
 
 from .similarity import gap_adjacency, relative_log_likelihood, similarity_matrix, weighted_adjacency
 
-__all__ = ["EDGE_RULES", "EdgeRule", "edge_weights"]
+__all__ = ["EDGE_RULES", "EdgeRule", "edge_weights", "largest_gap_threshold"]
 
-EDGE_RULES = ("seed", "relative", "ratio", "gap")
+EDGE_RULES = ("seed", "relative", "ratio", "gap", "ratio_auto")
 
 
 @dataclass(frozen=True)
@@ -75,4 +78,23 @@ def edge_weights(L: Tensor, reference: Tensor, rule: EdgeRule) -> Tensor:
     if rule.name == "gap":
         return gap_adjacency(s, rule.threshold)
     m = weighted_adjacency(s, 0.0)
-    return torch.where(m > rule.threshold, m, torch.zeros_like(m))
+    t = largest_gap_threshold(m) if rule.name == "ratio_auto" else rule.threshold
+    return torch.where(m > t, m, torch.zeros_like(m))
+
+
+def largest_gap_threshold(m: Tensor) -> float:
+    """The midpoint of the widest gap between consecutive sorted values of {0} and the positive m_ij (i < j).
+
+    Args:
+        m: (n, n) symmetric ratio weights (``edge_weights`` with the ratio rule at t = 0).
+    Returns:
+        t in [0, 1); 0 when no pair has a positive weight.
+    """
+    n = m.shape[-1]
+    iu = torch.triu_indices(n, n, 1, device=m.device)
+    v = m[iu[0], iu[1]]
+    v = torch.cat([v.new_zeros(1), v[v > 0].sort().values])
+    if len(v) < 2:
+        return 0.0
+    k = int(torch.argmax(v[1:] - v[:-1]))
+    return float(0.5 * (v[k] + v[k + 1]))

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from graspnet_affordance.categorize import EDGE_RULES, EdgeRule, edge_weights, modified_hcs
+from graspnet_affordance.categorize import EDGE_RULES, EdgeRule, edge_weights, largest_gap_threshold, modified_hcs
 
 
 def brute_force(L, ref, rule):
@@ -87,4 +87,18 @@ def test_bad_rules_are_refused():
         EdgeRule("ratio", 1.5)
     with pytest.raises(ValueError, match="> 0"):
         EdgeRule("gap", 0.0)
-    assert set(EDGE_RULES) == {"seed", "relative", "ratio", "gap"}
+    assert set(EDGE_RULES) == {"seed", "relative", "ratio", "gap", "ratio_auto"}
+
+
+def test_largest_gap_threshold_against_a_sorted_list():
+    rng = np.random.default_rng(2)
+    L = torch.tensor(rng.normal(0.0, 4.0, (8, 8)) + np.diag(np.full(8, 9.0)))
+    ref = torch.zeros(8)
+    m = edge_weights(L, ref, EdgeRule("ratio", 0.0))
+    values = sorted([0.0] + [float(m[i, j]) for i in range(8) for j in range(i + 1, 8) if m[i, j] > 0])
+    widths = [b - a for a, b in zip(values, values[1:])]
+    k = int(np.argmax(widths))
+    assert largest_gap_threshold(m) == pytest.approx(0.5 * (values[k] + values[k + 1]), abs=4 * np.finfo(float).eps)
+    auto = edge_weights(L, ref, EdgeRule("ratio_auto", 0.0))
+    assert torch.equal(auto, edge_weights(L, ref, EdgeRule("ratio", largest_gap_threshold(m))))
+    assert largest_gap_threshold(torch.zeros(4, 4)) == 0.0
