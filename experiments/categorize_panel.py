@@ -33,6 +33,7 @@ from graspnet_affordance.categorize import (
     edge_weights,
     modified_hcs,
     pad_samples,
+    rand_index,
     reference_log_density,
 )
 from graspnet_affordance.data.datamodule import GraspDataModule
@@ -44,6 +45,7 @@ PANEL = {
     "shared": {"categories": "[mug,kettle,spatula,hammer,ball,jar]", "seed": 12},
     "sizes": {"categories": "[jar,jug,mug,glass,wine_bottle]", "size_spread": 2.5, "seed": 13},
     # The same data set, the alignment allowed scales in [0.2, 5] (pairwise size ratios reach 6.25 there).
+    # Keys with a leading "+" are other CLI keys (not data.synthetic.*).
     "sizes_wide": {"categories": "[jar,jug,mug,glass,wine_bottle]", "size_spread": 2.5, "seed": 13,
                    "+categorize.scale_bounds": "[0.2,5.0]"},
     "sparse": {"categories": "[jar,jug,kettle,mug,glass]", "samples_per_type": 30, "seed": 14},
@@ -56,9 +58,11 @@ RULES = ([EdgeRule("seed", 0.0), EdgeRule("relative", 0.0)] + [EdgeRule("ratio",
          + [EdgeRule("gap", t) for t in (1.0, 2.0, 4.0)] + [EdgeRule("ratio_auto", 0.0)])
 
 
-def run_set(name: str, options: dict, out: Path) -> Path:
+def run_set(name: str, options: dict, out: Path, train_folds: int = 9) -> Path:
     """Categorise one panel data set with the CLI (skipped when its run is finished)."""
-    run = out / name
+    run = out / (name if train_folds == 9 else f"{name}_train{train_folds}")
+    if train_folds != 9:
+        options = {**options, "+data.n_train_folds": train_folds}
     if (run / "categorize" / "done.json").exists():
         return run
     args = [sys.executable, "-m", "graspnet_affordance.cli", "task=categorize", "progress=false",
@@ -88,7 +92,8 @@ def rule_scores(run: Path) -> dict:
     scores = {}
     for rule in RULES:
         labels = modified_hcs(edge_weights(saved["L"], saved["reference"], rule), 0.0).labels
-        scores[str(rule)] = {"ari": adjusted_rand_index(truth, labels), "clusters": int(labels.max() + 1)}
+        scores[str(rule)] = {"ari": adjusted_rand_index(truth, labels), "rand": rand_index(truth, labels),
+                             "clusters": int(labels.max() + 1)}
     return {"objects": len(truth), "categories": len(set(truth)), "rules": scores}
 
 
@@ -112,6 +117,8 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=Path("outputs/panel"))
     ap.add_argument("--sets", nargs="*", default=list(PANEL), choices=list(PANEL))
     ap.add_argument("--default", type=Path, help="a finished run (categorize stage) on the default data set")
+    ap.add_argument("--train-folds", nargs="*", type=int, default=[],
+                    help="Fig. 6.17 on the panel: also categorise with these numbers of training folds (1 to 8)")
     a = ap.parse_args()
     results = {name: rule_scores(run_set(name, PANEL[name], a.out)) for name in a.sets}
     if a.default:
@@ -126,6 +133,33 @@ def main() -> None:
     atomic_write_json(a.out / "panel.json", results)
     _figure(results, a.out / "panel.png")
     print(f"wrote {a.out / 'panel.json'} and {a.out / 'panel.png'}")
+    if a.train_folds:
+        _folds(a, results)
+
+
+def _folds(a, results: dict) -> None:
+    """Rand index and ARI of the default rule against the number of training folds, per panel set."""
+    from graspnet_affordance.plots import plt, save
+
+    rule = str(EdgeRule())
+    counts = sorted(set(a.train_folds) | {9})
+    curves = {name: {n: results[name]["rules"][rule] if n == 9 else
+                     rule_scores(run_set(name, PANEL[name], a.out, n))["rules"][rule] for n in counts}
+              for name in a.sets}
+    print(f"\n| data set ({rule}) | " + " | ".join(f"{n} folds" for n in counts) + " |")
+    print("|---|" + "---|" * len(counts))
+    for name, c in curves.items():
+        print(f"| {name} | " + " | ".join(f"{c[n]['ari']:.3f} / {c[n]['rand']:.3f}" for n in counts) + " |")
+    atomic_write_json(a.out / "panel_folds.json", curves)
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    for name, c in curves.items():
+        ax.plot(counts, [c[n]["ari"] for n in counts], marker="o", ms=3, label=name)
+    ax.set(xlabel="training folds", ylabel=f"adjusted Rand index ({rule})", ylim=(0.0, 1.02))
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    save(fig, a.out / "panel_folds.png")
+    print(f"wrote {a.out / 'panel_folds.json'} and {a.out / 'panel_folds.png'}")
 
 
 if __name__ == "__main__":
