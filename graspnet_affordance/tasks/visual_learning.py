@@ -104,6 +104,9 @@ def grasp_groups(ctx: RunContext, d, mode: str) -> tuple[np.ndarray | None, str]
 
 def object_split(d, test_object: int) -> dict:
     """Leave-one-object-out roles per category: ``{category: {"train", "val", "test"}}`` (object ids)."""
+    if d.category is None:
+        raise UserError("the visual stages split objects per category (leave one object out): the data set "
+                        "needs a category column")
     cats: dict = {}
     for o, c in zip(d.object_id, d.category, strict=True):
         cats.setdefault(str(c), set()).add(str(o))
