@@ -11,6 +11,7 @@ from hydra import compose, initialize_config_dir
 
 from graspnet_affordance.cli import CONF_DIR
 from graspnet_affordance.config import register_configs
+from graspnet_affordance.errors import UserError
 from graspnet_affordance.mixtures import PoseMixture
 from graspnet_affordance.tasks import RunContext
 from graspnet_affordance.tasks.categorize import run_categorize
@@ -82,6 +83,11 @@ def test_protograsps_then_categorize(tmp_path):
     truth = np.char.add(np.char.add(d.category.astype(str), "/"), d.grasp_label.astype(str))
     assert adjusted_rand_score(truth, groups) > 0.9
     assert grasp_groups(ctx, d, "auto") == (None, "labels")
+    unlabelled = dataclasses.replace(d, grasp_label=None)
+    auto, mode = grasp_groups(ctx, unlabelled, "auto")
+    assert mode == "learned" and np.array_equal(auto, groups)
+    with pytest.raises(UserError, match="no grasp_label column"):
+        grasp_groups(ctx, unlabelled, "labels")
     assert (out / "metrics.json").is_file() and list((tmp_path / "tensorboard").glob("events.*"))
 
 
