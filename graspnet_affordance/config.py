@@ -97,7 +97,9 @@ class ProtoGraspConfig:
 @dataclass
 class CategorizeConfig:
     edge_rule: str = "ratio"  # seed, relative, ratio, gap, ratio_auto (categorize.edges; docs/categorize.md)
-    threshold: float = 0.65  # the rule's threshold (ratio: a share in [0, 1); seed, relative, gap: nats per sample)
+    # The rule's threshold (ratio: a share in [0, 1); seed, relative, gap: nats per sample); None: the rule's own
+    # default (categorize.edges.DEFAULT_THRESHOLDS: ratio 0.65, seed and relative 0, gap 2)
+    threshold: Optional[float] = None
     n_starts: int = 32  # rotation-grid starts per pair (Algorithm 2)
     explore_steps: int = 20
     keep: int = 4

@@ -172,3 +172,49 @@ def test_evaluate_on_a_tiny_imaged_set(tmp_path):
     with pytest.raises(ValueError, match="no shape models"):
         proposer.propose(img["left"], img["right"], category="teapot")
     shutil.rmtree(tmp_path / "dataset")
+
+
+@pytest.mark.slow
+def test_learned_grasp_types_on_a_set_without_labels_or_generator_metadata(tmp_path):
+    """The visual stages and the evaluation on a directory data set that has neither grasp labels nor the
+    generator's block: the grasp types are the unified models' (visual_learning.grasp_types=auto)."""
+    import shutil
+
+    import yaml
+    from test_stage_tasks import config
+
+    from graspnet_affordance.tasks import RunContext
+    from graspnet_affordance.tasks.dataset import run_generate
+    from graspnet_affordance.tasks.evaluate import run_evaluate
+
+    small = ["data.synthetic.categories=[mug]", "data.synthetic.objects_per_category=3",
+             "data.synthetic.views_per_type=8", "data.synthetic.samples_per_type=60", "progress=false",
+             "protograsps.restarts=8", "protograsps.max_components=4", "protograsps.figures=false",
+             "categorize.n_starts=8", "categorize.steps=20", "visual_learning.figures=false",
+             "visual_learning.filtering.max_validation_images=4", "visual_learning.learning.min_fragments=1",
+             "visual_learning.filtering.kappa_threshold=-1", "evaluate.draws=2"]
+    gen = RunContext(config(small), tmp_path / "gen")
+    run_generate(gen)
+    gen.close()
+    root = tmp_path / "own"
+    shutil.copytree(tmp_path / "gen" / "dataset", root)
+    meta = yaml.safe_load((root / "dataset.yaml").read_text())
+    meta.pop("synthetic")
+    (root / "dataset.yaml").write_text(yaml.safe_dump(meta))
+    with open(root / "samples.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    with open(root / "samples.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, [k for k in rows[0] if k != "grasp_label"], lineterminator="\n", extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
+    ctx = RunContext(config([*small, "data=directory", f"data.root={root}"]), tmp_path / "run")
+    assert ctx.dataset().grasp_label is None
+    metrics = run_evaluate(ctx)  # runs protograsps, categorize and visual learning first
+    ctx.close()
+    bank = json.loads((tmp_path / "run" / "visual_learning" / "bank.json").read_text())
+    assert bank["grasp_types"] == "learned"
+    assert bank["per_grasp_type"] and all(g.startswith("mug/type0.") for g in bank["per_grasp_type"])
+    with open(tmp_path / "run" / "evaluate" / "images.csv") as fh:
+        views = list(csv.DictReader(fh))
+    assert len(views) == metrics["images"] > 0 and all(v["group"].startswith("mug/type0.") for v in views)
+    assert "mug" in metrics["categories"]

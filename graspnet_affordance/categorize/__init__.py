@@ -11,7 +11,7 @@
 """
 
 from .align import Alignment, ObjectAligner, align_to_mixture, apply_alignment, mixture_log_prob_fn, stack_mixtures
-from .edges import EDGE_RULES, EdgeRule, edge_weights, largest_gap_threshold
+from .edges import DEFAULT_THRESHOLDS, EDGE_RULES, EdgeRule, edge_weights, largest_gap_threshold, threshold_used
 from .hcs import HCSResult, HCSStep, edge_connectivity, edge_cut, modified_hcs
 from .metrics import adjusted_rand_index, contingency_table, rand_index
 from .similarity import (
@@ -33,6 +33,8 @@ __all__ = [
     "EdgeRule",
     "edge_weights",
     "largest_gap_threshold",
+    "threshold_used",
+    "DEFAULT_THRESHOLDS",
     "unified_category_models",
     "Alignment",
     "HCSResult",

@@ -12,7 +12,8 @@ seed       the seed's m_ij on raw L, edge where s_ij > t                 nats pe
 relative   the seed's m_ij on relative L, edge where s_ij > t            nats per sample
 ratio      m_ij = max(s_ij, 0) / max(s_ii, s_jj) on relative L (the      none (0 to 1)
            seed's own normalisation), edge where m_ij > t
-gap        exp(s_ij - max(s_ii, s_jj)), edge where the gap is under t    nats per sample
+gap        exp(s_ij - max(s_ii, s_jj)) on relative L, edge where the     nats per sample
+           gap is under t
 ratio_auto the ratio rule with t chosen from the data: the midpoint of    none (t is ignored)
            the widest gap between consecutive sorted values of {0} and
            the positive m_ij (``largest_gap_threshold``)
@@ -36,21 +37,30 @@ from torch import Tensor
 
 from .similarity import gap_adjacency, relative_log_likelihood, similarity_matrix, weighted_adjacency
 
-__all__ = ["EDGE_RULES", "EdgeRule", "edge_weights", "largest_gap_threshold"]
+__all__ = ["DEFAULT_THRESHOLDS", "EDGE_RULES", "EdgeRule", "edge_weights", "largest_gap_threshold", "threshold_used"]
 
 EDGE_RULES = ("seed", "relative", "ratio", "gap", "ratio_auto")
 
 
+# Each rule's own default threshold (the panel of docs/categorize.md): a rule chosen without a threshold never
+# inherits another rule's, whose unit differs.
+DEFAULT_THRESHOLDS = {"seed": 0.0, "relative": 0.0, "ratio": 0.65, "gap": 2.0, "ratio_auto": 0.0}
+
+
 @dataclass(frozen=True)
 class EdgeRule:
-    """One edge rule: ``name`` in ``EDGE_RULES`` and its threshold t (see the module's table)."""
+    """One edge rule: ``name`` in ``EDGE_RULES`` and its threshold t (see the module's table; None: the
+    rule's default, ``DEFAULT_THRESHOLDS``)."""
 
     name: str = "ratio"
-    threshold: float = 0.65
+    threshold: float | None = None
 
     def __post_init__(self):
         if self.name not in EDGE_RULES:
             raise ValueError(f"edge rule: expected one of {EDGE_RULES}, got {self.name!r}")
+        if self.threshold is None:
+            object.__setattr__(self, "threshold", DEFAULT_THRESHOLDS[self.name])
+        object.__setattr__(self, "threshold", float(self.threshold))
         if self.name == "ratio" and not 0.0 <= self.threshold < 1.0:
             raise ValueError(f"edge rule 'ratio': threshold must be in [0, 1), got {self.threshold}")
         if self.name == "gap" and self.threshold <= 0.0:
@@ -80,6 +90,14 @@ def edge_weights(L: Tensor, reference: Tensor, rule: EdgeRule) -> Tensor:
     m = weighted_adjacency(s, 0.0)
     t = largest_gap_threshold(m) if rule.name == "ratio_auto" else rule.threshold
     return torch.where(m > t, m, torch.zeros_like(m))
+
+
+def threshold_used(L: Tensor, reference: Tensor, rule: EdgeRule) -> float:
+    """The threshold the rule applies to these L: its own, or for ``ratio_auto`` the one found in the data."""
+    if rule.name != "ratio_auto":
+        return rule.threshold
+    s = similarity_matrix(relative_log_likelihood(L, reference))
+    return largest_gap_threshold(weighted_adjacency(s, 0.0))
 
 
 def largest_gap_threshold(m: Tensor) -> float:

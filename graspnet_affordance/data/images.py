@@ -453,6 +453,7 @@ class ImageDataModule(pl.LightningDataModule):
         direction, x_dir = camera_in_object(torch.as_tensor(d.obj_p[rows]), torch.as_tensor(d.obj_q[rows]),
                                             torch.zeros(len(rows), 3, dtype=fq.dtype), fq)
         self.vocabulary, gidx = np.unique(groups, return_inverse=True)
+        self.group_index = gidx  # (S,) each sample's entry of the vocabulary
         cl = cluster_aspects(direction, x_dir, torch.as_tensor(gidx[rows]), torch.as_tensor(sym[rows]),
                              torch.as_tensor(axis[rows]), *self.bandwidths).numpy()
         self.aspect_cluster = np.full(S, -1)

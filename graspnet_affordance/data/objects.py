@@ -285,11 +285,12 @@ CATEGORIES = {
 
 
 _LENGTHS = ("radii", "heights", "centre", "size", "start", "end", "radius", "tube")
+_RATIOS = ("taper",)  # shape parameters without a unit: unchanged by scaling
 
 
 def _scaled(params: dict, parts: list, types: list, s: float):
     """The object uniformly scaled by s: its parameters, solids and grasp places (hand reach included)."""
-    params = {k: v * s for k, v in params.items()}
+    params = {k: v if k in _RATIOS else v * s for k, v in params.items()}
     parts = [{k: (np.asarray(v, float) * s).tolist() if k in _LENGTHS else v for k, v in p.items()} for p in parts]
     types = [GraspType(**{**t.__dict__, "centre": t.centre * s, "reach": t.reach * s,
                           "axis_point": None if t.axis_point is None else t.axis_point * s}) for t in types]

@@ -74,10 +74,10 @@ _SHAPES = {
 }
 
 
-def _pad(seqs: list[Tensor], dtype: torch.dtype, fill: float = 0.0) -> tuple[Tensor, Tensor]:
-    """Ragged (n_i, ...) -> (M, max n, ...) and mask (M, max n)."""
+def _pad(seqs: list[Tensor], dtype: torch.dtype, fill: float = 0.0, tail: tuple = ()) -> tuple[Tensor, Tensor]:
+    """Ragged (n_i, *tail) -> (M, max n, *tail) and mask (M, max n); ``tail`` gives the shape when M = 0."""
     n = max([len(s) for s in seqs] + [0])
-    tail = seqs[0].shape[1:] if seqs else ()
+    tail = seqs[0].shape[1:] if seqs else tail
     out = torch.full((len(seqs), n, *tail), fill, dtype=dtype)
     mask = torch.zeros(len(seqs), n, dtype=torch.bool)
     for i, s in enumerate(seqs):  # copying ragged records once into the padded layout
@@ -168,9 +168,9 @@ class ShapeModelBank:
         M = len(models)
         if not all(len(x) == M for x in (group, cluster, rows, hand_q, girdle)):
             raise ValueError("from_models: one group, cluster, rows, hand_q and girdle entry per model")
-        pts, pmask = _pad([m.points for m in models], dtype)
+        pts, pmask = _pad([m.points for m in models], dtype, tail=(2,))
         ori, _ = _pad([m.orientation for m in models], dtype)
-        ppos, qmask = _pad([m.part_pos for m in models], dtype)
+        ppos, qmask = _pad([m.part_pos for m in models], dtype, tail=(2,))
         K = pts.shape[1]
         rank = torch.tensor([m.deformation_basis.shape[1] for m in models], dtype=torch.long)
         dmean = torch.zeros(M, 6 + 2 * K, dtype=dtype)
@@ -180,7 +180,7 @@ class ShapeModelBank:
             dmean[i, :n] = m.deformation_mean.to(dtype)
             dbasis[i, :n, : m.deformation_basis.shape[1]] = m.deformation_basis.to(dtype)
         energy, _ = _pad([m.energy for m in models], dtype, float("nan"))
-        q, qm = _pad(list(hand_q), torch.float64)
+        q, qm = _pad(list(hand_q), torch.float64, tail=(4,))
         vec = lambda xs, dt=dtype: torch.tensor(xs, dtype=dt)  # noqa: E731
         ones = torch.ones(M, dtype=torch.bool)
         return cls(

@@ -33,6 +33,7 @@ from graspnet_affordance.categorize import (
     rand_index,
     reference_log_density,
     stack_mixtures,
+    threshold_used,
     unified_category_models,
 )
 from graspnet_affordance.data.datamodule import GraspDataModule
@@ -56,7 +57,7 @@ def _csv(header, rows) -> str:
 def edge_rule(cfg) -> EdgeRule:
     """The configured edge rule; a bad name or threshold is a one-line error."""
     try:
-        return EdgeRule(cfg.edge_rule, float(cfg.threshold))
+        return EdgeRule(cfg.edge_rule, None if cfg.threshold is None else float(cfg.threshold))
     except ValueError as e:
         raise UserError(f"categorize.edge_rule / categorize.threshold: {e}") from None
 
@@ -158,7 +159,7 @@ def run_categorize(ctx: RunContext) -> dict:
     hcs = modified_hcs(m, 0.0)
     labels = hcs.labels
     metrics = {"objects": len(objects), "categories_found": int(labels.max() + 1), "align_seconds": align_seconds,
-               "edge_rule": rule.name, "threshold": rule.threshold}
+               "edge_rule": rule.name, "threshold": threshold_used(L, reference, rule)}
     truth = None
     if dm.dataset.category is not None:
         truth = np.array([o.category for o in dm.objects])

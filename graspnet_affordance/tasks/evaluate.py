@@ -63,16 +63,17 @@ def stereo_disparity_range(d) -> tuple[float, float] | None:
     return None if disp is None else (float(disp[0]), float(disp[1]))
 
 
-def evaluate_view(proposer, d, gt, r: int, rng, draws: int, disparity, assessment: AssessmentConfig) -> dict:
-    """One test view: its ranked stereo hypotheses assessed (Top N), and the random baselines of its top 1."""
+def evaluate_view(proposer, d, gt, r: int, rng, draws: int, disparity, assessment: AssessmentConfig,
+                  group: str) -> dict:
+    """One test view: its ranked stereo hypotheses assessed (Top N), and the random baselines of its top 1;
+    ``group`` is the view's grasp type as the bank names them (``category/label`` or a learned type)."""
     img = {s: read_view(d, f"img_obj_{s}", r) for s in ("left", "right")}
     bg = {s: read_view(d, f"img_bg_{s}", r) for s in ("left", "right")}
     cat = str(d.category[r])
     hyps = proposer.propose(img["left"], img["right"], bg["left"], bg["right"], category=cat) \
         if cat in proposer.categories else []  # a category without models: no match
     hyps = [h for h in hyps if h.box_right is not None]
-    rec = {"row": r, "sample_id": str(d.sample_id[r]), "category": cat, "group": f"{cat}/{d.grasp_label[r]}",
-           "hypotheses": len(hyps)}
+    rec = {"row": r, "sample_id": str(d.sample_id[r]), "category": cat, "group": group, "hypotheses": len(hyps)}
     if not hyps:
         return rec
     boxes = np.stack([np.stack([h.box_left, h.box_right]) for h in hyps])
@@ -116,6 +117,7 @@ def run_evaluate(ctx: RunContext) -> dict:
     if not ctx.is_done(VL):
         run_visual_learning(ctx)
     d = ctx.dataset()
+    split = object_split(d, int(ctx.cfg.data.get("test_object", 0)))
     proposer = GraspProposer.from_run(ctx.stage_dir(VL).parent, camera=d.camera,
                                       config=to_record(ProposerConfig, opts.get("proposer")))
     # The grasp types the bank was learned with (older banks: the data set's labels).
@@ -124,14 +126,14 @@ def run_evaluate(ctx: RunContext) -> dict:
     dm = ImageDataModule(d, groups=groups, workers=min(8, os.cpu_count() or 1),
                          orientation_free=assessment.orientation_free)
     dm.setup()
-    split = object_split(d, int(ctx.cfg.data.get("test_object", 0)))
     index = {int(r): k for k, r in enumerate(dm.test_rows)}
     rng = np.random.default_rng(int(ctx.cfg.get("seed", 0)))
     disparity = stereo_disparity_range(d)
     if disparity is None:
         log.warning("evaluate: the rig is not rectified; no random-boxes-with-stereo baseline")
+    names = dm.vocabulary[dm.group_index]
     per_image = [evaluate_view(proposer, d, dm.ground_truth(index[r]), r, rng, int(opts.get("draws", 20)), disparity,
-                               assessment)
+                               assessment, str(names[r]))
                  for r in progress(test_views(d, dm, split, int(opts.get("max_images", 0))), "evaluate: test images",
                                    bool(ctx.cfg.get("progress", True)))]
     metrics = {"split": split, "settings": {"evaluate": {k: opts.get(k) for k in ("draws", "max_images")},

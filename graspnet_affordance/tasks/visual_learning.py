@@ -74,17 +74,19 @@ def grasp_groups(ctx: RunContext, d, mode: str) -> tuple[np.ndarray | None, str]
     ``category/grasp_label``) and the mode resolved (``auto``: labels when the data set has them).
 
     ``learned`` takes every sample's grasp type from the unified category models (seed §5.4,
-    ``categorize/grasp_types.csv``; runs the categorisation first when it is not finished): ``type<k>``,
-    component k of its found category's model, under the data set's category (``category<c>`` without one).
+    ``categorize/grasp_types.csv``; runs the categorisation first when it is not finished): ``type<c>.<k>``,
+    component k of found category c's model, under the data set's category (``category<c>`` without one).
+    A label column with empty cells counts as absent.
     """
     if mode not in GRASP_TYPES:
         raise UserError(f"visual_learning.grasp_types must be one of {GRASP_TYPES}, got {mode!r}")
+    labelled = d.grasp_label is not None and bool((np.asarray(d.grasp_label).astype(str) != "").all())
     if mode == "auto":
-        mode = "labels" if d.grasp_label is not None else "learned"
+        mode = "labels" if labelled else "learned"
     if mode == "labels":
-        if d.grasp_label is None:
-            raise UserError("visual_learning.grasp_types=labels: the data set has no grasp_label column "
-                            "(use visual_learning.grasp_types=learned)")
+        if not labelled:
+            raise UserError("visual_learning.grasp_types=labels: the data set has no grasp_label column, or "
+                            "empty cells in it (use visual_learning.grasp_types=learned)")
         return None, mode
     from graspnet_affordance.tasks.categorize import run_categorize
 
@@ -99,7 +101,8 @@ def grasp_groups(ctx: RunContext, d, mode: str) -> tuple[np.ndarray | None, str]
                         f"{missing[0]!r}): rerun task=categorize on it")
     found = [assigned[str(sid)] for sid in d.sample_id]
     cats = d.category.astype(str) if d.category is not None else [f"category{c}" for c, _ in found]
-    return np.array([f"{c}/type{k}" for c, (_, k) in zip(cats, found, strict=True)]), mode
+    # Type k of found category c: a category the clustering split keeps its parts' types apart.
+    return np.array([f"{name}/type{c}.{k}" for name, (c, k) in zip(cats, found, strict=True)]), mode
 
 
 def object_split(d, test_object: int) -> dict:
@@ -215,6 +218,7 @@ def run_visual_learning(ctx: RunContext) -> dict:
     d = ctx.dataset()
     if "img_obj_left" not in d.images or not (np.asarray(d.images["img_obj_left"]) != "").any():
         raise UserError("visual_learning needs an imaged data set (run add_images / data with images)")
+    split = object_split(d, int(ctx.cfg.data.get("test_object", 0)))
     shadow = _shadow_model(d, s.pas)
     groups, mode = grasp_groups(ctx, d, str(ctx.cfg.visual_learning.get("grasp_types", "auto")))
     dm = ImageDataModule(d, groups=groups, workers=min(8, os.cpu_count() or 1),
@@ -222,7 +226,6 @@ def run_visual_learning(ctx: RunContext) -> dict:
                          bandwidth_symmetric=s.aspects.bandwidth_symmetric,
                          orientation_free=s.assessment.orientation_free)
     dm.setup()
-    split = object_split(d, int(ctx.cfg.data.get("test_object", 0)))
     views = ViewSource(d, dm.region_boxes, s, shadow)
     bank = learn_bank(d, dm, views, {o for v in split.values() for o in v["train"]}, s, shadow)
     bank, sweep = filter_bank(ctx, dm, views, bank, {o for v in split.values() for o in v["val"]}, s)

@@ -136,7 +136,6 @@ def test_unified_model_recovers_planted_grasp_types(planted):
     for k in range(3):
         assert torch.equal(result.assign(k, p[k], q[k]), result.grasp_type[result.member == k])
     fresh_p, fresh_q = objects[2].sample(200, generator=gen)
-    fresh = torch.cat([truth, objects[2].log_joint(fresh_p, fresh_q).argmax(-1)])
-    got = torch.cat([result.grasp_type, result.assign(2, fresh_p, fresh_q)])
-    assert adjusted_rand_score(fresh.numpy(), got.numpy()) > 0.8
+    fresh = objects[2].log_joint(fresh_p, fresh_q).argmax(-1)
+    assert adjusted_rand_score(fresh.numpy(), result.assign(2, fresh_p, fresh_q).numpy()) > 0.8
     assert result.alignments[0] is None and all(a.rotation.shape == (4,) for a in result.alignments[1:])

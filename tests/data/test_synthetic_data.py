@@ -113,16 +113,17 @@ def test_size_spread_scales_whole_objects():
         b = make_object(cat, np.random.default_rng(7), size_spread=3.0)
         s = b.params.pop("scale")
         assert 1 / 3 <= s <= 3
-        for k, v in a.params.items():
-            assert b.params[k] == pytest.approx(s * v, rel=4 * np.finfo(float).eps)
+        for k, v in a.params.items():  # lengths scale, the glass's taper (a ratio) does not
+            assert b.params[k] == pytest.approx(v if k == "taper" else s * v, rel=4 * np.finfo(float).eps)
         for ta, tb in zip(a.grasp_types, b.grasp_types, strict=True):
             np.testing.assert_allclose(tb.centre, s * ta.centre, rtol=4 * np.finfo(float).eps, atol=1e-300)
             assert tb.reach == pytest.approx(s * ta.reach) and np.array_equal(tb.approach, ta.approach)
         for pa, pb in zip(a.parts, b.parts, strict=True):
-            for key in ("radii", "heights", "size", "radius"):
+            for key in ("radii", "heights", "size", "radius", "centre", "start", "end", "tube"):
                 if key in pa:
                     np.testing.assert_allclose(pb[key], s * np.asarray(pa[key]), rtol=4 * np.finfo(float).eps)
-    assert SyntheticSpec(size_spread=1.0).digest() == SyntheticSpec().digest()
+    # The default data set's digest (its cache key and name) is the one it had before the option existed.
+    assert SyntheticSpec().digest() == SyntheticSpec(size_spread=1.0).digest() == "f19ab90a7996781c"
     assert SyntheticSpec(size_spread=2.0).digest() != SyntheticSpec().digest()
     with pytest.raises(ValueError, match="size_spread"):
         SyntheticSpec(size_spread=0.5).validate()

@@ -131,3 +131,11 @@ def test_to_converts_floating_tensors_and_keeps_the_rest():
     assert f32.device == torch.device("cpu")
     if torch.cuda.is_available():
         assert bank.to("cuda").points.is_cuda
+
+
+def test_an_empty_bank_has_its_shapes_and_round_trips(tmp_path):
+    """No model learned (a tiny data set): the bank is empty, not malformed, and saves and loads."""
+    empty = ShapeModelBank.from_models([], [], [], [], [], [], {})
+    assert len(empty) == 0 and empty.points.shape == (0, 0, 2) and empty.hand_q.shape == (0, 0, 4)
+    empty.save(tmp_path / "bank.pt")
+    assert len(ShapeModelBank.load(tmp_path / "bank.pt")) == 0
