@@ -46,6 +46,7 @@ def to_record(record: type[R], node: DictConfig | dict | None) -> R:
 PASNode, AspectNode, LearningNode = _node(D.PASConfig), _node(D.AspectConfig), _node(D.LearningConfig)
 DetectionNode, FilterNode = _node(D.DetectionConfig), _node(D.FilterConfig)
 AssessmentNode, ProposerNode = _node(D.AssessmentConfig), _node(D.ProposerConfig)
+WindowNode = _node(D.WindowConfig)
 
 
 @dataclass
@@ -119,6 +120,7 @@ class VisualLearningConfig:
     learning: LearningNode = field(default_factory=LearningNode)  # codebooks and shape models
     detection: DetectionNode = field(default_factory=DetectionNode)  # matching in an image (step II and test time)
     filtering: FilterNode = field(default_factory=FilterNode)  # step II: validation images, criterion, threshold
+    windows: WindowNode = field(default_factory=WindowNode)  # sliding-window SVMs (detection.hypotheses=window)
     # What a grasp type is for the visual stages: labels (the data set's grasp_label column), learned (the unified
     # category models' assignment, categorize/grasp_types.csv), auto (labels when the data set has them)
     grasp_types: str = "auto"

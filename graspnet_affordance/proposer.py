@@ -3,14 +3,22 @@
 For a stereo pair (left, right images; optionally their background images, which
 suppresses everything but the object as the seed assumes the foreground is known,
 and a category restriction, the seed's match-within-class), every shape model of the
-bank is matched in the left image (Hough seeds and TPS-RPM; all models sharing a
-codebook in one batched call), then in the right image from seeds on the left match's
-epipolar line at the disparities of ``depth_range`` (a rectified rig; otherwise the
-right image is matched on its own). Matches whose left score exceeds the model's
-threshold t* are kept, and each becomes a :class:`GraspHypothesis`:
+bank is matched (Hough or sliding-window seeds and TPS-RPM; all models sharing a
+codebook in one batched call) in one of two ways (``ProposerConfig.stereo``):
+
+* ``independent``: in the left image, then in the right image from seeds on the left
+  match's epipolar line at the disparities of the workspace's depth range (a rectified
+  rig; otherwise the right image is matched on its own); ranked by the left score;
+* ``joint`` (seed §7.3.1, Algorithm 8): both images' seeds paired by Eq. 7.3, each pair
+  matched in both images at once, ranked by the pair's score (left + right - Wepi x the
+  epipolar error of the matched model points).
+
+Matches whose left score exceeds the model's threshold t* (chosen on single-image
+matches of the validation views) are kept, and each becomes a :class:`GraspHypothesis`:
 
 * grasp type (``group`` = ``category/grasp type``) and its aspect cluster;
-* score (the left match's) and the grasp-region boxes in both images;
+* score (what it is ranked by; ``left_score``, ``right_score`` each image's) and the
+  grasp-region boxes in both images;
 * the 3-D grasp location: the two box centres triangulated with the rig's P matrices
   (left camera frame, the data set's units); a right match whose centre does not reproject
   with the left one within ``epipolar_tolerance`` pixels (it breaks the stereo constraint) is
@@ -41,7 +49,14 @@ import torch
 from graspnet_affordance import geometry as G
 from graspnet_affordance.assessment import project_to_girdle
 from graspnet_affordance.data.format import Camera, camera_from_yaml, read_camera
-from graspnet_affordance.detection import DetectionConfig, ProposerConfig, ShapeModelBank, image_pas, match_bank
+from graspnet_affordance.detection import (
+    DetectionConfig,
+    ProposerConfig,
+    ShapeModelBank,
+    image_pas,
+    match_bank,
+    match_bank_stereo,
+)
 from graspnet_affordance.geometry import mean_orientation
 from graspnet_affordance.vision.contact import read_rgb
 
@@ -66,6 +81,7 @@ class GraspHypothesis:
     girdle: bool
     axes: np.ndarray | None = None
     right_score: float = float("nan")
+    left_score: float = float("nan")
     extra: dict = field(default_factory=dict)
 
 
@@ -205,8 +221,11 @@ class GraspProposer:
             threshold: match in the right image only the models whose left score is above it: a number,
                 ``"model"`` (each model's own t*; what :meth:`propose` keeps), or None (every model).
         Returns:
-            ids (M,) model indices; score (M, 2) left/right (-inf: no hypothesis, or not matched in the
-            right image); box (M, 2, 4) (NaN where not matched in the right image).
+            ids (M,) model indices; score (M, 3): left, right (-inf: no hypothesis, or not matched in the
+            right image) and what hypotheses are ranked by (the left score; with ``config.stereo="joint"``
+            the pair's score, left + right - Wepi x epipolar error); box (M, 2, 4) (NaN where not matched
+            in the right image). With ``stereo="joint"`` every model is matched in both images at once and
+            ``threshold`` is not used.
         """
         left, right = self._checked(left, right, background_left, background_right)
         self._categories(category)  # before the (slower) PAS extraction
@@ -228,33 +247,57 @@ class GraspProposer:
         if isinstance(threshold, str) and threshold != "model":
             raise ValueError(f"threshold: a number, 'model' or None, got {threshold!r}")
         shifts = self._disparities()
+        joint = self.config.stereo == "joint" and right is not None
+        if joint and shifts is None:
+            raise ValueError("stereo=joint pairs left and right hypotheses along horizontal epipolar lines: it needs "
+                             "the camera of a rectified rig (or stereo=independent)")
         ids, scores, boxes = [], [], []
         for c in cats:
             idx = self._by_category[c]
             sub = self.bank.select(idx)
-            lm = match_bank(sub, left, self.detection)
-            go = torch.isfinite(lm.score)
-            if threshold is not None:
-                t = sub.threshold.to(lm.score.dtype) if threshold == "model" else torch.full_like(lm.score,
-                                                                                                  float(threshold))
-                go &= lm.score > t
-            r_score = torch.full_like(lm.score, -np.inf)
-            r_box = torch.full_like(lm.box, np.nan)
-            if bool(go.any()) and right is not None:
-                sel = sub.select(go)
-                if shifts is None:  # no rectified rig: the right image on its own
-                    rm = match_bank(sel, right, self.detection)
-                else:  # stereo: seeds on the left match's epipolar line, over the workspace's disparities
-                    centre = lm.seed_centre[go, None, :] - torch.stack([shifts, torch.zeros_like(shifts)], -1)[None]
-                    rm = match_bank(sel, right, self.detection,
-                                    seeds=(centre, lm.seed_scale[go, None].expand(-1, len(shifts))))
-                r_score[go], r_box[go] = rm.score, rm.box
+            if joint:
+                score, box = self._match_joint(sub, left, right, shifts)
+            else:
+                score, box = self._match_independent(sub, left, right, shifts, threshold)
             ids += idx
-            scores.append(torch.stack([lm.score, r_score], 1))
-            boxes.append(torch.stack([lm.box, r_box], 1))
+            scores.append(score)
+            boxes.append(box)
         if not ids:
-            return torch.zeros(0, dtype=torch.long), torch.zeros(0, 2, dtype=torch.float64), torch.zeros(0, 2, 4)
+            return torch.zeros(0, dtype=torch.long), torch.zeros(0, 3, dtype=torch.float64), torch.zeros(0, 2, 4)
         return torch.tensor(ids), torch.cat(scores), torch.cat(boxes)
+
+    def _match_independent(self, sub: ShapeModelBank, left, right, shifts, threshold):
+        """The left image alone, then the right one from seeds on the left match's epipolar line."""
+        lm = match_bank(sub, left, self.detection)
+        go = torch.isfinite(lm.score)
+        if threshold is not None:
+            t = sub.threshold.to(lm.score.dtype) if threshold == "model" else torch.full_like(lm.score,
+                                                                                              float(threshold))
+            go &= lm.score > t
+        r_score = torch.full_like(lm.score, -np.inf)
+        r_box = torch.full_like(lm.box, np.nan)
+        if bool(go.any()) and right is not None:
+            sel = sub.select(go)
+            if shifts is None:  # no rectified rig: the right image on its own
+                rm = match_bank(sel, right, self.detection)
+            else:  # stereo: seeds on the left match's epipolar line, over the workspace's disparities
+                centre = lm.seed_centre[go, None, :] - torch.stack([shifts, torch.zeros_like(shifts)], -1)[None]
+                rm = match_bank(sel, right, self.detection,
+                                seeds=(centre, lm.seed_scale[go, None].expand(-1, len(shifts))))
+            r_score[go], r_box[go] = rm.score, rm.box
+        return torch.stack([lm.score, r_score, lm.score], 1), torch.stack([lm.box, r_box], 1)
+
+    def _match_joint(self, sub: ShapeModelBank, left, right, shifts):
+        """Both images' hypotheses paired by Eq. 7.3, each pair matched by Algorithm 8."""
+        c = self.config
+        slack = 0.5 * float(shifts[-1] - shifts[0]) + 1.0  # a hypothesis grid's step beyond the depth range
+        sm = match_bank_stereo(sub, left, right, self.detection, disparity=(float(shifts[0]) - slack,
+                                                                            float(shifts[-1]) + slack),
+                               pair_sigma=c.pair_sigma, epipolar_weight=c.epipolar_weight)
+        ok = torch.isfinite(sm.score)
+        r_box = torch.where(ok[:, None], sm.right.box, torch.full_like(sm.right.box, np.nan))
+        r_score = torch.where(ok, sm.right.score, torch.full_like(sm.right.score, -np.inf))
+        return torch.stack([sm.left.score, r_score, sm.score], 1), torch.stack([sm.left.box, r_box], 1)
 
     def propose(self, left, right, background_left=None, background_right=None, category: str | None = None,
                 current_q=None, threshold: float | None = None) -> list[GraspHypothesis]:
@@ -277,7 +320,7 @@ class GraspProposer:
                                                                                         dtype=score.dtype)
         keep = torch.isfinite(score[:, 0]) & (score[:, 0] > t)
         ids, score, box = ids[keep], score[keep], box[keep]
-        order = torch.argsort(score[:, 0], descending=True)
+        order = torch.argsort(score[:, 2], descending=True)
         ids, score, box = ids[order], score[order], box[order]
         location, stereo_ok = self._locate(box, torch.isfinite(score[:, 1]))
         q = self.mean_q[ids]
@@ -293,11 +336,12 @@ class GraspProposer:
             girdle, right_ok = bool(b.girdle[i]), bool(stereo_ok[k])
             out.append(GraspHypothesis(
                 group=b.group[i], category=b.category[i], grasp_type=b.group[i].partition("/")[2],
-                aspect=int(b.cluster[i]), model=i, score=float(score[k, 0]), box_left=box[k, 0].numpy(),
+                aspect=int(b.cluster[i]), model=i, score=float(score[k, 2]), box_left=box[k, 0].numpy(),
                 box_right=box[k, 1].numpy() if right_ok else None,
                 location=location[k].numpy() if location is not None and right_ok else None,
                 orientation=(q_near[k] if girdle else q[k]).numpy(), girdle=girdle,
-                axes=axes[k].numpy() if girdle else None, right_score=float(score[k, 1])))
+                axes=axes[k].numpy() if girdle else None, right_score=float(score[k, 1]),
+                left_score=float(score[k, 0])))
         return out
 
     def _locate(self, box: torch.Tensor, stereo_ok: torch.Tensor):

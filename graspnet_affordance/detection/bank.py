@@ -40,6 +40,7 @@ import torch
 from torch import Tensor
 
 from graspnet_affordance.detection.config import DetectionConfig, PASConfig
+from graspnet_affordance.detection.windows import WindowClassifiers
 from graspnet_affordance.io import atomic_torch_save
 from graspnet_affordance.vision.codebook import PASCodebook
 from graspnet_affordance.vision.contact import ColourModel
@@ -122,9 +123,12 @@ class ShapeModelBank:
     shadow_model: dict | None = None
     detection: DetectionConfig = field(default_factory=DetectionConfig)
     image_size: tuple[int, int] | None = None  # (width, height) of the training images
+    windows: WindowClassifiers | None = None  # sliding-window classifiers (detection.hypotheses=window)
 
     def __post_init__(self) -> None:
         M = len(self.group)
+        if self.windows is not None and len(self.windows) != M:
+            raise ValueError(f"ShapeModelBank.windows: {len(self.windows)} classifiers for {M} models")
         for name in _LISTS:
             if not isinstance(getattr(self, name), tuple) or len(getattr(self, name)) != M:
                 raise ValueError(f"ShapeModelBank.{name}: not {M} entries (one per model)")
@@ -205,6 +209,10 @@ class ShapeModelBank:
         return dataclasses.replace(self, kept_energy=kept_energy.bool(), threshold=threshold.to(dt),
                                    kappa=kappa.to(dt), kept=kept.bool())
 
+    def with_windows(self, windows: WindowClassifiers | None) -> ShapeModelBank:
+        """The bank with sliding-window classifiers, one per model."""
+        return dataclasses.replace(self, windows=windows)
+
     # --- access --------------------------------------------------------------------------------------------
     def __len__(self) -> int:
         return len(self.group)
@@ -268,7 +276,8 @@ class ShapeModelBank:
             out[name] = x
         lists = {name: tuple(getattr(self, name)[i] for i in il) for name in _LISTS}
         books = {c: t for c, t in self.codebooks.items() if c in set(lists["category"])}
-        return dataclasses.replace(self, **out, **lists, codebooks=books)
+        windows = None if self.windows is None else self.windows.take(idx)
+        return dataclasses.replace(self, **out, **lists, codebooks=books, windows=windows)
 
     def to(self, device: torch.device | str | None = None, dtype: torch.dtype | None = None) -> ShapeModelBank:
         """The bank on ``device``; ``dtype`` converts its floating tensors except the hand orientations."""
@@ -279,7 +288,8 @@ class ShapeModelBank:
 
         out = {name: move(name, getattr(self, name)) for name in _PADDED}
         books = {c: move("codebooks", t) for c, t in self.codebooks.items()}
-        return dataclasses.replace(self, **out, codebooks=books)
+        windows = None if self.windows is None else self.windows.to(device, dtype)
+        return dataclasses.replace(self, **out, codebooks=books, windows=windows)
 
     @property
     def device(self) -> torch.device:
@@ -294,7 +304,8 @@ class ShapeModelBank:
                 "codebooks": {c: t.cpu() for c, t in self.codebooks.items()},
                 "codebook_threshold": self.codebook_threshold, "pas": asdict(self.pas),
                 "shadow_model": self.shadow_model, "detection": asdict(self.detection),
-                "image_size": None if self.image_size is None else list(self.image_size)}
+                "image_size": None if self.image_size is None else list(self.image_size),
+                "windows": None if self.windows is None else self.windows.state_dict()}
 
     @classmethod
     def from_state_dict(cls, state: dict, source: str = "state") -> ShapeModelBank:
@@ -309,7 +320,9 @@ class ShapeModelBank:
                        codebooks=dict(state["codebooks"]), codebook_threshold=float(state["codebook_threshold"]),
                        pas=PASConfig(**state["pas"]), shadow_model=state["shadow_model"],
                        detection=DetectionConfig(**state["detection"]),
-                       image_size=None if state.get("image_size") is None else tuple(state["image_size"]))
+                       image_size=None if state.get("image_size") is None else tuple(state["image_size"]),
+                       windows=None if state.get("windows") is None
+                       else WindowClassifiers.from_state_dict(state["windows"]))
         except (KeyError, TypeError, AttributeError) as err:
             raise ValueError(f"{source}: a damaged shape-model bank ({type(err).__name__}: {err})") from err
         except ValueError as err:

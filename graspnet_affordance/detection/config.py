@@ -13,7 +13,8 @@ from dataclasses import dataclass
 
 import torch
 
-__all__ = ["PASConfig", "AspectConfig", "LearningConfig", "DetectionConfig", "FilterConfig", "AssessmentConfig",
+__all__ = ["PASConfig", "AspectConfig", "LearningConfig", "WindowConfig", "DetectionConfig", "FilterConfig",
+           "AssessmentConfig",
            "ProposerConfig"]
 
 
@@ -69,6 +70,29 @@ class LearningConfig:
 
 
 @dataclass(frozen=True)
+class WindowConfig:
+    """The sliding-window classifiers (seed §7.3.2, Table 8.1): one polynomial-kernel C-SVC per shape model
+    on the PAS-type histograms of a ``grid`` of tiles, trained on its fragments' windows (positives) and on
+    windows of ``negative_images`` images without the target (other categories' views, backgrounds) and of
+    its own training images away from the target (``windows_per_image`` windows per image)."""
+
+    grid: tuple[int, int] = (6, 5)  # tiles across x and y (Table 8.1: 30 tiles)
+    degree: int = 10  # polynomial kernel (gamma <x, y> + coef0) ** degree on L2-normalised histograms
+    gamma: float = 1.0
+    coef0: float = 1.0
+    C: float = 1.0
+    negative_images: int = 100  # per model
+    windows_per_image: int = 10  # negative windows drawn per negative image
+    background_share: float = 0.1  # of the negative images: background images (the rest: other categories)
+
+    def __post_init__(self) -> None:
+        if len(self.grid) != 2 or min(self.grid) < 1 or self.degree < 1 or not self.C > 0 or not self.gamma > 0:
+            raise ValueError(f"need a grid of two counts >= 1, degree >= 1, C > 0 and gamma > 0: {self}")
+        if self.negative_images < 1 or self.windows_per_image < 1 or not 0 <= self.background_share <= 1:
+            raise ValueError(f"need negative_images, windows_per_image >= 1 and 0 <= background_share <= 1: {self}")
+
+
+@dataclass(frozen=True)
 class DetectionConfig:
     """Matching a bank of shape models in one image (seed §7.3): seeds, then TPS-RPM from each.
 
@@ -80,6 +104,7 @@ class DetectionConfig:
     affine part, at most ``max_box_shift`` x the seed's scale from where the seed put it.
     """
 
+    hypotheses: str = "hough"  # hough: Hough voting of the model's PAS parts; window: its sliding-window SVM
     initial_matches: int = 5  # seeds per model and image (the seed's Table 8.1: 10)
     scale_low: float = 0.7  # Hough scales searched, relative to the model's training window diagonal
     scale_high: float = 1.4  # (scale_low = 0: search 8 to 400 pixels, for images of unknown scale)
@@ -93,8 +118,19 @@ class DetectionConfig:
     keep_seeds: int = 1  # ... then only each model's best this many to the end
     max_box_shift: float = 0.1  # a match's region box stays within this x seed scale of its seed (inf: free)
     dtype: str = "float32"  # of the matching; about half the time of float64 for the same best matches
+    window_step: float = 5.0  # sliding windows (hypotheses=window): centres every this many pixels ...
+    window_scale_step: float = 1.189207115002721  # ... sizes a factor 2^(1/4) apart ...
+    window_scale_min: float = 0.8  # ... from this to window_scale_max x the model's training window
+    window_scale_max: float = 2.5
+    window_nms: float = 0.5  # a window overlapping a better one by more IoU is no hypothesis of its own
 
     def __post_init__(self) -> None:
+        if self.hypotheses not in ("hough", "window"):
+            raise ValueError(f"hypotheses: hough or window, got {self.hypotheses!r}")
+        if not (self.window_step > 0 and self.window_scale_step > 1 and 0 < self.window_scale_min
+                <= self.window_scale_max and 0 < self.window_nms <= 1):
+            raise ValueError("need window_step > 0, window_scale_step > 1, 0 < window_scale_min <= window_scale_max "
+                             f"and 0 < window_nms <= 1: {self}")
         if self.initial_matches < 1 or self.max_scene_points < 1:
             raise ValueError(f"initial_matches and max_scene_points must be >= 1, got {self.initial_matches}, "
                              f"{self.max_scene_points}")
@@ -112,6 +148,13 @@ class DetectionConfig:
     @property
     def torch_dtype(self) -> torch.dtype:
         return getattr(torch, self.dtype)
+
+    @property
+    def window_scales(self) -> torch.Tensor:
+        """(S,) the sliding-window sizes relative to a model's training window."""
+        n = math.floor(math.log(self.window_scale_max / self.window_scale_min) / math.log(self.window_scale_step)
+                       + 1e-9)
+        return self.window_scale_min * self.window_scale_step ** torch.arange(n + 1, dtype=torch.float64)
 
     @property
     def scale_range(self) -> tuple[float, float] | None:
@@ -162,8 +205,18 @@ class ProposerConfig:
     depth_near: float = 0.5  # metres: the workspace's depth range, for the right image's seeds ...
     depth_far: float = 1.2
     disparity_steps: int = 5  # ... at this many disparities on the left match's epipolar line
+    # independent: the left image matched alone, the right one from seeds on the left match's epipolar line,
+    # ranked by the left score; joint: left and right hypotheses paired by Eq. 7.3 and each pair matched by
+    # Algorithm 8, ranked by the pair's score (left + right - epipolar_weight x epipolar error)
+    stereo: str = "independent"
+    pair_sigma: float = 16.0  # Eq. 7.3's epipolar tolerance, squared pixels
+    epipolar_weight: float = 0.01  # Table 8.1's Wepi
 
     def __post_init__(self) -> None:
+        if self.stereo not in ("independent", "joint"):
+            raise ValueError(f"stereo: independent or joint, got {self.stereo!r}")
+        if not (self.pair_sigma > 0 and self.epipolar_weight >= 0):
+            raise ValueError(f"need pair_sigma > 0 and epipolar_weight >= 0, got {self}")
         if not (0 < self.depth_near < self.depth_far < math.inf) or self.disparity_steps < 1:
             raise ValueError(f"need 0 < depth_near < depth_far and disparity_steps >= 1, got {self}")
         if not self.epipolar_tolerance > 0:

@@ -419,6 +419,7 @@ def tps_rpm(
     steps: slice | None = None,
     state: AnnealState | None = None,
     system: ThinPlateSystem | None = None,
+    stereo: bool = False,
     **config: float,
 ) -> TPSRPMResult:
     """Match B model point sets to B scenes with TPS-RPM.
@@ -444,6 +445,9 @@ def tps_rpm(
             points about their centroid, if the caller has it (e.g. from
             :func:`~graspnet_affordance.matching.tps.scaled_system`: many placements of one model share
             one eigendecomposition); computed otherwise.
+        stereo: the batch is B / 2 left problems then their B / 2 right problems, annealed together by
+            Algorithm 8 (after every update each pair's TPS are pulled toward each other; see
+            :func:`~graspnet_affordance.matching.stereo.stereo_tps_rpm`).
         **config: fields of :class:`TPSRPMConfig`.
     Returns:
         :class:`TPSRPMResult`.
@@ -455,8 +459,10 @@ def tps_rpm(
     cfg = TPSRPMConfig(**config)
     mm, sm = _prepare(model, scene, model_mask, scene_mask, model_orientation, scene_orientation, scene_strength)
     control = _place(model, mm, init)
+    if stereo and model.shape[0] % 2:
+        raise ValueError(f"stereo: expected left then right problems (an even batch), got {model.shape[0]}")
     return anneal(control, scene, mm, sm, cfg, model_orientation, scene_orientation, scene_strength, deformation,
-                  steps=steps, state=state, system=system)
+                  stereo=stereo, steps=steps, state=state, system=system)
 
 
 class TPSRPM(nn.Module):

@@ -2,7 +2,9 @@
 
 Every imaged view of the test object (leave-one-object-out, ``data.test_object``) is given to
 :class:`~graspnet_affordance.proposer.GraspProposer` with its background images (the seed assumes
-the foreground is known) and its category (match-within-class). Each hypothesis is assessed by
+the foreground is known) and its category (match-within-class); ``evaluate.proposer.stereo`` picks
+independent or joint stereo matching, the bank's ``detection.hypotheses`` Hough or sliding-window
+seeds. Each hypothesis is assessed by
 Algorithm 9 in both images against every ground-truth grasp type of the view (the synthesised
 boxes and the neighbour's hand orientation; girdle ground truth by its circle, balls by IoU only):
 correct when both images' boxes have IoU > 0.2 with one type's boxes and HOE < 30 degrees.
@@ -70,10 +72,13 @@ def evaluate_view(proposer, d, gt, r: int, rng, draws: int, disparity, assessmen
     img = {s: read_view(d, f"img_obj_{s}", r) for s in ("left", "right")}
     bg = {s: read_view(d, f"img_bg_{s}", r) for s in ("left", "right")}
     cat = str(d.category[r])
+    started = time.perf_counter()
     hyps = proposer.propose(img["left"], img["right"], bg["left"], bg["right"], category=cat) \
         if cat in proposer.categories else []  # a category without models: no match
+    seconds = time.perf_counter() - started
     hyps = [h for h in hyps if h.box_right is not None]
-    rec = {"row": r, "sample_id": str(d.sample_id[r]), "category": cat, "group": group, "hypotheses": len(hyps)}
+    rec = {"row": r, "sample_id": str(d.sample_id[r]), "category": cat, "group": group, "hypotheses": len(hyps),
+           "seconds": round(seconds, 4)}
     if not hyps:
         return rec
     boxes = np.stack([np.stack([h.box_left, h.box_right]) for h in hyps])
@@ -137,8 +142,10 @@ def run_evaluate(ctx: RunContext) -> dict:
                  for r in progress(test_views(d, dm, split, int(opts.get("max_images", 0))), "evaluate: test images",
                                    bool(ctx.cfg.get("progress", True)))]
     metrics = {"split": split, "settings": {"evaluate": {k: opts.get(k) for k in ("draws", "max_images")},
-                                            "assessment": asdict(assessment)}, "images": len(per_image),
-               "categories": category_metrics(per_image)}
+                                            "assessment": asdict(assessment), "proposer": asdict(proposer.config),
+                                            "hypotheses": proposer.detection.hypotheses},
+               "images": len(per_image), "categories": category_metrics(per_image),
+               "seconds_per_view": float(np.mean([r["seconds"] for r in per_image])) if per_image else float("nan")}
     _write(ctx, metrics, per_image)
     log.info("evaluate: %d images, report %s", len(per_image), ctx.run_dir / STAGE / "report.md")
     ctx.mark_done(STAGE, {"images": len(per_image)}, started)
@@ -149,7 +156,7 @@ def _write(ctx: RunContext, metrics: dict, per_image: list[dict]) -> None:
     from graspnet_affordance import plots
 
     out = ctx.run_dir / STAGE
-    fields = ["row", "sample_id", "category", "group", "hypotheses", "top1_group", *TOP, *BASELINES]
+    fields = ["row", "sample_id", "category", "group", "hypotheses", "top1_group", *TOP, *BASELINES, "seconds"]
     buf = io.StringIO()
     wr = csv.DictWriter(buf, fieldnames=fields, extrasaction="ignore")
     wr.writeheader()

@@ -12,8 +12,10 @@ data set, calls them and writes ``<run_dir>/visual_learning``: ``bank.pt`` (a
 from __future__ import annotations
 
 import csv
+import dataclasses
 import os
 import time
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -31,13 +33,16 @@ from graspnet_affordance.detection import (
     LearningConfig,
     PASConfig,
     ShapeModelBank,
+    WindowConfig,
+    image_pas,
+    train_window_classifiers,
 )
 from graspnet_affordance.detection.learning import group_index, learn_models, step_one, step_two, validation_matches
 from graspnet_affordance.errors import UserError
 from graspnet_affordance.io import atomic_write_json
 from graspnet_affordance.tasks.base import RunContext, log, progress
 from graspnet_affordance.vision.contact import ColourModel
-from graspnet_affordance.vision.shape_model import fragment_from_contours
+from graspnet_affordance.vision.shape_model import fragment_from_contours, fragment_window
 
 STAGE = "visual_learning"
 
@@ -52,6 +57,7 @@ class VisualSettings:
     detection: DetectionConfig
     filtering: FilterConfig
     assessment: AssessmentConfig
+    windows: WindowConfig
 
     @classmethod
     def from_config(cls, cfg) -> VisualSettings:
@@ -61,7 +67,7 @@ class VisualSettings:
                                                                 (LearningConfig, "learning"),
                                                                 (DetectionConfig, "detection"),
                                                                 (FilterConfig, "filtering"))),
-                       to_record(AssessmentConfig, cfg.get("assessment")))
+                       to_record(AssessmentConfig, cfg.get("assessment")), to_record(WindowConfig, vl.get("windows")))
         except ValueError as err:
             raise UserError(f"visual_learning: {err}") from err
 
@@ -132,15 +138,68 @@ class ViewSource:
             self._cache[(column, row)] = view_contours(self.d, column, row, self.s.pas, self.shadow).light()
         return self._cache[(column, row)]
 
+    def _window(self, row: int) -> float | None:
+        lc = self.s.learning
+        z = None if self.d.obj_p is None else float(self.d.obj_p[row, 2])
+        return lc.window_metres * self.f_px / z if lc.window_metres and z and z > 0 else None
+
     def fragment(self, row: int, view: int):
         """The training fragment of ``row`` in view 0 (left) or 1 (right): its grasp region in a window of
         ``window_metres`` at the object's depth (the widened box without object poses)."""
         lc = self.s.learning
-        z = None if self.d.obj_p is None else float(self.d.obj_p[row, 2])
-        window = lc.window_metres * self.f_px / z if lc.window_metres and z and z > 0 else None
         return fragment_from_contours(self.contours(f"img_obj_{('left', 'right')[view]}", row),
                                       self.boxes[row, view], context=lc.context, min_window=lc.min_window,
-                                      window=window)
+                                      window=self._window(row))
+
+    def window_box(self, row: int, view: int) -> np.ndarray:
+        """(4,) the window of :meth:`fragment` in the image, [x0, y0, x1, y1] pixels."""
+        lc = self.s.learning
+        box = self.boxes[row, view]
+        half = fragment_window(box, lc.context, lc.min_window, self._window(row)) / 2
+        centre = (box[:2] + box[2:]) / 2
+        return np.concatenate([centre - half, centre + half])
+
+    def background(self, row: int):
+        """The PAS of the left background image of ``row``, nothing suppressed (a negative for the windows)."""
+        key = ("img_bg_left", row)
+        if key not in self._cache:
+            pas = dataclasses.replace(self.s.pas, suppress_background=False, suppress_shadow=False)
+            self._cache[key] = image_pas(read_view(self.d, "img_bg_left", row), None, pas).light()
+        return self._cache[key]
+
+
+class _Lazy(Sequence):
+    """A sequence whose item k is ``fn(keys[k])``, computed when read."""
+
+    def __init__(self, keys: list, fn):
+        self.keys, self.fn = keys, fn
+
+    def __len__(self) -> int:
+        return len(self.keys)
+
+    def __getitem__(self, k):
+        return self.fn(self.keys[k])
+
+
+def learn_windows(ctx: RunContext, views: ViewSource, bank: ShapeModelBank, train: set,
+                  s: VisualSettings) -> ShapeModelBank:
+    """The bank with a sliding-window classifier per model (``detection.hypotheses=window``): positives its
+    fragments' windows, negatives other categories' training views and training backgrounds."""
+    d = views.d
+    rows = [r for r in range(len(d.object_id)) if d.object_id[r] in train and d.images["img_obj_left"][r] != ""]
+    has_bg = "img_bg_left" in d.images
+    positives, negatives, backgrounds = [], [], []
+    for i in range(len(bank)):
+        positives.append([(views.contours(f"img_obj_{('left', 'right')[v]}", r), views.window_box(r, v))
+                          for r in bank.rows[i] for v in (0, 1) if np.isfinite(views.boxes[r, v]).all()])
+        other = [r for r in rows if str(d.category[r]) != bank.category[i]]
+        negatives.append(_Lazy(other, lambda r: views.contours("img_obj_left", r)))
+        backgrounds.append(_Lazy(rows if has_bg else [], views.background))
+    bar = progress(None, "visual_learning: window classifiers", bool(ctx.cfg.get("progress", True)), total=len(bank))
+    windows = train_window_classifiers(bank, positives, negatives, backgrounds, s.windows, s.detection,
+                                       seed=int(ctx.cfg.get("seed", 0)), step=lambda: bar.update(1))
+    bar.close()
+    return bank.with_windows(windows)
 
 
 def _shadow_model(d, pas: PASConfig) -> dict | None:
@@ -227,7 +286,10 @@ def run_visual_learning(ctx: RunContext) -> dict:
                          orientation_free=s.assessment.orientation_free)
     dm.setup()
     views = ViewSource(d, dm.region_boxes, s, shadow)
-    bank = learn_bank(d, dm, views, {o for v in split.values() for o in v["train"]}, s, shadow)
+    train = {o for v in split.values() for o in v["train"]}
+    bank = learn_bank(d, dm, views, train, s, shadow)
+    if s.detection.hypotheses == "window" and len(bank):
+        bank = learn_windows(ctx, views, bank, train, s)
     bank, sweep = filter_bank(ctx, dm, views, bank, {o for v in split.values() for o in v["val"]}, s)
     summary = {**bank_summary(bank, split, s), "grasp_types": mode}
     out = ctx.run_dir / STAGE

@@ -6,7 +6,14 @@ import torch
 from sklearn.svm import LinearSVC
 
 from graspnet_affordance.matching.window import (
+    PolynomialSVM,
+    box_iou_pairs,
+    integral_histogram,
+    pixel_histograms,
+    scan_grid,
     scan_windows,
+    tiled_histograms,
+    top_windows,
     train_linear_svm,
     window_histograms,
     window_hypotheses,
@@ -128,3 +135,87 @@ def test_scanning_finds_the_planted_window():
     inter = max(0.0, min(cx + half, x1) - max(cx - half, x0)) * max(0.0, min(cy + half, y1) - max(cy - half, y0))
     assert inter / ((2 * half) ** 2 + 40.0**2 - inter) >= 0.5
     assert bool((hyp.score[:-1] >= hyp.score[1:]).all())
+
+
+# --- the seed's detector: summed-area tables, the polynomial C-SVC, batched scanning ----------------------------
+
+
+def _pas(n, T, size, seed):
+    g = torch.Generator().manual_seed(seed)
+    loc = torch.rand(n, 2, generator=g, dtype=torch.float64) * torch.tensor(size, dtype=torch.float64)
+    return loc, torch.rand(n, T, generator=g, dtype=torch.float64)
+
+
+def test_table_histograms_are_the_brute_force_count_where_tile_borders_are_whole_pixels():
+    loc, w = _pas(80, 5, (120, 90), 0)
+    # tile borders at whole pixels (sizes multiples of the grid): the same sets as the continuous count
+    windows = torch.tensor([[0.0, 0.0, 60.0, 60.0], [30.0, 12.0, 90.0, 72.0], [-12.0, 30.0, 48.0, 90.0]],
+                           dtype=torch.float64)
+    table = integral_histogram(loc, w, (120, 90))
+    got = tiled_histograms(table, windows, (3, 4))
+    ref = window_histograms(loc.clamp(0, None), w, windows, grid=(3, 4))
+    # partial sums of at most 80 weights in [0, 1] formed in two different orders: 80 eps of a sum of at most
+    # 80, normalised by a norm of the same order
+    torch.testing.assert_close(got, ref, rtol=0, atol=256 * EPS)
+    # and the direct count equals the table for any window (borders rounded the same way)
+    g = torch.Generator().manual_seed(1)
+    lo = torch.rand(40, 2, generator=g, dtype=torch.float64) * 100 - 10
+    windows = torch.cat([lo, lo + 10 + torch.rand(40, 2, generator=g, dtype=torch.float64) * 60], 1)
+    torch.testing.assert_close(pixel_histograms(loc, w, windows, (6, 5), (120, 90)),
+                               tiled_histograms(table, windows, (6, 5)), rtol=0, atol=256 * EPS)
+    # batched windows: leading dims carried through
+    assert tiled_histograms(table, windows.view(8, 5, 4), (6, 5)).shape == (8, 5, 6 * 5 * 5)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_polynomial_svm_decision_is_scikit_learns(dtype):
+    from sklearn.svm import SVC
+
+    rng = np.random.default_rng(0)
+    x = rng.dirichlet(np.ones(20), 300)
+    x /= np.linalg.norm(x, axis=1, keepdims=True)
+    y = (x[:, :5].sum(1) > x[:, 5:10].sum(1)).astype(int)
+    svms = [SVC(kernel="poly", degree=d, gamma=1.0, coef0=1.0, C=c).fit(x, y) for d, c in ((10, 1.0), (3, 10.0))]
+    probe = rng.dirichlet(np.ones(20), 50)
+    probe /= np.linalg.norm(probe, axis=1, keepdims=True)
+    for svc, d in zip(svms, (10, 3), strict=True):
+        ours = PolynomialSVM(torch.tensor(svc.support_vectors_, dtype=dtype),
+                             torch.tensor(svc.dual_coef_[0], dtype=dtype), torch.tensor(svc.intercept_[0], dtype=dtype),
+                             torch.tensor(1.0, dtype=dtype), 1.0, d)
+        got = ours.decision(torch.tensor(probe, dtype=dtype)).double().numpy()
+        ref = svc.decision_function(probe)
+        # each kernel value (1 + <x, y>)^d <= 2^d carries d eps relative error; V of them weighted by |dual| <= C
+        eps = torch.finfo(dtype).eps
+        bound = 4 * d * eps * (np.abs(svc.dual_coef_).sum() * 2.0**d + abs(svc.intercept_[0]))
+        np.testing.assert_allclose(got, ref, rtol=0, atol=bound)
+    # a batch of two classifiers (padded support: dual 0) gives each one's decision
+    V = max(len(s.support_vectors_) for s in svms)
+    pad = lambda a, n: np.concatenate([a, np.zeros((n - len(a), *a.shape[1:]))])  # noqa: E731
+    batch = PolynomialSVM(torch.tensor(np.stack([pad(s.support_vectors_, V) for s in svms])),
+                          torch.tensor(np.stack([pad(s.dual_coef_[0], V) for s in svms])),
+                          torch.tensor([s.intercept_[0] for s in svms]), torch.ones(2), 1.0, 10)
+    got = batch.decision(torch.tensor(probe)[None].expand(2, -1, -1))
+    np.testing.assert_allclose(got[0].numpy(), svms[0].decision_function(probe), rtol=1e-9, atol=1e-9)
+
+
+def test_scan_grid_and_top_windows_against_a_sequential_reference():
+    base = torch.tensor([[20.0, 30.0], [50.0, 40.0]], dtype=torch.float64)
+    scales = torch.tensor([0.8, 1.0, 2.5], dtype=torch.float64)
+    windows, sc, valid = scan_grid(torch.tensor([10.0, 10.0, 30.0, 20.0]), base, scales, 5.0, (100, 90))
+    assert windows.shape == (2, 3 * 5 * 3, 4) and sc.shape == valid.shape == (2, 45)
+    centres = (windows[..., :2] + windows[..., 2:]) / 2
+    assert set(map(tuple, centres[0].tolist())) == {(x, y) for x in (10.0, 15, 20, 25, 30) for y in (10.0, 15, 20)}
+    torch.testing.assert_close(windows[..., 2:] - windows[..., :2], base[:, None] * sc[..., None])
+    # the largest windows of model 1 (125 x 100 pixels) do not fit the 100 x 90 image; all others do
+    assert valid[0].all() and valid[1].tolist() == [s < 2.5 for s in sc[1].tolist()]
+    g = torch.Generator().manual_seed(4)
+    score = torch.randn(2, 45, generator=g, dtype=torch.float64)
+    idx, found = top_windows(score, windows, valid, 6, 0.3)
+    for m in range(2):  # greedy NMS, one window at a time
+        order = [int(i) for i in torch.argsort(score[m], descending=True) if valid[m, i]]
+        picked = []
+        for i in order:
+            if all(float(box_iou_pairs(windows[m, j], windows[m, i][None])[0]) <= 0.3 for j in picked):
+                picked.append(i)
+        n = min(6, len(picked))
+        assert idx[m, :n].tolist() == picked[:n] and found[m].tolist() == [k < n for k in range(6)]
