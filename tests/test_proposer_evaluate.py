@@ -218,3 +218,52 @@ def test_learned_grasp_types_on_a_set_without_labels_or_generator_metadata(tmp_p
         views = list(csv.DictReader(fh))
     assert len(views) == metrics["images"] > 0 and all(v["group"].startswith("mug/type0.") for v in views)
     assert "mug" in metrics["categories"]
+
+
+@pytest.mark.slow
+def test_sliding_window_seeds_and_joint_stereo_through_the_cli_settings(tmp_path):
+    """visual_learning.detection.hypotheses=window learns one window classifier per model and step II picks
+    its thresholds under those seeds; evaluate.proposer.stereo=joint matches the test views by Algorithm 8."""
+    from test_stage_tasks import config
+
+    from graspnet_affordance.detection import ProposerConfig, ShapeModelBank
+    from graspnet_affordance.proposer import GraspProposer
+    from graspnet_affordance.tasks import RunContext
+    from graspnet_affordance.tasks.dataset import run_generate
+    from graspnet_affordance.tasks.evaluate import run_evaluate
+    from graspnet_affordance.vision.contact import read_rgb
+
+    cfg = config(["data.synthetic.categories=[mug,glass]", "data.synthetic.objects_per_category=3",
+                  "data.synthetic.views_per_type=6", "progress=false", "visual_learning.figures=false",
+                  "visual_learning.filtering.max_validation_images=6", "visual_learning.learning.min_fragments=2",
+                  "visual_learning.filtering.kappa_threshold=-1", "evaluate.draws=2", "evaluate.max_images=6",
+                  "visual_learning.learning.part_region=0", "visual_learning.detection.hypotheses=window",
+                  "visual_learning.windows.negative_images=20", "evaluate.proposer.stereo=joint"])
+    ctx = RunContext(cfg, tmp_path)
+    run_generate(ctx)
+    ctx._dataset = None
+    cfg.data.source, cfg.data.root = "directory", str(tmp_path / "dataset")
+    metrics = run_evaluate(ctx)
+    ctx.close()
+    assert metrics["settings"]["hypotheses"] == "window" and metrics["settings"]["proposer"]["stereo"] == "joint"
+    assert metrics["images"] > 0 and metrics["seconds_per_view"] > 0
+    bank = ShapeModelBank.load(tmp_path / "visual_learning" / "bank.pt")
+    assert bank.detection.hypotheses == "window" and bank.windows is not None and len(bank.windows) == len(bank)
+    assert bool(torch.isfinite(bank.threshold).any())  # step II ran with the window seeds
+    with open(tmp_path / "evaluate" / "images.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == metrics["images"] and all(float(r["seconds"]) > 0 for r in rows)
+    # the proposer ranks joint matches by the pair's score (left + right - Wepi x epipolar error)
+    d = ctx.dataset()
+    proposer = GraspProposer.from_run(tmp_path, only_kept=False, config=ProposerConfig(stereo="joint"))
+    r = int(np.flatnonzero((d.images["img_obj_left"] != "") & (d.category == "mug"))[0])
+    img = {s: read_rgb(d.root / d.images[f"img_obj_{s}"][r]) for s in ("left", "right")}
+    bg = {s: read_rgb(d.root / d.images[f"img_bg_{s}"][r]) for s in ("left", "right")}
+    hyps = proposer.propose(img["left"], img["right"], bg["left"], bg["right"], category="mug", threshold=-1e9)
+    assert hyps and [h.score for h in hyps] == sorted((h.score for h in hyps), reverse=True)
+    for h in hyps:  # the pair's score is at most the two images' (the epipolar term only subtracts)
+        assert h.score <= h.left_score + h.right_score + 1e-4 * (1 + abs(h.left_score + h.right_score))
+    assert any(h.box_right is not None for h in hyps)
+    with pytest.raises(ValueError, match="rectified rig"):
+        GraspProposer(proposer.bank, None, ProposerConfig(stereo="joint")).propose(img["left"], img["right"],
+                                                                                    category="mug")
