@@ -3,7 +3,7 @@
 These records are the single source of every default: the Hydra schema
 (:mod:`graspnet_affordance.config`) is generated from them, and the library's
 functions take them as arguments. Where a value differs from the seed's
-Table 8.1, ``docs/reproduction.md`` says why.
+Table 8.1, the field's comment says so.
 """
 
 from __future__ import annotations
@@ -123,6 +123,13 @@ class DetectionConfig:
     window_scale_min: float = 0.8  # ... from this to window_scale_max x the model's training window
     window_scale_max: float = 2.5
     window_nms: float = 0.5  # a window overlapping a better one by more IoU is no hypothesis of its own
+    # The matching score's weights (matching.score): matched fraction, distance / r^2, affine deviation,
+    # bending / r^2. Table 8.1's Wnomp 0.1, Werr 10, Waff 1, Wtps 1 weigh unnormalised terms (a count of points,
+    # an error in pixels); docs/matching.md compares them with these on the same fold.
+    w_matched: float = 1.0
+    w_distance: float = 1.0
+    w_affine: float = 1.0
+    w_bending: float = 1.0
 
     def __post_init__(self) -> None:
         if self.hypotheses not in ("hough", "window"):
@@ -163,7 +170,9 @@ class DetectionConfig:
     def annealing(self) -> dict:
         """The TPS-RPM keywords (:class:`~graspnet_affordance.matching.tps_rpm.TPSRPMConfig` fields)."""
         return {"t_init": self.t_init, "t_final": self.t_final, "anneal_rate": self.anneal_rate,
-                "orientation_weight": self.orientation_weight, "max_anisotropy": self.max_anisotropy}
+                "orientation_weight": self.orientation_weight, "max_anisotropy": self.max_anisotropy,
+                "w_matched": self.w_matched, "w_distance": self.w_distance, "w_affine": self.w_affine,
+                "w_bending": self.w_bending}
 
 
 @dataclass(frozen=True)
