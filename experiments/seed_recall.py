@@ -73,6 +73,7 @@ def main(argv=None) -> None:
     ap.add_argument("--data", required=True)
     ap.add_argument("--grids", nargs="+", default=["3x3", "5x5", "6x5"])
     ap.add_argument("--views", type=int, default=20, help="validation views per category (0: all)")
+    ap.add_argument("--categories", nargs="+", default=None, help="only these categories' models (default all)")
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
     run = Path(args.run)
@@ -93,6 +94,8 @@ def main(argv=None) -> None:
                        AssessmentConfig(**tup(st["assessment"])), WindowConfig(**tup(st.get("windows", {}))))
     d = read_dataset(args.data)
     bank = ShapeModelBank.load(run / "visual_learning" / "bank.pt")
+    if args.categories:
+        bank = bank.select([i for i, c in enumerate(bank.category) if c in set(args.categories)])
     dm = ImageDataModule(d, workers=min(8, os.cpu_count() or 1),
                          bandwidth_unidirectional=s.aspects.bandwidth_unidirectional,
                          bandwidth_symmetric=s.aspects.bandwidth_symmetric,
@@ -108,7 +111,8 @@ def main(argv=None) -> None:
         rs = [int(r) for r in dm.test_rows if d.object_id[r] in val and str(d.category[r]) == cat
               and np.isfinite(dm.gt_boxes[index[int(r)]]).all(-1).any()]
         rows += rs[: args.views] if args.views else rs
-    result = {"views": len(rows), "initial_matches": s.detection.initial_matches}
+    result = {"views": len(rows), "initial_matches": s.detection.initial_matches, "categories": bank.categories,
+              "models": len(bank)}
     rv = _Rows(views, rows)
     result["hough"] = recall(bank, rv, dm, index, dataclasses.replace(s.detection, hypotheses="hough"))
     print("hough", result["hough"], flush=True)
