@@ -75,7 +75,8 @@ class WindowClassifiers:
         return PolynomialSVM(self.support, self.dual, self.intercept, self.gamma, self.coef0, self.degree)
 
     def take(self, idx: Tensor) -> WindowClassifiers:
-        """The classifiers of models ``idx`` (M',), support trimmed to the widest."""
+        """The classifiers of models ``idx`` (M',), support trimmed to the widest (each row's support vectors
+        first, as training stores them)."""
         dual = self.dual[idx]
         V = int((dual != 0).sum(1).max()) if len(idx) else 0
         order = torch.argsort((dual == 0).to(torch.int8), dim=1, stable=True)[:, :V]  # real support first
@@ -207,6 +208,18 @@ def train_window_classifiers(bank, positives: Sequence[Sequence[tuple[object, np
                              (gx, gy), int(config.degree), float(config.coef0))
 
 
+def _buckets(support: Tensor, ratio: float = 2.0) -> list[Tensor]:
+    """Model indices grouped by support-vector count (M,), each group's largest at most ``ratio`` x its smallest:
+    a batch is padded to its widest classifier, and the counts of one bank span 20 to 1,000."""
+    order = torch.argsort(support, stable=True)
+    groups, start = [], 0
+    for k in range(1, len(order) + 1):  # one pass over the sorted counts
+        if k == len(order) or support[order[k]] > ratio * max(int(support[order[start]]), 1):
+            groups.append(order[start:k])
+            start = k
+    return groups
+
+
 def window_seeds(bank, contours, codebook: PASCodebook, config: DetectionConfig, chunk: int = 2048
                  ) -> HoughHypotheses:
     """``config.initial_matches`` sliding-window hypotheses per model of ``bank`` in one image.
@@ -222,7 +235,6 @@ def window_seeds(bank, contours, codebook: PASCodebook, config: DetectionConfig,
         raise ValueError("hypotheses=window: the bank has no window classifiers (learn it with "
                          "visual_learning.detection.hypotheses=window)")
     dt = config.torch_dtype
-    clf = clf.to(dtype=dt)
     h, w = contours.shape
     M, H = len(bank), config.initial_matches
     loc, wt = _weights(contours, codebook, dt)
@@ -232,13 +244,18 @@ def window_seeds(bank, contours, codebook: PASCodebook, config: DetectionConfig,
                                torch.zeros(M, H, dtype=torch.bool))
     table = integral_histogram(loc, wt, (w, h))
     extent = torch.cat([loc.amin(0), loc.amax(0)])
-    windows, scale, valid = scan_grid(extent, clf.size, config.window_scales.to(dt), config.window_step, (w, h))
+    windows, scale, valid = scan_grid(extent, clf.size.to(dt), config.window_scales.to(dt), config.window_step, (w, h))
     D = clf.support.shape[-1]
-    svm = clf.svm
-    score = torch.cat([  # chunks of windows bound the (M, chunk, D) features in memory
-        svm.decision(torch.nn.functional.pad(tiled_histograms(table, windows[:, i:i + chunk], clf.grid),
-                                             (0, D - table.shape[-1] * clf.grid[0] * clf.grid[1])))
-        for i in range(0, windows.shape[1], chunk)], 1)
+    score = torch.empty(windows.shape[:2], dtype=dt)
+    n_support = (clf.dual != 0).sum(1)
+    for group in _buckets(n_support):  # a few groups of similar support size, not one per model
+        V = int(n_support[group].max())  # support vectors come first in each row (train_window_classifiers, take)
+        svm = PolynomialSVM(clf.support[group, :V].to(dt), clf.dual[group, :V].to(dt), clf.intercept[group].to(dt),
+                            clf.gamma[group].to(dt), clf.coef0, clf.degree)
+        score[group] = torch.cat([  # chunks of windows bound the (M, chunk, D) features in memory
+            svm.decision(torch.nn.functional.pad(tiled_histograms(table, windows[group, i:i + chunk], clf.grid),
+                                                 (0, D - table.shape[-1] * clf.grid[0] * clf.grid[1])))
+            for i in range(0, windows.shape[1], chunk)], 1)
     idx, found = top_windows(score, windows, valid, H, config.window_nms)
     box = windows.gather(1, idx[..., None].expand(-1, -1, 4))
     px = scale.gather(1, idx) * bank.box_diagonal.to(dt)[:, None]
