@@ -157,3 +157,16 @@ def test_joint_stereo_match_finds_the_planted_pair(window_bank, hypotheses):
     assert float(dy.median()) < 3.0  # pixels: both fits lie on one epipolar band
     dx = (sm.left.box[0, 0] + sm.left.box[0, 2] - sm.right.box[0, 0] - sm.right.box[0, 2]) / 2
     assert abs(float(dx) - disparity) < 8.0
+
+
+def test_support_buckets_partition_the_models_within_a_factor_two():
+    from graspnet_affordance.detection.windows import _buckets
+
+    counts = torch.tensor([21, 1038, 134, 60, 30, 0, 500, 134, 250])
+    groups = _buckets(counts)
+    seen = torch.cat(groups).sort().values
+    assert seen.tolist() == list(range(len(counts)))  # every model once
+    for g in groups:
+        c = counts[g]
+        assert int(c.max()) <= 2 * max(int(c.min()), 1)
+    assert len(groups) <= 1 + int(np.ceil(np.log2(1038 / 1)))
