@@ -170,3 +170,31 @@ def test_support_buckets_partition_the_models_within_a_factor_two():
         c = counts[g]
         assert int(c.max()) <= 2 * max(int(c.min()), 1)
     assert len(groups) <= 1 + int(np.ceil(np.log2(1038 / 1)))
+
+
+def test_a_bank_scans_each_model_as_it_would_alone(window_bank):
+    # Two models whose classifiers differ in support size (different negatives): the batched scan of the
+    # bank, grouped by support size, gives each model the seeds it gets on its own.
+    from graspnet_affordance.detection.windows import WindowClassifiers
+
+    _, book, model = drawn_model()
+    small = train_window_classifiers(drawn_bank([model], book, hypotheses="window"),
+                                     [[(extract_pas(img), box) for img, box in fragments(4, 1)]],
+                                     [[extract_pas(_scene((0, 0), 200 + k, shape=False)[0]) for k in range(5)]],
+                                     config=WindowConfig(negative_images=5, windows_per_image=3))
+    big = window_bank.windows
+    V = max(big.support.shape[1], small.support.shape[1])
+    pad = lambda x: torch.nn.functional.pad(x, (0, 0) * (x.dim() - 2) + (0, V - x.shape[1]))  # noqa: E731
+    both = WindowClassifiers(torch.cat([pad(big.support), pad(small.support)]), torch.cat([pad(big.dual),
+                                                                                              pad(small.dual)]),
+                             torch.cat([big.intercept, small.intercept]), torch.cat([big.gamma, small.gamma]),
+                             torch.cat([big.size, small.size]), big.grid, big.degree, big.coef0)
+    n = (both.dual != 0).sum(1)
+    assert int(n.max()) > 2 * int(n.min())  # two groups
+    bank = drawn_bank([model, model], book, hypotheses="window").with_windows(both)
+    c = extract_pas(_scene((170.0, 120.0), 3)[0])
+    together = window_seeds(bank, c, book, bank.detection)
+    for m in range(2):
+        alone = window_seeds(bank.select([m]), c, book, bank.detection)
+        for a, b in zip(together, alone, strict=True):
+            torch.testing.assert_close(a[m], b[0], rtol=1e-6, atol=1e-5)
