@@ -290,7 +290,8 @@ class GraspProposer:
     def _match_joint(self, sub: ShapeModelBank, left, right, shifts):
         """Both images' hypotheses paired by Eq. 7.3, each pair matched by Algorithm 8."""
         c = self.config
-        slack = 0.5 * float(shifts[-1] - shifts[0]) + 1.0  # a hypothesis grid's step beyond the depth range
+        # the depth range's disparities widened by half their span and a pixel: seeds lie on a grid
+        slack = 0.5 * float(shifts[-1] - shifts[0]) + 1.0
         sm = match_bank_stereo(sub, left, right, self.detection, disparity=(float(shifts[0]) - slack,
                                                                             float(shifts[-1]) + slack),
                                pair_sigma=c.pair_sigma, epipolar_weight=c.epipolar_weight)

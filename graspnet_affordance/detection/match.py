@@ -296,6 +296,17 @@ def _no_match(bank: ShapeModelBank, dtype: torch.dtype) -> BankMatch:
                      torch.zeros(M, 2, dtype=f64), torch.ones(M, dtype=f64), torch.full((M, 0, 4), np.nan, dtype=f64))
 
 
+def _checked_codebook(bank: ShapeModelBank, codebook: PASCodebook | None, caller: str) -> PASCodebook:
+    """The codebook a bank is matched with: the given one, else that of the bank's one category."""
+    if not len(bank):
+        raise ValueError(f"{caller}: the bank has no models")
+    if codebook is None:
+        if len(bank.categories) != 1:
+            raise ValueError(f"{caller}: models of {bank.categories} share no codebook; select one category")
+        codebook = bank.codebook(bank.categories[0])
+    return codebook
+
+
 def match_bank(bank: ShapeModelBank, contours: ImageContours | PASImage, config: DetectionConfig | None = None,
                seeds: tuple[Tensor, Tensor] | None = None, codebook: PASCodebook | None = None) -> BankMatch:
     """Best match of every model of ``bank`` in one image (steps 1-4 above).
@@ -312,12 +323,7 @@ def match_bank(bank: ShapeModelBank, contours: ImageContours | PASImage, config:
         :class:`BankMatch`.
     """
     config = config or bank.detection
-    if not len(bank):
-        raise ValueError("match_bank: the bank has no models")
-    if codebook is None:
-        if len(bank.categories) != 1:
-            raise ValueError(f"match_bank: models of {bank.categories} share no codebook; select one category")
-        codebook = bank.codebook(bank.categories[0])
+    codebook = _checked_codebook(bank, codebook, "match_bank")
     if len(contours.segments.back) == 0 or (len(contours.pas) == 0 and seeds is None):
         return _no_match(bank, config.torch_dtype)
     hyp = seed_hypotheses(bank, contours, codebook, config, seeds)
@@ -394,12 +400,7 @@ def match_bank_stereo(bank: ShapeModelBank, left: ImageContours | PASImage, righ
         :class:`StereoBankMatch`.
     """
     config = config or bank.detection
-    if not len(bank):
-        raise ValueError("match_bank_stereo: the bank has no models")
-    if codebook is None:
-        if len(bank.categories) != 1:
-            raise ValueError(f"match_bank_stereo: models of {bank.categories} share no codebook; select one category")
-        codebook = bank.codebook(bank.categories[0])
+    codebook = _checked_codebook(bank, codebook, "match_bank_stereo")
     M = len(bank)
     if any(len(c.segments.back) == 0 or len(c.pas) == 0 for c in (left, right)):
         none = _no_match(bank, config.torch_dtype)
