@@ -166,3 +166,11 @@ def test_damaged_or_outdated_stage_one_line_naming_file_and_stage(tmp_path, cli_
     (root / "samples.csv").write_text((root / "samples.csv").read_text().replace("pliers0-0-0,", "pliers0-0-0b,"))
     line = one_error_line(run_cli(args, cli_env, tmp_path))
     assert "protograsps/done.json: the stage ran on another data set" in line and "rerun stage 'protograsps'" in line
+
+
+@pytest.mark.parametrize("override, named", [("visual_learning.detection.hypotheses=sliding", "hypotheses"),
+                                             ("evaluate.proposer.stereo=both", "stereo")])
+def test_a_detector_option_of_the_wrong_name_is_one_line(tmp_path, cli_env, override, named):
+    task = "task=evaluate" if override.startswith("evaluate") else "task=visual_learning"
+    line = one_error_line(run_cli([task, override, *TINY, f"hydra.run.dir={tmp_path / 'r'}"], cli_env, tmp_path))
+    assert named in line, line

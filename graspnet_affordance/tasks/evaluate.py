@@ -39,6 +39,7 @@ from graspnet_affordance.detection.measures import (
     stereo_verdicts,
     top_n,
 )
+from graspnet_affordance.errors import UserError
 from graspnet_affordance.io import atomic_write_json, atomic_write_text
 from graspnet_affordance.tasks.base import RunContext, log, progress
 
@@ -118,13 +119,17 @@ def run_evaluate(ctx: RunContext) -> dict:
 
     started = time.time()
     opts = ctx.cfg.get("evaluate") or {}
-    assessment = to_record(AssessmentConfig, ctx.cfg.get("assessment"))
+    try:
+        assessment = to_record(AssessmentConfig, ctx.cfg.get("assessment"))
+        proposer_config = to_record(ProposerConfig, opts.get("proposer"))
+    except ValueError as err:
+        raise UserError(f"evaluate: {err}") from err
     if not ctx.is_done(VL):
         run_visual_learning(ctx)
     d = ctx.dataset()
     split = object_split(d, int(ctx.cfg.data.get("test_object", 0)))
     proposer = GraspProposer.from_run(ctx.stage_dir(VL).parent, camera=d.camera,
-                                      config=to_record(ProposerConfig, opts.get("proposer")))
+                                      config=proposer_config)
     # The grasp types the bank was learned with (older banks: the data set's labels).
     mode = load_json(ctx.stage_dir(VL) / "bank.json", VL).get("grasp_types", "labels")
     groups, _ = grasp_groups(ctx, d, mode)
