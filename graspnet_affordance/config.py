@@ -131,6 +131,7 @@ class VisualLearningConfig:
 class EvaluateConfig:
     draws: int = 20  # random draws per image for the random baselines
     max_images: int = 0  # evaluate at most this many test views (0: all)
+    match: str = "within"  # within: each view against its category's models (the seed's default); all: every model
     proposer: ProposerNode = field(default_factory=ProposerNode)  # stereo pairing and 3-D location
 
 

@@ -169,7 +169,8 @@ def test_damaged_or_outdated_stage_one_line_naming_file_and_stage(tmp_path, cli_
 
 
 @pytest.mark.parametrize("override, named", [("visual_learning.detection.hypotheses=sliding", "hypotheses"),
-                                             ("evaluate.proposer.stereo=both", "stereo")])
+                                             ("evaluate.proposer.stereo=both", "stereo"),
+                                             ("evaluate.match=any", "evaluate.match")])
 def test_a_detector_option_of_the_wrong_name_is_one_line(tmp_path, cli_env, override, named):
     task = "task=evaluate" if override.startswith("evaluate") else "task=visual_learning"
     line = one_error_line(run_cli([task, override, *TINY, f"hydra.run.dir={tmp_path / 'r'}"], cli_env, tmp_path))

@@ -267,3 +267,31 @@ def test_sliding_window_seeds_and_joint_stereo_through_the_cli_settings(tmp_path
     with pytest.raises(ValueError, match="rectified rig"):
         GraspProposer(proposer.bank, None, ProposerConfig(stereo="joint")).propose(img["left"], img["right"],
                                                                                     category="mug")
+
+
+def test_evaluate_view_matches_within_the_category_or_against_all(monkeypatch):
+    from types import SimpleNamespace
+
+    import graspnet_affordance.tasks.evaluate as ev
+    from graspnet_affordance.detection import AssessmentConfig
+
+    monkeypatch.setattr(ev, "read_view", lambda d, col, r: np.zeros((4, 4, 3), np.uint8))
+    calls = []
+
+    class Proposer:
+        categories = ["mug"]
+
+        def __len__(self):
+            return 3
+
+        def propose(self, *images, category=None):
+            calls.append((len(images), category))
+            return []
+
+    d = SimpleNamespace(category=np.array(["glass", "mug"]), sample_id=np.array(["s0", "s1"]))
+    args = (None, None, 1, None, AssessmentConfig())
+    rec = ev.evaluate_view(Proposer(), d, None, 0, *args[1:], "glass/side")
+    assert calls == [] and rec["hypotheses"] == 0  # within its class: the glass has no models, no match
+    ev.evaluate_view(Proposer(), d, None, 1, *args[1:], "mug/handle")
+    ev.evaluate_view(Proposer(), d, None, 0, *args[1:], "glass/side", within=False)
+    assert calls == [(4, "mug"), (4, None)]  # the mug's models; then every model for the glass view

@@ -67,15 +67,20 @@ def stereo_disparity_range(d) -> tuple[float, float] | None:
 
 
 def evaluate_view(proposer, d, gt, r: int, rng, draws: int, disparity, assessment: AssessmentConfig,
-                  group: str) -> dict:
+                  group: str, within: bool = True) -> dict:
     """One test view: its ranked stereo hypotheses assessed (Top N), and the random baselines of its top 1;
-    ``group`` is the view's grasp type as the bank names them (``category/label`` or a learned type)."""
+    ``group`` is the view's grasp type as the bank names them (``category/label`` or a learned type);
+    ``within``: only the view's category's models (match-within-class), else every model (match-against-all,
+    seed Figs. 8.58-8.59)."""
     img = {s: read_view(d, f"img_obj_{s}", r) for s in ("left", "right")}
     bg = {s: read_view(d, f"img_bg_{s}", r) for s in ("left", "right")}
     cat = str(d.category[r])
     started = time.perf_counter()
-    hyps = proposer.propose(img["left"], img["right"], bg["left"], bg["right"], category=cat) \
-        if cat in proposer.categories else []  # a category without models: no match
+    if not within:
+        hyps = proposer.propose(img["left"], img["right"], bg["left"], bg["right"]) if len(proposer) else []
+    else:  # a category without models: no match
+        hyps = proposer.propose(img["left"], img["right"], bg["left"], bg["right"], category=cat) \
+            if cat in proposer.categories else []
     seconds = time.perf_counter() - started
     hyps = [h for h in hyps if h.box_right is not None]
     rec = {"row": r, "sample_id": str(d.sample_id[r]), "category": cat, "group": group, "hypotheses": len(hyps),
@@ -124,6 +129,9 @@ def run_evaluate(ctx: RunContext) -> dict:
         proposer_config = to_record(ProposerConfig, opts.get("proposer"))
     except ValueError as err:
         raise UserError(f"evaluate: {err}") from err
+    match = str(opts.get("match", "within"))
+    if match not in ("within", "all"):
+        raise UserError(f"evaluate.match: within (each view against its category's models) or all, got {match!r}")
     if not ctx.is_done(VL):
         run_visual_learning(ctx)
     d = ctx.dataset()
@@ -143,10 +151,10 @@ def run_evaluate(ctx: RunContext) -> dict:
         log.warning("evaluate: the rig is not rectified; no random-boxes-with-stereo baseline")
     names = dm.vocabulary[dm.group_index]
     per_image = [evaluate_view(proposer, d, dm.ground_truth(index[r]), r, rng, int(opts.get("draws", 20)), disparity,
-                               assessment, str(names[r]))
+                               assessment, str(names[r]), match == "within")
                  for r in progress(test_views(d, dm, split, int(opts.get("max_images", 0))), "evaluate: test images",
                                    bool(ctx.cfg.get("progress", True)))]
-    metrics = {"split": split, "settings": {"evaluate": {k: opts.get(k) for k in ("draws", "max_images")},
+    metrics = {"split": split, "settings": {"evaluate": {k: opts.get(k) for k in ("draws", "max_images", "match")},
                                             "assessment": asdict(assessment), "proposer": asdict(proposer.config),
                                             "hypotheses": proposer.detection.hypotheses},
                "images": len(per_image), "categories": category_metrics(per_image),
