@@ -148,6 +148,9 @@ def run_evaluate(ctx: RunContext) -> dict:
     rng = np.random.default_rng(int(ctx.cfg.get("seed", 0)))
     disparity = stereo_disparity_range(d)
     if disparity is None:
+        if proposer.config.stereo == "joint":
+            raise UserError("evaluate.proposer.stereo=joint pairs hypotheses along horizontal epipolar lines: the "
+                            "data set's rig is not rectified (use evaluate.proposer.stereo=independent)")
         log.warning("evaluate: the rig is not rectified; no random-boxes-with-stereo baseline")
     names = dm.vocabulary[dm.group_index]
     per_image = [evaluate_view(proposer, d, dm.ground_truth(index[r]), r, rng, int(opts.get("draws", 20)), disparity,

@@ -187,14 +187,14 @@ def learn_windows(ctx: RunContext, views: ViewSource, bank: ShapeModelBank, trai
     fragments' windows, negatives other categories' training views and training backgrounds."""
     d = views.d
     rows = [r for r in range(len(d.object_id)) if d.object_id[r] in train and d.images["img_obj_left"][r] != ""]
-    has_bg = "img_bg_left" in d.images
+    bg_rows = [r for r in rows if d.images["img_bg_left"][r] != ""] if "img_bg_left" in d.images else []
     positives, negatives, backgrounds = [], [], []
     for i in range(len(bank)):
         positives.append([(views.contours(f"img_obj_{('left', 'right')[v]}", r), views.window_box(r, v))
                           for r in bank.rows[i] for v in (0, 1) if np.isfinite(views.boxes[r, v]).all()])
         other = [r for r in rows if str(d.category[r]) != bank.category[i]]
         negatives.append(_Lazy(other, lambda r: views.contours("img_obj_left", r)))
-        backgrounds.append(_Lazy(rows if has_bg else [], views.background))
+        backgrounds.append(_Lazy(bg_rows, views.background))
     bar = progress(None, "visual_learning: window classifiers", bool(ctx.cfg.get("progress", True)), total=len(bank))
     windows = train_window_classifiers(bank, positives, negatives, backgrounds, s.windows, s.detection,
                                        seed=int(ctx.cfg.get("seed", 0)), step=lambda: bar.update(1))
