@@ -30,7 +30,7 @@ import torch
 from graspnet_affordance.assessment import box_iou
 from graspnet_affordance.data.format import read_dataset
 from graspnet_affordance.data.images import ImageDataModule
-from graspnet_affordance.detection import ShapeModelBank, WindowConfig
+from graspnet_affordance.detection import ShapeModelBank
 from graspnet_affordance.detection.match import seed_hypotheses
 from graspnet_affordance.tasks.visual_learning import ViewSource, VisualSettings, learn_windows
 
@@ -45,9 +45,9 @@ def seed_boxes(bank: ShapeModelBank, hyp) -> np.ndarray:
     return torch.where(hyp.valid[..., None], box, torch.full_like(box, float("nan"))).numpy()
 
 
-def recall(bank: ShapeModelBank, views, dm, index, detection) -> dict:
+def recall(bank: ShapeModelBank, views: ViewSource, rows: list[int], dm, index, detection) -> dict:
     hits1, hitsH, seconds = [], [], []
-    for r in views:
+    for r in rows:
         cat, group = str(views.d.category[r]), str(dm.vocabulary[dm.group_index[r]])
         own = [i for i in range(len(bank)) if bank.group[i] == group]
         if not own:
@@ -78,20 +78,8 @@ def main(argv=None) -> None:
     args = ap.parse_args(argv)
     run = Path(args.run)
     summary = json.loads((run / "visual_learning" / "bank.json").read_text())
-    st = summary["settings"]
-    from graspnet_affordance.detection import (
-        AspectConfig,
-        AssessmentConfig,
-        DetectionConfig,
-        FilterConfig,
-        LearningConfig,
-        PASConfig,
-    )
-
-    tup = lambda d: {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}  # noqa: E731
-    s = VisualSettings(PASConfig(**st["pas"]), AspectConfig(**st["aspects"]), LearningConfig(**st["learning"]),
-                       DetectionConfig(**st["detection"]), FilterConfig(**st["filtering"]),
-                       AssessmentConfig(**tup(st["assessment"])), WindowConfig(**tup(st.get("windows", {}))))
+    st = summary["settings"]  # the run's records, as bank.json keeps them
+    s = VisualSettings.from_config({"visual_learning": st, "assessment": st["assessment"]})
     d = read_dataset(args.data)
     bank = ShapeModelBank.load(run / "visual_learning" / "bank.pt")
     if args.categories:
@@ -113,8 +101,7 @@ def main(argv=None) -> None:
         rows += rs[: args.views] if args.views else rs
     result = {"views": len(rows), "initial_matches": s.detection.initial_matches, "categories": bank.categories,
               "models": len(bank)}
-    rv = _Rows(views, rows)
-    result["hough"] = recall(bank, rv, dm, index, dataclasses.replace(s.detection, hypotheses="hough"))
+    result["hough"] = recall(bank, views, rows, dm, index, dataclasses.replace(s.detection, hypotheses="hough"))
     print("hough", result["hough"], flush=True)
     ctx = SimpleNamespace(cfg={"progress": False, "seed": 0})
     for g in args.grids:
@@ -122,7 +109,8 @@ def main(argv=None) -> None:
         wc = dataclasses.replace(s.windows, grid=(gx, gy))
         t = time.perf_counter()
         wbank = learn_windows(ctx, views, bank, train, dataclasses.replace(s, windows=wc))
-        result[f"window {g}"] = {**recall(wbank, rv, dm, index, dataclasses.replace(s.detection, hypotheses="window")),
+        window = dataclasses.replace(s.detection, hypotheses="window")
+        result[f"window {g}"] = {**recall(wbank, views, rows, dm, index, window),
                                  "training_seconds": time.perf_counter() - t}
         print(f"window {g}", result[f"window {g}"], flush=True)
     out = Path(args.out) if args.out else run / "seed_recall"
@@ -130,14 +118,6 @@ def main(argv=None) -> None:
     tmp = out / "seed_recall.json.tmp"
     tmp.write_text(json.dumps(result, indent=1))
     os.replace(tmp, out / "seed_recall.json")
-
-
-class _Rows(list):
-    """The validation rows, carrying the view source (``.d``, ``.contours``) along."""
-
-    def __init__(self, views, rows):
-        super().__init__(rows)
-        self.d, self.contours = views.d, views.contours
 
 
 if __name__ == "__main__":
