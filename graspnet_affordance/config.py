@@ -64,6 +64,7 @@ class SyntheticConfig:
     views_per_type: int = 12  # image triplets per (object, grasp type); 0: no images (no visual stages)
     image_noise: float = 0.0
     size_spread: float = 1.0  # >1: objects scaled log-uniformly in [1/size_spread, size_spread] (docs/categorize.md)
+    distractors: int = 0  # clutter: other categories' objects, boxes, cylinders beside/behind the target per triplet
     cache_dir: Optional[str] = None  # default: $GRASPNET_CACHE or ~/.cache/graspnet_affordance
 
 
@@ -132,6 +133,7 @@ class EvaluateConfig:
     draws: int = 20  # random draws per image for the random baselines
     max_images: int = 0  # evaluate at most this many test views (0: all)
     match: str = "within"  # within: each view against its category's models (the seed's default); all: every model
+    background: bool = True  # grey out what each test view's background image explains; false: match without it
     proposer: ProposerNode = field(default_factory=ProposerNode)  # stereo pairing and 3-D location
 
 

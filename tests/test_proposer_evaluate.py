@@ -276,7 +276,7 @@ def test_evaluate_view_matches_within_the_category_or_against_all(monkeypatch):
     from graspnet_affordance.detection import AssessmentConfig
 
     monkeypatch.setattr(ev, "read_view", lambda d, col, r: np.zeros((4, 4, 3), np.uint8))
-    calls = []
+    calls, backgrounds = [], []
 
     class Proposer:
         categories = ["mug"]
@@ -286,6 +286,7 @@ def test_evaluate_view_matches_within_the_category_or_against_all(monkeypatch):
 
         def propose(self, *images, category=None):
             calls.append((len(images), category))
+            backgrounds.append(images[2:])
             return []
 
     d = SimpleNamespace(category=np.array(["glass", "mug"]), sample_id=np.array(["s0", "s1"]))
@@ -295,3 +296,6 @@ def test_evaluate_view_matches_within_the_category_or_against_all(monkeypatch):
     ev.evaluate_view(Proposer(), d, None, 1, *args[1:], "mug/handle")
     ev.evaluate_view(Proposer(), d, None, 0, *args[1:], "glass/side", within=False)
     assert calls == [(4, "mug"), (4, None)]  # the mug's models; then every model for the glass view
+    assert all(b is not None for pair in backgrounds for b in pair)
+    ev.evaluate_view(Proposer(), d, None, 1, *args[1:], "mug/handle", background=False)
+    assert backgrounds[-1] == (None, None)  # matched as a new scene: no background image

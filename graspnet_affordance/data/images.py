@@ -191,18 +191,41 @@ def _render_one(job):
         return np.zeros((0, 3), np.uint8), np.zeros((0, 2, 3), np.uint8), f"{type(err).__name__}: {err}"
 
 
+def _distractor_pool(category: str) -> list:
+    """Standing meshes and albedos of the objects of every other category (cached per worker)."""
+    key = ("pool", category)
+    cache = _WORKER["meshes"]
+    if key not in cache:
+        cache[key] = [(R.standing_mesh(_object_layer(o)[0])[0], _object_layer(o)[1])
+                      for o, m in sorted(_WORKER["objects"].items()) if m.get("category") != category]
+    return cache[key]
+
+
 def _render_sample(job):
-    """Render and write one sample's four images and two contact masks; returns colour-model pixels."""
-    root, rel, object_id, reach, obj_pose, hand_pose, noise_seed = job
+    """Render and write one sample's images and two contact masks; returns colour-model pixels.
+
+    Without distractors the background pair is the data set's shared one; with them each triplet gets its
+    own background pair showing the distractors (the three images of a triplet show the same scene)."""
+    root, rel, object_id, reach, obj_pose, hand_pose, noise_seed, distractors = job
     rend = _WORKER["renderer"]
     om, oa = _object_layer(object_id)
     hm, ha = _hand_layer(reach)
     obj = om.transformed(*obj_pose)
     hand = hm.transformed(*hand_pose)
     rng = np.random.default_rng(noise_seed)
+    scene = []
+    if distractors:
+        placed = R.place_distractors(np.random.default_rng([noise_seed, 11]), rend.to_world(obj.vertices),
+                                     _distractor_pool(_WORKER["objects"][object_id].get("category")), distractors)
+        scene = [(rend.to_camera(m), a, R.LABEL_CLUTTER) for m, a in placed]
     skin, shadow = [], []
     for v, side in enumerate(_SIDES):
-        fo = rend.render([(obj, oa, R.LABEL_OBJECT)], v, noise_seed=noise_seed * 4 + v)
+        if scene:
+            fb = rend.render(scene, v, noise_seed=(noise_seed, 5, v))
+            write_png(root / f"{rel}_bg_{side}.png", fb.rgb)
+        else:
+            fb = rend.background(v)
+        fo = rend.render([(obj, oa, R.LABEL_OBJECT)], v, noise_seed=noise_seed * 4 + v, over=fb if scene else None)
         fg = rend.render([(hand, ha, R.LABEL_HAND)], v, noise_seed=noise_seed * 4 + 2 + v, over=fo)
         contact = (fo.label == R.LABEL_OBJECT) & (fg.label == R.LABEL_HAND)
         write_png(root / f"{rel}_obj_{side}.png", fo.rgb)
@@ -212,17 +235,17 @@ def _render_sample(job):
         hand_px = fg.rgb[fg.label == R.LABEL_HAND]
         if len(hand_px):
             skin.append(hand_px[rng.integers(0, len(hand_px), min(40, len(hand_px)))])
-        bg = rend.background(v).rgb
-        sh = fo.label == R.LABEL_SHADOW
+        sh = (fo.label == R.LABEL_SHADOW) & (fb.label != R.LABEL_SHADOW)  # the object's shadow, not a distractor's
         if sh.any():
             k = rng.integers(0, int(sh.sum()), min(40, int(sh.sum())))
-            shadow.append(np.stack([fo.rgb[sh][k], bg[sh][k]], 1))
+            shadow.append(np.stack([fo.rgb[sh][k], fb.rgb[sh][k]], 1))
     return (np.concatenate(skin) if skin else np.zeros((0, 3), np.uint8),
             np.concatenate(shadow) if shadow else np.zeros((0, 2, 3), np.uint8))
 
 
 def add_images(data: GraspDataset, root: str | os.PathLike, views_per_type: int = 12, seed: int = 0,
-               progress: bool = True, workers: int | None = None, noise_std: float = 0.0) -> GraspDataset:
+               progress: bool = True, workers: int | None = None, noise_std: float = 0.0,
+               distractors: int = 0) -> GraspDataset:
     """Render image triplets for a synthetic data set into ``root/images`` (PNG, atomic writes).
 
     Args:
@@ -234,6 +257,9 @@ def add_images(data: GraspDataset, root: str | os.PathLike, views_per_type: int 
         progress: print a progress line to stderr.
         workers: rendering processes (default: the CPU count, at most 8).
         noise_std: sensor noise std in grey levels (0 by default: sigma = 1 more than doubles the PNG size).
+        distractors: objects of other categories, boxes and cylinders placed beside and behind the target in
+            all three images of each triplet (``render.place_distractors``); each triplet then has its own
+            background pair. 0: the shared background of the table scene alone.
     Returns:
         A copy of ``data`` with image columns filled for the imaged samples (empty otherwise), the
         contact-mask columns, and ``meta["vision"]`` holding the fitted skin and shadow models.
@@ -247,6 +273,8 @@ def add_images(data: GraspDataset, root: str | os.PathLike, views_per_type: int 
     missing = sorted(set(data.object_id) - set(objects_meta))
     if missing:
         raise ValueError(f"no geometry in meta['synthetic']['objects'] for objects {missing[:5]}")
+    if distractors < 0:
+        raise ValueError(f"distractors must be >= 0, got {distractors}")
     imaged = select_views(data, views_per_type, seed)
     rows = np.flatnonzero(imaged)
     if not len(rows):
@@ -263,11 +291,12 @@ def add_images(data: GraspDataset, root: str | os.PathLike, views_per_type: int 
         gmeta = objects_meta[data.object_id[i]].get("grasp_types", {}).get(labels[i], {})
         jobs.append((root, rel, data.object_id[i], float(gmeta.get("reach", 0.085)),
                      (obj_pose[0][k], obj_pose[1][k]), (hand_pose[0][k], hand_pose[1][k]),
-                     int(seed) * 1_000_003 + int(i)))
+                     int(seed) * 1_000_003 + int(i), int(distractors)))
     renderer = R.StereoRenderer(data.camera.P_left, data.camera.P_right, tuple(data.camera.image_size), scene,
                                 noise_std)
-    for v, side in enumerate(_SIDES):
-        write_png(root / f"images/background_{side}.png", renderer.background(v).rgb)
+    if not distractors:
+        for v, side in enumerate(_SIDES):
+            write_png(root / f"images/background_{side}.png", renderer.background(v).rgb)
     workers = workers or min(8, os.cpu_count() or 1)
     skin, shadow, errors = [], [], []
     t0 = time.perf_counter()
@@ -302,7 +331,8 @@ def add_images(data: GraspDataset, root: str | os.PathLike, views_per_type: int 
         for side in _SIDES:
             col = np.full(S, "", dtype=object)
             for i in rows:
-                col[i] = f"images/background_{side}.png" if kind == "bg" else f"{rels[i]}_{kind}_{side}.png"
+                shared = kind == "bg" and not distractors
+                col[i] = f"images/background_{side}.png" if shared else f"{rels[i]}_{kind}_{side}.png"
             out.images[f"img_{kind}_{side}"] = col.astype(str)
     for side, name in zip(_SIDES, CONTACT_COLUMNS, strict=True):
         col = np.full(S, "", dtype=object)
@@ -312,6 +342,8 @@ def add_images(data: GraspDataset, root: str | os.PathLike, views_per_type: int 
     skin_px = np.concatenate(skin)
     shadow_px = np.concatenate(shadow)
     vision = {"views_per_type": int(views_per_type), "render_seed": int(seed), "noise_std": float(noise_std)}
+    if distractors:
+        vision["distractors"] = int(distractors)
     if len(skin_px) >= 3:
         vision["skin_model"] = fit_colour_model(skin_features(skin_px)).to_dict()
     if len(shadow_px) >= 4:

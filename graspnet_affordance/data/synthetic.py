@@ -60,6 +60,7 @@ class SyntheticSpec:
     views_per_type: int = 0  # image triplets rendered per (object, grasp type); 0: no images
     image_noise: float = 0.0  # sensor noise std of the rendered images, grey levels
     size_spread: float = 1.0  # >1: each object scaled by a log-uniform factor in [1/size_spread, size_spread]
+    distractors: int = 0  # objects, boxes and cylinders beside and behind the target in every imaged triplet
 
     def validate(self) -> None:
         unknown = [c for c in self.categories if c not in CATEGORIES]
@@ -71,6 +72,8 @@ class SyntheticSpec:
             raise ValueError("noise levels must be >= 0")
         if self.views_per_type < 0 or self.image_noise < 0:
             raise ValueError("views_per_type and image_noise must be >= 0")
+        if self.distractors < 0:
+            raise ValueError(f"distractors must be >= 0, got {self.distractors}")
         if self.size_spread < 1:
             raise ValueError(f"size_spread must be >= 1, got {self.size_spread}")
 
@@ -81,6 +84,8 @@ class SyntheticSpec:
             fields.pop("image_noise")
         if self.size_spread == 1.0:  # options added later keep the digests of data sets that do not use them
             fields.pop("size_spread")
+        if not self.distractors:
+            fields.pop("distractors")
         payload = json.dumps({"version": GENERATOR_VERSION, **fields}, sort_keys=True)
         return hashlib.sha256(payload.encode()).hexdigest()[:16]
 
@@ -242,7 +247,7 @@ def write_synthetic(spec: SyntheticSpec, root: str | os.PathLike, progress: bool
         from graspnet_affordance.data.images import add_images
 
         data = add_images(data, root, views_per_type=spec.views_per_type, seed=spec.seed,
-                          noise_std=spec.image_noise, progress=progress)
+                          noise_std=spec.image_noise, progress=progress, distractors=spec.distractors)
     write_dataset(data, root)
     manifest = {"spec": asdict(spec), "generator_version": GENERATOR_VERSION, "digest": spec.digest(),
                 "samples_sha256": _sha256(root / "samples.csv")}

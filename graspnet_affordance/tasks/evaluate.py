@@ -67,13 +67,14 @@ def stereo_disparity_range(d) -> tuple[float, float] | None:
 
 
 def evaluate_view(proposer, d, gt, r: int, rng, draws: int, disparity, assessment: AssessmentConfig,
-                  group: str, within: bool = True) -> dict:
+                  group: str, within: bool = True, background: bool = True) -> dict:
     """One test view: its ranked stereo hypotheses assessed (Top N), and the random baselines of its top 1;
     ``group`` is the view's grasp type as the bank names them (``category/label`` or a learned type);
     ``within``: only the view's category's models (match-within-class), else every model (match-against-all,
-    seed Figs. 8.58-8.59)."""
+    seed Figs. 8.58-8.59); ``background``: grey out what the triplet's background images explain, else match the
+    view as a robot facing a new scene sees it (no background image)."""
     img = {s: read_view(d, f"img_obj_{s}", r) for s in ("left", "right")}
-    bg = {s: read_view(d, f"img_bg_{s}", r) for s in ("left", "right")}
+    bg = {s: read_view(d, f"img_bg_{s}", r) if background else None for s in ("left", "right")}
     cat = str(d.category[r])
     started = time.perf_counter()
     if not within:
@@ -132,6 +133,10 @@ def run_evaluate(ctx: RunContext) -> dict:
     match = str(opts.get("match", "within"))
     if match not in ("within", "all"):
         raise UserError(f"evaluate.match: within (each view against its category's models) or all, got {match!r}")
+    background = opts.get("background", True)
+    if not isinstance(background, bool):
+        raise UserError(f"evaluate.background: true (grey out what each view's background image explains) or false "
+                        f"(match test views without their background image), got {background!r}")
     if not ctx.is_done(VL):
         run_visual_learning(ctx)
     d = ctx.dataset()
@@ -154,10 +159,11 @@ def run_evaluate(ctx: RunContext) -> dict:
         log.warning("evaluate: the rig is not rectified; no random-boxes-with-stereo baseline")
     names = dm.vocabulary[dm.group_index]
     per_image = [evaluate_view(proposer, d, dm.ground_truth(index[r]), r, rng, int(opts.get("draws", 20)), disparity,
-                               assessment, str(names[r]), match == "within")
+                               assessment, str(names[r]), match == "within", background)
                  for r in progress(test_views(d, dm, split, int(opts.get("max_images", 0))), "evaluate: test images",
                                    bool(ctx.cfg.get("progress", True)))]
-    metrics = {"split": split, "settings": {"evaluate": {k: opts.get(k) for k in ("draws", "max_images", "match")},
+    metrics = {"split": split, "settings": {"evaluate": {k: opts.get(k) for k in ("draws", "max_images", "match",
+                                                                                          "background")},
                                             "assessment": asdict(assessment), "proposer": asdict(proposer.config),
                                             "hypotheses": proposer.detection.hypotheses},
                "images": len(per_image), "categories": category_metrics(per_image),

@@ -254,7 +254,7 @@ def _extract_chunk(job) -> tuple[np.ndarray, list[ImageProblem]]:
                     imgs[c] = cache[rel]
                     continue
                 imgs[c] = read_rgb(data.image_path(c, i), sid, c)
-                if c.startswith("img_bg"):
+                if c.startswith("img_bg") and len(cache) < 8:  # a shared background pair; not one per triplet
                     cache[rel] = imgs[c]
             for s in ("left", "right"):
                 sizes = {imgs[f"img_{k}_{s}"].shape for k in ("bg", "obj", "grasp")}

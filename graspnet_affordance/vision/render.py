@@ -24,9 +24,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 __all__ = ["Mesh", "Frame", "TableScene", "StereoRenderer", "object_mesh", "hand_mesh", "rasterize",
-           "LABEL_BACKGROUND", "LABEL_OBJECT", "LABEL_HAND", "LABEL_SHADOW", "SKIN_ALBEDO"]
+           "standing_mesh", "place_distractors", "LABEL_BACKGROUND", "LABEL_OBJECT", "LABEL_HAND", "LABEL_SHADOW",
+           "LABEL_CLUTTER", "SKIN_ALBEDO"]
 
-LABEL_BACKGROUND, LABEL_OBJECT, LABEL_HAND, LABEL_SHADOW = 0, 1, 2, 3
+LABEL_BACKGROUND, LABEL_OBJECT, LABEL_HAND, LABEL_SHADOW, LABEL_CLUTTER = 0, 1, 2, 3, 4
 SKIN_ALBEDO = np.array([0.86, 0.63, 0.50])
 _NEAR = 0.05  # metres; triangles closer to a camera than this are dropped
 
@@ -287,6 +288,75 @@ class TableScene:
         return meshes, albedos
 
 
+def standing_mesh(mesh: Mesh) -> tuple[Mesh, float]:
+    """``mesh`` moved to stand on z = 0 with its footprint centred on the z axis, and the footprint's radius."""
+    lo, hi = mesh.vertices.min(0), mesh.vertices.max(0)
+    centre = np.array([0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), lo[2]])
+    moved = mesh.transformed(np.eye(3), -centre)
+    return moved, float(np.linalg.norm(moved.vertices[:, :2], axis=1).max())
+
+
+def _solid(vertices: np.ndarray, faces: np.ndarray) -> Mesh:
+    return Mesh(vertices, faces, np.zeros(len(faces), np.int64), vertices.copy())
+
+
+def place_distractors(rng: np.random.Generator, target_world: np.ndarray, pool: list[tuple[Mesh, Callable]],
+                      count: int, object_share: float = 0.5, tries: int = 20) -> list[tuple[Mesh, Callable]]:
+    """``count`` distractors standing on the table (world z = 0) beside and behind a target.
+
+    Each distractor is, with probability ``object_share``, one of ``pool`` (meshes from
+    :func:`standing_mesh` with their albedo: other categories' objects), else a box or a cylinder of a
+    random colour. It stands beside the target (left or right of its footprint, up to 0.3 m behind its
+    front) or behind it, never nearer to the camera (world -y) than the target's front, so it may be
+    occluded by the target but never covers it; distractors do not overlap each other.
+
+    Args:
+        rng: the random source (one per triplet: the three images show the same scene).
+        target_world: (V, 3) the target's vertices in the world frame (the camera looks along +y).
+        pool: [(mesh, albedo)] candidate objects, each standing on z = 0 centred on the z axis.
+        count: distractors to place (fewer when ``tries`` placements of one all collide).
+    Returns:
+        [(world-frame mesh, albedo)].
+    """
+    lo, hi = target_world.min(0), target_world.max(0)
+    cx, cy = 0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1])
+    half_x, half_y = 0.5 * (hi[0] - lo[0]), 0.5 * (hi[1] - lo[1])
+    placed: list[tuple[float, float, float]] = []
+    out = []
+    for _ in range(count):
+        if pool and rng.random() < object_share:
+            mesh, albedo = pool[rng.integers(len(pool))]
+            radius = float(np.linalg.norm(mesh.vertices[:, :2], axis=1).max())
+        else:
+            h, colour = rng.uniform(0.05, 0.2), rng.uniform(0.15, 0.9, 3)
+            if rng.random() < 0.5:
+                sx, sy = rng.uniform(0.04, 0.12, 2)
+                mesh, radius = _solid(*_box([0, 0, 0.5 * h], [sx, sy, h])), 0.5 * float(np.hypot(sx, sy))
+            else:
+                radius = rng.uniform(0.02, 0.05)
+                mesh = _solid(*_cylinder([0, 0, 0], [0, 0, h], radius, 20))
+
+            def albedo(part, xyz, c=colour):
+                return np.broadcast_to(c, (len(part), 3))
+        for _ in range(tries):
+            if rng.random() < 0.6:  # beside
+                side = rng.choice([-1.0, 1.0])
+                x = cx + side * (half_x + radius + rng.uniform(0.01, 0.25))
+                y = cy + rng.uniform(-half_y + radius, 0.3)
+            else:  # behind
+                x = cx + rng.uniform(-0.25, 0.25)
+                y = cy + half_y + radius + rng.uniform(0.02, 0.3)
+            if all(np.hypot(x - px, y - py) > radius + pr + 0.01 for px, py, pr in placed):
+                break
+        else:
+            continue
+        placed.append((x, y, radius))
+        a = rng.uniform(0, 2 * np.pi)
+        R = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1.0]])
+        out.append((mesh.transformed(R, np.array([x, y, 0.0])), albedo))
+    return out
+
+
 def object_albedo(parts: list[dict], colours: dict) -> Callable:
     """Per-pixel albedo of an object: body colour with accent stripes and a light label on the
     body solids, accent colour on the other solids (handles, caps, triggers, heads)."""
@@ -406,6 +476,14 @@ class StereoRenderer:
     def background(self, view: int) -> Frame:
         rgb, label, z = self._bg[view]
         return Frame(_to_uint8(rgb), label, z, rgb)
+
+    def to_camera(self, mesh: Mesh) -> Mesh:
+        """A world-frame mesh (table at z = 0) in the left camera's frame."""
+        return mesh.transformed(self.R_wc.T, -self.R_wc.T @ self.p_wc)
+
+    def to_world(self, points: np.ndarray) -> np.ndarray:
+        """(N, 3) left-camera-frame points in the world frame."""
+        return points @ self.R_wc.T + self.p_wc
 
     def render(self, layers: list[tuple[Mesh, Callable, int]], view: int, noise_seed: int | None = None,
                over: Frame | None = None) -> Frame:

@@ -115,3 +115,75 @@ def test_a_sample_that_cannot_be_rendered_is_skipped_with_a_warning(tmp_path):
     imaged = out.images["img_grasp_left"] != ""
     assert imaged.sum() == 4 and (out.category[imaged] == "glass").all()
     assert all((tmp_path / p).is_file() for p in out.images["img_grasp_left"][imaged])
+
+
+def test_distractors_stand_beside_and_behind_and_never_cover_the_target():
+    """place_distractors: on the table, never nearer to the camera than the target's front, no two overlapping;
+    drawn, they leave every target pixel as it is without them (the target occludes them, not the reverse)."""
+    cam = stereo_rig(160, 120)
+    rend = R.StereoRenderer(cam.P_left, cam.P_right, (160, 120))
+    albedo = lambda part, xyz: np.full((len(part), 3), 0.8)  # noqa: E731
+    target = R.object_mesh([{"kind": "box", "centre": [0, 0, 0], "size": [0.08, 0.08, 0.12]}])
+    target = rend.to_camera(target.transformed(np.eye(3), np.array([0.02, 0.05, 0.15])))
+    world = rend.to_world(target.vertices)
+    assert np.allclose(world.mean(0), [0.02, 0.05, 0.15], atol=1e-9)  # to_world inverts to_camera
+    pool = [R.standing_mesh(R.object_mesh([{"kind": "revolve", "radii": [0.03, 0.03], "heights": [0.0, 0.1]}]))[0],
+            ]
+    pool = [(pool[0], albedo)]
+    bare = rend.render([(target, albedo, R.LABEL_OBJECT)], 0)
+    seen = 0
+    for seed in range(8):
+        placed = R.place_distractors(np.random.default_rng(seed), world, pool, 6)
+        assert 1 <= len(placed) <= 6
+        feet = []
+        for mesh, _ in placed:
+            v = mesh.vertices
+            assert abs(v[:, 2].min()) < 1e-9  # stands on the table
+            centre = 0.5 * (v[:, :2].min(0) + v[:, :2].max(0))
+            feet.append((centre, np.linalg.norm(v[:, :2] - centre, axis=1).max()))
+            assert v[:, 1].min() >= world[:, 1].min() - 1e-9  # never in front of the target
+        for i in range(len(feet)):
+            for j in range(i):
+                assert np.linalg.norm(feet[i][0] - feet[j][0]) > feet[i][1] + feet[j][1]
+        scene = [(rend.to_camera(m), a, R.LABEL_CLUTTER) for m, a in placed]
+        bg = rend.render(scene, 0)
+        cluttered = rend.render([(target, albedo, R.LABEL_OBJECT)], 0, over=bg)
+        on = bare.label == R.LABEL_OBJECT
+        assert np.array_equal(cluttered.label == R.LABEL_OBJECT, on)
+        assert np.array_equal(cluttered.rgb[on], bare.rgb[on])
+        clutter = cluttered.label == R.LABEL_CLUTTER
+        assert np.array_equal(cluttered.rgb[clutter], bg.rgb[clutter])  # the triplet shows one scene
+        seen += int(clutter.sum() > 0)
+    assert seen >= 6  # distractors are in view, not placed out of the image
+
+
+def test_cluttered_triplets_have_their_own_backgrounds_showing_the_distractors(tmp_path):
+    from graspnet_affordance.data.images import add_images
+    from graspnet_affordance.data.synthetic import SyntheticSpec, generate
+    from graspnet_affordance.vision.contact import read_rgb
+
+    spec = SyntheticSpec(categories=["glass", "mug"], objects_per_category=1)
+    assert SyntheticSpec(distractors=4).digest() != SyntheticSpec().digest()
+    with pytest.raises(ValueError, match="distractors"):
+        SyntheticSpec(distractors=-1).validate()
+    data = generate(spec)
+    plain = add_images(data, tmp_path / "plain", views_per_type=1, progress=False, workers=1)
+    clut = add_images(data, tmp_path / "clut", views_per_type=1, progress=False, workers=1, distractors=4)
+    rows = np.flatnonzero(clut.images["img_obj_left"] != "")
+    assert len(rows) == 6 and clut.meta["vision"]["distractors"] == 4
+    assert len(set(clut.images["img_bg_left"][rows])) == len(rows)  # one background pair per triplet
+    assert set(plain.images["img_bg_left"][rows]) == {"images/background_left.png"}
+    for r in rows:
+        for s in ("left", "right"):
+            bg_plain = read_rgb(tmp_path / "plain" / plain.images[f"img_bg_{s}"][r])
+            bg = read_rgb(tmp_path / "clut" / clut.images[f"img_bg_{s}"][r])
+            obj_plain = read_rgb(tmp_path / "plain" / plain.images[f"img_obj_{s}"][r])
+            obj = read_rgb(tmp_path / "clut" / clut.images[f"img_obj_{s}"][r])
+            changed = (bg != bg_plain).any(-1)
+            assert changed.mean() > 0.01  # the distractors are in the background image
+            # the object image is the triplet's background where the plain object image is the plain background
+            same = ~(obj_plain != bg_plain).any(-1) & changed
+            assert same.any() and np.array_equal(obj[same], bg[same])
+            # and the object where it is: its pixels (and its shadow) differ from the background as before
+            target = (obj_plain != bg_plain).any(-1) & ~changed
+            assert np.array_equal(obj[target], obj_plain[target])
