@@ -112,7 +112,7 @@ def main() -> None:
     objects = [transformed_copy(protos[c], gen) for c in range(10) for _ in range(5)]
     truth = np.repeat(np.arange(10), 5)
     models = stack_mixtures(objects)  # batch (50,)
-    p, q = models.sample(60, generator=gen)  # (50, 60, 3), (50, 60, 4)
+    p, q = models.sample_poses(60, generator=gen)  # (50, 60, 3), (50, 60, 4)
 
     aligner = ObjectAligner(n_starts=args.starts, steps=args.steps, explore_steps=args.explore, keep=args.keep,
                             lr=args.lr)

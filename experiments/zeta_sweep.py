@@ -3,7 +3,7 @@ their number of demonstrated grasp types, as a function of zeta, on two data set
 
 * the synthetic default (10 categories x 5 objects, the generator's grasp types), and
 * a planted set of a different shape: mixtures drawn at random (1 to 6 components, random
-  families, spreads and weights, other sample counts) and sampled by PoseMixture.sample.
+  families, spreads and weights, other sample counts) and sampled by PoseMixture.sample_poses.
 
 Each object is fitted once (EM x restarts x 1..B on the 2:1:1 split of its training folds);
 ICL is then re-evaluated for every zeta without refitting (PoseMixtureFit.reselect).
@@ -46,7 +46,7 @@ def planted_objects(n_objects: int, seed: int = 1):
         w = rng.dirichlet(np.full(K, 5.0))
         m = PoseMixture(torch.as_tensor(np.log(w)), mean, scale_tril, offset, girdle, axes, kappa)
         n = int(rng.integers(60, 121)) * K  # 60 to 120 samples per type
-        p, q = m.sample(n, generator=g)
+        p, q = m.sample_poses(n, generator=g)
         out.append((p, G.quat_normalize(q), K))
     return out
 

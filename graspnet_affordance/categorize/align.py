@@ -378,7 +378,7 @@ def _monomials(q: Tensor) -> Tensor:
 
 
 def mixture_log_prob_fn(model: nn.Module) -> LogProbFn:
-    """A fast evaluator of ``PoseMixture.log_prob`` for the alignment search.
+    """A fast evaluator of ``PoseMixture.pose_log_prob`` for the alignment search.
 
     Every term of a component's log-density is linear in the features
     ``f = (p, 1, monomials of q)`` (14 numbers): the whitened centre

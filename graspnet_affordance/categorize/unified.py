@@ -93,7 +93,7 @@ def unified_category_model(
         if m == ref:
             ps.append(p_list[m])
             qs.append(q_list[m])
-            Ls.append(models[ref].log_prob(p_list[m], q_list[m]).mean())
+            Ls.append(models[ref].pose_log_prob(p_list[m], q_list[m]).mean())
             found_all.append(None)
             continue
         found = align_to_mixture(models[ref], p_list[m], q_list[m], target_centroid=c1, aligner=aligner)

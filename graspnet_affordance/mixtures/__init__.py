@@ -8,7 +8,7 @@ positions are in metres with an ordinary Gaussian density in m⁻³.
 from .em import e_step, initial_mixtures, m_step, pose_features, run_em
 from .girdle import Girdle, fit_girdle
 from .icl import ZETA_SINGLE, ZETA_UNIFIED, PoseMixtureFit, fit_pose_mixture, icl_score, split_samples
-from .mixture import PoseMixture
+from .mixture import PoseMixture, TrainablePoseMixture
 from .orientation import (
     KAPPA_MAX,
     girdle_log_normalizer,
@@ -28,6 +28,7 @@ __all__ = [
     "Girdle",
     "PoseMixture",
     "PoseMixtureFit",
+    "TrainablePoseMixture",
     "e_step",
     "fit_girdle",
     "fit_pose_mixture",

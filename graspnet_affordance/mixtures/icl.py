@@ -177,10 +177,10 @@ def fit_pose_mixture(
     table = fit.icl_table(zeta, penalty_n)
     fit.icl = table.amin(0)
     fit.model, fit.n_components = fit.reselect(zeta, penalty_n)
-    fit.train_log_likelihood = float(fit.model.log_prob(p_train, q_train).sum())
-    fit.val_log_likelihood = float(fit.model.log_prob(p_val, q_val).sum())
+    fit.train_log_likelihood = float(fit.model.pose_log_prob(p_train, q_train).sum())
+    fit.val_log_likelihood = float(fit.model.pose_log_prob(p_val, q_val).sum())
     if p_test is not None and q_test is not None:
-        fit.test_log_likelihood = float(fit.model.log_prob(p_test, q_test).sum())
+        fit.test_log_likelihood = float(fit.model.pose_log_prob(p_test, q_test).sum())
     return fit
 
 

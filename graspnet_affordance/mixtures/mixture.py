@@ -1,4 +1,4 @@
-"""``PoseMixture``: the grasp affordance model of one object (seed §5.1).
+r"""``PoseMixture``: the grasp affordance model of one object (seed §5.1).
 
 Each component (a proto-grasp) is a 3-D Gaussian on the grasp centre times an
 antipodally symmetric orientation law (Dimroth-Watson or girdle, a flag per
@@ -11,6 +11,15 @@ Density convention: orientation densities w.r.t. the normalised uniform
 measure on S³ (uniform density 1); positions in metres with an ordinary
 Gaussian density in m⁻³. So ``log_prob`` is in log(m⁻³) and comparable
 across objects.
+
+A ``PoseMixture`` is both an ``nn.Module`` (buffers move with ``.to()``, persist
+with ``state_dict()``) and a ``torch.distributions.Distribution`` with
+``event_shape (7,)``: a pose is ``x = [p, q]``, the wrist position and the unit
+quaternion concatenated. ``log_prob(x)`` and ``sample(sample_shape)`` follow the
+``Distribution`` conventions; ``pose_log_prob(p, q)`` and ``sample_poses(n)`` are
+the two-tensor forms with the samples on the second-last dimension. Its tensors
+are buffers; :class:`TrainablePoseMixture` holds them as unconstrained
+``nn.Parameter``\ s for fine-tuning or for use as a learned prior.
 """
 
 from __future__ import annotations
@@ -19,11 +28,12 @@ import math
 
 import torch
 from torch import Tensor, nn
+from torch.distributions import Distribution, constraints, transform_to
 
 from ..geometry import quat_to_matrix
 from .orientation import axial_log_normalizer, sample_axial
 
-__all__ = ["PoseMixture"]
+__all__ = ["PoseMixture", "TrainablePoseMixture"]
 
 _LOG_2PI = math.log(2.0 * math.pi)
 # Free parameters per component: mean 3, covariance 6, offset 3, Watson axis
@@ -32,8 +42,11 @@ _GAUSS, _OFFSET, _WATSON, _GIRDLE = 9, 3, 4, 5
 _BUFFERS = ("log_weights", "mean", "scale_tril", "offset", "girdle", "axes", "kappa")
 
 
-class PoseMixture(nn.Module):
+class PoseMixture(nn.Module, Distribution):
     """Mixture of (Gaussian on the grasp centre) x (Watson or girdle orientation).
+
+    As a ``Distribution``: ``batch_shape (...)``, ``event_shape (7,)`` (position [m] then the unit
+    quaternion (w, x, y, z)); not reparameterisable (the component is discrete).
 
     Buffers, with a common leading batch shape ``(...)`` and ``K`` components:
         log_weights: (..., K) log mixing weights, ``-inf`` for unused / padded components.
@@ -49,6 +62,20 @@ class PoseMixture(nn.Module):
     parameters) and ``offsets`` (False: offsets are fixed at 0, not counted).
     """
 
+    arg_constraints: dict = {}
+    support = constraints.independent(constraints.real, 1)  # R³ x S³ within R⁷
+    has_rsample = False
+
+    @property
+    def mean(self) -> Tensor:
+        """(..., K, 3) the components' grasp-centre means [m] (a buffer; the mixture's own mean on R³ x S³ is
+        not defined, so ``Distribution.mean`` is not provided)."""
+        return self._buffers["mean"]
+
+    @mean.setter
+    def mean(self, value: Tensor) -> None:
+        self._buffers["mean"] = value
+
     def __init__(
         self,
         log_weights: Tensor,
@@ -63,7 +90,8 @@ class PoseMixture(nn.Module):
         offsets: bool = True,
         validate: bool = True,
     ):
-        super().__init__()
+        nn.Module.__init__(self)
+        Distribution.__init__(self, log_weights.shape[:-1], torch.Size([7]), validate_args=False)
         K = log_weights.shape[-1:]
         batch = log_weights.shape[:-1]
         dd = {"dtype": mean.dtype, "device": mean.device}
@@ -92,7 +120,7 @@ class PoseMixture(nn.Module):
             if bool((scale_tril.diagonal(dim1=-2, dim2=-1) <= 0).any()):
                 raise ValueError("scale_tril: diagonal must be positive")
         self.register_buffer("log_weights", log_weights)
-        self.register_buffer("mean", mean)
+        self._buffers["mean"] = mean  # register_buffer refuses the name: Distribution defines ``mean``
         self.register_buffer("scale_tril", scale_tril)
         self.register_buffer("offset", offset)
         self.register_buffer("girdle", girdle.to(torch.bool))
@@ -121,6 +149,17 @@ class PoseMixture(nn.Module):
         return self.log_weights.shape[:-1]
 
     @property
+    def event_shape(self) -> torch.Size:
+        return torch.Size([7])
+
+    def expand(self, batch_shape, _instance=None) -> PoseMixture:
+        """The mixture broadcast to ``batch_shape`` (views of the buffers, as ``Distribution.expand``)."""
+        batch = torch.Size(batch_shape)
+        picked = [getattr(self, n) for n in _BUFFERS]
+        picked = [x.expand(batch + x.shape[len(self.batch_shape):]) for x in picked]
+        return PoseMixture(*picked, orientation=self.orientation, offsets=self.offsets, validate=False)
+
+    @property
     def num_components(self) -> int:
         """K, padded components included."""
         return self.log_weights.shape[-1]
@@ -138,6 +177,11 @@ class PoseMixture(nn.Module):
         """A copy with floating buffers in ``dtype`` (unlike ``nn.Module.to``, ``self`` is untouched)."""
         picked = [getattr(self, n) for n in _BUFFERS]
         picked = [x if x.dtype == torch.bool else x.to(dtype) for x in picked]
+        return PoseMixture(*picked, orientation=self.orientation, offsets=self.offsets, validate=False)
+
+    def detach(self) -> PoseMixture:
+        """A copy whose tensors are detached from any autograd graph (e.g. from :class:`TrainablePoseMixture`)."""
+        picked = [getattr(self, n).detach() for n in _BUFFERS]
         return PoseMixture(*picked, orientation=self.orientation, offsets=self.offsets, validate=False)
 
     def compact(self) -> PoseMixture:
@@ -188,8 +232,8 @@ class PoseMixture(nn.Module):
         """(..., N, K) ``log π_k + log f_k(p, q)`` (see ``component_log_prob``)."""
         return self.log_weights[..., None, :] + self.component_log_prob(p, q)
 
-    def log_prob(self, p: Tensor, q: Tensor) -> Tensor:
-        """Mixture log density, differentiable w.r.t. ``p`` and ``q``.
+    def pose_log_prob(self, p: Tensor, q: Tensor) -> Tensor:
+        """Mixture log density of wrist poses, differentiable w.r.t. ``p``, ``q`` and the buffers.
 
         Args:
             p: (..., N, 3) positions [m]; q: (..., N, 4) unit quaternions.
@@ -198,12 +242,41 @@ class PoseMixture(nn.Module):
         """
         return torch.logsumexp(self.log_joint(p, q), dim=-1)
 
+    def log_prob(self, value: Tensor, *rest) -> Tensor:
+        """``Distribution.log_prob``: log density of poses ``value = [p, q]``.
+
+        Args:
+            value: (*sample_shape, *batch_shape, 7) (batch dims may broadcast).
+        Returns:
+            (*sample_shape, *batch_shape) log densities [log m⁻³], differentiable.
+        """
+        if rest:
+            raise TypeError("PoseMixture.log_prob takes one tensor [p, q] of shape (..., 7); "
+                            "pose_log_prob(p, q) takes positions and quaternions apart")
+        if value.shape[-1:] != (7,):
+            raise ValueError(f"value: expected shape (..., 7) = [p, q], got {tuple(value.shape)}")
+        batch = self.batch_shape
+        shape = torch.broadcast_shapes(value.shape, batch + (7,))
+        sample = shape[: len(shape) - 1 - len(batch)]
+        x = value.expand(shape).reshape((-1,) + batch + (7,))  # (S, *batch, 7)
+        x = x.movedim(0, -2)  # (*batch, S, 7)
+        out = self.pose_log_prob(x[..., :3], x[..., 3:])  # (*batch, S)
+        return out.movedim(-1, 0).reshape(sample + batch)
+
     def responsibilities(self, p: Tensor, q: Tensor) -> Tensor:
         """(..., N, K) posterior component probabilities (0 for inactive components)."""
         return torch.softmax(self.log_joint(p, q), dim=-1)
 
     # --- sampling and counting --------------------------------------------------------
-    def sample(self, n: int, generator: torch.Generator | None = None) -> tuple[Tensor, Tensor]:
+    def sample(self, sample_shape=torch.Size(), generator: torch.Generator | None = None) -> Tensor:
+        """``Distribution.sample``: poses ``[p, q]`` of shape (*sample_shape, *batch_shape, 7), no gradient."""
+        shape = torch.Size([sample_shape]) if isinstance(sample_shape, int) else torch.Size(sample_shape)
+        n = shape.numel()
+        p, q = self.sample_poses(n, generator)
+        x = torch.cat([p, q], -1).movedim(-2, 0)  # (n, *batch, 7)
+        return x.reshape(shape + self.batch_shape + (7,))
+
+    def sample_poses(self, n: int, generator: torch.Generator | None = None) -> tuple[Tensor, Tensor]:
         """Draw ``n`` wrist poses per batch element.
 
         Returns:
@@ -250,3 +323,61 @@ class PoseMixture(nn.Module):
             f"batch_shape={tuple(self.batch_shape)}, K={self.num_components}, "
             f"orientation={self.orientation}, offsets={self.offsets}"
         )
+
+
+def _unconstrained(constraint, value: Tensor) -> nn.Parameter:
+    return nn.Parameter(transform_to(constraint).inv(value).detach().clone())
+
+
+class TrainablePoseMixture(nn.Module):
+    r"""A :class:`PoseMixture` whose parameters are ``nn.Parameter``\ s, for gradient-based fine-tuning,
+    or for a learned grasp prior inside a larger model.
+
+    The parameters are unconstrained; the mixture is rebuilt from them by ``torch.distributions``'
+    bijections on each call of :meth:`mixture`: weights from logits (softmax), Cholesky factors by
+    ``transform_to(constraints.lower_cholesky)``, concentrations by ``transform_to(constraints.positive)``,
+    orientation axes orthonormalised by QR (the densities depend on the axes' span only). Means and
+    offsets are free. The family flags (girdle or Watson), inactive components and the ``orientation``
+    and ``offsets`` switches are fixed.
+
+    Example::
+
+        trainable = TrainablePoseMixture(fitted)          # fitted: a PoseMixture
+        opt = torch.optim.Adam(trainable.parameters(), lr=1e-2)
+        for _ in range(200):
+            opt.zero_grad()
+            loss = -trainable.mixture().log_prob(x).mean()  # x: (N, 7) poses [p, q]
+            loss.backward()
+            opt.step()
+        tuned = trainable.mixture().detach()               # a plain PoseMixture again
+    """
+
+    def __init__(self, mixture: PoseMixture):
+        super().__init__()
+        active = mixture.active()
+        self.register_buffer("active", active)
+        self.register_buffer("girdle", mixture.girdle.clone())
+        self.orientation, self.offsets = mixture.orientation, mixture.offsets
+        lw = mixture.log_weights
+        self.logits = nn.Parameter(torch.where(active, lw, torch.zeros_like(lw)).detach().clone())
+        self.mean = nn.Parameter(mixture.mean.detach().clone())
+        self.raw_scale_tril = _unconstrained(constraints.lower_cholesky, mixture.scale_tril)
+        self.offset = nn.Parameter(mixture.offset.detach().clone(), requires_grad=mixture.offsets)
+        self.raw_axes = nn.Parameter(mixture.axes.detach().clone(), requires_grad=mixture.orientation)
+        kappa = mixture.kappa.clamp_min(torch.finfo(mixture.kappa.dtype).tiny)
+        self.raw_kappa = _unconstrained(constraints.positive, kappa)
+        self.raw_kappa.requires_grad_(mixture.orientation)
+
+    def mixture(self) -> PoseMixture:
+        """The current :class:`PoseMixture`, differentiable w.r.t. the parameters."""
+        low = torch.full_like(self.logits, torch.finfo(self.logits.dtype).min)
+        log_weights = torch.log_softmax(torch.where(self.active, self.logits, low), dim=-1)
+        log_weights = torch.where(self.active, log_weights, torch.full_like(low, -torch.inf))
+        axes = torch.linalg.qr(self.raw_axes).Q
+        return PoseMixture(log_weights, self.mean, transform_to(constraints.lower_cholesky)(self.raw_scale_tril),
+                           self.offset, self.girdle, axes, transform_to(constraints.positive)(self.raw_kappa),
+                           orientation=self.orientation, offsets=self.offsets, validate=False)
+
+    def forward(self, value: Tensor) -> Tensor:
+        """``mixture().log_prob(value)``: (*sample_shape, *batch_shape, 7) -> (*sample_shape, *batch_shape)."""
+        return self.mixture().log_prob(value)

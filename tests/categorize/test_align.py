@@ -152,7 +152,7 @@ def test_fast_density_equals_pose_mixture_and_stacking_pads(dtype):
     assert stacked.log_weights.shape == (3, 5)
     p = (0.05 * torch.randn(4, 3, 20, 3, generator=gen, dtype=torch.float64)).to(dtype).requires_grad_(True)
     q = random_quaternion((4, 3, 20), generator=gen, dtype=torch.float64).to(dtype).requires_grad_(True)
-    fast, ref = mixture_log_prob_fn(stacked)(p, q), stacked.log_prob(p, q)
+    fast, ref = mixture_log_prob_fn(stacked)(p, q), stacked.pose_log_prob(p, q)
     # The two evaluators sum the same terms in other orders: their round-off is relative to the largest
     # component log-joint X (~300 here: far components, whose quadratic forms cancel least), ~30
     # operations deep, so 64 eps (1 + X).
@@ -162,7 +162,7 @@ def test_fast_density_equals_pose_mixture_and_stacking_pads(dtype):
     eps = torch.finfo(dtype).eps
     torch.testing.assert_close(fast, ref, rtol=0, atol=64 * eps * (1 + X))
     for b, m in enumerate(mixtures):  # padding changes nothing (components of weight 0 add exact zeros)
-        torch.testing.assert_close(ref[:, b], m.log_prob(p[:, b], q[:, b]), rtol=0, atol=64 * eps * (1 + X))
+        torch.testing.assert_close(ref[:, b], m.pose_log_prob(p[:, b], q[:, b]), rtol=0, atol=64 * eps * (1 + X))
     # The gradient of a logsumexp is sum_k r_k grad x_k with r_k = exp(x_k - logsumexp): a round-off of
     # eps X in the log-joints moves each r_k by that relative amount, and the gradient by up to it times
     # the largest component gradient G. (A wrong term in either gradient is off by O(G).)
@@ -180,7 +180,7 @@ def test_align_to_pose_mixture_recovers_rigid_transform():
     gen = torch.Generator().manual_seed(4)
     base = random_mixture(4, gen)
     model = stack_mixtures([base, base])  # batch (2,)
-    p1, q1 = model.sample(300, generator=gen)  # (2, N, 3)
+    p1, q1 = model.sample_poses(300, generator=gen)  # (2, N, 3)
     rng = np.random.default_rng(4)
     R12 = Rotation.random(2, random_state=rng)
     t = rng.uniform(-0.2, 0.2, (2, 3))
@@ -189,7 +189,7 @@ def test_align_to_pose_mixture_recovers_rigid_transform():
                    for b in range(2)])  # fmt: skip
     found = align_to_mixture(model, torch.tensor(p2), torch.tensor(q2), target_centroid=p1.mean(-2))
     assert float(torch.rad2deg(quat_angle(found.rotation, torch.tensor(R12.as_quat(scalar_first=True)))).max()) < 6.0
-    assert bool((found.log_likelihood >= model.log_prob(p1, q1).mean(-1) - 0.02).all())
+    assert bool((found.log_likelihood >= model.pose_log_prob(p1, q1).mean(-1) - 0.02).all())
 
 
 def test_bad_shapes_raise():

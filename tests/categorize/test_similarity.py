@@ -50,7 +50,7 @@ def planted():
     protos = [prototype(3, gen), prototype(4, gen)]
     objects = [rigid_copy(protos[c], rng) for c in (0, 0, 0, 1, 1, 1)]
     models = stack_mixtures(objects)
-    p, q = models.sample(80, generator=gen)
+    p, q = models.sample_poses(80, generator=gen)
     L, _ = pairwise_log_likelihood(models, p, q, aligner=ObjectAligner(n_starts=24, steps=60, explore_steps=15, keep=3))
     return objects, models, p, q, L
 
@@ -66,7 +66,7 @@ def test_self_similarity_dominates_and_categories_separate(planted):
     off = ~torch.eye(6, dtype=torch.bool)
     assert float(s[same & off].min()) > float(s[~same].max())
     # L_ii is at least the unaligned own log-likelihood (identity is one feasible alignment).
-    own = models.log_prob(p, q).mean(-1)
+    own = models.pose_log_prob(p, q).mean(-1)
     assert bool((L.diagonal() >= own - 0.02).all())
 
 
@@ -135,7 +135,7 @@ def test_unified_model_recovers_planted_grasp_types(planted):
     # get the types the fit gave them, and new samples of a planted component agree with the planted one.
     for k in range(3):
         assert torch.equal(result.assign(k, p[k], q[k]), result.grasp_type[result.member == k])
-    fresh_p, fresh_q = objects[2].sample(200, generator=gen)
+    fresh_p, fresh_q = objects[2].sample_poses(200, generator=gen)
     fresh = objects[2].log_joint(fresh_p, fresh_q).argmax(-1)
     assert adjusted_rand_score(fresh.numpy(), result.assign(2, fresh_p, fresh_q).numpy()) > 0.8
     assert result.alignments[0] is None and all(a.rotation.shape == (4,) for a in result.alignments[1:])

@@ -103,7 +103,7 @@ def test_e_step_agrees_with_direct_log_prob():
     # far less; the log-likelihood sums N of them, a responsibility moves by at most twice one.
     S, G = expanded_form_scale(m, p)
     N = p.shape[0]
-    torch.testing.assert_close(ll, m.log_prob(p, q).sum(-1), rtol=0, atol=16 * EPS * S * N)
+    torch.testing.assert_close(ll, m.pose_log_prob(p, q).sum(-1), rtol=0, atol=16 * EPS * S * N)
     torch.testing.assert_close(resp, m.responsibilities(p, q), rtol=0, atol=2 * 16 * EPS * S)
     # with parameters that need gradients (the out-of-place path): same values, and the gradient of the
     # log-likelihood equals that of the direct log_prob
@@ -114,7 +114,7 @@ def test_e_step_agrees_with_direct_log_prob():
     (grad,) = torch.autograd.grad(ll_g.sum(), mean)
     mean2 = m.mean.detach().clone().requires_grad_(True)
     fields[1] = mean2
-    (ref,) = torch.autograd.grad(PoseMixture(*fields, validate=False).log_prob(p, q).sum(), mean2)
+    (ref,) = torch.autograd.grad(PoseMixture(*fields, validate=False).pose_log_prob(p, q).sum(), mean2)
     assert float(ref.abs().max()) > 1.0
     # Per sample, the gradient is sum_k r_k grad x_k: the round-off of the expanded terms of grad x_k
     # (eps G each, a few) and of the responsibilities (16 eps S relative) times |grad x_k| <= G.
@@ -261,7 +261,7 @@ def test_position_only_matches_sklearn_gaussian_mixture():
     # (another floor, a biased covariance) differs in the third digit or earlier.
     N = len(X)
     size = float(np.abs(X).max())
-    assert float(m.log_prob(p, q).mean()) == pytest.approx(sk.score(X), abs=16 * N * EPS * abs(sk.score(X)), rel=0)
+    assert float(m.pose_log_prob(p, q).mean()) == pytest.approx(sk.score(X), abs=16 * N * EPS * abs(sk.score(X)), rel=0)
     np.testing.assert_allclose(m.mean.numpy(), sk.means_, rtol=0, atol=16 * N * EPS * size)
     np.testing.assert_allclose((m.scale_tril @ m.scale_tril.mT).numpy(), sk.covariances_, rtol=0,
                                atol=16 * N * EPS * size**2)

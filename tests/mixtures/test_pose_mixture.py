@@ -64,7 +64,7 @@ def test_log_prob_matches_scipy_reference():
     g = torch.Generator().manual_seed(1)
     p = torch.randn(2, 6, 3, generator=g, dtype=torch.float64) * 0.1
     q = random_quaternion((2, 6), g, dtype=torch.float64)
-    got = m.log_prob(p, q)
+    got = m.pose_log_prob(p, q)
     assert got.shape == (2, 6)
     # Round-off relative to the largest component log-joint X (~300: the quadratic forms of far components;
     # both sides take a few dozen operations): 64 eps (1 + X). A wrong term is off by O(1) or more.
@@ -82,9 +82,9 @@ def test_broadcasting_and_differentiability():
     g = torch.Generator().manual_seed(2)
     p = (torch.randn(5, 3, generator=g, dtype=torch.float64) * 0.1).requires_grad_()
     q = random_quaternion(5, g, dtype=torch.float64).requires_grad_()
-    out = m.log_prob(p, q)  # (5,) samples against batch (2,) -> (2, 5)
+    out = m.pose_log_prob(p, q)  # (5,) samples against batch (2,) -> (2, 5)
     assert out.shape == (2, 5)
-    torch.autograd.gradcheck(lambda a, b: m.log_prob(a, b), (p, q))
+    torch.autograd.gradcheck(lambda a, b: m.pose_log_prob(a, b), (p, q))
 
 
 def test_state_dict_round_trip_weights_only():
@@ -97,20 +97,20 @@ def test_state_dict_round_trip_weights_only():
     assert m2.offsets is False and m2.orientation is True
     g = torch.Generator().manual_seed(3)
     p, q = torch.randn(3, 4, 3, generator=g, dtype=torch.float64), random_quaternion((3, 4), g, dtype=torch.float64)
-    assert torch.equal(m.log_prob(p, q), m2.log_prob(p, q))  # the same program on the same numbers
+    assert torch.equal(m.pose_log_prob(p, q), m2.pose_log_prob(p, q))  # the same program on the same numbers
     sel = m.select(1)
     assert sel.batch_shape == ()
     # One element is another batch (vectorised exp and log treat its shorter arrays with other code paths):
     # equal up to round-off of the component log-joints.
     joint = m.log_joint(p, q)
     X = float(joint[torch.isfinite(joint)].abs().max())
-    torch.testing.assert_close(sel.log_prob(p[1], q[1]), m.log_prob(p, q)[1], rtol=0, atol=64 * EPS * (1 + X))
+    torch.testing.assert_close(sel.pose_log_prob(p[1], q[1]), m.pose_log_prob(p, q)[1], rtol=0, atol=64 * EPS * (1 + X))
 
 
 def test_sample_statistics_match_components():
     m = _random_mixture(batch=(), K=3, seed=4)
     n = 20000
-    p, q = m.sample(n, generator=torch.Generator().manual_seed(5))
+    p, q = m.sample_poses(n, generator=torch.Generator().manual_seed(5))
     assert p.shape == (n, 3) and q.shape == (n, 4)
     # E[responsibility of k] = w_k: the mean responsibilities match the weights to 5 standard errors
     w = m.log_weights.exp()
@@ -122,7 +122,7 @@ def test_sample_statistics_match_components():
     for k in range(2):
         single = PoseMixture(torch.zeros(1, dtype=torch.float64), *(getattr(one, n)[k : k + 1] for n in
                              ("mean", "scale_tril", "offset", "girdle", "axes", "kappa")))  # fmt: skip
-        pk, qk = single.sample(n, generator=torch.Generator().manual_seed(7 + k))
+        pk, qk = single.sample_poses(n, generator=torch.Generator().manual_seed(7 + k))
         c = pk + (quat_to_matrix(qk) @ single.offset[0])
         cov = single.scale_tril[0] @ single.scale_tril[0].T
         # 5 standard errors: sqrt(S_ii / n) for the mean, sqrt((S_ii S_jj + S_ij^2) / n) for the covariance
@@ -145,8 +145,8 @@ def test_num_parameters():
 def test_shape_validation():
     m = _random_mixture()
     with pytest.raises(ValueError, match="p"):
-        m.log_prob(torch.zeros(2, 5, 2), torch.zeros(2, 5, 4))
+        m.pose_log_prob(torch.zeros(2, 5, 2), torch.zeros(2, 5, 4))
     with pytest.raises(ValueError, match="differ"):
-        m.log_prob(torch.zeros(2, 5, 3), torch.zeros(2, 4, 4))
+        m.pose_log_prob(torch.zeros(2, 5, 3), torch.zeros(2, 4, 4))
     with pytest.raises(ValueError, match="mean"):
         PoseMixture(torch.zeros(3), torch.zeros(2, 3), torch.eye(3).expand(3, 3, 3))
