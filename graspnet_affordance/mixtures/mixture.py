@@ -268,7 +268,7 @@ class PoseMixture(nn.Module, Distribution):
         return torch.softmax(self.log_joint(p, q), dim=-1)
 
     # --- sampling and counting --------------------------------------------------------
-    def sample(self, sample_shape=torch.Size(), generator: torch.Generator | None = None) -> Tensor:
+    def sample(self, sample_shape=(), generator: torch.Generator | None = None) -> Tensor:
         """``Distribution.sample``: poses ``[p, q]`` of shape (*sample_shape, *batch_shape, 7), no gradient."""
         shape = torch.Size([sample_shape]) if isinstance(sample_shape, int) else torch.Size(sample_shape)
         n = shape.numel()
