@@ -19,11 +19,14 @@ CONF_DIR = os.environ.get("GRASPNET_CONF", str(Path(__file__).resolve().parent /
 
 
 @hydra.main(config_path=CONF_DIR, config_name="config", version_base="1.3")
-def _main(cfg: DictConfig) -> None:
+def _main(cfg: DictConfig) -> float | None:
+    """Run ``task.name``; returns the run's objective (``task.objective`` or the task's headline metric) for
+    Hydra sweepers that optimise one (Optuna, Ax, Nevergrad)."""
     import logging
     import warnings
 
     from graspnet_affordance.tasks import TASKS, RunContext
+    from graspnet_affordance.tasks.pipeline import objective
 
     # Lightning's banners (GPU/TPU availability, tips) say nothing about this run.
     for name in ("pytorch_lightning", "lightning_fabric", "lightning.pytorch"):
@@ -33,7 +36,11 @@ def _main(cfg: DictConfig) -> None:
 
     ctx = RunContext(cfg, HydraConfig.get().runtime.output_dir)
     try:
-        TASKS[cfg.task.name](ctx)
+        value = objective(ctx, TASKS[cfg.task.name](ctx))
+        if value is not None:
+            logging.getLogger("graspnet_affordance").info("objective %s = %.6g",
+                                                          cfg.task.get("objective") or "(headline)", value)
+        return value
     except UserError as err:
         print(f"error: {err}", file=sys.stderr)
         sys.exit(2)

@@ -84,6 +84,7 @@ class DataConfig:
 class TaskConfig:
     name: str = "pipeline"
     stages: list[str] = field(default_factory=list)  # for name=pipeline: the stages, in order
+    objective: Optional[str] = None  # what a sweep optimises: stage.key (default: the task's headline metric)
 
 
 @dataclass

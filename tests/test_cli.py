@@ -175,3 +175,61 @@ def test_a_detector_option_of_the_wrong_name_is_one_line(tmp_path, cli_env, over
     task = "task=evaluate" if override.startswith("evaluate") else "task=visual_learning"
     line = one_error_line(run_cli([task, override, *TINY, f"hydra.run.dir={tmp_path / 'r'}"], cli_env, tmp_path))
     assert named in line, line
+
+
+def test_the_cli_returns_the_objective_a_sweep_optimises(tmp_path, cli_env):
+    """cli._main returns task.objective (default: the task's headline); a wrong key is one line."""
+    from graspnet_affordance.cli import _main
+
+    register_configs()
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        cfg = compose(config_name="config", overrides=["task=protograsps", *TINY, "data.synthetic.views_per_type=0",
+                                                       "protograsps.restarts=4", "progress=false",
+                                                       "protograsps.figures=false"], return_hydra_config=True)
+    from hydra.core.hydra_config import HydraConfig
+    from omegaconf import open_dict
+
+    with open_dict(cfg):
+        cfg.hydra.runtime.output_dir = str(tmp_path / "r")
+    HydraConfig.instance().set_config(cfg)
+    with open_dict(cfg):
+        del cfg["hydra"]
+    import os
+
+    old = os.environ.get("GRASPNET_CACHE")
+    os.environ["GRASPNET_CACHE"] = cli_env["GRASPNET_CACHE"]
+    try:
+        value = _main(cfg)
+        done = json.loads((tmp_path / "r" / "protograsps" / "done.json").read_text())
+        assert value == done["mean_test_log_likelihood"]  # the headline of the proto-grasp stage
+        cfg.task.objective = "protograsps.mean_components"
+        assert _main(cfg) == done["mean_components"]  # the stage is done: read back from done.json
+    finally:
+        if old is None:
+            os.environ.pop("GRASPNET_CACHE", None)
+        else:
+            os.environ["GRASPNET_CACHE"] = old
+    r = run_cli(["task=protograsps", *TINY, "data.synthetic.views_per_type=0", "task.objective=protograsps.nope",
+                 f"hydra.run.dir={tmp_path / 'r'}"], cli_env, tmp_path)
+    assert "task.objective=protograsps.nope: protograsps has no 'nope'; it has " in one_error_line(r)
+
+
+@pytest.mark.slow
+def test_an_optuna_sweep_of_zeta_maximises_the_proto_grasp_likelihood(tmp_path, cli_env):
+    """The README's sweep recipe: Hydra's Optuna sweeper over protograsps.zeta; its best value is the best of
+    the trials' own done.json records."""
+    pytest.importorskip("hydra_plugins.hydra_optuna_sweeper")
+    import yaml
+
+    sweep = tmp_path / "s"
+    r = run_cli(["-m", "hydra/sweeper=optuna", "hydra.sweeper.n_trials=3", "hydra.sweeper.direction=maximize",
+                 "hydra.sweeper.sampler.seed=0", "protograsps.zeta=interval(1.0,8.0)", "task=protograsps", *TINY,
+                 "data.synthetic.views_per_type=0", "protograsps.restarts=4", "protograsps.figures=false",
+                 "progress=false", f"hydra.sweep.dir={sweep}"], cli_env, tmp_path)
+    assert r.returncode == 0, r.stderr
+    trials = [json.loads((d / "protograsps" / "done.json").read_text())["mean_test_log_likelihood"]
+              for d in sorted(sweep.iterdir()) if (d / "protograsps" / "done.json").is_file()]
+    assert len(trials) == 3
+    best = yaml.safe_load((sweep / "optimization_results.yaml").read_text())
+    assert best["best_value"] == pytest.approx(max(trials), rel=1e-12)
+    assert 1.0 <= best["best_params"]["protograsps.zeta"] <= 8.0

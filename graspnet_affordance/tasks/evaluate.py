@@ -168,9 +168,11 @@ def run_evaluate(ctx: RunContext) -> dict:
                                             "hypotheses": proposer.detection.hypotheses},
                "images": len(per_image), "categories": category_metrics(per_image),
                "seconds_per_view": float(np.mean([r["seconds"] for r in per_image])) if per_image else float("nan")}
+    matched = [m["top1"]["precision"] for m in metrics["categories"].values() if m["top1"]["tp"] + m["top1"]["fp"]]
+    metrics["mean_top1_precision"] = float(np.mean(matched)) if matched else float("nan")
     _write(ctx, metrics, per_image)
     log.info("evaluate: %d images, report %s", len(per_image), ctx.run_dir / STAGE / "report.md")
-    ctx.mark_done(STAGE, {"images": len(per_image)}, started)
+    ctx.mark_done(STAGE, {"images": len(per_image), "mean_top1_precision": metrics["mean_top1_precision"]}, started)
     return metrics
 
 

@@ -111,6 +111,62 @@ def headline(ctx: RunContext) -> str:
     return "## Summary\n\n" + "\n".join(lines) if lines else ""
 
 
+# The number each stage reports as its result, for sweeps that optimise one (``task.objective``).
+HEADLINES = {"protograsps": "mean_test_log_likelihood", "categorize": "adjusted_rand_index",
+             "visual_learning": "after_kappa", "evaluate": "mean_top1_precision"}
+
+
+def objective(ctx: RunContext, result) -> float | None:
+    """The value a sweep optimises: ``task.objective`` (``stage.key``, or ``key`` of a one-stage task; nested keys
+    dotted) looked up in what the stage returned in this run, else in its ``done.json`` / ``metrics.json``.
+    Without ``task.objective``: the task's headline (``HEADLINES``; the pipeline's: that of the last finished
+    stage that has one). None when there is none (a task without a headline, a data set without categories)."""
+    from graspnet_affordance.artefacts import load_json
+    from graspnet_affordance.errors import UserError
+
+    name = str(ctx.cfg.task.name)
+    key = ctx.cfg.task.get("objective")
+    ran = dict(result) if name == "pipeline" and isinstance(result, dict) else {name: result}
+
+    def record(stage: str) -> dict:
+        if isinstance(ran.get(stage), dict):
+            return ran[stage]
+        out = {}
+        if ctx.is_done(stage):
+            for f in ("done.json", "metrics.json"):
+                path = ctx.stage_dir(stage) / f
+                if path.is_file():
+                    out.update(load_json(path, stage))
+        return out
+
+    if key is None:
+        stages = [s for s in STAGES if s in HEADLINES and (s in ran or ctx.is_done(s))] if name == "pipeline" else \
+            [name] if name in HEADLINES else []
+        if not stages:
+            return None
+        stage, path = stages[-1], [HEADLINES[stages[-1]]]
+    else:
+        parts = str(key).split(".")
+        if parts[0] in STAGES and len(parts) > 1:
+            stage, path = parts[0], parts[1:]
+        elif name in STAGES:
+            stage, path = name, parts
+        else:
+            raise UserError(f"task.objective={key}: name the stage first (e.g. protograsps.mean_test_log_likelihood)")
+    value = record(stage)
+    for i, k in enumerate(path):
+        if not isinstance(value, dict) or k not in value:
+            if key is None:
+                return None
+            where = ".".join([stage, *path[:i]])
+            known = ", ".join(sorted(value)) if isinstance(value, dict) and value else "nothing (stage not run)"
+            raise UserError(f"task.objective={key}: {where} has no {k!r}; it has {known}")
+        value = value[k]
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise UserError(f"task.objective={key or '.'.join([stage, *path])}: {value!r} is not a number")
+    return float(value)
+
+
 TASKS = {
     "pipeline": run_pipeline,
     "generate": run_generate,
