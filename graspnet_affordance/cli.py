@@ -26,7 +26,7 @@ def _main(cfg: DictConfig) -> float | None:
     import warnings
 
     from graspnet_affordance.tasks import TASKS, RunContext
-    from graspnet_affordance.tasks.pipeline import objective
+    from graspnet_affordance.tasks.pipeline import log_hparams, objective
 
     # Lightning's banners (GPU/TPU availability, tips) say nothing about this run.
     for name in ("pytorch_lightning", "lightning_fabric", "lightning.pytorch"):
@@ -37,6 +37,7 @@ def _main(cfg: DictConfig) -> float | None:
     ctx = RunContext(cfg, HydraConfig.get().runtime.output_dir)
     try:
         value = objective(ctx, TASKS[cfg.task.name](ctx))
+        log_hparams(ctx)
         if value is not None:
             logging.getLogger("graspnet_affordance").info("objective %s = %.6g",
                                                           cfg.task.get("objective") or "(headline)", value)

@@ -123,8 +123,51 @@ def test_evaluate_on_a_tiny_imaged_set(tmp_path):
     run_generate(ctx)  # the data set in the run directory, as the pipeline has it
     ctx._dataset = None
     cfg.data.source, cfg.data.root = "directory", str(tmp_path / "dataset")
+    from graspnet_affordance.tasks.categorize import run_categorize
+    from graspnet_affordance.tasks.pipeline import headline_metrics, log_hparams
+
+    run_categorize(ctx)  # runs the proto-grasps first (visual learning needs neither on a labelled set)
     metrics = run_evaluate(ctx)  # runs visual learning first
+
+    log_hparams(ctx)
     ctx.close()
+    # TensorBoard, read back with its own event reader: EM curves, Rand indices, PR curves, detections, hparams
+    from tensorboard.backend.event_processing.event_multiplexer import EventMultiplexer
+
+    mux = EventMultiplexer(size_guidance={"tensors": 0, "scalars": 0, "images": 0}).AddRunsFromDirectory(
+        str(tmp_path / "tensorboard"))
+    mux.Reload()
+    tags = {k: v for run in mux.Runs() for k, v in mux.Runs()[run].items() if isinstance(v, list)}
+    scalars = {t for run in mux.Runs() for t in mux.Runs()[run].get("scalars", [])}
+    tensors = {t for run in mux.Runs() for t in mux.Runs()[run].get("tensors", [])}
+    images = {t for run in mux.Runs() for t in mux.Runs()[run].get("images", [])}
+    assert tags and any(t.startswith("protograsps_em/") for t in scalars)
+    em = next(t for t in scalars if t.startswith("protograsps_em/"))
+    run = next(r for r in mux.Runs() if em in mux.Runs()[r].get("scalars", []))
+    curve = [e.value for e in mux.Scalars(run, em)]
+    assert len(curve) == cfg.protograsps.steps + 1 and curve[-1] >= curve[0]  # EM does not lose likelihood
+    assert "categorize/rand_index" in scalars and "categorize/adjusted_rand_index" in scalars
+    assert any(t.startswith("visual_learning_pr/mug/") for t in tensors)
+    assert "evaluate_detections/mug" in images
+    assert (tmp_path / "evaluate" / "detections_mug.png").is_file()
+    from tensorboard.backend.event_processing.event_file_loader import EventFileLoader
+    from tensorboard.plugins.hparams import plugin_data_pb2
+
+    session = None
+    for f in (tmp_path / "tensorboard").glob("events.out.tfevents.*"):
+        for event in EventFileLoader(str(f)).Load():
+            for v in event.summary.value:
+                if v.metadata.plugin_data.plugin_name == "hparams" and v.tag == "_hparams_/session_start_info":
+                    session = plugin_data_pb2.HParamsPluginData.FromString(v.metadata.plugin_data.content)
+    assert session is not None, "no hparams entry"
+    hparams = session.session_start_info.hparams
+    assert hparams["data.synthetic.objects_per_category"].number_value == 3
+    assert hparams["data.synthetic.categories"].string_value == "['mug']"
+    hp = {t for t in scalars if t.startswith("hparams/")}
+    expected = headline_metrics(ctx)
+    assert {"hparams/categorize/categories_found", "hparams/protograsps/mean_test_log_likelihood",
+            "hparams/visual_learning/models_kept", "hparams/evaluate/mean_top1_precision"} <= set(expected)
+    assert set(expected) <= hp  # each headline metric is a scalar of the hparams entry
     m = metrics["categories"]["mug"]
     tp = [m[k]["tp"] for k in ("top1", "top2", "top3", "top_all")]
     assert tp == sorted(tp)  # top 1 within top 2 within top 3 within top all

@@ -176,6 +176,9 @@ def run_categorize(ctx: RunContext) -> dict:
     metrics["seconds"] = time.time() - started
     atomic_write_json(out / "metrics.json", metrics)
     _log(ctx, L, m, labels, objects, truth, hcs)
+    for key in ("categories_found", "rand_index", "adjusted_rand_index", "grasp_type_ari_mean"):
+        if key in metrics:
+            ctx.writer.add_scalar(f"categorize/{key}", metrics[key], 0)
     log.info("categorize: %d categories from %d objects%s (alignment %.0f s)", metrics["categories_found"],
              len(objects), f", Rand {metrics['rand_index']:.3f}, ARI {metrics['adjusted_rand_index']:.3f}"
              if truth is not None else "", align_seconds)

@@ -70,7 +70,7 @@ def run_describe(ctx: RunContext) -> dict:
     atomic_write_json(out / "summary.json", s)
     text = format_summary(s)
     atomic_write_text(out / "summary.txt", text + "\n")
-    print(text)
+    log.info("%s", text)
     ctx.writer.add_text("data/summary", "    " + text.replace("\n", "\n    "))
     return s
 
@@ -101,6 +101,6 @@ def run_generate(ctx: RunContext) -> dict:
     s = summarise(data)
     cache = ctx.cfg.data.synthetic.cache_dir or default_cache_dir()
     log.info("synthetic data set %s (cache %s) written to %s", spec.digest(), cache, target)
-    print(format_summary(s))
+    log.info("%s", format_summary(s))
     ctx.mark_done("dataset", {"digest": spec.digest(), "samples": len(data)}, started)
     return s

@@ -94,6 +94,9 @@ def evaluate_view(proposer, d, gt, r: int, rng, draws: int, disparity, assessmen
     v = stereo_verdicts(boxes, q_est, q_mask, gt, assessment)
     for name, n in zip(TOP, (1, 2, 3, len(hyps)), strict=True):
         rec[name] = top_n(v, n)
+    # for the detection figures (not written to images.csv)
+    rec["_top"] = [{"box": h.box_left.tolist(), "group": h.group, "verdict": int(x)}
+                   for h, x in zip(hyps[:5], v[:5], strict=True)]
     rec["top1_group"] = hyps[0].group
     W, H = d.camera.image_size
     rec.update(random_baselines(boxes[0], (q_est, q_mask), gt, (W, H), disparity, draws, rng, assessment))
@@ -171,6 +174,7 @@ def run_evaluate(ctx: RunContext) -> dict:
     matched = [m["top1"]["precision"] for m in metrics["categories"].values() if m["top1"]["tp"] + m["top1"]["fp"]]
     metrics["mean_top1_precision"] = float(np.mean(matched)) if matched else float("nan")
     _write(ctx, metrics, per_image)
+    _detection_figures(ctx, d, dm, index, per_image)
     log.info("evaluate: %d images, report %s", len(per_image), ctx.run_dir / STAGE / "report.md")
     ctx.mark_done(STAGE, {"images": len(per_image), "mean_top1_precision": metrics["mean_top1_precision"]}, started)
     return metrics
@@ -197,6 +201,26 @@ def _write(ctx: RunContext, metrics: dict, per_image: list[dict]) -> None:
             ctx.writer.add_scalar(f"evaluate_{name}/{cat}", m[name]["precision"] if m[name]["tp"] + m[name]["fp"]
                                   else 0.0, 0)
     ctx.writer.add_text("evaluate/report", report)
+
+
+def _detection_figures(ctx: RunContext, d, dm, index: dict, per_image: list[dict]) -> None:
+    """Per category, the first test view with matches drawn with its five best (``detections_<category>.png``
+    and TensorBoard's images)."""
+    from graspnet_affordance import plots
+
+    seen = set()
+    for rec in per_image:
+        if "_top" not in rec or rec["category"] in seen:
+            continue
+        seen.add(rec["category"])
+        r = int(rec["row"])
+        gt = dm.ground_truth(index[r]).box
+        gt = gt[..., 0, :] if gt.ndim == 3 else gt  # the left boxes
+        verdict = "top 1 correct" if rec.get("top1") == 0 else "top 1 wrong"
+        fig = plots.detections_figure(read_view(d, "img_obj_left", r), rec["_top"], gt,
+                                      f"{rec['sample_id']} ({rec['group']}): {verdict}")
+        ctx.writer.add_figure(f"evaluate_detections/{rec['category']}", fig, 0, close=False)
+        plots.save(fig, ctx.run_dir / STAGE / f"detections_{rec['category']}.png")
 
 
 def _report(metrics: dict) -> str:

@@ -26,7 +26,7 @@ def _dataset_stage(ctx: RunContext) -> dict:
         return summarise(ctx._dataset)
     started = time.time()
     s = summarise(ctx.dataset())
-    print(format_summary(s))
+    log.info("%s", format_summary(s))
     ctx.mark_done("dataset", {"samples": s["samples"], "root": s["root"]}, started)
     return s
 
@@ -69,8 +69,8 @@ def run_pipeline(ctx: RunContext) -> dict:
     text = headline(ctx)
     if text:
         atomic_write_text(ctx.run_dir / "summary.md", text + "\n")
-        print(text)
-    print(f"run directory: {ctx.run_dir}")
+        log.info("%s", text)
+    log.info("run directory: %s", ctx.run_dir)
     return results
 
 
@@ -165,6 +165,62 @@ def objective(ctx: RunContext, result) -> float | None:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise UserError(f"task.objective={key or '.'.join([stage, *path])}: {value!r} is not a number")
     return float(value)
+
+
+def headline_metrics(ctx: RunContext) -> dict[str, float]:
+    """The finished stages' headline numbers, for TensorBoard's HParams tab: proto-grasp likelihood and
+    components, Rand index and ARI, kept models and their mean kappa, top-1 precision per category."""
+    from graspnet_affordance.artefacts import load_json
+
+    def load(stage, name):
+        path = ctx.stage_dir(stage) / name
+        return load_json(path, stage) if ctx.is_done(stage) and path.is_file() else {}
+
+    out = {}
+    pg = load("protograsps", "done.json")
+    for k in ("mean_test_log_likelihood", "mean_components"):
+        if k in pg:
+            out[f"protograsps/{k}"] = pg[k]
+    cm = load("categorize", "metrics.json")
+    for k in ("categories_found", "rand_index", "adjusted_rand_index"):
+        if k in cm:
+            out[f"categorize/{k}"] = cm[k]
+    vl = load("visual_learning", "bank.json")
+    if vl:
+        out["visual_learning/models_kept"] = vl["after_kappa"]
+        out["visual_learning/mean_kappa_kept"] = vl["mean_validation_kappa"]["after_kappa"]
+    ev = load("evaluate", "metrics.json")
+    for cat, m in ev.get("categories", {}).items():
+        if m["top1"]["tp"] + m["top1"]["fp"]:
+            out[f"evaluate/top1_precision/{cat}"] = m["top1"]["precision"]
+    if "mean_top1_precision" in ev:
+        out["evaluate/mean_top1_precision"] = ev["mean_top1_precision"]
+    return {f"hparams/{k}": float(v) for k, v in out.items() if isinstance(v, (int, float)) and v == v}
+
+
+def log_hparams(ctx: RunContext) -> None:
+    """One HParams entry for the run: its configuration (scalar leaves, dotted names) and headline metrics, so
+    that the jobs of a multirun (``tensorboard --logdir SWEEP_DIR``) compare side by side."""
+    from omegaconf import OmegaConf
+
+    metrics = headline_metrics(ctx)
+    if not metrics:
+        return
+    flat: dict = {}
+
+    def walk(node, prefix):
+        if isinstance(node, dict):
+            for k, v in node.items():
+                walk(v, f"{prefix}{k}.")
+        elif isinstance(node, (bool, int, float, str)):
+            flat[prefix[:-1]] = node
+        else:  # lists, None
+            flat[prefix[:-1]] = str(node)
+
+    cfg = OmegaConf.to_container(ctx.cfg, resolve=True)
+    cfg.pop("hydra", None)
+    walk(cfg, "")
+    ctx.writer.add_hparams(flat, metrics, run_name=".")
 
 
 TASKS = {

@@ -99,6 +99,9 @@ class ProtoGraspTask(pl.LightningModule):
             fit = fit_pose_mixture(batch["p_em_train"], batch["q_em_train"], batch["p_em_val"], batch["q_em_val"],
                                    generator=g, p_test=batch["p_em_test"], q_test=batch["q_em_test"], **self.options)
         n_test = max(len(batch["p_em_test"]), 1)
+        # EM's training log-likelihood per step of the candidate ICL selected (restart r, size b)
+        r, b = divmod(int(fit.icl_table(self.options["zeta"]).reshape(-1).argmin()), fit.history.shape[-1])
+        curve = (fit.history[:, r, b] / len(batch["p_em_train"])).tolist()
         record = {
             "object_id": object_id,
             "n_components": fit.n_components,
@@ -109,6 +112,7 @@ class ProtoGraspTask(pl.LightningModule):
             "n_train": len(batch["p_em_train"]), "n_val": len(batch["p_em_val"]), "n_test": len(batch["p_em_test"]),
             "seconds": time.perf_counter() - started,
             "components": component_records(fit.model),
+            "em_curve": curve,
         }
         model = {k: v.clone() if torch.is_tensor(v) else v for k, v in fit.model.state_dict().items()}
         atomic_torch_save(path, {"record": record, "model": model, "dataset_digest": self.dataset_digest})
@@ -123,6 +127,8 @@ class ProtoGraspTask(pl.LightningModule):
             self.writer.add_scalar(f"protograsps_icl/{obj}", v, k)
         for key in ("train_log_likelihood", "val_log_likelihood", "test_log_likelihood"):
             self.writer.add_scalar(f"protograsps_{key}/{obj}", record[key], 0)
+        for step, v in enumerate(record.get("em_curve", [])):  # EM's log-likelihood per sample, per step
+            self.writer.add_scalar(f"protograsps_em/{obj}", v, step)
         if self.figures:
             from graspnet_affordance.plots import pose_mixture_figure
 
@@ -157,9 +163,9 @@ def run_protograsps(ctx: RunContext) -> dict:
     atomic_json_and_torch(out / "proto_grasps.json", {"config": dict(cfg), "summary": summary, "objects": records},
                           out / "models.pt", models)
     log.info("proto-grasps: %s", summary)
-    print(f"proto-grasps: {len(records)} objects, mean {summary['mean_components']:.2f} components"
-          + (f", {100 * summary['share_components_equal_grasp_labels']:.0f}% with as many components as grasp "
-             "labels" if "share_components_equal_grasp_labels" in summary else ""))
+    share = summary.get("share_components_equal_grasp_labels")
+    log.info("proto-grasps: %d objects, mean %.2f components%s", len(records), summary["mean_components"],
+             "" if share is None else f", {100 * share:.0f}% with as many components as grasp labels")
     ctx.mark_done(STAGE, summary, started)
     return summary
 

@@ -20,7 +20,7 @@ import yaml
 from graspnet_affordance.artefacts import load_json
 from graspnet_affordance.errors import UserError
 from graspnet_affordance.io import atomic_write_json, atomic_write_text
-from graspnet_affordance.tasks.base import RunContext
+from graspnet_affordance.tasks.base import RunContext, log
 
 KEYS = ("rand_index", "adjusted_rand_index", "categories_found", "grasp_type_ari_mean", "align_seconds")
 
@@ -98,7 +98,7 @@ def summarise_evaluation(sweep_dir: Path) -> dict | None:
     lines += [f"| {t['category']} | {t['baseline']} | {t['folds']} | {t['p']:.3g} | {t['p_bonferroni']:.3g} |"
               for t in tests]
     atomic_write_text(Path(sweep_dir) / "evaluation.md", "\n".join(lines) + "\n")
-    print("\n".join(lines))
+    log.info("%s", "\n".join(lines))
     return out
 
 
@@ -124,7 +124,7 @@ def run_summarize(ctx: RunContext) -> dict:
                      f"{cell('categories_found')} |")
     text = "\n".join(lines)
     atomic_write_text(sweep / "summary.md", text + "\n")
-    print(text)
+    log.info("%s", text)
     numeric = [(int(n), r) for n, r in summary.items() if n != "None" and "rand_index" in r]
     if numeric:
         from graspnet_affordance.plots import errorbar_figure, save

@@ -298,6 +298,8 @@ def run_visual_learning(ctx: RunContext) -> dict:
     for g, c in summary["per_grasp_type"].items():
         for step, key in enumerate(("learned", "after_energy", "after_kappa")):
             ctx.writer.add_scalar(f"visual_learning_models/{g}", c[key], step)
+    if len(bank):
+        _pr_curves(ctx.writer, bank, sweep)
     if ctx.cfg.visual_learning.figures and len(bank):
         _figures(ctx, views, bank, sweep, s.filtering.measure, out / "figures")
     log.info("visual learning: %s", {k: summary[k] for k in ("models_learned", "after_energy", "after_kappa")})
@@ -327,6 +329,22 @@ def _model_panels(views: ViewSource, bank: ShapeModelBank, category: str) -> tup
                        "label": f"{bank.group[i].partition('/')[2]} a{bank.cluster[i]}\n"
                                 f"E={float(bank.mean_energy[i]):.3f} {state}"})
     return panels, frags
+
+
+def _pr_curves(writer, bank: ShapeModelBank, sweep) -> None:
+    """Step II's threshold sweep as TensorBoard PR curves, one per grasp type: its models' validation counts
+    pooled with every model's threshold at the same rank of its own sorted validation scores (T candidates)."""
+    groups, gidx = group_index(bank)
+    gidx = torch.as_tensor(gidx)
+    for n, g in enumerate(groups):
+        sel = gidx == n
+        if not bool(sel.any()):
+            continue
+        tp, fp, fn, tn = (x[sel].sum(0) for x in (sweep.tp, sweep.fp, sweep.fn, sweep.tn))
+        precision = torch.where(tp + fp > 0, tp / (tp + fp).clamp_min(1), torch.ones_like(tp))
+        recall = tp / (tp + fn).clamp_min(1)
+        writer.add_pr_curve_raw(f"visual_learning_pr/{g}", tp, fp, tn, fn, precision, recall, 0,
+                                num_thresholds=len(tp))
 
 
 def _figures(ctx: RunContext, views: ViewSource, bank: ShapeModelBank, sweep, measure: str, out) -> None:
