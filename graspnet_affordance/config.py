@@ -111,6 +111,10 @@ class CategorizeConfig:
     max_samples: Optional[int] = 64  # samples per object the alignment search sees (L uses all)
     scale_bounds: list[float] = field(default_factory=lambda: [0.5, 2.0])  # the seed's s range per scale axis
     unified_zeta: float = ZETA_UNIFIED  # the seed's 13/5 ratio over the single-object zeta
+    block_size: int = 10  # data objects per block of the pair matrix (progress, resume, shards); 0: one block
+    shards: int = 1  # jobs that share the blocks (block k belongs to shard k mod shards)
+    shard: Optional[int] = None  # compute this shard's blocks only (no clustering); None: all missing, then HCS
+    blocks_dir: Optional[str] = None  # where blocks are written and read (default <run>/categorize/blocks)
 
 
 @dataclass

@@ -233,3 +233,37 @@ def test_an_optuna_sweep_of_zeta_maximises_the_proto_grasp_likelihood(tmp_path, 
     best = yaml.safe_load((sweep / "optimization_results.yaml").read_text())
     assert best["best_value"] == pytest.approx(max(trials), rel=1e-12)
     assert 1.0 <= best["best_params"]["protograsps.zeta"] <= 8.0
+
+
+@pytest.mark.slow
+def test_a_sharded_categorisation_gives_the_unsharded_similarities_and_categories(tmp_path, cli_env):
+    """The README's sharding recipe on a small set: proto-grasps once, two shard jobs through the joblib
+    launcher writing disjoint pair blocks into one folder, a final run assembling them (computing none);
+    its similarity.csv and categories.csv are the unsharded run's, byte for byte."""
+    small = ["data.synthetic.categories=[mug,ball,glass]", "data.synthetic.objects_per_category=2",
+             "data.synthetic.samples_per_type=30", "data.synthetic.views_per_type=0", "progress=false",
+             "protograsps.restarts=4", "protograsps.figures=false", "categorize.n_starts=8", "categorize.steps=20",
+             "categorize.block_size=2"]
+    pose = tmp_path / "pose"
+    r = run_cli(["task=protograsps", *small, f"hydra.run.dir={pose}"], cli_env, tmp_path)
+    assert r.returncode == 0, r.stderr
+    blocks = tmp_path / "blocks"
+    common = [*small, f"from_run={pose}", f"categorize.blocks_dir={blocks}"]
+    r = run_cli(["-m", "hydra/launcher=parallel", "hydra.launcher.n_jobs=2", "task=categorize", *common,
+                 "categorize.shards=2", "categorize.shard=0,1", f"hydra.sweep.dir={tmp_path / 'shards'}"],
+                cli_env, tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert sorted(p.name for p in blocks.iterdir()) == [f"block_{k:04d}.pt" for k in range(3)]  # 6 objects / 2
+    assert not (tmp_path / "shards" / "0" / "categorize" / "done.json").exists()  # a shard does not cluster
+    r = run_cli(["task=categorize", *common, f"hydra.run.dir={tmp_path / 'final'}"], cli_env, tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "pair block" not in (tmp_path / "final" / "cli.log").read_text()  # nothing left to compute
+    r = run_cli(["task=categorize", *small, f"from_run={pose}", f"hydra.run.dir={tmp_path / 'whole'}"], cli_env,
+                tmp_path)
+    assert r.returncode == 0, r.stderr
+    for name in ("similarity.csv", "categories.csv"):
+        assert (tmp_path / "final" / "categorize" / name).read_bytes() == \
+            (tmp_path / "whole" / "categorize" / name).read_bytes()
+    r = run_cli(["task=categorize", *small, f"from_run={pose}", "categorize.shards=2", "categorize.shard=2",
+                 f"hydra.run.dir={tmp_path / 'bad'}"], cli_env, tmp_path)
+    assert "categorize.shard must lie in [0, categorize.shards)" in one_error_line(r)

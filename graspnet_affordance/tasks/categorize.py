@@ -17,11 +17,13 @@ from __future__ import annotations
 import csv
 import io
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
 
 from graspnet_affordance.categorize import (
+    Alignment,
     EdgeRule,
     ObjectAligner,
     adjusted_rand_index,
@@ -32,6 +34,7 @@ from graspnet_affordance.categorize import (
     pairwise_log_likelihood,
     rand_index,
     reference_log_density,
+    sample_centroids,
     stack_mixtures,
     threshold_used,
     unified_category_models,
@@ -40,7 +43,7 @@ from graspnet_affordance.data.datamodule import GraspDataModule
 from graspnet_affordance.errors import UserError
 from graspnet_affordance.io import atomic_torch_save, atomic_write_json, atomic_write_text
 from graspnet_affordance.mixtures import PoseMixture
-from graspnet_affordance.tasks.base import RunContext, log
+from graspnet_affordance.tasks.base import RunContext, log, progress
 from graspnet_affordance.tasks.protograsps import component_records, load_models, run_protograsps
 
 STAGE = "categorize"
@@ -90,16 +93,81 @@ def _aligner(cfg) -> ObjectAligner:
         raise UserError(f"categorize: {e}") from None
 
 
-def _pairwise(ctx: RunContext, models, parts):
-    """L for every ordered pair (float64), each object's reference log-density, the alignments."""
+def blocks_of(n: int, block_size: int) -> list[range]:
+    """The data objects of each block of the pair matrix: ``block_size`` columns per block (0: one block)."""
+    b = block_size if block_size > 0 else n
+    return [range(s, min(s + b, n)) for s in range(0, n, b)]
+
+
+def _blocks_dir(ctx: RunContext) -> Path:
+    d = ctx.cfg.categorize.get("blocks_dir")
+    return Path(d) if d else ctx.run_dir / STAGE / "blocks"
+
+
+def _block_inputs(ctx: RunContext, objects: list[str]) -> dict:
+    """What a block's numbers depend on: a block file written under other inputs is recomputed."""
+    c = ctx.cfg.categorize
+    keys = ("n_starts", "explore_steps", "keep", "steps", "lr", "max_samples", "scale_bounds", "block_size")
+    return {"objects": list(objects), "dataset_digest": ctx.dataset().digest, "seed": int(ctx.cfg.seed),
+            "data": {k: ctx.cfg.data.get(k) for k in ("fold", "n_folds", "n_train_folds", "split_seed")},
+            "categorize": {k: (list(c.get(k)) if k == "scale_bounds" else c.get(k)) for k in keys}}
+
+
+def _load_block(path: Path, inputs: dict, k: int):
+    from graspnet_affordance.artefacts import ArtefactError, load_torch
+
+    try:
+        saved = load_torch(path, STAGE)
+    except ArtefactError as err:  # a damaged block is recomputed, never trusted
+        log.warning("categorize: block %d unreadable (%s); recomputing it", k, err)
+        return None
+    if not isinstance(saved, dict) or saved.get("inputs") != inputs or saved.get("block") != k:
+        log.warning("categorize: %s was computed with other inputs; recomputing it", path)
+        return None
+    return saved
+
+
+def _pairwise(ctx: RunContext, models, parts, objects, only: set[int] | None = None):
+    """L for every ordered pair (float64), each object's reference log-density, the alignments, seconds.
+
+    The pair matrix is computed in blocks of data objects (``categorize.block_size`` columns each), every
+    block seeded by its index and written atomically to ``categorize.blocks_dir`` as it finishes: an
+    interrupted run resumes from the finished blocks, and the jobs of a sharded run (``categorize.shards``,
+    ``categorize.shard``) compute disjoint blocks that the final run assembles. ``only``: compute just these
+    blocks and return None (a shard's job)."""
+    cfg = ctx.cfg.categorize
     # The search runs in float32: twice the speed, and L differs from float64 by far less
     # than the gaps between categories.
     p, q, mask = pad_samples([a.float() for a, _ in parts], [b.float() for _, b in parts])
     stacked = stack_mixtures(models).to(torch.float32)
-    t0 = time.time()
-    torch.manual_seed(ctx.cfg.seed)
-    L, alignment = pairwise_log_likelihood(stacked, p, q, mask, aligner=_aligner(ctx.cfg.categorize))
+    centroids = sample_centroids(p, mask)
+    blocks = blocks_of(len(objects), int(cfg.get("block_size", 0)))
+    inputs = _block_inputs(ctx, objects)
+    folder = _blocks_dir(ctx)
+    todo = [k for k in range(len(blocks)) if only is None or k in only]
+    found, t0 = {}, time.time()
+    for k in progress(todo, "categorize: pair blocks", bool(ctx.cfg.get("progress", True))):
+        path = folder / f"block_{k:04d}.pt"
+        saved = _load_block(path, inputs, k) if path.is_file() else None
+        if saved is None:
+            cols = list(blocks[k])
+            torch.manual_seed(int(ctx.cfg.seed) * 1_000_003 + k)
+            L, a = pairwise_log_likelihood(stacked, p[cols], q[cols], mask[cols], aligner=_aligner(cfg),
+                                           model_centroids=centroids)
+            saved = {"block": k, "columns": cols, "inputs": inputs, "L": L,
+                     "alignment": {f: getattr(a, f) for f in _ALIGNMENT_FIELDS}}
+            atomic_torch_save(path, saved)
+            log.info("categorize: pair block %d of %d (%d pairs) in %s", k + 1, len(blocks), L.numel(), path)
+        found[k] = saved
+    if only is not None:
+        return None
+    L = torch.cat([found[k]["L"] for k in range(len(blocks))], 1)
+    alignment = Alignment(*(torch.cat([found[k]["alignment"][f] for k in range(len(blocks))], 1)
+                            for f in _ALIGNMENT_FIELDS))
     return L.double(), reference_log_density(p.double(), mask), alignment, time.time() - t0
+
+
+_ALIGNMENT_FIELDS = ("rotation", "translation", "scale_axes", "scales", "log_likelihood")
 
 
 def _unified(ctx: RunContext, dm, models, parts, labels):
@@ -153,8 +221,21 @@ def run_categorize(ctx: RunContext) -> dict:
     started = time.time()
     rule = edge_rule(ctx.cfg.categorize)
     _aligner(ctx.cfg.categorize)  # bad search settings fail before the proto-grasps run
+    shards, shard = int(ctx.cfg.categorize.get("shards", 1)), ctx.cfg.categorize.get("shard")
+    if shards < 1 or (shard is not None and not 0 <= int(shard) < shards):
+        raise UserError(f"categorize.shard must lie in [0, categorize.shards) and shards >= 1: got shard={shard}, "
+                        f"shards={shards}")
+    if int(ctx.cfg.categorize.get("block_size", 0)) < 0:
+        raise UserError(f"categorize.block_size must be >= 0 (0: one block), got {ctx.cfg.categorize.block_size}")
     dm, objects, models, parts = _inputs(ctx)
-    L, reference, alignment, align_seconds = _pairwise(ctx, models, parts)
+    if shard is not None:  # one job of a sharded run: its blocks only, no clustering
+        n = len(blocks_of(len(objects), int(ctx.cfg.categorize.get("block_size", 0))))
+        mine = {k for k in range(n) if k % shards == int(shard)}
+        _pairwise(ctx, models, parts, objects, only=mine)
+        log.info("categorize: shard %d of %d wrote blocks %s to %s; assemble with task=categorize (no shard)",
+                 int(shard), shards, sorted(mine), _blocks_dir(ctx))
+        return {"shard": int(shard), "shards": shards, "blocks": sorted(mine), "blocks_dir": str(_blocks_dir(ctx))}
+    L, reference, alignment, align_seconds = _pairwise(ctx, models, parts, objects)
     m = edge_weights(L, reference, rule)
     hcs = modified_hcs(m, 0.0)
     labels = hcs.labels
