@@ -34,6 +34,13 @@ def _main(cfg: DictConfig) -> float | None:
     warnings.filterwarnings("ignore", message=".*LeafSpec.*")
     warnings.filterwarnings("ignore", message=".*does not have many workers.*")
 
+    from graspnet_affordance.config import check_config
+
+    try:
+        check_config(cfg)
+    except UserError as err:
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(2)
     ctx = RunContext(cfg, HydraConfig.get().runtime.output_dir)
     try:
         value = objective(ctx, TASKS[cfg.task.name](ctx))

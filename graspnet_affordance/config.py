@@ -165,3 +165,48 @@ class Config:
 def register_configs() -> None:
     cs = ConfigStore.instance()
     cs.store(name="base_config", node=Config)
+
+
+def check_config(cfg) -> None:
+    """Ranges of the scalar settings a user types (data, proto-grasps, categorisation, evaluation), checked
+    before any work: the first one out of range is a :class:`~graspnet_affordance.errors.UserError` naming the
+    key and what it may be. The visual stages' nodes are checked by their records (``to_record``)."""
+    from graspnet_affordance.data.synthetic import SyntheticSpec
+    from graspnet_affordance.errors import UserError
+
+    def get(path: str):
+        node = cfg
+        for k in path.split("."):
+            node = node.get(k) if node is not None and hasattr(node, "get") else None
+        return node
+
+    d = cfg.get("data") or {}
+    if d.get("source", "synthetic") == "synthetic":
+        s = OmegaConf.to_container(d.synthetic, resolve=True)
+        s.pop("cache_dir", None)
+        try:
+            SyntheticSpec(**s).validate()
+        except (TypeError, ValueError) as err:
+            raise UserError(f"data.synthetic: {err}") from None
+    n_folds = get("data.n_folds")
+    rules = [
+        ("data.n_folds", lambda v: v >= 2, "an integer >= 2"),
+        ("data.fold", lambda v: 0 <= v < n_folds, f"in [0, data.n_folds) = [0, {n_folds})"),
+        ("data.n_train_folds", lambda v: 1 <= v < n_folds, f"in [1, data.n_folds - 1] = [1, {n_folds - 1}]"),
+        ("data.test_object", lambda v: v >= 0, ">= 0"),
+        ("protograsps.max_components", lambda v: v >= 1, ">= 1"),
+        ("protograsps.restarts", lambda v: v >= 1, ">= 1"),
+        ("protograsps.steps", lambda v: v >= 1, ">= 1"),
+        ("protograsps.zeta", lambda v: v > 0, "> 0"),
+        ("protograsps.kmeanspp_fraction", lambda v: 0 <= v <= 1, "in [0, 1]"),
+        ("categorize.unified_zeta", lambda v: v > 0, "> 0"),
+        ("categorize.block_size", lambda v: v >= 0, ">= 0 (0: one block)"),
+        ("categorize.shards", lambda v: v >= 1, ">= 1"),
+        ("evaluate.draws", lambda v: v >= 0, ">= 0"),
+        ("evaluate.max_images", lambda v: v >= 0, ">= 0 (0: all)"),
+        ("seed", lambda v: v >= 0, ">= 0"),
+    ]
+    for key, ok, what in rules:
+        v = get(key)
+        if v is not None and not ok(v):
+            raise UserError(f"{key}={v}: must be {what}")

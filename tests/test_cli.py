@@ -267,3 +267,36 @@ def test_a_sharded_categorisation_gives_the_unsharded_similarities_and_categorie
     r = run_cli(["task=categorize", *small, f"from_run={pose}", "categorize.shards=2", "categorize.shard=2",
                  f"hydra.run.dir={tmp_path / 'bad'}"], cli_env, tmp_path)
     assert "categorize.shard must lie in [0, categorize.shards)" in one_error_line(r)
+
+
+@pytest.mark.parametrize("override, named", [
+    ("data.synthetic.distractors=-1", "data.synthetic: distractors must be >= 0"),
+    ("data.synthetic.objects_per_category=0", "data.synthetic: objects_per_category and samples_per_type"),
+    ("data.synthetic.categories=[teapot]", "data.synthetic: unknown categories ['teapot']"),
+    ("data.fold=12", "data.fold=12: must be in [0, data.n_folds) = [0, 10)"),
+    ("data.n_train_folds=0", "data.n_train_folds=0: must be in [1, data.n_folds - 1]"),
+    ("data.n_folds=1", "data.n_folds=1: must be an integer >= 2"),
+    ("protograsps.max_components=0", "protograsps.max_components=0: must be >= 1"),
+    ("protograsps.restarts=0", "protograsps.restarts=0: must be >= 1"),
+    ("protograsps.zeta=-1", "protograsps.zeta=-1.0: must be > 0"),
+    ("categorize.block_size=-2", "categorize.block_size=-2: must be >= 0"),
+    ("evaluate.draws=-1", "evaluate.draws=-1: must be >= 0"),
+])
+def test_a_setting_out_of_range_is_one_line_before_any_work(override, named):
+    from graspnet_affordance.config import check_config
+    from graspnet_affordance.errors import UserError
+
+    register_configs()
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        cfg = compose(config_name="config", overrides=[override])
+        check_config(compose(config_name="config"))  # the defaults pass
+    with pytest.raises(UserError) as err:
+        check_config(cfg)
+    assert str(err.value).startswith(named)
+
+
+@pytest.mark.parametrize("override, named", [("data.synthetic.categories=[teapot]", "data.synthetic: unknown"),
+                                             ("protograsps.restarts=0", "protograsps.restarts=0")])
+def test_a_setting_out_of_range_through_the_cli(tmp_path, cli_env, override, named):
+    r = run_cli(["task=protograsps", *TINY, override, f"hydra.run.dir={tmp_path / 'r'}"], cli_env, tmp_path)
+    assert one_error_line(r).startswith(f"error: {named}") and not (tmp_path / "r" / "protograsps").exists()
