@@ -172,9 +172,11 @@ def headline_metrics(ctx: RunContext) -> dict[str, float]:
     components, Rand index and ARI, kept models and their mean kappa, top-1 precision per category."""
     from graspnet_affordance.artefacts import load_json
 
-    def load(stage, name):
+    def load(stage, name):  # (stage_dir creates the directory of a stage that has not run: ask is_done first)
+        if not ctx.is_done(stage):
+            return {}
         path = ctx.stage_dir(stage) / name
-        return load_json(path, stage) if ctx.is_done(stage) and path.is_file() else {}
+        return load_json(path, stage) if path.is_file() else {}
 
     out = {}
     pg = load("protograsps", "done.json")
