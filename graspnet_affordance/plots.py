@@ -262,6 +262,11 @@ def precision_figure(categories: dict, names: list[str], baselines: tuple[str, .
     return fig
 
 
+def _in_image(box, W: int, H: int) -> bool:
+    b = np.asarray(box, float)
+    return bool(np.isfinite(b).all() and b[0] < W and b[1] < H and b[2] > 0 and b[3] > 0)
+
+
 def detections_figure(image: np.ndarray, hypotheses: list[dict], gt_boxes: np.ndarray | None = None, title: str = ""):
     """A view with its ranked matches: each hypothesis's left box, numbered by rank and coloured by its verdict
     (green correct, red wrong, grey invalid), and the ground-truth boxes dashed (Figs. 8.1-8.16)."""
@@ -270,6 +275,7 @@ def detections_figure(image: np.ndarray, hypotheses: list[dict], gt_boxes: np.nd
 
     colours = {0: "#1a9850", 1: "#d73027"}
     fig, ax = plt.subplots(figsize=(5.0, 3.9))
+    H, W = image.shape[:2]
     ax.imshow(image)
     for box in [] if gt_boxes is None else gt_boxes:
         if np.isfinite(box).all():
@@ -277,16 +283,19 @@ def detections_figure(image: np.ndarray, hypotheses: list[dict], gt_boxes: np.nd
                                    ec="white"))
     for rank, h in reversed(list(enumerate(hypotheses, 1))):
         b = np.asarray(h["box"], float)
+        if not _in_image(b, W, H):
+            continue  # a diverged match outside the image
+        b = np.clip(b, 0, [W, H, W, H])
         c = colours.get(int(h["verdict"]), "#999999")
         ax.add_patch(Rectangle(b[:2], b[2] - b[0], b[3] - b[1], fill=False, lw=2.2 if rank == 1 else 1.2, ec=c))
         ax.text(b[0], b[1] - 2, f"{rank} {h['group'].split('/')[-1]}", color=c, fontsize=7, va="bottom",
                 bbox={"facecolor": "black", "alpha": 0.4, "pad": 0.5, "lw": 0})
-    boxes = [np.asarray(h["box"], float) for h in hypotheses] + [b for b in ([] if gt_boxes is None else gt_boxes)
-                                                                  if np.isfinite(b).all()]
+    boxes = [np.clip(b, 0, [W, H, W, H]) for b in
+             [np.asarray(h["box"], float) for h in hypotheses] + list([] if gt_boxes is None else gt_boxes)
+             if _in_image(b, W, H)]
     if boxes:  # zoom onto the matches and the ground truth, 40 px around them, at least 160 x 120 px
         lo, hi = np.min([b[:2] for b in boxes], 0) - 40, np.max([b[2:] for b in boxes], 0) + 40
         centre, half = (lo + hi) / 2, np.maximum((hi - lo) / 2, [80, 60])
-        H, W = image.shape[:2]
         ax.set_xlim(max(centre[0] - half[0], 0), min(centre[0] + half[0], W))
         ax.set_ylim(min(centre[1] + half[1], H), max(centre[1] - half[1], 0))
     ax.set_axis_off()

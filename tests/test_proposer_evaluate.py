@@ -342,3 +342,24 @@ def test_evaluate_view_matches_within_the_category_or_against_all(monkeypatch):
     assert all(b is not None for pair in backgrounds for b in pair)
     ev.evaluate_view(Proposer(), d, None, 1, *args[1:], "mug/handle", background=False)
     assert backgrounds[-1] == (None, None)  # matched as a new scene: no background image
+
+
+def test_the_detection_figure_zooms_on_the_boxes_and_survives_wild_ones():
+    import warnings
+
+    from graspnet_affordance import plots
+
+    img = np.zeros((240, 320, 3), np.uint8)
+    hyps = [{"box": [150.0, 100.0, 170.0, 120.0], "group": "mug/handle", "verdict": 0},
+            {"box": [1e30, -1e30, 2e30, 5.0], "group": "mug/top", "verdict": 1},  # a diverged match
+            {"box": [np.nan, 0.0, 1.0, 1.0], "group": "mug/top", "verdict": 2}]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        fig = plots.detections_figure(img, hyps, np.array([[np.nan] * 4, [155.0, 105.0, 175.0, 125.0]]), "t")
+        fig.canvas.draw()
+    ax = fig.axes[0]
+    # 40 px around the finite boxes (clipped to the image), at least 160 x 120 px
+    assert ax.get_xlim() == pytest.approx((82.5, 242.5)) and ax.get_ylim() == pytest.approx((172.5, 52.5))
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
