@@ -137,11 +137,10 @@ def test_evaluate_on_a_tiny_imaged_set(tmp_path):
     mux = EventMultiplexer(size_guidance={"tensors": 0, "scalars": 0, "images": 0}).AddRunsFromDirectory(
         str(tmp_path / "tensorboard"))
     mux.Reload()
-    tags = {k: v for run in mux.Runs() for k, v in mux.Runs()[run].items() if isinstance(v, list)}
     scalars = {t for run in mux.Runs() for t in mux.Runs()[run].get("scalars", [])}
     tensors = {t for run in mux.Runs() for t in mux.Runs()[run].get("tensors", [])}
     images = {t for run in mux.Runs() for t in mux.Runs()[run].get("images", [])}
-    assert tags and any(t.startswith("protograsps_em/") for t in scalars)
+    assert any(t.startswith("protograsps_em/") for t in scalars)
     em = next(t for t in scalars if t.startswith("protograsps_em/"))
     run = next(r for r in mux.Runs() if em in mux.Runs()[r].get("scalars", []))
     curve = [e.value for e in mux.Scalars(run, em)]

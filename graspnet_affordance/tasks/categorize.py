@@ -15,6 +15,7 @@ Artefacts in ``<run>/categorize/``: ``similarity.csv`` (raw L, model i = row),
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import time
 from pathlib import Path
@@ -167,7 +168,7 @@ def _pairwise(ctx: RunContext, models, parts, objects, only: set[int] | None = N
     return L.double(), reference_log_density(p.double(), mask), alignment, time.time() - t0
 
 
-_ALIGNMENT_FIELDS = ("rotation", "translation", "scale_axes", "scales", "log_likelihood")
+_ALIGNMENT_FIELDS = tuple(f.name for f in dataclasses.fields(Alignment))
 
 
 def _unified(ctx: RunContext, dm, models, parts, labels):

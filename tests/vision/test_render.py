@@ -127,9 +127,8 @@ def test_distractors_stand_beside_and_behind_and_never_cover_the_target():
     target = rend.to_camera(target.transformed(np.eye(3), np.array([0.02, 0.05, 0.15])))
     world = rend.to_world(target.vertices)
     assert np.allclose(world.mean(0), [0.02, 0.05, 0.15], atol=1e-9)  # to_world inverts to_camera
-    pool = [R.standing_mesh(R.object_mesh([{"kind": "revolve", "radii": [0.03, 0.03], "heights": [0.0, 0.1]}]))[0],
-            ]
-    pool = [(pool[0], albedo)]
+    cup, _ = R.standing_mesh(R.object_mesh([{"kind": "revolve", "radii": [0.03, 0.03], "heights": [0.0, 0.1]}]))
+    pool = [(cup, albedo)]
     bare = rend.render([(target, albedo, R.LABEL_OBJECT)], 0)
     seen = 0
     for seed in range(8):
