@@ -98,6 +98,20 @@ class ProtoGraspConfig:
 
 
 @dataclass
+class ScreenConfig:
+    """The cheap alignment of ``categorize.prune``: a direction of a pair is aligned in full when its screened L
+    reaches the edge level less ``margin`` x the self-fits' advantage over the blob, or when the other
+    direction beat its level in full (docs/categorize.md)."""
+
+    n_starts: int = 32
+    explore_steps: int = 10
+    keep: int = 2
+    steps: int = 20
+    max_samples: Optional[int] = 8
+    margin: float = 0.5
+
+
+@dataclass
 class CategorizeConfig:
     edge_rule: str = "ratio"  # seed, relative, ratio, gap, ratio_auto (categorize.edges; docs/categorize.md)
     # The rule's threshold (ratio: a share in [0, 1); seed, relative, gap: nats per sample); None: the rule's own
@@ -115,6 +129,10 @@ class CategorizeConfig:
     shards: int = 1  # jobs that share the blocks (block k belongs to shard k mod shards)
     shard: Optional[int] = None  # compute this shard's blocks only (no clustering); None: all missing, then HCS
     blocks_dir: Optional[str] = None  # where blocks are written and read (default <run>/categorize/blocks)
+    # Screen every pair with a cheap alignment first and align in full only the pairs that may reach an edge
+    # (not with edge_rule=ratio_auto, whose threshold depends on every pair)
+    prune: bool = False
+    screen: ScreenConfig = field(default_factory=ScreenConfig)
 
 
 @dataclass
@@ -202,6 +220,7 @@ def check_config(cfg) -> None:
         ("categorize.unified_zeta", lambda v: v > 0, "> 0"),
         ("categorize.block_size", lambda v: v >= 0, ">= 0 (0: one block)"),
         ("categorize.shards", lambda v: v >= 1, ">= 1"),
+        ("categorize.screen.margin", lambda v: v >= 0, ">= 0"),
         ("evaluate.draws", lambda v: v >= 0, ">= 0"),
         ("evaluate.max_images", lambda v: v >= 0, ">= 0 (0: all)"),
         ("seed", lambda v: v >= 0, ">= 0"),

@@ -245,3 +245,58 @@ def test_nested_category_comes_out_as_its_own_cluster(tmp_path):
     saved = load_torch(tmp_path / "categorize" / "alignments.pt", "categorize")
     merged = modified_hcs(edge_weights(saved["L"], saved["reference"], EdgeRule("relative", 0.0)), 0.0).labels
     assert len(set(merged.tolist())) == 1
+
+
+@pytest.mark.slow
+def test_pruned_categorisation_keeps_the_exhaustive_edges_and_categories(tmp_path):
+    """categorize.prune on a small set of three categories: the same edges and categories as the exhaustive
+    run from the same proto-grasps; directions aligned in full carry the exhaustive L (each object's search
+    subset is drawn once, so a pair's L does not depend on its batch; what is left is float32 round-off
+    carried by Adam's normalised steps, bounded as in test_pair_log_likelihood...: (lr / 100)^2 x the largest
+    |L| per sample); every pruned direction is justified by the rule's level; a sharded pruned run gives
+    the unsharded pruned run's files byte for byte."""
+    from graspnet_affordance.categorize import EdgeRule, edge_levels, edge_weights
+
+    small = ["data.synthetic.categories=[mug,hammer,ball]", "data.synthetic.objects_per_category=3",
+             "data.synthetic.samples_per_type=40", "protograsps.restarts=8", "protograsps.max_components=4",
+             "protograsps.figures=false", "categorize.n_starts=12", "categorize.steps=40", "progress=false",
+             "data.synthetic.views_per_type=0", "categorize.block_size=3"]
+    run_protograsps(RunContext(config(small), tmp_path / "pose"))
+    base = [*small, f"from_run={tmp_path / 'pose'}"]
+    whole = run_categorize(RunContext(config(base), tmp_path / "whole"))
+    pruned = run_categorize(RunContext(config([*base, "categorize.prune=true"]), tmp_path / "pruned"))
+    assert whole["pairs_pruned"] == 0 and whole["pairs_aligned"] == 81
+    assert pruned["pairs_pruned"] > 0 and pruned["pairs_aligned"] + pruned["pairs_pruned"] == 81
+    a = torch.load(tmp_path / "whole" / "categorize" / "alignments.pt", weights_only=True)
+    b = torch.load(tmp_path / "pruned" / "categorize" / "alignments.pt", weights_only=True)
+    rule = EdgeRule()
+    edges = edge_weights(a["L"], a["reference"], rule) > 0
+    assert torch.equal(edges, edge_weights(b["L"], b["reference"], rule) > 0) and edges.sum() > 0
+    for name in ("categories.csv", "grasp_types.csv"):
+        assert (tmp_path / "whole" / "categorize" / name).read_text() == \
+            (tmp_path / "pruned" / "categorize" / name).read_text()
+    full = ~b["pruned"]
+    bound = (0.08 / 100) ** 2 * float(a["L"].abs().max())
+    torch.testing.assert_close(b["L"][full], a["L"][full], rtol=0, atol=bound)
+    level, scale = edge_levels(b["L"].diagonal(), b["reference"], rule)
+    screened_low = b["L"] <= level - 0.5 * scale  # the default margin
+    for i, j in b["pruned"].nonzero().tolist():  # no edge: the screen missed both, or the other failed in full
+        if b["pruned"][j, i]:
+            assert screened_low[i, j] and screened_low[j, i]
+        else:
+            assert b["L"][j, i] <= level[j, i]
+    blocks = tmp_path / "blocks"
+    for shard in (0, 1):
+        run_categorize(RunContext(config([*base, "categorize.prune=true", "categorize.shards=2",
+                                          f"categorize.shard={shard}", f"categorize.blocks_dir={blocks}"]),
+                                  tmp_path / f"shard{shard}"))
+    assert sorted(p.name for p in blocks.iterdir()) == ["block_0000.pt", "block_0001.pt", "block_0002.pt",
+                                                        "diagonal.pt"]
+    run_categorize(RunContext(config([*base, "categorize.prune=true", f"categorize.blocks_dir={blocks}"]),
+                              tmp_path / "assembled"))
+    for name in ("similarity.csv", "categories.csv"):
+        assert (tmp_path / "assembled" / "categorize" / name).read_bytes() == \
+            (tmp_path / "pruned" / "categorize" / name).read_bytes()
+    with pytest.raises(UserError, match="ratio_auto"):
+        run_categorize(RunContext(config([*base, "categorize.prune=true", "categorize.edge_rule=ratio_auto"]),
+                                  tmp_path / "auto"))

@@ -11,13 +11,22 @@
 """
 
 from .align import Alignment, ObjectAligner, align_to_mixture, apply_alignment, mixture_log_prob_fn, stack_mixtures
-from .edges import DEFAULT_THRESHOLDS, EDGE_RULES, EdgeRule, edge_weights, largest_gap_threshold, threshold_used
+from .edges import (
+    DEFAULT_THRESHOLDS,
+    EDGE_RULES,
+    EdgeRule,
+    edge_levels,
+    edge_weights,
+    largest_gap_threshold,
+    threshold_used,
+)
 from .hcs import HCSResult, HCSStep, edge_connectivity, edge_cut, modified_hcs
 from .metrics import adjusted_rand_index, contingency_table, rand_index
 from .similarity import (
     gap_adjacency,
     log_likelihood_gap,
     pad_samples,
+    pair_log_likelihood,
     pairwise_log_likelihood,
     reference_log_density,
     relative_log_likelihood,
@@ -31,6 +40,7 @@ from .unified import UnifiedCategoryModel, grasp_type_agreement, unified_categor
 __all__ = [
     "EDGE_RULES",
     "EdgeRule",
+    "edge_levels",
     "edge_weights",
     "largest_gap_threshold",
     "threshold_used",
@@ -53,6 +63,7 @@ __all__ = [
     "mixture_log_prob_fn",
     "modified_hcs",
     "pad_samples",
+    "pair_log_likelihood",
     "pairwise_log_likelihood",
     "rand_index",
     "reference_log_density",

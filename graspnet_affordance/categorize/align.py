@@ -228,6 +228,7 @@ class ObjectAligner(nn.Module):
         q: Tensor,
         mask: Tensor | None = None,
         target_centroid: Tensor | None = None,
+        sample_keys: Tensor | None = None,
     ) -> Alignment:
         """Align each problem's grasps of object 2 to its model of object 1.
 
@@ -241,6 +242,10 @@ class ObjectAligner(nn.Module):
             mask: optional (..., N) bool, True for real samples (padding False).
             target_centroid: optional (..., 3) centroid of object 1's samples;
                 None starts from p^ = 0 as in the seed.
+            sample_keys: optional keys broadcastable to (..., N) in [0, 1): the search's
+                subset is the ``max_samples`` real samples of smallest key. Keys drawn per
+                object make a pair's subset, and so its L, independent of the batch it is
+                solved in; None: keys drawn for the batch's shape (generator seed 0).
         Returns:
             Alignment with batch shape ``(...)``: the best start per problem.
         """
@@ -265,8 +270,9 @@ class ObjectAligner(nn.Module):
         data = full = (p - c2.unsqueeze(-2), q, w, n, spread, pivot)
         if self.max_samples is not None and self.max_samples < p.shape[-2]:
             # A fixed random subset per problem (real samples first, padding last).
-            g = torch.Generator(device="cpu").manual_seed(0)
-            keys = torch.rand(mask.shape, generator=g).to(p.device) + (~mask).to(p.dtype)
+            if sample_keys is None:
+                sample_keys = torch.rand(mask.shape, generator=torch.Generator(device="cpu").manual_seed(0))
+            keys = sample_keys.to(p).expand(mask.shape) + (~mask).to(p.dtype)
             idx = keys.topk(self.max_samples, dim=-1, largest=False).indices  # (..., M)
             ws = torch.gather(w, -1, idx)
             data = (torch.gather(full[0], -2, idx.unsqueeze(-1).expand(idx.shape + (3,))),
@@ -428,17 +434,57 @@ def mixture_log_prob_fn(model: nn.Module) -> LogProbFn:
         C = torch.cat((C, O.transpose(-1, -2)), dim=-1)  # (..., 14, 4K)
     const = const.unsqueeze(-2)  # (..., 1, K), broadcast over the sample axis
     orientation = bool(model.orientation)
+    fused = not (C.requires_grad or const.requires_grad)  # the fused backward gives gradients in f only
 
     def log_prob(p: Tensor, q: Tensor) -> Tensor:
         f = torch.cat((p, torch.ones_like(p[..., :1]), _monomials(q)), dim=-1)  # (..., N, 14)
-        out = f @ C  # (..., N, 3K or 4K)
-        z = out[..., : 3 * K].unflatten(-1, (K, 3))
-        val = const - 0.5 * z.square().sum(-1)
-        if orientation:
-            val = val + out[..., 3 * K :]
-        return torch.logsumexp(val, dim=-1)
+        if fused:
+            return _FeatureLogSumExp.apply(f, C, const, K, orientation)
+        return _feature_log_sum_exp(f, C, const, K, orientation)[0]
 
     return log_prob
+
+
+def _feature_log_sum_exp(f: Tensor, C: Tensor, const: Tensor, K: int, orientation: bool):
+    """``logsumexp_k(const_k - |z_k|^2 / 2 [+ o_k])`` with ``(z, o) = f @ C``; also z and the softmax r.
+
+    f (..., N, 14), C (..., 14, 3K or 4K), const (..., 1, K) -> (..., N), z (..., N, K, 3), r (..., N, K).
+    """
+    out = f @ C
+    z = out[..., : 3 * K].unflatten(-1, (K, 3))
+    val = const - 0.5 * (z * z).sum(-1)
+    if orientation:
+        val = val + out[..., 3 * K :]
+    top = val.detach().amax(-1, keepdim=True)
+    top = torch.where(torch.isfinite(top), top, torch.zeros_like(top))
+    e = torch.exp(val - top)
+    total = e.sum(-1, keepdim=True)
+    return (top + torch.log(total)).squeeze(-1), z, e / total
+
+
+class _FeatureLogSumExp(torch.autograd.Function):
+    """``_feature_log_sum_exp`` with a hand-written backward in f: ``df = [-(r g) z, r g] @ C^T``.
+
+    The search evaluates the density at millions of poses per step; autograd's graph of the
+    same expression keeps and revisits a dozen (..., N, K) temporaries, this keeps z and r.
+    """
+
+    @staticmethod
+    def forward(ctx, f, C, const, K, orientation):
+        lse, z, r = _feature_log_sum_exp(f, C, const, K, orientation)
+        ctx.save_for_backward(z, r, C)
+        ctx.orientation, ctx.f_shape = orientation, f.shape
+        return lse
+
+    @staticmethod
+    def backward(ctx, g):
+        z, r, C = ctx.saved_tensors
+        w = r * g.unsqueeze(-1)  # (..., N, K)
+        d_out = -(w.unsqueeze(-1) * z).flatten(-2)
+        if ctx.orientation:
+            d_out = torch.cat((d_out, w), dim=-1)
+        d_f = d_out @ C.transpose(-1, -2)
+        return d_f.sum_to_size(ctx.f_shape), None, None, None, None
 
 
 def align_to_mixture(

@@ -30,6 +30,7 @@ that s_ij stays positive; its share of the self-fit is what falls (docs/categori
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -37,7 +38,15 @@ from torch import Tensor
 
 from .similarity import gap_adjacency, relative_log_likelihood, similarity_matrix, weighted_adjacency
 
-__all__ = ["DEFAULT_THRESHOLDS", "EDGE_RULES", "EdgeRule", "edge_weights", "largest_gap_threshold", "threshold_used"]
+__all__ = [
+    "DEFAULT_THRESHOLDS",
+    "EDGE_RULES",
+    "EdgeRule",
+    "edge_levels",
+    "edge_weights",
+    "largest_gap_threshold",
+    "threshold_used",
+]
 
 EDGE_RULES = ("seed", "relative", "ratio", "gap", "ratio_auto")
 
@@ -90,6 +99,43 @@ def edge_weights(L: Tensor, reference: Tensor, rule: EdgeRule) -> Tensor:
     m = weighted_adjacency(s, 0.0)
     t = largest_gap_threshold(m) if rule.name == "ratio_auto" else rule.threshold
     return torch.where(m > t, m, torch.zeros_like(m))
+
+
+def edge_levels(self_fit: Tensor, reference: Tensor, rule: EdgeRule) -> tuple[Tensor, Tensor]:
+    """What each direction of a pair must beat for an edge, from the self-fits alone.
+
+    For every rule but ``ratio_auto`` (whose threshold depends on all pairs), ``edge_weights`` has
+    an edge (i, j) exactly when ``L_ij > level_ij`` and ``L_ji > level_ji``. The level depends only
+    on the diagonal ``L_ii`` and the references, so a pair search can be skipped once either
+    direction is known (or screened) to fall short.
+
+    Args:
+        self_fit: (n,) L_ii, each object's samples under its own model after alignment.
+        reference: (n,) each object's reference mean log-density.
+        rule: the edge rule.
+    Returns:
+        level: (n, n) on raw L, model i (row), data j (column); +inf where no edge is possible.
+        scale: (n, n) ``max(s_ii, s_jj)`` on relative L clamped at 0: the self-fits' advantage over
+            the reference blob, the unit a screen's margin is measured in.
+    """
+    if rule.name == "ratio_auto":
+        raise ValueError("edge rule 'ratio_auto': its threshold depends on every pair, so no level is known "
+                         "from the self-fits")
+    d = self_fit - reference  # s_ii on relative L
+    D = torch.maximum(d.unsqueeze(0), d.unsqueeze(1))  # (n, n)
+    ref_col = reference.unsqueeze(0).expand_as(D)  # the data object's reference, for L_ij
+    t = rule.threshold
+    inf = torch.full_like(D, math.inf)
+    if rule.name == "seed":  # the seed's m_ij on raw L: s_ij > t, and max(s_ii, s_jj) > t for a positive weight
+        raw = torch.maximum(self_fit.unsqueeze(0), self_fit.unsqueeze(1))
+        level = torch.where(raw > t, torch.full_like(D, t), inf)
+    elif rule.name == "relative":
+        level = torch.where(D > t, t + ref_col, inf)
+    elif rule.name == "gap":
+        level = D - t + ref_col
+    else:  # ratio: max(s, 0) / D > t needs D > 0 and s > t D (and s > 0 at t = 0)
+        level = torch.where(D > 0, t * D + ref_col, inf)
+    return level, D.clamp_min(0.0)
 
 
 def threshold_used(L: Tensor, reference: Tensor, rule: EdgeRule) -> float:

@@ -39,6 +39,7 @@ __all__ = [
     "gap_adjacency",
     "log_likelihood_gap",
     "pad_samples",
+    "pair_log_likelihood",
     "pairwise_log_likelihood",
     "reference_log_density",
     "relative_log_likelihood",
@@ -88,6 +89,7 @@ def pairwise_log_likelihood(
     mask: Tensor | None = None,
     aligner: ObjectAligner | None = None,
     model_centroids: Tensor | None = None,
+    sample_keys: Tensor | None = None,
 ) -> tuple[Tensor, Alignment]:
     """Eq. 5.1 for every (model i, data j) pair, all pairs and starts in one batch.
 
@@ -99,6 +101,8 @@ def pairwise_log_likelihood(
         model_centroids: (I, 3) centroids of model i's own samples, the
             translation start; default: the data centroids when I == J (the
             usual case, same objects), else the seed's p^ = 0.
+        sample_keys: optional (J, N) keys of the data objects' samples (``ObjectAligner``):
+            keys drawn per object make each L independent of how the pairs are batched.
     Returns:
         L: (I, J) mean log-density per sample, model i, data j.
         alignment: Alignment with batch shape (I, J) mapping object j into i.
@@ -114,8 +118,50 @@ def pairwise_log_likelihood(
     pe = p.unsqueeze(1).expand(J, I, N, 3)
     qe = q.unsqueeze(1).expand(J, I, N, 4)
     me = None if mask is None else mask.unsqueeze(1).expand(J, I, N)
-    found = (aligner or ObjectAligner())(fn, pe, qe, mask=me, target_centroid=target)  # batch (J, I)
+    keys = None if sample_keys is None else sample_keys.unsqueeze(1)  # (J, 1, N), broadcast over models
+    found = (aligner or ObjectAligner())(fn, pe, qe, mask=me, target_centroid=target, sample_keys=keys)  # (J, I)
     found = Alignment(*(v.transpose(0, 1) for v in found.__dict__.values()))
+    return found.log_likelihood, found
+
+
+def pair_log_likelihood(
+    model: nn.Module,
+    p: Tensor,
+    q: Tensor,
+    rows: Tensor,
+    cols: Tensor,
+    mask: Tensor | None = None,
+    aligner: ObjectAligner | None = None,
+    model_centroids: Tensor | None = None,
+    sample_keys: Tensor | None = None,
+) -> tuple[Tensor, Alignment]:
+    """Eq. 5.1 for a list of (model i, data j) pairs, all pairs and starts in one batch.
+
+    ``pairwise_log_likelihood`` computes the whole (I, J) matrix; this computes only the pairs
+    asked for (the diagonal, or the pairs a screen kept), with the same search.
+
+    Args:
+        model: PoseMixture with batch shape (I,).
+        p: (J, N, 3), q: (J, N, 4) samples of the J objects; mask (J, N).
+        rows: (P,) model index i of each pair; cols: (P,) data index j of each pair.
+        aligner: the search; default ``ObjectAligner()``.
+        model_centroids: (I, 3) centroids of model i's own samples, the translation start
+            (None: the seed's p^ = 0).
+        sample_keys: optional (J, N) keys of the data objects' samples (``ObjectAligner``).
+    Returns:
+        L: (P,) mean log-density per sample of data j under model i after alignment.
+        alignment: Alignment with batch shape (P,) mapping object j into i.
+    """
+    if p.dim() != 3:
+        raise ValueError(f"p: expected shape (J, N, 3), got {tuple(p.shape)}")
+    rows, cols = torch.as_tensor(rows, device=p.device).long(), torch.as_tensor(cols, device=p.device).long()
+    if rows.shape != cols.shape or rows.dim() != 1:
+        raise ValueError(f"rows, cols: expected two (P,) index tensors, got {tuple(rows.shape)}, {tuple(cols.shape)}")
+    fn = mixture_log_prob_fn(model.select(rows))
+    target = None if model_centroids is None else model_centroids.to(p)[rows]
+    found = (aligner or ObjectAligner())(fn, p[cols], q[cols], mask=None if mask is None else mask[cols],
+                                         target_centroid=target,
+                                         sample_keys=None if sample_keys is None else sample_keys[cols])
     return found.log_likelihood, found
 
 

@@ -22,16 +22,19 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from torch import Tensor
 
 from graspnet_affordance.categorize import (
     Alignment,
     EdgeRule,
     ObjectAligner,
     adjusted_rand_index,
+    edge_levels,
     edge_weights,
     grasp_type_agreement,
     modified_hcs,
     pad_samples,
+    pair_log_likelihood,
     pairwise_log_likelihood,
     rand_index,
     reference_log_density,
@@ -94,6 +97,22 @@ def _aligner(cfg) -> ObjectAligner:
         raise UserError(f"categorize: {e}") from None
 
 
+def _screen(cfg) -> ObjectAligner | None:
+    """The cheap search of ``categorize.prune`` (None: pruning off)."""
+    if not cfg.get("prune", False):
+        return None
+    if cfg.edge_rule == "ratio_auto":
+        raise UserError("categorize.prune: edge_rule=ratio_auto picks its threshold from every pair, so no pair "
+                        "can be skipped; choose a rule with a fixed threshold or prune=false")
+    sc = cfg.screen
+    try:
+        return ObjectAligner(n_starts=sc.n_starts, steps=sc.steps, explore_steps=sc.explore_steps, keep=sc.keep,
+                             lr=cfg.lr, max_samples=sc.max_samples, scale_bounds=tuple(cfg.scale_bounds),
+                             polish_steps=0)
+    except ValueError as e:
+        raise UserError(f"categorize.screen: {e}") from None
+
+
 def blocks_of(n: int, block_size: int) -> list[range]:
     """The data objects of each block of the pair matrix: ``block_size`` columns per block (0: one block)."""
     b = block_size if block_size > 0 else n
@@ -109,9 +128,12 @@ def _block_inputs(ctx: RunContext, objects: list[str]) -> dict:
     """What a block's numbers depend on: a block file written under other inputs is recomputed."""
     c = ctx.cfg.categorize
     keys = ("n_starts", "explore_steps", "keep", "steps", "lr", "max_samples", "scale_bounds", "block_size")
-    return {"objects": list(objects), "dataset_digest": ctx.dataset().digest, "seed": int(ctx.cfg.seed),
-            "data": {k: ctx.cfg.data.get(k) for k in ("fold", "n_folds", "n_train_folds", "split_seed")},
-            "categorize": {k: (list(c.get(k)) if k == "scale_bounds" else c.get(k)) for k in keys}}
+    inputs = {"objects": list(objects), "dataset_digest": ctx.dataset().digest, "seed": int(ctx.cfg.seed),
+              "data": {k: ctx.cfg.data.get(k) for k in ("fold", "n_folds", "n_train_folds", "split_seed")},
+              "categorize": {k: (list(c.get(k)) if k == "scale_bounds" else c.get(k)) for k in keys}}
+    if c.get("prune", False):  # which pairs survive the screen depends on the rule and the screen
+        inputs["prune"] = {"edge_rule": str(edge_rule(c)), **{k: c.screen.get(k) for k in c.screen}}
+    return inputs
 
 
 def _load_block(path: Path, inputs: dict, k: int):
@@ -129,7 +151,8 @@ def _load_block(path: Path, inputs: dict, k: int):
 
 
 def _pairwise(ctx: RunContext, models, parts, objects, only: set[int] | None = None):
-    """L for every ordered pair (float64), each object's reference log-density, the alignments, seconds.
+    """L for every ordered pair (float64), each object's reference log-density, the alignments, seconds, and
+    the (n, n) bool matrix of pairs the screen pruned (None without ``categorize.prune``).
 
     The pair matrix is computed in blocks of data objects (``categorize.block_size`` columns each), every
     block seeded by its index and written atomically to ``categorize.blocks_dir`` as it finishes: an
@@ -142,10 +165,15 @@ def _pairwise(ctx: RunContext, models, parts, objects, only: set[int] | None = N
     p, q, mask = pad_samples([a.float() for a, _ in parts], [b.float() for _, b in parts])
     stacked = stack_mixtures(models).to(torch.float32)
     centroids = sample_centroids(p, mask)
+    # Each object's search subset is drawn once, so a pair's L does not depend on its block or shard.
+    keys = torch.rand(mask.shape, generator=torch.Generator().manual_seed(int(ctx.cfg.seed)))
     blocks = blocks_of(len(objects), int(cfg.get("block_size", 0)))
     inputs = _block_inputs(ctx, objects)
     folder = _blocks_dir(ctx)
     todo = [k for k in range(len(blocks)) if only is None or k in only]
+    if cfg.get("prune", False):
+        return _pairwise_pruned(ctx, stacked, p, q, mask, centroids, keys, blocks, todo, inputs, folder,
+                                only is not None)
     found, t0 = {}, time.time()
     for k in progress(todo, "categorize: pair blocks", bool(ctx.cfg.get("progress", True))):
         path = folder / f"block_{k:04d}.pt"
@@ -154,7 +182,7 @@ def _pairwise(ctx: RunContext, models, parts, objects, only: set[int] | None = N
             cols = list(blocks[k])
             torch.manual_seed(int(ctx.cfg.seed) * 1_000_003 + k)
             L, a = pairwise_log_likelihood(stacked, p[cols], q[cols], mask[cols], aligner=_aligner(cfg),
-                                           model_centroids=centroids)
+                                           model_centroids=centroids, sample_keys=keys[cols])
             saved = {"block": k, "columns": cols, "inputs": inputs, "L": L,
                      "alignment": {f: getattr(a, f) for f in _ALIGNMENT_FIELDS}}
             atomic_torch_save(path, saved)
@@ -165,10 +193,107 @@ def _pairwise(ctx: RunContext, models, parts, objects, only: set[int] | None = N
     L = torch.cat([found[k]["L"] for k in range(len(blocks))], 1)
     alignment = Alignment(*(torch.cat([found[k]["alignment"][f] for k in range(len(blocks))], 1)
                             for f in _ALIGNMENT_FIELDS))
-    return L.double(), reference_log_density(p.double(), mask), alignment, time.time() - t0
+    return L.double(), reference_log_density(p.double(), mask), alignment, time.time() - t0, None
 
 
 _ALIGNMENT_FIELDS = tuple(f.name for f in dataclasses.fields(Alignment))
+
+
+def _saved_or_none(path: Path, inputs: dict, k: int):
+    return _load_block(path, inputs, k) if path.is_file() else None
+
+
+def _pairwise_pruned(ctx, stacked, p, q, mask, centroids, keys, blocks, todo, inputs, folder, shard_only: bool):
+    """``_pairwise`` with the screen (``categorize.prune``).
+
+    First the self-fits L_ii (``diagonal.pt``), which fix every pair's edge level (``edge_levels``).
+    Block k then holds the unordered pairs {i, j} with j in its columns and i < j, both directions: each
+    direction is screened by the cheap search, and a direction is aligned in full when its screened L
+    reaches the level less ``margin`` x the self-fits' advantage (``edge_levels``), or when the other
+    direction, aligned in full, beats its level. So a pair can lose an edge only where the screen misses
+    BOTH directions; every other decision is the exhaustive computation's. A direction not aligned in full
+    keeps its screened L and alignment (``pruned``). Blocks need only the diagonal, so the shards of a
+    sharded run stay independent (each computes the diagonal or reads it)."""
+    cfg = ctx.cfg.categorize
+    full, screen, margin = _aligner(cfg), _screen(cfg), float(cfg.screen.margin)
+    reference = reference_log_density(p.double(), mask)
+    n, t0 = p.shape[0], time.time()
+    path = folder / "diagonal.pt"
+    diag = _saved_or_none(path, inputs, -1)
+    if diag is None:
+        idx = torch.arange(n)
+        torch.manual_seed(int(ctx.cfg.seed) * 1_000_003 - 1)
+        Ld, a = pair_log_likelihood(stacked, p, q, idx, idx, mask, aligner=full, model_centroids=centroids,
+                                    sample_keys=keys)
+        diag = {"block": -1, "rows": idx, "cols": idx, "inputs": inputs, "L": Ld,
+                "alignment": {f: getattr(a, f) for f in _ALIGNMENT_FIELDS}}
+        atomic_torch_save(path, diag)
+        log.info("categorize: %d self-fits in %s", n, path)
+    level, scale = edge_levels(diag["L"].double(), reference, edge_rule(cfg))
+    found = {}
+    for k in progress(todo, "categorize: pair blocks (screened)", bool(ctx.cfg.get("progress", True))):
+        path = folder / f"block_{k:04d}.pt"
+        saved = _saved_or_none(path, inputs, k)
+        if saved is None:
+            torch.manual_seed(int(ctx.cfg.seed) * 1_000_003 + k)
+            saved = _screened_block(stacked, p, q, mask, centroids, keys, blocks[k], level, scale, screen, full,
+                                    margin)
+            saved.update(block=k, inputs=inputs)
+            atomic_torch_save(path, saved)
+            log.info("categorize: pair block %d of %d (%d pairs screened, %d of their directions aligned in full) "
+                     "in %s", k + 1, len(blocks), len(saved["L"]) // 2, int((~saved["pruned"]).sum()), path)
+        found[k] = saved
+    if shard_only:
+        return None
+    L = torch.empty(n, n, dtype=torch.float32)
+    pruned = torch.zeros(n, n, dtype=torch.bool)
+    alignment = {f: v.new_empty((n, n) + v.shape[1:]) for f, v in diag["alignment"].items()}
+    for part in [diag, *(found[k] for k in range(len(blocks)))]:
+        r, c = part["rows"], part["cols"]
+        L[r, c] = part["L"]
+        if "pruned" in part:
+            pruned[r, c] = part["pruned"]
+        for f in _ALIGNMENT_FIELDS:
+            alignment[f][r, c] = part["alignment"][f]
+    return L.double(), reference, Alignment(**alignment), time.time() - t0, pruned
+
+
+def _screened_block(stacked, p, q, mask, centroids, keys, columns: range, level, scale, screen, full,
+                    margin) -> dict:
+    """One block of ``_pairwise_pruned``: the pairs {i, j}, i < j, j in ``columns``, both directions."""
+    n = p.shape[0]
+    ii, jj = torch.tril_indices(n, n, -1)  # i > j: pair {j, i}; keep those whose larger index is here
+    sel = (ii >= columns.start) & (ii < columns.stop)
+    hi, lo = ii[sel], jj[sel]
+    rows, cols = torch.cat([lo, hi]), torch.cat([hi, lo])  # both directions of every pair
+    if len(rows) == 0:  # a block of the first object alone holds no pair
+        width = {"rotation": 4, "translation": 3, "scale_axes": 4, "scales": 3, "log_likelihood": None}
+        empty = {f: p.new_zeros((0,) if width[f] is None else (0, width[f])) for f in _ALIGNMENT_FIELDS}
+        return {"rows": rows, "cols": cols, "L": p.new_zeros(0), "screen_L": p.new_zeros(0),
+                "pruned": torch.zeros(0, dtype=torch.bool), "alignment": empty}
+    L, a = pair_log_likelihood(stacked, p, q, rows, cols, mask, aligner=screen, model_centroids=centroids,
+                               sample_keys=keys)
+    screened, fields = L.clone(), {f: getattr(a, f).clone() for f in _ALIGNMENT_FIELDS}
+    lev = level[rows, cols]
+    reach = L.double() > lev - margin * scale[rows, cols]
+    half = len(hi)
+    other = torch.cat([torch.arange(half, 2 * half), torch.arange(half)])  # the reverse direction
+    done = torch.zeros_like(reach)
+
+    def align_in_full(which: Tensor) -> None:
+        if bool(which.any()):
+            Lf, af = pair_log_likelihood(stacked, p, q, rows[which], cols[which], mask, aligner=full,
+                                         model_centroids=centroids, sample_keys=keys)
+            L[which] = Lf
+            for f in _ALIGNMENT_FIELDS:
+                fields[f][which] = getattr(af, f)
+            done[which] = True
+
+    # The directions the screen lets through first; the other direction of such a pair only when the first,
+    # aligned in full, beats its level: otherwise the pair is no edge whatever the other direction is.
+    align_in_full(reach)
+    align_in_full(~reach & reach[other] & (L.double() > lev)[other])
+    return {"rows": rows, "cols": cols, "L": L, "screen_L": screened, "pruned": ~done, "alignment": fields}
 
 
 def _unified(ctx: RunContext, dm, models, parts, labels):
@@ -201,7 +326,7 @@ def _unified(ctx: RunContext, dm, models, parts, labels):
     return states, rows, agreement
 
 
-def _write(out, objects, L, reference, labels, alignment, unified_states, unified_rows) -> None:
+def _write(out, objects, L, reference, labels, alignment, unified_states, unified_rows, pruned=None) -> None:
     n = len(objects)
     atomic_write_text(out / "similarity.csv", _csv(["model_object", *objects],
                                                    [[objects[i], *map(float, L[i].tolist())] for i in range(n)]))
@@ -212,7 +337,9 @@ def _write(out, objects, L, reference, labels, alignment, unified_states, unifie
     atomic_torch_save(out / "alignments.pt", {"objects": objects, "T": T, "R": R, "S": S, "L": L,
                                               "reference": reference, "rotation": alignment.rotation,
                                               "translation": alignment.translation,
-                                              "scale_axes": alignment.scale_axes, "scales": alignment.scales})
+                                              "scale_axes": alignment.scale_axes, "scales": alignment.scales,
+                                              "pruned": torch.zeros_like(L, dtype=torch.bool)
+                                              if pruned is None else pruned})
     atomic_torch_save(out / "unified_models.pt", unified_states)
     atomic_write_json(out / "unified_models.json",
                       {c: component_records(PoseMixture.from_state_dict(s)) for c, s in unified_states.items()})
@@ -221,7 +348,7 @@ def _write(out, objects, L, reference, labels, alignment, unified_states, unifie
 def run_categorize(ctx: RunContext) -> dict:
     started = time.time()
     rule = edge_rule(ctx.cfg.categorize)
-    _aligner(ctx.cfg.categorize)  # bad search settings fail before the proto-grasps run
+    _aligner(ctx.cfg.categorize), _screen(ctx.cfg.categorize)  # bad search settings fail before any work
     shards, shard = int(ctx.cfg.categorize.get("shards", 1)), ctx.cfg.categorize.get("shard")
     if shards < 1 or (shard is not None and not 0 <= int(shard) < shards):
         raise UserError(f"categorize.shard must lie in [0, categorize.shards) and shards >= 1: got shard={shard}, "
@@ -236,12 +363,15 @@ def run_categorize(ctx: RunContext) -> dict:
         log.info("categorize: shard %d of %d wrote blocks %s to %s; assemble with task=categorize (no shard)",
                  int(shard), shards, sorted(mine), _blocks_dir(ctx))
         return {"shard": int(shard), "shards": shards, "blocks": sorted(mine), "blocks_dir": str(_blocks_dir(ctx))}
-    L, reference, alignment, align_seconds = _pairwise(ctx, models, parts, objects)
+    L, reference, alignment, align_seconds, pruned = _pairwise(ctx, models, parts, objects)
     m = edge_weights(L, reference, rule)
     hcs = modified_hcs(m, 0.0)
     labels = hcs.labels
-    metrics = {"objects": len(objects), "categories_found": int(labels.max() + 1), "align_seconds": align_seconds,
-               "edge_rule": rule.name, "threshold": threshold_used(L, reference, rule)}
+    n = len(objects)
+    metrics = {"objects": n, "categories_found": int(labels.max() + 1), "align_seconds": align_seconds,
+               "edge_rule": rule.name, "threshold": threshold_used(L, reference, rule),
+               "pairs_aligned": n * n if pruned is None else n * n - int(pruned.sum()),
+               "pairs_pruned": 0 if pruned is None else int(pruned.sum())}
     truth = None
     if dm.dataset.category is not None:
         truth = np.array([o.category for o in dm.objects])
@@ -254,7 +384,7 @@ def run_categorize(ctx: RunContext) -> dict:
         metrics["grasp_type_ari_per_category"] = type_agreement
         metrics["grasp_type_ari_mean"] = float(np.mean(list(type_agreement.values())))
     out = ctx.run_dir / STAGE
-    _write(out, objects, L, reference, labels, alignment, unified_states, unified_rows)
+    _write(out, objects, L, reference, labels, alignment, unified_states, unified_rows, pruned)
     metrics["seconds"] = time.time() - started
     atomic_write_json(out / "metrics.json", metrics)
     _log(ctx, L, m, labels, objects, truth, hcs)

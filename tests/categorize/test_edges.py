@@ -102,3 +102,27 @@ def test_largest_gap_threshold_against_a_sorted_list():
     auto = edge_weights(L, ref, EdgeRule("ratio_auto", 0.0))
     assert torch.equal(auto, edge_weights(L, ref, EdgeRule("ratio", largest_gap_threshold(m))))
     assert largest_gap_threshold(torch.zeros(4, 4)) == 0.0
+
+
+@pytest.mark.parametrize("rule", [EdgeRule("seed", 0.0), EdgeRule("seed", 3.0), EdgeRule("relative", 0.0),
+                                  EdgeRule("relative", -1.5), EdgeRule("ratio", 0.0), EdgeRule("ratio", 0.65),
+                                  EdgeRule("gap", 2.0), EdgeRule("gap", 0.5)], ids=str)
+def test_edge_levels_decide_each_edge_from_the_self_fits(rule):
+    """``edge_levels``: an edge exactly where both directions beat their level (against the per-pair formula),
+    whatever the off-diagonal L; the scale is max(s_ii, s_jj) on relative L, clamped at 0."""
+    from graspnet_affordance.categorize import edge_levels
+
+    rng = np.random.default_rng(3)
+    for trial in range(20):
+        n = 8
+        L = rng.normal(0.0, 4.0, (n, n)) + np.diag(rng.uniform(-2.0, 9.0, n))  # some self-fits below the blob
+        ref = rng.normal(-1.0, 1.0, n)
+        level, scale = edge_levels(torch.tensor(L.diagonal()), torch.tensor(ref), rule)
+        lv = level.numpy()
+        predicted = (L > lv) & (L.T > lv.T)
+        np.fill_diagonal(predicted, False)
+        assert np.array_equal(predicted, brute_force(L, ref, rule) > 0), trial
+        d = L.diagonal() - ref
+        np.testing.assert_array_equal(scale.numpy(), np.maximum(np.maximum.outer(d, d), 0.0))
+    with pytest.raises(ValueError, match="ratio_auto"):
+        edge_levels(torch.zeros(3), torch.zeros(3), EdgeRule("ratio_auto"))

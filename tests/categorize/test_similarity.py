@@ -139,3 +139,23 @@ def test_unified_model_recovers_planted_grasp_types(planted):
     fresh = objects[2].log_joint(fresh_p, fresh_q).argmax(-1)
     assert adjusted_rand_score(fresh.numpy(), result.assign(2, fresh_p, fresh_q).numpy()) > 0.8
     assert result.alignments[0] is None and all(a.rotation.shape == (4,) for a in result.alignments[1:])
+
+
+def test_pair_log_likelihood_is_the_matrix_at_the_pairs_asked_for(planted):
+    """``pair_log_likelihood`` runs the same search as ``pairwise_log_likelihood`` on a list of pairs: on all
+    samples (no subset, whose draw depends on the batch) its L equals the matrix's entries. Every problem is
+    optimised independently, so the two batches differ only by the round-off of differently shaped
+    products. Adam's normalised steps can carry that round-off to parameter differences of the order of the
+    last step size (lr / 100 = 8e-4), which moves L only to second order at the optimum, (8e-4)^2 ~ 1e-6
+    nats per sample, and the scales to first order, 1e-3."""
+    from graspnet_affordance.categorize import pair_log_likelihood, sample_centroids
+
+    _, models, p, q, _ = planted
+    al = ObjectAligner(n_starts=12, steps=30, explore_steps=10, keep=2, max_samples=None)
+    L, a = pairwise_log_likelihood(models, p, q, aligner=al)
+    rows, cols = torch.tensor([0, 3, 1, 5, 2]), torch.tensor([0, 1, 4, 5, 2])
+    Lp, ap = pair_log_likelihood(models, p, q, rows, cols, aligner=al, model_centroids=sample_centroids(p))
+    torch.testing.assert_close(Lp, L[rows, cols], rtol=0, atol=1e-6)
+    torch.testing.assert_close(ap.scales, a.scales[rows, cols], rtol=0, atol=1e-3)
+    with pytest.raises(ValueError, match="rows, cols"):
+        pair_log_likelihood(models, p, q, rows, cols[:2])
