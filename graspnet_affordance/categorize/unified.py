@@ -18,6 +18,7 @@ from torch import Tensor, nn
 from ..mixtures.icl import ZETA_UNIFIED
 from .align import Alignment, ObjectAligner, align_to_mixture
 from .metrics import adjusted_rand_index
+from .similarity import pad_samples
 
 __all__ = ["UnifiedCategoryModel", "grasp_type_agreement", "unified_category_model", "unified_category_models"]
 
@@ -88,20 +89,27 @@ def unified_category_model(
         raise ValueError("members: need at least one object")
     ref = members[0]
     c1 = p_list[ref].mean(0)
+    others = [m for m in members if m != ref]
+    found = None
+    if others:  # every member against the first in one batched search
+        p_pad, q_pad, mask = pad_samples([p_list[m] for m in others], [q_list[m] for m in others])
+        found = align_to_mixture(models[ref], p_pad, q_pad, mask=mask, target_centroid=c1.expand(len(others), 3),
+                                 aligner=aligner)
     ps, qs, Ls, found_all = [], [], [], []
-    for m in members:  # one small alignment per member (a handful of objects)
+    for m in members:  # the mapped samples of each member (ragged: one list entry each)
         if m == ref:
             ps.append(p_list[m])
             qs.append(q_list[m])
             Ls.append(models[ref].pose_log_prob(p_list[m], q_list[m]).mean())
             found_all.append(None)
             continue
-        found = align_to_mixture(models[ref], p_list[m], q_list[m], target_centroid=c1, aligner=aligner)
-        y, qy = found.apply(p_list[m], q_list[m])
+        k = others.index(m)
+        a = Alignment(*(v[k] for v in found.__dict__.values()))
+        y, qy = a.apply(p_list[m], q_list[m])
         ps.append(y)
         qs.append(qy)
-        Ls.append(found.log_likelihood)
-        found_all.append(found)
+        Ls.append(a.log_likelihood)
+        found_all.append(a)
     p, q = torch.cat(ps), torch.cat(qs)
     member = torch.cat([torch.full((len(x),), k, dtype=torch.long) for k, x in enumerate(ps)])
     # The seed's 2:1:1 split: half for EM, the rest as validation for ICL.
