@@ -152,6 +152,10 @@ def test_figures_reach_tensorboard(tmp_path):
     assert {"protograsps_model/mug_1", "protograsps_model/mug_2", "categorize/adjacency",
             "categorize_unified/0"} <= tags, tags
     assert any(t.startswith("categorize/hcs_graph") for t in tags)
+    # the alignment search's curve: one value per step (20 explore + 20 refine; 40 samples per object, fewer
+    # than the 64-sample subset, so no polish), rising as the search climbs
+    curve = [e.value for e in acc.Scalars("categorize_alignment/block_0000")]
+    assert len(curve) == 40 and curve[-1] > curve[0]
 
 
 def test_visual_learning_learns_filters_and_saves_a_bank(tmp_path):

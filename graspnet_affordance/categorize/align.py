@@ -207,6 +207,7 @@ class ObjectAligner(nn.Module):
             raise ValueError(f"max_samples must be >= 1 or None, got {max_samples}")
         self.max_samples = max_samples
         self.polish_steps = polish_steps
+        self.history: Tensor | None = None  # after forward: the search's curve (see forward)
 
     def scales_from_logits(self, z: Tensor) -> Tensor:
         """Bounded scales: z (..., 3) -> s (..., 3) in [s_min, s_max]."""
@@ -248,6 +249,11 @@ class ObjectAligner(nn.Module):
                 solved in; None: keys drawn for the batch's shape (generator seed 0).
         Returns:
             Alignment with batch shape ``(...)``: the best start per problem.
+
+        After the call, ``self.history`` is the search's curve, a (T,) tensor with T =
+        ``explore_steps + steps + polish_steps`` (the explore phase only when it prunes starts):
+        at each step, the mean over problems of the best start's L (on the search subset; the
+        polish steps on all samples), for a loss curve in TensorBoard.
         """
         _check_poses(p, q, mask)
         batch = p.shape[:-2]
@@ -289,19 +295,27 @@ class ObjectAligner(nn.Module):
             # pivot 0) is t = R(q^) c2.
             "t0": p.new_zeros(q0.shape[:-1] + (3,)) if target_centroid is not None else quat_rotate(q0, c2),
         }
+        curves = []
         if self.explore_steps > 0 and self.keep < self.n_starts:
-            state, L = self._optimise(log_prob_fn, data, state, self.explore_steps, decay=False)
+            state, L, c = self._optimise(log_prob_fn, data, state, self.explore_steps, decay=False)
+            curves.append(c)
             top = L.topk(self.keep, dim=0).indices  # (keep, ...)
             state = {k: torch.gather(v, 0, top.unsqueeze(-1).expand(top.shape + v.shape[-1:]))
                      for k, v in state.items()}  # fmt: skip
-        state, L = self._optimise(log_prob_fn, data, state, self.steps, decay=True)
+        state, L, c = self._optimise(log_prob_fn, data, state, self.steps, decay=True)
+        curves.append(c)
         if data is not full:
             # The best start on the subset gets a short polish on all samples at a tenth of
             # the step size, which removes the subset's bias.
             best = L.argmax(0, keepdim=True)  # (1, ...)
             state = {k: torch.gather(v, 0, best.unsqueeze(-1).expand(best.shape + v.shape[-1:]))
                      for k, v in state.items()}  # fmt: skip
-            state, L = self._optimise(log_prob_fn, full, state, self.polish_steps, decay=True, lr=0.1 * self.lr)
+            state, L, c = self._optimise(log_prob_fn, full, state, self.polish_steps, decay=True,
+                                         lr=0.1 * self.lr)
+            curves.append(c)
+        curve = torch.cat(curves).flatten(1)  # (T, problems)
+        finite = torch.isfinite(curve)
+        self.history = torch.where(finite, curve, 0.0).sum(1) / finite.sum(1).clamp_min(1)
         with torch.no_grad():
             rot, r = quat_normalize(state["q"]), quat_normalize(state["r"])
             t, s = state["t0"] + spread * state["delta"], self.scales_from_logits(state["z"])
@@ -310,17 +324,19 @@ class ObjectAligner(nn.Module):
             found = Alignment(rot, t - quat_rotate(rot, c2) + a_inv_c, r, s, L)
             return found.select(L.argmax(0, keepdim=True), dim=0)
 
-    def _optimise(self, log_prob_fn, data, state, steps, decay, lr=None) -> tuple[dict[str, Tensor], Tensor]:
+    def _optimise(self, log_prob_fn, data, state, steps, decay, lr=None) -> tuple[dict[str, Tensor], Tensor, Tensor]:
         """Run ``steps`` Adam steps on every start, in memory-bounded chunks of starts.
 
-        Returns the final state (each (S, ..., d)) and the final L (S, ...),
-        NaN replaced by -inf so that a broken start never wins.
+        Returns the final state (each (S, ..., d)), the final L (S, ...), NaN replaced by
+        -inf so that a broken start never wins, and the curve (steps, ...): the best start's
+        L before each step.
         """
         p = data[0]
         S = state["q"].shape[0]
         lr = self.lr if lr is None else lr
         chunk = max(1, min(S, self.max_elements // max(1, p[..., 0].numel())))
         out_states, out_L = [], []
+        curve = p.new_full((steps,) + state["q"].shape[1:-1], -math.inf)
         # Chunks of starts only bound memory; each chunk is one batched search.
         for k in range(0, S, chunk):
             part = {key: v[k : k + chunk].clone() for key, v in state.items()}
@@ -329,9 +345,10 @@ class ObjectAligner(nn.Module):
                 opt = torch.optim.Adam(params, lr=lr)
                 eta = lr * 0.01 if decay else lr
                 sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=steps, eta_min=eta)
-                for _ in range(steps):
+                for step in range(steps):
                     opt.zero_grad(set_to_none=True)
                     L = self._mean_log_likelihood(log_prob_fn, data, part)
+                    curve[step] = torch.maximum(curve[step], L.detach().nan_to_num(-math.inf).amax(0))
                     # Non-finite starts are dropped from the sum; they lose the selection anyway.
                     (-torch.where(torch.isfinite(L), L, torch.zeros_like(L)).sum()).backward()
                     opt.step()
@@ -344,7 +361,7 @@ class ObjectAligner(nn.Module):
             out_states.append({key: v.detach() for key, v in part.items()})
             out_L.append(torch.where(torch.isnan(L), torch.full_like(L, -math.inf), L))
         merged = {key: torch.cat([st[key] for st in out_states]) for key in state}
-        return merged, torch.cat(out_L)
+        return merged, torch.cat(out_L), curve
 
     def _mean_log_likelihood(self, log_prob_fn, data, state) -> Tensor:
         """Eq. 5.1 per start and problem: (S, ...) mean log-density of the mapped samples."""

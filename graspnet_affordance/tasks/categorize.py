@@ -181,10 +181,12 @@ def _pairwise(ctx: RunContext, models, parts, objects, only: set[int] | None = N
         if saved is None:
             cols = list(blocks[k])
             torch.manual_seed(int(ctx.cfg.seed) * 1_000_003 + k)
-            L, a = pairwise_log_likelihood(stacked, p[cols], q[cols], mask[cols], aligner=_aligner(cfg),
+            search = _aligner(cfg)
+            L, a = pairwise_log_likelihood(stacked, p[cols], q[cols], mask[cols], aligner=search,
                                            model_centroids=centroids, sample_keys=keys[cols])
             saved = {"block": k, "columns": cols, "inputs": inputs, "L": L,
                      "alignment": {f: getattr(a, f) for f in _ALIGNMENT_FIELDS}}
+            _log_curve(ctx, f"block_{k:04d}", search.history)
             atomic_torch_save(path, saved)
             log.info("categorize: pair block %d of %d (%d pairs) in %s", k + 1, len(blocks), L.numel(), path)
         found[k] = saved
@@ -197,6 +199,12 @@ def _pairwise(ctx: RunContext, models, parts, objects, only: set[int] | None = N
 
 
 _ALIGNMENT_FIELDS = tuple(f.name for f in dataclasses.fields(Alignment))
+
+
+def _log_curve(ctx: RunContext, name: str, curve) -> None:
+    """One alignment search's curve (mean over its pairs of the best start's L per step) to TensorBoard."""
+    for step, value in enumerate(curve.tolist()):
+        ctx.writer.add_scalar(f"categorize_alignment/{name}", value, step)
 
 
 def _saved_or_none(path: Path, inputs: dict, k: int):
@@ -238,6 +246,8 @@ def _pairwise_pruned(ctx, stacked, p, q, mask, centroids, keys, blocks, todo, in
             torch.manual_seed(int(ctx.cfg.seed) * 1_000_003 + k)
             saved = _screened_block(stacked, p, q, mask, centroids, keys, blocks[k], level, scale, screen, full,
                                     margin)
+            for name, curve in saved.pop("curves").items():
+                _log_curve(ctx, f"{name}/block_{k:04d}", curve)
             saved.update(block=k, inputs=inputs)
             atomic_torch_save(path, saved)
             log.info("categorize: pair block %d of %d (%d pairs screened, %d of their directions aligned in full) "
@@ -270,7 +280,7 @@ def _screened_block(stacked, p, q, mask, centroids, keys, columns: range, level,
         width = {"rotation": 4, "translation": 3, "scale_axes": 4, "scales": 3, "log_likelihood": None}
         empty = {f: p.new_zeros((0,) if width[f] is None else (0, width[f])) for f in _ALIGNMENT_FIELDS}
         return {"rows": rows, "cols": cols, "L": p.new_zeros(0), "screen_L": p.new_zeros(0),
-                "pruned": torch.zeros(0, dtype=torch.bool), "alignment": empty}
+                "pruned": torch.zeros(0, dtype=torch.bool), "alignment": empty, "curves": {}}
     L, a = pair_log_likelihood(stacked, p, q, rows, cols, mask, aligner=screen, model_centroids=centroids,
                                sample_keys=keys)
     screened, fields = L.clone(), {f: getattr(a, f).clone() for f in _ALIGNMENT_FIELDS}
@@ -291,9 +301,13 @@ def _screened_block(stacked, p, q, mask, centroids, keys, columns: range, level,
 
     # The directions the screen lets through first; the other direction of such a pair only when the first,
     # aligned in full, beats its level: otherwise the pair is no edge whatever the other direction is.
-    align_in_full(reach)
+    curves = {"screen": screen.history}
+    if bool(reach.any()):
+        align_in_full(reach)
+        curves["full"] = full.history
     align_in_full(~reach & reach[other] & (L.double() > lev)[other])
-    return {"rows": rows, "cols": cols, "L": L, "screen_L": screened, "pruned": ~done, "alignment": fields}
+    return {"rows": rows, "cols": cols, "L": L, "screen_L": screened, "pruned": ~done, "alignment": fields,
+            "curves": curves}
 
 
 def _unified(ctx: RunContext, dm, models, parts, labels):
