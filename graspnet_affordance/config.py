@@ -109,6 +109,9 @@ class ScreenConfig:
     steps: int = 20
     max_samples: Optional[int] = 8
     margin: float = 0.5
+    # a pair screened out in both directions whose objects share at least this many neighbours among the edges
+    # found is aligned in full (categories are highly connected); 0: never
+    repair_common: int = 1
 
 
 @dataclass
@@ -221,6 +224,7 @@ def check_config(cfg) -> None:
         ("categorize.block_size", lambda v: v >= 0, ">= 0 (0: one block)"),
         ("categorize.shards", lambda v: v >= 1, ">= 1"),
         ("categorize.screen.margin", lambda v: v >= 0, ">= 0"),
+        ("categorize.screen.repair_common", lambda v: v >= 0, ">= 0 (0: no repair)"),
         ("evaluate.draws", lambda v: v >= 0, ">= 0"),
         ("evaluate.max_images", lambda v: v >= 0, ">= 0 (0: all)"),
         ("seed", lambda v: v >= 0, ">= 0"),

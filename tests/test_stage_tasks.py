@@ -304,3 +304,47 @@ def test_pruned_categorisation_keeps_the_exhaustive_edges_and_categories(tmp_pat
     with pytest.raises(UserError, match="ratio_auto"):
         run_categorize(RunContext(config([*base, "categorize.prune=true", "categorize.edge_rule=ratio_auto"]),
                                   tmp_path / "auto"))
+
+
+@pytest.mark.slow
+def test_a_pair_the_screen_misses_inside_a_category_is_repaired(tmp_path, monkeypatch):
+    """The screen is made to miss one within-category pair in both directions (its screened L set to -1e9);
+    the pair's objects share the category's third object as a neighbour, so the repair aligns it in full and
+    the edges are the exhaustive run's again (repair_common=1, the default). Without the repair
+    (repair_common=0), or asking for two common neighbours, which a category of three cannot give, the edge
+    is lost."""
+    import graspnet_affordance.tasks.categorize as task
+    from graspnet_affordance.categorize import EdgeRule, edge_weights
+
+    small = ["data.synthetic.categories=[mug,hammer]", "data.synthetic.objects_per_category=3",
+             "data.synthetic.samples_per_type=40", "protograsps.restarts=8", "protograsps.max_components=4",
+             "protograsps.figures=false", "categorize.n_starts=12", "categorize.steps=40", "progress=false",
+             "data.synthetic.views_per_type=0", "categorize.block_size=0"]
+    run_protograsps(RunContext(config(small), tmp_path / "pose"))
+    base = [*small, f"from_run={tmp_path / 'pose'}"]
+    run_categorize(RunContext(config(base), tmp_path / "whole"))
+    a = torch.load(tmp_path / "whole" / "categorize" / "alignments.pt", weights_only=True)
+    rule = EdgeRule()
+    edges = edge_weights(a["L"], a["reference"], rule) > 0
+    with open(tmp_path / "whole" / "categorize" / "categories.csv") as fh:
+        names = [r["object_id"] for r in csv.DictReader(fh)]
+    i, j, k = names.index("mug_1"), names.index("mug_2"), names.index("mug_3")
+    assert edges[i, j] and edges[i, k] and edges[j, k]  # an edge, with mug_3 the pair's common neighbour
+    real = task.pair_log_likelihood
+
+    def screen_misses_the_pair(model, p, q, rows, cols, *args, aligner=None, **kw):
+        L, found = real(model, p, q, rows, cols, *args, aligner=aligner, **kw)
+        if aligner is not None and aligner.polish_steps == 0:  # the screen
+            miss = ((rows == i) & (cols == j)) | ((rows == j) & (cols == i))
+            L = torch.where(miss, torch.full_like(L, -1e9), L)
+        return L, found
+
+    monkeypatch.setattr(task, "pair_log_likelihood", screen_misses_the_pair)
+    for repair, expect_equal in ((2, False), (1, True), (0, False)):
+        out = tmp_path / f"repair{repair}"
+        settings = [*base, "categorize.prune=true", f"categorize.screen.repair_common={repair}",
+                    f"categorize.blocks_dir={tmp_path / 'blocks'}"]  # the blocks are shared: the repair is not in them
+        m = run_categorize(RunContext(config(settings), out))
+        b = torch.load(out / "categorize" / "alignments.pt", weights_only=True)
+        same = torch.equal(edges, edge_weights(b["L"], b["reference"], rule) > 0)
+        assert same == expect_equal and (m["pairs_repaired"] == 2) == expect_equal, (repair, m)

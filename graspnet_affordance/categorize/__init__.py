@@ -18,6 +18,7 @@ from .edges import (
     edge_levels,
     edge_weights,
     largest_gap_threshold,
+    repair_candidates,
     threshold_used,
 )
 from .hcs import HCSResult, HCSStep, edge_connectivity, edge_cut, modified_hcs
@@ -66,6 +67,7 @@ __all__ = [
     "pair_log_likelihood",
     "pairwise_log_likelihood",
     "rand_index",
+    "repair_candidates",
     "reference_log_density",
     "relative_log_likelihood",
     "sample_centroids",

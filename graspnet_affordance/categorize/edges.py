@@ -44,6 +44,7 @@ __all__ = [
     "EdgeRule",
     "edge_levels",
     "edge_weights",
+    "repair_candidates",
     "largest_gap_threshold",
     "threshold_used",
 ]
@@ -136,6 +137,29 @@ def edge_levels(self_fit: Tensor, reference: Tensor, rule: EdgeRule) -> tuple[Te
     else:  # ratio: max(s, 0) / D > t needs D > 0 and s > t D (and s > 0 at t = 0)
         level = torch.where(D > 0, t * D + ref_col, inf)
     return level, D.clamp_min(0.0)
+
+
+def repair_candidates(edges: Tensor, unsure: Tensor, min_common: int) -> Tensor:
+    """Pairs a screen may have lost inside a dense group: unsure pairs with many common neighbours.
+
+    A category is a highly connected subgraph, so two of its members that are not joined share
+    most of their neighbours. A pair whose edge a screen could have missed (``unsure``) and whose
+    objects have at least ``min_common`` common neighbours among the known edges is worth a full
+    alignment.
+
+    Args:
+        edges: (n, n) bool, symmetric, the edges known so far.
+        unsure: (n, n) bool, pairs whose edge is not known (e.g. both directions only screened).
+        min_common: at least this many common neighbours (>= 1).
+    Returns:
+        (n, n) bool, symmetric, False on the diagonal.
+    """
+    if min_common < 1:
+        raise ValueError(f"min_common: expected >= 1, got {min_common}")
+    e = edges.to(torch.float64)
+    common = e @ e
+    out = unsure & unsure.transpose(0, 1) & (common >= min_common)
+    return out & ~torch.eye(out.shape[0], dtype=torch.bool, device=out.device)
 
 
 def threshold_used(L: Tensor, reference: Tensor, rule: EdgeRule) -> float:

@@ -38,6 +38,7 @@ from graspnet_affordance.categorize import (
     pairwise_log_likelihood,
     rand_index,
     reference_log_density,
+    repair_candidates,
     sample_centroids,
     stack_mixtures,
     threshold_used,
@@ -132,7 +133,8 @@ def _block_inputs(ctx: RunContext, objects: list[str]) -> dict:
               "data": {k: ctx.cfg.data.get(k) for k in ("fold", "n_folds", "n_train_folds", "split_seed")},
               "categorize": {k: (list(c.get(k)) if k == "scale_bounds" else c.get(k)) for k in keys}}
     if c.get("prune", False):  # which pairs survive the screen depends on the rule and the screen
-        inputs["prune"] = {"edge_rule": str(edge_rule(c)), **{k: c.screen.get(k) for k in c.screen}}
+        screen = {k: c.screen.get(k) for k in c.screen if k != "repair_common"}  # the repair is not in blocks
+        inputs["prune"] = {"edge_rule": str(edge_rule(c)), **screen}
     return inputs
 
 
@@ -152,7 +154,8 @@ def _load_block(path: Path, inputs: dict, k: int):
 
 def _pairwise(ctx: RunContext, models, parts, objects, only: set[int] | None = None):
     """L for every ordered pair (float64), each object's reference log-density, the alignments, seconds, and
-    the (n, n) bool matrix of pairs the screen pruned (None without ``categorize.prune``).
+    with ``categorize.prune`` {"pruned": (n, n) bool, the directions left screened, "repaired": count of
+    directions aligned in full after both were missed} (None without).
 
     The pair matrix is computed in blocks of data objects (``categorize.block_size`` columns each), every
     block seeded by its index and written atomically to ``categorize.blocks_dir`` as it finishes: an
@@ -265,7 +268,23 @@ def _pairwise_pruned(ctx, stacked, p, q, mask, centroids, keys, blocks, todo, in
             pruned[r, c] = part["pruned"]
         for f in _ALIGNMENT_FIELDS:
             alignment[f][r, c] = part["alignment"][f]
-    return L.double(), reference, Alignment(**alignment), time.time() - t0, pruned
+    # A pair the screen missed in both directions inside a dense group (many common neighbours among the
+    # edges found) is aligned in full, until no such pair is left.
+    repaired, min_common = 0, int(cfg.screen.get("repair_common", 0))
+    while min_common > 0:
+        todo = repair_candidates(edge_weights(L.double(), reference, edge_rule(cfg)) > 0, pruned, min_common)
+        if not bool(todo.any()):
+            break
+        r, c = todo.nonzero(as_tuple=True)
+        Lf, af = pair_log_likelihood(stacked, p, q, r, c, mask, aligner=full, model_centroids=centroids,
+                                     sample_keys=keys)
+        L[r, c], pruned[r, c] = Lf, False
+        for f in _ALIGNMENT_FIELDS:
+            alignment[f][r, c] = getattr(af, f)
+        repaired += len(r)
+        log.info("categorize: %d pair directions the screen missed, with >= %d common neighbours, aligned in full",
+                 len(r), min_common)
+    return L.double(), reference, Alignment(**alignment), time.time() - t0, {"pruned": pruned, "repaired": repaired}
 
 
 def _screened_block(stacked, p, q, mask, centroids, keys, columns: range, level, scale, screen, full,
@@ -377,7 +396,8 @@ def run_categorize(ctx: RunContext) -> dict:
         log.info("categorize: shard %d of %d wrote blocks %s to %s; assemble with task=categorize (no shard)",
                  int(shard), shards, sorted(mine), _blocks_dir(ctx))
         return {"shard": int(shard), "shards": shards, "blocks": sorted(mine), "blocks_dir": str(_blocks_dir(ctx))}
-    L, reference, alignment, align_seconds, pruned = _pairwise(ctx, models, parts, objects)
+    L, reference, alignment, align_seconds, screened = _pairwise(ctx, models, parts, objects)
+    pruned = None if screened is None else screened["pruned"]
     m = edge_weights(L, reference, rule)
     hcs = modified_hcs(m, 0.0)
     labels = hcs.labels
@@ -385,7 +405,8 @@ def run_categorize(ctx: RunContext) -> dict:
     metrics = {"objects": n, "categories_found": int(labels.max() + 1), "align_seconds": align_seconds,
                "edge_rule": rule.name, "threshold": threshold_used(L, reference, rule),
                "pairs_aligned": n * n if pruned is None else n * n - int(pruned.sum()),
-               "pairs_pruned": 0 if pruned is None else int(pruned.sum())}
+               "pairs_pruned": 0 if pruned is None else int(pruned.sum()),
+               "pairs_repaired": 0 if screened is None else screened["repaired"]}
     truth = None
     if dm.dataset.category is not None:
         truth = np.array([o.category for o in dm.objects])

@@ -126,3 +126,24 @@ def test_edge_levels_decide_each_edge_from_the_self_fits(rule):
         np.testing.assert_array_equal(scale.numpy(), np.maximum(np.maximum.outer(d, d), 0.0))
     with pytest.raises(ValueError, match="ratio_auto"):
         edge_levels(torch.zeros(3), torch.zeros(3), EdgeRule("ratio_auto"))
+
+
+def test_repair_candidates_are_the_unsure_pairs_with_enough_common_neighbours():
+    from graspnet_affordance.categorize import repair_candidates
+
+    rng = np.random.default_rng(5)
+    n = 12
+    for trial in range(10):
+        e = np.triu(rng.random((n, n)) < 0.35, 1)
+        e = e | e.T
+        u = rng.random((n, n)) < 0.6  # not symmetric: a pair is unsure only when both directions are
+        for k in (1, 2, 3):
+            got = repair_candidates(torch.tensor(e), torch.tensor(u), k).numpy()
+            want = np.zeros((n, n), bool)
+            for i in range(n):
+                for j in range(n):
+                    common = sum(e[i, m] and e[j, m] for m in range(n))
+                    want[i, j] = i != j and u[i, j] and u[j, i] and common >= k
+            assert np.array_equal(got, want), (trial, k)
+    with pytest.raises(ValueError, match="min_common"):
+        repair_candidates(torch.zeros(2, 2, dtype=torch.bool), torch.zeros(2, 2, dtype=torch.bool), 0)
