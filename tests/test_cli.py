@@ -280,6 +280,8 @@ def test_a_sharded_categorisation_gives_the_unsharded_similarities_and_categorie
     ("protograsps.restarts=0", "protograsps.restarts=0: must be >= 1"),
     ("protograsps.zeta=-1", "protograsps.zeta=-1.0: must be > 0"),
     ("categorize.block_size=-2", "categorize.block_size=-2: must be >= 0"),
+    ("categorize.screen.margin=-1", "categorize.screen.margin=-1.0: must be >= 0"),
+    ("categorize.screen.repair_common=-1", "categorize.screen.repair_common=-1: must be >= 0"),
     ("evaluate.draws=-1", "evaluate.draws=-1: must be >= 0"),
 ])
 def test_a_setting_out_of_range_is_one_line_before_any_work(override, named):
