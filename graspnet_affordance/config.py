@@ -9,7 +9,7 @@ from __future__ import annotations
 import dataclasses
 import typing
 from dataclasses import dataclass, field
-from typing import Optional, TypeVar
+from typing import Any, Optional, TypeVar
 
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
@@ -132,9 +132,12 @@ class CategorizeConfig:
     shards: int = 1  # jobs that share the blocks (block k belongs to shard k mod shards)
     shard: Optional[int] = None  # compute this shard's blocks only (no clustering); None: all missing, then HCS
     blocks_dir: Optional[str] = None  # where blocks are written and read (default <run>/categorize/blocks)
-    # Screen every pair with a cheap alignment first and align in full only the pairs that may reach an edge
-    # (not with edge_rule=ratio_auto, whose threshold depends on every pair)
-    prune: bool = False
+    # Screen every pair with a cheap alignment first and align in full only the pairs that may reach an edge:
+    # true, false, or auto (from prune_from objects up). Never with edge_rule=ratio_auto, whose threshold depends
+    # on every pair. A pruned run's similarity.csv holds screened L for the pruned pairs (alignments.pt: pruned),
+    # so re-thresholding it offline (threshold_sweep) needs prune=false
+    prune: Any = "auto"
+    prune_from: int = 100
     screen: ScreenConfig = field(default_factory=ScreenConfig)
 
 
@@ -224,6 +227,7 @@ def check_config(cfg) -> None:
         ("categorize.block_size", lambda v: v >= 0, ">= 0 (0: one block)"),
         ("categorize.shards", lambda v: v >= 1, ">= 1"),
         ("categorize.screen.margin", lambda v: v >= 0, ">= 0"),
+        ("categorize.prune_from", lambda v: v >= 2, ">= 2"),
         ("categorize.screen.repair_common", lambda v: v >= 0, ">= 0 (0: no repair)"),
         ("evaluate.draws", lambda v: v >= 0, ">= 0"),
         ("evaluate.max_images", lambda v: v >= 0, ">= 0 (0: all)"),

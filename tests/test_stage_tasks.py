@@ -348,3 +348,19 @@ def test_a_pair_the_screen_misses_inside_a_category_is_repaired(tmp_path, monkey
         b = torch.load(out / "categorize" / "alignments.pt", weights_only=True)
         same = torch.equal(edges, edge_weights(b["L"], b["reference"], rule) > 0)
         assert same == expect_equal and (m["pairs_repaired"] == 2) == expect_equal, (repair, m)
+
+
+def test_prune_auto_screens_from_prune_from_objects_up():
+    from graspnet_affordance.tasks.categorize import prune_enabled
+
+    c = config([]).categorize
+    assert c.prune == "auto" and c.prune_from == 100
+    assert not prune_enabled(c, 50) and not prune_enabled(c, 99) and prune_enabled(c, 100)
+    assert not prune_enabled(c, None)  # settings check only
+    assert prune_enabled(config(["categorize.prune=true"]).categorize, 6)
+    assert not prune_enabled(config(["categorize.prune=false"]).categorize, 500)
+    assert not prune_enabled(config(["categorize.edge_rule=ratio_auto"]).categorize, 500)  # auto gives way
+    with pytest.raises(UserError, match="ratio_auto"):
+        prune_enabled(config(["categorize.prune=true", "categorize.edge_rule=ratio_auto"]).categorize, 500)
+    with pytest.raises(UserError, match="true, false or auto"):
+        prune_enabled(config(["categorize.prune=sometimes"]).categorize, 500)

@@ -98,13 +98,26 @@ def _aligner(cfg) -> ObjectAligner:
         raise UserError(f"categorize: {e}") from None
 
 
-def _screen(cfg) -> ObjectAligner | None:
-    """The cheap search of ``categorize.prune`` (None: pruning off)."""
-    if not cfg.get("prune", False):
-        return None
-    if cfg.edge_rule == "ratio_auto":
+def prune_enabled(cfg, n_objects: int | None) -> bool:
+    """Whether the pair screen runs: ``categorize.prune`` true, false, or auto (from ``prune_from`` objects up,
+    and never with edge_rule=ratio_auto, whose threshold depends on every pair). ``n_objects`` None: only
+    check the settings (auto is then off)."""
+    value = cfg.get("prune", "auto")
+    mode = str(value).lower()
+    if mode not in ("true", "false", "auto"):
+        raise UserError(f"categorize.prune must be true, false or auto, got {value!r}")
+    if mode == "true" and cfg.edge_rule == "ratio_auto":
         raise UserError("categorize.prune: edge_rule=ratio_auto picks its threshold from every pair, so no pair "
                         "can be skipped; choose a rule with a fixed threshold or prune=false")
+    if mode == "auto":
+        return n_objects is not None and cfg.edge_rule != "ratio_auto" and n_objects >= int(cfg.prune_from)
+    return mode == "true"
+
+
+def _screen(cfg, n_objects: int | None = None) -> ObjectAligner | None:
+    """The cheap search of ``categorize.prune`` (None: pruning off)."""
+    if not prune_enabled(cfg, n_objects):
+        return None
     sc = cfg.screen
     try:
         return ObjectAligner(n_starts=sc.n_starts, steps=sc.steps, explore_steps=sc.explore_steps, keep=sc.keep,
@@ -132,7 +145,7 @@ def _block_inputs(ctx: RunContext, objects: list[str]) -> dict:
     inputs = {"objects": list(objects), "dataset_digest": ctx.dataset().digest, "seed": int(ctx.cfg.seed),
               "data": {k: ctx.cfg.data.get(k) for k in ("fold", "n_folds", "n_train_folds", "split_seed")},
               "categorize": {k: (list(c.get(k)) if k == "scale_bounds" else c.get(k)) for k in keys}}
-    if c.get("prune", False):  # which pairs survive the screen depends on the rule and the screen
+    if prune_enabled(c, len(objects)):  # which pairs survive the screen depends on the rule and the screen
         screen = {k: c.screen.get(k) for k in c.screen if k != "repair_common"}  # the repair is not in blocks
         inputs["prune"] = {"edge_rule": str(edge_rule(c)), **screen}
     return inputs
@@ -174,7 +187,7 @@ def _pairwise(ctx: RunContext, models, parts, objects, only: set[int] | None = N
     inputs = _block_inputs(ctx, objects)
     folder = _blocks_dir(ctx)
     todo = [k for k in range(len(blocks)) if only is None or k in only]
-    if cfg.get("prune", False):
+    if prune_enabled(cfg, len(objects)):
         return _pairwise_pruned(ctx, stacked, p, q, mask, centroids, keys, blocks, todo, inputs, folder,
                                 only is not None)
     found, t0 = {}, time.time()
@@ -226,7 +239,7 @@ def _pairwise_pruned(ctx, stacked, p, q, mask, centroids, keys, blocks, todo, in
     keeps its screened L and alignment (``pruned``). Blocks need only the diagonal, so the shards of a
     sharded run stay independent (each computes the diagonal or reads it)."""
     cfg = ctx.cfg.categorize
-    full, screen, margin = _aligner(cfg), _screen(cfg), float(cfg.screen.margin)
+    full, screen, margin = _aligner(cfg), _screen(cfg, p.shape[0]), float(cfg.screen.margin)
     reference = reference_log_density(p.double(), mask)
     n, t0 = p.shape[0], time.time()
     path = folder / "diagonal.pt"
@@ -381,7 +394,7 @@ def _write(out, objects, L, reference, labels, alignment, unified_states, unifie
 def run_categorize(ctx: RunContext) -> dict:
     started = time.time()
     rule = edge_rule(ctx.cfg.categorize)
-    _aligner(ctx.cfg.categorize), _screen(ctx.cfg.categorize)  # bad search settings fail before any work
+    _aligner(ctx.cfg.categorize), _screen(ctx.cfg.categorize, 2**31)  # bad search settings fail before any work
     shards, shard = int(ctx.cfg.categorize.get("shards", 1)), ctx.cfg.categorize.get("shard")
     if shards < 1 or (shard is not None and not 0 <= int(shard) < shards):
         raise UserError(f"categorize.shard must lie in [0, categorize.shards) and shards >= 1: got shard={shard}, "
@@ -406,7 +419,7 @@ def run_categorize(ctx: RunContext) -> dict:
                "edge_rule": rule.name, "threshold": threshold_used(L, reference, rule),
                "pairs_aligned": n * n if pruned is None else n * n - int(pruned.sum()),
                "pairs_pruned": 0 if pruned is None else int(pruned.sum()),
-               "pairs_repaired": 0 if screened is None else screened["repaired"]}
+               "pairs_repaired": 0 if screened is None else screened["repaired"], "pruning": screened is not None}
     truth = None
     if dm.dataset.category is not None:
         truth = np.array([o.category for o in dm.objects])
