@@ -1,8 +1,8 @@
 """Categorisation's cost against the number of objects, exhaustive and with the pair screen (categorize.prune).
 
 For each size (``data.synthetic.objects_per_category`` x 10 categories, poses only) the script runs the
-CLI as a user would: proto-grasps once, then ``task=categorize`` from it exhaustively and with
-``categorize.prune=true``. Each job is its own process, so its peak resident memory is its own
+CLI as a user would: proto-grasps once, then ``task=categorize`` from it exhaustively
+(``categorize.prune=false``) and with ``categorize.prune=true``. Each job is its own process, so its peak resident memory is its own
 (``os.wait4``). It records wall time (the categorize job alone; the proto-grasps job separately), the
 alignment seconds, the pair directions aligned in full, peak memory, the adjusted Rand index, and whether
 the pruned run has the exhaustive run's edges and categories. Runs are kept under ``--work`` and a
@@ -67,7 +67,7 @@ def main() -> None:
         proto = run_job(["task=protograsps", *data], pose)
         runs = {"pruned": ["categorize.prune=true"]}
         if k <= args.no_exhaustive_above:
-            runs = {"exhaustive": [], **runs}
+            runs = {"exhaustive": ["categorize.prune=false"], **runs}
         found = {}
         for name, extra in runs.items():
             run = args.work / f"opc{k}" / name
