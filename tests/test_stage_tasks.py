@@ -251,6 +251,12 @@ def test_nested_category_comes_out_as_its_own_cluster(tmp_path):
     assert len(set(merged.tolist())) == 1
 
 
+# Poses only, three objects per category: the screen's tests.
+THREE_PER_CATEGORY = ["data.synthetic.objects_per_category=3", "data.synthetic.samples_per_type=40",
+                      "protograsps.restarts=8", "protograsps.max_components=4", "protograsps.figures=false",
+                      "categorize.n_starts=12", "categorize.steps=40", "progress=false",
+                      "data.synthetic.views_per_type=0"]
+
 @pytest.mark.slow
 def test_pruned_categorisation_keeps_the_exhaustive_edges_and_categories(tmp_path):
     """categorize.prune on a small set of three categories: the same edges and categories as the exhaustive
@@ -261,10 +267,7 @@ def test_pruned_categorisation_keeps_the_exhaustive_edges_and_categories(tmp_pat
     the unsharded pruned run's files byte for byte."""
     from graspnet_affordance.categorize import EdgeRule, edge_levels, edge_weights
 
-    small = ["data.synthetic.categories=[mug,hammer,ball]", "data.synthetic.objects_per_category=3",
-             "data.synthetic.samples_per_type=40", "protograsps.restarts=8", "protograsps.max_components=4",
-             "protograsps.figures=false", "categorize.n_starts=12", "categorize.steps=40", "progress=false",
-             "data.synthetic.views_per_type=0", "categorize.block_size=3"]
+    small = ["data.synthetic.categories=[mug,hammer,ball]", *THREE_PER_CATEGORY, "categorize.block_size=3"]
     run_protograsps(RunContext(config(small), tmp_path / "pose"))
     base = [*small, f"from_run={tmp_path / 'pose'}"]
     whole = run_categorize(RunContext(config(base), tmp_path / "whole"))
@@ -316,10 +319,7 @@ def test_a_pair_the_screen_misses_inside_a_category_is_repaired(tmp_path, monkey
     import graspnet_affordance.tasks.categorize as task
     from graspnet_affordance.categorize import EdgeRule, edge_weights
 
-    small = ["data.synthetic.categories=[mug,hammer]", "data.synthetic.objects_per_category=3",
-             "data.synthetic.samples_per_type=40", "protograsps.restarts=8", "protograsps.max_components=4",
-             "protograsps.figures=false", "categorize.n_starts=12", "categorize.steps=40", "progress=false",
-             "data.synthetic.views_per_type=0", "categorize.block_size=0"]
+    small = ["data.synthetic.categories=[mug,hammer]", *THREE_PER_CATEGORY, "categorize.block_size=0"]
     run_protograsps(RunContext(config(small), tmp_path / "pose"))
     base = [*small, f"from_run={tmp_path / 'pose'}"]
     run_categorize(RunContext(config(base), tmp_path / "whole"))
