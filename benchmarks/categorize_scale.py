@@ -2,11 +2,11 @@
 
 For each size (``data.synthetic.objects_per_category`` x 10 categories, poses only) the script runs the
 CLI as a user would: proto-grasps once, then ``task=categorize`` from it exhaustively
-(``categorize.prune=false``) and with ``categorize.prune=true``. Each job is its own process, so its peak resident memory is its own
-(``os.wait4``). It records wall time (the categorize job alone; the proto-grasps job separately), the
-alignment seconds, the pair directions aligned in full, peak memory, the adjusted Rand index, and whether
-the pruned run has the exhaustive run's edges and categories. Runs are kept under ``--work`` and a
-finished run is not repeated (its figures are read back), so an interrupted measurement resumes.
+(``categorize.prune=false``) and with ``categorize.prune=true``. Each job is its own process, so its peak
+resident memory is its own (``os.wait4``). It records wall time (the categorize job alone; the proto-grasps
+job separately), the alignment seconds, the pair directions aligned in full, peak memory, the adjusted Rand
+index, and whether the pruned run has the exhaustive run's edges and categories. Runs are kept under
+``--work`` and a finished run is not repeated (its figures are read back), so an interrupted measurement resumes.
 
     python benchmarks/categorize_scale.py --sizes 3 5 10 20 --work outputs/categorize_scale
 
