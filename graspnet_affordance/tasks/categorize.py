@@ -261,7 +261,7 @@ def _pairwise_pruned(ctx, stacked, p, q, mask, centroids, keys, blocks, todo, in
         if saved is None:
             torch.manual_seed(int(ctx.cfg.seed) * 1_000_003 + k)
             saved = _screened_block(stacked, p, q, mask, centroids, keys, blocks[k], level, scale, screen, full,
-                                    margin)
+                                    margin, diag["alignment"])
             for name, curve in saved.pop("curves").items():
                 _log_curve(ctx, f"{name}/block_{k:04d}", curve)
             saved.update(block=k, inputs=inputs)
@@ -301,18 +301,18 @@ def _pairwise_pruned(ctx, stacked, p, q, mask, centroids, keys, blocks, todo, in
 
 
 def _screened_block(stacked, p, q, mask, centroids, keys, columns: range, level, scale, screen, full,
-                    margin) -> dict:
-    """One block of ``_pairwise_pruned``: the pairs {i, j}, i < j, j in ``columns``, both directions."""
+                    margin, template: dict) -> dict:
+    """One block of ``_pairwise_pruned``: the pairs {i, j}, i < j, j in ``columns``, both directions
+    (``template``: an alignment record whose fields give an empty block its shapes)."""
     n = p.shape[0]
     ii, jj = torch.tril_indices(n, n, -1)  # i > j: pair {j, i}; keep those whose larger index is here
     sel = (ii >= columns.start) & (ii < columns.stop)
     hi, lo = ii[sel], jj[sel]
     rows, cols = torch.cat([lo, hi]), torch.cat([hi, lo])  # both directions of every pair
     if len(rows) == 0:  # a block of the first object alone holds no pair
-        width = {"rotation": 4, "translation": 3, "scale_axes": 4, "scales": 3, "log_likelihood": None}
-        empty = {f: p.new_zeros((0,) if width[f] is None else (0, width[f])) for f in _ALIGNMENT_FIELDS}
         return {"rows": rows, "cols": cols, "L": p.new_zeros(0), "screen_L": p.new_zeros(0),
-                "pruned": torch.zeros(0, dtype=torch.bool), "alignment": empty, "curves": {}}
+                "pruned": torch.zeros(0, dtype=torch.bool), "alignment": {f: v[:0] for f, v in template.items()},
+                "curves": {}}
     L, a = pair_log_likelihood(stacked, p, q, rows, cols, mask, aligner=screen, model_centroids=centroids,
                                sample_keys=keys)
     screened, fields = L.clone(), {f: getattr(a, f).clone() for f in _ALIGNMENT_FIELDS}
