@@ -172,7 +172,19 @@ class SummarizeConfig:
 
 
 @dataclass
+class TrainerConfig:
+    """``trainer``: where and in what precision the stages compute (the Lightning Trainer's settings)."""
+
+    accelerator: str = "auto"  # auto (CUDA when torch finds a device, else the CPU), cpu, cuda (or gpu)
+    devices: int = 1  # one device, one process: shard categorisation over jobs for more (categorize.shards)
+    # None: each stage's own dtype (EM float64, the alignment search float32); 64-true or 32-true: EM's poses
+    # and the alignment search in that dtype. Image matching keeps its own (visual_learning.detection.dtype)
+    precision: Optional[str] = None
+
+
+@dataclass
 class Config:
+    trainer: TrainerConfig = field(default_factory=TrainerConfig)
     data: DataConfig = field(default_factory=DataConfig)
     task: TaskConfig = field(default_factory=TaskConfig)
     protograsps: ProtoGraspConfig = field(default_factory=ProtoGraspConfig)
@@ -237,3 +249,32 @@ def check_config(cfg) -> None:
         v = get(key)
         if v is not None and not ok(v):
             raise UserError(f"{key}={v}: must be {what}")
+    check_trainer(get("trainer"))
+
+
+ACCELERATORS = ("auto", "cpu", "cuda", "gpu")
+PRECISIONS = {"64-true": "float64", "64": "float64", "32-true": "float32", "32": "float32"}
+
+
+def check_trainer(node) -> None:
+    """``trainer.*`` checked: a known accelerator that this machine has, one device, a precision the stages
+    compute in (:class:`~graspnet_affordance.errors.UserError` naming the key otherwise)."""
+    import torch
+
+    from graspnet_affordance.errors import UserError
+
+    if node is None:
+        return
+    acc = str(node.get("accelerator", "auto"))
+    if acc not in ACCELERATORS:
+        raise UserError(f"trainer.accelerator={acc}: must be one of {', '.join(ACCELERATORS)}")
+    if acc in ("cuda", "gpu") and not torch.cuda.is_available():
+        raise UserError(f"trainer.accelerator={acc}, but torch finds no CUDA device on this machine (torch "
+                        f"{torch.__version__}); use trainer.accelerator=auto or cpu")
+    if node.get("devices", 1) != 1:
+        raise UserError(f"trainer.devices={node.get('devices')}: the stages run on one device in one process; "
+                        "to use more, run categorisation's shards as separate jobs (categorize.shards, "
+                        "categorize.shard)")
+    prec = node.get("precision")
+    if prec is not None and str(prec) not in PRECISIONS:
+        raise UserError(f"trainer.precision={prec}: must be null (each stage's own), 64-true or 32-true")

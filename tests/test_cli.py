@@ -6,6 +6,7 @@ import sys
 
 import numpy as np
 import pytest
+import torch
 from hydra import compose, initialize_config_dir
 
 from graspnet_affordance.cli import CONF_DIR
@@ -283,6 +284,11 @@ def test_a_sharded_categorisation_gives_the_unsharded_similarities_and_categorie
     ("categorize.screen.margin=-1", "categorize.screen.margin=-1.0: must be >= 0"),
     ("categorize.screen.repair_common=-1", "categorize.screen.repair_common=-1: must be >= 0"),
     ("evaluate.draws=-1", "evaluate.draws=-1: must be >= 0"),
+    ("trainer.accelerator=tpu", "trainer.accelerator=tpu: must be one of auto, cpu, cuda, gpu"),
+    ("trainer.devices=2", "trainer.devices=2: the stages run on one device"),
+    ("trainer.precision=16-mixed", "trainer.precision=16-mixed: must be null"),
+    pytest.param("trainer.accelerator=cuda", "trainer.accelerator=cuda, but torch finds no CUDA device",
+                 marks=pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has CUDA")),
 ])
 def test_a_setting_out_of_range_is_one_line_before_any_work(override, named):
     from graspnet_affordance.config import check_config

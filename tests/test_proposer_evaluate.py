@@ -148,6 +148,15 @@ def test_evaluate_on_a_tiny_imaged_set(tmp_path):
     assert "categorize/rand_index" in scalars and "categorize/adjusted_rand_index" in scalars
     assert any(t.startswith("visual_learning_pr/mug/") for t in tensors)
     assert "evaluate_detections/mug" in images
+    # the views' outcomes logged by the evaluation's test_step (self.log), averaged over the views
+    assert list(mux.Runs()) == ["."], mux.Runs()  # one TensorBoard run: the Trainers log where the figures go
+    top1 = mux.Scalars(".", "evaluate/top1_correct")
+    assert len(top1) == 1
+    with open(tmp_path / "evaluate" / "images.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert top1[0].value == pytest.approx(np.mean([r["top1"] == str(CORRECT) for r in rows]), abs=1e-6)
+    assert mux.Scalars(".", "evaluate/top1_matched")[0].value == pytest.approx(
+        np.mean([r["top1"] != "" for r in rows]), abs=1e-6)
     assert (tmp_path / "evaluate" / "detections_mug.png").is_file()
     from tensorboard.backend.event_processing.event_file_loader import EventFileLoader
     from tensorboard.plugins.hparams import plugin_data_pb2

@@ -364,3 +364,22 @@ def test_prune_auto_screens_from_prune_from_objects_up():
         prune_enabled(config(["categorize.prune=true", "categorize.edge_rule=ratio_auto"]).categorize, 500)
     with pytest.raises(UserError, match="true, false or auto"):
         prune_enabled(config(["categorize.prune=sometimes"]).categorize, 500)
+
+
+@pytest.mark.parametrize("precision, dtype", [("64-true", torch.float64), ("32-true", torch.float32)])
+def test_trainer_precision_sets_the_dtype_em_and_the_alignment_compute_in(tmp_path, precision, dtype):
+    """``trainer.precision`` reaches the Trainer-driven stages: the proto-grasp fits (the datamodule's poses) and
+    the pair search (its alignments); the default keeps EM in float64 and the search in float32."""
+    tiny = ["data.synthetic.categories=[mug]", "data.synthetic.objects_per_category=2",
+            "data.synthetic.samples_per_type=40", "protograsps.restarts=6", "protograsps.max_components=3",
+            "protograsps.figures=false", "categorize.n_starts=8", "categorize.steps=20", "progress=false",
+            "data.synthetic.views_per_type=0", f"trainer.precision={precision}"]
+    ctx = RunContext(config(tiny), tmp_path)
+    metrics = run_categorize(ctx)  # runs protograsps first
+    ctx.close()
+    assert metrics["categories_found"] == 1
+    models = torch.load(tmp_path / "protograsps" / "models.pt", weights_only=True)
+    assert {v.dtype for m in models.values() for v in m.values() if torch.is_tensor(v) and v.is_floating_point()} \
+        == {dtype}
+    saved = torch.load(tmp_path / "categorize" / "alignments.pt", weights_only=True)
+    assert saved["rotation"].dtype == dtype and saved["L"].dtype == torch.float64

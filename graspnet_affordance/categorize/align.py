@@ -341,21 +341,22 @@ class ObjectAligner(nn.Module):
         for k in range(0, S, chunk):
             part = {key: v[k : k + chunk].clone() for key, v in state.items()}
             params = [part[key].requires_grad_(True) for key in ("q", "r", "delta", "z")]
-            if steps > 0:
-                opt = torch.optim.Adam(params, lr=lr)
-                eta = lr * 0.01 if decay else lr
-                sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=steps, eta_min=eta)
-                for step in range(steps):
-                    opt.zero_grad(set_to_none=True)
-                    L = self._mean_log_likelihood(log_prob_fn, data, part)
-                    curve[step] = torch.maximum(curve[step], L.detach().nan_to_num(-math.inf).amax(0))
-                    # Non-finite starts are dropped from the sum; they lose the selection anyway.
-                    (-torch.where(torch.isfinite(L), L, torch.zeros_like(L)).sum()).backward()
-                    opt.step()
-                    sched.step()
-                    with torch.no_grad():  # keep the raw quaternions at unit norm for conditioning
-                        part["q"].copy_(quat_normalize(part["q"]))
-                        part["r"].copy_(quat_normalize(part["r"]))
+            with torch.enable_grad():  # the search differentiates even under a caller's no_grad
+                if steps > 0:
+                    opt = torch.optim.Adam(params, lr=lr)
+                    eta = lr * 0.01 if decay else lr
+                    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=steps, eta_min=eta)
+                    for step in range(steps):
+                        opt.zero_grad(set_to_none=True)
+                        L = self._mean_log_likelihood(log_prob_fn, data, part)
+                        curve[step] = torch.maximum(curve[step], L.detach().nan_to_num(-math.inf).amax(0))
+                        # Non-finite starts are dropped from the sum; they lose the selection anyway.
+                        (-torch.where(torch.isfinite(L), L, torch.zeros_like(L)).sum()).backward()
+                        opt.step()
+                        sched.step()
+                        with torch.no_grad():  # keep the raw quaternions at unit norm for conditioning
+                            part["q"].copy_(quat_normalize(part["q"]))
+                            part["r"].copy_(quat_normalize(part["r"]))
             with torch.no_grad():
                 L = self._mean_log_likelihood(log_prob_fn, data, part)
             out_states.append({key: v.detach() for key, v in part.items()})

@@ -2,6 +2,7 @@
 # e.g. `graspnet-affordance task=describe data=directory data.root=/path/to/set`.
 defaults:
   - base_config
+  - trainer: default
   - data: synthetic
   - task: pipeline
   - preset: null

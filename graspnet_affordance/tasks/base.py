@@ -33,28 +33,71 @@ log = logging.getLogger("graspnet_affordance")
 
 
 class RunContext:
-    """The state a task runs in: config, run directory, TensorBoard writer."""
+    """The state a task runs in: config, run directory, TensorBoard logger, device.
+
+    One Lightning ``TensorBoardLogger`` writes the run's events to ``<run_dir>/tensorboard``: the stages' Trainers
+    log through it (``self.log``), and :attr:`writer` (its SummaryWriter) takes figures, curves and text, so a
+    run is one TensorBoard run with one HParams entry."""
 
     def __init__(self, cfg: DictConfig, run_dir: str | Path):
         self.cfg = cfg
         self.run_dir = Path(run_dir)
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.from_run = Path(cfg.from_run) if cfg.get("from_run") else None
-        self._writer = None
+        self._logger = None
         self._dataset: GraspDataset | None = None
 
     # --- TensorBoard -------------------------------------------------------------------
     @property
-    def writer(self):
-        if self._writer is None:
-            from torch.utils.tensorboard import SummaryWriter
+    def logger(self):
+        """The run's ``pytorch_lightning.loggers.TensorBoardLogger`` (``<run_dir>/tensorboard``)."""
+        if self._logger is None:
+            from pytorch_lightning.loggers import TensorBoardLogger
 
-            self._writer = SummaryWriter(log_dir=str(self.run_dir / "tensorboard"))
-        return self._writer
+            self._logger = TensorBoardLogger(save_dir=str(self.run_dir), name="tensorboard", version="",
+                                             default_hp_metric=False)
+        return self._logger
+
+    @property
+    def writer(self):
+        """The logger's ``SummaryWriter``, for figures, images, text and curves."""
+        return self.logger.experiment
 
     def close(self) -> None:
-        if self._writer is not None:
-            self._writer.close()
+        if self._logger is not None:
+            self._logger.finalize("success")
+
+    # --- where and how to compute --------------------------------------------------------
+    @property
+    def device(self):
+        """The torch device of ``trainer.accelerator`` (auto: CUDA when torch finds one, else the CPU)."""
+        import torch
+
+        acc = str((self.cfg.get("trainer") or {}).get("accelerator", "auto"))
+        if acc in ("cuda", "gpu") or (acc == "auto" and torch.cuda.is_available()):
+            return torch.device("cuda", torch.cuda.current_device()) if torch.cuda.is_available() else \
+                torch.device("cuda")
+        return torch.device("cpu")
+
+    def dtype(self, default):
+        """The dtype ``trainer.precision`` sets (64-true: float64, 32-true: float32), else the stage's ``default``."""
+        import torch
+
+        from graspnet_affordance.config import PRECISIONS
+
+        prec = (self.cfg.get("trainer") or {}).get("precision")
+        return default if prec is None else getattr(torch, PRECISIONS[str(prec)])
+
+    def trainer(self):
+        """A Lightning ``Trainer`` for one stage: the configured accelerator, one device, the run's logger,
+        no checkpoints (the stages write their own artefacts as they go), a progress bar unless ``progress=false``.
+        The stages run without gradients of their own (EM and matching are closed-form) except where a module
+        enables them (the alignment search), so ``inference_mode`` is off."""
+        import pytorch_lightning as pl
+
+        return pl.Trainer(accelerator=self.device.type, devices=1, logger=self.logger, enable_checkpointing=False,
+                          enable_model_summary=False, enable_progress_bar=bool(self.cfg.get("progress", True)),
+                          inference_mode=False)
 
     # --- stages ------------------------------------------------------------------------
     def stage_dir(self, stage: str) -> Path:

@@ -18,11 +18,14 @@ import csv
 import dataclasses
 import io
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+import pytorch_lightning as pl
 import torch
 from torch import Tensor
+from torch.utils.data import DataLoader
 
 from graspnet_affordance.categorize import (
     Alignment,
@@ -48,7 +51,7 @@ from graspnet_affordance.data.datamodule import GraspDataModule
 from graspnet_affordance.errors import UserError
 from graspnet_affordance.io import atomic_torch_save, atomic_write_json, atomic_write_text
 from graspnet_affordance.mixtures import PoseMixture
-from graspnet_affordance.tasks.base import RunContext, log, progress
+from graspnet_affordance.tasks.base import RunContext, log
 from graspnet_affordance.tasks.protograsps import component_records, load_models, run_protograsps
 
 STAGE = "categorize"
@@ -76,8 +79,9 @@ def _inputs(ctx: RunContext):
         run_protograsps(ctx)
     models = load_models(ctx.stage_dir("protograsps"))
     d = ctx.cfg.data
+    dtype = ctx.dtype(torch.float64)  # the unified models' EM computes in the proto-grasps' dtype
     dm = GraspDataModule(ctx.dataset, fold=d.fold, n_train_folds=d.n_train_folds, n_folds=d.n_folds,
-                         split_seed=d.split_seed)
+                         split_seed=d.split_seed, dtype=dtype)
     dm.setup()
     objects = [o.object_id for o in dm.objects]
     missing = [o for o in objects if o not in models]
@@ -87,7 +91,7 @@ def _inputs(ctx: RunContext):
         raise UserError("categorize needs at least two objects")
     # §6.2: the samples matched are each object's training half.
     parts = [o.part("em_train") for o in dm.objects]
-    return dm, objects, [models[o] for o in objects], parts
+    return dm, objects, [models[o].cast(dtype) for o in objects], parts
 
 
 def _aligner(cfg) -> ObjectAligner:
@@ -176,22 +180,27 @@ def _pairwise(ctx: RunContext, models, parts, objects, only: set[int] | None = N
     ``categorize.shard``) compute disjoint blocks that the final run assembles. ``only``: compute just these
     blocks and return None (a shard's job)."""
     cfg = ctx.cfg.categorize
-    # The search runs in float32: twice the speed, and L differs from float64 by far less
-    # than the gaps between categories.
-    p, q, mask = pad_samples([a.float() for a, _ in parts], [b.float() for _, b in parts])
-    stacked = stack_mixtures(models).to(torch.float32)
+    # The search runs in float32 unless trainer.precision says otherwise: twice the speed of float64, and L
+    # differs from it by far less than the gaps between categories.
+    dtype, device = ctx.dtype(torch.float32), ctx.device
+    p, q, mask = pad_samples([a.to(dtype) for a, _ in parts], [b.to(dtype) for _, b in parts])
+    reference = reference_log_density(p.double(), mask)
+    # Each object's search subset is drawn once (on the CPU, so on every device the same), so a pair's L does
+    # not depend on its block, shard or device.
+    keys = torch.rand(mask.shape, generator=torch.Generator().manual_seed(int(ctx.cfg.seed)), dtype=dtype)
+    stacked = stack_mixtures(models).to(dtype).to(device)
+    p, q, mask, keys = p.to(device), q.to(device), mask.to(device), keys.to(device)
     centroids = sample_centroids(p, mask)
-    # Each object's search subset is drawn once, so a pair's L does not depend on its block or shard.
-    keys = torch.rand(mask.shape, generator=torch.Generator().manual_seed(int(ctx.cfg.seed)))
     blocks = blocks_of(len(objects), int(cfg.get("block_size", 0)))
     inputs = _block_inputs(ctx, objects)
     folder = _blocks_dir(ctx)
     todo = [k for k in range(len(blocks)) if only is None or k in only]
     if prune_enabled(cfg, len(objects)):
-        return _pairwise_pruned(ctx, stacked, p, q, mask, centroids, keys, blocks, todo, inputs, folder,
+        return _pairwise_pruned(ctx, stacked, p, q, mask, centroids, keys, reference, blocks, todo, inputs, folder,
                                 only is not None)
-    found, t0 = {}, time.time()
-    for k in progress(todo, "categorize: pair blocks", bool(ctx.cfg.get("progress", True))):
+    t0 = time.time()
+
+    def block(k: int) -> dict:
         path = folder / f"block_{k:04d}.pt"
         saved = _load_block(path, inputs, k) if path.is_file() else None
         if saved is None:
@@ -200,18 +209,52 @@ def _pairwise(ctx: RunContext, models, parts, objects, only: set[int] | None = N
             search = _aligner(cfg)
             L, a = pairwise_log_likelihood(stacked, p[cols], q[cols], mask[cols], aligner=search,
                                            model_centroids=centroids, sample_keys=keys[cols])
-            saved = {"block": k, "columns": cols, "inputs": inputs, "L": L,
-                     "alignment": {f: getattr(a, f) for f in _ALIGNMENT_FIELDS}}
+            saved = _cpu({"block": k, "columns": cols, "inputs": inputs, "L": L,
+                          "alignment": {f: getattr(a, f) for f in _ALIGNMENT_FIELDS}})
             _log_curve(ctx, f"block_{k:04d}", search.history)
             atomic_torch_save(path, saved)
             log.info("categorize: pair block %d of %d (%d pairs) in %s", k + 1, len(blocks), L.numel(), path)
-        found[k] = saved
+        return saved
+
+    found = _run_blocks(ctx, todo, block)
     if only is not None:
         return None
     L = torch.cat([found[k]["L"] for k in range(len(blocks))], 1)
     alignment = Alignment(*(torch.cat([found[k]["alignment"][f] for k in range(len(blocks))], 1)
                             for f in _ALIGNMENT_FIELDS))
-    return L.double(), reference_log_density(p.double(), mask), alignment, time.time() - t0, None
+    return L.double(), reference, alignment, time.time() - t0, None
+
+
+class PairBlockTask(pl.LightningModule):
+    """The pair matrix's blocks through a Lightning ``Trainer.predict``: one block index per step (a DataLoader
+    over the blocks to compute), so the Trainer's progress bar counts blocks and its accelerator is the one the
+    search tensors live on. ``compute(k)`` computes block k, or reads it where a finished one is on disk, and
+    returns its record (CPU tensors)."""
+
+    def __init__(self, compute: Callable[[int], dict]):
+        super().__init__()
+        self.compute = compute
+        self.automatic_optimization = False
+
+    def predict_step(self, batch, batch_idx):
+        return self.compute(int(batch))
+
+
+def _run_blocks(ctx: RunContext, todo: list[int], compute: Callable[[int], dict]) -> dict[int, dict]:
+    """``compute`` over the block indices ``todo`` by a :class:`PairBlockTask` and the run's Trainer."""
+    if not todo:
+        return {}
+    results = ctx.trainer().predict(PairBlockTask(compute), DataLoader(todo, batch_size=None))
+    return dict(zip(todo, results, strict=True))
+
+
+def _cpu(record):
+    """A block's record with its tensors on the CPU (what is saved and assembled)."""
+    if torch.is_tensor(record):
+        return record.cpu()
+    if isinstance(record, dict):
+        return {k: _cpu(v) for k, v in record.items()}
+    return record
 
 
 _ALIGNMENT_FIELDS = tuple(f.name for f in dataclasses.fields(Alignment))
@@ -227,7 +270,8 @@ def _saved_or_none(path: Path, inputs: dict, k: int):
     return _load_block(path, inputs, k) if path.is_file() else None
 
 
-def _pairwise_pruned(ctx, stacked, p, q, mask, centroids, keys, blocks, todo, inputs, folder, shard_only: bool):
+def _pairwise_pruned(ctx, stacked, p, q, mask, centroids, keys, reference, blocks, todo, inputs, folder,
+                     shard_only: bool):
     """``_pairwise`` with the screen (``categorize.prune``).
 
     First the self-fits L_ii (``diagonal.pt``), which fix every pair's edge level (``edge_levels``).
@@ -240,35 +284,36 @@ def _pairwise_pruned(ctx, stacked, p, q, mask, centroids, keys, blocks, todo, in
     sharded run stay independent (each computes the diagonal or reads it)."""
     cfg = ctx.cfg.categorize
     full, screen, margin = _aligner(cfg), _screen(cfg, p.shape[0]), float(cfg.screen.margin)
-    reference = reference_log_density(p.double(), mask)
-    n, t0 = p.shape[0], time.time()
+    n, t0, device = p.shape[0], time.time(), p.device
     path = folder / "diagonal.pt"
     diag = _saved_or_none(path, inputs, -1)
     if diag is None:
-        idx = torch.arange(n)
+        idx = torch.arange(n, device=device)
         torch.manual_seed(int(ctx.cfg.seed) * 1_000_003 - 1)
         Ld, a = pair_log_likelihood(stacked, p, q, idx, idx, mask, aligner=full, model_centroids=centroids,
                                     sample_keys=keys)
-        diag = {"block": -1, "rows": idx, "cols": idx, "inputs": inputs, "L": Ld,
-                "alignment": {f: getattr(a, f) for f in _ALIGNMENT_FIELDS}}
+        diag = _cpu({"block": -1, "rows": idx, "cols": idx, "inputs": inputs, "L": Ld,
+                     "alignment": {f: getattr(a, f) for f in _ALIGNMENT_FIELDS}})
         atomic_torch_save(path, diag)
         log.info("categorize: %d self-fits in %s", n, path)
     level, scale = edge_levels(diag["L"].double(), reference, edge_rule(cfg))
-    found = {}
-    for k in progress(todo, "categorize: pair blocks (screened)", bool(ctx.cfg.get("progress", True))):
+
+    def block(k: int) -> dict:
         path = folder / f"block_{k:04d}.pt"
         saved = _saved_or_none(path, inputs, k)
         if saved is None:
             torch.manual_seed(int(ctx.cfg.seed) * 1_000_003 + k)
-            saved = _screened_block(stacked, p, q, mask, centroids, keys, blocks[k], level, scale, screen, full,
-                                    margin, diag["alignment"])
+            saved = _cpu(_screened_block(stacked, p, q, mask, centroids, keys, blocks[k], level.to(device),
+                                         scale.to(device), screen, full, margin, diag["alignment"]))
             for name, curve in saved.pop("curves").items():
                 _log_curve(ctx, f"{name}/block_{k:04d}", curve)
             saved.update(block=k, inputs=inputs)
             atomic_torch_save(path, saved)
             log.info("categorize: pair block %d of %d (%d pairs screened, %d of their directions aligned in full) "
                      "in %s", k + 1, len(blocks), len(saved["L"]) // 2, int((~saved["pruned"]).sum()), path)
-        found[k] = saved
+        return saved
+
+    found = _run_blocks(ctx, todo, block)
     if shard_only:
         return None
     L = torch.empty(n, n, dtype=torch.float32)
@@ -289,11 +334,11 @@ def _pairwise_pruned(ctx, stacked, p, q, mask, centroids, keys, blocks, todo, in
         if not bool(todo.any()):
             break
         r, c = todo.nonzero(as_tuple=True)
-        Lf, af = pair_log_likelihood(stacked, p, q, r, c, mask, aligner=full, model_centroids=centroids,
-                                     sample_keys=keys)
-        L[r, c], pruned[r, c] = Lf, False
+        Lf, af = pair_log_likelihood(stacked, p, q, r.to(device), c.to(device), mask, aligner=full,
+                                     model_centroids=centroids, sample_keys=keys)
+        L[r, c], pruned[r, c] = Lf.cpu(), False
         for f in _ALIGNMENT_FIELDS:
-            alignment[f][r, c] = getattr(af, f)
+            alignment[f][r, c] = getattr(af, f).cpu()
         repaired += len(r)
         log.info("categorize: %d pair directions the screen missed, with >= %d common neighbours, aligned in full",
                  len(r), min_common)
@@ -305,7 +350,7 @@ def _screened_block(stacked, p, q, mask, centroids, keys, columns: range, level,
     """One block of ``_pairwise_pruned``: the pairs {i, j}, i < j, j in ``columns``, both directions
     (``template``: an alignment record whose fields give an empty block its shapes)."""
     n = p.shape[0]
-    ii, jj = torch.tril_indices(n, n, -1)  # i > j: pair {j, i}; keep those whose larger index is here
+    ii, jj = torch.tril_indices(n, n, -1, device=p.device)  # i > j: pair {j, i}; keep those whose larger index is here
     sel = (ii >= columns.start) & (ii < columns.stop)
     hi, lo = ii[sel], jj[sel]
     rows, cols = torch.cat([lo, hi]), torch.cat([hi, lo])  # both directions of every pair
@@ -319,7 +364,7 @@ def _screened_block(stacked, p, q, mask, centroids, keys, columns: range, level,
     lev = level[rows, cols]
     reach = L.double() > lev - margin * scale[rows, cols]
     half = len(hi)
-    other = torch.cat([torch.arange(half, 2 * half), torch.arange(half)])  # the reverse direction
+    other = torch.cat([torch.arange(half, 2 * half), torch.arange(half)]).to(p.device)  # the reverse direction
     done = torch.zeros_like(reach)
 
     def align_in_full(which: Tensor) -> None:

@@ -22,13 +22,17 @@ import csv
 import io
 import os
 import time
+from collections.abc import Callable
 from dataclasses import asdict
 
 import numpy as np
+import pytorch_lightning as pl
 import torch
+from torch.utils.data import DataLoader
 
 from graspnet_affordance import geometry as G
 from graspnet_affordance.artefacts import load_json
+from graspnet_affordance.assessment import CORRECT
 from graspnet_affordance.config import to_record
 from graspnet_affordance.data.images import read_view
 from graspnet_affordance.detection import AssessmentConfig, ProposerConfig
@@ -41,7 +45,7 @@ from graspnet_affordance.detection.measures import (
 )
 from graspnet_affordance.errors import UserError
 from graspnet_affordance.io import atomic_write_json, atomic_write_text
-from graspnet_affordance.tasks.base import RunContext, log, progress
+from graspnet_affordance.tasks.base import RunContext, log
 
 STAGE = "evaluate"
 TOP = ("top1", "top2", "top3", "top_all")
@@ -103,6 +107,28 @@ def evaluate_view(proposer, d, gt, r: int, rng, draws: int, disparity, assessmen
     return rec
 
 
+class EvaluationTask(pl.LightningModule):
+    """The test views through a Lightning ``Trainer.test``: one view (its data-set row) per test step, so the
+    Trainer's progress bar counts views, and each view's outcome goes through ``self.log`` to the run's
+    TensorBoard logger, averaged over the views (``evaluate/top1_correct``, ``evaluate/top1_matched`` (the
+    views with a hypothesis), ``evaluate/hypotheses``, ``evaluate/seconds_per_view``).
+    ``assess(row)`` is :func:`evaluate_view` with the run's proposer and settings; the records it returns
+    collect in :attr:`records`, in the order of the views."""
+
+    def __init__(self, assess: Callable[[int], dict]):
+        super().__init__()
+        self.assess = assess
+        self.records: list[dict] = []
+
+    def test_step(self, batch, batch_idx):
+        rec = self.assess(int(batch))
+        self.records.append(rec)
+        for name, value in (("top1_correct", float(rec.get("top1") == CORRECT)),
+                            ("top1_matched", float("top1" in rec)), ("hypotheses", float(rec["hypotheses"])),
+                            ("seconds_per_view", float(rec["seconds"]))):
+            self.log(f"evaluate/{name}", value, on_step=False, on_epoch=True, batch_size=1)
+
+
 def category_metrics(per_image: list[dict]) -> dict:
     """Per category: the measures of each Top N, and each baseline's expected precision over the matched views."""
     by_cat: dict = {}
@@ -161,10 +187,16 @@ def run_evaluate(ctx: RunContext) -> dict:
                             "data set's rig is not rectified (use evaluate.proposer.stereo=independent)")
         log.warning("evaluate: the rig is not rectified; no random-boxes-with-stereo baseline")
     names = dm.vocabulary[dm.group_index]
-    per_image = [evaluate_view(proposer, d, dm.ground_truth(index[r]), r, rng, int(opts.get("draws", 20)), disparity,
-                               assessment, str(names[r]), match == "within", background)
-                 for r in progress(test_views(d, dm, split, int(opts.get("max_images", 0))), "evaluate: test images",
-                                   bool(ctx.cfg.get("progress", True)))]
+
+    def view(r: int) -> dict:
+        return evaluate_view(proposer, d, dm.ground_truth(index[r]), r, rng, int(opts.get("draws", 20)), disparity,
+                             assessment, str(names[r]), match == "within", background)
+
+    views = test_views(d, dm, split, int(opts.get("max_images", 0)))
+    task = EvaluationTask(view)
+    if views:  # one view per test step, in order (the baselines' draws come from one generator)
+        ctx.trainer().test(task, DataLoader(views, batch_size=None), verbose=False)
+    per_image = task.records
     metrics = {"split": split, "settings": {"evaluate": {k: opts.get(k) for k in ("draws", "max_images", "match",
                                                                                           "background")},
                                             "assessment": asdict(assessment), "proposer": asdict(proposer.config),

@@ -222,7 +222,7 @@ def log_hparams(ctx: RunContext) -> None:
     cfg = OmegaConf.to_container(ctx.cfg, resolve=True)
     cfg.pop("hydra", None)
     walk(cfg, "")
-    ctx.writer.add_hparams(flat, metrics, run_name=".")
+    ctx.logger.log_hyperparams(flat, metrics)  # Lightning's hparams entry: the config next to the metrics
 
 
 TASKS = {

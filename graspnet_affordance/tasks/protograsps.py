@@ -1,6 +1,7 @@
 """ProtoGraspTask (seed §5.1, Table 6.1): one pose mixture per object, EM x restarts x sizes, ICL.
 
-Run by a Lightning ``Trainer.predict`` over the GraspDataModule: one object per
+Run by a Lightning ``Trainer.predict`` over the GraspDataModule (``trainer.*``: the
+accelerator the poses are moved to, ``trainer.precision`` their dtype): one object per
 step, so the Trainer's progress bar counts objects. Each object's fit is written
 to ``protograsps/objects/<object_id>.pt`` as soon as it is done, with the digest of
 the data set it was fitted on, so an interrupted stage resumes with the objects it
@@ -114,9 +115,9 @@ class ProtoGraspTask(pl.LightningModule):
             "components": component_records(fit.model),
             "em_curve": curve,
         }
-        model = {k: v.clone() if torch.is_tensor(v) else v for k, v in fit.model.state_dict().items()}
+        model = {k: v.detach().cpu().clone() if torch.is_tensor(v) else v for k, v in fit.model.state_dict().items()}
         atomic_torch_save(path, {"record": record, "model": model, "dataset_digest": self.dataset_digest})
-        self._log(record, fit.model, batch)
+        self._log(record, fit.model.to("cpu"), {k: v.cpu() if torch.is_tensor(v) else v for k, v in batch.items()})
         return record, model
 
     def _log(self, record, model, batch):
@@ -143,13 +144,11 @@ def run_protograsps(ctx: RunContext) -> dict:
     cfg, d = ctx.cfg.protograsps, ctx.cfg.data
     out = ctx.run_dir / STAGE
     dm = GraspDataModule(ctx.dataset, fold=d.fold, n_train_folds=d.n_train_folds, n_folds=d.n_folds,
-                         split_seed=d.split_seed)
+                         split_seed=d.split_seed, dtype=ctx.dtype(torch.float64))
     task = ProtoGraspTask(out, cfg.max_components, cfg.restarts, cfg.steps, cfg.zeta, cfg.kmeanspp_fraction,
                           seed=ctx.cfg.seed, writer=ctx.writer, figures=cfg.figures,
                           dataset_digest=ctx.dataset().digest)
-    trainer = pl.Trainer(accelerator="cpu", devices=1, logger=False, enable_checkpointing=False,
-                         enable_model_summary=False, enable_progress_bar=ctx.cfg.progress, inference_mode=False)
-    results = trainer.predict(task, datamodule=dm)
+    results = ctx.trainer().predict(task, datamodule=dm)  # the Trainer moves each object's poses to the device
     records = [r for r, _ in results]
     models = {r["object_id"]: m for r, m in results}
     summary = {"objects": len(records), "mean_components": float(np.mean([r["n_components"] for r in records])),
