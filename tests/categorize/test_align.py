@@ -95,6 +95,21 @@ def test_recovers_planted_transform(dtype):
     assert float(err.mean()) < 0.004 and float(err.max()) < 0.015
 
 
+def test_the_search_under_a_callers_no_grad_is_the_search_without():
+    """The search differentiates its own objective, so a caller's ``torch.no_grad`` (Lightning's predict and
+    test loops run under it) changes nothing: the same steps, bit for bit."""
+    rng = np.random.default_rng(4)
+    model, p1, q1, p2, q2, *_ = planted_problem(rng, B=2, N=60, dtype=torch.float64)
+    aligner = ObjectAligner(n_starts=8, steps=20, explore_steps=5, keep=2)
+    torch.manual_seed(0)
+    free = aligner(model.log_prob, p2, q2, target_centroid=p1.mean(-2))
+    torch.manual_seed(0)
+    with torch.no_grad():
+        held = aligner(model.log_prob, p2, q2, target_centroid=p1.mean(-2))
+    assert torch.equal(held.log_likelihood, free.log_likelihood) and torch.equal(held.rotation, free.rotation)
+    assert bool((free.log_likelihood > model.log_prob(p2, q2).mean(-1)).all())  # the search moved
+
+
 def test_scales_stay_in_bounds():
     rng = np.random.default_rng(0)
     model, p1, q1, p2, q2, *_ = planted_problem(rng, B=2, N=60, dtype=torch.float64)
