@@ -250,6 +250,41 @@ def check_config(cfg) -> None:
         if v is not None and not ok(v):
             raise UserError(f"{key}={v}: must be {what}")
     check_trainer(get("trainer"))
+    check_stages(cfg)
+
+
+def check_stages(cfg) -> None:
+    """The task's name, ``from_run``, and every stage's settings built as the stages build them (categorisation's
+    searches and edge rule, the visual records, the evaluation's), so that a bad value stops the run before any
+    work, whichever stage reads it."""
+    from pathlib import Path
+
+    from graspnet_affordance.errors import UserError
+    from graspnet_affordance.tasks import TASKS
+    from graspnet_affordance.tasks.categorize import check_settings
+    from graspnet_affordance.tasks.evaluate import evaluate_settings
+    from graspnet_affordance.tasks.pipeline import STAGES
+    from graspnet_affordance.tasks.visual_learning import GRASP_TYPES, VisualSettings
+
+    task = cfg.get("task") or {}
+    name = task.get("name")
+    if name is not None and name not in TASKS:
+        raise UserError(f"task.name={name}: must be one of {', '.join(TASKS)} (task=NAME picks one)")
+    for stage in task.get("stages") or []:
+        if stage not in STAGES:
+            raise UserError(f"task.stages: unknown stage(s) [{stage!r}]; known: {', '.join(STAGES)}")
+    from_run = cfg.get("from_run")
+    if from_run and not Path(from_run).is_dir():
+        raise UserError(f"from_run={from_run}: no such run directory (from_run names a run directory whose finished "
+                        "stages are reused)")
+    if cfg.get("categorize") is not None:
+        check_settings(cfg.categorize)
+    if cfg.get("visual_learning") is not None:
+        VisualSettings.from_config(cfg)
+        mode = cfg.visual_learning.get("grasp_types", "auto")
+        if mode not in GRASP_TYPES:
+            raise UserError(f"visual_learning.grasp_types must be one of {GRASP_TYPES}, got {mode!r}")
+    evaluate_settings(cfg)
 
 
 ACCELERATORS = ("auto", "cpu", "cuda", "gpu")

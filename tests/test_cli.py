@@ -308,3 +308,26 @@ def test_a_setting_out_of_range_is_one_line_before_any_work(override, named):
 def test_a_setting_out_of_range_through_the_cli(tmp_path, cli_env, override, named):
     r = run_cli(["task=protograsps", *TINY, override, f"hydra.run.dir={tmp_path / 'r'}"], cli_env, tmp_path)
     assert one_error_line(r).startswith(f"error: {named}") and not (tmp_path / "r" / "protograsps").exists()
+
+
+@pytest.mark.parametrize("args, named", [
+    (["task.name=fit"], "error: task.name=fit: must be one of pipeline"),
+    (["task.stages=[protograsps,clustering]"], "error: task.stages: unknown stage(s) ['clustering']"),
+    (["from_run=/no/such/run"], "error: from_run=/no/such/run: no such run directory"),
+    (["data=directory", "data.root=/no/such/set"], "error: /no/such/set: data set directory does not exist"),
+    (["categorize.n_starts=0"], "error: categorize: "),
+    (["categorize.prune=sometimes"], "error: categorize.prune must be true, false or auto"),
+    (["visual_learning.detection.dtype=float16"], "error: visual_learning.detection: dtype: float32 or float64"),
+    (["visual_learning.grasp_types=mine"], "error: visual_learning.grasp_types must be one of"),
+    (["assessment.iou_threshold=2"], "error: assessment: need 0 <= iou_threshold < 1"),
+    (["evaluate.proposer.disparity_steps=0"], "error: evaluate.proposer: "),
+    (["trainer.accelerator=tpu"], "error: trainer.accelerator=tpu"),
+])
+def test_each_class_of_bad_setting_is_one_line_and_exit_2_before_any_work(tmp_path, cli_env, args, named):
+    """Whichever stage reads a setting, a bad one stops the main job at start: one line naming the key, exit
+    code 2, no traceback, and nothing computed (no stage directory in the run)."""
+    run = tmp_path / "r"
+    line = one_error_line(run_cli([*args, *TINY, f"hydra.run.dir={run}"], cli_env, tmp_path))
+    assert line.startswith(named), line
+    made = [p.name for p in run.iterdir() if p.is_dir()] if run.exists() else []
+    assert set(made) <= {".hydra"}, made

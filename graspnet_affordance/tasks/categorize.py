@@ -436,16 +436,24 @@ def _write(out, objects, L, reference, labels, alignment, unified_states, unifie
                       {c: component_records(PoseMixture.from_state_dict(s)) for c, s in unified_states.items()})
 
 
-def run_categorize(ctx: RunContext) -> dict:
-    started = time.time()
-    rule = edge_rule(ctx.cfg.categorize)
-    _aligner(ctx.cfg.categorize), _screen(ctx.cfg.categorize, 2**31)  # bad search settings fail before any work
-    shards, shard = int(ctx.cfg.categorize.get("shards", 1)), ctx.cfg.categorize.get("shard")
+def check_settings(cfg) -> EdgeRule:
+    """``categorize.*`` checked as the stage builds it (edge rule, both searches, the screen, shards): a bad
+    setting is a :class:`~graspnet_affordance.errors.UserError` naming the key. Returns the edge rule."""
+    rule = edge_rule(cfg)
+    _aligner(cfg), _screen(cfg, 2**31)
+    shards, shard = int(cfg.get("shards", 1)), cfg.get("shard")
     if shards < 1 or (shard is not None and not 0 <= int(shard) < shards):
         raise UserError(f"categorize.shard must lie in [0, categorize.shards) and shards >= 1: got shard={shard}, "
                         f"shards={shards}")
-    if int(ctx.cfg.categorize.get("block_size", 0)) < 0:
-        raise UserError(f"categorize.block_size must be >= 0 (0: one block), got {ctx.cfg.categorize.block_size}")
+    if int(cfg.get("block_size", 0)) < 0:
+        raise UserError(f"categorize.block_size must be >= 0 (0: one block), got {cfg.block_size}")
+    return rule
+
+
+def run_categorize(ctx: RunContext) -> dict:
+    started = time.time()
+    rule = check_settings(ctx.cfg.categorize)  # bad settings fail before any work
+    shards, shard = int(ctx.cfg.categorize.get("shards", 1)), ctx.cfg.categorize.get("shard")
     dm, objects, models, parts = _inputs(ctx)
     if shard is not None:  # one job of a sharded run: its blocks only, no clustering
         n = len(blocks_of(len(objects), int(ctx.cfg.categorize.get("block_size", 0))))

@@ -145,6 +145,28 @@ def category_metrics(per_image: list[dict]) -> dict:
     return out
 
 
+def evaluate_settings(cfg) -> tuple[AssessmentConfig, ProposerConfig, str, bool]:
+    """``assessment.*``, ``evaluate.proposer.*``, ``evaluate.match`` and ``evaluate.background`` checked: a bad
+    one is a :class:`~graspnet_affordance.errors.UserError` naming the key."""
+    opts = cfg.get("evaluate") or {}
+    try:
+        assessment = to_record(AssessmentConfig, cfg.get("assessment"))
+    except (TypeError, ValueError) as err:
+        raise UserError(f"assessment: {err}") from err
+    try:
+        proposer_config = to_record(ProposerConfig, opts.get("proposer"))
+    except (TypeError, ValueError) as err:
+        raise UserError(f"evaluate.proposer: {err}") from err
+    match = str(opts.get("match", "within"))
+    if match not in ("within", "all"):
+        raise UserError(f"evaluate.match: within (each view against its category's models) or all, got {match!r}")
+    background = opts.get("background", True)
+    if not isinstance(background, bool):
+        raise UserError(f"evaluate.background: true (grey out what each view's background image explains) or false "
+                        f"(match test views without their background image), got {background!r}")
+    return assessment, proposer_config, match, background
+
+
 def run_evaluate(ctx: RunContext) -> dict:
     """Assess the bank on the test object's images; returns the metrics (also in done.json)."""
     from graspnet_affordance.data.images import ImageDataModule
@@ -154,18 +176,7 @@ def run_evaluate(ctx: RunContext) -> dict:
 
     started = time.time()
     opts = ctx.cfg.get("evaluate") or {}
-    try:
-        assessment = to_record(AssessmentConfig, ctx.cfg.get("assessment"))
-        proposer_config = to_record(ProposerConfig, opts.get("proposer"))
-    except ValueError as err:
-        raise UserError(f"evaluate: {err}") from err
-    match = str(opts.get("match", "within"))
-    if match not in ("within", "all"):
-        raise UserError(f"evaluate.match: within (each view against its category's models) or all, got {match!r}")
-    background = opts.get("background", True)
-    if not isinstance(background, bool):
-        raise UserError(f"evaluate.background: true (grey out what each view's background image explains) or false "
-                        f"(match test views without their background image), got {background!r}")
+    assessment, proposer_config, match, background = evaluate_settings(ctx.cfg)
     if not ctx.is_done(VL):
         run_visual_learning(ctx)
     d = ctx.dataset()

@@ -62,14 +62,18 @@ class VisualSettings:
     @classmethod
     def from_config(cls, cfg) -> VisualSettings:
         vl = cfg.get("visual_learning") or {}
-        try:
-            return cls(*(to_record(r, vl.get(k)) for r, k in ((PASConfig, "pas"), (AspectConfig, "aspects"),
-                                                                (LearningConfig, "learning"),
-                                                                (DetectionConfig, "detection"),
-                                                                (FilterConfig, "filtering"))),
-                       to_record(AssessmentConfig, cfg.get("assessment")), to_record(WindowConfig, vl.get("windows")))
-        except ValueError as err:
-            raise UserError(f"visual_learning: {err}") from err
+
+        def record(kind, node, key):
+            try:
+                return to_record(kind, node)
+            except (TypeError, ValueError) as err:
+                raise UserError(f"{key}: {err}") from err
+
+        return cls(*(record(r, vl.get(k), f"visual_learning.{k}") for r, k in (
+            (PASConfig, "pas"), (AspectConfig, "aspects"), (LearningConfig, "learning"),
+            (DetectionConfig, "detection"), (FilterConfig, "filtering"))),
+            record(AssessmentConfig, cfg.get("assessment"), "assessment"),
+            record(WindowConfig, vl.get("windows"), "visual_learning.windows"))
 
 
 GRASP_TYPES = ("auto", "labels", "learned")
