@@ -163,6 +163,9 @@ class EvaluateConfig:
     max_images: int = 0  # evaluate at most this many test views (0: all)
     match: str = "within"  # within: each view against its category's models (the seed's default); all: every model
     background: bool = True  # grey out what each test view's background image explains; false: match without it
+    # kept: match and record the hypotheses above each model's t*; all: also those below (matches.csv), for curves
+    # over a uniform threshold (experiments/threshold_curves.py); the same Top N, slower
+    matches: str = "kept"
     proposer: ProposerNode = field(default_factory=ProposerNode)  # stereo pairing and 3-D location
 
 

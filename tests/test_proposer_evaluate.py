@@ -184,6 +184,40 @@ def test_evaluate_on_a_tiny_imaged_set(tmp_path):
         assert len(list(csv.DictReader(fh))) == metrics["images"] > 0
     assert "| mug |" in (tmp_path / "evaluate" / "report.md").read_text()
     assert json.loads((tmp_path / "evaluate" / "done.json").read_text())["images"] == metrics["images"]
+    # evaluate.matches=all on the same bank (from_run): every model's match recorded, the same Top N and baselines
+    cfg.from_run, cfg.evaluate.matches = str(tmp_path), "all"
+    ctx_all = RunContext(cfg, tmp_path / "all")
+    run_evaluate(ctx_all)
+    ctx_all.close()
+    with open(tmp_path / "all" / "evaluate" / "images.csv") as fh:
+        rows_all = list(csv.DictReader(fh))
+    same = [k for k in rows[0] if k != "seconds"]
+    assert [{k: r[k] for k in same} for r in rows_all] == [{k: r[k] for k in same} for r in rows]
+    with open(tmp_path / "evaluate" / "matches.csv") as fh:
+        kept_only = list(csv.DictReader(fh))
+    with open(tmp_path / "all" / "evaluate" / "matches.csv") as fh:
+        every = list(csv.DictReader(fh))
+    assert all(m["kept"] == "1" for m in kept_only) and len(kept_only) == sum(int(r["hypotheses"]) for r in rows)
+    assert len(every) >= len(kept_only) and [m for m in every if m["kept"] == "1"] == kept_only
+    assert all((float(m["left_score"]) > float(m["threshold"])) == (m["kept"] == "1") for m in every)
+    # the curve's rule (the best-ranked match above the threshold) on the margins over each model's t*, at 0, is
+    # the evaluation's Top 1 (a - b > 0 exactly when a > b in IEEE arithmetic)
+    from graspnet_affordance.detection.measures import threshold_curve
+
+    at_t_star = threshold_curve(np.array([int(m["row"]) for m in every]), np.array([int(m["rank"]) for m in every]),
+                                np.array([float(m["left_score"]) - float(m["threshold"]) for m in every]),
+                                np.array([int(m["verdict"]) for m in every]), len(rows), np.array([0.0]))
+    top1 = metrics["categories"]["mug"]["top1"]
+    assert (int(at_t_star["tp"][0]), int(at_t_star["fp"][0])) == (top1["tp"], top1["fp"])
+    # the view's aspect: the camera seen from the object frame, recomputed with scipy
+    from scipy.spatial.transform import Rotation
+
+    d = ctx.dataset()
+    r0 = int(rows[0]["row"])
+    cam = -Rotation.from_quat(d.obj_q[r0], scalar_first=True).inv().apply(d.obj_p[r0])
+    cam /= np.linalg.norm(cam)
+    assert float(rows[0]["view_elevation_deg"]) == pytest.approx(np.degrees(np.arcsin(cam[2])), abs=1e-3)
+    assert float(rows[0]["view_azimuth_deg"]) == pytest.approx(np.degrees(np.arctan2(cam[1], cam[0])), abs=1e-3)
     # the proposer from the run: ranked, and its 3-D locations reproject onto the two box centres
     proposer = GraspProposer.from_run(tmp_path, only_kept=False)
     d = ctx.dataset()

@@ -4,6 +4,8 @@
 * :func:`top_n`: a view is correct at Top N when one of its N best hypotheses is;
 * :func:`detection_measures`: rate of coverage = (TP + FP) / views, precision = TP / (TP + FP) and
   probability of success = coverage x precision (Eq. 8.1);
+* :func:`threshold_curve`: coverage and precision of the top 1 as one threshold for every model varies
+  (Figs. 8.61-8.70), from a run's recorded matches;
 * :func:`random_baselines`: the top-1 hypothesis with a uniform random hand orientation, with its boxes
   moved to uniform random places of the image, and the same with the stereo constraint (the right box
   on the left box's rows at a disparity drawn from the rig's range) (§8.3).
@@ -20,7 +22,7 @@ from graspnet_affordance import geometry as G
 from graspnet_affordance.assessment import CORRECT, INVALID, WRONG, assess_against
 from graspnet_affordance.detection.config import AssessmentConfig
 
-__all__ = ["stereo_verdicts", "top_n", "detection_measures", "random_baselines", "BASELINES"]
+__all__ = ["stereo_verdicts", "top_n", "detection_measures", "threshold_curve", "random_baselines", "BASELINES"]
 
 BASELINES = ("random_orientation", "random_boxes", "random_boxes_stereo")
 
@@ -54,6 +56,46 @@ def detection_measures(labels: Sequence[int | None]) -> dict:
     prec = tp / (tp + fp) if tp + fp else float("nan")
     return {"images": n, "tp": tp, "fp": fp, "coverage": cov, "precision": prec,
             "success": cov * prec if tp + fp else 0.0}
+
+
+def threshold_curve(view: np.ndarray, rank: np.ndarray, left_score: np.ndarray, verdict: np.ndarray,
+                    n_views: int, thresholds: np.ndarray) -> dict[str, np.ndarray]:
+    """Top-1 coverage and precision of ranked hypotheses when every model's threshold is ``t``, for each ``t``.
+
+    A view's top 1 at ``t`` is its best-ranked hypothesis whose left score exceeds ``t`` (the proposer keeps a
+    model's match when its score passes the threshold and ranks what it keeps); the view is uncovered when none
+    does.
+
+    Args:
+        view: (H,) the view each hypothesis belongs to (any integer ids); rank: (H,) its rank within the view
+            (0 best); left_score: (H,) what the threshold is compared with; verdict: (H,) Algorithm 9's
+            verdict (CORRECT or not).
+        n_views: the views of the set, covered or not (coverage's denominator).
+        thresholds: (T,) the uniform thresholds.
+    Returns:
+        {"threshold", "tp", "fp" (T,) counts, "coverage", "precision" (T,) (precision NaN where nothing is
+        covered)}.
+    """
+    view, rank = np.asarray(view), np.asarray(rank)
+    left_score, verdict = np.asarray(left_score, float), np.asarray(verdict)
+    t = np.asarray(thresholds, float)
+    if not (view.shape == rank.shape == left_score.shape == verdict.shape) or view.ndim != 1 or t.ndim != 1:
+        raise ValueError(f"view, rank, left_score, verdict: expected four (H,) arrays and thresholds (T,), got "
+                         f"{view.shape}, {rank.shape}, {left_score.shape}, {verdict.shape}, {t.shape}")
+    order = np.lexsort((rank, view))  # by view, best first within a view
+    view, left_score, correct = view[order], left_score[order], verdict[order] == CORRECT
+    passes = left_score[None, :] > t[:, None]  # (T, H)
+    count = np.cumsum(passes, axis=1)  # hypotheses passing so far, over all views
+    start = np.flatnonzero(np.r_[True, view[1:] != view[:-1]]) if len(view) else np.zeros(0, int)
+    group = np.cumsum(np.r_[True, view[1:] != view[:-1]]) - 1 if len(view) else np.zeros(0, int)
+    before = np.where(start > 0, count[:, np.maximum(start - 1, 0)], 0)  # (T, groups): passing in earlier views
+    first = passes & (count == before[:, group] + 1)  # each view's first passing hypothesis
+    tp = (first & correct[None]).sum(1)
+    fp = first.sum(1) - tp
+    with np.errstate(invalid="ignore", divide="ignore"):
+        precision = np.where(tp + fp > 0, tp / np.maximum(tp + fp, 1), np.nan)
+    return {"threshold": t, "tp": tp, "fp": fp, "coverage": (tp + fp) / n_views if n_views else np.full(len(t), np.nan),
+            "precision": precision}
 
 
 def random_baselines(top: np.ndarray, hands: tuple[np.ndarray, np.ndarray | None], gt: tuple,

@@ -70,32 +70,64 @@ def stereo_disparity_range(d) -> tuple[float, float] | None:
     return None if disp is None else (float(disp[0]), float(disp[1]))
 
 
+def view_direction(d, r: int) -> dict:
+    """Where the camera looks at the object from in view ``r`` (the aspect of Figs. 8.17-8.31): the elevation
+    (degrees above the object's xy plane) and azimuth (degrees about its z axis, from x) of the camera seen from
+    the object's frame; {} where the data set has no object poses."""
+    if d.obj_p is None or d.obj_q is None or not np.isfinite(d.obj_p[r]).all():
+        return {}
+    from graspnet_affordance.vision.aspects import camera_in_object
+
+    u, _ = camera_in_object(torch.as_tensor(d.obj_p[r], dtype=torch.float64),
+                            torch.as_tensor(d.obj_q[r], dtype=torch.float64))
+    return {"view_elevation_deg": round(float(torch.rad2deg(torch.asin(u[2].clamp(-1, 1)))), 3),
+            "view_azimuth_deg": round(float(torch.rad2deg(torch.atan2(u[1], u[0]))), 3)}
+
+
 def evaluate_view(proposer, d, gt, r: int, rng, draws: int, disparity, assessment: AssessmentConfig,
-                  group: str, within: bool = True, background: bool = True) -> dict:
+                  group: str, within: bool = True, background: bool = True, matches: str = "kept") -> dict:
     """One test view: its ranked stereo hypotheses assessed (Top N), and the random baselines of its top 1;
     ``group`` is the view's grasp type as the bank names them (``category/label`` or a learned type);
     ``within``: only the view's category's models (match-within-class), else every model (match-against-all,
     seed Figs. 8.58-8.59); ``background``: grey out what the triplet's background images explain, else match the
-    view as a robot facing a new scene sees it (no background image)."""
+    view as a robot facing a new scene sees it (no background image); ``matches``: ``kept`` ranks and records
+    the hypotheses of the models whose score passes their t* (the seed's evaluation), ``all`` also matches and
+    records, assessed, those below it (``_matches``: every hypothesis with its scores, t*, kept flag and
+    verdict), so that curves over a uniform threshold come from the records alone; the Top N of both are the
+    same (a model's match does not depend on which other models are matched)."""
     img = {s: read_view(d, f"img_obj_{s}", r) for s in ("left", "right")}
     bg = {s: read_view(d, f"img_bg_{s}", r) if background else None for s in ("left", "right")}
     cat = str(d.category[r])
+    threshold = -np.inf if matches == "all" else None  # None: each model's own t*
     started = time.perf_counter()
     if not within:
-        hyps = proposer.propose(img["left"], img["right"], bg["left"], bg["right"]) if len(proposer) else []
+        hyps = proposer.propose(img["left"], img["right"], bg["left"], bg["right"], threshold=threshold) \
+            if len(proposer) else []
     else:  # a category without models: no match
-        hyps = proposer.propose(img["left"], img["right"], bg["left"], bg["right"], category=cat) \
-            if cat in proposer.categories else []
+        hyps = proposer.propose(img["left"], img["right"], bg["left"], bg["right"], category=cat,
+                                threshold=threshold) if cat in proposer.categories else []
     seconds = time.perf_counter() - started
     hyps = [h for h in hyps if h.box_right is not None]
-    rec = {"row": r, "sample_id": str(d.sample_id[r]), "category": cat, "group": group, "hypotheses": len(hyps),
-           "seconds": round(seconds, 4)}
+    # t* as the proposer compares it: in the matching's dtype
+    t_star = proposer.bank.threshold.to(proposer.detection.torch_dtype).double().numpy()
+    kept = np.array([h.left_score > t_star[h.model] for h in hyps], bool)
+    rec = {"row": r, "sample_id": str(d.sample_id[r]), "category": cat, "group": group,
+           "hypotheses": int(kept.sum()), "seconds": round(seconds, 4), **view_direction(d, r)}
     if not hyps:
         return rec
     boxes = np.stack([np.stack([h.box_left, h.box_right]) for h in hyps])
     q_est = proposer.hand_q[[h.model for h in hyps]].numpy()
     q_mask = proposer.hand_mask[[h.model for h in hyps]].numpy()
-    v = stereo_verdicts(boxes, q_est, q_mask, gt, assessment)
+    verdicts = stereo_verdicts(boxes, q_est, q_mask, gt, assessment)
+    rec["_matches"] = [{"row": r, "rank": k, "model": h.model, "model_group": h.group, "left_score": h.left_score,
+                        "right_score": h.right_score, "score": h.score, "threshold": float(t_star[h.model]),
+                        "kept": int(kp), "verdict": int(x)}
+                       for k, (h, kp, x) in enumerate(zip(hyps, kept, verdicts, strict=True))]
+    hyps, boxes, q_est, q_mask = [h for h, kp in zip(hyps, kept, strict=True) if kp], boxes[kept], q_est[kept], \
+        q_mask[kept]
+    if not hyps:
+        return rec
+    v = verdicts[kept]
     for name, n in zip(TOP, (1, 2, 3, len(hyps)), strict=True):
         rec[name] = top_n(v, n)
     # for the detection figures (not written to images.csv)
@@ -145,8 +177,8 @@ def category_metrics(per_image: list[dict]) -> dict:
     return out
 
 
-def evaluate_settings(cfg) -> tuple[AssessmentConfig, ProposerConfig, str, bool]:
-    """``assessment.*``, ``evaluate.proposer.*``, ``evaluate.match`` and ``evaluate.background`` checked: a bad
+def evaluate_settings(cfg) -> tuple[AssessmentConfig, ProposerConfig, str, bool, str]:
+    """``assessment.*``, ``evaluate.proposer.*``, ``evaluate.match``, ``.background`` and ``.matches`` checked: a bad
     one is a :class:`~graspnet_affordance.errors.UserError` naming the key."""
     opts = cfg.get("evaluate") or {}
     try:
@@ -164,7 +196,11 @@ def evaluate_settings(cfg) -> tuple[AssessmentConfig, ProposerConfig, str, bool]
     if not isinstance(background, bool):
         raise UserError(f"evaluate.background: true (grey out what each view's background image explains) or false "
                         f"(match test views without their background image), got {background!r}")
-    return assessment, proposer_config, match, background
+    matches = str(opts.get("matches", "kept"))
+    if matches not in ("kept", "all"):
+        raise UserError(f"evaluate.matches: kept (the hypotheses above each model's t*) or all (also those below, "
+                        f"for curves over a uniform threshold), got {matches!r}")
+    return assessment, proposer_config, match, background, matches
 
 
 def run_evaluate(ctx: RunContext) -> dict:
@@ -176,7 +212,7 @@ def run_evaluate(ctx: RunContext) -> dict:
 
     started = time.time()
     opts = ctx.cfg.get("evaluate") or {}
-    assessment, proposer_config, match, background = evaluate_settings(ctx.cfg)
+    assessment, proposer_config, match, background, matches = evaluate_settings(ctx.cfg)
     if not ctx.is_done(VL):
         run_visual_learning(ctx)
     d = ctx.dataset()
@@ -201,7 +237,7 @@ def run_evaluate(ctx: RunContext) -> dict:
 
     def view(r: int) -> dict:
         return evaluate_view(proposer, d, dm.ground_truth(index[r]), r, rng, int(opts.get("draws", 20)), disparity,
-                             assessment, str(names[r]), match == "within", background)
+                             assessment, str(names[r]), match == "within", background, matches)
 
     views = test_views(d, dm, split, int(opts.get("max_images", 0)))
     task = EvaluationTask(view)
@@ -209,7 +245,7 @@ def run_evaluate(ctx: RunContext) -> dict:
         ctx.trainer().test(task, DataLoader(views, batch_size=None), verbose=False)
     per_image = task.records
     metrics = {"split": split, "settings": {"evaluate": {k: opts.get(k) for k in ("draws", "max_images", "match",
-                                                                                          "background")},
+                                                                                          "background", "matches")},
                                             "assessment": asdict(assessment), "proposer": asdict(proposer.config),
                                             "hypotheses": proposer.detection.hypotheses},
                "images": len(per_image), "categories": category_metrics(per_image),
@@ -227,12 +263,11 @@ def _write(ctx: RunContext, metrics: dict, per_image: list[dict]) -> None:
     from graspnet_affordance import plots
 
     out = ctx.run_dir / STAGE
-    fields = ["row", "sample_id", "category", "group", "hypotheses", "top1_group", *TOP, *BASELINES, "seconds"]
-    buf = io.StringIO()
-    wr = csv.DictWriter(buf, fieldnames=fields, extrasaction="ignore")
-    wr.writeheader()
-    wr.writerows(per_image)
-    atomic_write_text(out / "images.csv", buf.getvalue())
+    fields = ["row", "sample_id", "category", "group", "hypotheses", "top1_group", *TOP, *BASELINES, "seconds",
+              "view_elevation_deg", "view_azimuth_deg"]
+    atomic_write_text(out / "images.csv", _csv_text(fields, per_image))
+    atomic_write_text(out / "matches.csv", _csv_text(MATCH_FIELDS, [m for r in per_image
+                                                                    for m in r.get("_matches", [])]))
     atomic_write_json(out / "metrics.json", metrics)
     report = _report(metrics)
     atomic_write_text(out / "report.md", report)
@@ -244,6 +279,18 @@ def _write(ctx: RunContext, metrics: dict, per_image: list[dict]) -> None:
             ctx.writer.add_scalar(f"evaluate_{name}/{cat}", m[name]["precision"] if m[name]["tp"] + m[name]["fp"]
                                   else 0.0, 0)
     ctx.writer.add_text("evaluate/report", report)
+
+
+MATCH_FIELDS = ["row", "rank", "model", "model_group", "left_score", "right_score", "score", "threshold", "kept",
+                "verdict"]
+
+
+def _csv_text(fields: list[str], rows: list[dict]) -> str:
+    buf = io.StringIO()
+    wr = csv.DictWriter(buf, fieldnames=fields, extrasaction="ignore")
+    wr.writeheader()
+    wr.writerows(rows)
+    return buf.getvalue()
 
 
 def _detection_figures(ctx: RunContext, d, dm, index: dict, per_image: list[dict]) -> None:

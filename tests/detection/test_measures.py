@@ -9,7 +9,13 @@ import torch
 from graspnet_affordance import geometry as G
 from graspnet_affordance.assessment import CORRECT, INVALID, WRONG, GroundTruth
 from graspnet_affordance.detection import AssessmentConfig
-from graspnet_affordance.detection.measures import detection_measures, random_baselines, stereo_verdicts, top_n
+from graspnet_affordance.detection.measures import (
+    detection_measures,
+    random_baselines,
+    stereo_verdicts,
+    threshold_curve,
+    top_n,
+)
 
 
 def test_measures_of_a_hand_made_list():
@@ -76,3 +82,44 @@ def test_stereo_baseline_keeps_rows_and_draws_the_disparity():
     assert out["random_boxes_stereo"] == 1.0
     far = random_baselines(top, hands, gt, (W, H), (45.0, 50.0), 200, np.random.default_rng(2))
     assert far["random_boxes_stereo"] < out["random_boxes_stereo"]
+
+
+def test_threshold_curve_of_a_hand_made_table():
+    """Two views and one without hypotheses: view 7 ranks a (score 0.9, wrong) over b (0.5, right), view 3 has
+    c (0.7, right). t = 0.6: view 7's top 1 is a (wrong), view 3's c: 1 TP, 1 FP of 3 views. t = 0.8: only a.
+    t = 0.2: the same as 0.6 (the ranking, not the threshold, picks a). t = 0.95: nothing covered."""
+    view, rank = np.array([7, 7, 3]), np.array([0, 1, 0])
+    score, verdict = np.array([0.9, 0.5, 0.7]), np.array([WRONG, CORRECT, CORRECT])
+    c = threshold_curve(view, rank, score, verdict, 3, np.array([0.2, 0.6, 0.8, 0.95]))
+    assert c["tp"].tolist() == [1, 1, 0, 0] and c["fp"].tolist() == [1, 1, 1, 0]
+    np.testing.assert_allclose(c["coverage"], [2 / 3, 2 / 3, 1 / 3, 0])
+    np.testing.assert_allclose(c["precision"][:3], [0.5, 0.5, 0.0])
+    assert math.isnan(c["precision"][3])
+    # a lower-ranked match is the top 1 once the better-ranked one falls below t (ranks need not follow scores)
+    c = threshold_curve(np.array([1, 1]), np.array([0, 1]), np.array([0.4, 0.8]), np.array([WRONG, CORRECT]), 1,
+                        np.array([0.5]))
+    assert c["tp"].tolist() == [1] and c["fp"].tolist() == [0]
+
+
+def test_threshold_curve_is_a_loop_over_views_and_thresholds():
+    """Random tables in shuffled row order against the definition written as loops."""
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        n_views, H = int(rng.integers(1, 8)), int(rng.integers(0, 30))
+        view = rng.integers(0, n_views, H)
+        rank = np.zeros(H, int)
+        for v in np.unique(view):  # ranks 0.. within each view, in a random order
+            idx = np.flatnonzero(view == v)
+            rank[idx] = rng.permutation(len(idx))
+        score, verdict = rng.normal(size=H), rng.choice([CORRECT, WRONG, INVALID], H)
+        t = np.sort(rng.normal(size=6))
+        got = threshold_curve(view, rank, score, verdict, n_views, t)
+        for k, tk in enumerate(t):
+            tp = fp = 0
+            for v in range(n_views):
+                cand = [(rank[h], h) for h in range(H) if view[h] == v and score[h] > tk]
+                if cand:
+                    top = min(cand)[1]
+                    tp, fp = tp + (verdict[top] == CORRECT), fp + (verdict[top] != CORRECT)
+            assert (got["tp"][k], got["fp"][k]) == (tp, fp)
+            assert got["coverage"][k] == pytest.approx((tp + fp) / n_views)
