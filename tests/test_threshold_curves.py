@@ -1,0 +1,82 @@
+"""experiments/threshold_curves.py: coverage against precision under one threshold and the top 1 by aspect, from
+hand-made evaluation records."""
+
+import csv
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[1] / "experiments" / "threshold_curves.py"
+VIEW_FIELDS = ["row", "sample_id", "category", "group", "hypotheses", "top1", "view_elevation_deg"]
+MATCH_FIELDS = ["row", "rank", "model", "model_group", "left_score", "right_score", "score", "threshold", "kept",
+                "verdict"]
+
+
+def _module():
+    spec = importlib.util.spec_from_file_location("threshold_curves", SCRIPT)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _write(path: Path, fields, rows):
+    with open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fields)
+        w.writeheader()
+        w.writerows(rows)
+
+
+def _run(root: Path, matches_mode="all") -> Path:
+    """Mug: view 0 (elevation 10) ranks a wrong match (0.9, t* 0.5) over a right one (0.4, t* 0.6); view 1
+    (elevation 50) one right match (0.7, t* 0.8, below its t*); view 2 (elevation -30) no match. Ball: view 3,
+    one right match above its t*."""
+    ev = root / "evaluate"
+    ev.mkdir(parents=True)
+    views = [(0, "mug", "1", 10.0), (1, "mug", "", 50.0), (2, "mug", "", -30.0), (3, "ball", "0", 5.0)]
+    _write(ev / "images.csv", VIEW_FIELDS, [{"row": r, "sample_id": f"s{r}", "category": c, "group": f"{c}/a",
+                                             "hypotheses": int(t != ""), "top1": t, "view_elevation_deg": e}
+                                            for r, c, t, e in views])
+    m = [(0, 0, 0.9, 0.5, 1, 1), (0, 1, 0.4, 0.6, 0, 0), (1, 0, 0.7, 0.8, 0, 0), (3, 0, 0.3, 0.1, 1, 0)]
+    _write(ev / "matches.csv", MATCH_FIELDS, [{"row": r, "rank": k, "model": k, "model_group": "x/a", "left_score": s,
+                                               "right_score": s, "score": s, "threshold": t, "kept": kp, "verdict": v}
+                                              for r, k, s, t, kp, v in m])
+    (ev / "metrics.json").write_text(json.dumps({"settings": {"evaluate": {"matches": matches_mode}}}))
+    return root
+
+
+def test_curves_and_aspect_bins_from_hand_made_records(tmp_path):
+    mod = _module()
+    run = _run(tmp_path / "run")
+    mod.main([str(run), "--out", str(tmp_path / "out"), "--points", "5", "--elevation-bins", "3"])
+    res = json.loads((tmp_path / "out" / "threshold_curves.json").read_text())
+    mug = res["curves"]["mug"]
+    points = list(zip(mug["threshold"], mug["tp"], mug["fp"], strict=True))
+
+    def at(t):  # (tp, fp) at the grid threshold nearest t (None: -inf)
+        return next((tp, fp) for th, tp, fp in points if th is None) if t is None else \
+            min(((abs(th - t), (tp, fp)) for th, tp, fp in points if th is not None))[1]
+
+    assert at(None) == (1, 1)  # -inf: view 0's top 1 is the wrong 0.9 match, view 1's the right 0.7
+    # just below 0.4 and 0.7 the same (view 0 still ranks 0.9 first); just below 0.9: view 0 alone
+    assert at(0.4) == (1, 1) and at(0.7) == (1, 1) and at(0.9) == (0, 1)
+    # the grid: the five quantiles of the scores 0.9, 0.4, 0.7 (0.4, 0.55, 0.7, 0.8, 0.9), each less 1e-9
+    assert [round(th, 6) for th, _, _ in points[1:]] == [0.4, 0.55, 0.7, 0.8, 0.9]
+    assert at(0.55) == (1, 1) and at(0.8) == (0, 1)
+    assert mug["coverage"][0] == pytest.approx(2 / 3) and mug["precision"][0] == pytest.approx(0.5)
+    assert mug["at_t_star"] == {"coverage": pytest.approx(1 / 3), "precision": 0.0, "tp": 0, "fp": 1}
+    assert res["curves"]["ball"]["at_t_star"]["precision"] == 1.0
+    # elevation bins [-90, -30), [-30, 30), [30, 90]: view 2 (-30) and view 0 (10) share the middle bin
+    cells = res["aspect"]["categories"]["mug"]
+    assert [c["views"] for c in cells] == [0, 2, 1]
+    assert cells[1]["coverage"] == 0.5 and cells[1]["precision"] == 0.0 and cells[2]["coverage"] == 0.0
+    assert (tmp_path / "out" / "coverage_precision.png").stat().st_size > 0
+    assert (tmp_path / "out" / "aspect.png").stat().st_size > 0
+
+
+def test_a_run_that_recorded_only_the_kept_matches_is_refused(tmp_path):
+    mod = _module()
+    run = _run(tmp_path / "run", matches_mode="kept")
+    with pytest.raises(SystemExit, match="evaluate.matches=all"):
+        mod.main([str(run)])
