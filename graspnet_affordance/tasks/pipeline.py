@@ -222,7 +222,19 @@ def log_hparams(ctx: RunContext) -> None:
     cfg = OmegaConf.to_container(ctx.cfg, resolve=True)
     cfg.pop("hydra", None)
     walk(cfg, "")
+    # what this job was given on the command line (a sweep's jobs differ there), first in TensorBoard's columns
+    flat["_overrides"] = " ".join(_overrides()) or "(none)"
     ctx.logger.log_hyperparams(flat, metrics)  # Lightning's hparams entry: the config next to the metrics
+
+
+def _overrides() -> list[str]:
+    """The Hydra job's command-line overrides (none outside a Hydra job)."""
+    from hydra.core.hydra_config import HydraConfig
+
+    try:
+        return list(HydraConfig.get().overrides.task)
+    except ValueError:  # HydraConfig not set: called as a library
+        return []
 
 
 TASKS = {
