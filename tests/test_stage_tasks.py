@@ -115,12 +115,14 @@ def test_summarize_tests_top1_against_the_baselines(tmp_path):
     rng = np.random.default_rng(0)
     top1 = rng.uniform(0.5, 0.8, 5)
     base = {b: rng.uniform(0.1, 0.6, 5) for b in BASELINES}
+    deeper = {n: top1 + rng.uniform(0.0, 0.2, 5) for n in TOP[1:]}  # Top N at least Top 1
     for k in range(5):
         d = tmp_path / "sweep" / str(k)
         (d / "evaluate").mkdir(parents=True)
         (d / ".hydra").mkdir()
         (d / ".hydra" / "config.yaml").write_text(f"data:\n  test_object: {k}\n")
-        cat = {n: {"precision": float(top1[k])} for n in TOP} | {b: {"precision": float(v[k])} for b, v in base.items()}
+        cat = {"top1": {"precision": float(top1[k])}} | {n: {"precision": float(v[k])} for n, v in deeper.items()} \
+            | {b: {"precision": float(v[k])} for b, v in base.items()}
         other = {n: {"precision": float("nan")} for n in (*TOP, *BASELINES)}  # a category never matched
         (d / "evaluate" / "metrics.json").write_text(json.dumps({"categories": {"mug": cat, "ball": other}}))
     ctx = RunContext(config([f"summarize.sweep_dir={tmp_path / 'sweep'}", "task=summarize"]), tmp_path / "run")
@@ -133,7 +135,16 @@ def test_summarize_tests_top1_against_the_baselines(tmp_path):
         assert tests[("mug", b)]["p"] == pytest.approx(p)
         assert tests[("mug", b)]["p_bonferroni"] == pytest.approx(min(1.0, 3 * p))  # 3 finite tests
         assert np.isnan(tests[("ball", b)]["p"])
-    assert (tmp_path / "sweep" / "evaluation.md").is_file()
+    # Top 1 against Top 2, 3, all: two-sided paired tests, per category (mug; the ball has no finite pair) and
+    # pooled over the categories' folds (here the mug's alone), Bonferroni over the 6 finite tests
+    rank = {(t["category"], t["against"]): t for t in out["rank_tests"]}
+    for n, v in deeper.items():
+        p = stats.ttest_rel(top1, v).pvalue
+        assert rank[("mug", n)]["p"] == pytest.approx(p) and rank[("(all)", n)]["p"] == pytest.approx(p)
+        assert rank[("mug", n)]["p_bonferroni"] == pytest.approx(min(1.0, 6 * p))
+        assert rank[("mug", n)]["mean_difference"] == pytest.approx(float(np.mean(top1 - v)))
+        assert np.isnan(rank[("ball", n)]["p"]) and rank[("(all)", n)]["pairs"] == 5
+    assert "Top 1 against Top N" in (tmp_path / "sweep" / "evaluation.md").read_text()
 
 
 @pytest.mark.slow

@@ -82,11 +82,24 @@ def summarise_evaluation(sweep_dir: Path) -> dict | None:
             p = float(stats.ttest_rel(a[ok], z[ok], alternative="greater").pvalue) if ok.sum() >= 2 and np.any(
                 a[ok] != z[ok]) else float("nan")
             tests.append({"category": c, "baseline": b, "folds": int(ok.sum()), "p": p})
-    m = sum(1 for t in tests if np.isfinite(t["p"]))
-    for t in tests:
-        t["p_bonferroni"] = min(1.0, t["p"] * m) if np.isfinite(t["p"]) else float("nan")
-        t["significant_0.05"] = bool(t["p_bonferroni"] < 0.05) if np.isfinite(t["p"]) else False
-    out = {"folds": len(runs), "precision": table, "tests": tests}
+    m = _bonferroni(tests)
+    # Top 1 against Top 2, 3 and all (Fig. 8.32's other tests): paired two-sided t-tests over the folds, per
+    # category and over every (category, fold) pair of all categories; a family of its own for Bonferroni
+    rank_tests = []
+    for n in TOP[1:]:
+        pooled_a, pooled_z = [], []
+        for c in cats:
+            a, z = np.asarray(table[c]["top1"]["folds"], float), np.asarray(table[c][n]["folds"], float)
+            ok = np.isfinite(a) & np.isfinite(z)
+            pooled_a += a[ok].tolist()
+            pooled_z += z[ok].tolist()
+            rank_tests.append({"category": c, "against": n, "pairs": int(ok.sum()), "p": _paired_p(a[ok], z[ok]),
+                               "mean_difference": float(np.mean(a[ok] - z[ok])) if ok.any() else float("nan")})
+        a, z = np.asarray(pooled_a), np.asarray(pooled_z)
+        rank_tests.append({"category": "(all)", "against": n, "pairs": len(a), "p": _paired_p(a, z),
+                           "mean_difference": float(np.mean(a - z)) if len(a) else float("nan")})
+    m_rank = _bonferroni(rank_tests)
+    out = {"folds": len(runs), "precision": table, "tests": tests, "rank_tests": rank_tests}
     atomic_write_json(Path(sweep_dir) / "evaluation.json", out)
     fmt = lambda d: "-" if d["mean"] != d["mean"] else f"{d['mean']:.2f} ± {d['std']:.2f}"  # noqa: E731
     names = (*BASELINES, *TOP)
@@ -97,9 +110,32 @@ def summarise_evaluation(sweep_dir: Path) -> dict | None:
               f"{m} tests:", "", "| category | baseline | folds | p | p (Bonferroni) |", "|---|---|---|---|---|"]
     lines += [f"| {t['category']} | {t['baseline']} | {t['folds']} | {t['p']:.3g} | {t['p_bonferroni']:.3g} |"
               for t in tests]
+    lines += ["", f"Top 1 against Top N, paired two-sided t-test (per category over the folds; (all): over every "
+              f"category's folds), Bonferroni over {m_rank} tests:", "",
+              "| category | against | pairs | mean top 1 - top N | p | p (Bonferroni) |", "|---|---|---|---|---|---|"]
+    lines += [f"| {t['category']} | {t['against'].replace('_', ' ')} | {t['pairs']} | {t['mean_difference']:.3f} | "
+              f"{t['p']:.3g} | {t['p_bonferroni']:.3g} |" for t in rank_tests]
     atomic_write_text(Path(sweep_dir) / "evaluation.md", "\n".join(lines) + "\n")
     log.info("%s", "\n".join(lines))
     return out
+
+
+def _paired_p(a: np.ndarray, z: np.ndarray) -> float:
+    """Two-sided paired t-test p (NaN with fewer than two pairs or no difference at all)."""
+    from scipy import stats
+
+    if len(a) < 2 or not np.any(a != z):
+        return float("nan")
+    return float(stats.ttest_rel(a, z).pvalue)
+
+
+def _bonferroni(tests: list[dict]) -> int:
+    """Adds ``p_bonferroni`` and ``significant_0.05`` to each test; returns the number of finite tests."""
+    m = sum(1 for t in tests if np.isfinite(t["p"]))
+    for t in tests:
+        t["p_bonferroni"] = min(1.0, t["p"] * m) if np.isfinite(t["p"]) else float("nan")
+        t["significant_0.05"] = bool(t["p_bonferroni"] < 0.05) if np.isfinite(t["p"]) else False
+    return m
 
 
 def run_summarize(ctx: RunContext) -> dict:
