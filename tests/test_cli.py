@@ -203,6 +203,20 @@ def test_the_cli_returns_the_objective_a_sweep_optimises(tmp_path, cli_env):
         value = _main(cfg)
         done = json.loads((tmp_path / "r" / "protograsps" / "done.json").read_text())
         assert value == done["mean_test_log_likelihood"]  # the headline of the proto-grasp stage
+        # the HParams entry leads with the job's overrides, each a column with the configuration's value
+        from tensorboard.backend.event_processing.event_file_loader import EventFileLoader
+        from tensorboard.plugins.hparams import plugin_data_pb2
+
+        hp = {}
+        for f in (tmp_path / "r" / "tensorboard").glob("events.out.tfevents.*"):
+            for event in EventFileLoader(str(f)).Load():
+                for v in event.summary.value:
+                    if v.tag == "_hparams_/session_start_info":
+                        hp = plugin_data_pb2.HParamsPluginData.FromString(
+                            v.metadata.plugin_data.content).session_start_info.hparams
+        assert hp["_data.synthetic.objects_per_category"].number_value == 2
+        assert hp["_task"].string_value == "protograsps"
+        assert hp["_data.synthetic.categories"].string_value == "['mug', 'ball']"
         cfg.task.objective = "protograsps.mean_components"
         assert _main(cfg) == done["mean_components"]  # the stage is done: read back from done.json
     finally:

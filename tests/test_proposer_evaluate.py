@@ -171,7 +171,7 @@ def test_evaluate_on_a_tiny_imaged_set(tmp_path):
     hparams = session.session_start_info.hparams
     assert hparams["data.synthetic.objects_per_category"].number_value == 3
     assert hparams["data.synthetic.categories"].string_value == "['mug']"
-    assert hparams["_overrides"].string_value == "(none)"  # a library call: no command line (the CLI's: its own)
+    assert not [k for k in hparams if k.startswith("_")]  # a library call: no command-line overrides
     hp = {t for t in scalars if t.startswith("hparams/")}
     expected = headline_metrics(ctx)
     assert {"hparams/categorize/categories_found", "hparams/protograsps/mean_test_log_likelihood",

@@ -222,8 +222,11 @@ def log_hparams(ctx: RunContext) -> None:
     cfg = OmegaConf.to_container(ctx.cfg, resolve=True)
     cfg.pop("hydra", None)
     walk(cfg, "")
-    # what this job was given on the command line (a sweep's jobs differ there), first in TensorBoard's columns
-    flat["_overrides"] = " ".join(_overrides()) or "(none)"
+    # what this job was given on the command line (where a sweep's jobs differ), one column each, first in
+    # TensorBoard's order: "_" + the key, with the configuration's value where the key is one of its leaves
+    for item in _overrides():
+        key, _, value = item.lstrip("+~").partition("=")
+        flat[f"_{key}"] = flat.get(key, value)
     ctx.logger.log_hyperparams(flat, metrics)  # Lightning's hparams entry: the config next to the metrics
 
 
