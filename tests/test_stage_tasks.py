@@ -135,16 +135,17 @@ def test_summarize_tests_top1_against_the_baselines(tmp_path):
         assert tests[("mug", b)]["p"] == pytest.approx(p)
         assert tests[("mug", b)]["p_bonferroni"] == pytest.approx(min(1.0, 3 * p))  # 3 finite tests
         assert np.isnan(tests[("ball", b)]["p"])
-    # Top 1 against Top 2, 3, all: two-sided paired tests, per category (mug; the ball has no finite pair) and
-    # pooled over the categories' folds (here the mug's alone), Bonferroni over the 6 finite tests
-    rank = {(t["category"], t["against"]): t for t in out["rank_tests"]}
-    for n, v in deeper.items():
-        p = stats.ttest_rel(top1, v).pvalue
-        assert rank[("mug", n)]["p"] == pytest.approx(p) and rank[("(all)", n)]["p"] == pytest.approx(p)
-        assert rank[("mug", n)]["p_bonferroni"] == pytest.approx(min(1.0, 6 * p))
-        assert rank[("mug", n)]["mean_difference"] == pytest.approx(float(np.mean(top1 - v)))
-        assert np.isnan(rank[("ball", n)]["p"]) and rank[("(all)", n)]["pairs"] == 5
-    assert "Top 1 against Top N" in (tmp_path / "sweep" / "evaluation.md").read_text()
+    # top 1 lower than top 2, 3, all (one-sided, x 3 per category) and top 3 lower than top all (unadjusted), per
+    # category (mug; the ball has no finite pair) and pooled over the categories' folds (here the mug's alone)
+    rank = {(t["category"], t["lower"], t["higher"]): t for t in out["rank_tests"]}
+    for lo, hi in (("top1", "top2"), ("top1", "top3"), ("top1", "top_all"), ("top3", "top_all")):
+        x = top1 if lo == "top1" else deeper[lo]
+        p = stats.ttest_rel(x, deeper[hi], alternative="less").pvalue
+        assert rank[("mug", lo, hi)]["p"] == pytest.approx(p) and rank[("(all)", lo, hi)]["p"] == pytest.approx(p)
+        assert rank[("mug", lo, hi)]["p_bonferroni"] == pytest.approx(min(1.0, 3 * p) if lo == "top1" else p)
+        assert rank[("mug", lo, hi)]["mean_difference"] == pytest.approx(float(np.mean(x - deeper[hi])))
+        assert np.isnan(rank[("ball", lo, hi)]["p"]) and rank[("(all)", lo, hi)]["pairs"] == 5
+    assert "Top 1 lower than top 2, 3, all" in (tmp_path / "sweep" / "evaluation.md").read_text()
 
 
 @pytest.mark.slow

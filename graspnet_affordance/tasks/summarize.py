@@ -83,22 +83,25 @@ def summarise_evaluation(sweep_dir: Path) -> dict | None:
                 a[ok] != z[ok]) else float("nan")
             tests.append({"category": c, "baseline": b, "folds": int(ok.sum()), "p": p})
     m = _bonferroni(tests)
-    # Top 1 against Top 2, 3 and all (Fig. 8.32's other tests): paired two-sided t-tests over the folds, per
-    # category and over every (category, fold) pair of all categories; a family of its own for Bonferroni
+    # Fig. 8.32's other tests, as the seed makes them: top 1 lower than top 2, top 3 and top all (paired
+    # one-sided t-tests over the folds, Bonferroni over the three per category: alpha 0.05 / 3 = 0.017), and top 3
+    # lower than top all (unadjusted); per category and over every (category, fold) pair of all categories
+    pairs = [("top1", "top2"), ("top1", "top3"), ("top1", "top_all"), ("top3", "top_all")]
     rank_tests = []
-    for n in TOP[1:]:
-        pooled_a, pooled_z = [], []
-        for c in cats:
-            a, z = np.asarray(table[c]["top1"]["folds"], float), np.asarray(table[c][n]["folds"], float)
-            ok = np.isfinite(a) & np.isfinite(z)
-            pooled_a += a[ok].tolist()
-            pooled_z += z[ok].tolist()
-            rank_tests.append({"category": c, "against": n, "pairs": int(ok.sum()), "p": _paired_p(a[ok], z[ok]),
-                               "mean_difference": float(np.mean(a[ok] - z[ok])) if ok.any() else float("nan")})
-        a, z = np.asarray(pooled_a), np.asarray(pooled_z)
-        rank_tests.append({"category": "(all)", "against": n, "pairs": len(a), "p": _paired_p(a, z),
-                           "mean_difference": float(np.mean(a - z)) if len(a) else float("nan")})
-    m_rank = _bonferroni(rank_tests)
+    for c in [*cats, "(all)"]:
+        for lo, hi in pairs:
+            a, z = [], []
+            for k in (cats if c == "(all)" else [c]):
+                x, y = np.asarray(table[k][lo]["folds"], float), np.asarray(table[k][hi]["folds"], float)
+                ok = np.isfinite(x) & np.isfinite(y)
+                a, z = a + x[ok].tolist(), z + y[ok].tolist()
+            a, z = np.asarray(a), np.asarray(z)
+            p = _paired_p(a, z, "less")
+            rank_tests.append({"category": c, "lower": lo, "higher": hi, "pairs": len(a), "p": p,
+                               "mean_difference": float(np.mean(a - z)) if len(a) else float("nan"),
+                               "p_bonferroni": min(1.0, 3 * p) if lo == "top1" and np.isfinite(p) else p})
+    for t in rank_tests:
+        t["significant_0.05"] = bool(t["p_bonferroni"] < 0.05) if np.isfinite(t["p"]) else False
     out = {"folds": len(runs), "precision": table, "tests": tests, "rank_tests": rank_tests}
     atomic_write_json(Path(sweep_dir) / "evaluation.json", out)
     fmt = lambda d: "-" if d["mean"] != d["mean"] else f"{d['mean']:.2f} ± {d['std']:.2f}"  # noqa: E731
@@ -110,23 +113,24 @@ def summarise_evaluation(sweep_dir: Path) -> dict | None:
               f"{m} tests:", "", "| category | baseline | folds | p | p (Bonferroni) |", "|---|---|---|---|---|"]
     lines += [f"| {t['category']} | {t['baseline']} | {t['folds']} | {t['p']:.3g} | {t['p_bonferroni']:.3g} |"
               for t in tests]
-    lines += ["", f"Top 1 against Top N, paired two-sided t-test (per category over the folds; (all): over every "
-              f"category's folds), Bonferroni over {m_rank} tests:", "",
-              "| category | against | pairs | mean top 1 - top N | p | p (Bonferroni) |", "|---|---|---|---|---|---|"]
-    lines += [f"| {t['category']} | {t['against'].replace('_', ' ')} | {t['pairs']} | {t['mean_difference']:.3f} | "
-              f"{t['p']:.3g} | {t['p_bonferroni']:.3g} |" for t in rank_tests]
+    lines += ["", "Top 1 lower than top 2, 3, all and top 3 lower than top all, paired one-sided t-tests (per "
+              "category over the folds; (all): over every category's folds); top 1's three tests Bonferroni-adjusted "
+              "(x 3), top 3 against top all not:", "",
+              "| category | lower | higher | pairs | mean difference | p | p (adjusted) |", "|---" * 7 + "|"]
+    lines += [f"| {t['category']} | {t['lower'].replace('_', ' ')} | {t['higher'].replace('_', ' ')} | {t['pairs']} | "
+              f"{t['mean_difference']:.3f} | {t['p']:.3g} | {t['p_bonferroni']:.3g} |" for t in rank_tests]
     atomic_write_text(Path(sweep_dir) / "evaluation.md", "\n".join(lines) + "\n")
     log.info("%s", "\n".join(lines))
     return out
 
 
-def _paired_p(a: np.ndarray, z: np.ndarray) -> float:
-    """Two-sided paired t-test p (NaN with fewer than two pairs or no difference at all)."""
+def _paired_p(a: np.ndarray, z: np.ndarray, alternative: str = "two-sided") -> float:
+    """Paired t-test p (scipy.stats.ttest_rel; NaN with fewer than two pairs or no difference at all)."""
     from scipy import stats
 
     if len(a) < 2 or not np.any(a != z):
         return float("nan")
-    return float(stats.ttest_rel(a, z).pvalue)
+    return float(stats.ttest_rel(a, z, alternative=alternative).pvalue)
 
 
 def _bonferroni(tests: list[dict]) -> int:
