@@ -1,5 +1,5 @@
-"""Rate of coverage against precision as one threshold for every model varies (seed Figs. 8.61-8.70), and the
-top 1 by aspect (Figs. 8.17-8.31), from one evaluation run's records, with no re-matching.
+"""Rate of coverage against precision of top 1, 2 and 3 as one threshold for every model varies (seed Figs.
+8.61-8.70), and the top 1 by aspect (Figs. 8.17-8.31), from one evaluation run's records, with no re-matching.
 
 Reads ``<run>/evaluate/matches.csv`` (every hypothesis of every test view, with its scores, its model's t* and
 Algorithm 9's verdict) and ``images.csv`` (the views, with the camera's elevation and azimuth seen from the
@@ -28,6 +28,9 @@ from pathlib import Path
 import numpy as np
 
 from graspnet_affordance.detection.measures import detection_measures, threshold_curve
+
+TOPS = (1, 2, 3)
+COLOURS = {1: "tab:red", 2: "tab:green", 3: "tab:blue"}  # the seed's Figs. 8.61-8.70
 
 
 def read_csv(path: Path) -> list[dict]:
@@ -59,13 +62,15 @@ def curves(views: list[dict], matches: list[dict], points: int) -> dict:
         scores = arr["left_score"][np.isfinite(arr["left_score"])]
         grid = np.unique(np.quantile(scores, np.linspace(0, 1, points))) - 1e-9 if len(scores) else np.zeros(0)
         grid = np.r_[-np.inf, grid]  # -inf: every match counts
-        c = threshold_curve(arr["row"].astype(int), arr["rank"].astype(int), arr["left_score"],
-                            arr["verdict"].astype(int), len(rows), grid)
-        own = detection_measures([int(v["top1"]) if v["top1"] != "" else None for v in views if v["category"] == cat])
-        out[cat] = {"views": len(rows), "threshold": c["threshold"].tolist(), "coverage": c["coverage"].tolist(),
-                    "precision": c["precision"].tolist(), "tp": c["tp"].tolist(), "fp": c["fp"].tolist(),
-                    "at_t_star": {"coverage": own["coverage"], "precision": own["precision"], "tp": own["tp"],
-                                  "fp": own["fp"]}}
+        out[cat] = {"views": len(rows), "threshold": grid.tolist()}
+        for n in TOPS:
+            c = threshold_curve(arr["row"].astype(int), arr["rank"].astype(int), arr["left_score"],
+                                arr["verdict"].astype(int), len(rows), grid, top=n)
+            own = detection_measures([int(v[f"top{n}"]) if v[f"top{n}"] != "" else None for v in views
+                                      if v["category"] == cat])
+            out[cat][f"top{n}"] = {"coverage": c["coverage"].tolist(), "precision": c["precision"].tolist(),
+                                   "tp": c["tp"].tolist(), "fp": c["fp"].tolist(),
+                                   "at_t_star": {k: own[k] for k in ("coverage", "precision", "tp", "fp")}}
     return out
 
 
@@ -98,17 +103,20 @@ def plot(result: dict, aspect: dict, out: Path) -> None:
     fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 3.0 * rows), squeeze=False)
     for ax, cat in zip(axes.flat, cats, strict=False):
         r = result[cat]
-        ax.plot(r["coverage"], r["precision"], "-", color="tab:blue", lw=1.5, label="uniform threshold t")
-        own = r["at_t_star"]
-        if own["tp"] + own["fp"]:
-            ax.plot([own["coverage"]], [own["precision"]], "o", color="tab:red", label="each model's t*")
+        for n in TOPS:
+            c = r[f"top{n}"]
+            ax.plot(c["coverage"], c["precision"], "-", color=COLOURS[n], lw=1.3, label=f"top {n}, uniform t")
+            own = c["at_t_star"]
+            if own["tp"] + own["fp"]:
+                ax.plot([own["coverage"]], [own["precision"]], "o", color=COLOURS[n], mec="k",
+                        label=f"top {n}, each model's t*")
         ax.set(title=f"{cat} ({r['views']} views)", xlim=(0, 1.02), ylim=(0, 1.02), xlabel="rate of coverage",
                ylabel="precision (top 1)")
         ax.grid(alpha=0.3)
     for ax in list(axes.flat)[len(cats):]:
         ax.axis("off")
     axes.flat[0].legend(fontsize=7, loc="lower left")
-    fig.suptitle("Top-1 coverage against precision as one threshold for every model varies")
+    fig.suptitle("Coverage against precision as one threshold for every model varies (points: each model's t*)")
     fig.tight_layout()
     _save(fig, out / "coverage_precision.png")
     plt.close(fig)
@@ -165,7 +173,7 @@ def main(argv=None) -> None:
     os.replace(tmp, out / "threshold_curves.json")
     plot(result, aspect, out)
     for cat, r in result.items():
-        own = r["at_t_star"]
+        r, own = r["top1"], r["top1"]["at_t_star"]
         enough = [k for k in range(len(r["precision"])) if r["tp"][k] + r["fp"][k] >= 5]
         best = max(enough, key=lambda k: r["precision"][k]) if enough else None
         print(f"{cat:16s} t*: coverage {own['coverage']:.2f} precision {own['precision']:.2f} | uniform t, best "

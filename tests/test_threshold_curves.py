@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 SCRIPT = Path(__file__).resolve().parents[1] / "experiments" / "threshold_curves.py"
-VIEW_FIELDS = ["row", "sample_id", "category", "group", "hypotheses", "top1", "view_elevation_deg"]
+VIEW_FIELDS = ["row", "sample_id", "category", "group", "hypotheses", "top1", "top2", "top3", "view_elevation_deg"]
 MATCH_FIELDS = ["row", "rank", "model", "model_group", "left_score", "right_score", "score", "threshold", "kept",
                 "verdict"]
 
@@ -36,8 +36,8 @@ def _run(root: Path, matches_mode="all") -> Path:
     ev.mkdir(parents=True)
     views = [(0, "mug", "1", 10.0), (1, "mug", "", 50.0), (2, "mug", "", -30.0), (3, "ball", "0", 5.0)]
     _write(ev / "images.csv", VIEW_FIELDS, [{"row": r, "sample_id": f"s{r}", "category": c, "group": f"{c}/a",
-                                             "hypotheses": int(t != ""), "top1": t, "view_elevation_deg": e}
-                                            for r, c, t, e in views])
+                                             "hypotheses": int(t != ""), "top1": t, "top2": t, "top3": t,
+                                             "view_elevation_deg": e} for r, c, t, e in views])
     m = [(0, 0, 0.9, 0.5, 1, 1), (0, 1, 0.4, 0.6, 0, 0), (1, 0, 0.7, 0.8, 0, 0), (3, 0, 0.3, 0.1, 1, 0)]
     _write(ev / "matches.csv", MATCH_FIELDS, [{"row": r, "rank": k, "model": k, "model_group": "x/a", "left_score": s,
                                                "right_score": s, "score": s, "threshold": t, "kept": kp, "verdict": v}
@@ -52,7 +52,7 @@ def test_curves_and_aspect_bins_from_hand_made_records(tmp_path):
     mod.main([str(run), "--out", str(tmp_path / "out"), "--points", "5", "--elevation-bins", "3"])
     res = json.loads((tmp_path / "out" / "threshold_curves.json").read_text())
     mug = res["curves"]["mug"]
-    points = list(zip(mug["threshold"], mug["tp"], mug["fp"], strict=True))
+    points = list(zip(mug["threshold"], mug["top1"]["tp"], mug["top1"]["fp"], strict=True))
 
     def at(t):  # (tp, fp) at the grid threshold nearest t (None: -inf)
         return next((tp, fp) for th, tp, fp in points if th is None) if t is None else \
@@ -64,9 +64,10 @@ def test_curves_and_aspect_bins_from_hand_made_records(tmp_path):
     # the grid: the five quantiles of the scores 0.9, 0.4, 0.7 (0.4, 0.55, 0.7, 0.8, 0.9), each less 1e-9
     assert [round(th, 6) for th, _, _ in points[1:]] == [0.4, 0.55, 0.7, 0.8, 0.9]
     assert at(0.55) == (1, 1) and at(0.8) == (0, 1)
-    assert mug["coverage"][0] == pytest.approx(2 / 3) and mug["precision"][0] == pytest.approx(0.5)
-    assert mug["at_t_star"] == {"coverage": pytest.approx(1 / 3), "precision": 0.0, "tp": 0, "fp": 1}
-    assert res["curves"]["ball"]["at_t_star"]["precision"] == 1.0
+    assert mug["top1"]["coverage"][0] == pytest.approx(2 / 3) and mug["top1"]["precision"][0] == pytest.approx(0.5)
+    assert mug["top1"]["at_t_star"] == {"coverage": pytest.approx(1 / 3), "precision": 0.0, "tp": 0, "fp": 1}
+    assert mug["top2"]["tp"][0] == 2 and mug["top2"]["fp"][0] == 0  # -inf: view 0's second match is right
+    assert res["curves"]["ball"]["top1"]["at_t_star"]["precision"] == 1.0
     # elevation bins [-90, -30), [-30, 30), [30, 90]: view 2 (-30) and view 0 (10) share the middle bin
     cells = res["aspect"]["categories"]["mug"]
     assert [c["views"] for c in cells] == [0, 2, 1]

@@ -59,19 +59,19 @@ def detection_measures(labels: Sequence[int | None]) -> dict:
 
 
 def threshold_curve(view: np.ndarray, rank: np.ndarray, left_score: np.ndarray, verdict: np.ndarray,
-                    n_views: int, thresholds: np.ndarray) -> dict[str, np.ndarray]:
-    """Top-1 coverage and precision of ranked hypotheses when every model's threshold is ``t``, for each ``t``.
+                    n_views: int, thresholds: np.ndarray, top: int = 1) -> dict[str, np.ndarray]:
+    """Top-N coverage and precision of ranked hypotheses when every model's threshold is ``t``, for each ``t``.
 
-    A view's top 1 at ``t`` is its best-ranked hypothesis whose left score exceeds ``t`` (the proposer keeps a
-    model's match when its score passes the threshold and ranks what it keeps); the view is uncovered when none
-    does.
+    A view's top N at ``t`` are its ``top`` best-ranked hypotheses whose left score exceeds ``t`` (the proposer
+    keeps a model's match when its score passes the threshold and ranks what it keeps): the view is correct when
+    one of them is, and uncovered when no hypothesis passes.
 
     Args:
         view: (H,) the view each hypothesis belongs to (any integer ids); rank: (H,) its rank within the view
             (0 best); left_score: (H,) what the threshold is compared with; verdict: (H,) Algorithm 9's
             verdict (CORRECT or not).
         n_views: the views of the set, covered or not (coverage's denominator).
-        thresholds: (T,) the uniform thresholds.
+        thresholds: (T,) the uniform thresholds; top: N of Top N.
     Returns:
         {"threshold", "tp", "fp" (T,) counts, "coverage", "precision" (T,) (precision NaN where nothing is
         covered)}.
@@ -79,6 +79,8 @@ def threshold_curve(view: np.ndarray, rank: np.ndarray, left_score: np.ndarray, 
     view, rank = np.asarray(view), np.asarray(rank)
     left_score, verdict = np.asarray(left_score, float), np.asarray(verdict)
     t = np.asarray(thresholds, float)
+    if top < 1:
+        raise ValueError(f"top: N >= 1 of Top N, got {top}")
     if not (view.shape == rank.shape == left_score.shape == verdict.shape) or view.ndim != 1 or t.ndim != 1:
         raise ValueError(f"view, rank, left_score, verdict: expected four (H,) arrays and thresholds (T,), got "
                          f"{view.shape}, {rank.shape}, {left_score.shape}, {verdict.shape}, {t.shape}")
@@ -89,9 +91,14 @@ def threshold_curve(view: np.ndarray, rank: np.ndarray, left_score: np.ndarray, 
     start = np.flatnonzero(np.r_[True, view[1:] != view[:-1]]) if len(view) else np.zeros(0, int)
     group = np.cumsum(np.r_[True, view[1:] != view[:-1]]) - 1 if len(view) else np.zeros(0, int)
     before = np.where(start > 0, count[:, np.maximum(start - 1, 0)], 0)  # (T, groups): passing in earlier views
-    first = passes & (count == before[:, group] + 1)  # each view's first passing hypothesis
-    tp = (first & correct[None]).sum(1)
-    fp = first.sum(1) - tp
+    within = count - before[:, group]  # 1, 2, ...: the position among the view's passing hypotheses
+    best = passes & (within <= top)  # each view's first ``top`` passing hypotheses
+    covered = np.zeros((len(t), len(start)), bool)
+    right = np.zeros((len(t), len(start)), bool)
+    np.logical_or.at(covered, (slice(None), group), best)
+    np.logical_or.at(right, (slice(None), group), best & correct[None])
+    tp = right.sum(1)
+    fp = covered.sum(1) - tp
     with np.errstate(invalid="ignore", divide="ignore"):
         precision = np.where(tp + fp > 0, tp / np.maximum(tp + fp, 1), np.nan)
     return {"threshold": t, "tp": tp, "fp": fp, "coverage": (tp + fp) / n_views if n_views else np.full(len(t), np.nan),

@@ -95,6 +95,9 @@ def test_threshold_curve_of_a_hand_made_table():
     np.testing.assert_allclose(c["coverage"], [2 / 3, 2 / 3, 1 / 3, 0])
     np.testing.assert_allclose(c["precision"][:3], [0.5, 0.5, 0.0])
     assert math.isnan(c["precision"][3])
+    # Top 2: at 0.2 view 7's second (b) is right too; at 0.6 b is below t, so view 7 stays wrong
+    c2 = threshold_curve(view, rank, score, verdict, 3, np.array([0.2, 0.6]), top=2)
+    assert c2["tp"].tolist() == [2, 1] and c2["fp"].tolist() == [0, 1]
     # a lower-ranked match is the top 1 once the better-ranked one falls below t (ranks need not follow scores)
     c = threshold_curve(np.array([1, 1]), np.array([0, 1]), np.array([0.4, 0.8]), np.array([WRONG, CORRECT]), 1,
                         np.array([0.5]))
@@ -102,7 +105,7 @@ def test_threshold_curve_of_a_hand_made_table():
 
 
 def test_threshold_curve_is_a_loop_over_views_and_thresholds():
-    """Random tables in shuffled row order against the definition written as loops."""
+    """Random tables in shuffled row order, Top 1 to 3, against the definition written as loops."""
     rng = np.random.default_rng(0)
     for _ in range(20):
         n_views, H = int(rng.integers(1, 8)), int(rng.integers(0, 30))
@@ -113,13 +116,14 @@ def test_threshold_curve_is_a_loop_over_views_and_thresholds():
             rank[idx] = rng.permutation(len(idx))
         score, verdict = rng.normal(size=H), rng.choice([CORRECT, WRONG, INVALID], H)
         t = np.sort(rng.normal(size=6))
-        got = threshold_curve(view, rank, score, verdict, n_views, t)
+        n = int(rng.integers(1, 4))
+        got = threshold_curve(view, rank, score, verdict, n_views, t, top=n)
         for k, tk in enumerate(t):
             tp = fp = 0
             for v in range(n_views):
-                cand = [(rank[h], h) for h in range(H) if view[h] == v and score[h] > tk]
+                cand = sorted((rank[h], h) for h in range(H) if view[h] == v and score[h] > tk)
                 if cand:
-                    top = min(cand)[1]
-                    tp, fp = tp + (verdict[top] == CORRECT), fp + (verdict[top] != CORRECT)
+                    hit = any(verdict[h] == CORRECT for _, h in cand[:n])
+                    tp, fp = tp + hit, fp + (not hit)
             assert (got["tp"][k], got["fp"][k]) == (tp, fp)
             assert got["coverage"][k] == pytest.approx((tp + fp) / n_views)
