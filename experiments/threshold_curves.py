@@ -111,7 +111,7 @@ def plot(result: dict, aspect: dict, out: Path) -> None:
                 ax.plot([own["coverage"]], [own["precision"]], "o", color=COLOURS[n], mec="k",
                         label=f"top {n}, each model's t*")
         ax.set(title=f"{cat} ({r['views']} views)", xlim=(0, 1.02), ylim=(0, 1.02), xlabel="rate of coverage",
-               ylabel="precision (top 1)")
+               ylabel="precision")
         ax.grid(alpha=0.3)
     for ax in list(axes.flat)[len(cats):]:
         ax.axis("off")
