@@ -41,7 +41,7 @@ def _main(cfg: DictConfig) -> float | None:
     except UserError as err:
         print(f"error: {err}", file=sys.stderr)
         sys.exit(2)
-    ctx = RunContext(cfg, HydraConfig.get().runtime.output_dir)
+    ctx = RunContext(cfg, HydraConfig.get().runtime.output_dir, overrides=list(HydraConfig.get().overrides.task))
     try:
         value = objective(ctx, TASKS[cfg.task.name](ctx))
         log_hparams(ctx)

@@ -39,8 +39,9 @@ class RunContext:
     log through it (``self.log``), and :attr:`writer` (its SummaryWriter) takes figures, curves and text, so a
     run is one TensorBoard run with one HParams entry."""
 
-    def __init__(self, cfg: DictConfig, run_dir: str | Path):
+    def __init__(self, cfg: DictConfig, run_dir: str | Path, overrides: list[str] | None = None):
         self.cfg = cfg
+        self.overrides = list(overrides or [])  # the job's command-line overrides (the CLI passes Hydra's)
         self.run_dir = Path(run_dir)
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.from_run = Path(cfg.from_run) if cfg.get("from_run") else None

@@ -224,20 +224,10 @@ def log_hparams(ctx: RunContext) -> None:
     walk(cfg, "")
     # what this job was given on the command line (where a sweep's jobs differ), one column each, first in
     # TensorBoard's order: "_" + the key, with the configuration's value where the key is one of its leaves
-    for item in _overrides():
+    for item in ctx.overrides:
         key, _, value = item.lstrip("+~").partition("=")
         flat[f"_{key}"] = flat.get(key, value)
     ctx.logger.log_hyperparams(flat, metrics)  # Lightning's hparams entry: the config next to the metrics
-
-
-def _overrides() -> list[str]:
-    """The Hydra job's command-line overrides (none outside a Hydra job)."""
-    from hydra.core.hydra_config import HydraConfig
-
-    try:
-        return list(HydraConfig.get().overrides.task)
-    except ValueError:  # HydraConfig not set: called as a library
-        return []
 
 
 TASKS = {
