@@ -364,18 +364,23 @@ def test_evaluate_view_matches_within_the_category_or_against_all(monkeypatch):
     monkeypatch.setattr(ev, "read_view", lambda d, col, r: np.zeros((4, 4, 3), np.uint8))
     calls, backgrounds = [], []
 
+    thresholds = []
+
     class Proposer:
         categories = ["mug"]
+        bank = SimpleNamespace(threshold=torch.zeros(3))
+        detection = SimpleNamespace(torch_dtype=torch.float32)
 
         def __len__(self):
             return 3
 
-        def propose(self, *images, category=None):
+        def propose(self, *images, category=None, threshold=None):
             calls.append((len(images), category))
             backgrounds.append(images[2:])
+            thresholds.append(threshold)
             return []
 
-    d = SimpleNamespace(category=np.array(["glass", "mug"]), sample_id=np.array(["s0", "s1"]))
+    d = SimpleNamespace(category=np.array(["glass", "mug"]), sample_id=np.array(["s0", "s1"]), obj_p=None, obj_q=None)
     args = (None, None, 1, None, AssessmentConfig())
     rec = ev.evaluate_view(Proposer(), d, None, 0, *args[1:], "glass/side")
     assert calls == [] and rec["hypotheses"] == 0  # within its class: the glass has no models, no match
@@ -385,6 +390,8 @@ def test_evaluate_view_matches_within_the_category_or_against_all(monkeypatch):
     assert all(b is not None for pair in backgrounds for b in pair)
     ev.evaluate_view(Proposer(), d, None, 1, *args[1:], "mug/handle", background=False)
     assert backgrounds[-1] == (None, None)  # matched as a new scene: no background image
+    ev.evaluate_view(Proposer(), d, None, 1, *args[1:], "mug/handle", matches="all")
+    assert thresholds == [None, None, None, -np.inf]  # each model's t*; every match for matches=all
 
 
 def test_the_detection_figure_zooms_on_the_boxes_and_survives_wild_ones():
