@@ -266,16 +266,14 @@ def check_stages(cfg) -> None:
     from graspnet_affordance.tasks import TASKS
     from graspnet_affordance.tasks.categorize import check_settings
     from graspnet_affordance.tasks.evaluate import evaluate_settings
-    from graspnet_affordance.tasks.pipeline import STAGES
-    from graspnet_affordance.tasks.visual_learning import GRASP_TYPES, VisualSettings
+    from graspnet_affordance.tasks.pipeline import check_stage_names
+    from graspnet_affordance.tasks.visual_learning import VisualSettings, check_grasp_types
 
     task = cfg.get("task") or {}
     name = task.get("name")
     if name is not None and name not in TASKS:
         raise UserError(f"task.name={name}: must be one of {', '.join(TASKS)} (task=NAME picks one)")
-    for stage in task.get("stages") or []:
-        if stage not in STAGES:
-            raise UserError(f"task.stages: unknown stage(s) [{stage!r}]; known: {', '.join(STAGES)}")
+    check_stage_names(list(task.get("stages") or []))
     from_run = cfg.get("from_run")
     if from_run and not Path(from_run).is_dir():
         raise UserError(f"from_run={from_run}: no such run directory (from_run names a run directory whose finished "
@@ -284,9 +282,7 @@ def check_stages(cfg) -> None:
         check_settings(cfg.categorize)
     if cfg.get("visual_learning") is not None:
         VisualSettings.from_config(cfg)
-        mode = cfg.visual_learning.get("grasp_types", "auto")
-        if mode not in GRASP_TYPES:
-            raise UserError(f"visual_learning.grasp_types must be one of {GRASP_TYPES}, got {mode!r}")
+        check_grasp_types(cfg.visual_learning.get("grasp_types", "auto"))
     evaluate_settings(cfg)
 
 

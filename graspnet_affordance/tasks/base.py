@@ -75,10 +75,9 @@ class RunContext:
         import torch
 
         acc = str((self.cfg.get("trainer") or {}).get("accelerator", "auto"))
-        if acc in ("cuda", "gpu") or (acc == "auto" and torch.cuda.is_available()):
-            return torch.device("cuda", torch.cuda.current_device()) if torch.cuda.is_available() else \
-                torch.device("cuda")
-        return torch.device("cpu")
+        # cuda/gpu without a CUDA device is refused at start (config.check_trainer)
+        return torch.device("cuda" if acc in ("cuda", "gpu") or (acc == "auto" and torch.cuda.is_available())
+                            else "cpu")
 
     def dtype(self, default):
         """The dtype ``trainer.precision`` sets (64-true: float64, 32-true: float32), else the stage's ``default``."""

@@ -49,13 +49,18 @@ def _has_images(ctx: RunContext) -> bool:
     return col is not None and bool((col != "").any())
 
 
-def run_pipeline(ctx: RunContext) -> dict:
-    names = list(ctx.cfg.task.stages) or list(STAGES)
+def check_stage_names(names) -> None:
+    """``task.stages``: each a stage of the pipeline (a one-line UserError naming the unknown ones)."""
     unknown = [n for n in names if n not in STAGES]
     if unknown:
         from graspnet_affordance.errors import UserError
 
         raise UserError(f"task.stages: unknown stage(s) {unknown}; known: {', '.join(STAGES)}")
+
+
+def run_pipeline(ctx: RunContext) -> dict:
+    names = list(ctx.cfg.task.stages) or list(STAGES)
+    check_stage_names(names)
     if not ctx.cfg.task.stages and not _has_images(ctx):
         log.warning("the data set has no images: stages %s skipped", ", ".join(n for n in names if n in VISUAL))
         names = [n for n in names if n not in VISUAL]

@@ -79,6 +79,12 @@ class VisualSettings:
 GRASP_TYPES = ("auto", "labels", "learned")
 
 
+def check_grasp_types(mode) -> None:
+    """``visual_learning.grasp_types``: one of :data:`GRASP_TYPES` (a one-line UserError otherwise)."""
+    if mode not in GRASP_TYPES:
+        raise UserError(f"visual_learning.grasp_types must be one of {GRASP_TYPES}, got {mode!r}")
+
+
 def grasp_groups(ctx: RunContext, d, mode: str) -> tuple[np.ndarray | None, str]:
     """The visual stages' grasp types: (S,) ``category/type`` group per sample (None: the data set's
     ``category/grasp_label``) and the mode resolved (``auto``: labels when the data set has them).
@@ -88,8 +94,7 @@ def grasp_groups(ctx: RunContext, d, mode: str) -> tuple[np.ndarray | None, str]
     component k of found category c's model, under the data set's category (``category<c>`` without one).
     A label column with empty cells counts as absent.
     """
-    if mode not in GRASP_TYPES:
-        raise UserError(f"visual_learning.grasp_types must be one of {GRASP_TYPES}, got {mode!r}")
+    check_grasp_types(mode)
     labelled = d.grasp_label is not None and bool((np.asarray(d.grasp_label).astype(str) != "").all())
     if mode == "auto":
         mode = "labels" if labelled else "learned"
