@@ -70,8 +70,19 @@ def curves(views: list[dict], matches: list[dict], points: int) -> dict:
                                       if v["category"] == cat])
             out[cat][f"top{n}"] = {"coverage": c["coverage"].tolist(), "precision": c["precision"].tolist(),
                                    "tp": c["tp"].tolist(), "fp": c["fp"].tolist(),
-                                   "at_t_star": {k: own[k] for k in ("coverage", "precision", "tp", "fp")}}
+                                   "at_t_star": {k: own[k] for k in ("coverage", "precision", "tp", "fp")},
+                                   "uniform_at_same_coverage": _nearest(c, own["coverage"])}
     return out
+
+
+def _nearest(curve: dict, coverage: float) -> dict | None:
+    """The uniform-threshold point whose coverage is nearest ``coverage`` (the first such, the highest t)."""
+    if not np.isfinite(coverage) or not len(curve["coverage"]):
+        return None
+    k = int(np.argmin(np.abs(np.asarray(curve["coverage"]) - coverage)[::-1]))
+    k = len(curve["coverage"]) - 1 - k
+    return {"threshold": float(curve["threshold"][k]), "coverage": float(curve["coverage"][k]),
+            "precision": float(curve["precision"][k])}
 
 
 def by_aspect(views: list[dict], bins: int) -> dict:
@@ -173,13 +184,11 @@ def main(argv=None) -> None:
     os.replace(tmp, out / "threshold_curves.json")
     plot(result, aspect, out)
     for cat, r in result.items():
-        r, own = r["top1"], r["top1"]["at_t_star"]
-        enough = [k for k in range(len(r["precision"])) if r["tp"][k] + r["fp"][k] >= 5]
-        best = max(enough, key=lambda k: r["precision"][k]) if enough else None
-        print(f"{cat:16s} t*: coverage {own['coverage']:.2f} precision {own['precision']:.2f} | uniform t, best "
-              "precision with >= 5 views covered: " + ("n/a" if best is None else
-                                                       f"{r['precision'][best]:.2f} at coverage "
-                                                       f"{r['coverage'][best]:.2f}"))
+        own, same = r["top1"]["at_t_star"], r["top1"]["uniform_at_same_coverage"]
+        print(f"{cat:16s} top 1, each model's t*: coverage {own['coverage']:.2f} precision {own['precision']:.2f} | "
+              "one uniform t at that coverage: " + ("n/a" if same is None else
+                                                   f"coverage {same['coverage']:.2f} precision "
+                                                   f"{same['precision']:.2f}"))
     print(f"wrote {out}")
 
 

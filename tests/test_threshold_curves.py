@@ -66,6 +66,9 @@ def test_curves_and_aspect_bins_from_hand_made_records(tmp_path):
     assert at(0.55) == (1, 1) and at(0.8) == (0, 1)
     assert mug["top1"]["coverage"][0] == pytest.approx(2 / 3) and mug["top1"]["precision"][0] == pytest.approx(0.5)
     assert mug["top1"]["at_t_star"] == {"coverage": pytest.approx(1 / 3), "precision": 0.0, "tp": 0, "fp": 1}
+    # t*'s coverage 1/3 is reached by a uniform t only just below 0.9 (view 0's wrong match alone): precision 0
+    assert mug["top1"]["uniform_at_same_coverage"]["coverage"] == pytest.approx(1 / 3)
+    assert mug["top1"]["uniform_at_same_coverage"]["precision"] == 0.0
     assert mug["top2"]["tp"][0] == 2 and mug["top2"]["fp"][0] == 0  # -inf: view 0's second match is right
     assert res["curves"]["ball"]["top1"]["at_t_star"]["precision"] == 1.0
     # elevation bins [-90, -30), [-30, 30), [30, 90]: view 2 (-30) and view 0 (10) share the middle bin
