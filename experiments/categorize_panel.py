@@ -11,8 +11,9 @@ L (HCS only), so the rules compare on identical alignments:
     python experiments/categorize_panel.py --out outputs/panel            # runs what is not finished yet
     python experiments/categorize_panel.py --out outputs/panel --default outputs/DATE/TIME
 
-``--default`` adds a finished run on the default data set as a row. Prints a Markdown table (ARI per
-data set and rule) and writes ``panel.json`` and ``panel.png`` (ARI against the ratio threshold).
+``--default`` adds a finished run on the default data set as a row (``--sets default`` generates and
+runs one instead). Prints a Markdown table (ARI per data set and rule) and writes ``panel.json`` and
+``panel.png`` (ARI against the ratio threshold).
 """
 
 from __future__ import annotations
@@ -41,6 +42,8 @@ from graspnet_affordance.data.format import read_dataset
 from graspnet_affordance.io import atomic_write_json
 
 PANEL = {
+    # The default data set itself (no options): Fig. 6.17's own curve beside the harder sets.
+    "default": {},
     "nested": {"categories": "[jar,jug,mug,glass,bowl]", "seed": 11},
     "shared": {"categories": "[mug,kettle,spatula,hammer,ball,jar]", "seed": 12},
     "sizes": {"categories": "[jar,jug,mug,glass,wine_bottle]", "size_spread": 2.5, "seed": 13},
@@ -122,7 +125,7 @@ def main() -> None:
     a = ap.parse_args()
     results = {name: rule_scores(run_set(name, PANEL[name], a.out)) for name in a.sets}
     if a.default:
-        results["default"] = rule_scores(a.default)
+        results["default (given run)"] = rule_scores(a.default)
     shown = ["seed 0", "relative 0", "ratio 0.5", "ratio 0.55", "ratio 0.6", "ratio 0.65", "ratio 0.7", "ratio 0.75",
              "gap 1", "gap 2", "ratio_auto 0"]
     print("| data set | objects | categories | " + " | ".join(shown) + " |")
