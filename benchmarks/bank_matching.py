@@ -1,6 +1,6 @@
 """Matching a bank of shape models to one stereo pair: batched versus one model at a time.
 
-    python benchmarks/bank_matching.py RUN_DIR [--models 200] [--threads 2] [--all-models]
+    python benchmarks/bank_matching.py RUN_DIR [--models 200] [--threads 2] [--all-models] [--device cuda]
 
 RUN_DIR: a run with a finished ``visual_learning`` stage and its data set (``RUN_DIR/dataset``, or
 ``--data DIR``). The kept models (both filters passed; ``--all-models``: every learned model) of the
@@ -13,7 +13,9 @@ on the pair's PAS (extracted once, timed apart), so they differ only in the matc
 * ``propose``: seed pruning, and the right image only for models above their t* (what ``propose`` does);
 * ``loop``: ``propose``'s matching called once per model (extrapolated from ``--loop-models``).
 
-Median of ``--repeats`` runs after a warm-up, all variants in one process.
+Median of ``--repeats`` runs after a warm-up, all variants in one process. ``--device``: where the
+variants match (``GraspProposer(device=)``); on another device than the CPU, ``propose_cpu`` is
+``propose`` on the CPU in the same process, for the ratio.
 
 ``--sweep N``: ``propose`` alone on N views spread evenly over the category's imaged views (median of
 ``--repeats`` per view), a line per view (edgels, models above t*, seconds) and the distribution: how the
@@ -47,6 +49,7 @@ def main() -> None:
     ap.add_argument("--all-models", action="store_true", help="every learned model, not only the kept ones")
     ap.add_argument("--view", type=int, default=0, help="which imaged view of the category (0: the first)")
     ap.add_argument("--sweep", type=int, default=0, help="time propose on this many views instead")
+    ap.add_argument("--device", default="cpu", help="where the models are matched (cpu, cuda)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     bank = ShapeModelBank.load(args.run_dir / "visual_learning" / "bank.pt")
@@ -66,8 +69,9 @@ def main() -> None:
                            args.repeats)
     left, right = (view_contours(d, f"img_obj_{s}", r, bank.pas, shadow) for s in ("left", "right"))
 
-    def proposer(bank_, **opts):
-        return GraspProposer(bank_, d.camera, detection=dataclasses.replace(det, **opts), only_kept=False)
+    def proposer(bank_, device=args.device, **opts):
+        return GraspProposer(bank_, d.camera, detection=dataclasses.replace(det, **opts), only_kept=False,
+                             device=device)
 
     full, pruned = proposer(rep, prune_after=0.0), proposer(rep)
     times = {"full": median_seconds(lambda: full.match_contours(left, right, cat), args.repeats),
@@ -76,12 +80,16 @@ def main() -> None:
     singles = [proposer(rep.select([i])) for i in range(min(args.loop_models, len(rep)))]
     times["loop"] = median_seconds(lambda: [p.match_contours(left, right, cat, "model") for p in singles], 1) \
         * args.models / len(singles)
+    if torch.device(args.device).type != "cpu":  # results come back to the CPU, so the timings are synchronised
+        on_cpu = proposer(rep, device="cpu")
+        times["propose_cpu"] = median_seconds(lambda: on_cpu.match_contours(left, right, cat, "model"), args.repeats)
     _, s_full, _ = full.match_contours(left, right, cat)
     _, s_prop, _ = pruned.match_contours(left, right, cat, "model")
     t_star = rep.threshold
     print(f"bank: {len(base)} {'' if args.all_models else 'kept '}{cat} models repeated to {args.models}; K up to "
           f"{base.points.shape[1]} points; {det.initial_matches} seeds per model; pruning after "
-          f"{det.prune_after:.0%} of the temperatures to {det.keep_seeds} seed(s); {args.threads} threads")
+          f"{det.prune_after:.0%} of the temperatures to {det.keep_seeds} seed(s); {args.threads} threads; "
+          f"device {args.device}")
     print(f"view: row {r} ({d.sample_id[r]}); models above t*: {int((s_prop[:, 0] > t_star).sum())} (unpruned: "
           f"{int((s_full[:, 0] > t_star).sum())}), matched in the right image by propose: "
           f"{int(torch.isfinite(s_prop[:, 1]).sum())}")
@@ -92,7 +100,7 @@ def main() -> None:
 
 def sweep(args, d, rep, cat, views) -> None:
     pick = views[np.linspace(0, len(views) - 1, args.sweep).round().astype(int)]
-    prop = GraspProposer(rep, d.camera, only_kept=False)
+    prop = GraspProposer(rep, d.camera, only_kept=False, device=args.device)
     t_star = rep.threshold
     shadow = rep.colour_shadow()
     print(f"bank: kept {cat} models repeated to {args.models}; propose (pruned seeds, right image above t*); "

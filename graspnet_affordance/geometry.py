@@ -379,14 +379,15 @@ def rectified_disparity(P_left: Tensor, P_right: Tensor, depth: Tensor) -> Tenso
     Returns:
         (...) disparities, or None when the rig is not rectified that way (then use the epipolar geometry).
     """
-    P_left, P_right = torch.as_tensor(P_left, dtype=torch.float64), torch.as_tensor(P_right, dtype=torch.float64)
+    dev = depth.device if isinstance(depth, Tensor) else None
+    P_left, P_right = (torch.as_tensor(P, dtype=torch.float64, device=dev) for P in (P_left, P_right))
     if P_left.shape != (3, 4) or P_right.shape != (3, 4):
         raise ValueError(f"expected (3, 4) projection matrices, got {tuple(P_left.shape)}, {tuple(P_right.shape)}")
     if not torch.allclose(P_right[:, :3], P_left[:, :3]) or not torch.allclose(P_right[1:, 3], P_left[1:, 3],
                                                                                   atol=1e-9):
         return None
     fb = -P_right[0, 3] + P_left[0, 3]  # f x baseline
-    return fb / torch.as_tensor(depth, dtype=torch.float64)
+    return fb / torch.as_tensor(depth, dtype=torch.float64, device=dev)
 
 
 def rotation_grid(n: int, dtype: torch.dtype | None = None, device=None) -> Tensor:

@@ -138,14 +138,20 @@ class GraspProposer:
         config: the stereo settings; detection: the matching settings (default: the bank's own, those its
             thresholds t* were chosen under).
         only_kept: use the models that passed both filters (default), else every learned model.
+        device: where the models are matched (e.g. ``"cuda"``; default the bank's device): Hough voting or
+            the window scan, TPS-RPM and the region boxes run there. PAS extraction (OpenCV), triangulation
+            and the hypotheses are on the CPU.
     """
 
     def __init__(self, bank: ShapeModelBank, camera: Camera | None = None, config: ProposerConfig | None = None,
-                 detection: DetectionConfig | None = None, only_kept: bool = True):
+                 detection: DetectionConfig | None = None, only_kept: bool = True,
+                 device: torch.device | str | None = None):
         if not isinstance(bank, ShapeModelBank):
             raise TypeError(f"bank: expected a ShapeModelBank, got {type(bank).__name__} "
                             "(ShapeModelBank.load(path) reads a saved one)")
-        self.bank = bank.select(kept=True) if only_kept else bank
+        base = bank.select(kept=True) if only_kept else bank
+        self.device = torch.device(device) if device is not None else base.device
+        self.bank = base.to(self.device)
         self.camera = camera
         self.config = config or ProposerConfig()
         self.detection = detection or bank.detection
@@ -153,15 +159,18 @@ class GraspProposer:
         self._by_category: dict[str, list[int]] = {}
         for i, c in enumerate(self.bank.category):
             self._by_category.setdefault(c, []).append(i)
-        self.hand_q, self.hand_mask = self.bank.hand_q, self.bank.hand_mask  # (M, S, 4), (M, S)
+        # what packaging the hypotheses reads, on the CPU
+        self.hand_q, self.hand_mask = base.hand_q.cpu(), base.hand_mask.cpu()  # (M, S, 4), (M, S)
+        self._threshold, self._girdle = base.threshold.cpu(), base.girdle.tolist()
         if len(self.bank) and self.hand_q.shape[1]:
             self.mean_q, self.girdle_axes = mean_orientation(self.hand_q, self.hand_mask)
         else:
-            self.mean_q, self.girdle_axes = torch.zeros(len(self.bank), 4), torch.zeros(len(self.bank), 2, 4)
+            self.mean_q = torch.zeros(len(self.bank), 4, dtype=self.hand_q.dtype, device="cpu")
+            self.girdle_axes = torch.zeros(len(self.bank), 2, 4, dtype=self.hand_q.dtype, device="cpu")
 
     @classmethod
     def from_run(cls, run_dir: str | Path, only_kept: bool = True, camera: Camera | None = None,
-                 config: ProposerConfig | None = None) -> GraspProposer:
+                 config: ProposerConfig | None = None, device: torch.device | str | None = None) -> GraspProposer:
         """The bank of a run and the camera of its data set (unless ``camera`` is given).
 
         The bank is ``<run>/visual_learning/bank.pt``, or that of the run the run took its finished stages
@@ -176,7 +185,7 @@ class GraspProposer:
         bank, _ = load_bank(stage)  # one-line errors naming the file and the stage to rerun
         if camera is None:
             camera = next((c for c in map(run_camera, runs) if c is not None), None)
-        return cls(bank, camera, config, only_kept=only_kept)
+        return cls(bank, camera, config, only_kept=only_kept, device=device)
 
     def __len__(self) -> int:
         return len(self.bank)
@@ -187,13 +196,14 @@ class GraspProposer:
         return sorted(self._by_category)
 
     def _disparities(self) -> torch.Tensor | None:
-        """Horizontal disparities (pixels) of a rectified rig over the workspace's depths."""
+        """Horizontal disparities (pixels) of a rectified rig over the workspace's depths, on the device."""
         if self.camera is None:
             return None
         c = self.config
-        d = G.rectified_disparity(self.camera.P_left, self.camera.P_right, torch.tensor([c.depth_far, c.depth_near]))
+        depth = torch.tensor([c.depth_far, c.depth_near], dtype=torch.float64, device="cpu")
+        d = G.rectified_disparity(self.camera.P_left, self.camera.P_right, depth)
         return None if d is None else torch.linspace(float(d[0]), float(d[1]), c.disparity_steps,
-                                                     dtype=torch.float64)
+                                                     dtype=torch.float64, device=self.device)
 
     def contours(self, image: np.ndarray, background: np.ndarray | None = None):
         """The PAS of an RGB image, extracted as the bank's training images were."""
@@ -220,7 +230,7 @@ class GraspProposer:
                 matches the left image alone; background_left/right: the same views without the object (optional).
             threshold: match in the right image only the models whose left score is above it: a number,
                 ``"model"`` (each model's own t*; what :meth:`propose` keeps), or None (every model).
-        Returns:
+        Returns (on the CPU):
             ids (M,) model indices; score (M, 3): left, right (-inf: no hypothesis, or not matched in the
             right image) and what hypotheses are ranked by (the left score; with ``config.stereo="joint"``
             the pair's score, left + right - Wepi x epipolar error); box (M, 2, 4) (NaN where not matched
@@ -262,9 +272,11 @@ class GraspProposer:
             ids += idx
             scores.append(score)
             boxes.append(box)
+        cpu = torch.device("cpu")
         if not ids:
-            return torch.zeros(0, dtype=torch.long), torch.zeros(0, 3, dtype=torch.float64), torch.zeros(0, 2, 4)
-        return torch.tensor(ids), torch.cat(scores), torch.cat(boxes)
+            return (torch.zeros(0, dtype=torch.long, device=cpu), torch.zeros(0, 3, dtype=torch.float64, device=cpu),
+                    torch.zeros(0, 2, 4, dtype=torch.float64, device=cpu))
+        return torch.tensor(ids, device=cpu), torch.cat(scores).to(cpu), torch.cat(boxes).to(cpu)
 
     def _match_independent(self, sub: ShapeModelBank, left, right, shifts, threshold):
         """The left image alone, then the right one from seeds on the left match's epipolar line."""
@@ -317,8 +329,8 @@ class GraspProposer:
                                      "model" if threshold is None else threshold)
         if len(ids) == 0:
             return []
-        t = self.bank.threshold[ids].to(score.dtype) if threshold is None else torch.full((len(ids),), threshold,
-                                                                                        dtype=score.dtype)
+        t = (self._threshold[ids].to(score.dtype) if threshold is None
+             else torch.full((len(ids),), threshold, dtype=score.dtype, device=score.device))
         keep = torch.isfinite(score[:, 0]) & (score[:, 0] > t)
         ids, score, box = ids[keep], score[keep], box[keep]
         order = torch.argsort(score[:, 2], descending=True)
@@ -327,14 +339,14 @@ class GraspProposer:
         q = self.mean_q[ids]
         axes = self.girdle_axes[ids]
         if current_q is not None:
-            cur = torch.as_tensor(np.asarray(current_q, float), dtype=torch.float64).expand_as(q)
+            cur = torch.as_tensor(np.asarray(current_q, float), dtype=torch.float64, device=q.device).expand_as(q)
             q_near = G.quat_canonical(project_to_girdle(cur, axes))
         else:
             q_near = axes[:, 0]
         b = self.bank
         out = []
         for k, i in enumerate(ids.tolist()):  # packaging the (few) hypotheses; the matching above is batched
-            girdle, right_ok = bool(b.girdle[i]), bool(stereo_ok[k])
+            girdle, right_ok = self._girdle[i], bool(stereo_ok[k])
             out.append(GraspHypothesis(
                 group=b.group[i], category=b.category[i], grasp_type=b.group[i].partition("/")[2],
                 aspect=int(b.cluster[i]), model=i, score=float(score[k, 2]), box_left=box[k, 0].numpy(),
@@ -350,7 +362,8 @@ class GraspProposer:
         two box centres must be images of one point (reprojection within ``epipolar_tolerance``) in front."""
         if self.camera is None or not len(box):
             return None, stereo_ok
-        P = torch.as_tensor(np.stack([self.camera.P_left, self.camera.P_right]), dtype=torch.float64)
+        P = torch.as_tensor(np.stack([self.camera.P_left, self.camera.P_right]), dtype=torch.float64,
+                            device=box.device)
         centre = (box[..., :2] + box[..., 2:]) / 2  # (n, 2, 2)
         location = G.triangulate(P[0], P[1], centre[:, 0], centre[:, 1])
         err = torch.stack([(G.project(P[v], location) - centre[:, v]).norm(dim=-1) for v in range(2)], 1)

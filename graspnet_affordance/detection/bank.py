@@ -244,19 +244,20 @@ class ShapeModelBank:
             index: (M',) model indices or an (M,) bool mask (default all).
             category: only this category's models; kept: only models that passed both filters (True) or not.
         """
+        dev = self.device
         if index is None:
-            idx = torch.arange(len(self))
+            idx = torch.arange(len(self), device=dev)
         else:
-            index = torch.as_tensor(index)
+            index = torch.as_tensor(index, device=dev)
             if index.dtype == torch.bool:
                 if index.shape != (len(self),):
                     raise ValueError(f"select: a mask needs shape ({len(self)},), got {tuple(index.shape)}")
                 idx = torch.nonzero(index).flatten()
             else:
                 idx = index.long().reshape(-1)
-        keep = torch.ones(len(idx), dtype=torch.bool)
+        keep = torch.ones(len(idx), dtype=torch.bool, device=dev)
         if category is not None:
-            keep &= torch.tensor([self.category[i] == category for i in idx.tolist()], dtype=torch.bool)
+            keep &= torch.tensor([self.category[i] == category for i in idx.tolist()], dtype=torch.bool, device=dev)
         if kept is not None:
             keep &= self.kept[idx] if kept else ~self.kept[idx]
         idx = idx[keep]

@@ -161,7 +161,7 @@ class DetectionConfig:
         """(S,) the sliding-window sizes relative to a model's training window."""
         n = math.floor(math.log(self.window_scale_max / self.window_scale_min) / math.log(self.window_scale_step)
                        + 1e-9)
-        return self.window_scale_min * self.window_scale_step ** torch.arange(n + 1, dtype=torch.float64)
+        return self.window_scale_min * self.window_scale_step ** torch.arange(n + 1, dtype=torch.float64, device="cpu")
 
     @property
     def scale_range(self) -> tuple[float, float] | None:

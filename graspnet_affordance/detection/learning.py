@@ -89,7 +89,8 @@ def validation_matches(bank: ShapeModelBank, candidates: Tensor, rows: dict[str,
                        contours: Callable[[int], object], truth: Callable[[int], tuple],
                        detection: DetectionConfig | None = None, assessment: AssessmentConfig | None = None,
                        step: Callable[[], None] | None = None) -> ValidationMatches:
-    """Match the ``candidates`` (M,) bool models to the validation images of their category.
+    """Match the ``candidates`` (M,) bool models to the validation images of their category, on the bank's
+    device (the returned records are on the CPU).
 
     Args:
         rows: per category its validation images (ids passed to ``contours`` and ``truth``).
@@ -113,10 +114,11 @@ def validation_matches(bank: ShapeModelBank, candidates: Tensor, rows: dict[str,
                 step()
             match = match_bank(sub, contours(r), detection)
             # labelled against evaluation's ground truth (girdle types by their circle, balls by IoU only)
-            verdict = assess_against(truth(r), match.box.numpy(), sub.hand_q.numpy(), sub.hand_mask.numpy(),
+            verdict = assess_against(truth(r), match.box.cpu().numpy(), sub.hand_q.cpu().numpy(),
+                                     sub.hand_mask.cpu().numpy(),
                                      iou_threshold=assessment.iou_threshold,
                                      hoe_threshold_deg=assessment.hoe_threshold_deg)
-            score[ids, v] = match.score
+            score[ids, v] = match.score.cpu()
             label[ids, v] = label_verdicts(verdict)
     return ValidationMatches(score, label)
 

@@ -94,9 +94,9 @@ def seed_hypotheses(bank: ShapeModelBank, contours: ImageContours | PASImage, co
 
     The scales searched are ``config.scale_range`` x the models' training window diagonals (the camera sees
     the table from a known distance); without a range 8 to 400 pixels."""
-    dt = config.torch_dtype
+    dt, dev = config.torch_dtype, bank.device
     if seeds is not None:
-        sc, ss = (torch.as_tensor(x, dtype=dt) for x in seeds)
+        sc, ss = (torch.as_tensor(x, dtype=dt, device=dev) for x in seeds)
         return HoughHypotheses(sc, ss, torch.zeros_like(ss), torch.ones_like(ss), torch.ones_like(ss, dtype=torch.bool))
     if config.hypotheses == "window":
         return window_seeds(bank, contours, codebook, config)
@@ -111,24 +111,27 @@ def seed_hypotheses(bank: ShapeModelBank, contours: ImageContours | PASImage, co
     pas = contours.pas
     model = ModelPAS(_as(bank.part_pos, dt), _as(bank.part_scale, dt), bank.part_type, _as(bank.part_weight, dt),
                      bank.part_mask)
-    image = ImagePAS(torch.as_tensor(pas.location, dtype=dt), torch.as_tensor(pas.scale, dtype=dt),
-                     soft_assign(codebook, pas.descriptor).to(dt), torch.as_tensor(pas.strength, dtype=dt))
+    on = dict(dtype=dt, device=dev)
+    image = ImagePAS(torch.as_tensor(pas.location, **on), torch.as_tensor(pas.scale, **on),
+                     soft_assign(codebook, pas.descriptor).to(**on), torch.as_tensor(pas.strength, **on))
     return hough_hypotheses(model, image, grid, top_k=config.initial_matches)
 
 
 def seed_scenes(contours: ImageContours | PASImage, hyp: HoughHypotheses, config: DetectionConfig) -> SeedScenes:
     """Step 2: per (model, seed) problem the image's edgel points inside the seed's box, at most
-    ``config.max_scene_points`` of them; an invalid seed, or a box with no point, keeps one (outlier) point."""
-    dt = config.torch_dtype
+    ``config.max_scene_points`` of them; an invalid seed, or a box with no point, keeps one (outlier) point.
+    The scenes are on the device of the hypotheses."""
+    dt, dev = config.torch_dtype, hyp.centre.device
     seg_pts, seg_ori = sample_segments(contours.segments.back, contours.segments.front, 4)
-    scene = torch.as_tensor(seg_pts.reshape(-1, 2), dtype=dt)
-    sori = torch.as_tensor(np.repeat(seg_ori, 4), dtype=dt)
+    scene = torch.as_tensor(seg_pts.reshape(-1, 2), dtype=dt, device=dev)
+    sori = torch.as_tensor(np.repeat(seg_ori, 4), dtype=dt, device=dev)
     centre, scale = hyp.centre.reshape(-1, 2), hyp.scale.reshape(-1)
     lo = centre - 0.5 * scale[:, None]
     inside = ((scene[None] >= lo[:, None]) & (scene[None] <= (lo + scale[:, None])[:, None])).all(-1)
     # One random order of the image's points, shared by every seed: a seed's scene does not depend on the
-    # other models or seeds in the batch.
-    rank = torch.rand(len(scene), generator=torch.Generator().manual_seed(0), dtype=dt) + inside.to(dt)
+    # other models or seeds in the batch (drawn on the CPU: the same order on every device).
+    order = torch.rand(len(scene), generator=torch.Generator().manual_seed(0), dtype=dt, device="cpu")
+    rank = order.to(dev) + inside.to(dt)
     sel = rank.topk(min(config.max_scene_points, len(scene)), dim=1).indices
     smask = inside.gather(1, sel) & hyp.valid.reshape(-1, 1)
     smask[:, 0] |= ~smask.any(1)
@@ -151,7 +154,7 @@ def _problem_set(bank: ShapeModelBank, hyp: HoughHypotheses, scenes: SeedScenes,
     M, H = hyp.scale.shape
     pts, pmask = _as(bank.points, dt), bank.point_mask
     centre, scale = hyp.centre.reshape(-1, 2).to(dt), hyp.scale.reshape(-1).to(dt)
-    model_of = torch.arange(M).repeat_interleave(H)
+    model_of = torch.arange(M, device=centre.device).repeat_interleave(H)
     placed_centre = centre + scale[:, None] * (pts[model_of] * pmask[model_of, :, None]).sum(1) / pmask[
         model_of].sum(1, keepdim=True)
     dm, db = deformation_at_scale(_as(bank.deformation_mean, dt)[model_of], _as(bank.deformation_basis, dt)[model_of],
@@ -164,7 +167,7 @@ def _anneal_rows(bank: ShapeModelBank, sets: list[_ProblemSet], rows: Tensor, co
     """TPS-RPM on problems ``rows`` of every set, set after set in one batch (two sets: a stereo pair's left
     and right problems, annealed together by Algorithm 8). A row valid in every set is annealed; the others
     keep the seed's placement with score -inf."""
-    dt = config.torch_dtype
+    dt, dev = config.torch_dtype, bank.device
     pts, ori, pmask = _as(bank.points, dt), _as(bank.orientation, dt), bank.point_mask
     K = pts.shape[1]
     w = pmask.unsqueeze(-1).to(dt)
@@ -173,12 +176,13 @@ def _anneal_rows(bank: ShapeModelBank, sets: list[_ProblemSet], rows: Tensor, co
     n_sets, B = len(sets), len(rows)
     m_rows = sets[0].model_of[rows]
     v0 = torch.cat([p.scale[rows, None, None] * centred[m_rows] for p in sets])
-    ident = torch.eye(3, dtype=dt)[:, 1:].expand(n_sets * B, 3, 2)
+    ident = torch.eye(3, dtype=dt, device=dev)[:, 1:].expand(n_sets * B, 3, 2)
     width = sets[0].scenes.index.shape[1]
-    out = _Annealed(torch.full((n_sets * B,), -np.inf, dtype=dt), ident.clone(),
+    out = _Annealed(torch.full((n_sets * B,), -np.inf, dtype=dt, device=dev), ident.clone(),
                     torch.cat([(p.placed_centre[rows, None] + v) * w[m_rows]
                                for p, v in zip(sets, v0.split(B), strict=True)]),
-                    AnnealState(torch.zeros(n_sets * B, K, dtype=dt), torch.zeros(n_sets * B, width, dtype=dt), v0,
+                    AnnealState(torch.zeros(n_sets * B, K, dtype=dt, device=dev),
+                                torch.zeros(n_sets * B, width, dtype=dt, device=dev), v0,
                                 ident.clone(), torch.zeros_like(v0)))
     valid = torch.stack([p.valid[rows] for p in sets]).all(0)
     live = torch.nonzero(valid).squeeze(1)
@@ -238,7 +242,7 @@ def anneal_seeds(bank: ShapeModelBank, hyp: HoughHypotheses | list[HoughHypothes
     dt = config.torch_dtype
     sets = [_problem_set(bank, h, sc, dt) for h, sc in zip(hyps, scenes, strict=True)]
     M, H = hyps[0].scale.shape
-    kept = torch.arange(M * H).view(M, H)
+    kept = torch.arange(M * H, device=bank.device).view(M, H)
     n_temp = len(TPSRPMConfig(**config.annealing()).temperatures)
     k = round(config.prune_after * n_temp)
     if config.keep_seeds < H and 0 < k < n_temp:
@@ -267,11 +271,11 @@ def region_boxes(bank: ShapeModelBank, hyp: HoughHypotheses, res: _Annealed, kep
     dt = config.torch_dtype
     M, H = hyp.scale.shape
     centre, scale = hyp.centre.reshape(-1, 2), hyp.scale.reshape(-1)
-    model_of = torch.arange(M).repeat_interleave(H)
+    model_of = torch.arange(M, device=kept.device).repeat_interleave(H)
     score = res.score.view(M, kept.shape[1])
     j = (score if rank is None else rank.view(M, kept.shape[1])).argmax(1)
     b = kept.gather(1, j[:, None]).squeeze(1)  # the best problem of each model
-    rb = torch.arange(M) * kept.shape[1] + j  # ... its row in ``res``
+    rb = torch.arange(M, device=kept.device) * kept.shape[1] + j  # ... its row in ``res``
     region = bank.region.to(dt)[model_of]  # (M·H, 4)
     seed_mid = centre + scale[:, None] * (region[:, :2] + region[:, 2:]) / 2  # (M·H, 2) pixels
     seed_half = scale[:, None] * (region[:, 2:] - region[:, :2]) / 2
@@ -290,10 +294,9 @@ def region_boxes(bank: ShapeModelBank, hyp: HoughHypotheses, res: _Annealed, kep
 
 
 def _no_match(bank: ShapeModelBank, dtype: torch.dtype) -> BankMatch:
-    M, f64 = len(bank), torch.float64
-    return BankMatch(torch.full((M,), -np.inf, dtype=f64), torch.zeros(M, 4, dtype=f64),
-                     bank.points.to(dtype).to(f64),
-                     torch.zeros(M, 2, dtype=f64), torch.ones(M, dtype=f64), torch.full((M, 0, 4), np.nan, dtype=f64))
+    M, on = len(bank), dict(dtype=torch.float64, device=bank.device)
+    return BankMatch(torch.full((M,), -np.inf, **on), torch.zeros(M, 4, **on), bank.points.to(dtype).to(**on),
+                     torch.zeros(M, 2, **on), torch.ones(M, **on), torch.full((M, 0, 4), np.nan, **on))
 
 
 def _checked_codebook(bank: ShapeModelBank, codebook: PASCodebook | None, caller: str) -> PASCodebook:
@@ -376,7 +379,7 @@ def stereo_pairs(left: HoughHypotheses, right: HoughHypotheses, k: int, sigma: f
 
 
 def _half(res: _Annealed, i: int, B: int) -> _Annealed:
-    rows = torch.arange(i * B, (i + 1) * B)
+    rows = torch.arange(i * B, (i + 1) * B, device=res.score.device)
     return _Annealed(res.score[rows], res.affine[rows], res.warped[rows], res.state.select(rows))
 
 
@@ -404,7 +407,7 @@ def match_bank_stereo(bank: ShapeModelBank, left: ImageContours | PASImage, righ
     M = len(bank)
     if any(len(c.segments.back) == 0 or len(c.pas) == 0 for c in (left, right)):
         none = _no_match(bank, config.torch_dtype)
-        return StereoBankMatch(none, none, torch.zeros(M, dtype=torch.float64), none.score.clone())
+        return StereoBankMatch(none, none, torch.zeros_like(none.score), none.score.clone())
     hl, hr = (seed_hypotheses(bank, c, codebook, config) for c in (left, right))
     pl, pr = stereo_pairs(hl, hr, config.initial_matches, pair_sigma, disparity)
     res, kept = anneal_seeds(bank, [pl, pr], [seed_scenes(left, pl, config), seed_scenes(right, pr, config)], config,

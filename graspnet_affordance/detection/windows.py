@@ -102,12 +102,15 @@ class WindowClassifiers:
                    tuple(int(g) for g in state["grid"]), int(state["degree"]), float(state["coef0"]))
 
 
-def _weights(contours, codebook: PASCodebook, dtype: torch.dtype) -> tuple[Tensor, Tensor]:
+def _weights(contours, codebook: PASCodebook, dtype: torch.dtype, device: torch.device | None = None
+             ) -> tuple[Tensor, Tensor]:
+    """An image's PAS locations (N, 2) and soft type weights (N, T), on ``device`` (default the codebook's)."""
     pas = contours.pas
-    loc = torch.as_tensor(np.asarray(pas.location, float).reshape(-1, 2), dtype=dtype)
+    device = codebook.types.device if device is None else device
+    loc = torch.as_tensor(np.asarray(pas.location, float).reshape(-1, 2), dtype=dtype, device=device)
     if not len(loc):
-        return loc, torch.zeros(0, len(codebook.types), dtype=dtype)
-    return loc, soft_assign(codebook, pas.descriptor).to(dtype)
+        return loc, torch.zeros(0, len(codebook.types), dtype=dtype, device=device)
+    return loc, soft_assign(codebook, pas.descriptor).to(dtype=dtype, device=device)
 
 
 def _features(contours, codebook: PASCodebook, windows: np.ndarray, grid: tuple[int, int], label: int
@@ -234,19 +237,20 @@ def window_seeds(bank, contours, codebook: PASCodebook, config: DetectionConfig,
     if clf is None:
         raise ValueError("hypotheses=window: the bank has no window classifiers (learn it with "
                          "visual_learning.detection.hypotheses=window)")
-    dt = config.torch_dtype
+    dt, dev = config.torch_dtype, bank.device
     h, w = contours.shape
     M, H = len(bank), config.initial_matches
-    loc, wt = _weights(contours, codebook, dt)
+    loc, wt = _weights(contours, codebook, dt, dev)
     if not len(loc):
-        z = torch.zeros(M, H, dtype=dt)
-        return HoughHypotheses(torch.zeros(M, H, 2, dtype=dt), torch.ones(M, H, dtype=dt), z, z.clone(),
-                               torch.zeros(M, H, dtype=torch.bool))
+        z = torch.zeros(M, H, dtype=dt, device=dev)
+        return HoughHypotheses(torch.zeros(M, H, 2, dtype=dt, device=dev), torch.ones(M, H, dtype=dt, device=dev), z,
+                               z.clone(), torch.zeros(M, H, dtype=torch.bool, device=dev))
     table = integral_histogram(loc, wt, (w, h))
     extent = torch.cat([loc.amin(0), loc.amax(0)])
-    windows, scale, valid = scan_grid(extent, clf.size.to(dt), config.window_scales.to(dt), config.window_step, (w, h))
+    windows, scale, valid = scan_grid(extent, clf.size.to(dt), config.window_scales.to(dtype=dt, device=dev),
+                                      config.window_step, (w, h))
     D = clf.support.shape[-1]
-    score = torch.empty(windows.shape[:2], dtype=dt)
+    score = torch.empty(windows.shape[:2], dtype=dt, device=dev)
     n_support = (clf.dual != 0).sum(1)
     for group in _buckets(n_support):  # a few groups of similar support size, not one per model
         V = int(n_support[group].max())  # support vectors come first in each row (train_window_classifiers, take)

@@ -109,7 +109,7 @@ def evaluate_view(proposer, d, gt, r: int, rng, draws: int, disparity, assessmen
     seconds = time.perf_counter() - started
     hyps = [h for h in hyps if h.box_right is not None]
     # t* as the proposer compares it: in the matching's dtype
-    t_star = proposer.bank.threshold.to(proposer.detection.torch_dtype).double().numpy()
+    t_star = proposer.bank.threshold.to(proposer.detection.torch_dtype).double().cpu().numpy()
     kept = np.array([h.left_score > t_star[h.model] for h in hyps], bool)
     rec = {"row": r, "sample_id": str(d.sample_id[r]), "category": cat, "group": group,
            "hypotheses": int(kept.sum()), "seconds": round(seconds, 4), **view_direction(d, r)}
@@ -217,8 +217,8 @@ def run_evaluate(ctx: RunContext) -> dict:
         run_visual_learning(ctx)
     d = ctx.dataset()
     split = object_split(d, int(ctx.cfg.data.get("test_object", 0)))
-    proposer = GraspProposer.from_run(ctx.stage_dir(VL).parent, camera=d.camera,
-                                      config=proposer_config)
+    proposer = GraspProposer.from_run(ctx.stage_dir(VL).parent, camera=d.camera, config=proposer_config,
+                                      device=ctx.device)
     # The grasp types the bank was learned with (older banks: the data set's labels).
     mode = load_json(ctx.stage_dir(VL) / "bank.json", VL).get("grasp_types", "labels")
     groups, _ = grasp_groups(ctx, d, mode)

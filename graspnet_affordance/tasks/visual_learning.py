@@ -252,7 +252,7 @@ def filter_bank(ctx: RunContext, dm, views: ViewSource, bank: ShapeModelBank, va
             [: s.filtering.max_validation_images] for cat in bank.categories}
     bar = progress(None, "visual_learning: validation images", bool(ctx.cfg.get("progress", True)),
                    total=sum(len(v) for v in rows.values()))
-    matches = validation_matches(bank, keep1, rows, lambda r: views.contours("img_obj_left", r),
+    matches = validation_matches(bank.to(ctx.device), keep1, rows, lambda r: views.contours("img_obj_left", r),
                                  lambda r: dm.ground_truth(test_index[r]), s.detection, s.assessment,
                                  step=lambda: bar.update(1))
     bar.close()

@@ -350,7 +350,7 @@ def pas_distance(
     Returns:
         (..., Na, Nb) dissimilarities >= 0, in the dtype and on the device of ``a``.
     """
-    a = torch.as_tensor(a)
+    a = a if isinstance(a, Tensor) else torch.as_tensor(a)
     b = torch.as_tensor(b, dtype=a.dtype, device=a.device)
     if a.shape[-1] != 6 or b.shape[-1] != 6 or a.dim() < 2 or b.dim() < 2:
         raise ValueError(f"descriptors: expected (..., N, 6), got a {tuple(a.shape)}, b {tuple(b.shape)}")

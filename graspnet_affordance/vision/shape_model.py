@@ -409,9 +409,9 @@ def deformation_at_scale(mean: Tensor, basis: Tensor, scale: Tensor) -> tuple[Te
     Args:
         mean: (P,) or (B, P); basis: (P, q) or (B, P, q); scale: (B,). Returns (B, P), (B, P, q).
     """
-    s = torch.as_tensor(scale, dtype=mean.dtype).reshape(-1)
+    s = torch.as_tensor(scale, dtype=mean.dtype, device=mean.device).reshape(-1)
     B = s.shape[0]
-    factor = torch.ones(B, mean.shape[-1], dtype=mean.dtype)
+    factor = torch.ones(B, mean.shape[-1], dtype=mean.dtype, device=mean.device)
     factor[:, 6:] = 1.0 / s[:, None]
     mean = mean.expand(B, -1) * factor
     basis = basis.expand(B, *basis.shape[-2:]) * factor[..., None]
