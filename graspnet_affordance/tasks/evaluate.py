@@ -23,7 +23,7 @@ import io
 import os
 import time
 from collections.abc import Callable
-from dataclasses import asdict
+from dataclasses import asdict, replace
 
 import numpy as np
 import pytorch_lightning as pl
@@ -94,7 +94,10 @@ def evaluate_view(proposer, d, gt, r: int, rng, draws: int, disparity, assessmen
     the hypotheses of the models whose score passes their t* (the seed's evaluation), ``all`` also matches and
     records, assessed, those below it (``_matches``: every hypothesis with its scores, t*, kept flag and
     verdict), so that curves over a uniform threshold come from the records alone; the Top N of both are the
-    same (a model's match does not depend on which other models are matched)."""
+    same (a model's match does not depend on which other models are matched). With a proposer of every learned
+    model (``GraspProposer(only_kept=False)``) the Top N still ranks only the models that passed both filters;
+    ``_matches`` records the others too, with each model's kappa and ``model_kept``. Each record's ``location``
+    is Algorithm 9 without the hand orientation (the boxes alone)."""
     img = {s: read_view(d, f"img_obj_{s}", r) for s in ("left", "right")}
     bg = {s: read_view(d, f"img_bg_{s}", r) if background else None for s in ("left", "right")}
     cat = str(d.category[r])
@@ -110,7 +113,8 @@ def evaluate_view(proposer, d, gt, r: int, rng, draws: int, disparity, assessmen
     hyps = [h for h in hyps if h.box_right is not None]
     # t* as the proposer compares it: in the matching's dtype
     t_star = proposer.bank.threshold.to(proposer.detection.torch_dtype).double().cpu().numpy()
-    kept = np.array([h.left_score > t_star[h.model] for h in hyps], bool)
+    model_kept, kappa = proposer.bank.kept.cpu().numpy(), proposer.bank.kappa.double().cpu().numpy()
+    kept = np.array([h.left_score > t_star[h.model] and model_kept[h.model] for h in hyps], bool)
     rec = {"row": r, "sample_id": str(d.sample_id[r]), "category": cat, "group": group,
            "hypotheses": int(kept.sum()), "seconds": round(seconds, 4), **view_direction(d, r)}
     if not hyps:
@@ -119,10 +123,13 @@ def evaluate_view(proposer, d, gt, r: int, rng, draws: int, disparity, assessmen
     q_est = proposer.hand_q[[h.model for h in hyps]].numpy()
     q_mask = proposer.hand_mask[[h.model for h in hyps]].numpy()
     verdicts = stereo_verdicts(boxes, q_est, q_mask, gt, assessment)
+    # the boxes alone: any hand orientation within tolerance (no quaternion is more than 180 degrees off)
+    location = stereo_verdicts(boxes, q_est, q_mask, gt, replace(assessment, hoe_threshold_deg=360.0))
     rec["_matches"] = [{"row": r, "rank": k, "model": h.model, "model_group": h.group, "left_score": h.left_score,
                         "right_score": h.right_score, "score": h.score, "threshold": float(t_star[h.model]),
-                        "kept": int(kp), "verdict": int(x)}
-                       for k, (h, kp, x) in enumerate(zip(hyps, kept, verdicts, strict=True))]
+                        "kept": int(kp), "verdict": int(x), "location": int(loc),
+                        "model_kept": int(model_kept[h.model]), "kappa": float(kappa[h.model])}
+                       for k, (h, kp, x, loc) in enumerate(zip(hyps, kept, verdicts, location, strict=True))]
     hyps, boxes, q_est, q_mask = [h for h, kp in zip(hyps, kept, strict=True) if kp], boxes[kept], q_est[kept], \
         q_mask[kept]
     if not hyps:
@@ -177,9 +184,9 @@ def category_metrics(per_image: list[dict]) -> dict:
     return out
 
 
-def evaluate_settings(cfg) -> tuple[AssessmentConfig, ProposerConfig, str, bool, str]:
-    """``assessment.*``, ``evaluate.proposer.*``, ``evaluate.match``, ``.background`` and ``.matches`` checked: a bad
-    one is a :class:`~graspnet_affordance.errors.UserError` naming the key."""
+def evaluate_settings(cfg) -> tuple[AssessmentConfig, ProposerConfig, str, bool, str, str]:
+    """``assessment.*``, ``evaluate.proposer.*``, ``evaluate.match``, ``.background``, ``.matches`` and ``.models``
+    checked: a bad one is a :class:`~graspnet_affordance.errors.UserError` naming the key."""
     opts = cfg.get("evaluate") or {}
     try:
         assessment = to_record(AssessmentConfig, cfg.get("assessment"))
@@ -200,7 +207,11 @@ def evaluate_settings(cfg) -> tuple[AssessmentConfig, ProposerConfig, str, bool,
     if matches not in ("kept", "all"):
         raise UserError(f"evaluate.matches: kept (the hypotheses above each model's t*) or all (also those below, "
                         f"for curves over a uniform threshold), got {matches!r}")
-    return assessment, proposer_config, match, background, matches
+    models = str(opts.get("models", "kept"))
+    if models not in ("kept", "all"):
+        raise UserError(f"evaluate.models: kept (the models that passed both filters) or all (every learned model "
+                        f"matched and recorded too, for curves over the kappa threshold), got {models!r}")
+    return assessment, proposer_config, match, background, matches, models
 
 
 def run_evaluate(ctx: RunContext) -> dict:
@@ -212,13 +223,13 @@ def run_evaluate(ctx: RunContext) -> dict:
 
     started = time.time()
     opts = ctx.cfg.get("evaluate") or {}
-    assessment, proposer_config, match, background, matches = evaluate_settings(ctx.cfg)
+    assessment, proposer_config, match, background, matches, models = evaluate_settings(ctx.cfg)
     if not ctx.is_done(VL):
         run_visual_learning(ctx)
     d = ctx.dataset()
     split = object_split(d, int(ctx.cfg.data.get("test_object", 0)))
     proposer = GraspProposer.from_run(ctx.stage_dir(VL).parent, camera=d.camera, config=proposer_config,
-                                      device=ctx.device)
+                                      device=ctx.device, only_kept=models == "kept")
     # The grasp types the bank was learned with (older banks: the data set's labels).
     mode = load_json(ctx.stage_dir(VL) / "bank.json", VL).get("grasp_types", "labels")
     groups, _ = grasp_groups(ctx, d, mode)
@@ -245,7 +256,8 @@ def run_evaluate(ctx: RunContext) -> dict:
         ctx.trainer().test(task, DataLoader(views, batch_size=None), verbose=False)
     per_image = task.records
     metrics = {"split": split, "settings": {"evaluate": {k: opts.get(k) for k in ("draws", "max_images", "match",
-                                                                                          "background", "matches")},
+                                                                                          "background", "matches",
+                                                                                          "models")},
                                             "assessment": asdict(assessment), "proposer": asdict(proposer.config),
                                             "hypotheses": proposer.detection.hypotheses},
                "images": len(per_image), "categories": category_metrics(per_image),
@@ -282,7 +294,7 @@ def _write(ctx: RunContext, metrics: dict, per_image: list[dict]) -> None:
 
 
 MATCH_FIELDS = ["row", "rank", "model", "model_group", "left_score", "right_score", "score", "threshold", "kept",
-                "verdict"]
+                "verdict", "location", "model_kept", "kappa"]
 
 
 def _csv_text(fields: list[str], rows: list[dict]) -> str:
