@@ -3,6 +3,7 @@
 import csv
 import json
 import math
+import time
 
 import numpy as np
 import pytest
@@ -210,6 +211,56 @@ def test_evaluate_on_a_tiny_imaged_set(tmp_path):
                                 np.array([int(m["verdict"]) for m in every]), len(rows), np.array([0.0]))
     top1 = metrics["categories"]["mug"]["top1"]
     assert (int(at_t_star["tp"][0]), int(at_t_star["fp"][0])) == (top1["tp"], top1["fp"])
+    # the boxes alone: correct whenever Algorithm 9 is (it adds the orientation test), never invalid otherwise
+    assert all(m["location"] == "0" for m in every if m["verdict"] == "0")
+    assert all((m["location"] == "2") == (m["verdict"] == "2") for m in every)
+    # evaluate.models=all: every learned model matched too. With the first model marked as not kept (the bank
+    # rewritten), the Top N and the kept models' records equal those of models=kept; every record carries its
+    # model's kappa and kept flag
+    from graspnet_affordance.detection import ShapeModelBank
+
+    bank = ShapeModelBank.load(tmp_path / "visual_learning" / "bank.pt")
+    assert len(bank) >= 2
+    kept = bank.kept.clone()
+    kept[0] = False
+    ctx_u = RunContext(cfg, tmp_path / "unkept")  # a finished visual-learning stage with that bank
+    (tmp_path / "unkept" / "visual_learning").mkdir(parents=True)
+    bank.with_filters(bank.kept_energy, bank.threshold, bank.kappa, kept).save(
+        tmp_path / "unkept" / "visual_learning" / "bank.pt")
+    shutil.copy(tmp_path / "visual_learning" / "bank.json", tmp_path / "unkept" / "visual_learning")
+    ctx_u.mark_done("visual_learning", {}, time.time())
+    ctx_u.close()
+    cfg.from_run = str(tmp_path / "unkept")
+    out = {}
+    for models in ("kept", "all"):
+        cfg.evaluate.models = models
+        ctx_m = RunContext(cfg, tmp_path / f"models_{models}")
+        run_evaluate(ctx_m)
+        ctx_m.close()
+        with open(tmp_path / f"models_{models}" / "evaluate" / "images.csv") as fh:
+            views = [{k: r[k] for k in same} for r in csv.DictReader(fh)]
+        with open(tmp_path / f"models_{models}" / "evaluate" / "matches.csv") as fh:
+            out[models] = views, list(csv.DictReader(fh))
+    assert out["all"][0] == out["kept"][0]
+    subset, everyone = out["kept"][1], out["all"][1]
+    assert len(everyone) > len(subset) and any(m["model"] == "0" for m in everyone)
+    kept_ids = torch.nonzero(kept).flatten().tolist()  # models=kept numbers its models among the kept ones
+    # scores: another batch of models rounds differently in every TPS-RPM iteration (float32, BLAS blocking by
+    # batch size), and the annealing amplifies it; 1e3 eps of float32 relative bounds that with room (seen: 7 eps)
+    scores = ("left_score", "right_score", "score")
+    strip = lambda m: {k: v for k, v in m.items() if k not in ("rank", "model", *scores)}  # noqa: E731
+    mine = [m for m in everyone if m["model_kept"] == "1"]
+    assert [strip(m) for m in mine] == [strip(m) for m in subset]
+    eps = float(torch.finfo(torch.float32).eps)
+    for a, b in zip(mine, subset, strict=True):
+        for k in scores:
+            assert float(a[k]) == pytest.approx(float(b[k]), rel=1e3 * eps, abs=1e3 * eps)
+    assert [kept_ids[int(m["model"])] for m in subset] == [int(m["model"]) for m in mine]
+    for m in everyone:
+        i = int(m["model"])
+        assert float(m["kappa"]) == pytest.approx(float(bank.kappa[i]), nan_ok=True)
+        assert (m["model_kept"] == "1") == bool(kept[i])
+        assert m["kept"] == "0" or (m["model_kept"] == "1" and float(m["left_score"]) > float(m["threshold"]))
     # the view's aspect: the camera seen from the object frame, recomputed with scipy
     from scipy.spatial.transform import Rotation
 
@@ -368,7 +419,7 @@ def test_evaluate_view_matches_within_the_category_or_against_all(monkeypatch):
 
     class Proposer:
         categories = ["mug"]
-        bank = SimpleNamespace(threshold=torch.zeros(3))
+        bank = SimpleNamespace(threshold=torch.zeros(3), kept=torch.ones(3, dtype=torch.bool), kappa=torch.ones(3))
         detection = SimpleNamespace(torch_dtype=torch.float32)
 
         def __len__(self):
