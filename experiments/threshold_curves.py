@@ -13,6 +13,15 @@ Per category, the curve's thresholds are the quantiles of its views' left scores
 panel marks the run's own result (each model's t*, the seed's evaluation) beside the curve. Aspect: the
 views binned by elevation (``--elevation-bins``), top-1 coverage and precision per bin at each model's t*.
 Writes ``coverage_precision.png``, ``aspect.png`` and ``threshold_curves.json`` into ``--out``.
+
+Runs recorded with ``evaluate.models=all`` (every learned model matched; matches.csv has each model's kappa)
+also give the curves as step II's kappa threshold varies, each model at its own t* (Figs. 8.71-8.80,
+``kappa_curves.png``). Runs whose matches.csv has the boxes-alone verdict (``location``) also give the aspect
+maps of Figs. 8.17-8.21 (``aspect_maps/<category>.png``): per grasp type, over the camera's azimuth and
+elevation seen from the object, the rate of coverage, the probability of a correct grasp location and of
+success (top 1, each model's t*), and of a correct location with one uniform threshold for every kept model
+(``--uniform-t``; default per category the lowest t* of its kept models), each smoothed over the views
+with a von Mises-Fisher kernel (``--kernel-deg``).
 """
 
 from __future__ import annotations
@@ -85,6 +94,161 @@ def _nearest(curve: dict, coverage: float) -> dict | None:
             "precision": float(curve["precision"][k])}
 
 
+def _arrays(mine: list[dict], keys: tuple[str, ...]) -> dict[str, np.ndarray]:
+    return {k: np.array([float(m[k]) for m in mine], float) for k in keys}
+
+
+def kappa_curves(views: list[dict], matches: list[dict], kappa_threshold: float | None) -> dict:
+    """Per category: top 1-3 coverage and precision when the models kept are those with kappa >= k (every model
+    at its own t*), for k over the category's models' kappas; and the point at the run's own threshold."""
+    out = {}
+    for cat in sorted({v["category"] for v in views}):
+        rows = {int(v["row"]) for v in views if v["category"] == cat}
+        mine = [m for m in matches if int(m["row"]) in rows]
+        a = _arrays(mine, ("row", "rank", "left_score", "threshold", "verdict", "kappa"))
+        margin = a["left_score"] - a["threshold"]  # > 0: above the model's t* (NaN t*: never)
+        kappas = np.unique(a["kappa"][np.isfinite(a["kappa"])])
+        grid = np.r_[kappas, [kappa_threshold]] if kappa_threshold is not None else kappas
+        grid = np.unique(grid)
+        res = {"views": len(rows), "kappa": grid.tolist()}
+        for n in TOPS:
+            pts = [threshold_curve(a["row"].astype(int), a["rank"].astype(int),
+                                   np.where(a["kappa"] >= k, margin, -np.inf), a["verdict"].astype(int), len(rows),
+                                   np.zeros(1), top=n) for k in grid]
+            res[f"top{n}"] = {key: [float(p[key][0]) for p in pts] for key in ("coverage", "precision", "tp", "fp")}
+        out[cat] = res
+    return out
+
+
+def _top1(matches: list[dict], rows: set[int], keep, column: str) -> dict[int, int]:
+    """Per view the ``column`` of its best-ranked hypothesis that ``keep(match)`` admits (views without one left
+    out)."""
+    best: dict[int, tuple[int, int]] = {}
+    for m in matches:
+        r = int(m["row"])
+        if r in rows and keep(m):
+            k = int(m["rank"])
+            if r not in best or k < best[r][0]:
+                best[r] = (k, int(m[column]))
+    return {r: v for r, (_, v) in best.items()}
+
+
+def _direction(elevation_deg: np.ndarray, azimuth_deg: np.ndarray) -> np.ndarray:
+    el, az = np.radians(elevation_deg), np.radians(azimuth_deg)
+    return np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], -1)
+
+
+def smoothed_map(elevation_deg: np.ndarray, azimuth_deg: np.ndarray, value: np.ndarray, kernel_deg: float,
+                 grid: tuple[int, int] = (36, 72)) -> tuple[np.ndarray, np.ndarray]:
+    """A per-view value (V,) smoothed over the sphere of view directions: at each cell of an (elevation,
+    azimuth) grid the von Mises-Fisher-weighted mean sum_i w_i y_i / sum_i w_i, w_i = exp(c (cos d_i - 1)),
+    c = 1 / kernel^2 (radians), d_i the angle to view i; and the cells' support sum_i w_i (views within about a
+    kernel width), where the mean is undefined the value is NaN."""
+    n_el, n_az = grid
+    el = np.linspace(-90, 90, n_el + 1)[:-1] + 90 / n_el
+    az = np.linspace(-180, 180, n_az + 1)[:-1] + 180 / n_az
+    cells = _direction(*np.meshgrid(el, az, indexing="ij"))  # (n_el, n_az, 3)
+    views = _direction(np.asarray(elevation_deg, float), np.asarray(azimuth_deg, float))  # (V, 3)
+    c = 1.0 / np.radians(kernel_deg) ** 2
+    w = np.exp(c * (cells @ views.T - 1.0))  # (n_el, n_az, V)
+    support = w.sum(-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = (w @ np.asarray(value, float)) / support
+    return np.where(support > 0.5, mean, np.nan), support
+
+
+def aspect_maps(views: list[dict], matches: list[dict], uniform_t: float | None, kernel_deg: float) -> dict:
+    """Per category and grasp type: its views' directions and per view whether its top 1 exists, has the right
+    location, is right (each model's t*), and has the right location with one uniform threshold."""
+    out = {}
+    kept_model = lambda m: m.get("model_kept", "1") == "1"  # noqa: E731  (models=kept runs: every model is)
+    for cat in sorted({v["category"] for v in views}):
+        vs = [v for v in views if v["category"] == cat and v.get("view_elevation_deg", "") != ""]
+        rows = {int(v["row"]) for v in vs}
+        mine = [m for m in matches if int(m["row"]) in rows]
+        t_stars = [float(m["threshold"]) for m in mine if kept_model(m) and math.isfinite(float(m["threshold"]))]
+        t_u = uniform_t if uniform_t is not None else (min(t_stars) if t_stars else math.inf)
+        at_t_star = _top1(mine, rows, lambda m: m["kept"] == "1", "location")
+        uniform = _top1(mine, rows, lambda m, t=t_u: kept_model(m) and float(m["left_score"]) > t, "location")
+        types = {}
+        for g in sorted({v["group"] for v in vs}):
+            gv = [v for v in vs if v["group"] == g]
+            rec = {"elevation_deg": [float(v["view_elevation_deg"]) for v in gv],
+                   "azimuth_deg": [float(v["view_azimuth_deg"]) for v in gv],
+                   "covered": [int(v["top1"] != "") for v in gv],
+                   "location": [int(at_t_star.get(int(v["row"]), -1) == 0) for v in gv],
+                   "success": [int(v["top1"] == "0") for v in gv],
+                   "location_uniform": [int(uniform.get(int(v["row"]), -1) == 0) for v in gv]}
+            rec["rates"] = {k: float(np.mean(rec[k])) for k in ("covered", "location", "success", "location_uniform")}
+            types[g] = rec
+        out[cat] = {"uniform_t": t_u, "kernel_deg": kernel_deg, "types": types}
+    return out
+
+
+def plot_aspect_maps(maps: dict, out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = (("covered", "rate of coverage (t*)"), ("location", "correct location (t*)"),
+              ("success", "success (t*)"), ("location_uniform", "correct location (uniform t)"))
+    (out / "aspect_maps").mkdir(parents=True, exist_ok=True)
+    for cat, m in maps.items():
+        types = m["types"]
+        fig, axes = plt.subplots(len(types), 4, figsize=(13, 2.3 * len(types) + 0.6), squeeze=False)
+        for row, (g, rec) in zip(axes, types.items(), strict=True):
+            for ax, (key, title) in zip(row, panels, strict=True):
+                mean, _ = smoothed_map(rec["elevation_deg"], rec["azimuth_deg"], rec[key], m["kernel_deg"])
+                im = ax.imshow(mean, origin="lower", extent=(-180, 180, -90, 90), vmin=0, vmax=1, cmap="viridis",
+                               aspect="auto")
+                ax.scatter(rec["azimuth_deg"], rec["elevation_deg"], c=rec[key], cmap="viridis", vmin=0, vmax=1,
+                           s=9, edgecolors="w", linewidths=0.4)
+                ax.set_title(f"{g}: {title} {rec['rates'][key]:.2f}", fontsize=8)
+                ax.set(xlim=(-180, 180), ylim=(-90, 90), xticks=(-180, -90, 0, 90, 180), yticks=(-90, 0, 90))
+                ax.tick_params(labelsize=7)
+            row[0].set_ylabel("elevation (deg)", fontsize=8)
+        for ax in axes[-1]:
+            ax.set_xlabel("azimuth seen from the object (deg)", fontsize=8)
+        fig.colorbar(im, ax=axes, shrink=0.6, label="probability (views: dots; grey: no view within a kernel)")
+        t_u = m["uniform_t"]
+        fig.suptitle(f"{cat}: top 1 by aspect (vMF kernel {m['kernel_deg']:g} deg; uniform t = {t_u:.3g})",
+                     fontsize=10)
+        _save(fig, out / "aspect_maps" / f"{cat}.png")
+        plt.close(fig)
+
+
+def plot_kappa(result: dict, kappa_threshold: float | None, out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cats = list(result)
+    cols = min(5, len(cats)) or 1
+    rows = math.ceil(len(cats) / cols) or 1
+    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 3.0 * rows), squeeze=False)
+    for ax, cat in zip(axes.flat, cats, strict=False):
+        r = result[cat]
+        for n in TOPS:
+            c = r[f"top{n}"]
+            ax.plot(c["coverage"], c["precision"], ".-", color=COLOURS[n], lw=1.2, ms=3, label=f"top {n}")
+            if kappa_threshold is not None and kappa_threshold in r["kappa"]:
+                k = r["kappa"].index(kappa_threshold)
+                ax.plot([c["coverage"][k]], [c["precision"][k]], "o", color=COLOURS[n], mec="k",
+                        label=f"top {n}, kappa_th = {kappa_threshold:g}")
+        ax.set(title=f"{cat} ({r['views']} views)", xlim=(0, 1.02), ylim=(0, 1.02), xlabel="rate of coverage",
+               ylabel="precision")
+        ax.grid(alpha=0.3)
+    for ax in list(axes.flat)[len(cats):]:
+        ax.axis("off")
+    axes.flat[0].legend(fontsize=7, loc="lower left")
+    fig.suptitle("Coverage against precision as step II's kappa threshold varies (each model at its own t*)")
+    fig.tight_layout()
+    _save(fig, out / "kappa_curves.png")
+    plt.close(fig)
+
+
 def by_aspect(views: list[dict], bins: int) -> dict:
     """Per category and elevation bin (degrees, -90..90): views, top-1 coverage and precision at t*."""
     edges = np.linspace(-90.0, 90.0, bins + 1)
@@ -149,6 +313,18 @@ def plot(result: dict, aspect: dict, out: Path) -> None:
     plt.close(fig)
 
 
+def _kappa_threshold(run: Path) -> float | None:
+    """Step II's kappa threshold of the run's bank (``visual_learning/bank.json``, here or along from_run)."""
+    from graspnet_affordance.proposer import run_chain
+
+    for r in run_chain(run):
+        path = r / "visual_learning" / "bank.json"
+        if path.is_file():
+            f = json.loads(path.read_text()).get("settings", {}).get("filtering", {})
+            return float(f["kappa_threshold"]) if "kappa_threshold" in f else None
+    return None
+
+
 def _finite(obj):
     """NaN and infinities as None (JSON has neither)."""
     if isinstance(obj, float):
@@ -173,16 +349,43 @@ def main(argv=None) -> None:
     ap.add_argument("--out", type=Path, default=None, help="where figures and numbers go (default <run>/curves)")
     ap.add_argument("--points", type=int, default=60, help="thresholds per category's curve")
     ap.add_argument("--elevation-bins", type=int, default=6)
+    ap.add_argument("--uniform-t", type=float, default=None,
+                    help="Fig. 8.21's threshold for every kept model (default per category its lowest t*)")
+    ap.add_argument("--kernel-deg", type=float, default=20.0, help="the aspect maps' smoothing kernel width")
     args = ap.parse_args(argv)
     views, matches = load(args.run)
     out = args.out or args.run / "curves"
     out.mkdir(parents=True, exist_ok=True)
     result, aspect = curves(views, matches, args.points), by_aspect(views, args.elevation_bins)
+    record = {"run": str(args.run), "curves": result, "aspect": aspect}
+    columns = set(matches[0]) if matches else set()
+    kth = _kappa_threshold(args.run)
+    if "kappa" in columns and any(m.get("model_kept") == "0" for m in matches):
+        record["kappa_curves"] = kappa_curves(views, matches, kth)
+    if "location" in columns:
+        record["aspect_maps"] = aspect_maps(views, matches, args.uniform_t, args.kernel_deg)
     fd, tmp = tempfile.mkstemp(dir=out, suffix=".json")
     with os.fdopen(fd, "w") as fh:
-        json.dump(_finite({"run": str(args.run), "curves": result, "aspect": aspect}), fh, indent=1)
+        json.dump(_finite(record), fh, indent=1)
     os.replace(tmp, out / "threshold_curves.json")
     plot(result, aspect, out)
+    if "kappa_curves" in record:
+        plot_kappa(record["kappa_curves"], kth, out)
+        for cat, r in record["kappa_curves"].items():
+            c = r["top1"]
+            best = int(np.nanargmax(np.where(np.asarray(c["tp"]) + np.asarray(c["fp"]) > 0, c["precision"], np.nan)))
+            own = r["kappa"].index(kth) if kth in r["kappa"] else None
+            print(f"{cat:16s} top 1 by kappa_th: at {kth:g} coverage {c['coverage'][own]:.2f} precision "
+                  f"{c['precision'][own]:.2f} | most precise at kappa_th {r['kappa'][best]:.2f}: coverage "
+                  f"{c['coverage'][best]:.2f} precision {c['precision'][best]:.2f}" if own is not None else cat)
+    if "aspect_maps" in record:
+        plot_aspect_maps(record["aspect_maps"], out)
+        for m in record["aspect_maps"].values():
+            for g, rec in m["types"].items():
+                r = rec["rates"]
+                print(f"{g:32s} {len(rec['covered']):3d} views: coverage {r['covered']:.2f}, correct location "
+                      f"{r['location']:.2f}, success {r['success']:.2f}; correct location at uniform t "
+                      f"{m['uniform_t']:.3g}: {r['location_uniform']:.2f}")
     for cat, r in result.items():
         own, same = r["top1"]["at_t_star"], r["top1"]["uniform_at_same_coverage"]
         print(f"{cat:16s} top 1, each model's t*: coverage {own['coverage']:.2f} precision {own['precision']:.2f} | "

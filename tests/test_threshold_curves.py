@@ -84,3 +84,76 @@ def test_a_run_that_recorded_only_the_kept_matches_is_refused(tmp_path):
     run = _run(tmp_path / "run", matches_mode="kept")
     with pytest.raises(SystemExit, match="evaluate.matches=all"):
         mod.main([str(run)])
+
+
+def _models_run(root: Path) -> Path:
+    """Recorded with evaluate.models=all: mug view 0 ranks a right match of an unkept model (kappa 0.05, score 0.9
+    above its t* 0.5) over a wrong match of a kept one (kappa 0.3, 0.8 > 0.6) and a right kept one (kappa 0.2,
+    0.45 below its t* 0.5); view 1 another kept model's match (kappa 0.2, 0.7 > 0.4) whose boxes are right but
+    orientation wrong (verdict 1, location 0); view 2 nothing. Step II's kappa threshold: 0.1."""
+    ev = root / "evaluate"
+    ev.mkdir(parents=True)
+    views = [(0, "1", 10.0, 0.0), (1, "1", 50.0, 90.0), (2, "", -30.0, 180.0)]  # top1 at t*: view 0's wrong match
+    _write(ev / "images.csv", VIEW_FIELDS + ["view_azimuth_deg"],
+           [{"row": r, "sample_id": f"s{r}", "category": "mug", "group": "mug/handle", "hypotheses": int(t != ""),
+             "top1": t, "top2": t, "top3": t, "view_elevation_deg": e, "view_azimuth_deg": a} for r, t, e, a in views])
+    m = [  # row, rank, model, score, t*, kept, verdict, location, model_kept, kappa
+        (0, 0, 5, 0.9, 0.5, 0, 0, 0, 0, 0.05), (0, 1, 1, 0.8, 0.6, 1, 1, 1, 1, 0.3),
+        (0, 2, 2, 0.45, 0.5, 0, 0, 0, 1, 0.2), (1, 0, 3, 0.7, 0.4, 1, 1, 0, 1, 0.2)]
+    fields = MATCH_FIELDS + ["location", "model_kept", "kappa"]
+    _write(ev / "matches.csv", fields, [dict(zip(fields, (r, k, mo, "mug/handle", s, s, s, t, kp, v, loc, mk, ka),
+                                                 strict=True)) for r, k, mo, s, t, kp, v, loc, mk, ka in m])
+    (ev / "metrics.json").write_text(json.dumps({"settings": {"evaluate": {"matches": "all", "models": "all"}}}))
+    (root / "visual_learning").mkdir()
+    (root / "visual_learning" / "bank.json").write_text(json.dumps({"settings": {"filtering": {"kappa_threshold":
+                                                                                               0.1}}}))
+    return root
+
+
+def test_kappa_curves_and_aspect_maps_from_hand_made_records(tmp_path):
+    mod = _module()
+    run = _models_run(tmp_path / "run")
+    mod.main([str(run), "--out", str(tmp_path / "out"), "--points", "5"])
+    res = json.loads((tmp_path / "out" / "threshold_curves.json").read_text())
+    k = res["kappa_curves"]["mug"]
+    assert k["kappa"] == [0.05, 0.1, 0.2, 0.3]  # the models' kappas and the run's threshold
+    top1 = list(zip(k["top1"]["tp"], k["top1"]["fp"], strict=True))
+    # kappa_th 0.05: the unkept model's right 0.9 leads view 0; view 1's right-boxed, wrong-hand match is wrong
+    # 0.1 and 0.2 (the run's own models): view 0's wrong 0.8, view 1's wrong 0.7; 0.3: view 0's wrong 0.8 alone
+    assert top1 == [(1, 1), (0, 2), (0, 2), (0, 1)]
+    assert k["top1"]["coverage"] == pytest.approx([2 / 3, 2 / 3, 2 / 3, 1 / 3])
+    # top 2 at 0.05: view 0 holds the right 0.9; below t* (0.45 < 0.5) the right kept match never counts
+    assert (k["top2"]["tp"][0], k["top2"]["fp"][0]) == (1, 1) and (k["top2"]["tp"][1], k["top2"]["fp"][1]) == (0, 2)
+    # the run's own point (kappa_th 0.1) is its images.csv: two views covered, none right
+    own = mod.detection_measures([1, 1, None])
+    assert (own["tp"], own["fp"]) == top1[1]
+    maps = res["aspect_maps"]["mug"]
+    # uniform t: the lowest t* of the kept models (0.4); kept models above it: view 0's 0.8 (wrong boxes) and
+    # 0.45 (right boxes, ranked second), view 1's 0.7 (right boxes)
+    assert maps["uniform_t"] == 0.4
+    h = maps["types"]["mug/handle"]
+    assert h["covered"] == [1, 1, 0] and h["success"] == [0, 0, 0]
+    assert h["location"] == [0, 1, 0] and h["location_uniform"] == [0, 1, 0]
+    assert h["rates"]["location"] == pytest.approx(1 / 3)
+    mod.main([str(run), "--out", str(tmp_path / "out2"), "--uniform-t", "0.85"])  # above every kept score
+    h2 = json.loads((tmp_path / "out2" / "threshold_curves.json").read_text())["aspect_maps"]["mug"]["types"]
+    assert h2["mug/handle"]["location_uniform"] == [0, 0, 0]
+    assert (tmp_path / "out" / "kappa_curves.png").stat().st_size > 0
+    assert (tmp_path / "out" / "aspect_maps" / "mug.png").stat().st_size > 0
+
+
+def test_the_smoothed_map_is_the_kernel_mean_and_undefined_far_from_every_view():
+    import numpy as np
+
+    mod = _module()
+    # two views on the equator, 90 degrees apart, values 1 and 0; a 20-degree kernel
+    mean, support = mod.smoothed_map(np.array([0.0, 0.0]), np.array([0.0, 90.0]), np.array([1.0, 0.0]), 20.0,
+                                     grid=(18, 36))
+    el = np.linspace(-90, 90, 19)[:-1] + 5
+    az = np.linspace(-180, 180, 37)[:-1] + 5
+    i, j = np.argmin(np.abs(el - 5)), np.argmin(np.abs(az - 5))  # the cell at (5, 5): next to the first view
+    d = [np.arccos(np.cos(np.radians(5)) * np.cos(np.radians(5 - a))) for a in (0.0, 90.0)]  # great-circle angles
+    w = np.exp((np.cos(d) - 1) / np.radians(20) ** 2)
+    assert mean[i, j] == pytest.approx(w[0] / w.sum(), rel=1e-9)
+    assert support[i, j] == pytest.approx(w.sum(), rel=1e-9)
+    assert np.isnan(mean[np.argmin(np.abs(el - 85)), 0])  # the pole, far from both views
