@@ -185,6 +185,21 @@ def test_evaluate_on_a_tiny_imaged_set(tmp_path):
     with open(tmp_path / "evaluate" / "images.csv") as fh:
         assert len(list(csv.DictReader(fh))) == metrics["images"] > 0
     assert "| mug |" in (tmp_path / "evaluate" / "report.md").read_text()
+    # the grasp types with a ground-truth box in each view and those whose box is the view's own region: at most
+    # its demonstrated type, where its region was found (else a neighbour's box, or none); the others synthesised
+    d = ctx.dataset()
+    have = [set(filter(None, r["gt_types"].split(";"))) for r in rows]
+    own = [set(filter(None, r["gt_own"].split(";"))) for r in rows]
+    assert all(o <= {r["group"]} and o <= h <= {"mug/handle", "mug/top"} for r, h, o in zip(rows, have, own,
+                                                                                             strict=True))
+    assert any(o for o in own) and any(h - o for h, o in zip(have, own, strict=True))
+    # own: the box the data set's grasp-region record gives for the view (grasp_regions.csv through format v1)
+    from graspnet_affordance.data.images import ImageDataModule
+
+    dmr = ImageDataModule(d)
+    dmr.setup()
+    for r, o in zip(rows, own, strict=True):
+        assert bool(o) == bool(np.isfinite(dmr.region_boxes[int(r["row"])]).all()), r
     assert json.loads((tmp_path / "evaluate" / "done.json").read_text())["images"] == metrics["images"]
     # evaluate.matches=all on the same bank (from_run): every model's match recorded, the same Top N and baselines
     cfg.from_run, cfg.evaluate.matches = str(tmp_path), "all"

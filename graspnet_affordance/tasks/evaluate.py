@@ -214,6 +214,20 @@ def evaluate_settings(cfg) -> tuple[AssessmentConfig, ProposerConfig, str, bool,
     return assessment, proposer_config, match, background, matches, models
 
 
+def box_sources(dm, k: int, row: int) -> dict:
+    """Where test view ``k``'s ground-truth boxes (data-set row ``row``) come from: ``gt_types`` the grasp types
+    with a box in both images (``;``-joined), ``gt_own`` those whose box is the view's own grasp region (its
+    demonstrated grasp, extracted from its images); the others are synthesised from an aspect neighbour
+    (seed §4.3; Fig. 8.60 compares the two)."""
+    box = np.asarray(dm.gt_boxes[k])  # (G, 2, 4)
+    has = np.isfinite(box).all(-1).all(-1)
+    own = np.asarray(dm.region_boxes[row], float)  # (2, 4), NaN where the view's region was not found
+    mine = has & np.isfinite(own).all() & (box == own[None]).all(-1).all(-1)
+    names = [str(v) for v in dm.vocabulary]
+    return {"gt_types": ";".join(v for v, h in zip(names, has, strict=True) if h),
+            "gt_own": ";".join(v for v, h in zip(names, mine, strict=True) if h)}
+
+
 def run_evaluate(ctx: RunContext) -> dict:
     """Assess the bank on the test object's images; returns the metrics (also in done.json)."""
     from graspnet_affordance.data.images import ImageDataModule
@@ -247,8 +261,9 @@ def run_evaluate(ctx: RunContext) -> dict:
     names = dm.vocabulary[dm.group_index]
 
     def view(r: int) -> dict:
-        return evaluate_view(proposer, d, dm.ground_truth(index[r]), r, rng, int(opts.get("draws", 20)), disparity,
-                             assessment, str(names[r]), match == "within", background, matches)
+        rec = evaluate_view(proposer, d, dm.ground_truth(index[r]), r, rng, int(opts.get("draws", 20)), disparity,
+                            assessment, str(names[r]), match == "within", background, matches)
+        return {**rec, **box_sources(dm, index[r], r)}
 
     views = test_views(d, dm, split, int(opts.get("max_images", 0)))
     task = EvaluationTask(view)
@@ -276,7 +291,7 @@ def _write(ctx: RunContext, metrics: dict, per_image: list[dict]) -> None:
 
     out = ctx.run_dir / STAGE
     fields = ["row", "sample_id", "category", "group", "hypotheses", "top1_group", *TOP, *BASELINES, "seconds",
-              "view_elevation_deg", "view_azimuth_deg"]
+              "view_elevation_deg", "view_azimuth_deg", "gt_types", "gt_own"]
     atomic_write_text(out / "images.csv", _csv_text(fields, per_image))
     atomic_write_text(out / "matches.csv", _csv_text(MATCH_FIELDS, [m for r in per_image
                                                                     for m in r.get("_matches", [])]))
