@@ -21,7 +21,9 @@ maps of Figs. 8.17-8.21 (``aspect_maps/<category>.png``): per grasp type, over t
 elevation seen from the object, the rate of coverage, the probability of a correct grasp location and of
 success (top 1, each model's t*), and of a correct location with one uniform threshold for every kept model
 (``--uniform-t``; default per category the lowest t* of its kept models), each smoothed over the views
-with a von Mises-Fisher kernel (``--kernel-deg``).
+with a von Mises-Fisher kernel (``--kernel-deg``). Runs whose images.csv has the views' ground-truth box
+sources (``gt_types``, ``gt_own``) also give Fig. 8.60 (``box_sources.png``): each grasp type's models on the
+views where its box is the view's own region against those where it is synthesised from a neighbour.
 """
 
 from __future__ import annotations
@@ -249,6 +251,73 @@ def plot_kappa(result: dict, kappa_threshold: float | None, out: Path) -> None:
     plt.close(fig)
 
 
+def box_sources(views: list[dict], matches: list[dict]) -> dict:
+    """Fig. 8.60: each grasp type's models (top 1 among their kept hypotheses) on the views where that type's
+    ground-truth box is the view's own region (``own``) and where it is synthesised from a neighbour
+    (``synthesised``): views, coverage, TP, FP, precision; pooled over the types, with two-sided Fisher exact
+    tests of equal coverage and equal precision."""
+    from scipy.stats import fisher_exact
+
+    best: dict[tuple[int, str], tuple[int, int]] = {}  # (view, model group) -> (rank, verdict) of its top 1
+    for m in matches:
+        if m["kept"] == "1":
+            key, k = (int(m["row"]), m["model_group"]), int(m["rank"])
+            if key not in best or k < best[key][0]:
+                best[key] = (k, int(m["verdict"]))
+    groups = sorted({m["model_group"] for m in matches})
+    out: dict = {"types": {}, "pooled": {}}
+    total = {src: [0, 0, 0] for src in ("own", "synthesised")}  # views, tp, fp
+    for g in groups:
+        rec = {}
+        for src in ("own", "synthesised"):
+            rows = [int(v["row"]) for v in views if g in v["gt_types"].split(";")
+                    and (g in v["gt_own"].split(";")) == (src == "own")]
+            verdicts = [best[(r, g)][1] for r in rows if (r, g) in best]
+            tp = sum(1 for x in verdicts if x == 0)
+            fp = len(verdicts) - tp
+            rec[src] = {"views": len(rows), "tp": tp, "fp": fp,
+                        "coverage": len(verdicts) / len(rows) if rows else math.nan,
+                        "precision": tp / len(verdicts) if verdicts else math.nan}
+            for i, x in enumerate((len(rows), tp, fp)):
+                total[src][i] += x
+        out["types"][g] = rec
+    for src, (n, tp, fp) in total.items():
+        out["pooled"][src] = {"views": n, "tp": tp, "fp": fp, "coverage": (tp + fp) / n if n else math.nan,
+                              "precision": tp / (tp + fp) if tp + fp else math.nan}
+    o, y = total["own"], total["synthesised"]
+    out["pooled"]["p_coverage"] = float(fisher_exact([[o[1] + o[2], o[0] - o[1] - o[2]],
+                                                      [y[1] + y[2], y[0] - y[1] - y[2]]])[1]) if o[0] and y[0] \
+        else math.nan
+    out["pooled"]["p_precision"] = float(fisher_exact([[o[1], o[2]], [y[1], y[2]]])[1]) \
+        if o[1] + o[2] and y[1] + y[2] else math.nan
+    return out
+
+
+def plot_box_sources(result: dict, out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = [g for g, r in result["types"].items() if r["own"]["views"] and r["synthesised"]["views"]]
+    x = np.arange(len(names) + 1)
+    fig, axes = plt.subplots(2, 1, figsize=(max(7.0, 0.55 * len(x) + 2), 6.4), sharex=True)
+    for ax, key in zip(axes, ("coverage", "precision"), strict=True):
+        for k, (src, colour) in enumerate((("own", "tab:blue"), ("synthesised", "tab:orange"))):
+            vals = [result["types"][g][src][key] for g in names] + [result["pooled"][src][key]]
+            ax.bar(x + (k - 0.5) * 0.38, np.nan_to_num(vals), 0.38, color=colour,
+                   label=f"views with the type's {'own' if src == 'own' else 'synthesised'} box")
+        p = result["pooled"][f"p_{key}"]
+        ax.set(ylabel=f"{key} (top 1)", ylim=(0, 1.05), title=f"pooled: Fisher exact p = {p:.2g}")
+        ax.grid(axis="y", alpha=0.3)
+    axes[0].legend(fontsize=7)
+    axes[1].set_xticks(x, names + ["pooled"], rotation=60, ha="right", fontsize=7)
+    fig.suptitle("Each grasp type's models on views whose ground-truth box is their own region or synthesised")
+    fig.tight_layout()
+    _save(fig, out / "box_sources.png")
+    plt.close(fig)
+
+
 def by_aspect(views: list[dict], bins: int) -> dict:
     """Per category and elevation bin (degrees, -90..90): views, top-1 coverage and precision at t*."""
     edges = np.linspace(-90.0, 90.0, bins + 1)
@@ -364,6 +433,8 @@ def main(argv=None) -> None:
         record["kappa_curves"] = kappa_curves(views, matches, kth)
     if "location" in columns:
         record["aspect_maps"] = aspect_maps(views, matches, args.uniform_t, args.kernel_deg)
+    if views and "gt_own" in views[0]:
+        record["box_sources"] = box_sources(views, matches)
     fd, tmp = tempfile.mkstemp(dir=out, suffix=".json")
     with os.fdopen(fd, "w") as fh:
         json.dump(_finite(record), fh, indent=1)
@@ -378,6 +449,15 @@ def main(argv=None) -> None:
             print(f"{cat:16s} top 1 by kappa_th: at {kth:g} coverage {c['coverage'][own]:.2f} precision "
                   f"{c['precision'][own]:.2f} | most precise at kappa_th {r['kappa'][best]:.2f}: coverage "
                   f"{c['coverage'][best]:.2f} precision {c['precision'][best]:.2f}" if own is not None else cat)
+    if "box_sources" in record:
+        plot_box_sources(record["box_sources"], out)
+        p = record["box_sources"]["pooled"]
+        for src in ("own", "synthesised"):
+            r = p[src]
+            print(f"top 1 on views with the type's {src} box: {r['views']} views, coverage {r['coverage']:.2f}, "
+                  f"precision {r['precision']:.2f} ({r['tp']} of {r['tp'] + r['fp']})")
+        print(f"Fisher exact, own against synthesised: coverage p = {p['p_coverage']:.3g}, precision p = "
+              f"{p['p_precision']:.3g}")
     if "aspect_maps" in record:
         plot_aspect_maps(record["aspect_maps"], out)
         for m in record["aspect_maps"].values():

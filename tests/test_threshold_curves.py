@@ -93,10 +93,13 @@ def _models_run(root: Path) -> Path:
     orientation wrong (verdict 1, location 0); view 2 nothing. Step II's kappa threshold: 0.1."""
     ev = root / "evaluate"
     ev.mkdir(parents=True)
-    views = [(0, "1", 10.0, 0.0), (1, "1", 50.0, 90.0), (2, "", -30.0, 180.0)]  # top1 at t*: view 0's wrong match
-    _write(ev / "images.csv", VIEW_FIELDS + ["view_azimuth_deg"],
+    # top 1 at t*, elevation, azimuth, grasp types with a box, those whose box is the view's own region
+    views = [(0, "1", 10.0, 0.0, "mug/handle", "mug/handle"), (1, "1", 50.0, 90.0, "mug/handle;mug/top", "mug/top"),
+             (2, "", -30.0, 180.0, "mug/handle", "")]
+    _write(ev / "images.csv", VIEW_FIELDS + ["view_azimuth_deg", "gt_types", "gt_own"],
            [{"row": r, "sample_id": f"s{r}", "category": "mug", "group": "mug/handle", "hypotheses": int(t != ""),
-             "top1": t, "top2": t, "top3": t, "view_elevation_deg": e, "view_azimuth_deg": a} for r, t, e, a in views])
+             "top1": t, "top2": t, "top3": t, "view_elevation_deg": e, "view_azimuth_deg": a, "gt_types": g,
+             "gt_own": o} for r, t, e, a, g, o in views])
     m = [  # row, rank, model, score, t*, kept, verdict, location, model_kept, kappa
         (0, 0, 5, 0.9, 0.5, 0, 0, 0, 0, 0.05), (0, 1, 1, 0.8, 0.6, 1, 1, 1, 1, 0.3),
         (0, 2, 2, 0.45, 0.5, 0, 0, 0, 1, 0.2), (1, 0, 3, 0.7, 0.4, 1, 1, 0, 1, 0.2)]
@@ -138,6 +141,15 @@ def test_kappa_curves_and_aspect_maps_from_hand_made_records(tmp_path):
     mod.main([str(run), "--out", str(tmp_path / "out2"), "--uniform-t", "0.85"])  # above every kept score
     h2 = json.loads((tmp_path / "out2" / "threshold_curves.json").read_text())["aspect_maps"]["mug"]["types"]
     assert h2["mug/handle"]["location_uniform"] == [0, 0, 0]
+    # Fig. 8.60: the handle models' top 1 (kept hypotheses) on view 0 (its own handle box: the wrong 0.8) against
+    # views 1 and 2 (handle boxes synthesised: view 1's wrong 0.7; view 2 no match)
+    box = res["box_sources"]["types"]["mug/handle"]
+    assert box["own"] == {"views": 1, "tp": 0, "fp": 1, "coverage": 1.0, "precision": 0.0}
+    assert box["synthesised"] == {"views": 2, "tp": 0, "fp": 1, "coverage": 0.5, "precision": 0.0}
+    from scipy.stats import fisher_exact
+
+    assert res["box_sources"]["pooled"]["p_coverage"] == pytest.approx(fisher_exact([[1, 0], [1, 1]])[1])
+    assert (tmp_path / "out" / "box_sources.png").stat().st_size > 0
     assert (tmp_path / "out" / "kappa_curves.png").stat().st_size > 0
     assert (tmp_path / "out" / "aspect_maps" / "mug.png").stat().st_size > 0
 
