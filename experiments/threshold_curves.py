@@ -63,11 +63,12 @@ def load(run: Path) -> tuple[list[dict], list[dict]]:
 
 
 def curves(views: list[dict], matches: list[dict], points: int) -> dict:
-    """Per category: the uniform-threshold curve and the run's result at each model's t*."""
+    """Per category: the uniform-threshold curve of the kept models and the run's result at each model's t*."""
     out = {}
     for cat in sorted({v["category"] for v in views}):
         rows = {int(v["row"]) for v in views if v["category"] == cat}
-        mine = [m for m in matches if int(m["row"]) in rows]
+        # the kept models (a models=all run records the others too: not part of the seed's uniform-t curve)
+        mine = [m for m in matches if int(m["row"]) in rows and m.get("model_kept", "1") == "1"]
         arr = {k: np.array([float(m[k]) for m in mine]) for k in ("row", "rank", "left_score", "threshold",
                                                                   "verdict")}
         scores = arr["left_score"][np.isfinite(arr["left_score"])]
@@ -196,26 +197,30 @@ def plot_aspect_maps(maps: dict, out: Path) -> None:
     panels = (("covered", "rate of coverage (t*)"), ("location", "correct location (t*)"),
               ("success", "success (t*)"), ("location_uniform", "correct location (uniform t)"))
     (out / "aspect_maps").mkdir(parents=True, exist_ok=True)
+    cmap = matplotlib.colormaps["viridis"].with_extremes(bad="0.85")
     for cat, m in maps.items():
         types = m["types"]
-        fig, axes = plt.subplots(len(types), 4, figsize=(13, 2.3 * len(types) + 0.6), squeeze=False)
+        fig, axes = plt.subplots(len(types), 4, figsize=(13, 2.2 * len(types) + 0.9), squeeze=False,
+                                 layout="constrained")
         for row, (g, rec) in zip(axes, types.items(), strict=True):
-            for ax, (key, title) in zip(row, panels, strict=True):
+            for ax, (key, _) in zip(row, panels, strict=True):
                 mean, _ = smoothed_map(rec["elevation_deg"], rec["azimuth_deg"], rec[key], m["kernel_deg"])
-                im = ax.imshow(mean, origin="lower", extent=(-180, 180, -90, 90), vmin=0, vmax=1, cmap="viridis",
+                im = ax.imshow(mean, origin="lower", extent=(-180, 180, -90, 90), vmin=0, vmax=1, cmap=cmap,
                                aspect="auto")
-                ax.scatter(rec["azimuth_deg"], rec["elevation_deg"], c=rec[key], cmap="viridis", vmin=0, vmax=1,
-                           s=9, edgecolors="w", linewidths=0.4)
-                ax.set_title(f"{g}: {title} {rec['rates'][key]:.2f}", fontsize=8)
+                ax.scatter(rec["azimuth_deg"], rec["elevation_deg"], c=rec[key], cmap=cmap, vmin=0, vmax=1,
+                           s=12, edgecolors="r", linewidths=0.6)
+                ax.text(0.02, 0.04, f"{rec['rates'][key]:.2f} over {len(rec[key])} views", transform=ax.transAxes,
+                        fontsize=7, color="k", bbox={"fc": "w", "alpha": 0.7, "lw": 0, "pad": 1})
                 ax.set(xlim=(-180, 180), ylim=(-90, 90), xticks=(-180, -90, 0, 90, 180), yticks=(-90, 0, 90))
                 ax.tick_params(labelsize=7)
-            row[0].set_ylabel("elevation (deg)", fontsize=8)
+            row[0].set_ylabel(f"{g.partition('/')[2]}\nelevation (deg)", fontsize=8)
+        for ax, (_, title) in zip(axes[0], panels, strict=True):
+            ax.set_title(title, fontsize=9)
         for ax in axes[-1]:
             ax.set_xlabel("azimuth seen from the object (deg)", fontsize=8)
-        fig.colorbar(im, ax=axes, shrink=0.6, label="probability (views: dots; grey: no view within a kernel)")
-        t_u = m["uniform_t"]
-        fig.suptitle(f"{cat}: top 1 by aspect (vMF kernel {m['kernel_deg']:g} deg; uniform t = {t_u:.3g})",
-                     fontsize=10)
+        fig.colorbar(im, ax=axes, shrink=0.6, label="probability (dots: the views; grey: no view near)")
+        fig.suptitle(f"{cat}: top 1 by aspect (vMF kernel {m['kernel_deg']:g} deg; uniform t = "
+                     f"{m['uniform_t']:.3g}, the lowest t* of the kept models)", fontsize=10)
         _save(fig, out / "aspect_maps" / f"{cat}.png")
         plt.close(fig)
 
