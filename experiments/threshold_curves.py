@@ -323,6 +323,47 @@ def plot_box_sources(result: dict, out: Path) -> None:
     plt.close(fig)
 
 
+def plot_measures(runs: dict[str, tuple[dict, float | None]], out: Path) -> None:
+    """Fig. 8.82: top-1 coverage against precision as step II's threshold varies, one curve per run (each run's
+    bank filtered by its own measure, kappa or KSD), each run's own threshold marked."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cats = sorted(set.intersection(*(set(r) for r, _ in runs.values())))
+    cols = min(5, len(cats)) or 1
+    rows = math.ceil(len(cats) / cols) or 1
+    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 3.0 * rows), squeeze=False)
+    for ax, cat in zip(axes.flat, cats, strict=False):
+        for (name, (res, th)), colour in zip(runs.items(), ("tab:red", "tab:blue", "tab:green"), strict=False):
+            c = res[cat]["top1"]
+            ax.plot(c["coverage"], c["precision"], ".-", color=colour, lw=1.2, ms=3, label=name)
+            if th is not None and th in res[cat]["kappa"]:
+                k = res[cat]["kappa"].index(th)
+                ax.plot([c["coverage"][k]], [c["precision"][k]], "o", color=colour, mec="k",
+                        label=f"{name} threshold {th:g}")
+        ax.set(title=cat, xlim=(0, 1.02), ylim=(0, 1.02), xlabel="rate of coverage", ylabel="precision (top 1)")
+        ax.grid(alpha=0.3)
+    for ax in list(axes.flat)[len(cats):]:
+        ax.axis("off")
+    axes.flat[0].legend(fontsize=7, loc="upper right")
+    fig.suptitle("Top 1 as step II's threshold varies, one curve per filtering measure")
+    fig.tight_layout()
+    _save(fig, out / "kappa_vs_ksd.png")
+    plt.close(fig)
+
+
+def _measure(run: Path) -> str:
+    from graspnet_affordance.proposer import run_chain
+
+    for r in run_chain(run):
+        path = r / "visual_learning" / "bank.json"
+        if path.is_file():
+            return str(json.loads(path.read_text()).get("settings", {}).get("filtering", {}).get("measure", "kappa"))
+    return "kappa"
+
+
 def by_aspect(views: list[dict], bins: int) -> dict:
     """Per category and elevation bin (degrees, -90..90): views, top-1 coverage and precision at t*."""
     edges = np.linspace(-90.0, 90.0, bins + 1)
@@ -426,6 +467,9 @@ def main(argv=None) -> None:
     ap.add_argument("--uniform-t", type=float, default=None,
                     help="Fig. 8.21's threshold for every kept model (default per category its lowest t*)")
     ap.add_argument("--kernel-deg", type=float, default=20.0, help="the aspect maps' smoothing kernel width")
+    ap.add_argument("--versus", type=Path, default=None,
+                    help="another evaluate.models=all run whose bank was filtered by another measure "
+                         "(visual_learning.filtering.measure=ksd): both runs' curves in kappa_vs_ksd.png (Fig. 8.82)")
     args = ap.parse_args(argv)
     views, matches = load(args.run)
     out = args.out or args.run / "curves"
@@ -440,6 +484,13 @@ def main(argv=None) -> None:
         record["aspect_maps"] = aspect_maps(views, matches, args.uniform_t, args.kernel_deg)
     if views and "gt_own" in views[0]:
         record["box_sources"] = box_sources(views, matches)
+    if args.versus is not None and "kappa_curves" in record:
+        v_views, v_matches = load(args.versus)
+        if not v_matches or "kappa" not in v_matches[0]:
+            raise SystemExit(f"error: {args.versus}: matches.csv has no kappa column (rerun with evaluate.models=all)")
+        v_kth = _kappa_threshold(args.versus)
+        record["versus"] = {"run": str(args.versus), "measure": _measure(args.versus), "threshold": v_kth,
+                            "kappa_curves": kappa_curves(v_views, v_matches, v_kth)}
     fd, tmp = tempfile.mkstemp(dir=out, suffix=".json")
     with os.fdopen(fd, "w") as fh:
         json.dump(_finite(record), fh, indent=1)
@@ -454,6 +505,19 @@ def main(argv=None) -> None:
             print(f"{cat:16s} top 1 by kappa_th: at {kth:g} coverage {c['coverage'][own]:.2f} precision "
                   f"{c['precision'][own]:.2f} | most precise at kappa_th {r['kappa'][best]:.2f}: coverage "
                   f"{c['coverage'][best]:.2f} precision {c['precision'][best]:.2f}" if own is not None else cat)
+    if args.versus is not None and "kappa_curves" in record:
+        other, v_kth = record["versus"]["kappa_curves"], record["versus"]["threshold"]
+        names = [_measure(args.run), _measure(args.versus)]
+        if names[0] == names[1]:  # the same measure: told apart by their run directories
+            names = [f"{n} ({r.name})" for n, r in zip(names, (args.run, args.versus), strict=True)]
+        plot_measures({names[0]: (record["kappa_curves"], kth), names[1]: (other, v_kth)}, out)
+        for cat in sorted(set(other) & set(record["kappa_curves"])):
+            line = []
+            for name, res, th in ((names[0], record["kappa_curves"], kth), (names[1], other, v_kth)):
+                c, k = res[cat]["top1"], res[cat]["kappa"]
+                i = k.index(th) if th in k else 0
+                line.append(f"{name} at {th:g}: coverage {c['coverage'][i]:.2f} precision {c['precision'][i]:.2f}")
+            print(f"{cat:16s} " + " | ".join(line))
     if "box_sources" in record:
         plot_box_sources(record["box_sources"], out)
         p = record["box_sources"]["pooled"]

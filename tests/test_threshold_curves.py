@@ -169,3 +169,17 @@ def test_the_smoothed_map_is_the_kernel_mean_and_undefined_far_from_every_view()
     assert mean[i, j] == pytest.approx(w[0] / w.sum(), rel=1e-9)
     assert support[i, j] == pytest.approx(w.sum(), rel=1e-9)
     assert np.isnan(mean[np.argmin(np.abs(el - 85)), 0])  # the pole, far from both views
+
+
+def test_two_runs_filtered_by_two_measures_are_drawn_against_each_other(tmp_path):
+    mod = _module()
+    kappa = _models_run(tmp_path / "kappa")
+    ksd = _models_run(tmp_path / "ksd")
+    (ksd / "visual_learning" / "bank.json").write_text(json.dumps({"settings": {"filtering": {
+        "kappa_threshold": 0.2, "measure": "ksd"}}}))
+    mod.main([str(kappa), "--out", str(tmp_path / "out"), "--versus", str(ksd)])
+    res = json.loads((tmp_path / "out" / "threshold_curves.json").read_text())
+    alone = mod._finite(mod.kappa_curves(*mod.load(ksd), 0.2))
+    assert res["versus"]["measure"] == "ksd" and res["versus"]["threshold"] == 0.2
+    assert res["versus"]["kappa_curves"] == alone
+    assert (tmp_path / "out" / "kappa_vs_ksd.png").stat().st_size > 0
