@@ -168,7 +168,8 @@ class EvaluateConfig:
     matches: str = "kept"
     # kept: the models that passed both filters (the seed's evaluation); all: every learned model is matched
     # too, recorded in matches.csv with its kappa and whether it was kept (Top N still counts kept models
-    # only), so curves over step II's kappa threshold come from the records (Figs. 8.71-8.80)
+    # only, and can differ from kept's on a few views: Hough's scale bins follow the batch), so curves over
+    # step II's kappa threshold come from the records (Figs. 8.71-8.80)
     models: str = "kept"
     proposer: ProposerNode = field(default_factory=ProposerNode)  # stereo pairing and 3-D location
 
