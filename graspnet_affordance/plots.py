@@ -269,7 +269,8 @@ def _in_image(box, W: int, H: int) -> bool:
 
 def detections_figure(image: np.ndarray, hypotheses: list[dict], gt_boxes: np.ndarray | None = None, title: str = ""):
     """A view with its ranked matches: each hypothesis's left box, numbered by rank and coloured by its verdict
-    (green correct, red wrong, grey invalid), and the ground-truth boxes dashed (Figs. 8.1-8.16)."""
+    (green correct, red wrong, grey invalid), its model's points as TPS-RPM warped them onto the image (dots,
+    where the hypothesis has an ``outline``), and the ground-truth boxes dashed (Figs. 8.1-8.16)."""
     import matplotlib.pyplot as plt
     from matplotlib.patches import Rectangle
 
@@ -287,6 +288,11 @@ def detections_figure(image: np.ndarray, hypotheses: list[dict], gt_boxes: np.nd
             continue  # a diverged match outside the image
         b = np.clip(b, 0, [W, H, W, H])
         c = colours.get(int(h["verdict"]), "#999999")
+        pts = np.asarray(h.get("outline") or np.zeros((0, 2)), float).reshape(-1, 2)
+        pts = pts[np.isfinite(pts).all(1)]
+        if len(pts):
+            ax.scatter(pts[:, 0], pts[:, 1], s=4 if rank == 1 else 2, color=c, alpha=0.9 if rank == 1 else 0.5,
+                       lw=0)
         ax.add_patch(Rectangle(b[:2], b[2] - b[0], b[3] - b[1], fill=False, lw=2.2 if rank == 1 else 1.2, ec=c))
         ax.text(b[0], b[1] - 2, f"{rank} {h['group'].split('/')[-1]}", color=c, fontsize=7, va="bottom",
                 bbox={"facecolor": "black", "alpha": 0.4, "pad": 0.5, "lw": 0})

@@ -66,7 +66,8 @@ __all__ = ["GraspHypothesis", "GraspProposer", "mean_orientation", "read_rgb", "
 @dataclass
 class GraspHypothesis:
     """One proposed grasp. Boxes are [x0, y0, x1, y1] pixels; location (3,) in the left camera frame;
-    orientation (4,) unit quaternion (w, x, y, z) in the left camera frame; ``axes`` (2, 4) for girdle types."""
+    orientation (4,) unit quaternion (w, x, y, z) in the left camera frame; ``axes`` (2, 4) for girdle types;
+    ``outline_left`` (K, 2) the model's points as TPS-RPM warped them onto the left image (pixels)."""
 
     group: str
     category: str
@@ -82,6 +83,7 @@ class GraspHypothesis:
     axes: np.ndarray | None = None
     right_score: float = float("nan")
     left_score: float = float("nan")
+    outline_left: np.ndarray | None = None
     extra: dict = field(default_factory=dict)
 
 
@@ -253,6 +255,10 @@ class GraspProposer:
     def match_contours(self, left, right, category: str | None = None, threshold: float | str | None = None):
         """:meth:`match` on the images' PAS (:meth:`contours`), e.g. to match several banks against one
         extraction."""
+        return self._match_contours(left, right, category, threshold)[:3]
+
+    def _match_contours(self, left, right, category, threshold):
+        """:meth:`match_contours` and each model's left match warped (a list of (K_i, 2) CPU arrays)."""
         cats = self._categories(category)
         if isinstance(threshold, str) and threshold != "model":
             raise ValueError(f"threshold: a number, 'model' or None, got {threshold!r}")
@@ -261,22 +267,24 @@ class GraspProposer:
         if joint and shifts is None:
             raise ValueError("stereo=joint pairs left and right hypotheses along horizontal epipolar lines: it needs "
                              "the camera of a rectified rig (or stereo=independent)")
-        ids, scores, boxes = [], [], []
+        ids, scores, boxes, outlines = [], [], [], []
         for c in cats:
             idx = self._by_category[c]
             sub = self.bank.select(idx)
             if joint:
-                score, box = self._match_joint(sub, left, right, shifts)
+                score, box, warped = self._match_joint(sub, left, right, shifts)
             else:
-                score, box = self._match_independent(sub, left, right, shifts, threshold)
+                score, box, warped = self._match_independent(sub, left, right, shifts, threshold)
             ids += idx
             scores.append(score)
             boxes.append(box)
+            mask = sub.point_mask.cpu()
+            outlines += [w[m].numpy() for w, m in zip(warped.cpu(), mask, strict=True)]
         cpu = torch.device("cpu")
         if not ids:
             return (torch.zeros(0, dtype=torch.long, device=cpu), torch.zeros(0, 3, dtype=torch.float64, device=cpu),
-                    torch.zeros(0, 2, 4, dtype=torch.float64, device=cpu))
-        return torch.tensor(ids, device=cpu), torch.cat(scores).to(cpu), torch.cat(boxes).to(cpu)
+                    torch.zeros(0, 2, 4, dtype=torch.float64, device=cpu), [])
+        return torch.tensor(ids, device=cpu), torch.cat(scores).to(cpu), torch.cat(boxes).to(cpu), outlines
 
     def _match_independent(self, sub: ShapeModelBank, left, right, shifts, threshold):
         """The left image alone, then the right one from seeds on the left match's epipolar line."""
@@ -297,7 +305,7 @@ class GraspProposer:
                 rm = match_bank(sel, right, self.detection,
                                 seeds=(centre, lm.seed_scale[go, None].expand(-1, len(shifts))))
             r_score[go], r_box[go] = rm.score, rm.box
-        return torch.stack([lm.score, r_score, lm.score], 1), torch.stack([lm.box, r_box], 1)
+        return torch.stack([lm.score, r_score, lm.score], 1), torch.stack([lm.box, r_box], 1), lm.warped
 
     def _match_joint(self, sub: ShapeModelBank, left, right, shifts):
         """Both images' hypotheses paired by Eq. 7.3, each pair matched by Algorithm 8."""
@@ -310,7 +318,8 @@ class GraspProposer:
         ok = torch.isfinite(sm.score)
         r_box = torch.where(ok[:, None], sm.right.box, torch.full_like(sm.right.box, np.nan))
         r_score = torch.where(ok, sm.right.score, torch.full_like(sm.right.score, -np.inf))
-        return torch.stack([sm.left.score, r_score, sm.score], 1), torch.stack([sm.left.box, r_box], 1)
+        return (torch.stack([sm.left.score, r_score, sm.score], 1), torch.stack([sm.left.box, r_box], 1),
+                sm.left.warped)
 
     def propose(self, left, right, background_left=None, background_right=None, category: str | None = None,
                 current_q=None, threshold: float | None = None) -> list[GraspHypothesis]:
@@ -325,10 +334,14 @@ class GraspProposer:
                 girdle type's circle nearest to it.
             threshold: one threshold for every model instead of each model's own t*.
         """
-        ids, score, box = self.match(left, right, background_left, background_right, category,
-                                     "model" if threshold is None else threshold)
+        left, right = self._checked(left, right, background_left, background_right)
+        self._categories(category)  # before the (slower) PAS extraction
+        ids, score, box, outlines = self._match_contours(
+            self.contours(left, background_left), None if right is None else self.contours(right, background_right),
+            category, "model" if threshold is None else threshold)
         if len(ids) == 0:
             return []
+        row_of = {int(i): k for k, i in enumerate(ids.tolist())}  # model id -> its row (and outline)
         t = (self._threshold[ids].to(score.dtype) if threshold is None
              else torch.full((len(ids),), threshold, dtype=score.dtype, device=score.device))
         keep = torch.isfinite(score[:, 0]) & (score[:, 0] > t)
@@ -354,7 +367,7 @@ class GraspProposer:
                 location=location[k].numpy() if location is not None and right_ok else None,
                 orientation=(q_near[k] if girdle else q[k]).numpy(), girdle=girdle,
                 axes=axes[k].numpy() if girdle else None, right_score=float(score[k, 1]),
-                left_score=float(score[k, 0])))
+                left_score=float(score[k, 0]), outline_left=outlines[row_of[i]]))
         return out
 
     def _locate(self, box: torch.Tensor, stereo_ok: torch.Tensor):

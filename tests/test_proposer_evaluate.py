@@ -466,7 +466,8 @@ def test_the_detection_figure_zooms_on_the_boxes_and_survives_wild_ones():
     from graspnet_affordance import plots
 
     img = np.zeros((240, 320, 3), np.uint8)
-    hyps = [{"box": [150.0, 100.0, 170.0, 120.0], "group": "mug/handle", "verdict": 0},
+    outline = [[152.0, 101.0], [160.0, 110.0], [np.nan, 1.0], [168.0, 118.0]]  # a NaN point is left out
+    hyps = [{"box": [150.0, 100.0, 170.0, 120.0], "group": "mug/handle", "verdict": 0, "outline": outline},
             {"box": [1e30, -1e30, 2e30, 5.0], "group": "mug/top", "verdict": 1},  # a diverged match
             {"box": [np.nan, 0.0, 1.0, 1.0], "group": "mug/top", "verdict": 2}]
     with warnings.catch_warnings():
@@ -474,6 +475,8 @@ def test_the_detection_figure_zooms_on_the_boxes_and_survives_wild_ones():
         fig = plots.detections_figure(img, hyps, np.array([[np.nan] * 4, [155.0, 105.0, 175.0, 125.0]]), "t")
         fig.canvas.draw()
     ax = fig.axes[0]
+    (dots,) = ax.collections  # the warped model points of the one hypothesis with an outline
+    np.testing.assert_array_equal(dots.get_offsets(), np.array(outline)[[0, 1, 3]])
     # 40 px around the finite boxes (clipped to the image), at least 160 x 120 px
     assert ax.get_xlim() == pytest.approx((82.5, 242.5)) and ax.get_ylim() == pytest.approx((172.5, 52.5))
     import matplotlib.pyplot as plt

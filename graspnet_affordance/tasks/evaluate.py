@@ -141,7 +141,8 @@ def evaluate_view(proposer, d, gt, r: int, rng, draws: int, disparity, assessmen
     for name, n in zip(TOP, (1, 2, 3, len(hyps)), strict=True):
         rec[name] = top_n(v, n)
     # for the detection figures (not written to images.csv)
-    rec["_top"] = [{"box": h.box_left.tolist(), "group": h.group, "verdict": int(x)}
+    rec["_top"] = [{"box": h.box_left.tolist(), "group": h.group, "verdict": int(x),
+                    "outline": None if h.outline_left is None else h.outline_left.tolist()}
                    for h, x in zip(hyps[:5], v[:5], strict=True)]
     rec["top1_group"] = hyps[0].group
     W, H = d.camera.image_size

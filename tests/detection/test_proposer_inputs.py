@@ -76,4 +76,10 @@ def test_single_image_proposals_have_left_boxes_and_no_location():
     assert alone and all(h.box_right is None and h.location is None for h in alone)
     assert [h.score for h in alone] == [h.score for h in pair]
     np.testing.assert_array_equal(alone[0].box_left, pair[0].box_left)
+    # the outline: the model's points as the left match warped them (match_bank on the same PAS)
+    from graspnet_affordance.detection import match_bank
+
+    m = match_bank(bank, p.contours(img))
+    np.testing.assert_array_equal(alone[0].outline_left, m.warped[0][bank.point_mask[0]].numpy())
+    assert alone[0].outline_left.shape == (int(bank.point_mask[0].sum()), 2)
     assert np.isnan(alone[0].right_score) or alone[0].right_score == -np.inf
