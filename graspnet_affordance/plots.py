@@ -291,8 +291,8 @@ def detections_figure(image: np.ndarray, hypotheses: list[dict], gt_boxes: np.nd
         pts = np.asarray(h.get("outline") or np.zeros((0, 2)), float).reshape(-1, 2)
         pts = pts[np.isfinite(pts).all(1)]
         if len(pts):
-            ax.scatter(pts[:, 0], pts[:, 1], s=4 if rank == 1 else 2, color=c, alpha=0.9 if rank == 1 else 0.5,
-                       lw=0)
+            ax.scatter(pts[:, 0], pts[:, 1], s=12 if rank == 1 else 5, color=c, alpha=1.0 if rank == 1 else 0.6,
+                       edgecolors="k", linewidths=0.3)
         ax.add_patch(Rectangle(b[:2], b[2] - b[0], b[3] - b[1], fill=False, lw=2.2 if rank == 1 else 1.2, ec=c))
         ax.text(b[0], b[1] - 2, f"{rank} {h['group'].split('/')[-1]}", color=c, fontsize=7, va="bottom",
                 bbox={"facecolor": "black", "alpha": 0.4, "pad": 0.5, "lw": 0})
