@@ -225,16 +225,38 @@ def plot_aspect_maps(maps: dict, out: Path) -> None:
         plt.close(fig)
 
 
-def plot_kappa(result: dict, kappa_threshold: float | None, out: Path) -> None:
+def _category_grid(n: int):
+    """pyplot (Agg), and a figure with one panel per category, five per row: (plt, fig, axes (rows, cols))."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    cats = list(result)
-    cols = min(5, len(cats)) or 1
-    rows = math.ceil(len(cats) / cols) or 1
+    cols = min(5, n) or 1
+    rows = math.ceil(n / cols) or 1
     fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 3.0 * rows), squeeze=False)
+    return plt, fig, axes
+
+
+def _panel(ax, title: str, ylabel: str) -> None:
+    ax.set(title=title, xlim=(0, 1.02), ylim=(0, 1.02), xlabel="rate of coverage", ylabel=ylabel)
+    ax.grid(alpha=0.3)
+
+
+def _finish_grid(plt, fig, axes, n: int, legend: str, title: str, path: Path) -> None:
+    """Blank the unused panels, a legend in the first, the title; saved to ``path`` and closed."""
+    for ax in list(axes.flat)[n:]:
+        ax.axis("off")
+    axes.flat[0].legend(fontsize=7, loc=legend)
+    fig.suptitle(title)
+    fig.tight_layout()
+    _save(fig, path)
+    plt.close(fig)
+
+
+def plot_kappa(result: dict, kappa_threshold: float | None, out: Path) -> None:
+    cats = list(result)
+    plt, fig, axes = _category_grid(len(cats))
     for ax, cat in zip(axes.flat, cats, strict=False):
         r = result[cat]
         for n in TOPS:
@@ -244,16 +266,10 @@ def plot_kappa(result: dict, kappa_threshold: float | None, out: Path) -> None:
                 k = r["kappa"].index(kappa_threshold)
                 ax.plot([c["coverage"][k]], [c["precision"][k]], "o", color=COLOURS[n], mec="k",
                         label=f"top {n}, kappa_th = {kappa_threshold:g}")
-        ax.set(title=f"{cat} ({r['views']} views)", xlim=(0, 1.02), ylim=(0, 1.02), xlabel="rate of coverage",
-               ylabel="precision")
-        ax.grid(alpha=0.3)
-    for ax in list(axes.flat)[len(cats):]:
-        ax.axis("off")
-    axes.flat[0].legend(fontsize=7, loc="lower left")
-    fig.suptitle("Coverage against precision as step II's kappa threshold varies (each model at its own t*)")
-    fig.tight_layout()
-    _save(fig, out / "kappa_curves.png")
-    plt.close(fig)
+        _panel(ax, f"{cat} ({r['views']} views)", "precision")
+    _finish_grid(plt, fig, axes, len(cats), "lower left",
+                 "Coverage against precision as step II's kappa threshold varies (each model at its own t*)",
+                 out / "kappa_curves.png")
 
 
 def box_sources(views: list[dict], matches: list[dict]) -> dict:
@@ -326,15 +342,8 @@ def plot_box_sources(result: dict, out: Path) -> None:
 def plot_measures(runs: dict[str, tuple[dict, float | None]], out: Path) -> None:
     """Fig. 8.82: top-1 coverage against precision as step II's threshold varies, one curve per run (each run's
     bank filtered by its own measure, kappa or KSD), each run's own threshold marked."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     cats = sorted(set.intersection(*(set(r) for r, _ in runs.values())))
-    cols = min(5, len(cats)) or 1
-    rows = math.ceil(len(cats) / cols) or 1
-    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 3.0 * rows), squeeze=False)
+    plt, fig, axes = _category_grid(len(cats))
     for ax, cat in zip(axes.flat, cats, strict=False):
         for (name, (res, th)), colour in zip(runs.items(), ("tab:red", "tab:blue", "tab:green"), strict=False):
             c = res[cat]["top1"]
@@ -343,15 +352,9 @@ def plot_measures(runs: dict[str, tuple[dict, float | None]], out: Path) -> None
                 k = res[cat]["kappa"].index(th)
                 ax.plot([c["coverage"][k]], [c["precision"][k]], "o", color=colour, mec="k",
                         label=f"{name} threshold {th:g}")
-        ax.set(title=cat, xlim=(0, 1.02), ylim=(0, 1.02), xlabel="rate of coverage", ylabel="precision (top 1)")
-        ax.grid(alpha=0.3)
-    for ax in list(axes.flat)[len(cats):]:
-        ax.axis("off")
-    axes.flat[0].legend(fontsize=7, loc="upper right")
-    fig.suptitle("Top 1 as step II's threshold varies, one curve per filtering measure")
-    fig.tight_layout()
-    _save(fig, out / "kappa_vs_ksd.png")
-    plt.close(fig)
+        _panel(ax, cat, "precision (top 1)")
+    _finish_grid(plt, fig, axes, len(cats), "upper right",
+                 "Top 1 as step II's threshold varies, one curve per filtering measure", out / "kappa_vs_ksd.png")
 
 
 def _measure(run: Path) -> str:
@@ -382,15 +385,8 @@ def by_aspect(views: list[dict], bins: int) -> dict:
 
 
 def plot(result: dict, aspect: dict, out: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     cats = list(result)
-    cols = min(5, len(cats)) or 1
-    rows = math.ceil(len(cats) / cols) or 1
-    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 3.0 * rows), squeeze=False)
+    plt, fig, axes = _category_grid(len(cats))
     for ax, cat in zip(axes.flat, cats, strict=False):
         r = result[cat]
         for n in TOPS:
@@ -400,16 +396,10 @@ def plot(result: dict, aspect: dict, out: Path) -> None:
             if own["tp"] + own["fp"]:
                 ax.plot([own["coverage"]], [own["precision"]], "o", color=COLOURS[n], mec="k",
                         label=f"top {n}, each model's t*")
-        ax.set(title=f"{cat} ({r['views']} views)", xlim=(0, 1.02), ylim=(0, 1.02), xlabel="rate of coverage",
-               ylabel="precision")
-        ax.grid(alpha=0.3)
-    for ax in list(axes.flat)[len(cats):]:
-        ax.axis("off")
-    axes.flat[0].legend(fontsize=7, loc="lower left")
-    fig.suptitle("Coverage against precision as one threshold for every model varies (points: each model's t*)")
-    fig.tight_layout()
-    _save(fig, out / "coverage_precision.png")
-    plt.close(fig)
+        _panel(ax, f"{cat} ({r['views']} views)", "precision")
+    _finish_grid(plt, fig, axes, len(cats), "lower left",
+                 "Coverage against precision as one threshold for every model varies (points: each model's t*)",
+                 out / "coverage_precision.png")
 
     edges = np.array(aspect["edges_deg"])
     mid = 0.5 * (edges[1:] + edges[:-1])
