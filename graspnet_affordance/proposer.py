@@ -239,11 +239,15 @@ class GraspProposer:
             in the right image). With ``stereo="joint"`` every model is matched in both images at once and
             ``threshold`` is not used.
         """
+        return self._match_images(left, right, background_left, background_right, category, threshold)[:3]
+
+    def _match_images(self, left, right, background_left, background_right, category, threshold):
+        """:meth:`match` and each model's warped left match (see :meth:`_match_contours`)."""
         left, right = self._checked(left, right, background_left, background_right)
         self._categories(category)  # before the (slower) PAS extraction
-        return self.match_contours(self.contours(left, background_left),
-                                   None if right is None else self.contours(right, background_right), category,
-                                   threshold)
+        return self._match_contours(self.contours(left, background_left),
+                                    None if right is None else self.contours(right, background_right), category,
+                                    threshold)
 
     def _categories(self, category: str | None) -> list[str]:
         cats = [category] if category is not None else self.categories
@@ -334,11 +338,8 @@ class GraspProposer:
                 girdle type's circle nearest to it.
             threshold: one threshold for every model instead of each model's own t*.
         """
-        left, right = self._checked(left, right, background_left, background_right)
-        self._categories(category)  # before the (slower) PAS extraction
-        ids, score, box, outlines = self._match_contours(
-            self.contours(left, background_left), None if right is None else self.contours(right, background_right),
-            category, "model" if threshold is None else threshold)
+        ids, score, box, outlines = self._match_images(left, right, background_left, background_right, category,
+                                                       "model" if threshold is None else threshold)
         if len(ids) == 0:
             return []
         row_of = {int(i): k for k, i in enumerate(ids.tolist())}  # model id -> its row (and outline)
