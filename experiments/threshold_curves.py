@@ -32,13 +32,13 @@ import argparse
 import csv
 import json
 import math
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from graspnet_affordance.detection.measures import detection_measures, threshold_curve
+from graspnet_affordance.io import atomic_write_json
+from graspnet_affordance.plots import save
 
 TOPS = (1, 2, 3)
 COLOURS = {1: "tab:red", 2: "tab:green", 3: "tab:blue"}  # the seed's Figs. 8.61-8.70
@@ -221,8 +221,7 @@ def plot_aspect_maps(maps: dict, out: Path) -> None:
         fig.colorbar(im, ax=axes, shrink=0.6, label="probability (dots: the views; grey: no view near)")
         fig.suptitle(f"{cat}: top 1 by aspect (vMF kernel {m['kernel_deg']:g} deg; uniform t = "
                      f"{m['uniform_t']:.3g}, the lowest t* of the kept models)", fontsize=10)
-        _save(fig, out / "aspect_maps" / f"{cat}.png")
-        plt.close(fig)
+        save(fig, out / "aspect_maps" / f"{cat}.png")
 
 
 def _category_grid(n: int):
@@ -250,8 +249,7 @@ def _finish_grid(plt, fig, axes, n: int, legend: str, title: str, path: Path) ->
     axes.flat[0].legend(fontsize=7, loc=legend)
     fig.suptitle(title)
     fig.tight_layout()
-    _save(fig, path)
-    plt.close(fig)
+    save(fig, path)
 
 
 def plot_kappa(result: dict, kappa_threshold: float | None, out: Path) -> None:
@@ -335,8 +333,7 @@ def plot_box_sources(result: dict, out: Path) -> None:
     axes[1].set_xticks(x, names + ["pooled"], rotation=60, ha="right", fontsize=7)
     fig.suptitle("Each grasp type's models on views whose ground-truth box is their own region or synthesised")
     fig.tight_layout()
-    _save(fig, out / "box_sources.png")
-    plt.close(fig)
+    save(fig, out / "box_sources.png")
 
 
 def plot_measures(runs: dict[str, tuple[dict, float | None]], out: Path) -> None:
@@ -414,8 +411,7 @@ def plot(result: dict, aspect: dict, out: Path) -> None:
     a2.legend(fontsize=7, ncol=2)
     fig.suptitle("Top 1 by aspect (views binned by elevation; empty bins left out)")
     fig.tight_layout()
-    _save(fig, out / "aspect.png")
-    plt.close(fig)
+    save(fig, out / "aspect.png")
 
 
 def _kappa_threshold(run: Path) -> float | None:
@@ -439,13 +435,6 @@ def _finite(obj):
     if isinstance(obj, list):
         return [_finite(v) for v in obj]
     return obj
-
-
-def _save(fig, path: Path) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".png")
-    os.close(fd)
-    fig.savefig(tmp, dpi=110)
-    os.replace(tmp, path)
 
 
 def main(argv=None) -> None:
@@ -481,10 +470,7 @@ def main(argv=None) -> None:
         v_kth = _kappa_threshold(args.versus)
         record["versus"] = {"run": str(args.versus), "measure": _measure(args.versus), "threshold": v_kth,
                             "kappa_curves": kappa_curves(v_views, v_matches, v_kth)}
-    fd, tmp = tempfile.mkstemp(dir=out, suffix=".json")
-    with os.fdopen(fd, "w") as fh:
-        json.dump(_finite(record), fh, indent=1)
-    os.replace(tmp, out / "threshold_curves.json")
+    atomic_write_json(out / "threshold_curves.json", _finite(record))
     plot(result, aspect, out)
     if "kappa_curves" in record:
         plot_kappa(record["kappa_curves"], kth, out)

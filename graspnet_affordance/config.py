@@ -161,6 +161,7 @@ class VisualLearningConfig:
 class EvaluateConfig:
     draws: int = 20  # random draws per image for the random baselines
     max_images: int = 0  # evaluate at most this many test views (0: all)
+    categories: list[str] = field(default_factory=list)  # only these categories' test views (empty: all)
     match: str = "within"  # within: each view against its category's models (the seed's default); all: every model
     background: bool = True  # grey out what each test view's background image explains; false: match without it
     # kept: match and record the hypotheses above each model's t*; all: also those below (matches.csv), for curves

@@ -1,7 +1,9 @@
 """Atomic artefact writing: every file appears whole or not at all.
 
 A run interrupted mid-write leaves at most a hidden ``.NAME.*.tmp`` file, never
-a truncated artefact that a resumed run would mistake for a finished stage.
+a truncated artefact that a resumed run would mistake for a finished stage. The
+artefact gets the permissions ``open()`` would give a new file (0666 less the
+process's umask), not the temporary file's private 0600.
 """
 
 from __future__ import annotations
@@ -22,6 +24,8 @@ def atomic_write(path: str | os.PathLike, write: Callable[[Any], None], mode: st
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        if hasattr(os, "fchmod"):
+            os.fchmod(fd, 0o666 & ~_umask())
         with os.fdopen(fd, mode, **({"newline": ""} if "b" not in mode else {})) as fh:
             write(fh)
             fh.flush()
@@ -54,6 +58,20 @@ def atomic_json_and_torch(json_path, obj, torch_path, tensors) -> None:
     """A JSON summary and its tensors: tensors first, so a JSON on disk always has its tensors."""
     atomic_torch_save(torch_path, tensors)
     atomic_write_json(json_path, obj)
+
+
+def _umask() -> int:
+    """The process's umask: read from /proc where it is shown, else set and restored at once."""
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except OSError:
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
 
 
 def _json_default(obj):

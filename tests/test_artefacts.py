@@ -343,3 +343,28 @@ def test_synthetic_data_set_of_another_spec_is_not_resumed(tmp_path):
     with pytest.raises(ArtefactError, match=r"dataset/done.json: the stage holds synthetic data set 0123456789abcdef, "
                                             rf"this run's configuration gives {ctx.synthetic_spec().digest()}"):
         ctx.is_done("dataset")
+
+
+@pytest.mark.parametrize("mask", [0o022, 0o027, 0o077, 0o002])
+def test_atomic_artefacts_get_the_mode_open_gives_a_new_file(tmp_path, mask):
+    """An artefact written through a temporary file has the permissions a plain ``open()`` gives a new file
+    under the same umask (not mkstemp's private 0600), and a rewrite keeps them."""
+    import os
+    import stat
+
+    from graspnet_affordance.io import atomic_torch_save, atomic_write_json, atomic_write_text
+
+    old = os.umask(mask)
+    try:
+        with open(tmp_path / "plain.txt", "w") as fh:
+            fh.write("x")
+        want = stat.S_IMODE(os.stat(tmp_path / "plain.txt").st_mode)
+        for name, write in (("a.txt", lambda p: atomic_write_text(p, "x")),
+                            ("a.json", lambda p: atomic_write_json(p, {"x": 1})),
+                            ("a.pt", lambda p: atomic_torch_save(p, {"x": 1}))):
+            write(tmp_path / name)
+            write(tmp_path / name)
+            assert stat.S_IMODE(os.stat(tmp_path / name).st_mode) == want, (name, oct(want))
+    finally:
+        os.umask(old)
+    assert want == 0o666 & ~mask

@@ -482,3 +482,25 @@ def test_the_detection_figure_zooms_on_the_boxes_and_survives_wild_ones():
     import matplotlib.pyplot as plt
 
     plt.close(fig)
+
+
+def test_test_views_of_named_categories():
+    """evaluate.categories: only those categories' test views (the rows with a ground-truth box), in the
+    data set's order; an unknown name is a UserError that lists the known ones."""
+    from types import SimpleNamespace
+
+    from graspnet_affordance.errors import UserError
+    from graspnet_affordance.tasks.evaluate import test_views
+
+    nan = np.full(4, np.nan)
+    d = SimpleNamespace(object_id=np.array(["b0", "m0", "b1", "m0", "b0", "g0"]))
+    boxes = np.ones((6, 2, 4))
+    boxes[3] = nan  # m0's second view has no ground truth
+    dm = SimpleNamespace(test_rows=np.arange(6), gt_boxes=boxes[:, None])  # (views, G=1, 2, 4)
+    split = {"ball": {"test": ["b0"]}, "mug": {"test": ["m0"]}, "glass": {"test": ["g0"]}}
+    assert test_views(d, dm, split, 0) == [0, 1, 4, 5]
+    assert test_views(d, dm, split, 0, ["ball"]) == [0, 4]
+    assert test_views(d, dm, split, 0, ["mug", "glass"]) == [1, 5]
+    assert test_views(d, dm, split, 1, ["ball"]) == [0]
+    with pytest.raises(UserError, match=r"\['bowl'\] not among .*'ball', 'glass', 'mug'"):
+        test_views(d, dm, split, 0, ["bowl", "ball"])

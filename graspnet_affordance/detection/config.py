@@ -58,6 +58,7 @@ class LearningConfig:
 
     codebook_threshold: float = 1.0  # PAS descriptor distance at which codebook clusters stop merging
     max_types: int = 30  # PAS types per category codebook
+    codebook_images: int = 0  # a codebook from at most this many training fragments, evenly spaced (0: all; seed: 10)
     min_fragments: int = 3  # an aspect cluster needs this many training images to learn a model
     part_region: float = 2.0  # model parts only in the grasp-region box scaled by this about its centre (0: anywhere)
     window_metres: float = 0.15  # a fragment's window: this size at the object's depth (0: from the box)
@@ -67,6 +68,8 @@ class LearningConfig:
     def __post_init__(self) -> None:
         if self.min_fragments < 1 or self.max_types < 1 or self.codebook_threshold <= 0 or self.part_region < 0:
             raise ValueError(f"need min_fragments, max_types >= 1, codebook_threshold > 0, part_region >= 0: {self}")
+        if self.codebook_images < 0:
+            raise ValueError(f"codebook_images: expected >= 0 (0: every fragment), got {self.codebook_images}")
 
 
 @dataclass(frozen=True)

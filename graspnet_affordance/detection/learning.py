@@ -36,7 +36,11 @@ class LearnedModels(NamedTuple):
 
 
 def learn_models(fragments: Sequence[list[Fragment]], groups: Sequence[str], config: LearningConfig) -> LearnedModels:
-    """One codebook per category from all its clusters' PAS, then one shape model per cluster.
+    """One codebook per category from its clusters' PAS, then one shape model per cluster.
+
+    The codebook takes the PAS of every fragment of the category's clusters, or with
+    ``config.codebook_images`` > 0 of that many fragments (one image's window each) evenly spaced over
+    them in cluster order, so that every cluster contributes about its share (the seed: 10 images).
 
     Args:
         fragments: per cluster its training fragments (both stereo images).
@@ -48,8 +52,11 @@ def learn_models(fragments: Sequence[list[Fragment]], groups: Sequence[str], con
     models, owner, books = [], [], {}
     for cat in sorted({g.partition("/")[0] for g in groups}):
         idx = [k for k, g in enumerate(groups) if g.startswith(cat + "/")]
-        desc = torch.cat([f.pas_descriptor for k in idx for f in fragments[k]])
-        strength = torch.cat([f.pas_strength for k in idx for f in fragments[k]])
+        pool = [f for k in idx for f in fragments[k]]
+        if 0 < config.codebook_images < len(pool):
+            pool = [pool[i] for i in np.linspace(0, len(pool) - 1, config.codebook_images).round().astype(int)]
+        desc = torch.cat([f.pas_descriptor for f in pool])
+        strength = torch.cat([f.pas_strength for f in pool])
         books[cat] = learn_codebook(desc, strength, threshold=config.codebook_threshold, max_types=config.max_types)
         for k, m in zip(idx, learn_shape_models([fragments[k] for k in idx], books[cat], params), strict=True):
             if m is not None:

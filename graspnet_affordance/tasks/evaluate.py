@@ -22,7 +22,7 @@ import csv
 import io
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, replace
 
 import numpy as np
@@ -51,9 +51,13 @@ STAGE = "evaluate"
 TOP = ("top1", "top2", "top3", "top_all")
 
 
-def test_views(d, dm, split: dict, max_images: int) -> list[int]:
-    """The test objects' imaged views that have ground truth, evenly thinned to ``max_images`` (0: all)."""
-    test = {o for s in split.values() for o in s["test"]}
+def test_views(d, dm, split: dict, max_images: int, categories: Sequence[str] = ()) -> list[int]:
+    """The test objects' imaged views that have ground truth, of the ``categories`` named (empty: every category
+    of ``split``), evenly thinned to ``max_images`` (0: all)."""
+    unknown = sorted(set(categories) - set(split))
+    if unknown:
+        raise UserError(f"evaluate.categories: {unknown} not among the data set's categories {sorted(split)}")
+    test = {o for c, s in split.items() if not categories or c in categories for o in s["test"]}
     index = {int(r): k for k, r in enumerate(dm.test_rows)}
     rows = [int(r) for r in dm.test_rows
             if d.object_id[r] in test and np.isfinite(dm.gt_boxes[index[int(r)]]).all(-1).any()]
@@ -269,14 +273,14 @@ def run_evaluate(ctx: RunContext) -> dict:
                             assessment, str(names[r]), match == "within", background, matches)
         return {**rec, **box_sources(dm, index[r], r)}
 
-    views = test_views(d, dm, split, int(opts.get("max_images", 0)))
+    categories = [str(c) for c in opts.get("categories") or ()]
+    views = test_views(d, dm, split, int(opts.get("max_images", 0)), categories)
     task = EvaluationTask(view)
     if views:  # one view per test step, in order (the baselines' draws come from one generator)
         ctx.trainer().test(task, DataLoader(views, batch_size=None), verbose=False)
     per_image = task.records
-    metrics = {"split": split, "settings": {"evaluate": {k: opts.get(k) for k in ("draws", "max_images", "match",
-                                                                                          "background", "matches",
-                                                                                          "models")},
+    settings = {k: opts.get(k) for k in ("draws", "max_images", "match", "background", "matches", "models")}
+    metrics = {"split": split, "settings": {"evaluate": {**settings, "categories": categories},
                                             "assessment": asdict(assessment), "proposer": asdict(proposer.config),
                                             "hypotheses": proposer.detection.hypotheses},
                "images": len(per_image), "categories": category_metrics(per_image),

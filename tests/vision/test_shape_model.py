@@ -314,3 +314,29 @@ def test_match_onto_puts_the_model_on_the_fragments_edges():
     assert match_onto([], [], []) == []
     with pytest.raises(ValueError, match="match_onto"):
         match_onto([model.points], [], [frag])
+
+
+def test_codebook_from_at_most_codebook_images_fragments_evenly_spaced():
+    """learn_models: the category's codebook from every fragment of its clusters, or with codebook_images=k
+    from k of them evenly spaced in cluster order (learn_codebook on those fragments' PAS); each cluster still
+    learns its model from all its own fragments."""
+    from graspnet_affordance.detection.config import LearningConfig
+    from graspnet_affordance.detection.learning import learn_models
+
+    frags = [fragment_from_contours(extract_pas(img), box) for img, box in fragments(10, 3)]
+    clusters, groups = [frags[:6], frags[6:]], ["thing/a", "thing/b"]
+
+    def book(pool):
+        return learn_codebook(torch.cat([f.pas_descriptor for f in pool]), torch.cat([f.pas_strength for f in pool]),
+                              threshold=1.0, max_types=30)
+
+    every = learn_models(clusters, groups, LearningConfig(codebook_threshold=1.0, part_region=0))
+    some = learn_models(clusters, groups, LearningConfig(codebook_threshold=1.0, part_region=0, codebook_images=4))
+    for got, pool in ((every, frags), (some, [frags[i] for i in (0, 3, 6, 9)])):
+        ref = book(pool)
+        torch.testing.assert_close(got.codebooks["thing"].types, ref.types, rtol=0, atol=0)
+        torch.testing.assert_close(got.codebooks["thing"].size, ref.size, rtol=0, atol=0)
+    assert int(some.codebooks["thing"].size.sum()) < int(every.codebooks["thing"].size.sum())
+    assert len(some.models) == 2 and [len(m.energy) for m in some.models] == [6, 4]
+    with pytest.raises(ValueError, match="codebook_images"):
+        LearningConfig(codebook_images=-1)
