@@ -62,18 +62,31 @@ def load(run: Path) -> tuple[list[dict], list[dict]]:
     return read_csv(ev / "images.csv"), read_csv(ev / "matches.csv")
 
 
-def curves(views: list[dict], matches: list[dict], points: int) -> dict:
-    """Per category: the uniform-threshold curve of the kept models and the run's result at each model's t*."""
+def _kept_model(m: dict) -> bool:
+    """Whether a match's model passed both filters (a models=kept run records only those)."""
+    return m.get("model_kept", "1") == "1"
+
+
+def score_grid(matches: list[dict], rows: set[int], points: int) -> np.ndarray:
+    """Uniform thresholds for a curve: -inf, then the ``points`` quantiles of the kept models' finite left
+    scores on the views ``rows`` (just below each, so the quantile's match still counts)."""
+    scores = np.array([float(m["left_score"]) for m in matches if int(m["row"]) in rows and _kept_model(m)])
+    scores = scores[np.isfinite(scores)]
+    grid = np.unique(np.quantile(scores, np.linspace(0, 1, points))) - 1e-9 if len(scores) else np.zeros(0)
+    return np.r_[-np.inf, grid]  # -inf: every match counts
+
+
+def curves(views: list[dict], matches: list[dict], points: int, grids: dict | None = None) -> dict:
+    """Per category: the uniform-threshold curve of the kept models and the run's result at each model's t*;
+    the thresholds are ``grids[category]`` where given (several folds on one grid), else :func:`score_grid`."""
     out = {}
     for cat in sorted({v["category"] for v in views}):
         rows = {int(v["row"]) for v in views if v["category"] == cat}
         # the kept models (a models=all run records the others too: not part of the seed's uniform-t curve)
-        mine = [m for m in matches if int(m["row"]) in rows and m.get("model_kept", "1") == "1"]
+        mine = [m for m in matches if int(m["row"]) in rows and _kept_model(m)]
         arr = {k: np.array([float(m[k]) for m in mine]) for k in ("row", "rank", "left_score", "threshold",
                                                                   "verdict")}
-        scores = arr["left_score"][np.isfinite(arr["left_score"])]
-        grid = np.unique(np.quantile(scores, np.linspace(0, 1, points))) - 1e-9 if len(scores) else np.zeros(0)
-        grid = np.r_[-np.inf, grid]  # -inf: every match counts
+        grid = np.asarray(grids[cat], float) if grids and cat in grids else score_grid(matches, rows, points)
         out[cat] = {"views": len(rows), "threshold": grid.tolist()}
         for n in TOPS:
             c = threshold_curve(arr["row"].astype(int), arr["rank"].astype(int), arr["left_score"],
@@ -101,18 +114,22 @@ def _arrays(mine: list[dict], keys: tuple[str, ...]) -> dict[str, np.ndarray]:
     return {k: np.array([float(m[k]) for m in mine], float) for k in keys}
 
 
-def kappa_curves(views: list[dict], matches: list[dict], kappa_threshold: float | None) -> dict:
+def kappa_curves(views: list[dict], matches: list[dict], kappa_threshold: float | None,
+                 grids: dict | None = None) -> dict:
     """Per category: top 1-3 coverage and precision when the models kept are those with kappa >= k (every model
-    at its own t*), for k over the category's models' kappas; and the point at the run's own threshold."""
+    at its own t*), for k over the category's models' kappas (or ``grids[category]``); and the point at the
+    run's own threshold."""
     out = {}
     for cat in sorted({v["category"] for v in views}):
         rows = {int(v["row"]) for v in views if v["category"] == cat}
         mine = [m for m in matches if int(m["row"]) in rows]
         a = _arrays(mine, ("row", "rank", "left_score", "threshold", "verdict", "kappa"))
         margin = a["left_score"] - a["threshold"]  # > 0: above the model's t* (NaN t*: never)
-        kappas = np.unique(a["kappa"][np.isfinite(a["kappa"])])
-        grid = np.r_[kappas, [kappa_threshold]] if kappa_threshold is not None else kappas
-        grid = np.unique(grid)
+        if grids and cat in grids:
+            grid = np.asarray(grids[cat], float)
+        else:
+            kappas = np.unique(a["kappa"][np.isfinite(a["kappa"])])
+            grid = np.unique(np.r_[kappas, [kappa_threshold]] if kappa_threshold is not None else kappas)
         res = {"views": len(rows), "kappa": grid.tolist()}
         for n in TOPS:
             pts = [threshold_curve(a["row"].astype(int), a["rank"].astype(int),
@@ -121,6 +138,82 @@ def kappa_curves(views: list[dict], matches: list[dict], kappa_threshold: float 
             res[f"top{n}"] = {key: [float(p[key][0]) for p in pts] for key in ("coverage", "precision", "tp", "fp")}
         out[cat] = res
     return out
+
+
+def _category_rows(views: list[dict]) -> dict[str, set[int]]:
+    out: dict[str, set[int]] = {}
+    for v in views:
+        out.setdefault(v["category"], set()).add(int(v["row"]))
+    return out
+
+
+def fold_grids(runs: list[tuple[list[dict], list[dict]]], points: int) -> tuple[dict, dict]:
+    """Common thresholds for several folds' runs ((views, matches) each), per category: the uniform t's from
+    the quantiles of every fold's kept-model scores pooled (:func:`score_grid`), and the kappa thresholds
+    from every fold's models' kappas (empty where a run has no kappa column)."""
+    scores: dict[str, list[dict]] = {}
+    kappas: dict[str, set[float]] = {}
+    for views, matches in runs:
+        for cat, rows in _category_rows(views).items():
+            mine = [m for m in matches if int(m["row"]) in rows]
+            scores.setdefault(cat, []).extend({"row": "0", "left_score": m["left_score"],
+                                               "model_kept": m.get("model_kept", "1")} for m in mine)
+            kappas.setdefault(cat, set()).update(float(m["kappa"]) for m in mine if m.get("kappa", "") != ""
+                                                 and math.isfinite(float(m["kappa"])))
+    t_grids = {cat: score_grid(ms, {0}, points) for cat, ms in scores.items()}
+    return t_grids, {cat: np.array(sorted(k)) for cat, k in kappas.items()}
+
+
+def fold_mean(results: list[dict], axis: str) -> dict:
+    """Mean and standard deviation over folds of per-category curves on one grid (``axis``: the grid's key,
+    ``threshold`` or ``kappa``): per top N the mean coverage, and the mean and SD of precision, up to the
+    first grid point where some fold covers no view (the seed's curves end there: precision is undefined);
+    and the mean and SD of each fold's own result at t* where the curves have it."""
+    out = {}
+    for cat in sorted(set.intersection(*(set(r) for r in results))):
+        rs = [r[cat] for r in results]
+        grid = np.asarray(rs[0][axis], float)
+        rec = {"folds": len(rs), "views": [r["views"] for r in rs], axis: grid.tolist()}
+        for n in TOPS:
+            cov = np.array([r[f"top{n}"]["coverage"] for r in rs], float)  # (F, T)
+            prec = np.array([r[f"top{n}"]["precision"] for r in rs], float)
+            live = (cov > 0).all(0) & np.isfinite(prec).all(0)
+            end = int(np.argmin(live)) if not live.all() else len(grid)
+            c = {"coverage": cov[:, :end].mean(0).tolist(), "coverage_sd": cov[:, :end].std(0).tolist(),
+                 "precision": prec[:, :end].mean(0).tolist(), "precision_sd": prec[:, :end].std(0).tolist(),
+                 "points": end}
+            own = [r[f"top{n}"].get("at_t_star") for r in rs]
+            if all(o is not None for o in own):
+                oc = np.array([o["coverage"] for o in own], float)
+                op = np.array([o["precision"] for o in own], float)
+                c["at_t_star"] = {"coverage": float(oc.mean()), "coverage_sd": float(oc.std()),
+                                  "precision": float(np.nanmean(op)) if np.isfinite(op).any() else math.nan,
+                                  "precision_sd": float(np.nanstd(op)) if np.isfinite(op).any() else math.nan,
+                                  "folds_covered": int(np.isfinite(op).sum())}
+            rec[f"top{n}"] = c
+        out[cat] = rec
+    return out
+
+
+def plot_folds(result: dict, axis: str, marks: dict, title: str, path: Path) -> None:
+    """Mean curves with a band of one SD of precision over the folds; ``marks`` per category per top N an
+    optional (coverage, precision, coverage SD, precision SD, label) point with error bars."""
+    cats = list(result)
+    plt, fig, axes = _category_grid(len(cats))
+    for ax, cat in zip(axes.flat, cats, strict=False):
+        r = result[cat]
+        for n in TOPS:
+            c = r[f"top{n}"]
+            x, y, sd = (np.asarray(c[k], float) for k in ("coverage", "precision", "precision_sd"))
+            ax.plot(x, y, "-", color=COLOURS[n], lw=1.3, label=f"top {n}")
+            ax.fill_between(x, y - sd, y + sd, color=COLOURS[n], alpha=0.15, lw=0)
+            mark = marks.get(cat, {}).get(n)
+            if mark is not None and math.isfinite(mark[1]):
+                ax.errorbar([mark[0]], [mark[1]], xerr=[mark[2]], yerr=[mark[3]], fmt="o", color=COLOURS[n],
+                            mec="k", ms=5, capsize=2, lw=0.8, label=f"top {n}, {mark[4]}")
+        views = r["views"]
+        _panel(ax, f"{cat} ({min(views)}-{max(views)} views x {r['folds']})", "precision")
+    _finish_grid(plt, fig, axes, len(cats), "lower left", title, path)
 
 
 def _top1(matches: list[dict], rows: set[int], keep, column: str) -> dict[int, int]:
@@ -164,15 +257,14 @@ def aspect_maps(views: list[dict], matches: list[dict], uniform_t: float | None,
     """Per category and grasp type: its views' directions and per view whether its top 1 exists, has the right
     location, is right (each model's t*), and has the right location with one uniform threshold."""
     out = {}
-    kept_model = lambda m: m.get("model_kept", "1") == "1"  # noqa: E731  (models=kept runs: every model is)
     for cat in sorted({v["category"] for v in views}):
         vs = [v for v in views if v["category"] == cat and v.get("view_elevation_deg", "") != ""]
         rows = {int(v["row"]) for v in vs}
         mine = [m for m in matches if int(m["row"]) in rows]
-        t_stars = [float(m["threshold"]) for m in mine if kept_model(m) and math.isfinite(float(m["threshold"]))]
+        t_stars = [float(m["threshold"]) for m in mine if _kept_model(m) and math.isfinite(float(m["threshold"]))]
         t_u = uniform_t if uniform_t is not None else (min(t_stars) if t_stars else math.inf)
         at_t_star = _top1(mine, rows, lambda m: m["kept"] == "1", "location")
-        uniform = _top1(mine, rows, lambda m, t=t_u: kept_model(m) and float(m["left_score"]) > t, "location")
+        uniform = _top1(mine, rows, lambda m, t=t_u: _kept_model(m) and float(m["left_score"]) > t, "location")
         types = {}
         for g in sorted({v["group"] for v in vs}):
             gv = [v for v in vs if v["group"] == g]
@@ -437,9 +529,71 @@ def _finite(obj):
     return obj
 
 
+def folds(runs: list[Path], out: Path, points: int) -> dict:
+    """Figs. 8.61-8.80 over several folds: each fold's curves on common thresholds, their mean and SD
+    (``coverage_precision_folds.png``, ``kappa_curves_folds.png`` where every run matched all models, and
+    ``threshold_curves_folds.json``); returns the record."""
+    loaded = [load(r) for r in runs]
+    t_grids, k_grids = fold_grids(loaded, points)
+    per_fold = [curves(v, m, points, t_grids) for v, m in loaded]
+    uniform = fold_mean(per_fold, "threshold")
+    record = {"runs": [str(r) for r in runs], "curves": uniform}
+    marks = {cat: {n: (c["at_t_star"]["coverage"], c["at_t_star"]["precision"], c["at_t_star"]["coverage_sd"],
+                       c["at_t_star"]["precision_sd"], "each model's t*")
+                   for n in TOPS if (c := r[f"top{n}"]).get("at_t_star")} for cat, r in uniform.items()}
+    plot_folds(uniform, "threshold", marks, f"Coverage against precision as one threshold for every model varies, "
+               f"mean and SD of {len(runs)} folds (points: each model's t*)", out / "coverage_precision_folds.png")
+    for cat, r in uniform.items():
+        c = r["top1"]
+        own = c.get("at_t_star")
+        if own is None or not c["points"]:
+            continue
+        same = _nearest({"coverage": c["coverage"], "precision": c["precision"],
+                         "threshold": r["threshold"][: c["points"]]}, own["coverage"])
+        c["uniform_at_same_coverage"] = same
+        print(f"{cat:16s} top 1 over {r['folds']} folds, each model's t*: coverage {own['coverage']:.2f} "
+              f"precision {own['precision']:.2f} (SD {own['precision_sd']:.2f}) | one uniform t at that coverage: "
+              + ("n/a" if same is None else f"coverage {same['coverage']:.2f} precision {same['precision']:.2f}"))
+    kths = {_kappa_threshold(r) for r in runs}
+    all_models = all(any(m.get("model_kept") == "0" for m in ms) for _, ms in loaded)
+    if all_models and len(kths) == 1:
+        kth = kths.pop()
+        grids = {cat: np.unique(np.r_[g, [kth]]) if kth is not None else g for cat, g in k_grids.items()}
+        per_fold_k = [kappa_curves(v, m, kth, grids) for v, m in loaded]
+        kappa = fold_mean(per_fold_k, "kappa")
+        kmarks = {}
+        for cat, r in kappa.items():
+            if kth is None or kth not in r["kappa"]:
+                continue
+            i = r["kappa"].index(kth)
+            kmarks[cat] = {}
+            for n in TOPS:
+                cov = np.array([f[cat][f"top{n}"]["coverage"][i] for f in per_fold_k], float)
+                prec = np.array([f[cat][f"top{n}"]["precision"][i] for f in per_fold_k], float)
+                ok = np.isfinite(prec)
+                kmarks[cat][n] = (float(cov.mean()), float(prec[ok].mean()) if ok.any() else math.nan,
+                                  float(cov.std()), float(prec[ok].std()) if ok.any() else math.nan,
+                                  f"kappa_th = {kth:g}")
+                r[f"top{n}"]["at_kappa_threshold"] = {"coverage": kmarks[cat][n][0], "precision": kmarks[cat][n][1],
+                                                      "coverage_sd": kmarks[cat][n][2],
+                                                      "precision_sd": kmarks[cat][n][3]}
+        record["kappa_curves"] = kappa
+        record["kappa_threshold"] = kth
+        plot_folds(kappa, "kappa", kmarks, f"Coverage against precision as step II's kappa threshold varies, mean "
+                   f"and SD of {len(runs)} folds (each model at its own t*)", out / "kappa_curves_folds.png")
+    elif all_models:
+        print(f"note: the runs' banks have different kappa thresholds {sorted(map(str, kths))}: no kappa curves")
+    atomic_write_json(out / "threshold_curves_folds.json", _finite(record))
+    print(f"wrote {out}")
+    return record
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("run", type=Path, help="a run directory whose evaluation ran with evaluate.matches=all")
+    ap.add_argument("--folds", type=Path, nargs="+", default=None,
+                    help="the other folds' runs (same data set, evaluate.matches=all): the curves of Figs. "
+                         "8.61-8.80 as mean and SD over RUN and these, on common thresholds; no per-run figures")
     ap.add_argument("--out", type=Path, default=None, help="where figures and numbers go (default <run>/curves)")
     ap.add_argument("--points", type=int, default=60, help="thresholds per category's curve")
     ap.add_argument("--elevation-bins", type=int, default=6)
@@ -450,9 +604,12 @@ def main(argv=None) -> None:
                     help="another evaluate.models=all run whose bank was filtered by another measure "
                          "(visual_learning.filtering.measure=ksd): both runs' curves in kappa_vs_ksd.png (Fig. 8.82)")
     args = ap.parse_args(argv)
-    views, matches = load(args.run)
     out = args.out or args.run / "curves"
     out.mkdir(parents=True, exist_ok=True)
+    if args.folds:
+        folds([args.run, *args.folds], out, args.points)
+        return
+    views, matches = load(args.run)
     result, aspect = curves(views, matches, args.points), by_aspect(views, args.elevation_bins)
     record = {"run": str(args.run), "curves": result, "aspect": aspect}
     columns = set(matches[0]) if matches else set()

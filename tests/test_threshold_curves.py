@@ -183,3 +183,63 @@ def test_two_runs_filtered_by_two_measures_are_drawn_against_each_other(tmp_path
     assert res["versus"]["measure"] == "ksd" and res["versus"]["threshold"] == 0.2
     assert res["versus"]["kappa_curves"] == alone
     assert (tmp_path / "out" / "kappa_vs_ksd.png").stat().st_size > 0
+
+
+def _second_fold(root: Path) -> Path:
+    """Another fold's mug: view 10 one right match (0.6, t* 0.5, kept), view 11 one wrong (0.5, t* 0.6, not)."""
+    ev = root / "evaluate"
+    ev.mkdir(parents=True)
+    _write(ev / "images.csv", VIEW_FIELDS, [{"row": r, "sample_id": f"s{r}", "category": "mug", "group": "mug/a",
+                                             "hypotheses": 1, "top1": t, "top2": t, "top3": t,
+                                             "view_elevation_deg": 0.0} for r, t in ((10, "0"), (11, ""))])
+    _write(ev / "matches.csv", MATCH_FIELDS, [{"row": r, "rank": 0, "model": 0, "model_group": "mug/a",
+                                               "left_score": s, "right_score": s, "score": s, "threshold": t,
+                                               "kept": kp, "verdict": v}
+                                              for r, s, t, kp, v in ((10, 0.6, 0.5, 1, 0), (11, 0.5, 0.6, 0, 1))])
+    (ev / "metrics.json").write_text(json.dumps({"settings": {"evaluate": {"matches": "all"}}}))
+    return root
+
+
+def test_curves_over_folds_are_the_mean_and_sd_on_common_thresholds(tmp_path):
+    """--folds: one grid from both folds' scores pooled (0.4, 0.5, 0.6, 0.7, 0.9 for five points), each fold's
+    top 1 on it, their mean and SD up to where a fold covers nothing (fold 2 above 0.7); the t* points are the
+    folds' means; a category not in every fold (the ball) is left out."""
+    mod = _module()
+    a, b = _run(tmp_path / "a"), _second_fold(tmp_path / "b")
+    mod.main([str(a), "--folds", str(b), "--out", str(tmp_path / "out"), "--points", "5"])
+    res = json.loads((tmp_path / "out" / "threshold_curves_folds.json").read_text())
+    assert set(res["curves"]) == {"mug"}
+    mug = res["curves"]["mug"]
+    assert mug["threshold"][0] is None  # -inf
+    assert [round(t, 6) for t in mug["threshold"][1:]] == [0.4, 0.5, 0.6, 0.7, 0.9]
+    c = mug["top1"]
+    # fold 1 (3 views): coverage 2/3, precision 1/2 up to 0.7, then 1/3 and 0; fold 2 (2 views): coverage 1,
+    # precision 1/2 up to 0.5, then 1/2 and 1 at 0.6, then nothing covered (the curve ends)
+    assert c["points"] == 4
+    assert c["coverage"] == pytest.approx([5 / 6, 5 / 6, 5 / 6, 7 / 12])
+    assert c["precision"] == pytest.approx([0.5, 0.5, 0.5, 0.75])
+    assert c["precision_sd"] == pytest.approx([0, 0, 0, 0.25])
+    assert c["coverage_sd"] == pytest.approx([1 / 6, 1 / 6, 1 / 6, 1 / 12])
+    own = c["at_t_star"]  # fold 1: view 0's wrong match (1 of 3 views); fold 2: view 10's right one (1 of 2)
+    assert own["coverage"] == pytest.approx(5 / 12) and own["precision"] == pytest.approx(0.5)
+    assert own["precision_sd"] == pytest.approx(0.5)
+    assert "kappa_curves" not in res  # models=kept runs: no kappa curves
+    assert (tmp_path / "out" / "coverage_precision_folds.png").stat().st_size > 0
+
+
+def test_kappa_curves_over_two_identical_folds_are_the_single_runs_with_no_spread(tmp_path):
+    mod = _module()
+    a, b = _models_run(tmp_path / "a"), _models_run(tmp_path / "b")
+    mod.main([str(a), "--out", str(tmp_path / "one"), "--points", "5"])
+    mod.main([str(a), "--folds", str(b), "--out", str(tmp_path / "two"), "--points", "5"])
+    one = json.loads((tmp_path / "one" / "threshold_curves.json").read_text())["kappa_curves"]["mug"]
+    two = json.loads((tmp_path / "two" / "threshold_curves_folds.json").read_text())
+    k = two["kappa_curves"]["mug"]
+    assert k["kappa"] == one["kappa"] == [0.05, 0.1, 0.2, 0.3] and two["kappa_threshold"] == 0.1
+    for n in (1, 2, 3):
+        assert k[f"top{n}"]["coverage"] == pytest.approx(one[f"top{n}"]["coverage"])
+        assert k[f"top{n}"]["precision"] == pytest.approx(one[f"top{n}"]["precision"])
+        assert k[f"top{n}"]["precision_sd"] == pytest.approx([0, 0, 0, 0])
+    mark = k["top1"]["at_kappa_threshold"]
+    assert mark["coverage"] == pytest.approx(one["top1"]["coverage"][1]) and mark["precision_sd"] == 0
+    assert (tmp_path / "two" / "kappa_curves_folds.png").stat().st_size > 0
