@@ -101,20 +101,22 @@ def seed_hypotheses(bank: ShapeModelBank, contours: ImageContours | PASImage, co
     if config.hypotheses == "window":
         return window_seeds(bank, contours, codebook, config)
     h, w = contours.shape
+    bounds = None
     if config.scale_range is None:
         grid = HoughGrid(w, h, bin_xy=8.0, scale_min=8.0, scale_max=400.0)
-    else:
+    else:  # each model its own scales, on bins that do not depend on the other models in the bank
         lo, hi = config.scale_range
-        diag = bank.box_diagonal
-        grid = HoughGrid(w, h, bin_xy=4.0, scale_min=lo * float(diag.min()), scale_max=hi * float(diag.max()),
-                         bin_log_scale=0.1)
+        diag = _as(bank.box_diagonal, dt)
+        bounds = torch.stack([lo * diag, hi * diag], dim=-1)
+        grid = HoughGrid.covering(w, h, float(bounds[:, 0].min()), float(bounds[:, 1].max()), bin_xy=4.0,
+                                  bin_log_scale=0.1)
     pas = contours.pas
     model = ModelPAS(_as(bank.part_pos, dt), _as(bank.part_scale, dt), bank.part_type, _as(bank.part_weight, dt),
                      bank.part_mask)
     on = dict(dtype=dt, device=dev)
     image = ImagePAS(torch.as_tensor(pas.location, **on), torch.as_tensor(pas.scale, **on),
                      soft_assign(codebook, pas.descriptor).to(**on), torch.as_tensor(pas.strength, **on))
-    return hough_hypotheses(model, image, grid, top_k=config.initial_matches)
+    return hough_hypotheses(model, image, grid, top_k=config.initial_matches, scale_bounds=bounds)
 
 
 def seed_scenes(contours: ImageContours | PASImage, hyp: HoughHypotheses, config: DetectionConfig) -> SeedScenes:

@@ -63,6 +63,22 @@ class HoughGrid:
         if self.rotation_bins < 1:
             raise ValueError(f"HoughGrid: rotation_bins must be >= 1, got {self.rotation_bins}")
 
+    @classmethod
+    def covering(cls, width: float, height: float, scale_min: float, scale_max: float, bin_xy: float = 8.0,
+                 bin_log_scale: float = 0.15, rotation_bins: int = 1) -> HoughGrid:
+        """A grid whose scale bins lie on one lattice for any range (bin centres at integer multiples of
+        ``bin_log_scale`` in log scale), reaching one bin past ``[scale_min, scale_max]`` on each side.
+
+        Every vote in the range then splats wholly inside the grid, and the grid of any wider range holds the
+        same bins and more: a model's accumulator, and so its peaks, do not depend on the range, which a batch
+        of models with different scale ranges sets by its extremes (``hough_hypotheses(scale_bounds=)``)."""
+        if not 0 < scale_min <= scale_max:
+            raise ValueError(f"HoughGrid.covering: expected 0 < scale_min <= scale_max, got {scale_min}, {scale_max}")
+        lo = math.floor(math.log(scale_min) / bin_log_scale) - 1
+        hi = max(math.ceil(math.log(scale_max) / bin_log_scale) + 1, lo + 1)
+        return cls(width, height, bin_xy=bin_xy, scale_min=math.exp(lo * bin_log_scale),
+                   scale_max=math.exp(hi * bin_log_scale), bin_log_scale=bin_log_scale, rotation_bins=rotation_bins)
+
     @property
     def shape(self) -> tuple[int, int, int, int]:
         """(R, S, Y, X) bins."""
@@ -302,12 +318,15 @@ def find_peaks(acc: Tensor, grid: HoughGrid, top_k: int = 10, min_score: float =
 
 
 def hough_hypotheses(model: ModelPAS, image: ImagePAS, grid: HoughGrid, top_k: int = 10,
-                     min_score: float = 0.0) -> HoughHypotheses:
+                     min_score: float = 0.0, scale_bounds: Tensor | None = None) -> HoughHypotheses:
     """Model centre / scale (/ rotation) hypotheses in one image for M models at once.
 
     Args:
         model, image: as in :func:`pas_votes`; grid: the voting space; ``top_k`` / ``min_score`` as in
             :func:`find_peaks`. Rotation voting needs the angles and ``grid.rotation_bins > 1``.
+        scale_bounds: (M, 2) each model's lowest and highest scale; its votes outside are dropped (None: the
+            grid's range for every model). With a grid from :meth:`HoughGrid.covering` of the bounds' extremes,
+            a model's hypotheses are those it gets alone.
     Returns:
         :class:`HoughHypotheses`: centre (M, H, 2) pixels, scale (M, H), rotation (M, H), score (M, H), valid (M, H).
 
@@ -319,5 +338,10 @@ def hough_hypotheses(model: ModelPAS, image: ImagePAS, grid: HoughGrid, top_k: i
     if (model_angle is not None) and grid.rotation_bins == 1:
         raise ValueError("rotation voting needs grid.rotation_bins > 1")
     votes = pas_votes(model, image)
+    if scale_bounds is not None:
+        _check(scale_bounds, (model.pos.shape[0], 2), "scale_bounds")
+        bounds = scale_bounds.to(votes.log_scale).log()[votes.model]
+        keep = (votes.log_scale >= bounds[:, 0]) & (votes.log_scale <= bounds[:, 1])
+        votes = HoughVotes(*(x[keep] for x in votes))
     acc = accumulate_votes(votes, grid, model.pos.shape[0])
     return find_peaks(acc, grid, top_k=top_k, min_score=min_score)

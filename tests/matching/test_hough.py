@@ -189,3 +189,80 @@ def test_bad_arguments():
                          image._replace(angle=i_angle), grid)
     with pytest.raises(ValueError):
         HoughGrid(320, 240, scale_min=2.0, scale_max=1.0)
+
+
+def test_covering_grid_puts_scale_bins_on_one_lattice():
+    b = 0.15
+    grid = HoughGrid.covering(320, 240, 0.37, 2.9, bin_log_scale=b)
+    wide = HoughGrid.covering(320, 240, 0.1, 9.0, bin_log_scale=b)
+    for g in (grid, wide):  # the lowest bin centre is an integer multiple of the bin size in log scale
+        j = math.log(g.scale_min) / b
+        assert abs(j - round(j)) < 1e-9
+        n_s = g.shape[1]
+        assert math.log(g.scale_min) + (n_s - 1) * b == pytest.approx(math.log(g.scale_max), abs=1e-9)
+    # one spare bin (and less than two) beyond each end of the range
+    assert b <= math.log(0.37) - math.log(grid.scale_min) < 2 * b
+    assert b <= math.log(grid.scale_max) - math.log(2.9) < 2 * b
+    # the wider grid holds the narrower one's bins: the same centres, shifted by a whole number of bins
+    shift = (math.log(grid.scale_min) - math.log(wide.scale_min)) / b
+    assert abs(shift - round(shift)) < 1e-9 and round(shift) > 0
+    assert round(shift) + grid.shape[1] <= wide.shape[1]
+    with pytest.raises(ValueError):
+        HoughGrid.covering(320, 240, 0.0, 1.0)
+
+
+def test_scale_bounds_drop_votes_outside_them():
+    (pos, m_scale, m_type, _), (i_pos, i_scale, match, _) = _scene(8, k=20, clutter=100)
+    model, image = ModelPAS(pos[None], m_scale[None], m_type[None]), ImagePAS(i_pos, i_scale, match)
+    lo, hi = 0.8, 2.0
+    grid = HoughGrid.covering(320, 240, lo, hi)
+    got = hough_hypotheses(model, image, grid, top_k=5, scale_bounds=torch.tensor([[lo, hi]], dtype=torch.float64))
+    # Reference: the votes kept one by one, then the same accumulation and peaks
+    votes = pas_votes(model, image)
+    keep = torch.tensor([lo <= math.exp(s) <= hi for s in votes.log_scale.tolist()])
+    assert 0 < int(keep.sum()) < len(keep)  # the bounds drop some votes and keep others
+    ref = find_peaks(accumulate_votes(HoughVotes(*(x[keep] for x in votes)), grid, 1), grid, top_k=5)
+    for a, r in zip(got, ref, strict=True):
+        assert torch.equal(a, r)
+    # The planted placement (scale 1.3) is within the bounds and still the top peak; outside them it is gone
+    assert abs(got.scale[0, 0].item() / 1.3 - 1) < 0.1
+    off = hough_hypotheses(model, image, HoughGrid.covering(320, 240, 2.0, 4.0), top_k=5,
+                           scale_bounds=torch.tensor([[2.0, 4.0]], dtype=torch.float64))
+    assert not (torch.linalg.norm(off.centre[0] - torch.tensor([170.0, 110.0], dtype=torch.float64), dim=-1)
+                < 3.0)[off.valid[0]].any()
+
+
+@pytest.mark.parametrize("rotation_bins", [1, 8])
+def test_a_models_hypotheses_do_not_depend_on_the_other_models_scale_bounds(rotation_bins):
+    # Each model votes only within its own scale bounds, on a grid covering every model's: its hypotheses are
+    # those it gets alone, on the grid covering its own bounds, whatever range the other models widen it to.
+    models = [_scene(s, k=k)[0] for s, k in [(3, 12), (4, 25), (5, 7)]]
+    bounds = torch.tensor([[0.9, 1.8], [0.3, 4.0], [1.1, 2.5]], dtype=torch.float64)
+    _, (i_pos, i_scale, match, i_angle) = _scene(4, k=25)
+    k_max = max(m[0].shape[0] for m in models)
+
+    def pad(x, fill=0):
+        return torch.cat([x, torch.full((k_max - x.shape[0], *x.shape[1:]), fill, dtype=x.dtype)])
+
+    batch = [torch.stack([pad(m[j]) for m in models]) for j in range(4)]
+    mask = torch.stack([pad(torch.ones(m[0].shape[0], dtype=torch.bool), False) for m in models])
+    batch[1] = torch.where(mask, batch[1], torch.ones_like(batch[1]))
+    rot = rotation_bins > 1
+    image = ImagePAS(i_pos, i_scale, match, angle=i_angle if rot else None)
+    bins = dict(bin_log_scale=0.1, rotation_bins=rotation_bins)
+    union = HoughGrid.covering(320, 240, float(bounds[:, 0].min()), float(bounds[:, 1].max()), **bins)
+    together = hough_hypotheses(ModelPAS(batch[0], batch[1], batch[2], mask=mask, angle=batch[3] if rot else None),
+                                image, union, top_k=4, scale_bounds=bounds)
+    # Round-off as in test_batched_equals_per_model, plus the bins' origin recomputed from another range
+    # (exp then log: a few eps of |log scale_min| / bin size, far below it).
+    bound = 2 * k_max * len(i_pos) * torch.finfo(torch.float64).eps
+    for i, m in enumerate(models):
+        own = HoughGrid.covering(320, 240, float(bounds[i, 0]), float(bounds[i, 1]), **bins)
+        alone = hough_hypotheses(ModelPAS(m[0][None], m[1][None], m[2][None], angle=m[3][None] if rot else None),
+                                 image, own, top_k=4, scale_bounds=bounds[i:i + 1])
+        assert bool(alone.valid[0].any())
+        for a, b in zip(together, alone, strict=True):
+            if b.is_floating_point():
+                torch.testing.assert_close(a[i], b[0], rtol=0, atol=bound * max(float(b.abs().max()), 1.0))
+            else:
+                assert torch.equal(a[i], b[0])

@@ -266,6 +266,27 @@ def test_a_models_match_does_not_depend_on_the_rest_of_the_batch_nor_on_missing_
     torch.testing.assert_close(pruned.box, many.box, **close)
 
 
+@pytest.mark.parametrize("factor", [0.4, 2.5])
+def test_a_models_match_does_not_depend_on_the_scales_of_the_other_models(factor):
+    # Hough seeds search each model's own scales (scale_range x its training window diagonal) on scale bins
+    # that do not move with the bank: beside a model trained on smaller or larger windows (which widens the
+    # bank's scale range down or up) a model's seeds and matches are those it gets alone.
+    _, book, model = drawn_model()
+    wide = dataclasses.replace(model, box_diagonal=factor * model.box_diagonal)
+    img = np.full((240, 320), 40, np.uint8)
+    cv2.polylines(img, [(np.array([160.0, 120.0]) + SHAPE * 120).round().astype(np.int32)], True, 220, 2)
+    c = extract_pas(img)
+    config = DetectionConfig(initial_matches=8, dtype="float64")
+    assert config.scale_range is not None
+    both = match_bank(drawn_bank([model, wide], book), c, config)
+    alone = match_bank(drawn_bank([model], book), c, config)
+    assert bool(torch.isfinite(alone.score).all()) and bool(torch.isfinite(alone.seed_boxes).any())
+    close = {"rtol": 1e-7, "atol": 1e-7}
+    torch.testing.assert_close(both.seed_boxes[:1], alone.seed_boxes, equal_nan=True, **close)  # NaN: no peak
+    torch.testing.assert_close(both.score[:1], alone.score, **close)
+    torch.testing.assert_close(both.box[:1], alone.box, **close)
+
+
 def test_light_contours_give_the_same_fragments_and_matches():
     # The task caches ImageContours.light() (segments, PAS, size): fragments and matches must be those of the
     # full contours, at a fraction of the memory (no edge map, no chains).
