@@ -101,9 +101,8 @@ def evaluate_view(proposer, d, gt, r: int, rng, draws: int, disparity, assessmen
     same (the same models are matched in the same batches). With a proposer of every learned model
     (``GraspProposer(only_kept=False)``) the Top N still ranks only the models that passed both filters;
     ``_matches`` records the others too, with each model's kappa and ``model_kept``. That Top N can differ from
-    the kept-only run's on a few views: Hough voting's scale bins start at the smallest training-window
-    diagonal of the models matched together, so a larger batch shifts the bins (9 of 408 views of the main
-    job's fold 0), and float32 rounds differently in another batch. Each record's ``location``
+    the kept-only run's on a rare view: a model's Hough seeds do not depend on the models beside it, but float32
+    rounds differently in another batch (1 of 408 views of the main job's fold 0). Each record's ``location``
     is Algorithm 9 without the hand orientation (the boxes alone)."""
     img = {s: read_view(d, f"img_obj_{s}", r) for s in ("left", "right")}
     bg = {s: read_view(d, f"img_bg_{s}", r) if background else None for s in ("left", "right")}
