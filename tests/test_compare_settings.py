@@ -2,21 +2,16 @@
 evaluation records with hand-computed counts and p-values."""
 
 import csv
-import importlib.util
 import json
 import math
 from pathlib import Path
 
 import pytest
-
-SCRIPT = Path(__file__).resolve().parents[1] / "experiments" / "compare_settings.py"
+from experiment_scripts import load_script
 
 
 def _module():
-    spec = importlib.util.spec_from_file_location("compare_settings", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("compare_settings")
 
 
 def _run(root: Path, name: str, views: list[tuple[str, str, str]]) -> Path:

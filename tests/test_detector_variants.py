@@ -1,20 +1,15 @@
 """experiments/detector_variants.py's table: pooled and per-fold figures from the runs' evaluation records."""
 
-import importlib.util
 import json
 import math
 from pathlib import Path
 
 import pytest
-
-SCRIPT = Path(__file__).resolve().parents[1] / "experiments" / "detector_variants.py"
+from experiment_scripts import load_script
 
 
 def _module():
-    spec = importlib.util.spec_from_file_location("detector_variants", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("detector_variants")
 
 
 def _run(root: Path, variant: str, fold: int, cats: dict, seconds: float) -> None:

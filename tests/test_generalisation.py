@@ -2,22 +2,18 @@
 hand-made per-view records."""
 
 import csv
-import importlib.util
 import json
 import math
 from pathlib import Path
 
 import pytest
+from experiment_scripts import load_script
 
-SCRIPT = Path(__file__).resolve().parents[1] / "experiments" / "generalisation.py"
 FIELDS = ["row", "sample_id", "category", "group", "hypotheses", "top1_group", "top1"]
 
 
 def _module():
-    spec = importlib.util.spec_from_file_location("generalisation", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("generalisation")
 
 
 def _run(root: Path, match: str, views: list[tuple[str, str, str]]) -> Path:

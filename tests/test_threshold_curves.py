@@ -2,23 +2,19 @@
 hand-made evaluation records."""
 
 import csv
-import importlib.util
 import json
 from pathlib import Path
 
 import pytest
+from experiment_scripts import load_script
 
-SCRIPT = Path(__file__).resolve().parents[1] / "experiments" / "threshold_curves.py"
 VIEW_FIELDS = ["row", "sample_id", "category", "group", "hypotheses", "top1", "top2", "top3", "view_elevation_deg"]
 MATCH_FIELDS = ["row", "rank", "model", "model_group", "left_score", "right_score", "score", "threshold", "kept",
                 "verdict"]
 
 
 def _module():
-    spec = importlib.util.spec_from_file_location("threshold_curves", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("threshold_curves")
 
 
 def _write(path: Path, fields, rows):

@@ -127,10 +127,8 @@ def test_planted_rotated_model_found_in_4d():
     assert flat.score[0, 0] < 0.5 * hyp.score[0, 0]
 
 
-@pytest.mark.parametrize("rotation_bins", [1, 8])
-def test_batched_equals_per_model(rotation_bins):
-    models = [_scene(s, k=k)[0] for s, k in [(3, 12), (4, 25), (5, 7)]]
-    _, (i_pos, i_scale, match, i_angle) = _scene(4, k=25)
+def _padded(models):
+    """Models' (pos, scale, type, angle) padded to a common K: the four (M, K, ...) tensors, the mask, K."""
     k_max = max(m[0].shape[0] for m in models)
 
     def pad(x, fill=0):
@@ -139,6 +137,14 @@ def test_batched_equals_per_model(rotation_bins):
     batch = [torch.stack([pad(m[j]) for m in models]) for j in range(4)]
     mask = torch.stack([pad(torch.ones(m[0].shape[0], dtype=torch.bool), False) for m in models])
     batch[1] = torch.where(mask, batch[1], torch.ones_like(batch[1]))  # padded scales stay positive
+    return batch, mask, k_max
+
+
+@pytest.mark.parametrize("rotation_bins", [1, 8])
+def test_batched_equals_per_model(rotation_bins):
+    models = [_scene(s, k=k)[0] for s, k in [(3, 12), (4, 25), (5, 7)]]
+    _, (i_pos, i_scale, match, i_angle) = _scene(4, k=25)
+    batch, mask, k_max = _padded(models)
     grid = HoughGrid(320, 240, rotation_bins=rotation_bins)
     rot = rotation_bins > 1
     kw = dict(top_k=4)
@@ -239,14 +245,7 @@ def test_a_models_hypotheses_do_not_depend_on_the_other_models_scale_bounds(rota
     models = [_scene(s, k=k)[0] for s, k in [(3, 12), (4, 25), (5, 7)]]
     bounds = torch.tensor([[0.9, 1.8], [0.3, 4.0], [1.1, 2.5]], dtype=torch.float64)
     _, (i_pos, i_scale, match, i_angle) = _scene(4, k=25)
-    k_max = max(m[0].shape[0] for m in models)
-
-    def pad(x, fill=0):
-        return torch.cat([x, torch.full((k_max - x.shape[0], *x.shape[1:]), fill, dtype=x.dtype)])
-
-    batch = [torch.stack([pad(m[j]) for m in models]) for j in range(4)]
-    mask = torch.stack([pad(torch.ones(m[0].shape[0], dtype=torch.bool), False) for m in models])
-    batch[1] = torch.where(mask, batch[1], torch.ones_like(batch[1]))
+    batch, mask, k_max = _padded(models)
     rot = rotation_bins > 1
     image = ImagePAS(i_pos, i_scale, match, angle=i_angle if rot else None)
     bins = dict(bin_log_scale=0.1, rotation_bins=rotation_bins)
