@@ -67,10 +67,15 @@ def _kept_model(m: dict) -> bool:
     return m.get("model_kept", "1") == "1"
 
 
-def score_grid(matches: list[dict], rows: set[int], points: int) -> np.ndarray:
-    """Uniform thresholds for a curve: -inf, then the ``points`` quantiles of the kept models' finite left
-    scores on the views ``rows`` (just below each, so the quantile's match still counts)."""
-    scores = np.array([float(m["left_score"]) for m in matches if int(m["row"]) in rows and _kept_model(m)])
+def _kept_scores(matches: list[dict], rows: set[int]) -> list[float]:
+    """The kept models' left scores on the views ``rows``."""
+    return [float(m["left_score"]) for m in matches if int(m["row"]) in rows and _kept_model(m)]
+
+
+def score_grid(scores: list[float], points: int) -> np.ndarray:
+    """Uniform thresholds for a curve: -inf, then the ``points`` quantiles of the finite ``scores`` (just below
+    each, so the quantile's match still counts)."""
+    scores = np.asarray(scores, float)
     scores = scores[np.isfinite(scores)]
     grid = np.unique(np.quantile(scores, np.linspace(0, 1, points))) - 1e-9 if len(scores) else np.zeros(0)
     return np.r_[-np.inf, grid]  # -inf: every match counts
@@ -86,7 +91,7 @@ def curves(views: list[dict], matches: list[dict], points: int, grids: dict | No
         mine = [m for m in matches if int(m["row"]) in rows and _kept_model(m)]
         arr = {k: np.array([float(m[k]) for m in mine]) for k in ("row", "rank", "left_score", "threshold",
                                                                   "verdict")}
-        grid = np.asarray(grids[cat], float) if grids and cat in grids else score_grid(matches, rows, points)
+        grid = np.asarray(grids[cat], float) if grids and cat in grids else score_grid(arr["left_score"], points)
         out[cat] = {"views": len(rows), "threshold": grid.tolist()}
         for n in TOPS:
             c = threshold_curve(arr["row"].astype(int), arr["rank"].astype(int), arr["left_score"],
@@ -151,16 +156,14 @@ def fold_grids(runs: list[tuple[list[dict], list[dict]]], points: int) -> tuple[
     """Common thresholds for several folds' runs ((views, matches) each), per category: the uniform t's from
     the quantiles of every fold's kept-model scores pooled (:func:`score_grid`), and the kappa thresholds
     from every fold's models' kappas (empty where a run has no kappa column)."""
-    scores: dict[str, list[dict]] = {}
+    scores: dict[str, list[float]] = {}
     kappas: dict[str, set[float]] = {}
     for views, matches in runs:
         for cat, rows in _category_rows(views).items():
-            mine = [m for m in matches if int(m["row"]) in rows]
-            scores.setdefault(cat, []).extend({"row": "0", "left_score": m["left_score"],
-                                               "model_kept": m.get("model_kept", "1")} for m in mine)
-            kappas.setdefault(cat, set()).update(float(m["kappa"]) for m in mine if m.get("kappa", "") != ""
-                                                 and math.isfinite(float(m["kappa"])))
-    t_grids = {cat: score_grid(ms, {0}, points) for cat, ms in scores.items()}
+            scores.setdefault(cat, []).extend(_kept_scores(matches, rows))
+            kappas.setdefault(cat, set()).update(float(m["kappa"]) for m in matches if int(m["row"]) in rows
+                                                 and m.get("kappa", "") != "" and math.isfinite(float(m["kappa"])))
+    t_grids = {cat: score_grid(s, points) for cat, s in scores.items()}
     return t_grids, {cat: np.array(sorted(k)) for cat, k in kappas.items()}
 
 
