@@ -33,8 +33,8 @@ import torch
 from _timing import median_seconds
 
 from graspnet_affordance.data.format import read_dataset
-from graspnet_affordance.data.images import view_contours
 from graspnet_affordance.detection import ShapeModelBank
+from graspnet_affordance.detection.images import view_contours
 from graspnet_affordance.proposer import GraspProposer
 
 

@@ -20,7 +20,7 @@ import torch
 from sklearn.cluster import MeanShift
 from sklearn.metrics import adjusted_rand_score
 
-from graspnet_affordance.data.synthetic import SyntheticSpec, generate
+from graspnet_affordance.synthetic.generator import SyntheticSpec, generate
 from graspnet_affordance.vision.aspects import aspect_vectors, camera_in_object, latitude, mean_shift, pad_groups
 
 BW = {False: 0.45, True: 0.26}

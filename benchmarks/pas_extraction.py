@@ -8,7 +8,7 @@ the triplet's background, then ``extract_pas`` with the visual-learning settings
 
 Images: synthetic "rendered-looking" scenes (filled ellipses, polygons and striped
 rectangles on a noisy background, drawn with OpenCV), plus the background frames of
-``graspnet_affordance.vision.render`` when that renderer runs here. Hough voting:
+``graspnet_affordance.synthetic.render`` when that renderer runs here. Hough voting:
 M models of K = 40 PAS against the PAS of one image soft-assigned to 30 types, in
 one batched call versus a loop of single-model calls, in 3-D and 4-D.
 """
@@ -57,7 +57,7 @@ def drawn_scene(seed: int) -> np.ndarray:
 
 def renderer_frames() -> list[np.ndarray]:
     try:
-        from graspnet_affordance.vision.render import StereoRenderer, TableScene
+        from graspnet_affordance.synthetic.render import StereoRenderer, TableScene
 
         K = np.array([[300.0, 0, W / 2], [0, 300.0, H / 2], [0, 0, 1]])
         left = K @ np.hstack([np.eye(3), np.zeros((3, 1))])
@@ -99,8 +99,8 @@ def time_extraction(images, repeats=3):
 def time_object_images(root, n=20, repeats=3):
     """Per object image: suppression + extract_pas with the visual-learning settings, best of ``repeats``."""
     from graspnet_affordance.data.format import read_dataset
-    from graspnet_affordance.data.images import view_contours
     from graspnet_affordance.detection import PASConfig
+    from graspnet_affordance.detection.images import view_contours
 
     d = read_dataset(root)
     rows = np.flatnonzero(d.images["img_obj_left"] != "")

@@ -26,8 +26,9 @@ import cv2
 import numpy as np
 
 from graspnet_affordance.data.format import read_dataset, write_dataset
-from graspnet_affordance.data.images import ImageDataModule, add_images
-from graspnet_affordance.data.synthetic import SyntheticSpec, generate
+from graspnet_affordance.detection.images import ImageDataModule
+from graspnet_affordance.synthetic.generator import SyntheticSpec, generate
+from graspnet_affordance.synthetic.images import add_images
 from graspnet_affordance.vision.boxes import BoxSamples, BoxSynthesis, box_from_mask, box_iou, synthesize_boxes
 
 

@@ -22,8 +22,8 @@ import torch
 from _timing import median_seconds
 
 from graspnet_affordance.data.format import read_dataset
-from graspnet_affordance.data.images import view_contours
 from graspnet_affordance.detection import ShapeModelBank
+from graspnet_affordance.detection.images import view_contours
 from graspnet_affordance.detection.windows import window_seeds
 from graspnet_affordance.matching.window import integral_histogram, pixel_histograms, scan_grid, tiled_histograms
 from graspnet_affordance.vision.codebook import soft_assign

@@ -30,8 +30,9 @@ import torch
 from scipy import stats
 
 from graspnet_affordance.data.format import read_dataset
-from graspnet_affordance.data.images import ImageDataModule, read_view, view_contours
+from graspnet_affordance.data.images import read_view
 from graspnet_affordance.detection import ShapeModelBank, match_bank
+from graspnet_affordance.detection.images import ImageDataModule, view_contours
 from graspnet_affordance.vision.boxes import box_from_mask, box_iou
 
 

@@ -27,11 +27,11 @@ from types import SimpleNamespace
 import numpy as np
 import torch
 
-from graspnet_affordance.assessment import box_iou
 from graspnet_affordance.data.format import read_dataset
-from graspnet_affordance.data.images import ImageDataModule
 from graspnet_affordance.detection import ShapeModelBank
+from graspnet_affordance.detection.images import ImageDataModule
 from graspnet_affordance.detection.match import seed_hypotheses
+from graspnet_affordance.evaluation.assessment import box_iou
 from graspnet_affordance.tasks.visual_learning import ViewSource, VisualSettings, learn_windows
 
 

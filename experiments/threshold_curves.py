@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from graspnet_affordance.detection.measures import detection_measures, threshold_curve
+from graspnet_affordance.evaluation.measures import detection_measures, threshold_curve
 from graspnet_affordance.io import atomic_write_json
 from graspnet_affordance.plots import save
 

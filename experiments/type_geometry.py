@@ -26,8 +26,8 @@ from sklearn.metrics import adjusted_rand_score
 
 from graspnet_affordance import geometry as G
 from graspnet_affordance.data.format import read_dataset
-from graspnet_affordance.data.images import _aspect_frames
 from graspnet_affordance.detection import AspectConfig
+from graspnet_affordance.detection.images import _aspect_frames
 from graspnet_affordance.vision.aspects import camera_in_object, cluster_aspects
 from graspnet_affordance.vision.type_geometry import estimate_type_geometry
 

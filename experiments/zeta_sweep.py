@@ -23,8 +23,8 @@ import torch
 
 from graspnet_affordance import geometry as G
 from graspnet_affordance.data.datamodule import GraspDataModule
-from graspnet_affordance.data.synthetic import SyntheticSpec, load_or_generate
 from graspnet_affordance.mixtures import PoseMixture, fit_pose_mixture
+from graspnet_affordance.synthetic.generator import SyntheticSpec, load_or_generate
 
 ZETAS = [0.25, 0.5, 1, 1.5, 2, 3, 4, 5, 7, 10, 13]
 

@@ -14,9 +14,9 @@ from typing import Any, Optional, TypeVar
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
-from graspnet_affordance.data.objects import DEFAULT_CATEGORIES
 from graspnet_affordance.detection import config as D
 from graspnet_affordance.mixtures.icl import ZETA_SINGLE, ZETA_UNIFIED
+from graspnet_affordance.synthetic.objects import DEFAULT_CATEGORIES
 
 R = TypeVar("R")
 
@@ -216,8 +216,8 @@ def check_config(cfg) -> None:
     """Ranges of the scalar settings a user types (data, proto-grasps, categorisation, evaluation), checked
     before any work: the first one out of range is a :class:`~graspnet_affordance.errors.UserError` naming the
     key and what it may be. The visual stages' nodes are checked by their records (``to_record``)."""
-    from graspnet_affordance.data.synthetic import SyntheticSpec
     from graspnet_affordance.errors import UserError
+    from graspnet_affordance.synthetic.generator import SyntheticSpec
 
     def get(path: str):
         node = cfg

@@ -47,7 +47,6 @@ import numpy as np
 import torch
 
 from graspnet_affordance import geometry as G
-from graspnet_affordance.assessment import project_to_girdle
 from graspnet_affordance.data.format import Camera, camera_from_yaml, read_camera
 from graspnet_affordance.detection import (
     DetectionConfig,
@@ -57,6 +56,7 @@ from graspnet_affordance.detection import (
     match_bank,
     match_bank_stereo,
 )
+from graspnet_affordance.evaluation.assessment import project_to_girdle
 from graspnet_affordance.geometry import mean_orientation
 from graspnet_affordance.vision.contact import read_rgb
 

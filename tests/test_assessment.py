@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from graspnet_affordance import geometry as G
-from graspnet_affordance.assessment import (
+from graspnet_affordance.evaluation.assessment import (
     CORRECT,
     INVALID,
     NOT_FOUND,

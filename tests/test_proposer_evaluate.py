@@ -10,8 +10,8 @@ import pytest
 import torch
 
 from graspnet_affordance import geometry as G
-from graspnet_affordance.assessment import CORRECT, WRONG, girdle_axes, project_to_girdle
-from graspnet_affordance.detection.measures import detection_measures as _measures
+from graspnet_affordance.evaluation.assessment import CORRECT, WRONG, girdle_axes, project_to_girdle
+from graspnet_affordance.evaluation.measures import detection_measures as _measures
 from graspnet_affordance.proposer import mean_orientation
 
 
@@ -57,8 +57,8 @@ def test_validation_labels_judge_girdle_types_by_their_circle_and_balls_by_iou()
     # orientation. Plain HOE against the neighbour's hand would call the glass match wrong.
     from types import SimpleNamespace
 
-    from graspnet_affordance.assessment import GroundTruth, assess_against, assess_matches
-    from graspnet_affordance.data.images import ImageDataModule
+    from graspnet_affordance.detection.images import ImageDataModule
+    from graspnet_affordance.evaluation.assessment import GroundTruth, assess_against, assess_matches
 
     g = torch.Generator().manual_seed(3)
     hand = G.random_quaternion((3,), generator=g, dtype=torch.float64)
@@ -194,7 +194,7 @@ def test_evaluate_on_a_tiny_imaged_set(tmp_path):
                                                                                              strict=True))
     assert any(o for o in own) and any(h - o for h, o in zip(have, own, strict=True))
     # own: the box the data set's grasp-region record gives for the view (grasp_regions.csv through format v1)
-    from graspnet_affordance.data.images import ImageDataModule
+    from graspnet_affordance.detection.images import ImageDataModule
 
     dmr = ImageDataModule(d)
     dmr.setup()
@@ -219,7 +219,7 @@ def test_evaluate_on_a_tiny_imaged_set(tmp_path):
     assert all((float(m["left_score"]) > float(m["threshold"])) == (m["kept"] == "1") for m in every)
     # the curve's rule (the best-ranked match above the threshold) on the margins over each model's t*, at 0, is
     # the evaluation's Top 1 (a - b > 0 exactly when a > b in IEEE arithmetic)
-    from graspnet_affordance.detection.measures import threshold_curve
+    from graspnet_affordance.evaluation.measures import threshold_curve
 
     at_t_star = threshold_curve(np.array([int(m["row"]) for m in every]), np.array([int(m["rank"]) for m in every]),
                                 np.array([float(m["left_score"]) - float(m["threshold"]) for m in every]),

@@ -26,7 +26,7 @@ from hydra import compose, initialize_config_dir
 from graspnet_affordance.artefacts import load_alignments, load_bank
 from graspnet_affordance.cli import CONF_DIR
 from graspnet_affordance.config import register_configs
-from graspnet_affordance.data.synthetic import load_or_generate
+from graspnet_affordance.synthetic.generator import load_or_generate
 from graspnet_affordance.tasks import RunContext
 
 SMALL = ["task.stages=[dataset,protograsps,categorize,visual_learning]", "data.synthetic.categories=[mug,hammer]",

@@ -12,9 +12,9 @@ from hydra import compose, initialize_config_dir
 from graspnet_affordance.cli import CONF_DIR
 from graspnet_affordance.config import register_configs
 from graspnet_affordance.data.format import write_dataset
-from graspnet_affordance.data.synthetic import SyntheticSpec, generate
 from graspnet_affordance.io import atomic_write_json
 from graspnet_affordance.proposer import GraspProposer, run_chain
+from graspnet_affordance.synthetic.generator import SyntheticSpec, generate
 from graspnet_affordance.tasks import RunContext
 
 

@@ -9,7 +9,7 @@ Where things live:
   turning an image into PAS (:func:`image_pas`);
 * :mod:`.windows` - the sliding-window SVM hypotheses (training with scikit-learn's ``SVC``, batched scanning);
 * :mod:`.learning` - codebooks and models from training fragments, the two filter steps;
-* :mod:`.measures` - Algorithm 9 in both images, Top N, rate of coverage, precision and the random baselines.
+* :mod:`.images` - the ImageDataModule (grasp regions, aspects, ground truth per view) and PAS per view.
 
 :class:`~graspnet_affordance.proposer.GraspProposer` puts them together for a stereo pair.
 """

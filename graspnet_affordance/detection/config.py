@@ -13,6 +13,8 @@ from dataclasses import dataclass
 
 import torch
 
+from graspnet_affordance.evaluation.assessment import AssessmentConfig
+
 __all__ = ["PASConfig", "AspectConfig", "LearningConfig", "WindowConfig", "DetectionConfig", "FilterConfig",
            "AssessmentConfig",
            "ProposerConfig"]
@@ -191,22 +193,6 @@ class FilterConfig:
             raise ValueError(f"measure: kappa or ksd, got {self.measure!r}")
         if self.max_validation_images < 1:
             raise ValueError(f"max_validation_images must be >= 1, got {self.max_validation_images}")
-
-
-@dataclass(frozen=True)
-class AssessmentConfig:
-    """Algorithm 9's thresholds: a match is correct with IoU above one and hand-orientation error below the other.
-
-    Step II's validation labels and the evaluation share them.
-    """
-
-    iou_threshold: float = 0.2
-    hoe_threshold_deg: float = 30.0
-    orientation_free: tuple[str, ...] = ("ball",)  # categories judged by IoU only (any hand orientation fits)
-
-    def __post_init__(self) -> None:
-        if not 0 <= self.iou_threshold < 1 or not self.hoe_threshold_deg > 0:
-            raise ValueError(f"need 0 <= iou_threshold < 1 and hoe_threshold_deg > 0, got {self}")
 
 
 @dataclass(frozen=True)

@@ -14,10 +14,10 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from graspnet_affordance.assessment import CORRECT, WRONG, assess_against
 from graspnet_affordance.detection.bank import ShapeModelBank
 from graspnet_affordance.detection.config import AssessmentConfig, DetectionConfig, FilterConfig, LearningConfig
 from graspnet_affordance.detection.match import match_bank
+from graspnet_affordance.evaluation.assessment import CORRECT, WRONG, assess_against
 from graspnet_affordance.vision.codebook import PASCodebook, learn_codebook
 from graspnet_affordance.vision.filtering import ThresholdSweep, energy_filter, sweep_thresholds
 from graspnet_affordance.vision.shape_model import Fragment, ShapeModel, ShapeModelParams, learn_shape_models
@@ -102,7 +102,8 @@ def validation_matches(bank: ShapeModelBank, candidates: Tensor, rows: dict[str,
     Args:
         rows: per category its validation images (ids passed to ``contours`` and ``truth``).
         contours: image id -> its PAS (:func:`~graspnet_affordance.detection.match.image_pas`).
-        truth: image id -> its ground truth as :func:`~graspnet_affordance.assessment.assess_against` reads it.
+        truth: image id -> its ground truth as
+            :func:`~graspnet_affordance.evaluation.assessment.assess_against` reads it.
         detection: the matching settings (default the bank's); assessment: Algorithm 9's thresholds.
         step: called once per image (progress).
     """

@@ -25,9 +25,9 @@ from omegaconf import DictConfig, OmegaConf
 
 from graspnet_affordance.artefacts import check_finished, stage_record
 from graspnet_affordance.data.format import GraspDataset, read_dataset
-from graspnet_affordance.data.synthetic import SyntheticSpec, load_or_generate
 from graspnet_affordance.errors import UserError
 from graspnet_affordance.io import atomic_write_json
+from graspnet_affordance.synthetic.generator import SyntheticSpec, load_or_generate
 
 log = logging.getLogger("graspnet_affordance")
 

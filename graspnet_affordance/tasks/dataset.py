@@ -8,9 +8,9 @@ import time
 from collections import Counter
 
 from graspnet_affordance.data.format import GraspDataset, read_dataset
-from graspnet_affordance.data.synthetic import default_cache_dir, load_or_generate
 from graspnet_affordance.errors import UserError
 from graspnet_affordance.io import atomic_write_json, atomic_write_text
+from graspnet_affordance.synthetic.generator import default_cache_dir, load_or_generate
 from graspnet_affordance.tasks.base import RunContext, log
 
 

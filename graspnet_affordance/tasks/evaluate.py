@@ -11,7 +11,7 @@ correct when both images' boxes have IoU > 0.2 with one type's boxes and HOE < 3
 
 Measures per category (§8.2): Top N (N = 1, 2, 3, all), rate of coverage, precision and probability
 of success (Eq. 8.1), and the random baselines of the Top-1 hypothesis (§8.3), each averaged over
-``evaluate.draws`` draws (:mod:`graspnet_affordance.detection.measures`). Artefacts in
+``evaluate.draws`` draws (:mod:`graspnet_affordance.evaluation.measures`). Artefacts in
 ``<run>/evaluate``: ``metrics.json``, ``images.csv``, ``report.md`` and ``precision.png`` (Fig. 8.32);
 the same in TensorBoard.
 """
@@ -32,18 +32,18 @@ from torch.utils.data import DataLoader
 
 from graspnet_affordance import geometry as G
 from graspnet_affordance.artefacts import load_json
-from graspnet_affordance.assessment import CORRECT
 from graspnet_affordance.config import to_record
 from graspnet_affordance.data.images import read_view
 from graspnet_affordance.detection import AssessmentConfig, ProposerConfig
-from graspnet_affordance.detection.measures import (
+from graspnet_affordance.errors import UserError
+from graspnet_affordance.evaluation.assessment import CORRECT
+from graspnet_affordance.evaluation.measures import (
     BASELINES,
     detection_measures,
     random_baselines,
     stereo_verdicts,
     top_n,
 )
-from graspnet_affordance.errors import UserError
 from graspnet_affordance.io import atomic_write_json, atomic_write_text
 from graspnet_affordance.tasks.base import RunContext, log
 
@@ -237,7 +237,7 @@ def box_sources(dm, k: int, row: int) -> dict:
 
 def run_evaluate(ctx: RunContext) -> dict:
     """Assess the bank on the test object's images; returns the metrics (also in done.json)."""
-    from graspnet_affordance.data.images import ImageDataModule
+    from graspnet_affordance.detection.images import ImageDataModule
     from graspnet_affordance.proposer import GraspProposer
     from graspnet_affordance.tasks.visual_learning import STAGE as VL
     from graspnet_affordance.tasks.visual_learning import grasp_groups, object_split, run_visual_learning

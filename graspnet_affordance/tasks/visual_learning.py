@@ -24,7 +24,7 @@ import torch
 from graspnet_affordance import geometry as G
 from graspnet_affordance.config import to_record
 from graspnet_affordance.data.folds import leave_one_object_out
-from graspnet_affordance.data.images import read_view, view_contours
+from graspnet_affordance.data.images import read_view
 from graspnet_affordance.detection import (
     AspectConfig,
     AssessmentConfig,
@@ -37,6 +37,7 @@ from graspnet_affordance.detection import (
     image_pas,
     train_window_classifiers,
 )
+from graspnet_affordance.detection.images import view_contours
 from graspnet_affordance.detection.learning import group_index, learn_models, step_one, step_two, validation_matches
 from graspnet_affordance.errors import UserError
 from graspnet_affordance.io import atomic_write_json
@@ -279,7 +280,7 @@ def bank_summary(bank: ShapeModelBank, split: dict, s: VisualSettings) -> dict:
 
 def run_visual_learning(ctx: RunContext) -> dict:
     """Learn, filter and save the shape-model bank; returns the summary (also in done.json)."""
-    from graspnet_affordance.data.images import ImageDataModule
+    from graspnet_affordance.detection.images import ImageDataModule
 
     started = time.time()
     s = VisualSettings.from_config(ctx.cfg)

@@ -24,11 +24,11 @@ from __future__ import annotations
 import warnings
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import cv2
 import numpy as np
 
+from graspnet_affordance.data.images import ImageProblem, read_rgb
 from graspnet_affordance.vision.boxes import box_from_mask
 
 __all__ = ["ContactParams", "ColourModel", "GraspRegion", "ImageProblem", "fit_colour_model", "skin_features",
@@ -178,17 +178,6 @@ def extract_grasp_region(background: np.ndarray, obj: np.ndarray, grasp: np.ndar
     return GraspRegion(box_from_mask(region), region, hand, objm)
 
 
-class ImageProblem(ValueError):
-    """A sample's images cannot be used; the message names the sample, the column and why."""
-
-    def __init__(self, sample_id: str, column: str, reason: str, kind: str):
-        self.sample_id, self.column, self.reason, self.kind = sample_id, column, reason, kind
-        super().__init__(f"sample {sample_id!r}, column {column!r}: {reason}")
-
-    def __reduce__(self):
-        return ImageProblem, (self.sample_id, self.column, self.reason, self.kind)
-
-
 def suppress_background(image: np.ndarray, background: np.ndarray, threshold: float = 20.0, grow: int = 5,
                         fill: int = 128, shadow: ColourModel | None = None,
                         shadow_threshold: float = 9.0) -> np.ndarray:
@@ -214,17 +203,6 @@ def suppress_background(image: np.ndarray, background: np.ndarray, threshold: fl
     if grow > 1:
         fg = cv2.dilate(fg, np.ones((grow, grow), np.uint8))
     return np.where(fg[..., None] > 0, image, np.uint8(fill)).astype(np.uint8)
-
-
-def read_rgb(path: Path, sample_id: str = "?", column: str = "?") -> np.ndarray:
-    """(H, W, 3) uint8 RGB image, or :class:`ImageProblem` when missing or unreadable."""
-    path = Path(path)
-    if not path.is_file():
-        raise ImageProblem(sample_id, column, f"image file not found: {path}", "missing file")
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        raise ImageProblem(sample_id, column, f"image cannot be decoded: {path}", "unreadable")
-    return img[..., ::-1]
 
 
 @dataclass

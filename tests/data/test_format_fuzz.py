@@ -37,8 +37,8 @@ from graspnet_affordance.data.format import (
     read_dataset,
     write_dataset,
 )
-from graspnet_affordance.data.synthetic import stereo_rig
 from graspnet_affordance.errors import UserError
+from graspnet_affordance.synthetic.generator import stereo_rig
 
 W, H = 16, 12  # image size of the small set (its camera says so too)
 NUMERIC = HAND_POSITION + HAND_ORIENTATION + OBJECT_POSITION + OBJECT_ORIENTATION

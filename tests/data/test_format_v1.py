@@ -9,7 +9,7 @@ import pytest
 import yaml
 
 from graspnet_affordance.data.format import DatasetFormatError, GraspDataset, read_dataset, write_dataset
-from graspnet_affordance.data.synthetic import stereo_rig
+from graspnet_affordance.synthetic.generator import stereo_rig
 
 
 def small_dataset(n=6, seed=0) -> GraspDataset:

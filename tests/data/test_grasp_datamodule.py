@@ -3,7 +3,7 @@ import pytorch_lightning as pl
 import torch
 
 from graspnet_affordance.data.datamodule import GraspDataModule
-from graspnet_affordance.data.synthetic import SyntheticSpec, generate
+from graspnet_affordance.synthetic.generator import SyntheticSpec, generate
 
 
 def test_datamodule_serves_splits():

@@ -8,9 +8,9 @@ import torch
 
 from graspnet_affordance import geometry as G
 from graspnet_affordance.data.format import DatasetFormatError
-from graspnet_affordance.data.objects import DEFAULT_CATEGORIES as CATEGORIES
-from graspnet_affordance.data.objects import EXTRA_CATEGORIES, make_object
-from graspnet_affordance.data.synthetic import SyntheticSpec, generate, load_or_generate, write_synthetic
+from graspnet_affordance.synthetic.generator import SyntheticSpec, generate, load_or_generate, write_synthetic
+from graspnet_affordance.synthetic.objects import DEFAULT_CATEGORIES as CATEGORIES
+from graspnet_affordance.synthetic.objects import EXTRA_CATEGORIES, make_object
 
 SMALL = dict(objects_per_category=2, samples_per_type=40)
 
@@ -179,7 +179,7 @@ def test_spec_with_views_renders_images_into_the_cache(tmp_path):
     data = load_or_generate(spec, tmp_path)
     imaged = data.images["img_obj_left"] != ""
     # the samples of the two chosen protocol cells (of those this small set has), the same rows as without images
-    from graspnet_affordance.data.images import select_views
+    from graspnet_affordance.synthetic.images import select_views
 
     assert imaged.sum() >= 1 and (imaged == select_views(generate(plain), 2, seed=0)).all()
     assert (data.hand_p == generate(plain).hand_p).all()
@@ -195,7 +195,7 @@ RACER = """
 import json, logging, sys, time
 from pathlib import Path
 logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(message)s")
-from graspnet_affordance.data.synthetic import SyntheticSpec, load_or_generate
+from graspnet_affordance.synthetic.generator import SyntheticSpec, load_or_generate
 barrier, me = Path(sys.argv[2]), sys.argv[3]
 (barrier / me).touch()
 while len(list(barrier.iterdir())) < 2:  # both imported: start together

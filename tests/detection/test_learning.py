@@ -5,9 +5,9 @@ import numpy as np
 import torch
 from drawn_shapes import SHAPE, drawn_bank, drawn_model
 
-from graspnet_affordance.assessment import CORRECT, INVALID, NOT_FOUND, WRONG, GroundTruth
 from graspnet_affordance.detection import FilterConfig, match_bank
 from graspnet_affordance.detection.learning import label_verdicts, step_one, step_two, validation_matches
+from graspnet_affordance.evaluation.assessment import CORRECT, INVALID, NOT_FOUND, WRONG, GroundTruth
 from graspnet_affordance.vision.filtering import energy_filter, sweep_thresholds
 from graspnet_affordance.vision.pas import extract_pas
 

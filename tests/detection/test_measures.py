@@ -7,9 +7,9 @@ import pytest
 import torch
 
 from graspnet_affordance import geometry as G
-from graspnet_affordance.assessment import CORRECT, INVALID, WRONG, GroundTruth
 from graspnet_affordance.detection import AssessmentConfig
-from graspnet_affordance.detection.measures import (
+from graspnet_affordance.evaluation.assessment import CORRECT, INVALID, WRONG, GroundTruth
+from graspnet_affordance.evaluation.measures import (
     detection_measures,
     random_baselines,
     stereo_verdicts,

@@ -49,7 +49,7 @@ def test_overrides_reach_the_records_and_bad_values_are_refused():
 
 
 def test_rectified_disparity_is_what_the_two_cameras_see():
-    from graspnet_affordance.data.synthetic import stereo_rig
+    from graspnet_affordance.synthetic.generator import stereo_rig
 
     cam = stereo_rig(320, 240)
     P = torch.as_tensor(cam.P_left), torch.as_tensor(cam.P_right)

@@ -5,7 +5,7 @@ import math
 import torch
 
 from graspnet_affordance import geometry as G
-from graspnet_affordance.assessment import girdle_axes
+from graspnet_affordance.evaluation.assessment import girdle_axes
 from graspnet_affordance.mixtures.families import GIRDLE, UNIFORM, WATSON, girdle_axis, orientation_families
 from graspnet_affordance.mixtures.girdle import Girdle
 from graspnet_affordance.mixtures.watson import DimrothWatson

@@ -9,8 +9,8 @@ import pytest
 from scipy.spatial.distance import mahalanobis
 
 from graspnet_affordance.data.format import read_dataset, write_dataset
-from graspnet_affordance.data.images import add_images
-from graspnet_affordance.data.synthetic import SyntheticSpec, generate
+from graspnet_affordance.synthetic.generator import SyntheticSpec, generate
+from graspnet_affordance.synthetic.images import add_images
 from graspnet_affordance.vision.boxes import box_from_mask, box_iou
 from graspnet_affordance.vision.contact import (
     ColourModel,

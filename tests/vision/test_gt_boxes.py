@@ -6,8 +6,9 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from graspnet_affordance.data.format import read_dataset, write_dataset
-from graspnet_affordance.data.images import ImageDataModule, add_images
-from graspnet_affordance.data.synthetic import SyntheticSpec, generate, stereo_rig
+from graspnet_affordance.detection.images import ImageDataModule
+from graspnet_affordance.synthetic.generator import SyntheticSpec, generate, stereo_rig
+from graspnet_affordance.synthetic.images import add_images
 from graspnet_affordance.vision.boxes import (
     BoxSamples,
     BoxSynthesis,

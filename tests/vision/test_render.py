@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from graspnet_affordance.data.synthetic import stereo_rig
-from graspnet_affordance.vision import render as R
+from graspnet_affordance.synthetic import render as R
+from graspnet_affordance.synthetic.generator import stereo_rig
 
 
 def _inside_brute(tri, H, W):
@@ -103,8 +103,8 @@ def test_bad_projection_matrix_is_rejected():
 def test_a_sample_that_cannot_be_rendered_is_skipped_with_a_warning(tmp_path):
     import copy
 
-    from graspnet_affordance.data.images import add_images
-    from graspnet_affordance.data.synthetic import SyntheticSpec, generate
+    from graspnet_affordance.synthetic.generator import SyntheticSpec, generate
+    from graspnet_affordance.synthetic.images import add_images
 
     data = generate(SyntheticSpec(categories=["glass", "mug"], objects_per_category=1))
     data.meta = copy.deepcopy(data.meta)
@@ -157,8 +157,8 @@ def test_distractors_stand_beside_and_behind_and_never_cover_the_target():
 
 
 def test_cluttered_triplets_have_their_own_backgrounds_showing_the_distractors(tmp_path):
-    from graspnet_affordance.data.images import add_images
-    from graspnet_affordance.data.synthetic import SyntheticSpec, generate
+    from graspnet_affordance.synthetic.generator import SyntheticSpec, generate
+    from graspnet_affordance.synthetic.images import add_images
     from graspnet_affordance.vision.contact import read_rgb
 
     spec = SyntheticSpec(categories=["glass", "mug"], objects_per_category=1)

@@ -8,7 +8,7 @@ import torch
 from sklearn.metrics import adjusted_rand_score
 
 from graspnet_affordance import geometry as G
-from graspnet_affordance.data.synthetic import SyntheticSpec, generate
+from graspnet_affordance.synthetic.generator import SyntheticSpec, generate
 from graspnet_affordance.vision.type_geometry import estimate_type_geometry, placements
 
 
@@ -74,7 +74,8 @@ def test_the_image_module_gives_the_same_on_a_data_set_without_the_generator_blo
     import yaml
 
     from graspnet_affordance.data.format import read_dataset, write_dataset
-    from graspnet_affordance.data.images import ImageDataModule, add_images
+    from graspnet_affordance.detection.images import ImageDataModule
+    from graspnet_affordance.synthetic.images import add_images
 
     d = generate(SyntheticSpec(categories=["glass", "mug"], objects_per_category=2, samples_per_type=40, seed=2))
     d = add_images(d, tmp_path / "with", views_per_type=3, progress=False, workers=1)

@@ -19,8 +19,7 @@ import numpy as np
 import torch
 
 from graspnet_affordance import geometry as G
-from graspnet_affordance.assessment import CORRECT, INVALID, WRONG, assess_against
-from graspnet_affordance.detection.config import AssessmentConfig
+from graspnet_affordance.evaluation.assessment import CORRECT, INVALID, WRONG, AssessmentConfig, assess_against
 
 __all__ = ["stereo_verdicts", "top_n", "detection_measures", "threshold_curve", "random_baselines", "BASELINES"]
 
@@ -33,7 +32,7 @@ def stereo_verdicts(boxes: np.ndarray, q_est: np.ndarray, q_mask: np.ndarray | N
 
     Args:
         boxes: (H, 2, 4) left and right boxes; q_est: (H, S, 4) hand orientations, q_mask: (H, S).
-        gt: the view's ground truth (:func:`~graspnet_affordance.assessment.assess_against`).
+        gt: the view's ground truth (:func:`~graspnet_affordance.evaluation.assessment.assess_against`).
     """
     c = config or AssessmentConfig()
     th = {"iou_threshold": c.iou_threshold, "hoe_threshold_deg": c.hoe_threshold_deg}

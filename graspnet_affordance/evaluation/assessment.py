@@ -31,6 +31,7 @@ Pure numpy / torch: everything is batched over matches with leading dims.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
@@ -40,11 +41,27 @@ from torch import Tensor
 from graspnet_affordance import geometry as G
 from graspnet_affordance.vision.boxes import box_iou
 
-__all__ = ["CORRECT", "WRONG", "INVALID", "NOT_FOUND", "VERDICTS", "GroundTruth", "box_iou", "girdle_axes",
-           "project_to_girdle", "hand_orientation_error", "assess_matches", "assess_against"]
+__all__ = ["AssessmentConfig", "CORRECT", "WRONG", "INVALID", "NOT_FOUND", "VERDICTS", "GroundTruth", "box_iou",
+           "girdle_axes", "project_to_girdle", "hand_orientation_error", "assess_matches", "assess_against"]
 
 CORRECT, WRONG, INVALID, NOT_FOUND = 0, 1, 2, 3
 VERDICTS = ("correct", "wrong", "invalid", "not found")
+
+
+@dataclass(frozen=True)
+class AssessmentConfig:
+    """Algorithm 9's thresholds: a match is correct with IoU above one and hand-orientation error below the other.
+
+    Step II's validation labels and the evaluation share them.
+    """
+
+    iou_threshold: float = 0.2
+    hoe_threshold_deg: float = 30.0
+    orientation_free: tuple[str, ...] = ("ball",)  # categories judged by IoU only (any hand orientation fits)
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.iou_threshold < 1 or not self.hoe_threshold_deg > 0:
+            raise ValueError(f"need 0 <= iou_threshold < 1 and hoe_threshold_deg > 0, got {self}")
 
 
 class GroundTruth(NamedTuple):
@@ -183,7 +200,7 @@ def assess_against(gt, box, q_est, q_mask=None, camera: int = 0, iou_threshold: 
 
     Args:
         gt: the image's :class:`GroundTruth` with boxes (G, 2, 4) in both cameras, as
-            :meth:`~graspnet_affordance.data.images.ImageDataModule.ground_truth` gives it.
+            :meth:`~graspnet_affordance.detection.images.ImageDataModule.ground_truth` gives it.
         box: (M, 4) match boxes in camera ``camera`` (0 left, 1 right); q_est (M, S, 4), q_mask (M, S).
     Returns:
         (M,) verdicts (every match counts as found).

@@ -35,7 +35,7 @@ import torch
 
 from graspnet_affordance import geometry as G
 from graspnet_affordance.data.format import Camera, DatasetFormatError, GraspDataset, read_dataset, write_dataset
-from graspnet_affordance.data.objects import CATEGORIES, DEFAULT_CATEGORIES, ObjectModel, make_object
+from graspnet_affordance.synthetic.objects import CATEGORIES, DEFAULT_CATEGORIES, ObjectModel, make_object
 
 GENERATOR_VERSION = 1
 log = logging.getLogger("graspnet_affordance")
@@ -239,12 +239,12 @@ def _sha256(path: Path) -> str:
 def write_synthetic(spec: SyntheticSpec, root: str | os.PathLike, progress: bool = True) -> Path:
     """Generate and write the data set to ``root`` (with a manifest of its content hash).
 
-    With ``spec.views_per_type > 0`` the image triplets are rendered too (``data.images.add_images``).
+    With ``spec.views_per_type > 0`` the image triplets are rendered too (``synthetic.images.add_images``).
     """
     root = Path(root)
     data = generate(spec)
     if spec.views_per_type:
-        from graspnet_affordance.data.images import add_images
+        from graspnet_affordance.synthetic.images import add_images
 
         data = add_images(data, root, views_per_type=spec.views_per_type, seed=spec.seed,
                           noise_std=spec.image_noise, progress=progress, distractors=spec.distractors)
