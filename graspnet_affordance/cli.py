@@ -26,7 +26,7 @@ def _main(cfg: DictConfig) -> float | None:
     import warnings
 
     from graspnet_affordance.tasks import TASKS, RunContext
-    from graspnet_affordance.tasks.pipeline import log_hparams, objective
+    from graspnet_affordance.tasks.pipeline import check_stages, log_hparams, objective
 
     # Lightning's banners (GPU/TPU availability, tips) say nothing about this run.
     for name in ("pytorch_lightning", "lightning_fabric", "lightning.pytorch"):
@@ -38,6 +38,7 @@ def _main(cfg: DictConfig) -> float | None:
 
     try:
         check_config(cfg)
+        check_stages(cfg)
     except UserError as err:
         print(f"error: {err}", file=sys.stderr)
         sys.exit(2)

@@ -9,38 +9,32 @@ from __future__ import annotations
 import dataclasses
 import typing
 from dataclasses import dataclass, field
-from typing import Any, Optional, TypeVar
+from typing import Any, Optional
 
 from hydra.core.config_store import ConfigStore
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import OmegaConf
 
 from graspnet_affordance.detection import config as D
+from graspnet_affordance.evaluation.settings import EvaluateSettings
 from graspnet_affordance.mixtures.icl import ZETA_SINGLE, ZETA_UNIFIED
-from graspnet_affordance.synthetic.objects import DEFAULT_CATEGORIES
-
-R = TypeVar("R")
+from graspnet_affordance.synthetic.generator import SyntheticSpec
 
 
-def _node(record: type) -> type:
-    """A structured-config node with the fields, types and defaults of a frozen library record.
+def _node(record: type, extra: tuple = ()) -> type:
+    """A structured-config node with the fields, types and defaults of a library record (plus ``extra``
+    ``(name, type, field)`` entries that only the CLI has).
 
     The library's records are frozen (a setting does not change under a running computation), which
     Hydra cannot override; this copies them into a mutable dataclass, so the defaults live in one place.
     """
     hints = typing.get_type_hints(record)
-    fields = [(f.name, hints[f.name], field(default=f.default)) for f in dataclasses.fields(record)]
-    return dataclasses.make_dataclass(record.__name__ + "Node", fields)
-
-
-def to_record(record: type[R], node: DictConfig | dict | None) -> R:
-    """The library record ``record`` from its config node (missing keys keep the record's defaults)."""
-    if node is None:
-        return record()
-    values = OmegaConf.to_container(node, resolve=True) if isinstance(node, DictConfig) else dict(node)
-    for f in dataclasses.fields(record):  # YAML has lists where the record has tuples
-        if isinstance(f.default, tuple) and isinstance(values.get(f.name), list):
-            values[f.name] = tuple(values[f.name])
-    return record(**values)
+    fields = []
+    for f in dataclasses.fields(record):
+        if f.default_factory is not dataclasses.MISSING:
+            fields.append((f.name, hints[f.name], field(default_factory=f.default_factory)))
+        else:
+            fields.append((f.name, hints[f.name], field(default=f.default)))
+    return dataclasses.make_dataclass(record.__name__ + "Node", fields + list(extra))
 
 
 PASNode, AspectNode, LearningNode = _node(D.PASConfig), _node(D.AspectConfig), _node(D.LearningConfig)
@@ -49,23 +43,9 @@ AssessmentNode, ProposerNode = _node(D.AssessmentConfig), _node(D.ProposerConfig
 WindowNode = _node(D.WindowConfig)
 
 
-@dataclass
-class SyntheticConfig:
-    categories: list[str] = field(default_factory=lambda: list(DEFAULT_CATEGORIES))
-    objects_per_category: int = 5
-    samples_per_type: int = 120
-    position_noise: float = 0.008
-    orientation_noise_deg: float = 7.0
-    girdle_jitter_deg: float = 10.0
-    sensor_offset: float = 0.04
-    image_width: int = 320
-    image_height: int = 240
-    seed: int = 0
-    views_per_type: int = 12  # image triplets per (object, grasp type); 0: no images (no visual stages)
-    image_noise: float = 0.0
-    size_spread: float = 1.0  # >1: objects scaled log-uniformly in [1/size_spread, size_spread] (docs/categorize.md)
-    distractors: int = 0  # clutter: other categories' objects, boxes, cylinders beside/behind the target per triplet
-    cache_dir: Optional[str] = None  # default: $GRASPNET_CACHE or ~/.cache/graspnet_affordance
+# data.synthetic: the generator's spec, and where its cache lives (default $GRASPNET_CACHE or
+# ~/.cache/graspnet_affordance)
+SyntheticConfig = _node(SyntheticSpec, extra=(("cache_dir", Optional[str], field(default=None)),))
 
 
 @dataclass
@@ -157,22 +137,8 @@ class VisualLearningConfig:
     figures: bool = True
 
 
-@dataclass
-class EvaluateConfig:
-    draws: int = 20  # random draws per image for the random baselines
-    max_images: int = 0  # evaluate at most this many test views (0: all)
-    categories: list[str] = field(default_factory=list)  # only these categories' test views (empty: all)
-    match: str = "within"  # within: each view against its category's models (the seed's default); all: every model
-    background: bool = True  # grey out what each test view's background image explains; false: match without it
-    # kept: match and record the hypotheses above each model's t*; all: also those below (matches.csv), for curves
-    # over a uniform threshold (experiments/threshold_curves.py); the same Top N, slower
-    matches: str = "kept"
-    # kept: the models that passed both filters (the seed's evaluation); all: every learned model is matched
-    # too, recorded in matches.csv with its kappa and whether it was kept (Top N still counts kept models
-    # only, and can differ from kept's on a few views: Hough's scale bins follow the batch), so curves over
-    # step II's kappa threshold come from the records (Figs. 8.71-8.80)
-    models: str = "kept"
-    proposer: ProposerNode = field(default_factory=ProposerNode)  # stereo pairing and 3-D location
+# evaluate.*: the evaluation's record, and the proposer's stereo pairing and 3-D location
+EvaluateConfig = _node(EvaluateSettings, extra=(("proposer", ProposerNode, field(default_factory=ProposerNode)),))
 
 
 @dataclass
@@ -217,7 +183,6 @@ def check_config(cfg) -> None:
     before any work: the first one out of range is a :class:`~graspnet_affordance.errors.UserError` naming the
     key and what it may be. The visual stages' nodes are checked by their records (``to_record``)."""
     from graspnet_affordance.errors import UserError
-    from graspnet_affordance.synthetic.generator import SyntheticSpec
 
     def get(path: str):
         node = cfg
@@ -259,37 +224,6 @@ def check_config(cfg) -> None:
         if v is not None and not ok(v):
             raise UserError(f"{key}={v}: must be {what}")
     check_trainer(get("trainer"))
-    check_stages(cfg)
-
-
-def check_stages(cfg) -> None:
-    """The task's name, ``from_run``, and every stage's settings built as the stages build them (categorisation's
-    searches and edge rule, the visual records, the evaluation's), so that a bad value stops the run before any
-    work, whichever stage reads it."""
-    from pathlib import Path
-
-    from graspnet_affordance.errors import UserError
-    from graspnet_affordance.tasks import TASKS
-    from graspnet_affordance.tasks.categorize import check_settings
-    from graspnet_affordance.tasks.evaluate import evaluate_settings
-    from graspnet_affordance.tasks.pipeline import check_stage_names
-    from graspnet_affordance.tasks.visual_learning import VisualSettings, check_grasp_types
-
-    task = cfg.get("task") or {}
-    name = task.get("name")
-    if name is not None and name not in TASKS:
-        raise UserError(f"task.name={name}: must be one of {', '.join(TASKS)} (task=NAME picks one)")
-    check_stage_names(list(task.get("stages") or []))
-    from_run = cfg.get("from_run")
-    if from_run and not Path(from_run).is_dir():
-        raise UserError(f"from_run={from_run}: no such run directory (from_run names a run directory whose finished "
-                        "stages are reused)")
-    if cfg.get("categorize") is not None:
-        check_settings(cfg.categorize)
-    if cfg.get("visual_learning") is not None:
-        VisualSettings.from_config(cfg)
-        check_grasp_types(cfg.visual_learning.get("grasp_types", "auto"))
-    evaluate_settings(cfg)
 
 
 ACCELERATORS = ("auto", "cpu", "cuda", "gpu")

@@ -57,7 +57,7 @@ class SyntheticSpec:
     image_width: int = 320
     image_height: int = 240
     seed: int = 0
-    views_per_type: int = 0  # image triplets rendered per (object, grasp type); 0: no images
+    views_per_type: int = 12  # image triplets rendered per (object, grasp type); 0: no images (no visual stages)
     image_noise: float = 0.0  # sensor noise std of the rendered images, grey levels
     size_spread: float = 1.0  # >1: each object scaled by a log-uniform factor in [1/size_spread, size_spread]
     distractors: int = 0  # objects, boxes and cylinders beside and behind the target in every imaged triplet

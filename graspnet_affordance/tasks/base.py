@@ -74,7 +74,7 @@ class RunContext:
         """The torch device of ``trainer.accelerator`` (auto: CUDA when torch finds one, else the CPU)."""
         import torch
 
-        acc = str((self.cfg.get("trainer") or {}).get("accelerator", "auto"))
+        acc = str(self.cfg.trainer.accelerator)
         # cuda/gpu without a CUDA device is refused at start (config.check_trainer)
         return torch.device("cuda" if acc in ("cuda", "gpu") or (acc == "auto" and torch.cuda.is_available())
                             else "cpu")
@@ -85,7 +85,7 @@ class RunContext:
 
         from graspnet_affordance.config import PRECISIONS
 
-        prec = (self.cfg.get("trainer") or {}).get("precision")
+        prec = self.cfg.trainer.precision
         return default if prec is None else getattr(torch, PRECISIONS[str(prec)])
 
     def trainer(self):
@@ -96,7 +96,7 @@ class RunContext:
         import pytorch_lightning as pl
 
         return pl.Trainer(accelerator=self.device.type, devices=1, logger=self.logger, enable_checkpointing=False,
-                          enable_model_summary=False, enable_progress_bar=bool(self.cfg.get("progress", True)),
+                          enable_model_summary=False, enable_progress_bar=bool(self.cfg.progress),
                           inference_mode=False)
 
     # --- stages ------------------------------------------------------------------------

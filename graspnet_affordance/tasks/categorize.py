@@ -52,7 +52,7 @@ from graspnet_affordance.errors import UserError
 from graspnet_affordance.io import atomic_torch_save, atomic_write_json, atomic_write_text
 from graspnet_affordance.mixtures import PoseMixture
 from graspnet_affordance.tasks.base import RunContext, log
-from graspnet_affordance.tasks.protograsps import component_records, load_models, run_protograsps
+from graspnet_affordance.tasks.protograsps import component_records, load_models
 
 STAGE = "categorize"
 
@@ -75,8 +75,6 @@ def edge_rule(cfg) -> EdgeRule:
 
 def _inputs(ctx: RunContext):
     """The datamodule, object ids, proto-grasp models and each object's EM-training samples."""
-    if not ctx.is_done("protograsps"):
-        run_protograsps(ctx)
     models = load_models(ctx.stage_dir("protograsps"))
     d = ctx.cfg.data
     dtype = ctx.dtype(torch.float64)  # the unified models' EM computes in the proto-grasps' dtype

@@ -32,7 +32,6 @@ from torch.utils.data import DataLoader
 
 from graspnet_affordance import geometry as G
 from graspnet_affordance.artefacts import load_json
-from graspnet_affordance.config import to_record
 from graspnet_affordance.data.images import read_view
 from graspnet_affordance.detection import AssessmentConfig, ProposerConfig
 from graspnet_affordance.errors import UserError
@@ -44,7 +43,9 @@ from graspnet_affordance.evaluation.measures import (
     stereo_verdicts,
     top_n,
 )
+from graspnet_affordance.evaluation.settings import EvaluateSettings
 from graspnet_affordance.io import atomic_write_json, atomic_write_text
+from graspnet_affordance.records import plain, record_or_error
 from graspnet_affordance.tasks.base import RunContext, log
 
 STAGE = "evaluate"
@@ -191,34 +192,14 @@ def category_metrics(per_image: list[dict]) -> dict:
     return out
 
 
-def evaluate_settings(cfg) -> tuple[AssessmentConfig, ProposerConfig, str, bool, str, str]:
-    """``assessment.*``, ``evaluate.proposer.*``, ``evaluate.match``, ``.background``, ``.matches`` and ``.models``
-    checked: a bad one is a :class:`~graspnet_affordance.errors.UserError` naming the key."""
-    opts = cfg.get("evaluate") or {}
-    try:
-        assessment = to_record(AssessmentConfig, cfg.get("assessment"))
-    except (TypeError, ValueError) as err:
-        raise UserError(f"assessment: {err}") from err
-    try:
-        proposer_config = to_record(ProposerConfig, opts.get("proposer"))
-    except (TypeError, ValueError) as err:
-        raise UserError(f"evaluate.proposer: {err}") from err
-    match = str(opts.get("match", "within"))
-    if match not in ("within", "all"):
-        raise UserError(f"evaluate.match: within (each view against its category's models) or all, got {match!r}")
-    background = opts.get("background", True)
-    if not isinstance(background, bool):
-        raise UserError(f"evaluate.background: true (grey out what each view's background image explains) or false "
-                        f"(match test views without their background image), got {background!r}")
-    matches = str(opts.get("matches", "kept"))
-    if matches not in ("kept", "all"):
-        raise UserError(f"evaluate.matches: kept (the hypotheses above each model's t*) or all (also those below, "
-                        f"for curves over a uniform threshold), got {matches!r}")
-    models = str(opts.get("models", "kept"))
-    if models not in ("kept", "all"):
-        raise UserError(f"evaluate.models: kept (the models that passed both filters) or all (every learned model "
-                        f"matched and recorded too, for curves over the kappa threshold), got {models!r}")
-    return assessment, proposer_config, match, background, matches, models
+def evaluate_settings(cfg) -> tuple[EvaluateSettings, AssessmentConfig, ProposerConfig]:
+    """``evaluate.*``, ``evaluate.proposer.*`` and ``assessment.*`` as their records; a bad value is one
+    :class:`~graspnet_affordance.errors.UserError` naming the key."""
+    node = plain(cfg.get("evaluate") or {})
+    proposer = node.pop("proposer", None)
+    return (record_or_error(EvaluateSettings, node, "evaluate"),
+            record_or_error(AssessmentConfig, cfg.get("assessment"), "assessment"),
+            record_or_error(ProposerConfig, proposer, "evaluate.proposer"))
 
 
 def box_sources(dm, k: int, row: int) -> dict:
@@ -240,17 +221,14 @@ def run_evaluate(ctx: RunContext) -> dict:
     from graspnet_affordance.detection.images import ImageDataModule
     from graspnet_affordance.proposer import GraspProposer
     from graspnet_affordance.tasks.visual_learning import STAGE as VL
-    from graspnet_affordance.tasks.visual_learning import grasp_groups, object_split, run_visual_learning
+    from graspnet_affordance.tasks.visual_learning import grasp_groups, object_split
 
     started = time.time()
-    opts = ctx.cfg.get("evaluate") or {}
-    assessment, proposer_config, match, background, matches, models = evaluate_settings(ctx.cfg)
-    if not ctx.is_done(VL):
-        run_visual_learning(ctx)
+    ev, assessment, proposer_config = evaluate_settings(ctx.cfg)
     d = ctx.dataset()
-    split = object_split(d, int(ctx.cfg.data.get("test_object", 0)))
+    split = object_split(d, int(ctx.cfg.data.test_object))
     proposer = GraspProposer.from_run(ctx.stage_dir(VL).parent, camera=d.camera, config=proposer_config,
-                                      device=ctx.device, only_kept=models == "kept")
+                                      device=ctx.device, only_kept=ev.models == "kept")
     # The grasp types the bank was learned with (older banks: the data set's labels).
     mode = load_json(ctx.stage_dir(VL) / "bank.json", VL).get("grasp_types", "labels")
     groups, _ = grasp_groups(ctx, d, mode)
@@ -258,7 +236,7 @@ def run_evaluate(ctx: RunContext) -> dict:
                          orientation_free=assessment.orientation_free)
     dm.setup()
     index = {int(r): k for k, r in enumerate(dm.test_rows)}
-    rng = np.random.default_rng(int(ctx.cfg.get("seed", 0)))
+    rng = np.random.default_rng(int(ctx.cfg.seed))
     disparity = stereo_disparity_range(d)
     if disparity is None:
         if proposer.config.stereo == "joint":
@@ -268,18 +246,16 @@ def run_evaluate(ctx: RunContext) -> dict:
     names = dm.vocabulary[dm.group_index]
 
     def view(r: int) -> dict:
-        rec = evaluate_view(proposer, d, dm.ground_truth(index[r]), r, rng, int(opts.get("draws", 20)), disparity,
-                            assessment, str(names[r]), match == "within", background, matches)
+        rec = evaluate_view(proposer, d, dm.ground_truth(index[r]), r, rng, ev.draws, disparity, assessment,
+                            str(names[r]), ev.match == "within", ev.background, ev.matches)
         return {**rec, **box_sources(dm, index[r], r)}
 
-    categories = [str(c) for c in opts.get("categories") or ()]
-    views = test_views(d, dm, split, int(opts.get("max_images", 0)), categories)
+    views = test_views(d, dm, split, ev.max_images, ev.categories)
     task = EvaluationTask(view)
     if views:  # one view per test step, in order (the baselines' draws come from one generator)
         ctx.trainer().test(task, DataLoader(views, batch_size=None), verbose=False)
     per_image = task.records
-    settings = {k: opts.get(k) for k in ("draws", "max_images", "match", "background", "matches", "models")}
-    metrics = {"split": split, "settings": {"evaluate": {**settings, "categories": categories},
+    metrics = {"split": split, "settings": {"evaluate": {**asdict(ev), "categories": list(ev.categories)},
                                             "assessment": asdict(assessment), "proposer": asdict(proposer.config),
                                             "hypotheses": proposer.detection.hypotheses},
                "images": len(per_image), "categories": category_metrics(per_image),

@@ -2,19 +2,24 @@
 
 from __future__ import annotations
 
+import functools
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from graspnet_affordance.data.format import read_dataset
+from graspnet_affordance.detection.settings import VisualSettings
 from graspnet_affordance.io import atomic_write_text
 from graspnet_affordance.tasks.base import RunContext, log
-from graspnet_affordance.tasks.categorize import run_categorize
+from graspnet_affordance.tasks.categorize import check_settings, run_categorize
 from graspnet_affordance.tasks.dataset import format_summary, run_describe, run_generate, summarise
-from graspnet_affordance.tasks.evaluate import run_evaluate
+from graspnet_affordance.tasks.evaluate import evaluate_settings, run_evaluate
 from graspnet_affordance.tasks.protograsps import run_protograsps
 from graspnet_affordance.tasks.summarize import run_summarize
-from graspnet_affordance.tasks.visual_learning import run_visual_learning
+from graspnet_affordance.tasks.visual_learning import check_grasp_types, resolve_grasp_types, run_visual_learning
 
 
 def _dataset_stage(ctx: RunContext) -> dict:
@@ -32,14 +37,44 @@ def _dataset_stage(ctx: RunContext) -> dict:
 
 
 VISUAL = ("visual_learning", "evaluate")  # stages that need image triplets
-# Stage name -> function; the pipeline runs them in this order.
+
+
+def _visual_prerequisites(ctx: RunContext) -> tuple[str, ...]:
+    """Visual learning needs the categorisation when its grasp types are the unified models' (learned)."""
+    mode = resolve_grasp_types(ctx.dataset(), str(ctx.cfg.visual_learning.grasp_types))
+    return ("categorize",) if mode == "learned" else ()
+
+
+@dataclass(frozen=True)
+class Stage:
+    """A stage of the pipeline: what runs it, and the stages that must have finished before it (a tuple, or a
+    function of the run for a prerequisite that depends on the settings)."""
+
+    run: Callable[[RunContext], Any]
+    requires: tuple[str, ...] | Callable[[RunContext], tuple[str, ...]] = ()
+
+    def prerequisites(self, ctx: RunContext) -> tuple[str, ...]:
+        return self.requires(ctx) if callable(self.requires) else self.requires
+
+
+# The stages, in the order the pipeline runs them, and what each needs first: the one place that says it.
 STAGES = {
-    "dataset": _dataset_stage,
-    "protograsps": run_protograsps,
-    "categorize": run_categorize,
-    "visual_learning": run_visual_learning,
-    "evaluate": run_evaluate,
+    "dataset": Stage(_dataset_stage),
+    "protograsps": Stage(run_protograsps),
+    "categorize": Stage(run_categorize, ("protograsps",)),
+    "visual_learning": Stage(run_visual_learning, _visual_prerequisites),
+    "evaluate": Stage(run_evaluate, ("visual_learning",)),
 }
+
+
+def run_stage(ctx: RunContext, name: str):
+    """Run stage ``name``, first running every prerequisite (transitively) that has not finished here or in
+    ``from_run``; returns what the stage returns."""
+    for req in STAGES[name].prerequisites(ctx):
+        if not ctx.is_done(req):
+            log.info("stage %s needs %s first", name, req)
+            run_stage(ctx, req)
+    return STAGES[name].run(ctx)
 
 
 def _has_images(ctx: RunContext) -> bool:
@@ -70,7 +105,7 @@ def run_pipeline(ctx: RunContext) -> dict:
             log.info("stage %s: already done in %s, skipped", name, ctx.stage_dir(name))
             continue
         log.info("stage %s", name)
-        results[name] = STAGES[name](ctx)
+        results[name] = run_stage(ctx, name)
     text = headline(ctx)
     if text:
         atomic_write_text(ctx.run_dir / "summary.md", text + "\n")
@@ -239,9 +274,31 @@ TASKS = {
     "pipeline": run_pipeline,
     "generate": run_generate,
     "describe": run_describe,
-    "protograsps": run_protograsps,
-    "categorize": run_categorize,
+    **{name: functools.partial(run_stage, name=name) for name in STAGES if name != "dataset"},
     "summarize": run_summarize,
-    "visual_learning": run_visual_learning,
-    "evaluate": run_evaluate,
 }
+
+
+def check_stages(cfg) -> None:
+    """The task's name, ``from_run``, and every stage's settings built as the stages build them (categorisation's
+    searches and edge rule, the visual records, the evaluation's), so that a bad value stops the run before any
+    work, whichever stage reads it (the CLI calls it after :func:`graspnet_affordance.config.check_config`)."""
+    from pathlib import Path
+
+    from graspnet_affordance.errors import UserError
+
+    task = cfg.get("task") or {}
+    name = task.get("name")
+    if name is not None and name not in TASKS:
+        raise UserError(f"task.name={name}: must be one of {', '.join(TASKS)} (task=NAME picks one)")
+    check_stage_names(list(task.get("stages") or []))
+    from_run = cfg.get("from_run")
+    if from_run and not Path(from_run).is_dir():
+        raise UserError(f"from_run={from_run}: no such run directory (from_run names a run directory whose finished "
+                        "stages are reused)")
+    if cfg.get("categorize") is not None:
+        check_settings(cfg.categorize)
+    if cfg.get("visual_learning") is not None:
+        VisualSettings.from_config(cfg)
+        check_grasp_types(cfg.visual_learning.grasp_types)
+    evaluate_settings(cfg)

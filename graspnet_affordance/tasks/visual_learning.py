@@ -16,29 +16,23 @@ import dataclasses
 import os
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 
 import numpy as np
 import torch
 
 from graspnet_affordance import geometry as G
-from graspnet_affordance.config import to_record
 from graspnet_affordance.data.folds import leave_one_object_out
 from graspnet_affordance.data.images import read_view
 from graspnet_affordance.detection import (
-    AspectConfig,
-    AssessmentConfig,
-    DetectionConfig,
-    FilterConfig,
-    LearningConfig,
     PASConfig,
     ShapeModelBank,
-    WindowConfig,
     image_pas,
     train_window_classifiers,
 )
 from graspnet_affordance.detection.images import view_contours
 from graspnet_affordance.detection.learning import group_index, learn_models, step_one, step_two, validation_matches
+from graspnet_affordance.detection.settings import VisualSettings
 from graspnet_affordance.errors import UserError
 from graspnet_affordance.io import atomic_write_json
 from graspnet_affordance.tasks.base import RunContext, log, progress
@@ -46,35 +40,6 @@ from graspnet_affordance.vision.contact import ColourModel
 from graspnet_affordance.vision.shape_model import fragment_from_contours, fragment_window
 
 STAGE = "visual_learning"
-
-
-@dataclass(frozen=True)
-class VisualSettings:
-    """The library records a run of the visual stages uses, read from the config."""
-
-    pas: PASConfig
-    aspects: AspectConfig
-    learning: LearningConfig
-    detection: DetectionConfig
-    filtering: FilterConfig
-    assessment: AssessmentConfig
-    windows: WindowConfig
-
-    @classmethod
-    def from_config(cls, cfg) -> VisualSettings:
-        vl = cfg.get("visual_learning") or {}
-
-        def record(kind, node, key):
-            try:
-                return to_record(kind, node)
-            except (TypeError, ValueError) as err:
-                raise UserError(f"{key}: {err}") from err
-
-        return cls(*(record(r, vl.get(k), f"visual_learning.{k}") for r, k in (
-            (PASConfig, "pas"), (AspectConfig, "aspects"), (LearningConfig, "learning"),
-            (DetectionConfig, "detection"), (FilterConfig, "filtering"))),
-            record(AssessmentConfig, cfg.get("assessment"), "assessment"),
-            record(WindowConfig, vl.get("windows"), "visual_learning.windows"))
 
 
 GRASP_TYPES = ("auto", "labels", "learned")
@@ -86,28 +51,34 @@ def check_grasp_types(mode) -> None:
         raise UserError(f"visual_learning.grasp_types must be one of {GRASP_TYPES}, got {mode!r}")
 
 
+def resolve_grasp_types(d, mode: str) -> str:
+    """``visual_learning.grasp_types`` resolved for data set ``d``: ``labels`` or ``learned`` (``auto``: labels
+    when every sample has a ``grasp_label``); a one-line UserError for an unknown mode or labels the data lacks."""
+    check_grasp_types(mode)
+    labelled = d.grasp_label is not None and bool((np.asarray(d.grasp_label).astype(str) != "").all())
+    if mode == "auto":
+        return "labels" if labelled else "learned"
+    if mode == "labels" and not labelled:
+        raise UserError("visual_learning.grasp_types=labels: the data set has no grasp_label column, or "
+                        "empty cells in it (use visual_learning.grasp_types=learned)")
+    return mode
+
+
 def grasp_groups(ctx: RunContext, d, mode: str) -> tuple[np.ndarray | None, str]:
     """The visual stages' grasp types: (S,) ``category/type`` group per sample (None: the data set's
     ``category/grasp_label``) and the mode resolved (``auto``: labels when the data set has them).
 
     ``learned`` takes every sample's grasp type from the unified category models (seed §5.4,
-    ``categorize/grasp_types.csv``; runs the categorisation first when it is not finished): ``type<c>.<k>``,
+    ``categorize/grasp_types.csv``; the categorisation must have finished): ``type<c>.<k>``,
     component k of found category c's model, under the data set's category (``category<c>`` without one).
     A label column with empty cells counts as absent.
     """
-    check_grasp_types(mode)
-    labelled = d.grasp_label is not None and bool((np.asarray(d.grasp_label).astype(str) != "").all())
-    if mode == "auto":
-        mode = "labels" if labelled else "learned"
+    mode = resolve_grasp_types(d, mode)
     if mode == "labels":
-        if not labelled:
-            raise UserError("visual_learning.grasp_types=labels: the data set has no grasp_label column, or "
-                            "empty cells in it (use visual_learning.grasp_types=learned)")
         return None, mode
-    from graspnet_affordance.tasks.categorize import run_categorize
-
     if not ctx.is_done("categorize"):
-        run_categorize(ctx)
+        raise UserError("visual_learning.grasp_types=learned reads the unified models' grasp types: run "
+                        "task=categorize first (task=visual_learning and the pipeline do)")
     path = ctx.stage_dir("categorize") / "grasp_types.csv"
     with open(path, newline="", encoding="utf-8") as fh:
         assigned = {r["sample_id"]: (r["category"], r["grasp_type"]) for r in csv.DictReader(fh)}
@@ -205,9 +176,9 @@ def learn_windows(ctx: RunContext, views: ViewSource, bank: ShapeModelBank, trai
         other = [r for r in rows if str(d.category[r]) != bank.category[i]]
         negatives.append(_Lazy(other, lambda r: views.contours("img_obj_left", r)))
         backgrounds.append(_Lazy(bg_rows, views.background))
-    bar = progress(None, "visual_learning: window classifiers", bool(ctx.cfg.get("progress", True)), total=len(bank))
+    bar = progress(None, "visual_learning: window classifiers", bool(ctx.cfg.progress), total=len(bank))
     windows = train_window_classifiers(bank, positives, negatives, backgrounds, s.windows, s.detection,
-                                       seed=int(ctx.cfg.get("seed", 0)), step=lambda: bar.update(1))
+                                       seed=int(ctx.cfg.seed), step=lambda: bar.update(1))
     bar.close()
     return bank.with_windows(windows)
 
@@ -251,7 +222,7 @@ def filter_bank(ctx: RunContext, dm, views: ViewSource, bank: ShapeModelBank, va
     test_index = {int(r): k for k, r in enumerate(dm.test_rows)}
     rows = {cat: [int(r) for r in dm.test_rows if d.object_id[r] in val and str(d.category[r]) == cat]
             [: s.filtering.max_validation_images] for cat in bank.categories}
-    bar = progress(None, "visual_learning: validation images", bool(ctx.cfg.get("progress", True)),
+    bar = progress(None, "visual_learning: validation images", bool(ctx.cfg.progress),
                    total=sum(len(v) for v in rows.values()))
     matches = validation_matches(bank.to(ctx.device), keep1, rows, lambda r: views.contours("img_obj_left", r),
                                  lambda r: dm.ground_truth(test_index[r]), s.detection, s.assessment,
@@ -287,9 +258,9 @@ def run_visual_learning(ctx: RunContext) -> dict:
     d = ctx.dataset()
     if "img_obj_left" not in d.images or not (np.asarray(d.images["img_obj_left"]) != "").any():
         raise UserError("visual_learning needs an imaged data set (run add_images / data with images)")
-    split = object_split(d, int(ctx.cfg.data.get("test_object", 0)))
+    split = object_split(d, int(ctx.cfg.data.test_object))
     shadow = _shadow_model(d, s.pas)
-    groups, mode = grasp_groups(ctx, d, str(ctx.cfg.visual_learning.get("grasp_types", "auto")))
+    groups, mode = grasp_groups(ctx, d, str(ctx.cfg.visual_learning.grasp_types))
     dm = ImageDataModule(d, groups=groups, workers=min(8, os.cpu_count() or 1),
                          bandwidth_unidirectional=s.aspects.bandwidth_unidirectional,
                          bandwidth_symmetric=s.aspects.bandwidth_symmetric,
@@ -383,5 +354,5 @@ def _figures(ctx: RunContext, views: ViewSource, bank: ShapeModelBank, sweep, me
     plots.save(fig, out / "model_counts.png")
 
 
-__all__ = ["run_visual_learning", "grasp_groups", "object_split", "learn_bank", "filter_bank", "bank_summary",
-           "VisualSettings", "ViewSource", "STAGE"]
+__all__ = ["run_visual_learning", "grasp_groups", "resolve_grasp_types", "object_split", "learn_bank", "filter_bank",
+           "bank_summary", "ViewSource", "STAGE"]

@@ -1,0 +1,41 @@
+"""The evaluation's settings (seed Ch. 8): which test views, matched against which models, recorded how."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+__all__ = ["EvaluateSettings"]
+
+
+@dataclass(frozen=True)
+class EvaluateSettings:
+    """``evaluate.*`` (the proposer's stereo settings are a record of their own, ``ProposerConfig``)."""
+
+    draws: int = 20  # random draws per image for the random baselines
+    max_images: int = 0  # evaluate at most this many test views (0: all)
+    match: str = "within"  # within: each view against its category's models (the seed's default); all: every model
+    background: bool = True  # grey out what each test view's background image explains; false: match without it
+    # kept: match and record the hypotheses above each model's t*; all: also those below (matches.csv), for curves
+    # over a uniform threshold (experiments/threshold_curves.py); the same Top N, slower
+    matches: str = "kept"
+    # kept: the models that passed both filters (the seed's evaluation); all: every learned model is matched
+    # too, recorded in matches.csv with its kappa and whether it was kept (Top N still counts kept models
+    # only), so curves over step II's kappa threshold come from the records (Figs. 8.71-8.80)
+    models: str = "kept"
+    categories: tuple[str, ...] = ()  # only these categories' test views (empty: all)
+
+    def __post_init__(self) -> None:
+        if self.draws < 0 or self.max_images < 0:
+            raise ValueError(f"draws and max_images must be >= 0 (max_images 0: all), got {self.draws}, "
+                             f"{self.max_images}")
+        if self.match not in ("within", "all"):
+            raise ValueError(f"match: within (each view against its category's models) or all, got {self.match!r}")
+        if not isinstance(self.background, bool):
+            raise ValueError(f"background: true (grey out what each view's background image explains) or false "
+                             f"(match test views without their background image), got {self.background!r}")
+        if self.matches not in ("kept", "all"):
+            raise ValueError(f"matches: kept (the hypotheses above each model's t*) or all (also those below, for "
+                             f"curves over a uniform threshold), got {self.matches!r}")
+        if self.models not in ("kept", "all"):
+            raise ValueError(f"models: kept (the models that passed both filters) or all (every learned model "
+                             f"matched and recorded too, for curves over the kappa threshold), got {self.models!r}")
