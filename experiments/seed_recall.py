@@ -32,7 +32,8 @@ from graspnet_affordance.detection import ShapeModelBank
 from graspnet_affordance.detection.images import ImageDataModule
 from graspnet_affordance.detection.match import seed_hypotheses
 from graspnet_affordance.evaluation.assessment import box_iou
-from graspnet_affordance.tasks.visual_learning import ViewSource, VisualSettings, learn_windows
+from graspnet_affordance.detection.settings import VisualSettings
+from graspnet_affordance.tasks.visual_learning import ViewSource, learn_windows
 
 
 def seed_boxes(bank: ShapeModelBank, hyp) -> np.ndarray:

@@ -84,7 +84,7 @@ def main():
     args = ap.parse_args()
     torch.set_default_dtype(torch.float64)
 
-    data = load_or_generate(SyntheticSpec())
+    data = load_or_generate(SyntheticSpec(views_per_type=0))
     dm = GraspDataModule(lambda: data)
     dm.setup()
     synth = [(o.object_id, o.p, o.q, len(set(o.labels))) for o in dm.objects]

@@ -14,7 +14,7 @@ from graspnet_affordance.config import register_configs
 from graspnet_affordance.errors import UserError
 from graspnet_affordance.mixtures import PoseMixture
 from graspnet_affordance.tasks import RunContext
-from graspnet_affordance.tasks.categorize import run_categorize
+from graspnet_affordance.tasks.pipeline import run_stage
 from graspnet_affordance.tasks.protograsps import load_models, run_protograsps
 from graspnet_affordance.tasks.summarize import run_summarize
 from graspnet_affordance.tasks.visual_learning import grasp_groups
@@ -23,6 +23,14 @@ SMALL = ["data.synthetic.categories=[mug,hammer]", "data.synthetic.objects_per_c
          "data.synthetic.samples_per_type=60", "protograsps.restarts=12", "protograsps.max_components=5",
          "protograsps.figures=false", "categorize.n_starts=12", "categorize.steps=40", "progress=false",
          "data.synthetic.views_per_type=0"]
+
+
+def run_categorize(ctx):  # the stage with its prerequisites (the proto-grasps), as task=categorize runs it
+    return run_stage(ctx, "categorize")
+
+
+def run_visual_learning(ctx):
+    return run_stage(ctx, "visual_learning")
 
 
 def config(overrides):
@@ -174,7 +182,6 @@ def test_visual_learning_learns_filters_and_saves_a_bank(tmp_path):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     from graspnet_affordance.detection import ShapeModelBank
-    from graspnet_affordance.tasks.visual_learning import run_visual_learning
 
     overrides = ["data.synthetic.categories=[mug]", "data.synthetic.objects_per_category=3",
                  "data.synthetic.views_per_type=8", "progress=false",
@@ -214,7 +221,6 @@ def test_visual_learning_with_shadow_suppression_saves_the_model_for_the_propose
     # greys out test images with it; a data set without one gets a warning and no model.
     from graspnet_affordance.detection import ShapeModelBank
     from graspnet_affordance.proposer import GraspProposer
-    from graspnet_affordance.tasks.visual_learning import run_visual_learning
     from graspnet_affordance.vision.contact import ColourModel
 
     overrides = ["data.synthetic.categories=[mug]", "data.synthetic.objects_per_category=3",

@@ -8,9 +8,10 @@ from hydra import compose, initialize_config_dir
 
 from graspnet_affordance import geometry as G
 from graspnet_affordance.cli import CONF_DIR
-from graspnet_affordance.config import register_configs, to_record
+from graspnet_affordance.config import register_configs
 from graspnet_affordance.detection import config as D
-from graspnet_affordance.tasks.visual_learning import VisualSettings
+from graspnet_affordance.detection.settings import VisualSettings
+from graspnet_affordance.records import to_record
 
 NODES = {"visual_learning.pas": D.PASConfig, "visual_learning.aspects": D.AspectConfig,
          "visual_learning.learning": D.LearningConfig, "visual_learning.detection": D.DetectionConfig,

@@ -123,7 +123,9 @@ def test_size_spread_scales_whole_objects():
                 if key in pa:
                     np.testing.assert_allclose(pb[key], s * np.asarray(pa[key]), rtol=4 * np.finfo(float).eps)
     # The default data set's digest (its cache key and name) is the one it had before the option existed.
-    assert SyntheticSpec().digest() == SyntheticSpec(size_spread=1.0).digest() == "f19ab90a7996781c"
+    # the default set's cache key (poses only: as before images were part of the spec)
+    assert SyntheticSpec(views_per_type=0).digest() == SyntheticSpec(size_spread=1.0, views_per_type=0).digest() \
+        == "f19ab90a7996781c"
     assert SyntheticSpec(size_spread=2.0).digest() != SyntheticSpec().digest()
     with pytest.raises(ValueError, match="size_spread"):
         SyntheticSpec(size_spread=0.5).validate()
@@ -149,7 +151,7 @@ def test_object_in_view(data):
 
 
 def test_cache_generates_once_and_detects_tampering(tmp_path):
-    spec = SyntheticSpec(categories=["mug", "ball"], objects_per_category=1, samples_per_type=5)
+    spec = SyntheticSpec(categories=["mug", "ball"], objects_per_category=1, samples_per_type=5, views_per_type=0)
     a = load_or_generate(spec, tmp_path)
     root = tmp_path / spec.digest()
     assert a.root == root and json.loads((root / "manifest.json").read_text())["digest"] == spec.digest()
@@ -157,7 +159,7 @@ def test_cache_generates_once_and_detects_tampering(tmp_path):
     b = load_or_generate(spec, tmp_path)
     assert (root / "samples.csv").stat().st_mtime_ns == mtime
     np.testing.assert_array_equal(a.hand_p, b.hand_p)
-    other = SyntheticSpec(categories=["mug", "ball"], objects_per_category=1, samples_per_type=6)
+    other = SyntheticSpec(categories=["mug", "ball"], objects_per_category=1, samples_per_type=6, views_per_type=0)
     assert other.digest() != spec.digest()
     with open(root / "samples.csv", "a") as fh:
         fh.write("\n")
@@ -171,7 +173,7 @@ def test_bad_spec():
 
 
 def test_spec_with_views_renders_images_into_the_cache(tmp_path):
-    plain = SyntheticSpec(categories=["mug"], objects_per_category=1, samples_per_type=5)
+    plain = SyntheticSpec(categories=["mug"], objects_per_category=1, samples_per_type=5, views_per_type=0)
     # data sets without images keep the cache key they had before images were part of the spec
     assert plain.digest() == "7f94f786683dd5f7"
     spec = SyntheticSpec(categories=["mug"], objects_per_category=1, samples_per_type=5, views_per_type=2)
@@ -234,7 +236,7 @@ def test_two_processes_generating_one_data_set_leave_one_intact_entry(tmp_path):
 
 
 def test_a_killed_generation_leaves_nothing_behind(tmp_path):
-    spec = SyntheticSpec(categories=["mug"], objects_per_category=1, samples_per_type=5)
+    spec = SyntheticSpec(categories=["mug"], objects_per_category=1, samples_per_type=5, views_per_type=0)
     stale = tmp_path / f".{spec.digest()}.k1ll3d"  # the temporary directory of a generation that was killed
     (stale / "images").mkdir(parents=True)
     (stale / "samples.csv").write_text("sample_id\n")
