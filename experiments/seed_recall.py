@@ -92,8 +92,8 @@ def main(argv=None) -> None:
     dm.setup()
     views = ViewSource(d, dm.region_boxes, s, bank.shadow_model)
     split = summary["split"]
-    val = {o for v in split.values() for o in v["val"]}
-    train = {o for v in split.values() for o in v["train"]}
+    val = split.objects("val")
+    train = split.objects("train")
     index = {int(r): k for k, r in enumerate(dm.test_rows)}
     rows = []
     for cat in bank.categories:

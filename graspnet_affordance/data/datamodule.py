@@ -10,7 +10,7 @@ import pytorch_lightning as pl
 import torch
 from torch.utils.data import DataLoader, Dataset
 
-from graspnet_affordance.data.folds import cv_split, em_split, leave_one_object_out
+from graspnet_affordance.data.folds import ObjectSplit, cv_split, em_split, leave_one_object_out
 from graspnet_affordance.data.format import GraspDataset
 
 __all__ = ["ObjectSamples", "GraspDataModule"]
@@ -122,7 +122,7 @@ class GraspDataModule(pl.LightningDataModule):
             out.setdefault(o.category or "", []).append(o.object_id)
         return out
 
-    def leave_one_object_out(self) -> dict[str, dict[str, list[str]]]:
+    def leave_one_object_out(self) -> ObjectSplit:
         return leave_one_object_out(self.categories(), self.test_object)
 
     def train_dataloader(self):

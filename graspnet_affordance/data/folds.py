@@ -15,11 +15,13 @@ an object's split does not depend on which other objects are loaded.
 
 from __future__ import annotations
 
+import dataclasses
 import zlib
+from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["object_rng", "fold_of", "cv_split", "em_split", "leave_one_object_out"]
+__all__ = ["object_rng", "fold_of", "cv_split", "em_split", "leave_one_object_out", "ObjectRoles", "ObjectSplit"]
 
 
 def object_rng(seed: int, object_id: str, purpose: str) -> np.random.Generator:
@@ -54,18 +56,40 @@ def em_split(train: np.ndarray, object_id: str, seed: int = 0):
     return np.sort(perm[:a]), np.sort(perm[a:b]), np.sort(perm[b:])
 
 
-def leave_one_object_out(objects_by_category: dict[str, list[str]], k: int) -> dict[str, dict[str, list[str]]]:
-    """Per category: {"train": [...], "val": [...], "test": [...]} object ids for experiment k.
+@dataclass(frozen=True)
+class ObjectRoles:
+    """The objects (ids, sorted) one category gives each role of a leave-one-object-out experiment."""
+
+    test: tuple[str, ...]
+    val: tuple[str, ...]
+    train: tuple[str, ...]
+
+
+class ObjectSplit(dict):
+    """category -> :class:`ObjectRoles` of one leave-one-object-out experiment (seed Ch. 8)."""
+
+    def objects(self, role: str) -> set[str]:
+        """Every category's objects of ``role`` (``train``, ``val`` or ``test``)."""
+        return {o for roles in self.values() for o in getattr(roles, role)}
+
+    def to_dict(self) -> dict[str, dict[str, list[str]]]:
+        """``{category: {"test": [...], "val": [...], "train": [...]}}``, as the artefacts record it."""
+        return {c: {k: list(v) for k, v in dataclasses.asdict(r).items()} for c, r in self.items()}
+
+
+def leave_one_object_out(objects_by_category: dict[str, list[str]], k: int) -> ObjectSplit:
+    """The roles of experiment k per category: test object k (mod the category's size), validation object k + 1,
+    the others train.
 
     Objects are taken in sorted order. A category with a single object has it as the test
     object only; with two objects, no training object remains for that category.
     """
-    out = {}
+    out = ObjectSplit()
     for cat, objs in objects_by_category.items():
         objs = sorted(objs)
         n = len(objs)
         test = objs[k % n]
         val = objs[(k + 1) % n] if n > 1 else None
-        out[cat] = {"test": [test], "val": [val] if val is not None else [],
-                    "train": [o for o in objs if o not in (test, val)]}
+        train = tuple(o for o in objs if o not in (test, val))
+        out[cat] = ObjectRoles((test,), (val,) if val is not None else (), train)
     return out

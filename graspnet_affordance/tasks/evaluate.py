@@ -32,6 +32,7 @@ from torch.utils.data import DataLoader
 
 from graspnet_affordance import geometry as G
 from graspnet_affordance.artefacts import load_json
+from graspnet_affordance.data.folds import ObjectSplit
 from graspnet_affordance.data.images import read_view
 from graspnet_affordance.detection import AssessmentConfig, ProposerConfig
 from graspnet_affordance.errors import UserError
@@ -52,13 +53,13 @@ STAGE = "evaluate"
 TOP = ("top1", "top2", "top3", "top_all")
 
 
-def test_views(d, dm, split: dict, max_images: int, categories: Sequence[str] = ()) -> list[int]:
+def test_views(d, dm, split: ObjectSplit, max_images: int, categories: Sequence[str] = ()) -> list[int]:
     """The test objects' imaged views that have ground truth, of the ``categories`` named (empty: every category
     of ``split``), evenly thinned to ``max_images`` (0: all)."""
     unknown = sorted(set(categories) - set(split))
     if unknown:
         raise UserError(f"evaluate.categories: {unknown} not among the data set's categories {sorted(split)}")
-    test = {o for c, s in split.items() if not categories or c in categories for o in s["test"]}
+    test = {o for c, s in split.items() if not categories or c in categories for o in s.test}
     index = {int(r): k for k, r in enumerate(dm.test_rows)}
     rows = [int(r) for r in dm.test_rows
             if d.object_id[r] in test and np.isfinite(dm.gt_boxes[index[int(r)]]).all(-1).any()]
@@ -255,7 +256,7 @@ def run_evaluate(ctx: RunContext) -> dict:
     if views:  # one view per test step, in order (the baselines' draws come from one generator)
         ctx.trainer().test(task, DataLoader(views, batch_size=None), verbose=False)
     per_image = task.records
-    metrics = {"split": split, "settings": {"evaluate": {**asdict(ev), "categories": list(ev.categories)},
+    metrics = {"split": split.to_dict(), "settings": {"evaluate": {**asdict(ev), "categories": list(ev.categories)},
                                             "assessment": asdict(assessment), "proposer": asdict(proposer.config),
                                             "hypotheses": proposer.detection.hypotheses},
                "images": len(per_image), "categories": category_metrics(per_image),

@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from graspnet_affordance import geometry as G
-from graspnet_affordance.data.folds import leave_one_object_out
+from graspnet_affordance.data.folds import ObjectSplit, leave_one_object_out
 from graspnet_affordance.data.images import read_view
 from graspnet_affordance.detection import (
     PASConfig,
@@ -92,8 +92,8 @@ def grasp_groups(ctx: RunContext, d, mode: str) -> tuple[np.ndarray | None, str]
     return np.array([f"{name}/type{c}.{k}" for name, (c, k) in zip(cats, found, strict=True)]), mode
 
 
-def object_split(d, test_object: int) -> dict:
-    """Leave-one-object-out roles per category: ``{category: {"train", "val", "test"}}`` (object ids)."""
+def object_split(d, test_object: int) -> ObjectSplit:
+    """Leave-one-object-out roles per category (:class:`~graspnet_affordance.data.folds.ObjectSplit`)."""
     if d.category is None:
         raise UserError("the visual stages split objects per category (leave one object out): the data set "
                         "needs a category column")
@@ -232,7 +232,7 @@ def filter_bank(ctx: RunContext, dm, views: ViewSource, bank: ShapeModelBank, va
     return bank.with_filters(keep1, sweep.threshold, sweep.value, keep2), sweep
 
 
-def bank_summary(bank: ShapeModelBank, split: dict, s: VisualSettings) -> dict:
+def bank_summary(bank: ShapeModelBank, split: ObjectSplit, s: VisualSettings) -> dict:
     """``bank.json``: model counts per filter step and grasp type, mean validation kappa, settings, split."""
     groups, gidx = group_index(bank)
     M = len(bank)
@@ -246,7 +246,7 @@ def bank_summary(bank: ShapeModelBank, split: dict, s: VisualSettings) -> dict:
             "mean_validation_kappa": {"learned": mean_kappa(torch.ones(M, dtype=torch.bool)),
                                       "after_energy": mean_kappa(bank.kept_energy),
                                       "after_kappa": mean_kappa(bank.kept)},
-            "per_grasp_type": counts, "settings": {k: asdict(v) for k, v in vars(s).items()}, "split": split}
+            "per_grasp_type": counts, "settings": {k: asdict(v) for k, v in vars(s).items()}, "split": split.to_dict()}
 
 
 def run_visual_learning(ctx: RunContext) -> dict:
@@ -267,11 +267,11 @@ def run_visual_learning(ctx: RunContext) -> dict:
                          orientation_free=s.assessment.orientation_free)
     dm.setup()
     views = ViewSource(d, dm.region_boxes, s, shadow)
-    train = {o for v in split.values() for o in v["train"]}
+    train = split.objects("train")
     bank = learn_bank(d, dm, views, train, s, shadow)
     if s.detection.hypotheses == "window" and len(bank):
         bank = learn_windows(ctx, views, bank, train, s)
-    bank, sweep = filter_bank(ctx, dm, views, bank, {o for v in split.values() for o in v["val"]}, s)
+    bank, sweep = filter_bank(ctx, dm, views, bank, split.objects("val"), s)
     summary = {**bank_summary(bank, split, s), "grasp_types": mode}
     out = ctx.run_dir / STAGE
     bank.save(out / "bank.pt")

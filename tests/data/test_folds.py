@@ -56,8 +56,10 @@ def test_leave_one_object_out_rotation():
     for k in range(5):
         split = leave_one_object_out(cats, k)
         m = split["mug"]
-        assert m["test"] == [f"mug_{k}"] and m["val"] == [f"mug_{(k + 1) % 5}"]
-        assert len(m["train"]) == 3 and not set(m["train"]) & set(m["test"] + m["val"])
-        seen_test.add(m["test"][0])
-        assert split["ball"]["train"] == []
+        assert m.test == (f"mug_{k}",) and m.val == (f"mug_{(k + 1) % 5}",)
+        assert len(m.train) == 3 and not set(m.train) & set(m.test + m.val)
+        seen_test.add(m.test[0])
+        assert split["ball"].train == ()
+        assert split.objects("test") == {f"mug_{k}", ("ball_1", "ball_2")[k % 2]}
+        assert split.to_dict()["mug"] == {"test": [f"mug_{k}"], "val": [f"mug_{(k + 1) % 5}"], "train": list(m.train)}
     assert seen_test == set(cats["mug"])

@@ -22,4 +22,4 @@ def test_datamodule_serves_splits():
     batch = next(iter(dm.train_dataloader()))
     assert batch["p"].shape == (len(dm.objects[0].em_train), 3) and batch["q"].dtype == torch.float64
     loo = dm.leave_one_object_out()
-    assert loo["mug"]["test"] == ["mug_1"] and loo["mug"]["val"] == ["mug_2"] and loo["mug"]["train"] == ["mug_3"]
+    assert loo["mug"].test == ("mug_1",) and loo["mug"].val == ("mug_2",) and loo["mug"].train == ("mug_3",)
