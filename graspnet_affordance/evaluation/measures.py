@@ -13,6 +13,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 
 import numpy as np
@@ -21,7 +22,8 @@ import torch
 from graspnet_affordance import geometry as G
 from graspnet_affordance.evaluation.assessment import CORRECT, INVALID, WRONG, AssessmentConfig, assess_against
 
-__all__ = ["stereo_verdicts", "top_n", "detection_measures", "threshold_curve", "random_baselines", "BASELINES"]
+__all__ = ["stereo_verdicts", "location_verdicts", "top_n", "detection_measures", "threshold_curve", "random_baselines",
+           "BASELINES"]
 
 BASELINES = ("random_orientation", "random_boxes", "random_boxes_stereo")
 
@@ -39,6 +41,15 @@ def stereo_verdicts(boxes: np.ndarray, q_est: np.ndarray, q_mask: np.ndarray | N
     left = assess_against(gt, boxes[:, 0], q_est, q_mask, 0, **th)
     right = assess_against(gt, boxes[:, 1], q_est, q_mask, 1, **th)
     return np.where((left == CORRECT) & (right == CORRECT), CORRECT, np.where(left == INVALID, INVALID, WRONG))
+
+
+def location_verdicts(boxes: np.ndarray, q_est: np.ndarray, q_mask: np.ndarray | None, gt: tuple,
+                      config: AssessmentConfig | None = None) -> np.ndarray:
+    """(H,) Algorithm 9 of H hypotheses in both images on the boxes alone: :func:`stereo_verdicts` with any hand
+    orientation accepted (no quaternion is more than 180 degrees off), so that a location found with the wrong
+    hand orientation counts as correct here."""
+    return stereo_verdicts(boxes, q_est, q_mask, gt, dataclasses.replace(config or AssessmentConfig(),
+                                                                         hoe_threshold_deg=360.0))
 
 
 def top_n(verdicts: np.ndarray, n: int) -> int:

@@ -23,7 +23,7 @@ import io
 import os
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, replace
+from dataclasses import asdict, dataclass, field, fields
 
 import numpy as np
 import pytorch_lightning as pl
@@ -40,6 +40,7 @@ from graspnet_affordance.evaluation.assessment import CORRECT
 from graspnet_affordance.evaluation.measures import (
     BASELINES,
     detection_measures,
+    location_verdicts,
     random_baselines,
     stereo_verdicts,
     top_n,
@@ -90,22 +91,50 @@ def view_direction(d, r: int) -> dict:
             "view_azimuth_deg": round(float(torch.rad2deg(torch.atan2(u[1], u[0]))), 3)}
 
 
-def evaluate_view(proposer, d, gt, r: int, rng, draws: int, disparity, assessment: AssessmentConfig,
-                  group: str, within: bool = True, background: bool = True, matches: str = "kept") -> dict:
-    """One test view: its ranked stereo hypotheses assessed (Top N), and the random baselines of its top 1;
-    ``group`` is the view's grasp type as the bank names them (``category/label`` or a learned type);
-    ``within``: only the view's category's models (match-within-class), else every model (match-against-all,
-    seed Figs. 8.58-8.59); ``background``: grey out what the triplet's background images explain, else match the
-    view as a robot facing a new scene sees it (no background image); ``matches``: ``kept`` ranks and records
-    the hypotheses of the models whose score passes their t* (the seed's evaluation), ``all`` also matches and
-    records, assessed, those below it (``_matches``: every hypothesis with its scores, t*, kept flag and
-    verdict), so that curves over a uniform threshold come from the records alone; the Top N of both are the
-    same (the same models are matched in the same batches). With a proposer of every learned model
-    (``GraspProposer(only_kept=False)``) the Top N still ranks only the models that passed both filters;
-    ``_matches`` records the others too, with each model's kappa and ``model_kept``. That Top N can differ from
-    the kept-only run's on a rare view: a model's Hough seeds do not depend on the models beside it, but float32
-    rounds differently in another batch (1 of 408 views of the main job's fold 0). Each record's ``location``
-    is Algorithm 9 without the hand orientation (the boxes alone)."""
+@dataclass(frozen=True)
+class MatchRecord:
+    """One hypothesis of a test view, a row of ``matches.csv``: its model, scores (left, right, the ranking
+    score), the model's t*, whether it was kept (above t*, a kept model), Algorithm 9's verdict in both images,
+    the verdict of the boxes alone (``location``), and the model's step II state."""
+
+    row: int
+    rank: int
+    model: int
+    model_group: str
+    left_score: float
+    right_score: float
+    score: float
+    threshold: float
+    kept: int
+    verdict: int
+    location: int
+    model_kept: int
+    kappa: float
+
+
+@dataclass(frozen=True)
+class Detection:
+    """One of a view's best kept hypotheses as the detection figures draw it: its left box [x0, y0, x1, y1],
+    grasp type, verdict and the model's points as TPS-RPM warped them (pixels; None without)."""
+
+    box: list
+    group: str
+    verdict: int
+    outline: list | None
+
+
+@dataclass
+class ViewOutcome:
+    """What one test view gave: its ``images.csv`` row (``record``: the view, Top N, baselines), every
+    hypothesis assessed (``matches``) and its best five kept ones (``top``, for the figures)."""
+
+    record: dict
+    matches: list[MatchRecord] = field(default_factory=list)
+    top: list[Detection] = field(default_factory=list)
+
+
+def _hypotheses(proposer, d, r: int, within: bool, background: bool, matches: str) -> tuple[list, float]:
+    """The stereo hypotheses of view ``r`` with a right box (the proposer's order), and the seconds they took."""
     img = {s: read_view(d, f"img_obj_{s}", r) for s in ("left", "right")}
     bg = {s: read_view(d, f"img_bg_{s}", r) if background else None for s in ("left", "right")}
     cat = str(d.category[r])
@@ -117,42 +146,61 @@ def evaluate_view(proposer, d, gt, r: int, rng, draws: int, disparity, assessmen
     else:  # a category without models: no match
         hyps = proposer.propose(img["left"], img["right"], bg["left"], bg["right"], category=cat,
                                 threshold=threshold) if cat in proposer.categories else []
-    seconds = time.perf_counter() - started
-    hyps = [h for h in hyps if h.box_right is not None]
+    return [h for h in hyps if h.box_right is not None], time.perf_counter() - started
+
+
+def _assessed(proposer, hyps: list, r: int, gt, assessment: AssessmentConfig):
+    """Every hypothesis of view ``r`` assessed: the match records, which are kept, their verdicts, boxes (H, 2, 4)
+    and the training hand orientations (H, S, 4) with their mask (H, S)."""
     # t* as the proposer compares it: in the matching's dtype
     t_star = proposer.bank.threshold.to(proposer.detection.torch_dtype).double().cpu().numpy()
     model_kept, kappa = proposer.bank.kept.cpu().numpy(), proposer.bank.kappa.double().cpu().numpy()
     kept = np.array([h.left_score > t_star[h.model] and model_kept[h.model] for h in hyps], bool)
-    rec = {"row": r, "sample_id": str(d.sample_id[r]), "category": cat, "group": group,
-           "hypotheses": int(kept.sum()), "seconds": round(seconds, 4), **view_direction(d, r)}
-    if not hyps:
-        return rec
     boxes = np.stack([np.stack([h.box_left, h.box_right]) for h in hyps])
     q_est = proposer.hand_q[[h.model for h in hyps]].numpy()
     q_mask = proposer.hand_mask[[h.model for h in hyps]].numpy()
     verdicts = stereo_verdicts(boxes, q_est, q_mask, gt, assessment)
-    # the boxes alone: any hand orientation within tolerance (no quaternion is more than 180 degrees off)
-    location = stereo_verdicts(boxes, q_est, q_mask, gt, replace(assessment, hoe_threshold_deg=360.0))
-    rec["_matches"] = [{"row": r, "rank": k, "model": h.model, "model_group": h.group, "left_score": h.left_score,
-                        "right_score": h.right_score, "score": h.score, "threshold": float(t_star[h.model]),
-                        "kept": int(kp), "verdict": int(x), "location": int(loc),
-                        "model_kept": int(model_kept[h.model]), "kappa": float(kappa[h.model])}
-                       for k, (h, kp, x, loc) in enumerate(zip(hyps, kept, verdicts, location, strict=True))]
-    hyps, boxes, q_est, q_mask = [h for h, kp in zip(hyps, kept, strict=True) if kp], boxes[kept], q_est[kept], \
-        q_mask[kept]
+    location = location_verdicts(boxes, q_est, q_mask, gt, assessment)
+    records = [MatchRecord(r, k, h.model, h.group, h.left_score, h.right_score, h.score, float(t_star[h.model]),
+                           int(kp), int(x), int(loc), int(model_kept[h.model]), float(kappa[h.model]))
+               for k, (h, kp, x, loc) in enumerate(zip(hyps, kept, verdicts, location, strict=True))]
+    return records, kept, verdicts, boxes, (q_est, q_mask)
+
+
+def evaluate_view(proposer, d, gt, r: int, rng, draws: int, disparity, assessment: AssessmentConfig,
+                  group: str, within: bool = True, background: bool = True, matches: str = "kept") -> ViewOutcome:
+    """One test view: its ranked stereo hypotheses assessed (Top N), and the random baselines of its top 1;
+    ``group`` is the view's grasp type as the bank names them (``category/label`` or a learned type);
+    ``within``: only the view's category's models (match-within-class), else every model (match-against-all,
+    seed Figs. 8.58-8.59); ``background``: grey out what the triplet's background images explain, else match the
+    view as a robot facing a new scene sees it (no background image); ``matches``: ``kept`` ranks and records
+    the hypotheses of the models whose score passes their t* (the seed's evaluation), ``all`` also matches and
+    records, assessed, those below it (:attr:`ViewOutcome.matches`: every hypothesis with its scores, t*, kept
+    flag and verdict), so that curves over a uniform threshold come from the records alone; the Top N of both
+    are the same (the same models are matched in the same batches). With a proposer of every learned model
+    (``GraspProposer(only_kept=False)``) the Top N still ranks only the models that passed both filters; the
+    records hold the others too, with each model's kappa and ``model_kept``. That Top N can differ from the
+    kept-only run's on a rare view: a model's Hough seeds do not depend on the models beside it, but float32
+    rounds differently in another batch (1 of 408 views of the main job's fold 0)."""
+    hyps, seconds = _hypotheses(proposer, d, r, within, background, matches)
+    out = ViewOutcome({"row": r, "sample_id": str(d.sample_id[r]), "category": str(d.category[r]), "group": group,
+                       "hypotheses": 0, "seconds": round(seconds, 4), **view_direction(d, r)})
     if not hyps:
-        return rec
-    v = verdicts[kept]
+        return out
+    out.matches, kept, verdicts, boxes, (q_est, q_mask) = _assessed(proposer, hyps, r, gt, assessment)
+    out.record["hypotheses"] = int(kept.sum())
+    hyps, v = [h for h, kp in zip(hyps, kept, strict=True) if kp], verdicts[kept]
+    if not hyps:
+        return out
     for name, n in zip(TOP, (1, 2, 3, len(hyps)), strict=True):
-        rec[name] = top_n(v, n)
-    # for the detection figures (not written to images.csv)
-    rec["_top"] = [{"box": h.box_left.tolist(), "group": h.group, "verdict": int(x),
-                    "outline": None if h.outline_left is None else h.outline_left.tolist()}
-                   for h, x in zip(hyps[:5], v[:5], strict=True)]
-    rec["top1_group"] = hyps[0].group
+        out.record[name] = top_n(v, n)
+    out.top = [Detection(h.box_left.tolist(), h.group, int(x), None if h.outline_left is None
+                         else h.outline_left.tolist()) for h, x in zip(hyps[:5], v[:5], strict=True)]
+    out.record["top1_group"] = hyps[0].group
     W, H = d.camera.image_size
-    rec.update(random_baselines(boxes[0], (q_est, q_mask), gt, (W, H), disparity, draws, rng, assessment))
-    return rec
+    out.record.update(random_baselines(boxes[kept][0], (q_est[kept], q_mask[kept]), gt, (W, H), disparity, draws,
+                                       rng, assessment))
+    return out
 
 
 class EvaluationTask(pl.LightningModule):
@@ -160,17 +208,18 @@ class EvaluationTask(pl.LightningModule):
     Trainer's progress bar counts views, and each view's outcome goes through ``self.log`` to the run's
     TensorBoard logger, averaged over the views (``evaluate/top1_correct``, ``evaluate/top1_matched`` (the
     views with a hypothesis), ``evaluate/hypotheses``, ``evaluate/seconds_per_view``).
-    ``assess(row)`` is :func:`evaluate_view` with the run's proposer and settings; the records it returns
-    collect in :attr:`records`, in the order of the views."""
+    ``assess(row)`` is :func:`evaluate_view` with the run's proposer and settings; the outcomes it returns
+    collect in :attr:`outcomes`, in the order of the views."""
 
-    def __init__(self, assess: Callable[[int], dict]):
+    def __init__(self, assess: Callable[[int], ViewOutcome]):
         super().__init__()
         self.assess = assess
-        self.records: list[dict] = []
+        self.outcomes: list[ViewOutcome] = []
 
     def test_step(self, batch, batch_idx):
-        rec = self.assess(int(batch))
-        self.records.append(rec)
+        outcome = self.assess(int(batch))
+        self.outcomes.append(outcome)
+        rec = outcome.record
         for name, value in (("top1_correct", float(rec.get("top1") == CORRECT)),
                             ("top1_matched", float("top1" in rec)), ("hypotheses", float(rec["hypotheses"])),
                             ("seconds_per_view", float(rec["seconds"]))):
@@ -246,16 +295,17 @@ def run_evaluate(ctx: RunContext) -> dict:
         log.warning("evaluate: the rig is not rectified; no random-boxes-with-stereo baseline")
     names = dm.vocabulary[dm.group_index]
 
-    def view(r: int) -> dict:
-        rec = evaluate_view(proposer, d, dm.ground_truth(index[r]), r, rng, ev.draws, disparity, assessment,
+    def view(r: int) -> ViewOutcome:
+        out = evaluate_view(proposer, d, dm.ground_truth(index[r]), r, rng, ev.draws, disparity, assessment,
                             str(names[r]), ev.match == "within", ev.background, ev.matches)
-        return {**rec, **box_sources(dm, index[r], r)}
+        out.record.update(box_sources(dm, index[r], r))
+        return out
 
     views = test_views(d, dm, split, ev.max_images, ev.categories)
     task = EvaluationTask(view)
     if views:  # one view per test step, in order (the baselines' draws come from one generator)
         ctx.trainer().test(task, DataLoader(views, batch_size=None), verbose=False)
-    per_image = task.records
+    per_image = [o.record for o in task.outcomes]
     metrics = {"split": split.to_dict(), "settings": {"evaluate": {**asdict(ev), "categories": list(ev.categories)},
                                             "assessment": asdict(assessment), "proposer": asdict(proposer.config),
                                             "hypotheses": proposer.detection.hypotheses},
@@ -263,22 +313,21 @@ def run_evaluate(ctx: RunContext) -> dict:
                "seconds_per_view": float(np.mean([r["seconds"] for r in per_image])) if per_image else float("nan")}
     matched = [m["top1"]["precision"] for m in metrics["categories"].values() if m["top1"]["tp"] + m["top1"]["fp"]]
     metrics["mean_top1_precision"] = float(np.mean(matched)) if matched else float("nan")
-    _write(ctx, metrics, per_image)
-    _detection_figures(ctx, d, dm, index, per_image)
+    _write(ctx, metrics, task.outcomes)
+    _detection_figures(ctx, d, dm, index, task.outcomes)
     log.info("evaluate: %d images, report %s", len(per_image), ctx.run_dir / STAGE / "report.md")
     ctx.mark_done(STAGE, {"images": len(per_image), "mean_top1_precision": metrics["mean_top1_precision"]}, started)
     return metrics
 
 
-def _write(ctx: RunContext, metrics: dict, per_image: list[dict]) -> None:
+def _write(ctx: RunContext, metrics: dict, outcomes: list[ViewOutcome]) -> None:
     from graspnet_affordance import plots
 
     out = ctx.run_dir / STAGE
-    fields = ["row", "sample_id", "category", "group", "hypotheses", "top1_group", *TOP, *BASELINES, "seconds",
+    columns = ["row", "sample_id", "category", "group", "hypotheses", "top1_group", *TOP, *BASELINES, "seconds",
               "view_elevation_deg", "view_azimuth_deg", "gt_types", "gt_own"]
-    atomic_write_text(out / "images.csv", _csv_text(fields, per_image))
-    atomic_write_text(out / "matches.csv", _csv_text(MATCH_FIELDS, [m for r in per_image
-                                                                    for m in r.get("_matches", [])]))
+    atomic_write_text(out / "images.csv", _csv_text(columns, [o.record for o in outcomes]))
+    atomic_write_text(out / "matches.csv", _csv_text(MATCH_FIELDS, [asdict(m) for o in outcomes for m in o.matches]))
     atomic_write_json(out / "metrics.json", metrics)
     report = _report(metrics)
     atomic_write_text(out / "report.md", report)
@@ -292,8 +341,7 @@ def _write(ctx: RunContext, metrics: dict, per_image: list[dict]) -> None:
     ctx.writer.add_text("evaluate/report", report)
 
 
-MATCH_FIELDS = ["row", "rank", "model", "model_group", "left_score", "right_score", "score", "threshold", "kept",
-                "verdict", "location", "model_kept", "kappa"]
+MATCH_FIELDS = [f.name for f in fields(MatchRecord)]
 
 
 def _csv_text(fields: list[str], rows: list[dict]) -> str:
@@ -304,21 +352,22 @@ def _csv_text(fields: list[str], rows: list[dict]) -> str:
     return buf.getvalue()
 
 
-def _detection_figures(ctx: RunContext, d, dm, index: dict, per_image: list[dict]) -> None:
+def _detection_figures(ctx: RunContext, d, dm, index: dict, outcomes: list[ViewOutcome]) -> None:
     """Per category, the first test view with matches drawn with its five best (``detections_<category>.png``
     and TensorBoard's images)."""
     from graspnet_affordance import plots
 
     seen = set()
-    for rec in per_image:
-        if "_top" not in rec or rec["category"] in seen:
+    for outcome in outcomes:
+        rec = outcome.record
+        if not outcome.top or rec["category"] in seen:
             continue
         seen.add(rec["category"])
         r = int(rec["row"])
         gt = dm.ground_truth(index[r]).box
         gt = gt[..., 0, :] if gt.ndim == 3 else gt  # the left boxes
         verdict = "top 1 correct" if rec.get("top1") == 0 else "top 1 wrong"
-        fig = plots.detections_figure(read_view(d, "img_obj_left", r), rec["_top"], gt,
+        fig = plots.detections_figure(read_view(d, "img_obj_left", r), [asdict(h) for h in outcome.top], gt,
                                       f"{rec['sample_id']} ({rec['group']}): {verdict}")
         ctx.writer.add_figure(f"evaluate_detections/{rec['category']}", fig, 0, close=False)
         plots.save(fig, ctx.run_dir / STAGE / f"detections_{rec['category']}.png")
