@@ -42,6 +42,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -60,7 +61,7 @@ from graspnet_affordance.evaluation.assessment import project_to_girdle
 from graspnet_affordance.geometry import mean_orientation
 from graspnet_affordance.vision.contact import read_rgb
 
-__all__ = ["GraspHypothesis", "GraspProposer", "mean_orientation", "read_rgb", "run_chain", "run_camera"]
+__all__ = ["GraspHypothesis", "GraspProposer", "ModelMatches", "mean_orientation", "read_rgb", "run_chain", "run_camera"]
 
 
 @dataclass
@@ -85,6 +86,23 @@ class GraspHypothesis:
     left_score: float = float("nan")
     outline_left: np.ndarray | None = None
     extra: dict = field(default_factory=dict)
+
+
+class ModelMatches(NamedTuple):
+    """The matches of a bank's models in a stereo pair (on the CPU): ``ids`` (M,) model indices; ``score`` (M, 3)
+    left, right (-inf: no hypothesis, or not matched in the right image) and the ranking score; ``box`` (M, 2, 4)
+    left and right boxes (NaN where not matched in the right image)."""
+
+    ids: torch.Tensor
+    score: torch.Tensor
+    box: torch.Tensor
+
+
+class _WarpedMatches(NamedTuple):
+    """:class:`ModelMatches` and each model's left match as TPS-RPM warped it (M arrays (K_i, 2), pixels)."""
+
+    matches: ModelMatches
+    outlines: list
 
 
 def _check_image(image, name: str, like: np.ndarray | None = None) -> np.ndarray:
@@ -232,16 +250,16 @@ class GraspProposer:
                 matches the left image alone; background_left/right: the same views without the object (optional).
             threshold: match in the right image only the models whose left score is above it: a number,
                 ``"model"`` (each model's own t*; what :meth:`propose` keeps), or None (every model).
-        Returns (on the CPU):
-            ids (M,) model indices; score (M, 3): left, right (-inf: no hypothesis, or not matched in the
-            right image) and what hypotheses are ranked by (the left score; with ``config.stereo="joint"``
-            the pair's score, left + right - Wepi x epipolar error); box (M, 2, 4) (NaN where not matched
-            in the right image). With ``stereo="joint"`` every model is matched in both images at once and
-            ``threshold`` is not used.
+        Returns:
+            :class:`ModelMatches` on the CPU: ``ids`` (M,) model indices; ``score`` (M, 3): left, right (-inf: no
+            hypothesis, or not matched in the right image) and what hypotheses are ranked by (the left score;
+            with ``config.stereo="joint"`` the pair's score, left + right - Wepi x epipolar error); ``box``
+            (M, 2, 4) (NaN where not matched in the right image). With ``stereo="joint"`` every model is
+            matched in both images at once and ``threshold`` is not used.
         """
-        return self._match_images(left, right, background_left, background_right, category, threshold)[:3]
+        return self._match_images(left, right, background_left, background_right, category, threshold).matches
 
-    def _match_images(self, left, right, background_left, background_right, category, threshold):
+    def _match_images(self, left, right, background_left, background_right, category, threshold) -> _WarpedMatches:
         """:meth:`match` and each model's warped left match (see :meth:`_match_contours`)."""
         left, right = self._checked(left, right, background_left, background_right)
         self._categories(category)  # before the (slower) PAS extraction
@@ -259,9 +277,9 @@ class GraspProposer:
     def match_contours(self, left, right, category: str | None = None, threshold: float | str | None = None):
         """:meth:`match` on the images' PAS (:meth:`contours`), e.g. to match several banks against one
         extraction."""
-        return self._match_contours(left, right, category, threshold)[:3]
+        return self._match_contours(left, right, category, threshold).matches
 
-    def _match_contours(self, left, right, category, threshold):
+    def _match_contours(self, left, right, category, threshold) -> _WarpedMatches:
         """:meth:`match_contours` and each model's left match warped (a list of (K_i, 2) CPU arrays)."""
         cats = self._categories(category)
         if isinstance(threshold, str) and threshold != "model":
@@ -286,9 +304,11 @@ class GraspProposer:
             outlines += [w[m].numpy() for w, m in zip(warped.cpu(), mask, strict=True)]
         cpu = torch.device("cpu")
         if not ids:
-            return (torch.zeros(0, dtype=torch.long, device=cpu), torch.zeros(0, 3, dtype=torch.float64, device=cpu),
-                    torch.zeros(0, 2, 4, dtype=torch.float64, device=cpu), [])
-        return torch.tensor(ids, device=cpu), torch.cat(scores).to(cpu), torch.cat(boxes).to(cpu), outlines
+            return _WarpedMatches(ModelMatches(torch.zeros(0, dtype=torch.long, device=cpu),
+                                               torch.zeros(0, 3, dtype=torch.float64, device=cpu),
+                                               torch.zeros(0, 2, 4, dtype=torch.float64, device=cpu)), [])
+        return _WarpedMatches(ModelMatches(torch.tensor(ids, device=cpu), torch.cat(scores).to(cpu),
+                                           torch.cat(boxes).to(cpu)), outlines)
 
     def _match_independent(self, sub: ShapeModelBank, left, right, shifts, threshold):
         """The left image alone, then the right one from seeds on the left match's epipolar line."""
@@ -338,8 +358,8 @@ class GraspProposer:
                 girdle type's circle nearest to it.
             threshold: one threshold for every model instead of each model's own t*.
         """
-        ids, score, box, outlines = self._match_images(left, right, background_left, background_right, category,
-                                                       "model" if threshold is None else threshold)
+        (ids, score, box), outlines = self._match_images(left, right, background_left, background_right, category,
+                                                         "model" if threshold is None else threshold)
         if len(ids) == 0:
             return []
         row_of = {int(i): k for k, i in enumerate(ids.tolist())}  # model id -> its row (and outline)
