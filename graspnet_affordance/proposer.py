@@ -61,7 +61,8 @@ from graspnet_affordance.evaluation.assessment import project_to_girdle
 from graspnet_affordance.geometry import mean_orientation
 from graspnet_affordance.vision.contact import read_rgb
 
-__all__ = ["GraspHypothesis", "GraspProposer", "ModelMatches", "mean_orientation", "read_rgb", "run_chain", "run_camera"]
+__all__ = ["GraspHypothesis", "GraspProposer", "ModelMatches", "mean_orientation", "read_rgb", "run_chain",
+           "run_camera"]
 
 
 @dataclass

@@ -9,6 +9,9 @@ cluster) and the test images with their ground truth (what Algorithm 9 compares 
 
 from __future__ import annotations
 
+import dataclasses
+from dataclasses import dataclass
+
 import cv2
 import numpy as np
 import pytorch_lightning as pl
@@ -25,7 +28,7 @@ from graspnet_affordance.vision.boxes import BoxSamples, BoxSynthesis, shared_pa
 from graspnet_affordance.vision.contact import ContactParams, extract_regions
 from graspnet_affordance.vision.type_geometry import estimate_type_geometry
 
-__all__ = ["ImageDataModule", "view_contours"]
+__all__ = ["ImageDataModule", "AspectCluster", "view_contours"]
 
 _SIDES = ("left", "right")
 
@@ -40,6 +43,17 @@ def view_contours(data: GraspDataset, column: str, row: int, pas=None, shadow=No
     return image_pas(read_view(data, column, row), background, pas, shadow)
 
 
+@dataclass(frozen=True)
+class AspectCluster:
+    """The views of one grasp type in one aspect cluster: the type (``category/label``), the cluster's index
+    within the type, its data-set rows (R,) and their left grasp-region boxes (R, 4)."""
+
+    group: str
+    cluster: int
+    rows: np.ndarray
+    boxes: np.ndarray
+
+
 class _Fragments(torch.utils.data.Dataset):
     """One item per (group, aspect cluster): the grasp-region crops of its object-only images."""
 
@@ -52,11 +66,11 @@ class _Fragments(torch.utils.data.Dataset):
     def __getitem__(self, k):
         c = self.m.clusters[k]
         crops = []
-        for i, box in zip(c["rows"], c["boxes"], strict=True):
+        for i, box in zip(c.rows, c.boxes, strict=True):
             img = read_rgb(self.m.data.image_path("img_obj_left", i), self.m.data.sample_id[i], "img_obj_left")
             x0, y0, x1, y1 = box.astype(int)
             crops.append(img[y0:y1, x0:x1])
-        return {**c, "fragments": crops}
+        return {**dataclasses.asdict(c), "fragments": crops}
 
 
 class _TestImages(torch.utils.data.Dataset):
@@ -171,11 +185,11 @@ class ImageDataModule(pl.LightningDataModule):
         self.aspect_cluster = np.full(S, -1)
         self.aspect_cluster[rows] = cl
         key = gidx[rows] * (S + 1) + cl
-        self.clusters = []
+        self.clusters: list[AspectCluster] = []
         for k in np.unique(key):
             r = rows[key == k]
-            self.clusters.append({"group": str(self.vocabulary[gidx[r[0]]]), "cluster": int(self.aspect_cluster[r[0]]),
-                                  "rows": r, "boxes": self.region_boxes[r, 0]})
+            self.clusters.append(AspectCluster(str(self.vocabulary[gidx[r[0]]]), int(self.aspect_cluster[r[0]]), r,
+                                               self.region_boxes[r, 0]))
         imaged = np.flatnonzero(d.images["img_obj_left"] != "")
         self.test_rows = imaged if self._test_rows is None else np.asarray(self._test_rows)
         cats = np.array([v.partition("/")[0] for v in self.vocabulary])

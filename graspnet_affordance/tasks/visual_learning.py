@@ -201,17 +201,17 @@ def learn_bank(d, dm, views: ViewSource, train: set, s: VisualSettings, shadow: 
     """Codebooks and one model per (grasp type, aspect) cluster with enough training images, as a bank."""
     clusters, frags = [], []
     for c in dm.clusters:
-        rows = [int(r) for r in c["rows"] if d.object_id[r] in train]
+        rows = [int(r) for r in c.rows if d.object_id[r] in train]
         if len(rows) < s.learning.min_fragments:
             continue
-        clusters.append({**c, "rows": rows})
+        clusters.append(dataclasses.replace(c, rows=rows, boxes=dm.region_boxes[rows, 0]))
         frags.append([views.fragment(r, v) for r in rows for v in (0, 1) if np.isfinite(dm.region_boxes[r, v]).all()])
-    learned = learn_models(frags, [c["group"] for c in clusters], s.learning)
+    learned = learn_models(frags, [c.group for c in clusters], s.learning)
     src = [clusters[k] for k in learned.cluster]
     W, H = d.camera.image_size
     return ShapeModelBank.from_models(
-        learned.models, [c["group"] for c in src], [c["cluster"] for c in src], [c["rows"] for c in src],
-        [_camera_hand(d, c["rows"]) for c in src], [bool(dm.geometry.girdle[c["rows"][0]]) for c in src],
+        learned.models, [c.group for c in src], [c.cluster for c in src], [c.rows for c in src],
+        [_camera_hand(d, c.rows) for c in src], [bool(dm.geometry.girdle[c.rows[0]]) for c in src],
         learned.codebooks, pas=s.pas, shadow_model=shadow, detection=s.detection, image_size=(int(W), int(H)))
 
 
