@@ -303,22 +303,9 @@ def camera_from_yaml(spec: dict, source: str | os.PathLike = "camera") -> Camera
     return _read_camera(Path(source), spec)
 
 
-def read_dataset(root: str | os.PathLike, check_images: bool = True) -> GraspDataset:
-    """Load and validate a format-v1 data set.
-
-    Args:
-        root: the data set directory (holding dataset.yaml and samples.csv).
-        check_images: check that every listed image exists inside the root and
-            that the two images of each stereo pair have the same size.
-    Raises:
-        DatasetFormatError: on the first violation, naming file, row and column.
-    """
-    root = Path(root)
-    if not root.is_dir():
-        _fail(root, "data set directory does not exist")
-    meta, yaml_bytes = _read_yaml(root)
-    camera = _read_camera(root / "dataset.yaml", meta["camera"]) if "camera" in meta else None
-    path = root / "samples.csv"
+def _read_rows(path: Path) -> tuple[list[str], list[dict], bytes]:
+    """``samples.csv``: its header (stripped), rows as dicts, and the file's bytes; the structural checks
+    (a header with the required columns, once each; rows as long as the header)."""
     if not path.is_file():
         _fail(path, "file not found (every format-v1 data set has one)")
     text, csv_bytes = _read_text(path)
@@ -345,6 +332,11 @@ def read_dataset(root: str | os.PathLike, check_images: bool = True) -> GraspDat
             more = "more" if len(cells) > len(header) else "fewer"
             _fail(path, f"line {line} has {more} cells ({len(cells)}) than the header ({len(header)})", row=sid or None)
         rows.append(dict(zip(header, cells)))
+    return header, rows, csv_bytes
+
+
+def _sample_ids(path: Path, rows: list[dict]) -> tuple[list[str], list[str]]:
+    """The rows' sample ids (non-empty, unique) and object ids (non-empty)."""
     ids = [(row.get("sample_id") or "").strip() for row in rows]
     for i, sid in enumerate(ids):
         if sid == "":
@@ -358,19 +350,12 @@ def read_dataset(root: str | os.PathLike, check_images: bool = True) -> GraspDat
     for sid, obj in zip(ids, objects):
         if obj == "":
             _fail(path, "empty cell in a required column", row=sid, column="object_id")
+    return ids, objects
 
-    hand_p = _parse_floats(path, rows, ids, HAND_POSITION, optional=False, limit=MAX_ABS_POSITION)
-    hand_q = _check_quaternions(path, _parse_floats(path, rows, ids, HAND_ORIENTATION, optional=False), ids,
-                                HAND_ORIENTATION, allow_missing=False)
-    data = GraspDataset(
-        root=root, name=str(meta["name"]), units=meta["units"], sample_id=np.array(ids), object_id=np.array(objects),
-        hand_p=hand_p, hand_q=hand_q, camera=camera,
-        meta={k: v for k, v in meta.items() if k not in ("format", "name", "units", "camera")},
-        digest=hashlib.sha256(hashlib.sha256(yaml_bytes).digest() + hashlib.sha256(csv_bytes).digest()).hexdigest(),
-    )
-    for col in OPTIONAL_LABELS:
-        if col in header:
-            setattr(data, col, np.array([(row.get(col) or "").strip() for row in rows]))
+
+def _read_object_poses(path: Path, header: list[str], rows: list[dict], ids: list[str], data: GraspDataset) -> None:
+    """The optional object pose in the camera (all seven columns or none; per row all cells or none) into
+    ``data.obj_p`` / ``data.obj_q``."""
     if all(c in header for c in OBJECT_POSITION + OBJECT_ORIENTATION):
         data.obj_p = _parse_floats(path, rows, ids, OBJECT_POSITION, optional=True, limit=MAX_ABS_POSITION)
         data.obj_q = _check_quaternions(path, _parse_floats(path, rows, ids, OBJECT_ORIENTATION, optional=True), ids,
@@ -388,6 +373,13 @@ def read_dataset(root: str | os.PathLike, check_images: bool = True) -> GraspDat
     elif any(c in header for c in OBJECT_POSITION + OBJECT_ORIENTATION):
         missing = next(c for c in OBJECT_POSITION + OBJECT_ORIENTATION if c not in header)
         _fail(path, "object pose columns come as a set of seven", column=missing)
+
+
+def _read_text_columns(header: list[str], rows: list[dict], data: GraspDataset) -> None:
+    """The label, image and extra columns into ``data`` (cells stripped, except the extra columns')."""
+    for col in OPTIONAL_LABELS:
+        if col in header:
+            setattr(data, col, np.array([(row.get(col) or "").strip() for row in rows]))
     for col in IMAGE_COLUMNS:
         if col in header:
             data.images[col] = np.array([(row.get(col) or "").strip() for row in rows])
@@ -396,6 +388,37 @@ def read_dataset(root: str | os.PathLike, check_images: bool = True) -> GraspDat
     for col in header:
         if col not in known:
             data.extra_columns[col] = np.array([row.get(col) or "" for row in rows])
+
+
+def read_dataset(root: str | os.PathLike, check_images: bool = True) -> GraspDataset:
+    """Load and validate a format-v1 data set.
+
+    Args:
+        root: the data set directory (holding dataset.yaml and samples.csv).
+        check_images: check that every listed image exists inside the root and
+            that the two images of each stereo pair have the same size.
+    Raises:
+        DatasetFormatError: on the first violation, naming file, row and column.
+    """
+    root = Path(root)
+    if not root.is_dir():
+        _fail(root, "data set directory does not exist")
+    meta, yaml_bytes = _read_yaml(root)
+    camera = _read_camera(root / "dataset.yaml", meta["camera"]) if "camera" in meta else None
+    path = root / "samples.csv"
+    header, rows, csv_bytes = _read_rows(path)
+    ids, objects = _sample_ids(path, rows)
+    hand_p = _parse_floats(path, rows, ids, HAND_POSITION, optional=False, limit=MAX_ABS_POSITION)
+    hand_q = _check_quaternions(path, _parse_floats(path, rows, ids, HAND_ORIENTATION, optional=False), ids,
+                                HAND_ORIENTATION, allow_missing=False)
+    data = GraspDataset(
+        root=root, name=str(meta["name"]), units=meta["units"], sample_id=np.array(ids), object_id=np.array(objects),
+        hand_p=hand_p, hand_q=hand_q, camera=camera,
+        meta={k: v for k, v in meta.items() if k not in ("format", "name", "units", "camera")},
+        digest=hashlib.sha256(hashlib.sha256(yaml_bytes).digest() + hashlib.sha256(csv_bytes).digest()).hexdigest(),
+    )
+    _read_object_poses(path, header, rows, ids, data)
+    _read_text_columns(header, rows, data)
     if check_images and data.images:
         _validate_images(data, path)
     return data
