@@ -219,6 +219,95 @@ def _render_sample(job):
             np.concatenate(shadow) if shadow else np.zeros((0, 2, 3), np.uint8))
 
 
+def _check_renderable(data: GraspDataset, distractors: int) -> dict:
+    """The generator's object geometry (``meta["synthetic"]["objects"]``), once the data set is known renderable."""
+    objects_meta = (data.meta.get("synthetic") or {}).get("objects")
+    if not objects_meta:
+        raise ValueError("add_images renders synthetic data sets only: meta['synthetic']['objects'] is missing")
+    if data.camera is None:
+        raise ValueError("add_images needs the stereo rig (data.camera)")
+    missing = sorted(set(data.object_id) - set(objects_meta))
+    if missing:
+        raise ValueError(f"no geometry in meta['synthetic']['objects'] for objects {missing[:5]}")
+    if distractors < 0:
+        raise ValueError(f"distractors must be >= 0, got {distractors}")
+    return objects_meta
+
+
+def _render_jobs(data: GraspDataset, root: Path, rows: np.ndarray, objects_meta: dict, seed: int,
+                 distractors: int) -> tuple[list, dict]:
+    """One job per imaged row (what :func:`_render_sample` reads), and each row's image path stem."""
+    obj_pose, hand_pose = _object_poses(data, rows, objects_meta)
+    labels = data.grasp_label if data.grasp_label is not None else np.full(len(data), "")
+    jobs, rels = [], {}
+    for k, i in enumerate(rows):
+        rel = f"images/{_safe_path(data.sample_id[i])}"
+        rels[i] = rel
+        gmeta = objects_meta[data.object_id[i]].get("grasp_types", {}).get(labels[i], {})
+        jobs.append((root, rel, data.object_id[i], float(gmeta.get("reach", 0.085)),
+                     (obj_pose[0][k], obj_pose[1][k]), (hand_pose[0][k], hand_pose[1][k]),
+                     int(seed) * 1_000_003 + int(i), int(distractors)))
+    return jobs, rels
+
+
+def _run_jobs(jobs: list, init: tuple, workers: int, progress: bool) -> tuple[list, list, list]:
+    """Render every job (in ``workers`` processes when there are several); per job its skin pixels, shadow pixel
+    pairs and error (None when it rendered)."""
+    skin, shadow, errors = [], [], []
+    t0 = time.perf_counter()
+    if workers > 1 and len(jobs) > 1:
+        with ProcessPoolExecutor(workers, initializer=_init_worker, initargs=init) as pool:
+            for n, (sk, sh, e) in enumerate(pool.map(_render_one, jobs, chunksize=8), 1):
+                skin.append(sk)
+                shadow.append(sh)
+                errors.append(e)
+                _progress(progress, n, len(jobs), t0)
+    else:
+        _init_worker(*init)
+        for n, job in enumerate(jobs, 1):
+            sk, sh, e = _render_one(job)
+            skin.append(sk)
+            shadow.append(sh)
+            errors.append(e)
+            _progress(progress, n, len(jobs), t0)
+    return skin, shadow, errors
+
+
+def _with_image_columns(data: GraspDataset, rows: np.ndarray, rels: dict, distractors: int) -> GraspDataset:
+    """A copy of ``data`` whose image and contact-mask columns list the rendered rows' files (empty elsewhere)."""
+    out = copy.copy(data)
+    out.images = dict(data.images)
+    out.extra_columns = dict(data.extra_columns)
+    S = len(data)
+    for kind in ("bg", "obj", "grasp"):
+        for side in _SIDES:
+            col = np.full(S, "", dtype=object)
+            for i in rows:
+                shared = kind == "bg" and not distractors
+                col[i] = f"images/background_{side}.png" if shared else f"{rels[i]}_{kind}_{side}.png"
+            out.images[f"img_{kind}_{side}"] = col.astype(str)
+    for side, name in zip(_SIDES, CONTACT_COLUMNS, strict=True):
+        col = np.full(S, "", dtype=object)
+        for i in rows:
+            col[i] = f"{rels[i]}_contact_{side}.png"
+        out.extra_columns[name] = col.astype(str)
+    return out
+
+
+def _vision_meta(skin: list, shadow: list, views_per_type: int, seed: int, noise_std: float, distractors: int) -> dict:
+    """``meta["vision"]``: how the images were made, and the skin and shadow colour models of Algorithm 1 fitted
+    from the renderer's labelled pixels."""
+    skin_px, shadow_px = np.concatenate(skin), np.concatenate(shadow)
+    vision = {"views_per_type": int(views_per_type), "render_seed": int(seed), "noise_std": float(noise_std)}
+    if distractors:
+        vision["distractors"] = int(distractors)
+    if len(skin_px) >= 3:
+        vision["skin_model"] = fit_colour_model(skin_features(skin_px)).to_dict()
+    if len(shadow_px) >= 4:
+        vision["shadow_model"] = fit_colour_model(shadow_features(shadow_px[:, 0], shadow_px[:, 1])).to_dict()
+    return vision
+
+
 def add_images(data: GraspDataset, root: str | os.PathLike, views_per_type: int = 12, seed: int = 0,
                progress: bool = True, workers: int | None = None, noise_std: float = 0.0,
                distractors: int = 0) -> GraspDataset:
@@ -241,90 +330,28 @@ def add_images(data: GraspDataset, root: str | os.PathLike, views_per_type: int 
         contact-mask columns, and ``meta["vision"]`` holding the fitted skin and shadow models.
     """
     root = Path(root)
-    objects_meta = (data.meta.get("synthetic") or {}).get("objects")
-    if not objects_meta:
-        raise ValueError("add_images renders synthetic data sets only: meta['synthetic']['objects'] is missing")
-    if data.camera is None:
-        raise ValueError("add_images needs the stereo rig (data.camera)")
-    missing = sorted(set(data.object_id) - set(objects_meta))
-    if missing:
-        raise ValueError(f"no geometry in meta['synthetic']['objects'] for objects {missing[:5]}")
-    if distractors < 0:
-        raise ValueError(f"distractors must be >= 0, got {distractors}")
-    imaged = select_views(data, views_per_type, seed)
-    rows = np.flatnonzero(imaged)
+    objects_meta = _check_renderable(data, distractors)
+    rows = np.flatnonzero(select_views(data, views_per_type, seed))
     if not len(rows):
         raise ValueError(f"views_per_type={views_per_type}: no sample lies in the chosen views of the 10 x 12 "
                          "protocol grid (too few samples per grasp type); raise views_per_type or samples_per_type")
-    obj_pose, hand_pose = _object_poses(data, rows, objects_meta)
+    jobs, rels = _render_jobs(data, root, rows, objects_meta, seed, distractors)
     scene = R.TableScene(seed=seed)
-    labels = data.grasp_label if data.grasp_label is not None else np.full(len(data), "")
-    jobs = []
-    rels = {}
-    for k, i in enumerate(rows):
-        rel = f"images/{_safe_path(data.sample_id[i])}"
-        rels[i] = rel
-        gmeta = objects_meta[data.object_id[i]].get("grasp_types", {}).get(labels[i], {})
-        jobs.append((root, rel, data.object_id[i], float(gmeta.get("reach", 0.085)),
-                     (obj_pose[0][k], obj_pose[1][k]), (hand_pose[0][k], hand_pose[1][k]),
-                     int(seed) * 1_000_003 + int(i), int(distractors)))
-    renderer = R.StereoRenderer(data.camera.P_left, data.camera.P_right, tuple(data.camera.image_size), scene,
-                                noise_std)
     if not distractors:
+        renderer = R.StereoRenderer(data.camera.P_left, data.camera.P_right, tuple(data.camera.image_size), scene,
+                                    noise_std)
         for v, side in enumerate(_SIDES):
             write_png(root / f"images/background_{side}.png", renderer.background(v).rgb)
-    workers = workers or min(8, os.cpu_count() or 1)
-    skin, shadow, errors = [], [], []
-    t0 = time.perf_counter()
     init = (data.camera, scene, noise_std, objects_meta)
-    if workers > 1 and len(jobs) > 1:
-        with ProcessPoolExecutor(workers, initializer=_init_worker, initargs=init) as pool:
-            results = pool.map(_render_one, jobs, chunksize=8)
-            for n, (s, h, e) in enumerate(results, 1):
-                skin.append(s)
-                shadow.append(h)
-                errors.append(e)
-                _progress(progress, n, len(jobs), t0)
-    else:
-        _init_worker(*init)
-        for n, job in enumerate(jobs, 1):
-            s, h, e = _render_one(job)
-            skin.append(s)
-            shadow.append(h)
-            errors.append(e)
-            _progress(progress, n, len(jobs), t0)
+    skin, shadow, errors = _run_jobs(jobs, init, workers or min(8, os.cpu_count() or 1), progress)
     failed = [i for i, e in zip(rows, errors, strict=True) if e is not None]
     if failed:
         first = next(e for e in errors if e is not None)
         warnings.warn(f"{len(failed)} of {len(rows)} samples could not be rendered and have no images; "
                       f"first ({data.sample_id[failed[0]]}): {first}", stacklevel=2)
         rows = np.setdiff1d(rows, failed)
-    out = copy.copy(data)
-    out.images = dict(data.images)
-    out.extra_columns = dict(data.extra_columns)
-    S = len(data)
-    for kind in ("bg", "obj", "grasp"):
-        for side in _SIDES:
-            col = np.full(S, "", dtype=object)
-            for i in rows:
-                shared = kind == "bg" and not distractors
-                col[i] = f"images/background_{side}.png" if shared else f"{rels[i]}_{kind}_{side}.png"
-            out.images[f"img_{kind}_{side}"] = col.astype(str)
-    for side, name in zip(_SIDES, CONTACT_COLUMNS, strict=True):
-        col = np.full(S, "", dtype=object)
-        for i in rows:
-            col[i] = f"{rels[i]}_contact_{side}.png"
-        out.extra_columns[name] = col.astype(str)
-    skin_px = np.concatenate(skin)
-    shadow_px = np.concatenate(shadow)
-    vision = {"views_per_type": int(views_per_type), "render_seed": int(seed), "noise_std": float(noise_std)}
-    if distractors:
-        vision["distractors"] = int(distractors)
-    if len(skin_px) >= 3:
-        vision["skin_model"] = fit_colour_model(skin_features(skin_px)).to_dict()
-    if len(shadow_px) >= 4:
-        vision["shadow_model"] = fit_colour_model(shadow_features(shadow_px[:, 0], shadow_px[:, 1])).to_dict()
-    out.meta = {**data.meta, "vision": vision}
+    out = _with_image_columns(data, rows, rels, distractors)
+    out.meta = {**data.meta, "vision": _vision_meta(skin, shadow, views_per_type, seed, noise_std, distractors)}
     return out
 
 
