@@ -18,6 +18,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -172,43 +173,65 @@ def train_window_classifiers(bank, positives: Sequence[Sequence[tuple[object, np
                          f"for {M} models")
     scales = detection.window_scales.numpy()
     rng = np.random.default_rng(seed)
-    gx, gy = config.grid
-    D = gx * gy * max([len(t) for t in bank.codebooks.values()] + [1])
-    out: list[tuple] = []
+    D = config.grid[0] * config.grid[1] * max([len(t) for t in bank.codebooks.values()] + [1])
+    out: list[_Solution] = []
     for m in range(M):  # scikit-learn solves one problem at a time; models differ in their data
         if not positives[m]:
             raise ValueError(f"train_window_classifiers: model {m} ({bank.group[m]}) has no positive window")
-        book = bank.codebook(bank.category[m])
-        size = np.mean([np.asarray(b[2:], float) - np.asarray(b[:2], float) for _, b in positives[m]], 0)
-        feats = [_features(contours, book, np.asarray(box, float)[None], config.grid, 1)
-                 for contours, box in positives[m]]
-        feats += [_features(contours, book, negative_windows(contours, size, scales, config.windows_per_image, rng,
-                                                             box), config.grid, 0) for contours, box in positives[m]]
-        n_bg = min(len(backgrounds[m]), round(config.background_share * config.negative_images))
-        for pool, n in ((backgrounds[m], n_bg), (negatives[m], config.negative_images - n_bg)):
-            for k in rng.permutation(len(pool))[:n]:
-                image = pool[int(k)]
-                feats.append(_features(image, book, negative_windows(image, size, scales, config.windows_per_image,
-                                                                     rng), config.grid, 0))
-        x = np.concatenate([f[0] for f in feats])
-        y = np.concatenate([f[1] for f in feats])
-        if (y == 0).all():  # no negative image at all: a window is a positive only when it matches one
-            x, y = np.concatenate([x, np.zeros((1, x.shape[1]))]), np.concatenate([y, [0]])
+        x, y, size = _training_windows(bank.codebook(bank.category[m]), positives[m], negatives[m], backgrounds[m],
+                                       config, scales, rng)
         svc = SVC(C=config.C, kernel="poly", degree=config.degree, gamma=config.gamma, coef0=config.coef0,
                   class_weight="balanced").fit(x, y)
-        out.append((svc.support_vectors_, svc.dual_coef_[0], float(svc.intercept_[0]), size))
+        out.append(_Solution(svc.support_vectors_, svc.dual_coef_[0], float(svc.intercept_[0]), size))
         if step is not None:
             step()
-    V = max([len(o[1]) for o in out] + [0])
+    return _padded(out, D, config)
+
+
+class _Solution(NamedTuple):
+    """One model's C-SVC: support vectors (V, D_m), dual coefficients (V,), intercept, mean window size (2,)."""
+
+    support: np.ndarray
+    dual: np.ndarray
+    intercept: float
+    size: np.ndarray
+
+
+def _training_windows(book, positives, negatives, backgrounds, config: WindowConfig, scales: np.ndarray,
+                      rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One model's training set: histograms (N, D) and labels (N,) of its fragments' windows (1), windows of its
+    training images away from the target and of drawn negative and background images (0); and the mean size
+    (2,) of its positive windows (the size negatives are drawn at)."""
+    size = np.mean([np.asarray(b[2:], float) - np.asarray(b[:2], float) for _, b in positives], 0)
+    feats = [_features(contours, book, np.asarray(box, float)[None], config.grid, 1) for contours, box in positives]
+    feats += [_features(contours, book, negative_windows(contours, size, scales, config.windows_per_image, rng,
+                                                         box), config.grid, 0) for contours, box in positives]
+    n_bg = min(len(backgrounds), round(config.background_share * config.negative_images))
+    for pool, n in ((backgrounds, n_bg), (negatives, config.negative_images - n_bg)):
+        for k in rng.permutation(len(pool))[:n]:
+            image = pool[int(k)]
+            feats.append(_features(image, book, negative_windows(image, size, scales, config.windows_per_image, rng),
+                                   config.grid, 0))
+    x = np.concatenate([f[0] for f in feats])
+    y = np.concatenate([f[1] for f in feats])
+    if (y == 0).all():  # no negative image at all: a window is a positive only when it matches one
+        x, y = np.concatenate([x, np.zeros((1, x.shape[1]))]), np.concatenate([y, [0]])
+    return x, y, size
+
+
+def _padded(out: list[_Solution], D: int, config: WindowConfig) -> WindowClassifiers:
+    """The per-model solutions padded into one :class:`WindowClassifiers` record (D histogram bins)."""
+    M = len(out)
+    V = max([len(o.dual) for o in out] + [0])
     support = torch.zeros(M, V, D, dtype=torch.float64)
     dual = torch.zeros(M, V, dtype=torch.float64)
-    for m, (sv, dc, _, _) in enumerate(out):  # padding the per-model solutions into one record
-        support[m, : len(dc), : sv.shape[1]] = torch.as_tensor(sv)
-        dual[m, : len(dc)] = torch.as_tensor(dc)
-    return WindowClassifiers(support, dual, torch.tensor([o[2] for o in out], dtype=torch.float64),
+    for m, o in enumerate(out):
+        support[m, : len(o.dual), : o.support.shape[1]] = torch.as_tensor(o.support)
+        dual[m, : len(o.dual)] = torch.as_tensor(o.dual)
+    return WindowClassifiers(support, dual, torch.tensor([o.intercept for o in out], dtype=torch.float64),
                              torch.full((M,), float(config.gamma), dtype=torch.float64),
-                             torch.as_tensor(np.array([o[3] for o in out]).reshape(M, 2), dtype=torch.float64),
-                             (gx, gy), int(config.degree), float(config.coef0))
+                             torch.as_tensor(np.array([o.size for o in out]).reshape(M, 2), dtype=torch.float64),
+                             tuple(config.grid), int(config.degree), float(config.coef0))
 
 
 def _buckets(support: Tensor, ratio: float = 2.0) -> list[Tensor]:
