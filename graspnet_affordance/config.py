@@ -43,9 +43,11 @@ AssessmentNode, ProposerNode = _node(D.AssessmentConfig), _node(D.ProposerConfig
 WindowNode = _node(D.WindowConfig)
 
 
-# data.synthetic: the generator's spec, and where its cache lives (default $GRASPNET_CACHE or
-# ~/.cache/graspnet_affordance)
-SyntheticConfig = _node(SyntheticSpec, extra=(("cache_dir", Optional[str], field(default=None)),))
+# data.synthetic: the generator's spec, where its cache lives (default $GRASPNET_CACHE or
+# ~/.cache/graspnet_affordance), and how a run takes its copy: its own files (default), or hard links to the
+# cache's read-only files (saves the copy; a run's dataset/ files are then shared with the cache and other runs)
+SyntheticConfig = _node(SyntheticSpec, extra=(("cache_dir", Optional[str], field(default=None)),
+                                              ("hardlink", bool, field(default=False))))
 
 
 @dataclass
@@ -193,7 +195,7 @@ def check_config(cfg) -> None:
     d = cfg.get("data") or {}
     if d.get("source", "synthetic") == "synthetic":
         s = OmegaConf.to_container(d.synthetic, resolve=True)
-        s.pop("cache_dir", None)
+        s.pop("cache_dir", None), s.pop("hardlink", None)
         try:
             SyntheticSpec(**s).validate()
         except (TypeError, ValueError) as err:

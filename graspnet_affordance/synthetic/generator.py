@@ -34,7 +34,8 @@ import numpy as np
 import torch
 
 from graspnet_affordance import geometry as G
-from graspnet_affordance.data.format import Camera, DatasetFormatError, GraspDataset, read_dataset, write_dataset
+from graspnet_affordance.data.format import Camera, GraspDataset, read_dataset, write_dataset
+from graspnet_affordance.synthetic.cache import CacheMismatch, seal_entry, verify_entry
 from graspnet_affordance.synthetic.objects import CATEGORIES, DEFAULT_CATEGORIES, ObjectModel, make_object
 
 GENERATOR_VERSION = 1
@@ -259,43 +260,57 @@ def default_cache_dir() -> Path:
     return Path(os.environ.get("GRASPNET_CACHE", Path.home() / ".cache" / "graspnet_affordance")) / "synthetic"
 
 
-def load_or_generate(spec: SyntheticSpec, cache_dir: str | os.PathLike | None = None) -> GraspDataset:
+def load_or_generate(spec: SyntheticSpec, cache_dir: str | os.PathLike | None = None, verify: str = "sample",
+                     progress: bool = True) -> GraspDataset:
     """The data set for ``spec``: read from the cache, or generated into it on first use.
 
     The cache directory is named by the spec's hash. It is generated into a temporary directory
     that is renamed into place when whole, by one process at a time (a lock file beside it), so
     that jobs of a multirun asking for the same data set at once generate it once and all read
     the same copy; a generation that was killed leaves a temporary directory that the next one
-    removes. A cached copy whose content no longer matches its manifest is an error, never
-    silently regenerated.
+    removes. The entry's files are read-only and listed with their sizes and sha256 in its manifest; each use
+    checks it (:func:`~graspnet_affordance.synthetic.cache.verify_entry` at ``verify`` depth: ``sample`` or
+    ``full``), and an entry that differs is generated again, with one warning that names the file.
     """
     spec.validate()
     base = Path(cache_dir) if cache_dir is not None else default_cache_dir()
     root = base / spec.digest()
-    if not root.exists():
+    if not _usable(root, verify):
         base.mkdir(parents=True, exist_ok=True)
         with _exclusive(base / f".{spec.digest()}.lock"):
-            if not root.exists():  # not written by another process while this one waited
-                _generate_into(spec, base, root)
-    manifest_path = root / "manifest.json"
-    if not manifest_path.is_file():
-        raise DatasetFormatError(manifest_path, "cached synthetic data set has no manifest; delete the directory")
-    manifest = json.loads(manifest_path.read_text())
-    if manifest.get("samples_sha256") != _sha256(root / "samples.csv"):
-        raise DatasetFormatError(root / "samples.csv", "cached synthetic data set differs from its manifest "
-                                 f"(modified after generation?); delete {root} to regenerate")
+            if not _usable(root, verify, warn=True):  # not (re)written by another process while this one waited
+                _generate_into(spec, base, root, progress)
     return read_dataset(root)
 
 
-def _generate_into(spec: SyntheticSpec, base: Path, root: Path) -> None:
+def _usable(root: Path, depth: str, warn: bool = False) -> bool:
+    """Whether the cache entry at ``root`` exists and matches its manifest (``warn``: say which file does not)."""
+    if not root.exists():
+        return False
+    try:
+        verify_entry(root, depth)
+        return True
+    except CacheMismatch as err:
+        if warn:
+            log.warning("synthetic data set cache %s: %s: %s; generating it again", root, err.path.relative_to(root)
+                        if err.path.is_relative_to(root) else err.path, err.reason)
+        return False
+
+
+def _generate_into(spec: SyntheticSpec, base: Path, root: Path, progress: bool = True) -> None:
     prefix = f".{spec.digest()}."
     for stale in base.glob(prefix + "*"):  # left by a generation that was killed (the lock is ours)
         if stale.is_dir():
             shutil.rmtree(stale, ignore_errors=True)
+    if root.exists():  # a damaged entry: set aside whole, then removed
+        aside = Path(tempfile.mkdtemp(dir=base, prefix=prefix))
+        os.replace(root, aside / "damaged")
+        shutil.rmtree(aside, ignore_errors=True)
     log.info("generating synthetic data set %s into %s", spec.digest(), base)
     tmp = Path(tempfile.mkdtemp(dir=base, prefix=prefix))
     try:
-        write_synthetic(spec, tmp)
+        write_synthetic(spec, tmp, progress=progress)
+        seal_entry(tmp, json.loads((tmp / "manifest.json").read_text()))
         os.replace(tmp, root)
     except OSError:
         shutil.rmtree(tmp, ignore_errors=True)

@@ -139,7 +139,8 @@ class RunContext:
     # --- data --------------------------------------------------------------------------
     def synthetic_spec(self) -> SyntheticSpec:
         s = OmegaConf.to_container(self.cfg.data.synthetic, resolve=True)
-        s.pop("cache_dir", None)
+        for extra in ("cache_dir", "hardlink"):  # where the cache is and how a run copies it: not the content
+            s.pop(extra, None)
         return SyntheticSpec(**s)
 
     def dataset(self) -> GraspDataset:
@@ -153,7 +154,8 @@ class RunContext:
                 if self.is_done_in(here, "dataset"):
                     self._dataset = read_dataset(here)
                 else:
-                    self._dataset = load_or_generate(self.synthetic_spec(), d.synthetic.cache_dir)
+                    self._dataset = load_or_generate(self.synthetic_spec(), d.synthetic.cache_dir,
+                                                     progress=bool(self.cfg.progress))
             elif d.source == "directory":
                 if not d.root:
                     raise UserError("data.root must name a format-v1 directory when data=directory")

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import shutil
 import time
 from collections import Counter
@@ -10,6 +9,7 @@ from collections import Counter
 from graspnet_affordance.data.format import GraspDataset, read_dataset
 from graspnet_affordance.errors import UserError
 from graspnet_affordance.io import atomic_write_json, atomic_write_text
+from graspnet_affordance.synthetic.cache import copy_entry
 from graspnet_affordance.synthetic.generator import default_cache_dir, load_or_generate
 from graspnet_affordance.tasks.base import RunContext, log
 
@@ -75,25 +75,19 @@ def run_describe(ctx: RunContext) -> dict:
     return s
 
 
-def _link_or_copy(src, dst):
-    try:
-        os.link(src, dst)
-    except OSError:
-        shutil.copy2(src, dst)
-
-
 def run_generate(ctx: RunContext) -> dict:
-    """Generate (or take from the cache) the synthetic data set and copy it into the run directory."""
+    """Generate (or take from the cache) the synthetic data set and copy it into the run directory: the run's own
+    copy (``data.synthetic.hardlink=true``: hard links to the cache's read-only files instead)."""
     started = time.time()
     if ctx.cfg.data.source != "synthetic":
         raise UserError("task=generate needs data=synthetic")
     spec = ctx.synthetic_spec()
-    cached = load_or_generate(spec, ctx.cfg.data.synthetic.cache_dir)
+    cached = load_or_generate(spec, ctx.cfg.data.synthetic.cache_dir, progress=bool(ctx.cfg.progress))
     target = ctx.run_dir / "dataset"
     if not ctx.is_done_in(target, "dataset"):  # a finished copy of another spec stops here
         tmp = ctx.run_dir / ".dataset.tmp"
         shutil.rmtree(tmp, ignore_errors=True)
-        shutil.copytree(cached.root, tmp, copy_function=_link_or_copy)  # images: hard links where possible
+        copy_entry(cached.root, tmp, hardlink=bool(ctx.cfg.data.synthetic.hardlink))
         shutil.rmtree(target, ignore_errors=True)
         tmp.rename(target)
     data = read_dataset(target)
