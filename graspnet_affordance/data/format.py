@@ -249,18 +249,21 @@ def _check_quaternions(path, q: np.ndarray, ids, columns, allow_missing: bool) -
 
 
 def _check_image_path(root: Path, path, rel: str, sample: str, column: str) -> None:
+    """An image path is relative and stays inside the data root as written (no ``..`` that climbs out); a
+    symbolic link inside the root may point anywhere (large image folders are often linked in), as long as it
+    resolves to a readable file."""
     if os.path.isabs(rel):
         _fail(path, f"image path must be relative to the data root, got {_show(rel)}", row=sample, column=column)
+    if os.path.normpath(rel).split(os.sep)[0] == os.pardir:
+        _fail(path, f"image path escapes the data root: {_show(rel)}", row=sample, column=column)
     try:
-        resolved = (root / rel).resolve()
-        inside = resolved.is_relative_to(root.resolve())
-        exists = inside and resolved.is_file()
+        exists = (root / rel).resolve().is_file()
     except (OSError, RuntimeError) as err:  # a name too long, a symlink loop
         _fail(path, f"image path cannot be resolved ({type(err).__name__}): {_show(rel)}", row=sample, column=column)
-    if not inside:
-        _fail(path, f"image path escapes the data root: {_show(rel)}", row=sample, column=column)
     if not exists:
         _fail(path, f"image file does not exist: {_show(rel)}", row=sample, column=column)
+    if not os.access(root / rel, os.R_OK):
+        _fail(path, f"image file is not readable (permissions): {_show(rel)}", row=sample, column=column)
 
 
 def _image_size(file: Path) -> tuple[int, int] | None:
@@ -401,6 +404,8 @@ def read_dataset(root: str | os.PathLike, check_images: bool = True) -> GraspDat
         DatasetFormatError: on the first violation, naming file, row and column.
     """
     root = Path(root)
+    if root.exists() and not root.is_dir():
+        _fail(root, "is not a directory (a format-v1 data set is a directory holding dataset.yaml and samples.csv)")
     if not root.is_dir():
         _fail(root, "data set directory does not exist")
     meta, yaml_bytes = _read_yaml(root)

@@ -191,7 +191,11 @@ class ImageDataModule(pl.LightningDataModule):
             self.clusters.append(AspectCluster(str(self.vocabulary[gidx[r[0]]]), int(self.aspect_cluster[r[0]]), r,
                                                self.region_boxes[r, 0]))
         imaged = np.flatnonzero(d.images["img_obj_left"] != "")
-        self.test_rows = imaged if self._test_rows is None else np.asarray(self._test_rows)
+        test = imaged if self._test_rows is None else np.asarray(self._test_rows)
+        # One policy for an image that cannot be read: region extraction skipped its sample with a warning that
+        # counts them, and no validation or test view is taken from it either
+        unreadable = {p.sample_id for p in table.problems if p.kind in ("missing file", "unreadable")}
+        self.test_rows = test[~np.isin(d.sample_id[test].astype(str), list(unreadable))] if unreadable else test
         cats = np.array([v.partition("/")[0] for v in self.vocabulary])
         labs = np.array([v.partition("/")[2] for v in self.vocabulary])
         P = np.stack([d.camera.P_left, d.camera.P_right])

@@ -7,6 +7,7 @@ import time
 from collections import Counter
 
 from graspnet_affordance.data.format import GraspDataset, read_dataset
+from graspnet_affordance.data.images import decode_all
 from graspnet_affordance.errors import UserError
 from graspnet_affordance.io import atomic_write_json, atomic_write_text
 from graspnet_affordance.synthetic.cache import copy_entry
@@ -64,8 +65,12 @@ def format_summary(s: dict) -> str:
 
 
 def run_describe(ctx: RunContext) -> dict:
+    """Load and validate the data set, decoding every image once (a damaged file is one error line naming its row
+    and column), and write its summary."""
     data = ctx.dataset()
     s = summarise(data)
+    if data.images:
+        s["images_decoded"] = decode_all(data)
     out = ctx.run_dir / "describe"
     atomic_write_json(out / "summary.json", s)
     text = format_summary(s)

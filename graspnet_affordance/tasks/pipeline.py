@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 
 from graspnet_affordance.data.format import read_dataset
+from graspnet_affordance.data.images import decode_all
 from graspnet_affordance.detection.settings import VisualSettings
 from graspnet_affordance.io import atomic_write_text
 from graspnet_affordance.tasks.base import RunContext, log
@@ -23,14 +24,18 @@ from graspnet_affordance.tasks.visual_learning import check_grasp_types, resolve
 
 
 def _dataset_stage(ctx: RunContext) -> dict:
-    """Synthetic data: generate into the run directory; a directory data set: validate it."""
+    """Synthetic data: generate into the run directory (from a cache entry checked against its manifest); a
+    directory data set: validate it, decoding every image once."""
     if ctx.cfg.data.source == "synthetic":
         if not ctx.is_done("dataset"):
             run_generate(ctx)
         ctx._dataset = read_dataset(ctx.stage_dir("dataset"))
         return summarise(ctx._dataset)
     started = time.time()
-    s = summarise(ctx.dataset())
+    data = ctx.dataset()
+    s = summarise(data)
+    if data.images and not ctx.is_done("dataset"):  # the first stage that reads images decodes each once: a
+        s["images_decoded"] = decode_all(data)  # damaged file stops the run here, not after minutes of work
     log.info("%s", format_summary(s))
     ctx.mark_done("dataset", {"samples": s["samples"], "root": s["root"]}, started)
     return s
