@@ -440,6 +440,113 @@ def _m_step_flat(c: _Flat, features: Tensor, r: Tensor, orientation: bool, offse
     return _Flat(log_w, *(torch.where(upd, v, old) for v, old in zip(new, c[1:])))
 
 
+class _Moments(NamedTuple):
+    """Responsibility-weighted means of the position features of A components, component-last.
+
+    ``p`` (3, A) E[p], ``R`` (3, 3, A) E[R], ``pp`` (3, 3, A) E[p pᵀ], ``Rp`` (9, 3, A) with
+    ``[(a, c), b] = E[R_ab p_c]``, ``RR`` (9, 9, A) with ``[(a, c), (b, d)] = E[R_ab R_cd]``.
+    """
+
+    p: Tensor
+    R: Tensor
+    pp: Tensor
+    Rp: Tensor
+    RR: Tensor
+
+
+def _moments(T: Tensor) -> _Moments:
+    """The position blocks of T (146, A) (weighted means in ``_EXPAND_M`` order) as a ``_Moments``."""
+    A = T.shape[1]
+    return _Moments(T[_S["p"]], T[_S["R"]].reshape(3, 3, A), T[_S["pp"]].reshape(3, 3, A),
+                    T[_S["Rp"]].reshape(9, 3, A), T[_S["RR"]].reshape(9, 9, A))  # fmt: skip
+
+
+def _offset_step(S: _Moments, weight: Tensor, L: Tensor, offset_prior_scale: float) -> Tensor:
+    """The offsets o (3, A) minimising ``Σ r |p + R o − μ|²_P + |o|²/τ²`` with μ = p̄ + R̄ o, P = (L Lᵀ)⁻¹.
+
+    Substituting μ leaves normal equations ``H o = −g`` in o per component (per unit weight: the
+    moments are means, so the prior's λ = 1/τ² is divided by the weight), with a relative ridge of
+    1e-12 of the trace; a singular system gives o = 0 (``_solve3_cl``).
+
+    Args:
+        S: the components' moments; weight: (A,) effective sample counts;
+        L: (3, 3, A) the previous Cholesky factors (P is held fixed: conditional maximisation).
+        offset_prior_scale: τ [m]; ``inf`` for no prior.
+    """
+    A = weight.shape[0]
+    eye3 = torch.eye(3, dtype=L.dtype, device=L.device)[:, :, None]
+    P = _precision_cl(L)
+    Pf = P.reshape(9, 1, A)
+    PSR = _mm_cl(P, S.R)
+    H = (Pf * S.RR).sum(0).reshape(3, 3, A) - _mm_cl(S.R.transpose(0, 1), PSR)  # H_bd = Σ_ac P_ac SRR_abcd − ...
+    g = (Pf * S.Rp).sum(0) - (PSR * S.p[:, None]).sum(0)  # g_b = Σ_ac P_ac SRp_abc − ...
+    lam = 0.0 if math.isinf(offset_prior_scale) else 1.0 / offset_prior_scale**2
+    H = 0.5 * (H + H.transpose(0, 1))
+    H = H + (lam / weight + 1e-12 * (H[0, 0] + H[1, 1] + H[2, 2])) * eye3
+    return -_solve3_cl(H, g)
+
+
+def _centre_mean(S: _Moments, o: Tensor) -> Tensor:
+    """(3, A) ``μ = E[p + R o] = p̄ + R̄ o``, the weighted mean of the grasp centres for offsets o (3, A)."""
+    return S.p + (S.R * o[None]).sum(1)
+
+
+def _covariance_step(S: _Moments, o: Tensor, mu: Tensor, covariance_floor: float) -> Tensor:
+    """(3, 3, A) Cholesky factors of the centres' weighted covariance ``E[c cᵀ] − μ μᵀ + floor I``, c = p + R o.
+
+    ``E[c cᵀ]`` is expanded in the moments (E[p pᵀ] + E[p (R o)ᵀ] and its transpose + E[R o oᵀ Rᵀ]);
+    a factor that is not numerically positive definite falls back as in ``_cholesky_cl``.
+    """
+    A = o.shape[1]
+    eye3 = torch.eye(3, dtype=o.dtype, device=o.device)[:, :, None]
+    X = (S.Rp * o[None]).sum(1).reshape(3, 3, A)  # [a, c] = Σ_b E[R_ab p_c] o_b
+    oo = (o[:, None] * o[None]).reshape(1, 9, A)
+    Scc = S.pp + X + X.transpose(0, 1) + (S.RR * oo).sum(1).reshape(3, 3, A)
+    cov = Scc - mu[:, None] * mu[None]
+    cov = 0.5 * (cov + cov.transpose(0, 1)) + covariance_floor * eye3
+    return _cholesky_cl(cov, covariance_floor)
+
+
+def _axes_step(Tq: Tensor, start: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """The top two eigen-axes of the weighted quaternion scatter and their Rayleigh quotients.
+
+    Args:
+        Tq: (4, 4, A) ``E[q qᵀ]`` per component (symmetrised here).
+        start: (2, 4, A) the previous axes (rows), the warm start of ``_top_axes_cl``.
+    Returns:
+        axes (2, 4, A) orthonormal rows u1, u2; r1 (A,) ``u1ᵀ Tq u1`` (Watson's mean resultant);
+        r2 (A,) ``r1 + u2ᵀ Tq u2`` (the girdle's).
+    """
+    Tq = 0.5 * (Tq + Tq.transpose(0, 1))
+    axes = _top_axes_cl(Tq, start)  # (2, 4, A)
+    SU = _mm_cl(axes, Tq)  # rows u1ᵀ Tq, u2ᵀ Tq
+    r1 = (axes[0] * SU[0]).sum(0)  # Rayleigh quotients
+    r2 = r1 + (axes[1] * SU[1]).sum(0)
+    return axes, r1, r2
+
+
+def _family_step(r1: Tensor, r2: Tensor, weight: Tensor, family_penalty: float, families: str) -> tuple[Tensor, Tensor]:
+    """The family and concentration of each component from its mean resultants r1, r2 (A,).
+
+    With ``families="both"``: the ML κ of both families; a girdle where its log-likelihood over
+    the component's ``weight`` (A,) samples exceeds Watson's by more than ``family_penalty`` nats.
+    Otherwise the forced family's ML κ.
+
+    Returns:
+        girdle (A,) bool, kappa (A,) in [0, KAPPA_MAX].
+    """
+    if families == "both":
+        zero = torch.zeros_like(r1, dtype=torch.bool)
+        k_w = solve_concentration(r1, zero).clamp(0.0, KAPPA_MAX)
+        k_g = solve_concentration(r2, ~zero).clamp(0.0, KAPPA_MAX)
+        ll_w = k_w * r1 - watson_log_normalizer(k_w)  # per sample
+        ll_g = k_g * r2 - girdle_log_normalizer(k_g)
+        girdle = weight * (ll_g - ll_w) > family_penalty
+        return girdle, torch.where(girdle, k_g, k_w)
+    girdle = torch.full_like(r1, families == "girdle", dtype=torch.bool)
+    return girdle, solve_concentration(r2 if families == "girdle" else r1, girdle).clamp(0.0, KAPPA_MAX)
+
+
 def _update_components(
     T: Tensor,
     weight: Tensor,
@@ -453,6 +560,10 @@ def _update_components(
 ) -> tuple[Tensor, ...]:
     """The conditional maximisation of ``m_step`` for the A laid-out components, component-last.
 
+    In order: offset given the previous covariance (``_offset_step``), the centre mean given the
+    offset (``_centre_mean``), the covariance (``_covariance_step``), then the axes (``_axes_step``)
+    and the family and κ (``_family_step``).
+
     Args:
         T: (146, A) responsibility-weighted means of the full features in ``_EXPAND_M`` order
             (R⊗p as ``[(a, c), b]`` and R⊗R as ``[(a, c), (b, d)]``, so that the offset's
@@ -465,52 +576,14 @@ def _update_components(
         The new ``mean`` (3, A), ``L`` (3, 3, A), ``offset`` (3, A), ``girdle`` (A,), ``axes``
         (2, 4, A) and ``kappa`` (A,) (the fields of ``_Flat`` after the log weight).
     """
-    A = T.shape[1]
-    Sp, SR = T[_S["p"]], T[_S["R"]].reshape(3, 3, A)
-    Spp = T[_S["pp"]].reshape(3, 3, A)
-    SRp = T[_S["Rp"]].reshape(9, 3, A)  # [(a, c), b] = E[R_ab p_c]
-    SRR = T[_S["RR"]].reshape(9, 9, A)  # [(a, c), (b, d)] = E[R_ab R_cd]
-    eye3 = torch.eye(3, dtype=T.dtype, device=T.device)[:, :, None]
-    if offsets:
-        # argmin Σ r |p + R o − μ|²_P + |o|²/τ²: μ = p̄ + R̄ o, then normal equations in o
-        # (per unit weight: T holds means, so the prior's λ is divided by the weight).
-        P = _precision_cl(old.L)
-        Pf = P.reshape(9, 1, A)
-        PSR = _mm_cl(P, SR)
-        H = (Pf * SRR).sum(0).reshape(3, 3, A) - _mm_cl(SR.transpose(0, 1), PSR)  # H_bd = Σ_ac P_ac SRR_abcd − ...
-        g = (Pf * SRp).sum(0) - (PSR * Sp[:, None]).sum(0)  # g_b = Σ_ac P_ac SRp_abc − ...
-        lam = 0.0 if math.isinf(offset_prior_scale) else 1.0 / offset_prior_scale**2
-        H = 0.5 * (H + H.transpose(0, 1))
-        H = H + (lam / weight + 1e-12 * (H[0, 0] + H[1, 1] + H[2, 2])) * eye3
-        o = -_solve3_cl(H, g)
-    else:
-        o = torch.zeros_like(old.offset)
-    mu = Sp + (SR * o[None]).sum(1)
-    X = (SRp * o[None]).sum(1).reshape(3, 3, A)  # [a, c] = Σ_b E[R_ab p_c] o_b
-    oo = (o[:, None] * o[None]).reshape(1, 9, A)
-    Scc = Spp + X + X.transpose(0, 1) + (SRR * oo).sum(1).reshape(3, 3, A)
-    cov = Scc - mu[:, None] * mu[None]
-    cov = 0.5 * (cov + cov.transpose(0, 1)) + covariance_floor * eye3
-    L = _cholesky_cl(cov, covariance_floor)
+    S = _moments(T)
+    o = _offset_step(S, weight, old.L, offset_prior_scale) if offsets else torch.zeros_like(old.offset)
+    mu = _centre_mean(S, o)
+    L = _covariance_step(S, o, mu, covariance_floor)
     if not orientation:
         return mu, L, o, old.girdle, old.axes, old.kappa
-    Tq = T[_S["qq"]].reshape(4, 4, A)
-    Tq = 0.5 * (Tq + Tq.transpose(0, 1))
-    axes = _top_axes_cl(Tq, old.axes)  # (2, 4, A)
-    SU = _mm_cl(axes, Tq)  # rows u1ᵀ Tq, u2ᵀ Tq
-    r1 = (axes[0] * SU[0]).sum(0)  # Rayleigh quotients
-    r2 = r1 + (axes[1] * SU[1]).sum(0)
-    if families == "both":
-        zero = torch.zeros_like(old.girdle)
-        k_w = solve_concentration(r1, zero).clamp(0.0, KAPPA_MAX)
-        k_g = solve_concentration(r2, ~zero).clamp(0.0, KAPPA_MAX)
-        ll_w = k_w * r1 - watson_log_normalizer(k_w)  # per sample
-        ll_g = k_g * r2 - girdle_log_normalizer(k_g)
-        girdle = weight * (ll_g - ll_w) > family_penalty
-        kappa = torch.where(girdle, k_g, k_w)
-    else:
-        girdle = torch.full_like(old.girdle, families == "girdle")
-        kappa = solve_concentration(r2 if families == "girdle" else r1, girdle).clamp(0.0, KAPPA_MAX)
+    axes, r1, r2 = _axes_step(T[_S["qq"]].reshape(4, 4, T.shape[1]), old.axes)
+    girdle, kappa = _family_step(r1, r2, weight, family_penalty, families)
     return mu, L, o, girdle, axes, kappa
 
 

@@ -1,0 +1,176 @@
+"""The named steps of the M-step and of the EM starts, each against a brute-force or scipy reference."""
+
+import math
+
+import numpy as np
+import pytest
+import scipy.optimize as so
+import scipy.special as sp
+import torch
+
+from graspnet_affordance.geometry import quat_to_matrix, random_quaternion
+from graspnet_affordance.mixtures.em import (
+    _EXPAND_M,
+    _S,
+    _axes_step,
+    _centre_mean,
+    _covariance_step,
+    _family_step,
+    _moments,
+    _offset_step,
+    pose_features,
+)
+from graspnet_affordance.mixtures.orientation import KAPPA_MAX
+
+EPS = torch.finfo(torch.float64).eps
+F64 = {"dtype": torch.float64}
+
+
+def _weighted_means(p, q, r):
+    """T (146, A) in the M-step's order and the weights (A,), as ``_m_step_flat`` forms them from r (A, N)."""
+    T = torch.mm(pose_features(p, q).T, r.T)
+    W = T[0]
+    return T.index_select(0, _EXPAND_M) / W, W
+
+
+def _problem(seed, A=3, N=60):
+    g = torch.Generator().manual_seed(seed)
+    p = 0.05 * torch.randn(N, 3, generator=g, **F64)
+    q = random_quaternion(N, g, dtype=torch.float64)
+    r = torch.rand(A, N, generator=g, **F64) * 2.0
+    B = 0.01 * torch.randn(A, 3, 3, generator=g, **F64)
+    L = torch.linalg.cholesky(B @ B.mT + 1e-4 * torch.eye(3, **F64))  # (A, 3, 3)
+    return p, q, r, L
+
+
+@pytest.mark.parametrize("tau", [0.01, 0.25, math.inf])  # 0.01 m: the prior matters (1/τ² ~ |H|)
+def test_offset_step_is_the_weighted_least_squares_solution(tau):
+    """Reference: argmin over (o, μ) of Σ r_n |L⁻¹(p_n + R_n o − μ)|² + |o|²/τ², by lstsq on the stacked residuals."""
+    p, q, r, L = _problem(0)
+    T, W = _weighted_means(p, q, r)
+    S = _moments(T)
+    o = _offset_step(S, W, L.permute(1, 2, 0).contiguous(), tau)
+    mu = _centre_mean(S, o)
+    R = quat_to_matrix(q)
+    eye = torch.eye(3, **F64)
+    for k in range(r.shape[0]):
+        Li = torch.linalg.inv(L[k])
+        w = r[k].sqrt()[:, None, None]
+        design = (w * (Li @ torch.cat((R, -eye.expand(len(p), 3, 3)), -1))).reshape(-1, 6)
+        rhs = -(w[..., 0] * (p @ Li.T)).reshape(-1)
+        if math.isfinite(tau):
+            design = torch.cat((design, torch.cat((eye / tau, torch.zeros(3, 3, **F64)), 1)))
+            rhs = torch.cat((rhs, torch.zeros(3, **F64)))
+        x = torch.linalg.lstsq(design, rhs[:, None], driver="gelsd").solution[:, 0]
+        # The step solves the normal equations N x = b from expanded moments: each of their entries sums up to
+        # 81 terms of at most Σ r |P| (|p| + 1)² (|R| = 1), rounding at an eps of that each (the adjugate
+        # solve adds a few more: 256 eps), and the solution moves by |N⁻¹| times that times (1 + |x|).
+        normal = design.T @ design
+        size = float(r[k].sum()) / float(torch.linalg.svdvals(L[k])[-1]) ** 2 * (1 + float(p.abs().max())) ** 2
+        inv_norm = float(torch.linalg.matrix_norm(torch.linalg.inv(normal), 2))
+        tol = 256 * EPS * inv_norm * size * (1 + float(x.abs().max()))
+        torch.testing.assert_close(o[:, k], x[:3], rtol=0, atol=tol)
+        torch.testing.assert_close(mu[:, k], x[3:], rtol=0, atol=tol)
+
+
+def test_covariance_step_is_the_weighted_covariance_of_the_centres():
+    p, q, r, L = _problem(1)
+    T, W = _weighted_means(p, q, r)
+    S = _moments(T)
+    o = 0.05 * torch.randn(3, r.shape[0], generator=torch.Generator().manual_seed(2), **F64)
+    mu = _centre_mean(S, o)
+    floor = 1e-6
+    Lnew = _covariance_step(S, o, mu, floor)
+    R = quat_to_matrix(q)
+    for k in range(r.shape[0]):
+        c = p + R @ o[:, k]  # (N, 3) grasp centres
+        w = r[k] / r[k].sum()
+        cbar = (w[:, None] * c).sum(0)
+        torch.testing.assert_close(mu[:, k], cbar, rtol=0, atol=64 * EPS * float(c.abs().max()))
+        cov = ((c - cbar).T * w) @ (c - cbar) + floor * torch.eye(3, **F64)
+        got = Lnew[:, :, k] @ Lnew[:, :, k].T
+        # E[c cᵀ] − μ μᵀ from moments: the round-off is a few eps of the largest |c|² (64 eps |c|²max)
+        torch.testing.assert_close(got, cov, rtol=0, atol=64 * EPS * float(c.abs().max()) ** 2)
+        assert bool((torch.diagonal(Lnew[:, :, k]) > 0).all())
+
+
+def _scatter(eigenvalues, generator):
+    V = torch.linalg.qr(torch.randn(4, 4, generator=generator, **F64))[0]
+    return V @ torch.diag(torch.tensor(eigenvalues, **F64)) @ V.T, V
+
+
+def test_axes_step_finds_the_top_eigenspace_and_its_rayleigh_quotients():
+    g = torch.Generator().manual_seed(3)
+    lam = [0.05, 0.1, 0.25, 0.6]  # ascending, as eigh
+    Tq, V = _scatter(lam, g)
+    top = V[:, [3, 2]].T  # (2, 4) rows: the reference axes
+    # (a) a start that spans the right plane (rotated within it): only the Ritz rotation is left to do
+    c, s = math.cos(0.7), math.sin(0.7)
+    start = torch.stack((c * top[0] + s * top[1], c * top[1] - s * top[0]))
+    # (b) a start off the plane by 1e-2: each of the 5 sweeps of S² shrinks the error by (λ₃/λ₂)² = 0.16
+    start_b = torch.linalg.qr((top + 1e-2 * torch.randn(2, 4, generator=g, **F64)).T)[0].T
+    for st_, tol in ((start, 64 * EPS), (start_b, 1e-2 * (0.1 / 0.25) ** 10 * 10)):
+        axes, r1, r2 = _axes_step(Tq[:, :, None].repeat(1, 1, 2), st_[:, :, None].repeat(1, 1, 2))
+        for k in range(2):
+            u = axes[:, :, k]
+            torch.testing.assert_close(u @ u.T, torch.eye(2, **F64), rtol=0, atol=64 * EPS)
+            assert float((u[0] @ top[0]).abs()) == pytest.approx(1.0, abs=tol)  # the top axis, up to sign
+            torch.testing.assert_close(u.T @ u, top.T @ top, rtol=0, atol=tol)  # the plane
+            # Rayleigh quotients: exact for the achieved axes, and quadratic in the axes' error
+            assert float(r1[k]) == pytest.approx(float(u[0] @ Tq @ u[0]), abs=64 * EPS)
+            assert float(r1[k]) == pytest.approx(lam[3], abs=tol**2 + 64 * EPS)
+            assert float(r2[k]) == pytest.approx(lam[3] + lam[2], abs=tol**2 + 64 * EPS)
+
+
+def _profile(r, girdle):
+    """scipy: max over κ in [0, 700] of κ r − log normaliser (hyp1f1 for Watson, (e^κ − 1)/κ for the girdle)."""
+    def nll(k):
+        log_c = math.log(sp.hyp1f1(0.5, 2.0, k)) if not girdle else (k + math.log(-math.expm1(-k)) - math.log(k))
+        return -(k * r - log_c)
+
+    res = so.minimize_scalar(nll, bounds=(1e-9, 700.0), method="bounded", options={"xatol": 1e-10})
+    return res.x, -res.fun
+
+
+def test_family_step_against_scipy_profile_likelihoods():
+    # Mean resultants: Watson-like (top axis dominant), girdle-like (two equal axes), and near uniform.
+    r1 = torch.tensor([0.8, 0.45, 0.26], **F64)
+    r2 = torch.tensor([0.85, 0.9, 0.51], **F64)
+    weight = torch.tensor([50.0, 50.0, 50.0], **F64)
+    penalty = 0.5 * math.log(50)
+    girdle, kappa = _family_step(r1, r2, weight, penalty, "both")
+    for k in range(3):
+        kw, lw = _profile(float(r1[k]), False)
+        kg, lg = _profile(float(r2[k]), True)
+        want = 50.0 * (lg - lw) > penalty
+        assert bool(girdle[k]) == want
+        # κ solves r(κ) = r̄ (5 Newton steps to round-off); scipy's bounded search stops at xatol 1e-10,
+        # and its κ moves by that over a flat optimum: 1e-6 relative covers both.
+        assert float(kappa[k]) == pytest.approx(kg if want else kw, rel=1e-6, abs=1e-6)
+    assert girdle.tolist() == [False, True, False]  # the cases are far from the decision boundary
+    for families, r in (("watson", r1), ("girdle", r2)):
+        flags, kappa = _family_step(r1, r2, weight, penalty, families)
+        assert flags.tolist() == [families == "girdle"] * 3
+        for k in range(3):
+            assert float(kappa[k]) == pytest.approx(_profile(float(r[k]), families == "girdle")[0], rel=1e-6, abs=1e-6)
+    # the bound: a mean resultant beyond r(KAPPA_MAX) gives KAPPA_MAX
+    _, kappa = _family_step(torch.tensor([1.0 - 1e-9], **F64), torch.tensor([1.0], **F64), weight[:1], 0.0, "watson")
+    assert float(kappa[0]) == KAPPA_MAX
+
+
+def test_moments_are_the_named_feature_blocks():
+    p, q, r, _ = _problem(4, A=2, N=30)
+    T, _ = _weighted_means(p, q, r)
+    S = _moments(T)
+    R = quat_to_matrix(q)
+    w = r / r.sum(1, keepdim=True)  # (A, N)
+    torch.testing.assert_close(S.p, (w @ p).T, rtol=0, atol=16 * EPS)
+    torch.testing.assert_close(S.R.permute(2, 0, 1), torch.einsum("kn,nab->kab", w, R), rtol=0, atol=16 * EPS)
+    torch.testing.assert_close(S.pp.permute(2, 0, 1), torch.einsum("kn,na,nc->kac", w, p, p), rtol=0, atol=16 * EPS)
+    Rp = torch.einsum("kn,nab,nc->kacb", w, R, p).reshape(2, 9, 3)  # [(a, c), b] = E[R_ab p_c]
+    torch.testing.assert_close(S.Rp.permute(2, 0, 1), Rp, rtol=0, atol=16 * EPS)
+    RR = torch.einsum("kn,nab,ncd->kacbd", w, R, R).reshape(2, 9, 9)  # [(a, c), (b, d)] = E[R_ab R_cd]
+    torch.testing.assert_close(S.RR.permute(2, 0, 1), RR, rtol=0, atol=16 * EPS)
+    Tq = T[_S["qq"]].reshape(4, 4, 2).permute(2, 0, 1)
+    torch.testing.assert_close(Tq, torch.einsum("kn,ni,nj->kij", w, q, q), rtol=0, atol=16 * EPS)
+    assert np.isfinite(S.RR.numpy()).all()
