@@ -660,6 +660,101 @@ def _shifted(m: PoseMixture, shift: Tensor) -> PoseMixture:
                        orientation=m.orientation, offsets=m.offsets, validate=False)  # fmt: skip
 
 
+def _pose_distance(p: Tensor, q: Tensor) -> Tensor:
+    """(N, N) the seeding distance ``|Δp|²/tr Σ_p + 1 − (qᵢ·qⱼ)²`` (≥ 0; q and −q alike).
+
+    Args:
+        p: (N, 3) positions; q: (N, 4) unit quaternions.
+    """
+    scale = p.var(0, unbiased=False).sum().clamp_min(1e-12)
+    dist = ((p[:, None] - p[None]) ** 2).sum(-1) / scale + 1.0 - (q @ q.T) ** 2  # (N, N)
+    return dist.clamp_min(0.0)
+
+
+def _kmeanspp_seeds(dist: Tensor, n: int, B: int, generator: torch.Generator | None) -> Tensor:
+    """(n, B) sample indices: ``n`` independent k-means++ draws of ``B`` seeds each, under ``dist`` (N, N).
+
+    The first seed is uniform, each next one drawn ∝ its distance to the nearest seed so far (by the
+    inverse CDF: ``torch.multinomial`` is about 25x slower here). k-means++ is sequential in the seeds;
+    the ``n`` draws advance together.
+    """
+    N = dist.shape[0]
+    seeds = torch.empty(n, B, dtype=torch.long, device=dist.device)
+    seeds[:, 0] = torch.randint(N, (n,), generator=generator, device=dist.device)
+    nearest = dist[seeds[:, 0]]
+    for j in range(1, B):
+        cdf = (nearest + 1e-12).cumsum(-1)
+        u = torch.rand(n, 1, generator=generator, dtype=dist.dtype, device=dist.device) * cdf[:, -1:]
+        seeds[:, j] = torch.searchsorted(cdf, u)[:, 0].clamp_max(N - 1)
+        nearest = torch.minimum(nearest, dist[seeds[:, j]])
+    return seeds
+
+
+def _nearest_seed(dist: Tensor, seeds: Tensor, size: Tensor) -> Tensor:
+    """(n, N) labels: the nearest of the first ``size`` (n,) of each row's ``seeds`` (n, B) under ``dist`` (N, N)."""
+    B = seeds.shape[1]
+    d = dist[seeds]  # (n, B, N)
+    d = d.masked_fill(torch.arange(B, device=dist.device)[None, :, None] >= size[:, None, None], math.inf)
+    return d.min(1).indices  # (argmin over a middle dimension is 10x slower)
+
+
+def _start_labels(p: Tensor, q: Tensor, restarts: int, B: int, seeded_fraction: float,
+                  generator: torch.Generator | None) -> Tensor:  # fmt: skip
+    """(restarts·B, N) hard labels, element ``r·B + b`` in [0, b]: uniformly random for all, then the first
+    ``round(seeded_fraction · restarts)`` restarts' replaced by their nearest k-means++ seed."""
+    N = p.shape[0]
+    S = restarts * B
+    size = torch.arange(1, B + 1, device=p.device).repeat(restarts)  # (S,) components of each element
+    labels = (torch.rand(S, N, generator=generator, dtype=p.dtype, device=p.device) * size[:, None]).long()
+    labels = labels.clamp_max(B - 1)
+    n_seeded = int(round(seeded_fraction * restarts)) * B
+    if n_seeded > 0:
+        dist = _pose_distance(p, q)
+        labels[:n_seeded] = _nearest_seed(dist, _kmeanspp_seeds(dist, n_seeded, B, generator), size[:n_seeded])
+    return labels
+
+
+def _neutral_mixtures(p: Tensor, q: Tensor, restarts: int, B: int, orientation: bool, offsets: bool) -> PoseMixture:
+    """Batch (restarts, B) of mixtures whose element (r, b) has b + 1 equal components (the rest weight 0):
+    the data's mean and covariance (plus 1e-6 I), zero offset, Watson on the scatter's top axes, κ = 0.
+    Only the M-step's inputs matter (the previous covariance and axes: precision and warm start).
+
+    Args:
+        p: (N, 3) positions; q: (N, 4) unit quaternions.
+    """
+    dd = {"dtype": p.dtype, "device": p.device}
+    cov = torch.cov(p.T, correction=0).reshape(3, 3) + 1e-6 * torch.eye(3, **dd)
+    scatter = (q.T @ q) / p.shape[0]
+    axes0 = torch.linalg.eigh(scatter)[1][:, [3, 2]]
+    shape = (restarts, B, B)
+    size = torch.arange(1, B + 1, device=p.device).repeat(restarts)
+    live = torch.arange(B, device=p.device) < size[:, None]  # (S, B): element (r, b) has b + 1 components
+    return PoseMixture(
+        torch.zeros(restarts * B, B, **dd).masked_fill(~live, -math.inf).reshape(shape),
+        p.mean(0).expand(shape + (3,)),
+        torch.linalg.cholesky(cov).expand(shape + (3, 3)),
+        torch.zeros(shape + (3,), **dd),
+        torch.zeros(shape, dtype=torch.bool, device=p.device),
+        axes0.expand(shape + (4, 2)),
+        torch.zeros(shape, **dd),
+        orientation=orientation,
+        offsets=offsets,
+        validate=False,
+    )
+
+
+def _fit_hard_labels(neutral: PoseMixture, p: Tensor, q: Tensor, labels: Tensor, m_step_options: dict) -> PoseMixture:
+    """One M-step of ``neutral`` (batch (restarts, B)) on the one-hot responsibilities of ``labels`` (S, N),
+    on positions centred on their mean as in ``run_em``."""
+    B = neutral.num_components
+    shift = p.mean(0)
+    F = pose_features(p - shift, q)
+    layout = _layout(neutral.log_weights)
+    hard = (labels[layout.perm // B] == (layout.perm % B)[:, None]).to(p.dtype)  # (A, N) one-hot, laid out
+    opts = _m_step_defaults(m_step_options, p.shape[0])
+    return _shifted(_m_step_laid(_shifted(neutral, -shift), F, hard, layout, **opts), shift)
+
+
 def initial_mixtures(
     p: Tensor,
     q: Tensor,
@@ -680,7 +775,8 @@ def initial_mixtures(
     a pose distance ``|Δp|²/tr Σ_p + 1 − (qᵢ·qⱼ)²`` that treats q and −q alike
     and is largest for a half turn about any axis (two grasp types that differ
     only by such a turn are then seeded apart); for the others uniformly random
-    labels.
+    labels. Steps: ``_start_labels`` (``_pose_distance``, ``_kmeanspp_seeds``,
+    ``_nearest_seed``), ``_neutral_mixtures``, ``_fit_hard_labels``.
 
     Args:
         p: (N, 3) positions; q: (N, 4) unit quaternions.
@@ -692,50 +788,9 @@ def initial_mixtures(
     N, B = p.shape[0], max_components
     if N < 1 or restarts < 1 or B < 1:
         raise ValueError(f"initial_mixtures: need N, restarts, max_components >= 1, got {N}, {restarts}, {B}")
-    dd = {"dtype": p.dtype, "device": p.device}
-    S = restarts * B
-    size = torch.arange(1, B + 1, device=p.device).repeat(restarts)  # (S,) components of each element
-    labels = (torch.rand(S, N, generator=generator, **dd) * size[:, None]).long().clamp_max(B - 1)
-    n_seeded = int(round(seeded_fraction * restarts)) * B
-    if n_seeded > 0:
-        scale = p.var(0, unbiased=False).sum().clamp_min(1e-12)
-        dist = ((p[:, None] - p[None]) ** 2).sum(-1) / scale + 1.0 - (q @ q.T) ** 2  # (N, N)
-        dist = dist.clamp_min(0.0)
-        seeds = torch.empty(n_seeded, B, dtype=torch.long, device=p.device)
-        seeds[:, 0] = torch.randint(N, (n_seeded,), generator=generator, device=p.device)
-        nearest = dist[seeds[:, 0]]
-        for j in range(1, B):  # k-means++ is sequential in the seeds; restarts stay batched
-            # draw ∝ nearest by the inverse CDF (torch.multinomial is about 25x slower here)
-            cdf = (nearest + 1e-12).cumsum(-1)
-            u = torch.rand(n_seeded, 1, generator=generator, **dd) * cdf[:, -1:]
-            seeds[:, j] = torch.searchsorted(cdf, u)[:, 0].clamp_max(N - 1)
-            nearest = torch.minimum(nearest, dist[seeds[:, j]])
-        d = dist[seeds]  # (n_seeded, B, N)
-        d = d.masked_fill(torch.arange(B, device=p.device)[None, :, None] >= size[:n_seeded, None, None], math.inf)
-        labels[:n_seeded] = d.min(1).indices  # (argmin over a middle dimension is 10x slower)
-    cov = torch.cov(p.T, correction=0).reshape(3, 3) + 1e-6 * torch.eye(3, **dd)
-    scatter = (q.T @ q) / N
-    axes0 = torch.linalg.eigh(scatter)[1][:, [3, 2]]
-    shape = (restarts, B, B)
-    live = torch.arange(B, device=p.device) < size[:, None]  # (S, B): element (r, b) has b + 1 components
-    neutral = PoseMixture(
-        torch.zeros(S, B, **dd).masked_fill(~live, -math.inf).reshape(shape),
-        p.mean(0).expand(shape + (3,)),
-        torch.linalg.cholesky(cov).expand(shape + (3, 3)),
-        torch.zeros(shape + (3,), **dd),
-        torch.zeros(shape, dtype=torch.bool, device=p.device),
-        axes0.expand(shape + (4, 2)),
-        torch.zeros(shape, **dd),
-        orientation=orientation,
-        offsets=offsets,
-        validate=False,
-    )
-    shift = p.mean(0)
-    F = pose_features(p - shift, q)
-    layout = _layout(neutral.log_weights)
-    hard = (labels[layout.perm // B] == (layout.perm % B)[:, None]).to(p.dtype)  # (A, N) one-hot, laid out
-    opts = _m_step_defaults(m_step_options, N)
-    return _shifted(_m_step_laid(_shifted(neutral, -shift), F, hard, layout, **opts), shift).cast(dtype)
+    labels = _start_labels(p, q, restarts, B, seeded_fraction, generator)
+    neutral = _neutral_mixtures(p, q, restarts, B, orientation, offsets)
+    return _fit_hard_labels(neutral, p, q, labels, m_step_options).cast(dtype)
 
 
 def _m_step_defaults(options: dict, n: int) -> dict:

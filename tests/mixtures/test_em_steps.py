@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import scipy.optimize as so
 import scipy.special as sp
+import scipy.stats as st
 import torch
 
 from graspnet_affordance.geometry import quat_to_matrix, random_quaternion
@@ -16,8 +17,14 @@ from graspnet_affordance.mixtures.em import (
     _centre_mean,
     _covariance_step,
     _family_step,
+    _fit_hard_labels,
+    _kmeanspp_seeds,
     _moments,
+    _nearest_seed,
+    _neutral_mixtures,
     _offset_step,
+    _pose_distance,
+    _start_labels,
     pose_features,
 )
 from graspnet_affordance.mixtures.orientation import KAPPA_MAX
@@ -174,3 +181,102 @@ def test_moments_are_the_named_feature_blocks():
     Tq = T[_S["qq"]].reshape(4, 4, 2).permute(2, 0, 1)
     torch.testing.assert_close(Tq, torch.einsum("kn,ni,nj->kij", w, q, q), rtol=0, atol=16 * EPS)
     assert np.isfinite(S.RR.numpy()).all()
+
+
+def test_pose_distance_and_nearest_seed_brute_force():
+    g = torch.Generator().manual_seed(5)
+    N = 9
+    p = 0.1 * torch.randn(N, 3, generator=g, **F64)
+    q = random_quaternion(N, g, dtype=torch.float64)
+    dist = _pose_distance(p, q)
+    P, Q = p.numpy(), q.numpy()
+    scale = ((P - P.mean(0)) ** 2).mean(0).sum()
+    want = np.array([[max(0.0, ((P[i] - P[j]) ** 2).sum() / scale + 1 - (Q[i] @ Q[j]) ** 2) for j in range(N)]
+                     for i in range(N)])  # fmt: skip
+    np.testing.assert_allclose(dist.numpy(), want, rtol=0, atol=64 * EPS * (1 + want.max()))
+    assert float(_pose_distance(p, -q).sub(dist).abs().max()) <= 64 * EPS  # q and −q alike
+    seeds = torch.randint(N, (6, 4), generator=g)
+    size = torch.tensor([1, 2, 3, 4, 4, 2])
+    labels = _nearest_seed(dist, seeds, size)
+    for i in range(6):
+        for n in range(N):
+            d = [want[seeds[i, j], n] for j in range(int(size[i]))]
+            assert want[seeds[i, labels[i, n]], n] == pytest.approx(min(d), abs=64 * EPS * (1 + want.max()))
+            assert int(labels[i, n]) < int(size[i])
+
+
+def test_kmeanspp_seeds_follow_the_kmeanspp_law():
+    """Chi-square goodness of fit (p > 1e-3, fixed seed): the first seed uniform, each next one ∝ its distance
+    to the nearest earlier seed (+ 1e-12, the draw's floor)."""
+    g = torch.Generator().manual_seed(6)
+    N, n = 5, 40_000
+    A = torch.rand(N, N, generator=g, **F64)
+    dist = (A + A.T).fill_diagonal_(0.0)
+    seeds = _kmeanspp_seeds(dist, n, 3, g)
+    D = dist.numpy() + 1e-12
+    counts = np.bincount(seeds[:, 0].numpy(), minlength=N)
+    assert st.chisquare(counts, np.full(N, n / N)).pvalue > 1e-3
+    for j in (1, 2):
+        near = D[seeds[:, 0].numpy()]
+        for i in range(1, j):
+            near = np.minimum(near, D[seeds[:, i].numpy()])
+        key = seeds[:, :j].numpy() @ (N ** np.arange(j))  # the earlier seeds as one context number
+        for c in np.unique(key):
+            rows = key == c
+            observed = np.bincount(seeds[rows, j].numpy(), minlength=N)
+            prob = near[rows][0] / near[rows][0].sum()
+            keep = prob * rows.sum() > 1e-6  # contexts' impossible seeds (an earlier seed: distance 0)
+            assert observed[~keep].sum() == 0
+            expected_c = prob[keep] * rows.sum()
+            if keep.sum() > 1:
+                assert st.chisquare(observed[keep], expected_c).pvalue > 1e-3
+
+
+def test_neutral_mixtures_and_the_hard_label_fit():
+    g = torch.Generator().manual_seed(7)
+    N, restarts, B = 40, 2, 3
+    p = 0.1 * torch.randn(N, 3, generator=g, **F64)
+    q = random_quaternion(N, g, dtype=torch.float64)
+    m = _neutral_mixtures(p, q, restarts, B, True, True)
+    assert m.batch_shape == (restarts, B) and m.num_components == B
+    assert m.active().sum(-1).tolist() == [[1, 2, 3]] * restarts
+    P = p.numpy()
+    cov = np.cov(P.T, bias=True) + 1e-6 * np.eye(3)
+    L = m.scale_tril[0, 0, 0].numpy()
+    np.testing.assert_allclose(L @ L.T, cov, rtol=0, atol=64 * EPS * np.abs(cov).max())
+    np.testing.assert_allclose(m.mean[1, 2, 1].numpy(), P.mean(0), rtol=0, atol=64 * EPS)
+    w, V = np.linalg.eigh(q.numpy().T @ q.numpy() / N)
+    top = m.axes[0, 0, 0].numpy()  # (4, 2)
+    # the span of the scatter's top two eigenvectors (the eigenvalues are distinct for random data)
+    np.testing.assert_allclose(top @ top.T, V[:, 2:] @ V[:, 2:].T, rtol=0, atol=1e3 * EPS / (w[2] - w[1]))
+    # One M-step on hard labels, position only: every component is its labelled points' mean and covariance.
+    labels = torch.randint(B, (restarts * B, N), generator=g) % torch.arange(1, B + 1).repeat(restarts)[:, None]
+    position = _neutral_mixtures(p, q, restarts, B, False, False)
+    fit = _fit_hard_labels(position, p, q, labels, {"family_penalty": 0.0})
+    for s in range(restarts * B):
+        r, b = divmod(s, B)
+        for k in range(b + 1):
+            x = P[labels[s].numpy() == k]
+            if len(x) < 2:
+                continue
+            assert math.exp(float(fit.log_weights[r, b, k])) == pytest.approx(len(x) / N, abs=64 * EPS)
+            np.testing.assert_allclose(fit.mean[r, b, k].numpy(), x.mean(0), rtol=0, atol=1e3 * EPS)
+            Lk = fit.scale_tril[r, b, k].numpy()
+            want = np.cov(x.T, bias=True) + 1e-6 * np.eye(3)
+            # expanded moments E[p pᵀ] − μ μᵀ about the data mean: round-off of a few eps of |p|²max
+            np.testing.assert_allclose(Lk @ Lk.T, want, rtol=0, atol=64 * EPS * float(np.abs(P).max()) ** 2)
+        assert bool(torch.isinf(fit.log_weights[r, b, b + 1 :]).all())
+
+
+def test_start_labels_ranges():
+    g = torch.Generator().manual_seed(8)
+    p = 0.1 * torch.randn(30, 3, generator=g, **F64)
+    q = random_quaternion(30, g, dtype=torch.float64)
+    for frac in (0.0, 0.5, 1.0):
+        labels = _start_labels(p, q, 4, 5, frac, torch.Generator().manual_seed(9))
+        assert labels.shape == (20, 30)
+        assert bool((labels <= torch.arange(5).repeat(4)[:, None]).all()) and bool((labels >= 0).all())
+    # seeded rows label each sample with its nearest seed, and k-means++ spreads the 5 seeds of an element
+    # over 30 random poses: more than one label is used
+    seeded = _start_labels(p, q, 4, 5, 1.0, torch.Generator().manual_seed(9))
+    assert all(len(torch.unique(seeded[s])) > 1 for s in range(4, 20, 5))
