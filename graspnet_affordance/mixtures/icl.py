@@ -116,6 +116,41 @@ class PoseMixtureFit:
         return model, int(model.active().sum())
 
 
+def _check_fit_inputs(p_train: Tensor, q_train: Tensor, p_val: Tensor, q_val: Tensor) -> None:
+    """Raise ValueError unless p (N, 3), q (N, 4) of both sets agree, are non-empty and finite."""
+    for name, x, d in (("p_train", p_train, 3), ("q_train", q_train, 4), ("p_val", p_val, 3), ("q_val", q_val, 4)):
+        if x.dim() != 2 or x.shape[1] != d:
+            raise ValueError(f"{name}: expected shape (N, {d}), got {tuple(x.shape)}")
+    if p_train.shape[0] != q_train.shape[0] or p_val.shape[0] != q_val.shape[0]:
+        raise ValueError("p and q: sample counts differ")
+    if p_train.shape[0] < 1 or p_val.shape[0] < 1:
+        n_tr, n_va = p_train.shape[0], p_val.shape[0]
+        raise ValueError(f"need at least one training and one validation sample, got {n_tr}, {n_va}")
+    for name, x in (("p_train", p_train), ("q_train", q_train), ("p_val", p_val), ("q_val", q_val)):
+        if not bool(torch.isfinite(x).all()):
+            raise ValueError(f"{name}: contains non-finite values")
+
+
+def _complete_log_likelihood(candidates: PoseMixture, shift: Tensor, p: Tensor, q: Tensor) -> Tensor:
+    """(...) ``Σᵢ max_k log(π_k f_k(xᵢ))`` of every candidate (batch (...)) on the samples p (M, 3), q (M, 4).
+
+    Evaluated as EM does: features in float64, positions centred on ``shift`` (3,), the training mean;
+    returned in float64.
+    """
+    features = pose_features(p.double() - shift, q.double())
+    joint = _log_joint(_centred(candidates.cast(torch.float64), shift), features)  # (K, S, M)
+    return joint.amax(0).sum(-1).reshape(candidates.batch_shape)
+
+
+def _held_out_log_likelihoods(fit: PoseMixtureFit, p_train: Tensor, q_train: Tensor, p_val: Tensor, q_val: Tensor,
+                              p_test: Tensor | None, q_test: Tensor | None) -> None:  # fmt: skip
+    """Fill in the selected model's summed log densities on the training, validation and (if given) test sets."""
+    fit.train_log_likelihood = float(fit.model.pose_log_prob(p_train, q_train).sum())
+    fit.val_log_likelihood = float(fit.model.pose_log_prob(p_val, q_val).sum())
+    if p_test is not None and q_test is not None:
+        fit.test_log_likelihood = float(fit.model.pose_log_prob(p_test, q_test).sum())
+
+
 def fit_pose_mixture(
     p_train: Tensor,
     q_train: Tensor,
@@ -137,6 +172,10 @@ def fit_pose_mixture(
 ) -> PoseMixtureFit:
     """Fit the grasp affordance model of one object: batched EM x restarts x sizes, ICL selection.
 
+    Steps: ``_check_fit_inputs``; ``initial_mixtures`` and ``run_em`` on the training set;
+    ``_complete_log_likelihood`` of every candidate on the validation set; ICL selection
+    (``PoseMixtureFit.reselect``); ``_held_out_log_likelihoods`` of the selected model.
+
     Args:
         p_train: (N, 3) wrist positions [m]; q_train: (N, 4) unit quaternions.
         p_val: (M, 3), q_val: (M, 4) validation samples (ICL is computed on them).
@@ -150,37 +189,20 @@ def fit_pose_mixture(
     Returns:
         PoseMixtureFit.
     """
-    for name, x, d in (("p_train", p_train, 3), ("q_train", q_train, 4), ("p_val", p_val, 3), ("q_val", q_val, 4)):
-        if x.dim() != 2 or x.shape[1] != d:
-            raise ValueError(f"{name}: expected shape (N, {d}), got {tuple(x.shape)}")
-    if p_train.shape[0] != q_train.shape[0] or p_val.shape[0] != q_val.shape[0]:
-        raise ValueError("p and q: sample counts differ")
-    if p_train.shape[0] < 1 or p_val.shape[0] < 1:
-        n_tr, n_va = p_train.shape[0], p_val.shape[0]
-        raise ValueError(f"need at least one training and one validation sample, got {n_tr}, {n_va}")
-    for name, x in (("p_train", p_train), ("q_train", q_train), ("p_val", p_val), ("q_val", q_val)):
-        if not bool(torch.isfinite(x).all()):
-            raise ValueError(f"{name}: contains non-finite values")
+    _check_fit_inputs(p_train, q_train, p_val, q_val)
     init = initial_mixtures(p_train, q_train, restarts, max_components, generator, seeded_fraction=seeded_fraction,
                             orientation=orientation, offsets=offsets, **m_step_options)  # fmt: skip
     model, history = run_em(p_train, q_train, init, steps, **m_step_options)
-    shift = p_train.double().mean(0)
-    val_features = pose_features(p_val.double() - shift, q_val.double())
-    val_joint = _log_joint(_centred(model.cast(torch.float64), shift), val_features)  # (K, S, M)
-    complete = val_joint.amax(0).sum(-1).reshape(restarts, max_components).to(p_train.dtype)  # Σ max_k log π_k f_k
+    complete = _complete_log_likelihood(model, p_train.double().mean(0), p_val, q_val).to(p_train.dtype)
     nu = model.num_parameters()
     fit = PoseMixtureFit(
         model=model, icl=torch.empty(0), n_components=0, train_log_likelihood=0.0, val_log_likelihood=0.0,
         test_log_likelihood=None, candidates=model, val_complete_log_lik=complete, num_parameters=nu,
         n_train=p_train.shape[0], n_val=p_val.shape[0], history=history,
     )  # fmt: skip
-    table = fit.icl_table(zeta, penalty_n)
-    fit.icl = table.amin(0)
+    fit.icl = fit.icl_table(zeta, penalty_n).amin(0)
     fit.model, fit.n_components = fit.reselect(zeta, penalty_n)
-    fit.train_log_likelihood = float(fit.model.pose_log_prob(p_train, q_train).sum())
-    fit.val_log_likelihood = float(fit.model.pose_log_prob(p_val, q_val).sum())
-    if p_test is not None and q_test is not None:
-        fit.test_log_likelihood = float(fit.model.pose_log_prob(p_test, q_test).sum())
+    _held_out_log_likelihoods(fit, p_train, q_train, p_val, q_val, p_test, q_test)
     return fit
 
 

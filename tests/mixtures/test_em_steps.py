@@ -8,8 +8,10 @@ import scipy.optimize as so
 import scipy.special as sp
 import scipy.stats as st
 import torch
+from test_em import expanded_form_scale
 
 from graspnet_affordance.geometry import quat_to_matrix, random_quaternion
+from graspnet_affordance.mixtures import PoseMixture, fit_pose_mixture, initial_mixtures
 from graspnet_affordance.mixtures.em import (
     _EXPAND_M,
     _S,
@@ -27,6 +29,7 @@ from graspnet_affordance.mixtures.em import (
     _start_labels,
     pose_features,
 )
+from graspnet_affordance.mixtures.icl import _check_fit_inputs, _complete_log_likelihood, _held_out_log_likelihoods
 from graspnet_affordance.mixtures.orientation import KAPPA_MAX
 
 EPS = torch.finfo(torch.float64).eps
@@ -280,3 +283,51 @@ def test_start_labels_ranges():
     # over 30 random poses: more than one label is used
     seeded = _start_labels(p, q, 4, 5, 1.0, torch.Generator().manual_seed(9))
     assert all(len(torch.unique(seeded[s])) > 1 for s in range(4, 20, 5))
+
+
+def _two_types(n, seed):
+    g = torch.Generator().manual_seed(seed)
+    dd = F64
+    axes = torch.linalg.qr(torch.randn(2, 4, 2, generator=g, **dd))[0]
+    truth = PoseMixture(torch.log(torch.tensor([0.4, 0.6], **dd)), torch.tensor([[0.0, 0, 0], [0.2, 0, 0]], **dd),
+                        0.01 * torch.eye(3, **dd).expand(2, 3, 3), torch.tensor([[0, 0, 0.05], [0, 0.04, 0]], **dd),
+                        torch.tensor([False, True]), axes, torch.tensor([40.0, 20.0], **dd))  # fmt: skip
+    return truth.sample_poses(n, g)
+
+
+def test_complete_log_likelihood_is_the_best_component_per_sample():
+    """Reference: each candidate's own per-component densities (triangular solves, no feature expansion)."""
+    p, q = _two_types(120, 10)
+    init = initial_mixtures(p[:60], q[:60], 2, 3, torch.Generator().manual_seed(11))
+    shift = p[:60].mean(0)
+    got = _complete_log_likelihood(init, shift, p[60:], q[60:])
+    assert got.shape == (2, 3) and got.dtype == torch.float64
+    scale, _ = expanded_form_scale(init, p[:60])
+    for r in range(2):
+        for b in range(3):
+            m = init.select((r, b))
+            want = m.log_joint(p[60:], q[60:]).amax(-1).sum()
+            # 60 samples, each a 101-term expansion whose terms reach ``scale`` (test_em.expanded_form_scale)
+            assert float(got[r, b]) == pytest.approx(float(want), abs=60 * 64 * EPS * scale, rel=0)
+
+
+def test_check_fit_inputs_and_held_out_likelihoods():
+    p, q = _two_types(40, 12)
+    bad = q.clone()
+    bad[3, 1] = math.nan
+    with pytest.raises(ValueError, match="q_val: contains non-finite"):
+        _check_fit_inputs(p, q, p, bad)
+    with pytest.raises(ValueError, match="counts differ"):
+        _check_fit_inputs(p, q, p[:-1], q)
+    with pytest.raises(ValueError, match=r"p_train: expected shape \(N, 3\)"):
+        _check_fit_inputs(p[:, :2], q, p, q)
+    with pytest.raises(ValueError, match="at least one"):
+        _check_fit_inputs(p, q, p[:0], q[:0])
+    _check_fit_inputs(p, q, p, q)  # valid: no error
+    fit = fit_pose_mixture(p[:20], q[:20], p[20:30], q[20:30], 2, 2, 3, generator=torch.Generator().manual_seed(13))
+    assert fit.test_log_likelihood is None
+    _held_out_log_likelihoods(fit, p[:20], q[:20], p[20:30], q[20:30], p[30:], q[30:])
+    for value, (lo, hi) in ((fit.train_log_likelihood, (0, 20)), (fit.val_log_likelihood, (20, 30)),
+                            (fit.test_log_likelihood, (30, 40))):  # fmt: skip
+        x = torch.cat((p[lo:hi], q[lo:hi]), -1)[:, None]  # (n, 1, 7): the Distribution form, batch ()
+        assert value == pytest.approx(float(fit.model.log_prob(x).sum()), abs=64 * EPS * (hi - lo) * (1 + abs(value)))
