@@ -18,8 +18,11 @@ distributed, which gives the normalisers in closed form:
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import Tensor
+from torch.autograd.function import once_differentiable
 
 KAPPA_MAX = 1.0e4  # concentrations are kept in [0, KAPPA_MAX] (σ ≈ 0.6° for Watson)
 
@@ -33,6 +36,9 @@ __all__ = [
     "solve_concentration",
     "top_axes",
     "sample_axial",
+    "axial_second_moment",
+    "axial_mean",
+    "canonical_sign",
 ]
 
 
@@ -42,21 +48,114 @@ def _small(kappa: Tensor, threshold: float) -> tuple[Tensor, Tensor]:
 
 
 def watson_log_normalizer(kappa: Tensor) -> Tensor:
-    """``log ₁F₁(½; 2; κ) = κ + log(i0e(κ/2) − i1e(κ/2))``.
+    """``log ₁F₁(½; 2; κ)``: ``κ + log(i0e(κ/2) − i1e(κ/2))`` for κ ≥ 0, ``log(i0e(|κ|/2) + i1e(|κ|/2))`` below.
 
     The scaled Bessel functions make this exact and overflow-free up to
     κ = 1e4; the difference is formed in float64 because it cancels to about
-    ``1/κ`` of its terms for large κ.
+    ``1/κ`` of its terms for large κ. The families use κ ≥ 0; negative κ (the
+    same function, ``I₁`` being odd) is evaluated too, so that the function is
+    smooth through 0 (two-sided differences, ``gradcheck``).
+
+    The derivative is not autograd's through ``i0e``, which has a kink at 0
+    (``i0e(x) = e^{-|x|} I₀(x)``: autograd gives 0.75 at κ = 0, the true value is
+    ¼): it is the mean resultant ``E_κ[t]`` from ``_watson_moments`` (power series
+    for |κ| < 1, Bessel ratio beyond), and its derivative ``Var_κ(t)``, so first
+    and second derivatives are exact.
 
     Args:
-        kappa: (...) concentrations ≥ 0.
+        kappa: (...) concentrations (the families use κ ≥ 0).
     Returns:
-        (...) log-normalisers, same dtype as ``kappa``; differentiable.
+        (...) log-normalisers, same dtype as ``kappa``; twice differentiable.
     """
-    k = kappa.to(torch.float64)
-    half = 0.5 * k
-    out = k + torch.log(torch.special.i0e(half) - torch.special.i1e(half))
-    return out.to(kappa.dtype)
+    return _WatsonLogNormalizer.apply(kappa.to(torch.float64)).to(kappa.dtype)
+
+
+_SERIES_TERMS = 24  # |κ| < 1: the terms of ₁F₁'s series fall below 1/n!, about 1.6e-24 at n = 24
+_ASYMPTOTIC_FROM, _ASYMPTOTIC_TERMS = 60.0, 40  # κ ≥ 60: the asymptotic series' 40th term is below 1e-20
+
+
+def _watson_moments(kappa: Tensor) -> tuple[Tensor, Tensor]:
+    """``E_κ[t]`` and ``Var_κ(t)`` of ``t`` with density ∝ e^{κt} Beta(½, 3/2): the first two derivatives
+    of ``log ₁F₁(½; 2; κ)``, for any real float64 κ: the mean to a few eps relative, the variance too
+    except for 10 ≲ κ < 60, where Kummer's form cancels to about 1e-12 relative.
+
+    With ``M(a, c, κ) = ₁F₁(a; c; κ)``, a = ½, c = 2:
+
+    * |κ| < 1: the power series, ``E[t] = (a/c) M(a+1, c+1)/M(a, c)`` and
+      ``E[t²] = a(a+1)/(c(c+1)) M(a+2, c+2)/M(a, c)``;
+    * κ ≥ 60: the large-κ expansion ``M ∝ e^κ κ^{a−c} S(κ)``, ``S = Σ (c−a)ₙ (1−a)ₙ / n! κ⁻ⁿ``, so
+      ``E[t] = 1 − 3/(2κ) + S'/S`` and ``Var(t) = 3/(2κ²) + S''/S − (S'/S)²`` (no cancellation, unlike
+      the Bessel difference, whose round-off of eps κ would swamp the variance of about 1/κ²);
+    * otherwise ``E[t] = i1e(h) / (|κ| (i0e(h) − sign(κ) i1e(h)))``, h = |κ|/2, and the variance
+      from Kummer's equation, ``(a − (c − κ) E[t])/κ − E[t]²``.
+    """
+    small = kappa.abs() < 1.0
+    large = kappa >= _ASYMPTOTIC_FROM
+    ks = torch.where(small, kappa, torch.zeros_like(kappa))
+    terms = [torch.ones_like(ks) for _ in range(3)]  # the n-th terms of M(½, 2), M(3/2, 3), M(5/2, 4)
+    sums = [torch.ones_like(ks) for _ in range(3)]
+    for n in range(_SERIES_TERMS):
+        for j, (a, c) in enumerate(((0.5, 2.0), (1.5, 3.0), (2.5, 4.0))):
+            terms[j] = terms[j] * ((a + n) / (c + n) / (n + 1)) * ks
+            sums[j] = sums[j] + terms[j]
+    mean_s = 0.25 * sums[1] / sums[0]
+    var_s = 0.125 * sums[2] / sums[0] - mean_s * mean_s
+    inv = 1.0 / torch.where(large, kappa, torch.full_like(kappa, _ASYMPTOTIC_FROM))
+    term, S, S1, S2 = torch.ones_like(inv), torch.ones_like(inv), torch.zeros_like(inv), torch.zeros_like(inv)
+    for n in range(1, _ASYMPTOTIC_TERMS):
+        term = term * ((0.5 + n) * (n - 0.5) / n) * inv  # (3/2)_n (1/2)_n / n! κ⁻ⁿ
+        S, S1, S2 = S + term, S1 - n * term * inv, S2 + n * (n + 1) * term * inv * inv
+    mean_a = 1.0 - 1.5 * inv + S1 / S
+    var_a = 1.5 * inv * inv + S2 / S - (S1 / S) ** 2
+    kb = torch.where(small, torch.ones_like(kappa), kappa)
+    h = 0.5 * kb.abs()
+    i0, i1 = torch.special.i0e(h), torch.special.i1e(h)
+    mean_b = i1 / (kb.abs() * (i0 - torch.sign(kb) * i1))
+    var_b = (0.5 - (2.0 - kb) * mean_b) / kb - mean_b * mean_b
+    mean = torch.where(small, mean_s, torch.where(large, mean_a, mean_b))
+    return mean, torch.where(small, var_s, torch.where(large, var_a, var_b))
+
+
+class _WatsonLogNormalizer(torch.autograd.Function):
+    """``log ₁F₁(½; 2; κ)`` on float64 κ with the derivative ``E_κ[t]`` (see ``watson_log_normalizer``)."""
+
+    generate_vmap_rule = True
+
+    @staticmethod
+    def forward(kappa: Tensor) -> Tensor:
+        h = 0.5 * kappa.abs()
+        i0, i1 = torch.special.i0e(h), torch.special.i1e(h)
+        up = kappa >= 0
+        return torch.where(up, kappa, torch.zeros_like(kappa)) + torch.log(torch.where(up, i0 - i1, i0 + i1))
+
+    @staticmethod
+    def setup_context(ctx, inputs, output) -> None:
+        ctx.save_for_backward(inputs[0])
+
+    @staticmethod
+    def backward(ctx, grad: Tensor) -> Tensor:
+        (kappa,) = ctx.saved_tensors
+        return grad * _WatsonMeanT.apply(kappa)
+
+
+class _WatsonMeanT(torch.autograd.Function):
+    """``E_κ[t]`` on float64 κ with the derivative ``Var_κ(t)`` (no third derivative)."""
+
+    generate_vmap_rule = True
+
+    @staticmethod
+    def forward(kappa: Tensor) -> Tensor:
+        return _watson_moments(kappa)[0]
+
+    @staticmethod
+    def setup_context(ctx, inputs, output) -> None:
+        ctx.save_for_backward(inputs[0])
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, grad: Tensor) -> Tensor:
+        (kappa,) = ctx.saved_tensors
+        return grad * _watson_moments(kappa)[1]
 
 
 def girdle_log_normalizer(kappa: Tensor) -> Tensor:
@@ -310,3 +409,54 @@ def sample_axial(
         if not bool(pending.any()):
             return out
     raise RuntimeError("sample_axial: rejection sampler did not finish")
+
+
+def axial_second_moment(axes: Tensor, kappa: Tensor, girdle: Tensor) -> Tensor:
+    """``E[q qᵀ]`` of ``f(q) ∝ exp(κ s(q))`` in closed form.
+
+    The law is invariant under the rotations of R⁴ that keep span(A) (``m`` axes) and its
+    complement, so ``E[q qᵀ] = α P + β (I − P)`` with ``P = A Aᵀ``; ``tr P E[q qᵀ] = E[s] = r(κ)``
+    and the trace 1 give ``α = r/m``, ``β = (1 − r)/(4 − m)``.
+
+    Args:
+        axes: (..., 4, 2) orthonormal axes (Watson uses column 0 only).
+        kappa: (...) concentrations ≥ 0; girdle: (...) bool family flags.
+    Returns:
+        (..., 4, 4) symmetric, trace 1, in the dtype of ``axes``; differentiable.
+    """
+    k = kappa.to(torch.float64)
+    r = torch.where(girdle, girdle_mean_resultant(k)[0], _WatsonMeanT.apply(k)).to(axes.dtype)
+    m = 1.0 + girdle.to(axes.dtype)
+    u1, u2 = axes[..., 0], axes[..., 1]
+    P = u1[..., :, None] * u1[..., None, :] + (m - 1.0)[..., None, None] * (u2[..., :, None] * u2[..., None, :])
+    alpha, beta = r / m, (1.0 - r) / (4.0 - m)
+    eye = torch.eye(4, dtype=axes.dtype, device=axes.device)
+    return alpha[..., None, None] * P + beta[..., None, None] * (eye - P)
+
+
+def canonical_sign(q: Tensor) -> Tensor:
+    """(..., 4) ``q`` or ``−q``, whichever has its first nonzero component positive (w ≥ 0 unless w = 0)."""
+    s = torch.zeros_like(q[..., 0])
+    for c in q.unbind(-1):
+        s = torch.where(s == 0, torch.sign(c), s)
+    return q * torch.where(s == 0, torch.ones_like(s), s)[..., None]
+
+
+def axial_mean(second_moment: Tensor, factor: float = 64.0) -> Tensor:
+    """The axial mean: the principal eigenvector of ``E[q qᵀ]``, with ``canonical_sign``.
+
+    ``E[q]`` of an antipodally symmetric law is 0; the axis ``±u`` that maximises ``E[(uᵀq)²]``
+    is its mean orientation. It is defined where the top eigenvalue is simple; where the gap to
+    the second is within ``factor`` eps of the dtype (of a trace-1 matrix: a girdle, whose top
+    eigenvalue is double, or the uniform law) it is NaN, as torch returns NaN for moments that
+    do not exist.
+
+    Args:
+        second_moment: (..., 4, 4) symmetric PSD matrices of trace 1.
+    Returns:
+        (..., 4) unit quaternions or NaN, in the input's dtype.
+    """
+    lam, vec = torch.linalg.eigh(second_moment.to(torch.float64))
+    u = canonical_sign(vec[..., 3]).to(second_moment.dtype)
+    unique = (lam[..., 3] - lam[..., 2]) > factor * torch.finfo(second_moment.dtype).eps
+    return torch.where(unique[..., None], u, torch.full_like(u, math.nan))

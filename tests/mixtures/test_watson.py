@@ -18,6 +18,7 @@ from graspnet_affordance.mixtures import (
     girdle_log_normalizer,
     watson_log_normalizer,
 )
+from graspnet_affordance.mixtures.orientation import axial_log_normalizer
 
 KAPPAS = [0.0, 1e-6, 0.3, 2.0, 17.0, 150.0, 700.0, 3000.0, 1e4]
 EPS = torch.finfo(torch.float64).eps
@@ -80,6 +81,80 @@ def test_girdle_normaliser_matches_closed_form_and_quadrature(kappa):
     ref = 0.0 if kappa == 0 else kappa + math.log(-math.expm1(-kappa)) - math.log(kappa)
     # The closed form's terms (κ and log κ) cancel for small κ: round-off relative to their size.
     assert got == pytest.approx(ref, abs=64 * EPS * (1 + kappa + abs(math.log(max(kappa, 1e-300)))), rel=0)
+
+
+GRADIENT_KAPPAS = [0.0, 1e-3, 10.0, -1e-3, -10.0]  # the families use κ ≥ 0; the function is smooth through 0
+
+
+def _log_hyp1f1(k):
+    return math.log(sp.hyp1f1(0.5, 2.0, k))
+
+
+@pytest.mark.parametrize("kappa", GRADIENT_KAPPAS)
+def test_watson_normaliser_derivative_matches_a_finite_difference_of_scipy(kappa):
+    """d/dκ log ₁F₁(½; 2; κ) against the 5-point central difference of scipy's hyp1f1 (step h = 1e-3).
+
+    The stencil's truncation error is h⁴/30 |f⁽⁵⁾|, and f⁽⁵⁾ (the fifth cumulant of t ∈ [0, 1]) stays below
+    0.0054 on [−30, 30] (mpmath; 0.01 taken), so below 1e-15 here; its round-off is 1.5/h times the
+    reference's error, which is under 3 eps (1 + |f|) for scipy's log hyp1f1 near these κ (mpmath; 8 eps
+    taken). Autograd's derivative through i0e gave 0.75 instead of 0.25 at κ = 0.
+    """
+    h = 1e-3
+    f = [_log_hyp1f1(kappa + j * h) for j in (-2, -1, 1, 2)]
+    fd = (f[0] - 8 * f[1] + 8 * f[2] - f[3]) / (12 * h)
+    tol = h**4 / 30 * 0.01 + 1.5 * 8 * EPS * (1 + max(map(abs, f))) / h + 16 * EPS
+    k = torch.tensor(kappa, dtype=torch.float64, requires_grad=True)
+    (got,) = torch.autograd.grad(watson_log_normalizer(k), k)
+    assert float(got) == pytest.approx(fd, abs=tol, rel=0)
+    if kappa == 0.0:
+        assert float(got) == 0.25  # E[t] under the uniform law, t ~ Beta(½, 3/2): exactly ¼
+
+
+@pytest.mark.parametrize("kappa", GRADIENT_KAPPAS)
+def test_normalisers_pass_gradcheck_float64(kappa):
+    """torch.autograd.gradcheck (central differences, step 1e-6): the difference's round-off is about
+    eps |f| / step and its truncation step² |f‴| / 6 (|f‴| < 1/64): 64 eps (1 + |f|) / step covers both."""
+    k = torch.tensor([kappa], dtype=torch.float64, requires_grad=True)
+    step = 1e-6
+    atol = 64 * EPS * (1 + abs(_log_hyp1f1(kappa))) / step
+    assert torch.autograd.gradcheck(watson_log_normalizer, (k,), eps=step, atol=atol, rtol=0)
+    if kappa >= 0:  # the families' combined normaliser, both flags (girdle: log((e^κ − 1)/κ) ≤ κ)
+        for girdle in (False, True):
+            flag = torch.tensor([girdle])
+            atol = 64 * EPS * (1 + kappa) / step
+            assert torch.autograd.gradcheck(lambda x, f=flag: axial_log_normalizer(x, f), (k,), eps=step, atol=atol,
+                                            rtol=0)  # fmt: skip
+    # second derivatives (Var(t)): the same differences of the first, whose size is below 1
+    assert torch.autograd.gradgradcheck(watson_log_normalizer, (k,), eps=step, atol=64 * EPS / step, rtol=0)
+
+
+KAPPAS_MP = [0.0, 1e-8, 1e-3, 0.5, 0.999, 1.0, 3.0, 10.0, 30.0, 59.9, 60.0, 100.0, 1e3, 1e4, -1e-3, -1.0, -10.0, -1e3]
+
+
+def test_watson_normaliser_derivatives_against_mpmath():
+    """First and second derivatives (E[t] and Var(t)) against mpmath's at 40 digits: a few eps relative;
+    the second derivative for |κ| ≥ 1 below κ = 60 (where the large-κ series takes over) comes from
+    Kummer's relation, which cancels to about eps κ² relative (16 eps (1 + κ²) allowed there)."""
+    mpmath = pytest.importorskip("mpmath")
+    mpmath.mp.dps = 40
+    f = lambda x: mpmath.log(mpmath.hyp1f1(0.5, 2, x))  # noqa: E731
+    for kappa in KAPPAS_MP:
+        k = torch.tensor(kappa, dtype=torch.float64, requires_grad=True)
+        (d1,) = torch.autograd.grad(watson_log_normalizer(k), k, create_graph=True)
+        (d2,) = torch.autograd.grad(d1, k)
+        d1 = d1.detach()
+        r1, r2 = float(mpmath.diff(f, kappa, 1)), float(mpmath.diff(f, kappa, 2))
+        assert float(d1) == pytest.approx(r1, rel=16 * EPS, abs=0), kappa
+        tol2 = 16 * EPS * ((1 + kappa**2) if abs(kappa) >= 1 and kappa < 60 else 1)
+        assert float(d2) == pytest.approx(r2, rel=tol2, abs=0), kappa
+
+
+def test_watson_log_prob_gradient_in_kappa_at_zero():
+    """d/dκ log f(q) = t − E_κ[t]: at κ = 0 and q = u (t = 1) it is 1 − ¼ = 0.75 (autograd through i0e: 0.25)."""
+    u = torch.tensor([1.0, 0.0, 0.0, 0.0], dtype=torch.float64)
+    k = torch.tensor(0.0, dtype=torch.float64, requires_grad=True)
+    (g,) = torch.autograd.grad(DimrothWatson(u, k).log_prob(u), k)
+    assert float(g) == 0.75
 
 
 def test_normalisers_differentiable_float32():
