@@ -9,10 +9,13 @@ a mug, Fig. 6.1); the density is uniform along it.
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import Tensor
 from torch.distributions import Distribution, constraints
 
+from .constraints import orthonormal_columns, unit_quaternion
 from .orientation import KAPPA_MAX, girdle_log_normalizer, sample_axial, solve_concentration, top_axes
 
 __all__ = ["Girdle", "fit_girdle"]
@@ -21,13 +24,24 @@ __all__ = ["Girdle", "fit_girdle"]
 class Girdle(Distribution):
     """Girdle law ``f(q) ∝ exp(κ |Uᵀq|²)`` on S³ with ``U = [u₁ u₂]`` orthonormal, κ ≥ 0.
 
+    A ``torch.distributions.Distribution`` with ``event_shape (4,)``: ``support`` is
+    ``constraints.unit_quaternion`` (unit norm within 64 float32 eps, see ``mixtures.constraints``),
+    the axes are constrained to orthonormal columns; with ``validate_args`` both are checked
+    (ValueError). A value of lower precision is promoted to the law's dtype.
+
+    ``mode`` and ``mean`` are not unique: the density is largest on the whole great circle
+    ``span(u₁, u₂) ∩ S³`` (the turns about the symmetry axis), and the top eigenvalue of
+    ``E[q qᵀ]`` is double, so both are NaN (torch's convention for a mode that is not unique,
+    as ``Uniform.mode``); ``axes`` spans the set of modes.
+
     Args:
         axes: (..., 4, 2) orthonormal columns ``u₁, u₂``.
         concentration: (...) κ ≥ 0.
+        validate_args: as ``torch.distributions.Distribution`` (None: torch's default).
     """
 
-    arg_constraints = {"axes": constraints.independent(constraints.real, 2), "concentration": constraints.nonnegative}
-    support = constraints.real_vector
+    arg_constraints = {"axes": orthonormal_columns, "concentration": constraints.nonnegative}
+    support = unit_quaternion
     has_rsample = False
 
     def __init__(self, axes: Tensor, concentration: Tensor | float, validate_args: bool | None = None):
@@ -37,16 +51,14 @@ class Girdle(Distribution):
         batch = torch.broadcast_shapes(axes.shape[:-2], concentration.shape)
         self.axes = axes.expand(batch + (4, 2))
         self.concentration = concentration.expand(batch)
-        if validate_args is not False and self.axes.numel():
-            gram = self.axes.mT @ self.axes
-            err = (gram - torch.eye(2, dtype=axes.dtype, device=axes.device)).abs().max()
-            if bool(err > (1e-8 if axes.dtype == torch.float64 else 1e-4)):
-                raise ValueError(f"axes: expected orthonormal columns, max |UᵀU - I| = {float(err):.3g}")
         super().__init__(batch_shape=batch, event_shape=torch.Size([4]), validate_args=validate_args)
 
     def expand(self, batch_shape, _instance=None):
+        """The law broadcast to ``batch_shape`` (views; keeps the validation setting, does not recheck)."""
         batch_shape = torch.Size(batch_shape)
-        return Girdle(self.axes.expand(batch_shape + (4, 2)), self.concentration.expand(batch_shape), False)
+        new = Girdle(self.axes.expand(batch_shape + (4, 2)), self.concentration.expand(batch_shape), False)
+        new._validate_args = self._validate_args
+        return new
 
     def log_normalizer(self) -> Tensor:
         """(...) ``log((e^κ − 1)/κ)``."""
@@ -56,14 +68,27 @@ class Girdle(Distribution):
         """Log density w.r.t. the normalised uniform measure on S³.
 
         Args:
-            value: (*sample, ..., 4) unit quaternions.
+            value: (*sample, ..., 4) unit quaternions (batch dims broadcast).
         Returns:
-            (*sample, ...) log densities.
+            (*sample, ...) log densities, in the promoted dtype of value and law.
         """
         if value.shape[-1:] != (4,):
             raise ValueError(f"value: expected shape (..., 4), got {tuple(value.shape)}")
-        s = ((value[..., None, :] @ self.axes)[..., 0, :] ** 2).sum(-1)
+        if self._validate_args:
+            self._validate_sample(value)
+        dtype = torch.promote_types(value.dtype, self.axes.dtype)
+        s = ((value.to(dtype)[..., None, :] @ self.axes.to(dtype))[..., 0, :] ** 2).sum(-1)
         return self.concentration * s - self.log_normalizer()
+
+    @property
+    def mean(self) -> Tensor:
+        """(..., 4) NaN: the axial mean is not unique (any unit vector of ``span(u₁, u₂)``; see the class)."""
+        return torch.full(self.batch_shape + (4,), math.nan, dtype=self.axes.dtype, device=self.axes.device)
+
+    @property
+    def mode(self) -> Tensor:
+        """(..., 4) NaN: the modes are the great circle ``span(u₁, u₂) ∩ S³``, not one point (see the class)."""
+        return torch.full(self.batch_shape + (4,), math.nan, dtype=self.axes.dtype, device=self.axes.device)
 
     def sample(self, sample_shape=(), generator: torch.Generator | None = None) -> Tensor:
         """Exact samples (ACG rejection, see ``orientation.sample_axial``).

@@ -9,31 +9,50 @@ the orientation factor of a proto-grasp with one mean hand orientation
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import Tensor
 from torch.distributions import Distribution, constraints
 
-from .orientation import KAPPA_MAX, sample_axial, solve_concentration, top_axes, watson_log_normalizer
+from .constraints import unit_quaternion
+from .orientation import (
+    KAPPA_MAX,
+    canonical_sign,
+    sample_axial,
+    solve_concentration,
+    top_axes,
+    watson_log_normalizer,
+)
 
 __all__ = ["DimrothWatson", "fit_watson"]
 
 
-def _check_unit(x: Tensor, name: str, dim: int = -1) -> None:
-    err = (x.norm(dim=dim) - 1.0).abs().max() if x.numel() else x.new_zeros(())
-    if bool(err > 1e-4 if x.dtype != torch.float64 else err > 1e-8):
-        raise ValueError(f"{name}: expected unit vectors along dim {dim}, max |norm - 1| = {float(err):.3g}")
+def _promoted(value: Tensor, dtype: torch.dtype) -> Tensor:
+    """``value`` in ``torch.promote_types(value.dtype, dtype)`` (a float32 value on a float64 law is promoted)."""
+    return value.to(torch.promote_types(value.dtype, dtype))
 
 
 class DimrothWatson(Distribution):
     """Dimroth-Watson law ``f(q) ∝ exp(κ (uᵀq)²)`` on S³, κ ≥ 0.
 
+    A ``torch.distributions.Distribution`` with ``event_shape (4,)``: ``support`` is
+    ``constraints.unit_quaternion`` (unit norm within 64 float32 eps, see ``mixtures.constraints``);
+    with ``validate_args`` the parameters are checked at construction and values in ``log_prob``
+    (ValueError outside the support). A value of lower precision is promoted to the law's dtype.
+    ``mean`` and ``mode`` are the axis (``canonical_sign``), NaN for κ = 0 (uniform: none);
+    the Euclidean ``E[q]`` is 0 by antipodal symmetry. Batched laws work as components of
+    ``MixtureSameFamily`` for ``log_prob`` and ``sample``; that class's ``mean`` averages the
+    component axes as vectors, which is not an axial mean (``PoseMixture.mean`` gives one).
+
     Args:
         axis: (..., 4) unit quaternion ``u`` (the mean hand orientation, up to sign).
         concentration: (...) κ ≥ 0; κ = 0 is the uniform law.
+        validate_args: as ``torch.distributions.Distribution`` (None: torch's default).
     """
 
-    arg_constraints = {"axis": constraints.real_vector, "concentration": constraints.nonnegative}
-    support = constraints.real_vector  # the unit sphere S³ in R⁴
+    arg_constraints = {"axis": unit_quaternion, "concentration": constraints.nonnegative}
+    support = unit_quaternion
     has_rsample = False
 
     def __init__(self, axis: Tensor, concentration: Tensor | float, validate_args: bool | None = None):
@@ -43,13 +62,14 @@ class DimrothWatson(Distribution):
         batch = torch.broadcast_shapes(axis.shape[:-1], concentration.shape)
         self.axis = axis.expand(batch + (4,))
         self.concentration = concentration.expand(batch)
-        if validate_args is not False:
-            _check_unit(self.axis, "axis")
         super().__init__(batch_shape=batch, event_shape=torch.Size([4]), validate_args=validate_args)
 
     def expand(self, batch_shape, _instance=None):
+        """The law broadcast to ``batch_shape`` (views; keeps the validation setting, does not recheck)."""
         batch_shape = torch.Size(batch_shape)
-        return DimrothWatson(self.axis.expand(batch_shape + (4,)), self.concentration.expand(batch_shape), False)
+        new = DimrothWatson(self.axis.expand(batch_shape + (4,)), self.concentration.expand(batch_shape), False)
+        new._validate_args = self._validate_args
+        return new
 
     def log_normalizer(self) -> Tensor:
         """(...) ``log ₁F₁(½; 2; κ)``."""
@@ -59,12 +79,15 @@ class DimrothWatson(Distribution):
         """Log density w.r.t. the normalised uniform measure on S³.
 
         Args:
-            value: (*sample, ..., 4) unit quaternions.
+            value: (*sample, ..., 4) unit quaternions (batch dims broadcast).
         Returns:
-            (*sample, ...) log densities.
+            (*sample, ...) log densities, in the promoted dtype of value and law.
         """
         if value.shape[-1:] != (4,):
             raise ValueError(f"value: expected shape (..., 4), got {tuple(value.shape)}")
+        if self._validate_args:
+            self._validate_sample(value)
+        value = _promoted(value, self.axis.dtype)
         t = ((value * self.axis).sum(-1)) ** 2
         return self.concentration * t - self.log_normalizer()
 
@@ -74,6 +97,22 @@ class DimrothWatson(Distribution):
         from .orientation import watson_mean_resultant
 
         return watson_mean_resultant(self.concentration.to(torch.float64))[0].to(self.concentration.dtype)
+
+    @property
+    def mean(self) -> Tensor:
+        """(..., 4) the axial mean (the principal eigenvector of ``E[q qᵀ]``): the axis with
+        ``canonical_sign``; NaN where κ = 0 (the uniform law has no mean axis)."""
+        return self._axis_where_concentrated()
+
+    @property
+    def mode(self) -> Tensor:
+        """(..., 4) the axis with ``canonical_sign`` (±u are both modes: one hand orientation); NaN where
+        κ = 0 (the uniform law: every orientation is a mode)."""
+        return self._axis_where_concentrated()
+
+    def _axis_where_concentrated(self) -> Tensor:
+        u = canonical_sign(self.axis)
+        return torch.where((self.concentration > 0)[..., None], u, torch.full_like(u, math.nan))
 
     def sample(self, sample_shape=(), generator: torch.Generator | None = None) -> Tensor:
         """Exact samples (ACG rejection, see ``orientation.sample_axial``).
