@@ -23,7 +23,7 @@ from torch.distributions.constraints import Constraint
 
 __all__ = ["UNIT_FACTOR", "unit_tolerance", "unit_quaternion", "orthonormal_columns", "pose"]
 
-UNIT_FACTOR = 64
+UNIT_FACTOR = 64  # times max(eps(dtype), eps(float32)): float32 round-off survives a cast to float64 (above)
 
 
 def unit_tolerance(dtype: torch.dtype) -> float:

@@ -191,9 +191,9 @@ def _gather(m: PoseMixture, idx: Tensor) -> _Flat:
         x = x.reshape((-1,) + x.shape[x.dim() - event :])[idx]
         return x.permute(tuple(range(1, event + 1)) + (0,)).contiguous() if event else x
 
-    offset = pick(m.offset, 1) if m.offsets else m.mean.new_zeros(3, idx.numel())
+    offset = pick(m.offset, 1) if m.offsets else m.component_means.new_zeros(3, idx.numel())
     axes = pick(m.axes, 2).transpose(0, 1).contiguous()  # (4, 2, A) -> (2, 4, A)
-    return _Flat(pick(m.log_weights, 0), pick(m.mean, 1), pick(m.scale_tril, 2), offset, pick(m.girdle, 0),
+    return _Flat(pick(m.log_weights, 0), pick(m.component_means, 1), pick(m.scale_tril, 2), offset, pick(m.girdle, 0),
                  axes, pick(m.kappa, 0))  # fmt: skip
 
 
@@ -206,13 +206,13 @@ def _scatter(m: PoseMixture, flat: _Flat, layout: _Layout) -> PoseMixture:
               "girdle": flat.girdle, "axes": flat.axes.permute(2, 1, 0), "kappa": flat.kappa}  # fmt: skip
     new = {}
     for name, value in values.items():
-        full = getattr(m, name)
+        full = m._buffers[name]  # "mean": the component means (PoseMixture.mean is the mixture's mean pose)
         full = full.reshape((layout.S * K,) + full.shape[len(batch) + 1 :]).clone()
         if name != "offset" or m.offsets:
             full[idx] = value.to(full.dtype)
         new[name] = full.reshape(batch + (K,) + full.shape[1:])
-    return PoseMixture(log_w.reshape(batch + (K,)), *(new[n] for n in values), orientation=m.orientation,
-                       offsets=m.offsets, validate=False)  # fmt: skip
+    return PoseMixture._unchecked(log_w.reshape(batch + (K,)), *(new[n] for n in values), orientation=m.orientation,
+                                  offsets=m.offsets)  # fmt: skip
 
 
 def _flat_coefficients(c: _Flat, orientation: bool) -> Tensor:
@@ -656,8 +656,8 @@ def run_em(
 
 
 def _shifted(m: PoseMixture, shift: Tensor) -> PoseMixture:
-    return PoseMixture(m.log_weights, m.mean + shift, m.scale_tril, m.offset, m.girdle, m.axes, m.kappa,
-                       orientation=m.orientation, offsets=m.offsets, validate=False)  # fmt: skip
+    return PoseMixture._unchecked(m.log_weights, m.component_means + shift, m.scale_tril, m.offset, m.girdle, m.axes,
+                                  m.kappa, orientation=m.orientation, offsets=m.offsets)  # fmt: skip
 
 
 def _pose_distance(p: Tensor, q: Tensor) -> Tensor:
@@ -729,7 +729,7 @@ def _neutral_mixtures(p: Tensor, q: Tensor, restarts: int, B: int, orientation: 
     shape = (restarts, B, B)
     size = torch.arange(1, B + 1, device=p.device).repeat(restarts)
     live = torch.arange(B, device=p.device) < size[:, None]  # (S, B): element (r, b) has b + 1 components
-    return PoseMixture(
+    return PoseMixture._unchecked(
         torch.zeros(restarts * B, B, **dd).masked_fill(~live, -math.inf).reshape(shape),
         p.mean(0).expand(shape + (3,)),
         torch.linalg.cholesky(cov).expand(shape + (3, 3)),
@@ -739,7 +739,6 @@ def _neutral_mixtures(p: Tensor, q: Tensor, restarts: int, B: int, orientation: 
         torch.zeros(shape, **dd),
         orientation=orientation,
         offsets=offsets,
-        validate=False,
     )
 
 

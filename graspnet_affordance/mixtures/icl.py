@@ -207,5 +207,5 @@ def fit_pose_mixture(
 
 
 def _centred(m: PoseMixture, shift: Tensor) -> PoseMixture:
-    return PoseMixture(m.log_weights, m.mean - shift, m.scale_tril, m.offset, m.girdle, m.axes, m.kappa,
-                       orientation=m.orientation, offsets=m.offsets, validate=False)  # fmt: skip
+    return PoseMixture._unchecked(m.log_weights, m.component_means - shift, m.scale_tril, m.offset, m.girdle, m.axes,
+                                  m.kappa, orientation=m.orientation, offsets=m.offsets)  # fmt: skip

@@ -25,13 +25,15 @@ are buffers; :class:`TrainablePoseMixture` holds them as unconstrained
 from __future__ import annotations
 
 import math
+import warnings
 
 import torch
 from torch import Tensor, nn
 from torch.distributions import Distribution, constraints, transform_to
 
 from ..geometry import quat_to_matrix
-from .orientation import axial_log_normalizer, sample_axial
+from .constraints import orthonormal_columns, pose
+from .orientation import axial_log_normalizer, axial_mean, axial_second_moment, sample_axial
 
 __all__ = ["PoseMixture", "TrainablePoseMixture"]
 
@@ -42,15 +44,40 @@ _GAUSS, _OFFSET, _WATSON, _GIRDLE = 9, 3, 4, 5
 _BUFFERS = ("log_weights", "mean", "scale_tril", "offset", "girdle", "axes", "kappa")
 
 
+def _buffer_view(name: str, doc: str) -> property:
+    """A class-level read view of buffer ``name``: ``Distribution.__init__`` looks its ``arg_constraints`` up on
+    the class. Assignment still goes to the buffer (``nn.Module.__setattr__`` handles names in ``_buffers``)."""
+    return property(lambda self: self._buffers[name], doc=doc)
+
+
+def _expected_rotation(second_moment: Tensor) -> Tensor:
+    """(..., 4, 4) ``E[q qᵀ]`` (trace 1) -> (..., 3, 3) ``E[R(q)]``: ``R(q)`` (``geometry.quat_to_matrix``) is a
+    quadratic form in q, so its mean is the same form in the second moments."""
+    M = second_moment
+    w, x, y, z = 0, 1, 2, 3
+    rows = (
+        1 - 2 * (M[..., y, y] + M[..., z, z]), 2 * (M[..., x, y] - M[..., w, z]), 2 * (M[..., x, z] + M[..., w, y]),
+        2 * (M[..., x, y] + M[..., w, z]), 1 - 2 * (M[..., x, x] + M[..., z, z]), 2 * (M[..., y, z] - M[..., w, x]),
+        2 * (M[..., x, z] - M[..., w, y]), 2 * (M[..., y, z] + M[..., w, x]), 1 - 2 * (M[..., x, x] + M[..., y, y]),
+    )  # fmt: skip
+    return torch.stack(rows, dim=-1).reshape(M.shape[:-2] + (3, 3))
+
+
 class PoseMixture(nn.Module, Distribution):
     """Mixture of (Gaussian on the grasp centre) x (Watson or girdle orientation).
 
     As a ``Distribution``: ``batch_shape (...)``, ``event_shape (7,)`` (position [m] then the unit
-    quaternion (w, x, y, z)); not reparameterisable (the component is discrete).
+    quaternion (w, x, y, z)); not reparameterisable (the component is discrete). ``support`` is
+    ``constraints.pose`` (position real, quaternion of unit norm within 64 float32 eps); with
+    ``validate_args`` the tensors' shapes and ``arg_constraints`` are checked at construction and
+    values in ``log_prob`` (ValueError). Values and mixture are evaluated in their promoted dtype
+    (a float32 value on a float64 mixture is promoted). ``mean`` is the (..., 7) mean pose (see
+    there); the components' centre means are ``component_means``.
 
-    Buffers, with a common leading batch shape ``(...)`` and ``K`` components:
+    Buffers, with a common leading batch shape ``(...)`` and ``K`` components (``state_dict`` keys in
+    brackets where they differ):
         log_weights: (..., K) log mixing weights, ``-inf`` for unused / padded components.
-        mean: (..., K, 3) grasp-centre means [m].
+        component_means ["mean"]: (..., K, 3) grasp-centre means [m].
         scale_tril: (..., K, 3, 3) lower Cholesky factors of the centre covariances [m].
         offset: (..., K, 3) grasp centre in the hand frame, relative to the wrist sensor [m].
         girdle: (..., K) bool, True for a girdle, False for Dimroth-Watson.
@@ -62,19 +89,25 @@ class PoseMixture(nn.Module, Distribution):
     parameters) and ``offsets`` (False: offsets are fixed at 0, not counted).
     """
 
-    arg_constraints: dict = {}
-    support = constraints.independent(constraints.real, 1)  # R³ x S³ within R⁷
+    arg_constraints = {
+        "log_weights": constraints.real,
+        "component_means": constraints.real_vector,
+        "scale_tril": constraints.lower_cholesky,
+        "offset": constraints.real_vector,
+        "girdle": constraints.boolean,
+        "axes": orthonormal_columns,
+        "kappa": constraints.nonnegative,
+    }
+    support = pose  # R³ x S³ within R⁷
     has_rsample = False
 
-    @property
-    def mean(self) -> Tensor:
-        """(..., K, 3) the components' grasp-centre means [m] (a buffer; the mixture's own mean on R³ x S³ is
-        not defined, so ``Distribution.mean`` is not provided)."""
-        return self._buffers["mean"]
-
-    @mean.setter
-    def mean(self, value: Tensor) -> None:
-        self._buffers["mean"] = value
+    log_weights = _buffer_view("log_weights", "(..., K) log mixing weights (``-inf``: unused).")
+    component_means = _buffer_view("mean", "(..., K, 3) the components' grasp-centre means [m] (buffer ``mean``).")
+    scale_tril = _buffer_view("scale_tril", "(..., K, 3, 3) lower Cholesky factors of the centre covariances [m].")
+    offset = _buffer_view("offset", "(..., K, 3) grasp centres in the hand frame, from the wrist sensor [m].")
+    girdle = _buffer_view("girdle", "(..., K) bool family flags (True: girdle).")
+    axes = _buffer_view("axes", "(..., K, 4, 2) orthonormal orientation axes.")
+    kappa = _buffer_view("kappa", "(..., K) concentrations ≥ 0.")
 
     def __init__(
         self,
@@ -88,10 +121,17 @@ class PoseMixture(nn.Module, Distribution):
         *,
         orientation: bool = True,
         offsets: bool = True,
-        validate: bool = True,
+        validate_args: bool | None = None,
+        validate: bool | None = None,
     ):
+        """``mean`` is the (..., K, 3) component centre means (``component_means``). ``validate_args`` as
+        ``torch.distributions`` (None: torch's default); ``validate`` is its deprecated former name."""
+        if validate is not None:
+            warnings.warn("PoseMixture(validate=...) is deprecated; use validate_args=...", DeprecationWarning,
+                          stacklevel=2)  # fmt: skip
+            validate_args = validate if validate_args is None else validate_args
+        checking = Distribution._validate_args if validate_args is None else validate_args
         nn.Module.__init__(self)
-        Distribution.__init__(self, log_weights.shape[:-1], torch.Size([7]), validate_args=False)
         K = log_weights.shape[-1:]
         batch = log_weights.shape[:-1]
         dd = {"dtype": mean.dtype, "device": mean.device}
@@ -103,7 +143,7 @@ class PoseMixture(nn.Module, Distribution):
             axes = torch.eye(4, 2, **dd).expand(batch + K + (4, 2)).clone()
         if kappa is None:
             kappa = torch.zeros(batch + K, **dd)
-        if validate:
+        if checking:
             expect = {
                 "mean": (mean, batch + K + (3,)),
                 "scale_tril": (scale_tril, batch + K + (3, 3)),
@@ -115,19 +155,62 @@ class PoseMixture(nn.Module, Distribution):
             for name, (x, shape) in expect.items():
                 if tuple(x.shape) != tuple(shape):
                     raise ValueError(f"{name}: expected shape {tuple(shape)} (from log_weights), got {tuple(x.shape)}")
-            if bool((kappa < 0).any()):
-                raise ValueError("kappa: concentrations must be >= 0")
-            if bool((scale_tril.diagonal(dim1=-2, dim2=-1) <= 0).any()):
-                raise ValueError("scale_tril: diagonal must be positive")
-        self.register_buffer("log_weights", log_weights)
-        self._buffers["mean"] = mean  # register_buffer refuses the name: Distribution defines ``mean``
-        self.register_buffer("scale_tril", scale_tril)
-        self.register_buffer("offset", offset)
-        self.register_buffer("girdle", girdle.to(torch.bool))
-        self.register_buffer("axes", axes)
-        self.register_buffer("kappa", kappa)
+        # Buffers go into _buffers directly: register_buffer refuses names the class defines (the views above).
+        values = (log_weights, mean, scale_tril, offset, girdle.to(torch.bool), axes, kappa)
+        for name, value in zip(_BUFFERS, values):
+            self._buffers[name] = value
         self.orientation = orientation
         self.offsets = offsets
+        Distribution.__init__(self, batch, torch.Size([7]), validate_args=validate_args)
+
+    def _fields(self) -> list[Tensor]:
+        """The buffers in constructor order (``_BUFFERS``)."""
+        return [self._buffers[n] for n in _BUFFERS]
+
+    @classmethod
+    def _unchecked(cls, *fields: Tensor, orientation: bool, offsets: bool, validate_args: bool | None = None):
+        """A mixture of tensors known to be valid, built without the construction checks; ``validate_args``
+        is the setting its ``log_prob`` follows (None: torch's default, as for a mixture built without it)."""
+        new = cls(*fields, orientation=orientation, offsets=offsets, validate_args=False)
+        if validate_args is None:
+            del new.__dict__["_validate_args"]  # back to the class attribute: torch's default
+        else:
+            new._validate_args = validate_args
+        return new
+
+    def _derived(self, fields: list[Tensor]) -> PoseMixture:
+        """A mixture of ``fields`` with these flags and validation setting (its arguments are not rechecked)."""
+        return PoseMixture._unchecked(*fields, orientation=self.orientation, offsets=self.offsets,
+                                      validate_args=self.__dict__.get("_validate_args"))  # fmt: skip
+
+    @property
+    def mean(self) -> Tensor:
+        """(..., 7) the mean pose ``[E[p], axial mean of q]`` of the mixture's law (the one ``sample`` draws from,
+        weights ``softmax(log_weights)``).
+
+        Position: the wrist position is ``p = c − R(q) o_k`` with the centre ``c ~ N(μ_k, Σ_k)``, so
+        ``E[p] = Σ_k π_k (μ_k − E_k[R(q)] o_k)`` (``E_k[R]`` in closed form from ``E_k[q qᵀ]``); without
+        offsets, the weighted mean of the component means. Quaternion: ``E[q] = 0`` by the antipodal
+        symmetry, so the mean orientation is the axial mean, the principal eigenvector of the mixture's
+        second-moment matrix ``Σ_k π_k E_k[q qᵀ]`` (closed form, ``orientation.axial_second_moment``), with
+        ``orientation.canonical_sign``; NaN where that eigenvalue is not simple (a single girdle, uniform
+        orientations: ``orientation=False``). Differentiable w.r.t. the buffers.
+        """
+        live = self.active()
+        w = torch.softmax(self.log_weights, dim=-1)
+        dt = self.log_weights.dtype
+        if self.orientation:
+            moments = axial_second_moment(self.axes, self.kappa, self.girdle)  # (..., K, 4, 4)
+        else:
+            eye = torch.eye(4, dtype=dt, device=self.log_weights.device)
+            moments = (0.25 * eye).expand(self.log_weights.shape + (4, 4))
+        moments = torch.where(live[..., None, None], moments, torch.zeros_like(moments))
+        q = axial_mean((w[..., None, None] * moments).sum(-3))
+        wrist = self.component_means
+        if self.offsets:
+            wrist = wrist - (_expected_rotation(moments) @ self.offset[..., None])[..., 0]
+        wrist = torch.where(live[..., None], wrist, torch.zeros_like(wrist))
+        return torch.cat(((w[..., None] * wrist).sum(-2), q), -1)
 
     # --- persistence -----------------------------------------------------------------
     def get_extra_state(self) -> dict:
@@ -155,9 +238,7 @@ class PoseMixture(nn.Module, Distribution):
     def expand(self, batch_shape, _instance=None) -> PoseMixture:
         """The mixture broadcast to ``batch_shape`` (views of the buffers, as ``Distribution.expand``)."""
         batch = torch.Size(batch_shape)
-        picked = [getattr(self, n) for n in _BUFFERS]
-        picked = [x.expand(batch + x.shape[len(self.batch_shape):]) for x in picked]
-        return PoseMixture(*picked, orientation=self.orientation, offsets=self.offsets, validate=False)
+        return self._derived([x.expand(batch + x.shape[len(self.batch_shape):]) for x in self._fields()])
 
     @property
     def num_components(self) -> int:
@@ -170,27 +251,22 @@ class PoseMixture(nn.Module, Distribution):
 
     def select(self, index) -> PoseMixture:
         """Index into the batch dimensions (``index`` as for ``log_weights[index]``)."""
-        picked = [getattr(self, n)[index] for n in _BUFFERS]
-        return PoseMixture(*picked, orientation=self.orientation, offsets=self.offsets, validate=False)
+        return self._derived([x[index] for x in self._fields()])
 
     def cast(self, dtype: torch.dtype) -> PoseMixture:
         """A copy with floating buffers in ``dtype`` (unlike ``nn.Module.to``, ``self`` is untouched)."""
-        picked = [getattr(self, n) for n in _BUFFERS]
-        picked = [x if x.dtype == torch.bool else x.to(dtype) for x in picked]
-        return PoseMixture(*picked, orientation=self.orientation, offsets=self.offsets, validate=False)
+        return self._derived([x if x.dtype == torch.bool else x.to(dtype) for x in self._fields()])
 
     def detach(self) -> PoseMixture:
         """A copy whose tensors are detached from any autograd graph (e.g. from :class:`TrainablePoseMixture`)."""
-        picked = [getattr(self, n).detach() for n in _BUFFERS]
-        return PoseMixture(*picked, orientation=self.orientation, offsets=self.offsets, validate=False)
+        return self._derived([x.detach() for x in self._fields()])
 
     def compact(self) -> PoseMixture:
         """Drop the inactive components of a mixture with batch shape ()."""
         if self.log_weights.dim() != 1:
             raise ValueError("compact: only for a mixture with batch shape ()")
         keep = self.active()
-        picked = [getattr(self, n)[keep] for n in _BUFFERS]
-        return PoseMixture(*picked, orientation=self.orientation, offsets=self.offsets, validate=False)
+        return self._derived([x[keep] for x in self._fields()])
 
     # --- densities ------------------------------------------------------------------
     def _check_points(self, p: Tensor, q: Tensor) -> None:
@@ -208,24 +284,29 @@ class PoseMixture(nn.Module, Distribution):
             p: (..., N, 3) wrist-sensor positions [m].
             q: (..., N, 4) unit hand orientations (w, x, y, z); q and −q alike.
         Returns:
-            (..., N, K) log densities [log m⁻³], batch dims broadcast against the mixture's.
+            (..., N, K) log densities [log m⁻³], batch dims broadcast against the mixture's, in the promoted
+            dtype of p, q and the mixture.
         """
         self._check_points(p, q)
+        dt = torch.promote_types(torch.promote_types(p.dtype, q.dtype), self.log_weights.dtype)
+        p, q = p.to(dt), q.to(dt)
+        mean, tril, offset = self.component_means.to(dt), self.scale_tril.to(dt), self.offset.to(dt)
         R = quat_to_matrix(q)  # (..., N, 3, 3)
         centre = p[..., :, None, :]
         if self.offsets:
-            centre = centre + (R[..., :, None, :, :] @ self.offset[..., None, :, :, None])[..., 0]  # (..., N, K, 3)
-        d = centre - self.mean[..., None, :, :]
-        L = self.scale_tril[..., None, :, :, :]
+            centre = centre + (R[..., :, None, :, :] @ offset[..., None, :, :, None])[..., 0]  # (..., N, K, 3)
+        d = centre - mean[..., None, :, :]
+        L = tril[..., None, :, :, :]
         L, d = torch.broadcast_tensors(L, d[..., None])
         z = torch.linalg.solve_triangular(L, d, upper=False)[..., 0]
-        log_det = torch.log(self.scale_tril.diagonal(dim1=-2, dim2=-1)).sum(-1)[..., None, :]
+        log_det = torch.log(tril.diagonal(dim1=-2, dim2=-1)).sum(-1)[..., None, :]
         out = -0.5 * (z * z).sum(-1) - log_det - 1.5 * _LOG_2PI
         if self.orientation:
-            dots = (q[..., :, None, None, :] @ self.axes[..., None, :, :, :])[..., 0, :]  # (..., N, K, 2)
+            axes, kappa = self.axes.to(dt), self.kappa.to(dt)
+            dots = (q[..., :, None, None, :] @ axes[..., None, :, :, :])[..., 0, :]  # (..., N, K, 2)
             s = dots[..., 0] ** 2 + self.girdle[..., None, :] * dots[..., 1] ** 2
-            log_c = axial_log_normalizer(self.kappa, self.girdle)[..., None, :]
-            out = out + self.kappa[..., None, :] * s - log_c
+            log_c = axial_log_normalizer(kappa, self.girdle)[..., None, :]
+            out = out + kappa[..., None, :] * s - log_c
         return out
 
     def log_joint(self, p: Tensor, q: Tensor) -> Tensor:
@@ -246,15 +327,18 @@ class PoseMixture(nn.Module, Distribution):
         """``Distribution.log_prob``: log density of poses ``value = [p, q]``.
 
         Args:
-            value: (*sample_shape, *batch_shape, 7) (batch dims may broadcast).
+            value: (*sample_shape, *batch_shape, 7) (batch dims may broadcast); with ``validate_args``,
+                ValueError unless the quaternions have unit norm (``constraints.pose``).
         Returns:
-            (*sample_shape, *batch_shape) log densities [log m⁻³], differentiable.
+            (*sample_shape, *batch_shape) log densities [log m⁻³], differentiable, in the promoted dtype.
         """
         if rest:
             raise TypeError("PoseMixture.log_prob takes one tensor [p, q] of shape (..., 7); "
                             "pose_log_prob(p, q) takes positions and quaternions apart")
         if value.shape[-1:] != (7,):
             raise ValueError(f"value: expected shape (..., 7) = [p, q], got {tuple(value.shape)}")
+        if self._validate_args:
+            self._validate_sample(value)
         batch = self.batch_shape
         shape = torch.broadcast_shapes(value.shape, batch + (7,))
         sample = shape[: len(shape) - 1 - len(batch)]
@@ -292,14 +376,14 @@ class PoseMixture(nn.Module, Distribution):
                 idx = k.reshape(batch + (n,) + (1,) * len(extra)).expand(batch + (n,) + extra)
                 return torch.gather(x, len(batch), idx)
 
-            dd = {"dtype": self.mean.dtype, "device": self.mean.device}
+            dd = {"dtype": self.component_means.dtype, "device": self.component_means.device}
             if self.orientation:
                 q = sample_axial(pick(self.axes), pick(self.kappa), pick(self.girdle), generator)
             else:
                 g = torch.randn(batch + (n, 4), generator=generator, **dd)
                 q = g / g.norm(dim=-1, keepdim=True)
             z = torch.randn(batch + (n, 3), generator=generator, **dd)
-            centre = pick(self.mean) + (pick(self.scale_tril) @ z[..., None])[..., 0]
+            centre = pick(self.component_means) + (pick(self.scale_tril) @ z[..., None])[..., 0]
             p = centre - (quat_to_matrix(q) @ pick(self.offset)[..., None])[..., 0]
         return p, q
 
@@ -310,7 +394,7 @@ class PoseMixture(nn.Module, Distribution):
         girdle 5 (if orientation is modelled); plus K_active − 1 weights.
         """
         active = self.active()
-        per = torch.full(active.shape, float(_GAUSS), dtype=self.mean.dtype, device=self.mean.device)
+        per = torch.full(active.shape, float(_GAUSS), dtype=self.log_weights.dtype, device=self.log_weights.device)
         if self.offsets:
             per = per + _OFFSET
         if self.orientation:
@@ -360,7 +444,7 @@ class TrainablePoseMixture(nn.Module):
         self.orientation, self.offsets = mixture.orientation, mixture.offsets
         lw = mixture.log_weights
         self.logits = nn.Parameter(torch.where(active, lw, torch.zeros_like(lw)).detach().clone())
-        self.mean = nn.Parameter(mixture.mean.detach().clone())
+        self.mean = nn.Parameter(mixture.component_means.detach().clone())  # the component centre means
         self.raw_scale_tril = _unconstrained(constraints.lower_cholesky, mixture.scale_tril)
         self.offset = nn.Parameter(mixture.offset.detach().clone(), requires_grad=mixture.offsets)
         self.raw_axes = nn.Parameter(mixture.axes.detach().clone(), requires_grad=mixture.orientation)
@@ -374,9 +458,10 @@ class TrainablePoseMixture(nn.Module):
         log_weights = torch.log_softmax(torch.where(self.active, self.logits, low), dim=-1)
         log_weights = torch.where(self.active, log_weights, torch.full_like(low, -torch.inf))
         axes = torch.linalg.qr(self.raw_axes).Q
-        return PoseMixture(log_weights, self.mean, transform_to(constraints.lower_cholesky)(self.raw_scale_tril),
-                           self.offset, self.girdle, axes, transform_to(constraints.positive)(self.raw_kappa),
-                           orientation=self.orientation, offsets=self.offsets, validate=False)
+        tril = transform_to(constraints.lower_cholesky)(self.raw_scale_tril)
+        kappa = transform_to(constraints.positive)(self.raw_kappa)
+        return PoseMixture._unchecked(log_weights, self.mean, tril, self.offset, self.girdle, axes, kappa,
+                                      orientation=self.orientation, offsets=self.offsets)  # fmt: skip
 
     def forward(self, value: Tensor) -> Tensor:
         """``mixture().log_prob(value)``: (*sample_shape, *batch_shape, 7) -> (*sample_shape, *batch_shape)."""

@@ -22,7 +22,7 @@ from graspnet_affordance.mixtures.em import _cholesky_cl, _precision_cl, _solve3
 
 S2 = 1 / math.sqrt(2)
 EPS = torch.finfo(torch.float64).eps
-NAMES = ("log_weights", "mean", "scale_tril", "offset", "girdle", "axes", "kappa")
+NAMES = ("log_weights", "component_means", "scale_tril", "offset", "girdle", "axes", "kappa")
 
 
 def expanded_form_scale(m, p):
@@ -38,7 +38,7 @@ def expanded_form_scale(m, p):
     r = float((p - shift).norm(dim=-1).max())
     live = torch.isfinite(m.log_weights)
     precision = 1.0 / torch.linalg.svdvals(m.scale_tril[live])[..., -1] ** 2  # |P|_2 = 1 / sigma_min(L)^2
-    reach = r + (m.offset[live].norm(dim=-1) if m.offsets else 0.0) + (m.mean[live] - shift).norm(dim=-1)
+    reach = r + (m.offset[live].norm(dim=-1) if m.offsets else 0.0) + (m.component_means[live] - shift).norm(dim=-1)
     orient = 2 * m.kappa[live] if m.orientation else 0.0
     return float((precision * reach**2 + orient).max()), float((precision * reach).max())
 
@@ -107,14 +107,14 @@ def test_e_step_agrees_with_direct_log_prob():
     torch.testing.assert_close(resp, m.responsibilities(p, q), rtol=0, atol=2 * 16 * EPS * S)
     # with parameters that need gradients (the out-of-place path): same values, and the gradient of the
     # log-likelihood equals that of the direct log_prob
-    mean = m.mean.detach().clone().requires_grad_(True)
+    mean = m.component_means.detach().clone().requires_grad_(True)
     fields = [m.log_weights, mean, m.scale_tril, m.offset, m.girdle, m.axes, m.kappa]
-    resp_g, ll_g = e_step(PoseMixture(*fields, validate=False), pose_features(p, q))
+    resp_g, ll_g = e_step(PoseMixture(*fields, validate_args=False), pose_features(p, q))
     torch.testing.assert_close(resp_g.detach(), resp, rtol=0, atol=2 * 16 * EPS * S)
     (grad,) = torch.autograd.grad(ll_g.sum(), mean)
-    mean2 = m.mean.detach().clone().requires_grad_(True)
+    mean2 = m.component_means.detach().clone().requires_grad_(True)
     fields[1] = mean2
-    (ref,) = torch.autograd.grad(PoseMixture(*fields, validate=False).pose_log_prob(p, q).sum(), mean2)
+    (ref,) = torch.autograd.grad(PoseMixture(*fields, validate_args=False).pose_log_prob(p, q).sum(), mean2)
     assert float(ref.abs().max()) > 1.0
     # Per sample, the gradient is sum_k r_k grad x_k: the round-off of the expanded terms of grad x_k
     # (eps G each, a few) and of the responsibilities (16 eps S relative) times |grad x_k| <= G.
@@ -171,7 +171,7 @@ def test_no_offset_prior_on_identical_orientations_gives_a_finite_model():
     m, hist = run_em(p, q, init, 3, offset_prior_scale=float("inf"))
     assert torch.isfinite(hist).all()
     live = m.active()
-    assert torch.isfinite(m.mean[live]).all() and torch.isfinite(m.offset[live]).all()
+    assert torch.isfinite(m.component_means[live]).all() and torch.isfinite(m.offset[live]).all()
     assert float(m.offset[live].abs().max()) == 0.0
 
 
@@ -182,7 +182,7 @@ def test_m_step_leaves_padded_and_unsupported_components_untouched():
     m, _ = run_em(p, q, init, steps=2)
     assert (m.active().sum(-1) == torch.arange(1, 5)).all()  # padding stays padding
     padded = ~m.active()
-    for name in ("mean", "scale_tril", "offset", "axes", "kappa"):
+    for name in ("component_means", "scale_tril", "offset", "axes", "kappa"):
         assert torch.equal(getattr(m, name)[padded], getattr(init, name)[padded]), name
 
 
@@ -196,7 +196,7 @@ def test_each_batch_element_fits_as_if_alone_and_as_by_the_public_steps():
     lw = init.log_weights.clone()
     lw[1, 3, 1] = -math.inf  # an element of 4 components with a hole: 3 of nonzero weight
     lw[2, 4, 4] = -700.0  # a component with (almost) no weight: it loses its support and dies
-    init = PoseMixture(lw, init.mean, init.scale_tril, init.offset, init.girdle, init.axes, init.kappa)
+    init = PoseMixture(lw, init.component_means, init.scale_tril, init.offset, init.girdle, init.axes, init.kappa)
     steps = 6
     batched, hist = run_em(p, q, init, steps=steps)
     assert not bool(torch.isfinite(batched.log_weights[2, 4, 4]))  # dead, and stays dead
@@ -208,7 +208,7 @@ def test_each_batch_element_fits_as_if_alone_and_as_by_the_public_steps():
     # perturbation shifts the features for the whole run: both enter every step, and their effects are of
     # one order; 30 times the spread leaves a wide margin. Leaking neighbours or a wrong element's state
     # would move means by millimetres and log weights by percent.
-    compared = ("hist", "log_weights", "mean", "offset", "kappa")
+    compared = ("hist", "log_weights", "component_means", "offset", "kappa")
     spread = dict.fromkeys(compared, 0.0)
     gen = torch.Generator().manual_seed(12)
     for _ in range(3):
@@ -218,24 +218,24 @@ def test_each_batch_element_fits_as_if_alone_and_as_by_the_public_steps():
             a, b = (h, hist) if name == "hist" else (getattr(pert, name), getattr(batched, name))
             fin = torch.isfinite(b)
             spread[name] = max(spread[name], float((a - b)[fin].abs().max()))
-    assert 0 < spread["mean"] < 1e-6
+    assert 0 < spread["component_means"] < 1e-6
     tol = {name: 30 * v for name, v in spread.items()}
     for r, b in ((0, 0), (0, 4), (1, 3), (2, 4), (2, 1)):
         one = PoseMixture(*(getattr(init, n)[r, b][None] for n in NAMES))
         alone, h = run_em(p, q, one, steps=steps)
         torch.testing.assert_close(hist[:, r, b], h[:, 0], rtol=0, atol=tol["hist"])
-        for name in ("log_weights", "mean", "offset", "kappa"):
+        for name in ("log_weights", "component_means", "offset", "kappa"):
             torch.testing.assert_close(getattr(batched, name)[r, b], getattr(alone, name)[0], rtol=0, atol=tol[name])
     # the public steps, which rebuild the layout from the weights every step (centred as run_em does)
     shift = p.mean(0)
     F = pose_features(p - shift, q)
-    m = PoseMixture(init.log_weights, init.mean - shift, init.scale_tril, init.offset, init.girdle, init.axes,
-                    init.kappa, validate=False)
+    m = PoseMixture(init.log_weights, init.component_means - shift, init.scale_tril, init.offset, init.girdle,
+                    init.axes, init.kappa, validate_args=False)
     for t in range(steps):
         resp, ll = e_step(m, F)
         torch.testing.assert_close(ll, hist[t], rtol=0, atol=tol["hist"])
         m = m_step(m, F, resp, family_penalty=0.5 * math.log(p.shape[0]))
-    torch.testing.assert_close(m.mean + shift, batched.mean, rtol=0, atol=tol["mean"])
+    torch.testing.assert_close(m.component_means + shift, batched.component_means, rtol=0, atol=tol["component_means"])
     torch.testing.assert_close(m.log_weights, batched.log_weights, rtol=0, atol=tol["log_weights"])
 
 
@@ -262,7 +262,7 @@ def test_position_only_matches_sklearn_gaussian_mixture():
     N = len(X)
     size = float(np.abs(X).max())
     assert float(m.pose_log_prob(p, q).mean()) == pytest.approx(sk.score(X), abs=16 * N * EPS * abs(sk.score(X)), rel=0)
-    np.testing.assert_allclose(m.mean.numpy(), sk.means_, rtol=0, atol=16 * N * EPS * size)
+    np.testing.assert_allclose(m.component_means.numpy(), sk.means_, rtol=0, atol=16 * N * EPS * size)
     np.testing.assert_allclose((m.scale_tril @ m.scale_tril.mT).numpy(), sk.covariances_, rtol=0,
                                atol=16 * N * EPS * size**2)
 
@@ -280,7 +280,7 @@ def test_planted_mixture_recovered_with_families_and_offsets():
     m = fit.model
     assert fit.n_components == 3
     # the girdle component sits at the top (z = 0.1), the two half-turn-related Watsons at the side
-    top = m.mean[:, 2].argmax()
+    top = m.component_means[:, 2].argmax()
     assert bool(m.girdle[top]) and int(m.girdle.sum()) == 1
     # Centre and offset of the girdle type against the planted ones, at 5 standard errors of their joint
     # least-squares estimate from its training samples: p_n = c - R_n o + noise (sigma = 1 cm), whose
@@ -293,14 +293,14 @@ def test_planted_mixture_recovered_with_families_and_offsets():
     r = m.responsibilities(p[tr], q[tr])[:, top]
     X = torch.cat((torch.eye(3, dtype=torch.float64).expand(len(tr), 3, 3), -quat_to_matrix(q[tr])), -1)  # (n, 3, 6)
     cov = torch.linalg.inv((r[:, None, None] * X.mT @ X).sum(0) / 0.01**2)
-    err = torch.cat((m.mean[top] - torch.tensor([0, 0, 0.1], dtype=torch.float64),
+    err = torch.cat((m.component_means[top] - torch.tensor([0, 0, 0.1], dtype=torch.float64),
                      m.offset[top] - torch.tensor(OFF, dtype=torch.float64)))
     var, axes = torch.linalg.eigh(cov)
     assert ((axes.T @ err).abs() <= 5 * var.sqrt()).all(), (axes.T @ err) / var.sqrt()
     assert fit.test_log_likelihood is not None and math.isfinite(fit.test_log_likelihood)
     # the cached ICL table: re-selecting with the same ζ is arithmetic and gives the same model
     again, k = fit.reselect(1.0)
-    assert k == 3 and torch.equal(again.mean, m.mean)
+    assert k == 3 and torch.equal(again.component_means, m.component_means)
     assert fit.icl.shape == (5,) and int(fit.icl.argmin()) + 1 == 3
 
 
@@ -309,7 +309,7 @@ def test_same_seed_same_fit():
     p, q = planted(30, THREE_TYPES[:2], g)
     a = _fit(p, q, 5, zeta=5.0, max_components=3, restarts=4)
     b = _fit(p, q, 5, zeta=5.0, max_components=3, restarts=4)
-    assert torch.equal(a.icl, b.icl) and torch.equal(a.model.mean, b.model.mean)
+    assert torch.equal(a.icl, b.icl) and torch.equal(a.model.component_means, b.model.component_means)
 
 
 @pytest.mark.parametrize("case", ["identical", "few", "great_circle", "one_type"])
@@ -327,7 +327,7 @@ def test_degenerate_inputs_give_valid_models(case):
     else:
         p, q = planted(60, THREE_TYPES[1:2], g)
     fit = _fit(p, q, 7, zeta=5.0, max_components=4, restarts=4)
-    for x in (fit.model.mean, fit.model.scale_tril, fit.model.kappa, fit.model.offset, fit.icl):
+    for x in (fit.model.component_means, fit.model.scale_tril, fit.model.kappa, fit.model.offset, fit.icl):
         assert torch.isfinite(x).all()
     assert math.isfinite(fit.train_log_likelihood) and math.isfinite(fit.val_log_likelihood)
     assert fit.n_components >= 1
@@ -339,7 +339,7 @@ def test_float32_input_gives_float32_model():
     g = torch.Generator().manual_seed(8)
     p, q = planted(40, THREE_TYPES[:2], g)
     fit = _fit(p.float(), q.float(), 9, zeta=5.0, max_components=3, restarts=4)
-    assert fit.model.mean.dtype == torch.float32 and math.isfinite(fit.val_log_likelihood)
+    assert fit.model.component_means.dtype == torch.float32 and math.isfinite(fit.val_log_likelihood)
 
 
 def test_bad_input_raises():

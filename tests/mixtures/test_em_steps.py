@@ -247,7 +247,7 @@ def test_neutral_mixtures_and_the_hard_label_fit():
     cov = np.cov(P.T, bias=True) + 1e-6 * np.eye(3)
     L = m.scale_tril[0, 0, 0].numpy()
     np.testing.assert_allclose(L @ L.T, cov, rtol=0, atol=64 * EPS * np.abs(cov).max())
-    np.testing.assert_allclose(m.mean[1, 2, 1].numpy(), P.mean(0), rtol=0, atol=64 * EPS)
+    np.testing.assert_allclose(m.component_means[1, 2, 1].numpy(), P.mean(0), rtol=0, atol=64 * EPS)
     w, V = np.linalg.eigh(q.numpy().T @ q.numpy() / N)
     top = m.axes[0, 0, 0].numpy()  # (4, 2)
     # the span of the scatter's top two eigenvectors (the eigenvalues are distinct for random data)
@@ -263,7 +263,7 @@ def test_neutral_mixtures_and_the_hard_label_fit():
             if len(x) < 2:
                 continue
             assert math.exp(float(fit.log_weights[r, b, k])) == pytest.approx(len(x) / N, abs=64 * EPS)
-            np.testing.assert_allclose(fit.mean[r, b, k].numpy(), x.mean(0), rtol=0, atol=1e3 * EPS)
+            np.testing.assert_allclose(fit.component_means[r, b, k].numpy(), x.mean(0), rtol=0, atol=1e3 * EPS)
             Lk = fit.scale_tril[r, b, k].numpy()
             want = np.cov(x.T, bias=True) + 1e-6 * np.eye(3)
             # expanded moments E[p pᵀ] − μ μᵀ about the data mean: round-off of a few eps of |p|²max

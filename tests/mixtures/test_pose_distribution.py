@@ -56,7 +56,8 @@ def test_shapes_follow_the_distribution_conventions():
 def test_log_prob_is_mixture_same_family_without_orientation_or_offsets():
     """Uniform orientation (density 1) and no offsets: the mixture is a Gaussian mixture on p."""
     m = _mixture(batch=(3,), K=4, offsets=False, orientation=False)
-    ref = MixtureSameFamily(Categorical(logits=m.log_weights), MultivariateNormal(m.mean, scale_tril=m.scale_tril))
+    gauss = MultivariateNormal(m.component_means, scale_tril=m.scale_tril)
+    ref = MixtureSameFamily(Categorical(logits=m.log_weights), gauss)
     x = _poses((9, 3))
     want = ref.log_prob(x[..., :3])
     torch.testing.assert_close(m.log_prob(x), want, rtol=0, atol=64 * EPS * (1 + want.abs().max()))
@@ -70,7 +71,7 @@ def test_log_prob_is_the_sum_over_components_of_torch_and_project_distributions(
     terms = []
     for k in range(4):
         centre = p + (quat_to_matrix(q) @ m.offset[k])
-        lg = MultivariateNormal(m.mean[k], scale_tril=m.scale_tril[k]).log_prob(centre)
+        lg = MultivariateNormal(m.component_means[k], scale_tril=m.scale_tril[k]).log_prob(centre)
         orient = Girdle(m.axes[k], m.kappa[k]) if bool(m.girdle[k]) else DimrothWatson(m.axes[k, :, 0], m.kappa[k])
         terms.append(m.log_weights[k] + lg + orient.log_prob(q))
     want = torch.logsumexp(torch.stack(terms, -1), -1)
@@ -158,7 +159,7 @@ def test_trainable_mixture_starts_at_the_mixture_and_fine_tunes_by_gradient():
     assert nll_start > nll_truth + 0.5  # the perturbation matters
     assert nll_end < nll_truth + 0.05 * (nll_start - nll_truth)
     tuned = trainable.mixture().detach()
-    assert isinstance(tuned, PoseMixture) and not tuned.mean.requires_grad
+    assert isinstance(tuned, PoseMixture) and not tuned.component_means.requires_grad
     assert bool((tuned.scale_tril.diagonal(dim1=-2, dim2=-1) > 0).all()) and bool((tuned.kappa > 0).all())
     torch.testing.assert_close(tuned.axes.mT @ tuned.axes, torch.eye(2, dtype=torch.float64).expand(2, 2, 2))
 
@@ -167,7 +168,7 @@ def test_inactive_components_stay_inactive_and_the_buffers_still_persist():
     m = _mixture(batch=(2,), K=3)
     lw = m.log_weights.clone()
     lw[:, -1] = -torch.inf
-    m = PoseMixture(torch.log_softmax(lw, -1), m.mean, m.scale_tril, m.offset, m.girdle, m.axes, m.kappa)
+    m = PoseMixture(torch.log_softmax(lw, -1), m.component_means, m.scale_tril, m.offset, m.girdle, m.axes, m.kappa)
     trainable = TrainablePoseMixture(m)
     out = trainable.mixture()
     assert bool(torch.isinf(out.log_weights[:, -1]).all())

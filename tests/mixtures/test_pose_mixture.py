@@ -46,7 +46,7 @@ def _reference_log_prob(m, p, q):
                     continue
                 c = p[b, n].numpy() + R @ m.offset[b, k].numpy()
                 L = m.scale_tril[b, k].numpy()
-                lg = st.multivariate_normal(m.mean[b, k].numpy(), L @ L.T).logpdf(c)
+                lg = st.multivariate_normal(m.component_means[b, k].numpy(), L @ L.T).logpdf(c)
                 a = m.axes[b, k].numpy()
                 kap = float(m.kappa[b, k])
                 x = q[b, n].numpy()
@@ -121,13 +121,13 @@ def test_sample_statistics_match_components():
     one = m.select(...)
     for k in range(2):
         single = PoseMixture(torch.zeros(1, dtype=torch.float64), *(getattr(one, n)[k : k + 1] for n in
-                             ("mean", "scale_tril", "offset", "girdle", "axes", "kappa")))  # fmt: skip
+                             ("component_means", "scale_tril", "offset", "girdle", "axes", "kappa")))  # fmt: skip
         pk, qk = single.sample_poses(n, generator=torch.Generator().manual_seed(7 + k))
         c = pk + (quat_to_matrix(qk) @ single.offset[0])
         cov = single.scale_tril[0] @ single.scale_tril[0].T
         # 5 standard errors: sqrt(S_ii / n) for the mean, sqrt((S_ii S_jj + S_ij^2) / n) for the covariance
         d = cov.diagonal()
-        assert ((c.mean(0) - single.mean[0]).abs() <= 5 * (d / n).sqrt()).all()
+        assert ((c.mean(0) - single.component_means[0]).abs() <= 5 * (d / n).sqrt()).all()
         se_cov = ((d[:, None] * d[None] + cov**2) / n).sqrt()
         assert ((torch.cov(c.T) - cov).abs() <= 5 * se_cov).all()
 
