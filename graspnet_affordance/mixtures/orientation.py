@@ -117,7 +117,8 @@ def _watson_moments(kappa: Tensor) -> tuple[Tensor, Tensor]:
 
 
 class _WatsonLogNormalizer(torch.autograd.Function):
-    """``log ₁F₁(½; 2; κ)`` on float64 κ with the derivative ``E_κ[t]`` (see ``watson_log_normalizer``)."""
+    """``log ₁F₁(½; 2; κ)`` on float64 κ with the derivative ``E_κ[t]`` (see ``watson_log_normalizer``),
+    in reverse and forward mode (``torch.func.hessian`` is forward over reverse)."""
 
     generate_vmap_rule = True
 
@@ -131,11 +132,17 @@ class _WatsonLogNormalizer(torch.autograd.Function):
     @staticmethod
     def setup_context(ctx, inputs, output) -> None:
         ctx.save_for_backward(inputs[0])
+        ctx.save_for_forward(inputs[0])
 
     @staticmethod
     def backward(ctx, grad: Tensor) -> Tensor:
         (kappa,) = ctx.saved_tensors
         return grad * _WatsonMeanT.apply(kappa)
+
+    @staticmethod
+    def jvp(ctx, tangent: Tensor) -> Tensor:
+        (kappa,) = ctx.saved_tensors
+        return tangent * _WatsonMeanT.apply(kappa)
 
 
 class _WatsonMeanT(torch.autograd.Function):
@@ -150,12 +157,18 @@ class _WatsonMeanT(torch.autograd.Function):
     @staticmethod
     def setup_context(ctx, inputs, output) -> None:
         ctx.save_for_backward(inputs[0])
+        ctx.save_for_forward(inputs[0])
 
     @staticmethod
     @once_differentiable
     def backward(ctx, grad: Tensor) -> Tensor:
         (kappa,) = ctx.saved_tensors
         return grad * _watson_moments(kappa)[1]
+
+    @staticmethod
+    def jvp(ctx, tangent: Tensor) -> Tensor:
+        (kappa,) = ctx.saved_tensors
+        return tangent * _watson_moments(kappa)[1]
 
 
 def girdle_log_normalizer(kappa: Tensor) -> Tensor:

@@ -110,6 +110,7 @@ def test_watson_normaliser_derivative_matches_a_finite_difference_of_scipy(kappa
         assert float(got) == 0.25  # E[t] under the uniform law, t ~ Beta(½, 3/2): exactly ¼
 
 
+@pytest.mark.filterwarnings("ignore:`torch.jit.script` is deprecated")  # torch's forward-AD set-up, on first use
 @pytest.mark.parametrize("kappa", GRADIENT_KAPPAS)
 def test_normalisers_pass_gradcheck_float64(kappa):
     """torch.autograd.gradcheck (central differences, step 1e-6): the difference's round-off is about
@@ -117,7 +118,7 @@ def test_normalisers_pass_gradcheck_float64(kappa):
     k = torch.tensor([kappa], dtype=torch.float64, requires_grad=True)
     step = 1e-6
     atol = 64 * EPS * (1 + abs(_log_hyp1f1(kappa))) / step
-    assert torch.autograd.gradcheck(watson_log_normalizer, (k,), eps=step, atol=atol, rtol=0)
+    assert torch.autograd.gradcheck(watson_log_normalizer, (k,), eps=step, atol=atol, rtol=0, check_forward_ad=True)
     if kappa >= 0:  # the families' combined normaliser, both flags (girdle: log((e^κ − 1)/κ) ≤ κ)
         for girdle in (False, True):
             flag = torch.tensor([girdle])
@@ -126,6 +127,8 @@ def test_normalisers_pass_gradcheck_float64(kappa):
                                             rtol=0)  # fmt: skip
     # second derivatives (Var(t)): the same differences of the first, whose size is below 1
     assert torch.autograd.gradgradcheck(watson_log_normalizer, (k,), eps=step, atol=64 * EPS / step, rtol=0)
+    if kappa == 0.0:  # Var(t) for t ~ Beta(½, 3/2) is ab / ((a + b)² (a + b + 1)) = 1/16, also forward over reverse
+        assert float(torch.func.hessian(watson_log_normalizer)(k[0].detach())) == pytest.approx(1 / 16, abs=4 * EPS)
 
 
 KAPPAS_MP = [0.0, 1e-8, 1e-3, 0.5, 0.999, 1.0, 3.0, 10.0, 30.0, 59.9, 60.0, 100.0, 1e3, 1e4, -1e-3, -1.0, -10.0, -1e3]
