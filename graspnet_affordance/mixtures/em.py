@@ -191,9 +191,9 @@ def _gather(m: PoseMixture, idx: Tensor) -> _Flat:
         x = x.reshape((-1,) + x.shape[x.dim() - event :])[idx]
         return x.permute(tuple(range(1, event + 1)) + (0,)).contiguous() if event else x
 
-    offset = pick(m.offset, 1) if m.offsets else m.mean.new_zeros(3, idx.numel())
+    offset = pick(m.offset, 1) if m.offsets else m.component_means.new_zeros(3, idx.numel())
     axes = pick(m.axes, 2).transpose(0, 1).contiguous()  # (4, 2, A) -> (2, 4, A)
-    return _Flat(pick(m.log_weights, 0), pick(m.mean, 1), pick(m.scale_tril, 2), offset, pick(m.girdle, 0),
+    return _Flat(pick(m.log_weights, 0), pick(m.component_means, 1), pick(m.scale_tril, 2), offset, pick(m.girdle, 0),
                  axes, pick(m.kappa, 0))  # fmt: skip
 
 
@@ -206,13 +206,13 @@ def _scatter(m: PoseMixture, flat: _Flat, layout: _Layout) -> PoseMixture:
               "girdle": flat.girdle, "axes": flat.axes.permute(2, 1, 0), "kappa": flat.kappa}  # fmt: skip
     new = {}
     for name, value in values.items():
-        full = getattr(m, name)
+        full = m._buffers[name]  # "mean": the component means (PoseMixture.mean is the mixture's mean pose)
         full = full.reshape((layout.S * K,) + full.shape[len(batch) + 1 :]).clone()
         if name != "offset" or m.offsets:
             full[idx] = value.to(full.dtype)
         new[name] = full.reshape(batch + (K,) + full.shape[1:])
-    return PoseMixture(log_w.reshape(batch + (K,)), *(new[n] for n in values), orientation=m.orientation,
-                       offsets=m.offsets, validate=False)  # fmt: skip
+    return PoseMixture._unchecked(log_w.reshape(batch + (K,)), *(new[n] for n in values), orientation=m.orientation,
+                                  offsets=m.offsets)  # fmt: skip
 
 
 def _flat_coefficients(c: _Flat, orientation: bool) -> Tensor:
@@ -440,6 +440,113 @@ def _m_step_flat(c: _Flat, features: Tensor, r: Tensor, orientation: bool, offse
     return _Flat(log_w, *(torch.where(upd, v, old) for v, old in zip(new, c[1:])))
 
 
+class _Moments(NamedTuple):
+    """Responsibility-weighted means of the position features of A components, component-last.
+
+    ``p`` (3, A) E[p], ``R`` (3, 3, A) E[R], ``pp`` (3, 3, A) E[p pᵀ], ``Rp`` (9, 3, A) with
+    ``[(a, c), b] = E[R_ab p_c]``, ``RR`` (9, 9, A) with ``[(a, c), (b, d)] = E[R_ab R_cd]``.
+    """
+
+    p: Tensor
+    R: Tensor
+    pp: Tensor
+    Rp: Tensor
+    RR: Tensor
+
+
+def _moments(T: Tensor) -> _Moments:
+    """The position blocks of T (146, A) (weighted means in ``_EXPAND_M`` order) as a ``_Moments``."""
+    A = T.shape[1]
+    return _Moments(T[_S["p"]], T[_S["R"]].reshape(3, 3, A), T[_S["pp"]].reshape(3, 3, A),
+                    T[_S["Rp"]].reshape(9, 3, A), T[_S["RR"]].reshape(9, 9, A))  # fmt: skip
+
+
+def _offset_step(S: _Moments, weight: Tensor, L: Tensor, offset_prior_scale: float) -> Tensor:
+    """The offsets o (3, A) minimising ``Σ r |p + R o − μ|²_P + |o|²/τ²`` with μ = p̄ + R̄ o, P = (L Lᵀ)⁻¹.
+
+    Substituting μ leaves normal equations ``H o = −g`` in o per component (per unit weight: the
+    moments are means, so the prior's λ = 1/τ² is divided by the weight), with a relative ridge of
+    1e-12 of the trace; a singular system gives o = 0 (``_solve3_cl``).
+
+    Args:
+        S: the components' moments; weight: (A,) effective sample counts;
+        L: (3, 3, A) the previous Cholesky factors (P is held fixed: conditional maximisation).
+        offset_prior_scale: τ [m]; ``inf`` for no prior.
+    """
+    A = weight.shape[0]
+    eye3 = torch.eye(3, dtype=L.dtype, device=L.device)[:, :, None]
+    P = _precision_cl(L)
+    Pf = P.reshape(9, 1, A)
+    PSR = _mm_cl(P, S.R)
+    H = (Pf * S.RR).sum(0).reshape(3, 3, A) - _mm_cl(S.R.transpose(0, 1), PSR)  # H_bd = Σ_ac P_ac SRR_abcd − ...
+    g = (Pf * S.Rp).sum(0) - (PSR * S.p[:, None]).sum(0)  # g_b = Σ_ac P_ac SRp_abc − ...
+    lam = 0.0 if math.isinf(offset_prior_scale) else 1.0 / offset_prior_scale**2
+    H = 0.5 * (H + H.transpose(0, 1))
+    H = H + (lam / weight + 1e-12 * (H[0, 0] + H[1, 1] + H[2, 2])) * eye3
+    return -_solve3_cl(H, g)
+
+
+def _centre_mean(S: _Moments, o: Tensor) -> Tensor:
+    """(3, A) ``μ = E[p + R o] = p̄ + R̄ o``, the weighted mean of the grasp centres for offsets o (3, A)."""
+    return S.p + (S.R * o[None]).sum(1)
+
+
+def _covariance_step(S: _Moments, o: Tensor, mu: Tensor, covariance_floor: float) -> Tensor:
+    """(3, 3, A) Cholesky factors of the centres' weighted covariance ``E[c cᵀ] − μ μᵀ + floor I``, c = p + R o.
+
+    ``E[c cᵀ]`` is expanded in the moments (E[p pᵀ] + E[p (R o)ᵀ] and its transpose + E[R o oᵀ Rᵀ]);
+    a factor that is not numerically positive definite falls back as in ``_cholesky_cl``.
+    """
+    A = o.shape[1]
+    eye3 = torch.eye(3, dtype=o.dtype, device=o.device)[:, :, None]
+    X = (S.Rp * o[None]).sum(1).reshape(3, 3, A)  # [a, c] = Σ_b E[R_ab p_c] o_b
+    oo = (o[:, None] * o[None]).reshape(1, 9, A)
+    Scc = S.pp + X + X.transpose(0, 1) + (S.RR * oo).sum(1).reshape(3, 3, A)
+    cov = Scc - mu[:, None] * mu[None]
+    cov = 0.5 * (cov + cov.transpose(0, 1)) + covariance_floor * eye3
+    return _cholesky_cl(cov, covariance_floor)
+
+
+def _axes_step(Tq: Tensor, start: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """The top two eigen-axes of the weighted quaternion scatter and their Rayleigh quotients.
+
+    Args:
+        Tq: (4, 4, A) ``E[q qᵀ]`` per component (symmetrised here).
+        start: (2, 4, A) the previous axes (rows), the warm start of ``_top_axes_cl``.
+    Returns:
+        axes (2, 4, A) orthonormal rows u1, u2; r1 (A,) ``u1ᵀ Tq u1`` (Watson's mean resultant);
+        r2 (A,) ``r1 + u2ᵀ Tq u2`` (the girdle's).
+    """
+    Tq = 0.5 * (Tq + Tq.transpose(0, 1))
+    axes = _top_axes_cl(Tq, start)  # (2, 4, A)
+    SU = _mm_cl(axes, Tq)  # rows u1ᵀ Tq, u2ᵀ Tq
+    r1 = (axes[0] * SU[0]).sum(0)  # Rayleigh quotients
+    r2 = r1 + (axes[1] * SU[1]).sum(0)
+    return axes, r1, r2
+
+
+def _family_step(r1: Tensor, r2: Tensor, weight: Tensor, family_penalty: float, families: str) -> tuple[Tensor, Tensor]:
+    """The family and concentration of each component from its mean resultants r1, r2 (A,).
+
+    With ``families="both"``: the ML κ of both families; a girdle where its log-likelihood over
+    the component's ``weight`` (A,) samples exceeds Watson's by more than ``family_penalty`` nats.
+    Otherwise the forced family's ML κ.
+
+    Returns:
+        girdle (A,) bool, kappa (A,) in [0, KAPPA_MAX].
+    """
+    if families == "both":
+        zero = torch.zeros_like(r1, dtype=torch.bool)
+        k_w = solve_concentration(r1, zero).clamp(0.0, KAPPA_MAX)
+        k_g = solve_concentration(r2, ~zero).clamp(0.0, KAPPA_MAX)
+        ll_w = k_w * r1 - watson_log_normalizer(k_w)  # per sample
+        ll_g = k_g * r2 - girdle_log_normalizer(k_g)
+        girdle = weight * (ll_g - ll_w) > family_penalty
+        return girdle, torch.where(girdle, k_g, k_w)
+    girdle = torch.full_like(r1, families == "girdle", dtype=torch.bool)
+    return girdle, solve_concentration(r2 if families == "girdle" else r1, girdle).clamp(0.0, KAPPA_MAX)
+
+
 def _update_components(
     T: Tensor,
     weight: Tensor,
@@ -453,6 +560,10 @@ def _update_components(
 ) -> tuple[Tensor, ...]:
     """The conditional maximisation of ``m_step`` for the A laid-out components, component-last.
 
+    In order: offset given the previous covariance (``_offset_step``), the centre mean given the
+    offset (``_centre_mean``), the covariance (``_covariance_step``), then the axes (``_axes_step``)
+    and the family and κ (``_family_step``).
+
     Args:
         T: (146, A) responsibility-weighted means of the full features in ``_EXPAND_M`` order
             (R⊗p as ``[(a, c), b]`` and R⊗R as ``[(a, c), (b, d)]``, so that the offset's
@@ -465,52 +576,14 @@ def _update_components(
         The new ``mean`` (3, A), ``L`` (3, 3, A), ``offset`` (3, A), ``girdle`` (A,), ``axes``
         (2, 4, A) and ``kappa`` (A,) (the fields of ``_Flat`` after the log weight).
     """
-    A = T.shape[1]
-    Sp, SR = T[_S["p"]], T[_S["R"]].reshape(3, 3, A)
-    Spp = T[_S["pp"]].reshape(3, 3, A)
-    SRp = T[_S["Rp"]].reshape(9, 3, A)  # [(a, c), b] = E[R_ab p_c]
-    SRR = T[_S["RR"]].reshape(9, 9, A)  # [(a, c), (b, d)] = E[R_ab R_cd]
-    eye3 = torch.eye(3, dtype=T.dtype, device=T.device)[:, :, None]
-    if offsets:
-        # argmin Σ r |p + R o − μ|²_P + |o|²/τ²: μ = p̄ + R̄ o, then normal equations in o
-        # (per unit weight: T holds means, so the prior's λ is divided by the weight).
-        P = _precision_cl(old.L)
-        Pf = P.reshape(9, 1, A)
-        PSR = _mm_cl(P, SR)
-        H = (Pf * SRR).sum(0).reshape(3, 3, A) - _mm_cl(SR.transpose(0, 1), PSR)  # H_bd = Σ_ac P_ac SRR_abcd − ...
-        g = (Pf * SRp).sum(0) - (PSR * Sp[:, None]).sum(0)  # g_b = Σ_ac P_ac SRp_abc − ...
-        lam = 0.0 if math.isinf(offset_prior_scale) else 1.0 / offset_prior_scale**2
-        H = 0.5 * (H + H.transpose(0, 1))
-        H = H + (lam / weight + 1e-12 * (H[0, 0] + H[1, 1] + H[2, 2])) * eye3
-        o = -_solve3_cl(H, g)
-    else:
-        o = torch.zeros_like(old.offset)
-    mu = Sp + (SR * o[None]).sum(1)
-    X = (SRp * o[None]).sum(1).reshape(3, 3, A)  # [a, c] = Σ_b E[R_ab p_c] o_b
-    oo = (o[:, None] * o[None]).reshape(1, 9, A)
-    Scc = Spp + X + X.transpose(0, 1) + (SRR * oo).sum(1).reshape(3, 3, A)
-    cov = Scc - mu[:, None] * mu[None]
-    cov = 0.5 * (cov + cov.transpose(0, 1)) + covariance_floor * eye3
-    L = _cholesky_cl(cov, covariance_floor)
+    S = _moments(T)
+    o = _offset_step(S, weight, old.L, offset_prior_scale) if offsets else torch.zeros_like(old.offset)
+    mu = _centre_mean(S, o)
+    L = _covariance_step(S, o, mu, covariance_floor)
     if not orientation:
         return mu, L, o, old.girdle, old.axes, old.kappa
-    Tq = T[_S["qq"]].reshape(4, 4, A)
-    Tq = 0.5 * (Tq + Tq.transpose(0, 1))
-    axes = _top_axes_cl(Tq, old.axes)  # (2, 4, A)
-    SU = _mm_cl(axes, Tq)  # rows u1ᵀ Tq, u2ᵀ Tq
-    r1 = (axes[0] * SU[0]).sum(0)  # Rayleigh quotients
-    r2 = r1 + (axes[1] * SU[1]).sum(0)
-    if families == "both":
-        zero = torch.zeros_like(old.girdle)
-        k_w = solve_concentration(r1, zero).clamp(0.0, KAPPA_MAX)
-        k_g = solve_concentration(r2, ~zero).clamp(0.0, KAPPA_MAX)
-        ll_w = k_w * r1 - watson_log_normalizer(k_w)  # per sample
-        ll_g = k_g * r2 - girdle_log_normalizer(k_g)
-        girdle = weight * (ll_g - ll_w) > family_penalty
-        kappa = torch.where(girdle, k_g, k_w)
-    else:
-        girdle = torch.full_like(old.girdle, families == "girdle")
-        kappa = solve_concentration(r2 if families == "girdle" else r1, girdle).clamp(0.0, KAPPA_MAX)
+    axes, r1, r2 = _axes_step(T[_S["qq"]].reshape(4, 4, T.shape[1]), old.axes)
+    girdle, kappa = _family_step(r1, r2, weight, family_penalty, families)
     return mu, L, o, girdle, axes, kappa
 
 
@@ -583,8 +656,102 @@ def run_em(
 
 
 def _shifted(m: PoseMixture, shift: Tensor) -> PoseMixture:
-    return PoseMixture(m.log_weights, m.mean + shift, m.scale_tril, m.offset, m.girdle, m.axes, m.kappa,
-                       orientation=m.orientation, offsets=m.offsets, validate=False)  # fmt: skip
+    return PoseMixture._unchecked(m.log_weights, m.component_means + shift, m.scale_tril, m.offset, m.girdle, m.axes,
+                                  m.kappa, orientation=m.orientation, offsets=m.offsets)  # fmt: skip
+
+
+def _pose_distance(p: Tensor, q: Tensor) -> Tensor:
+    """(N, N) the seeding distance ``|Δp|²/tr Σ_p + 1 − (qᵢ·qⱼ)²`` (≥ 0; q and −q alike).
+
+    Args:
+        p: (N, 3) positions; q: (N, 4) unit quaternions.
+    """
+    scale = p.var(0, unbiased=False).sum().clamp_min(1e-12)
+    dist = ((p[:, None] - p[None]) ** 2).sum(-1) / scale + 1.0 - (q @ q.T) ** 2  # (N, N)
+    return dist.clamp_min(0.0)
+
+
+def _kmeanspp_seeds(dist: Tensor, n: int, B: int, generator: torch.Generator | None) -> Tensor:
+    """(n, B) sample indices: ``n`` independent k-means++ draws of ``B`` seeds each, under ``dist`` (N, N).
+
+    The first seed is uniform, each next one drawn ∝ its distance to the nearest seed so far (by the
+    inverse CDF: ``torch.multinomial`` is about 25x slower here). k-means++ is sequential in the seeds;
+    the ``n`` draws advance together.
+    """
+    N = dist.shape[0]
+    seeds = torch.empty(n, B, dtype=torch.long, device=dist.device)
+    seeds[:, 0] = torch.randint(N, (n,), generator=generator, device=dist.device)
+    nearest = dist[seeds[:, 0]]
+    for j in range(1, B):
+        cdf = (nearest + 1e-12).cumsum(-1)
+        u = torch.rand(n, 1, generator=generator, dtype=dist.dtype, device=dist.device) * cdf[:, -1:]
+        seeds[:, j] = torch.searchsorted(cdf, u)[:, 0].clamp_max(N - 1)
+        nearest = torch.minimum(nearest, dist[seeds[:, j]])
+    return seeds
+
+
+def _nearest_seed(dist: Tensor, seeds: Tensor, size: Tensor) -> Tensor:
+    """(n, N) labels: the nearest of the first ``size`` (n,) of each row's ``seeds`` (n, B) under ``dist`` (N, N)."""
+    B = seeds.shape[1]
+    d = dist[seeds]  # (n, B, N)
+    d = d.masked_fill(torch.arange(B, device=dist.device)[None, :, None] >= size[:, None, None], math.inf)
+    return d.min(1).indices  # (argmin over a middle dimension is 10x slower)
+
+
+def _start_labels(p: Tensor, q: Tensor, restarts: int, B: int, seeded_fraction: float,
+                  generator: torch.Generator | None) -> Tensor:  # fmt: skip
+    """(restarts·B, N) hard labels, element ``r·B + b`` in [0, b]: uniformly random for all, then the first
+    ``round(seeded_fraction · restarts)`` restarts' replaced by their nearest k-means++ seed."""
+    N = p.shape[0]
+    S = restarts * B
+    size = torch.arange(1, B + 1, device=p.device).repeat(restarts)  # (S,) components of each element
+    labels = (torch.rand(S, N, generator=generator, dtype=p.dtype, device=p.device) * size[:, None]).long()
+    labels = labels.clamp_max(B - 1)
+    n_seeded = int(round(seeded_fraction * restarts)) * B
+    if n_seeded > 0:
+        dist = _pose_distance(p, q)
+        labels[:n_seeded] = _nearest_seed(dist, _kmeanspp_seeds(dist, n_seeded, B, generator), size[:n_seeded])
+    return labels
+
+
+def _neutral_mixtures(p: Tensor, q: Tensor, restarts: int, B: int, orientation: bool, offsets: bool) -> PoseMixture:
+    """Batch (restarts, B) of mixtures whose element (r, b) has b + 1 equal components (the rest weight 0):
+    the data's mean and covariance (plus 1e-6 I), zero offset, Watson on the scatter's top axes, κ = 0.
+    Only the M-step's inputs matter (the previous covariance and axes: precision and warm start).
+
+    Args:
+        p: (N, 3) positions; q: (N, 4) unit quaternions.
+    """
+    dd = {"dtype": p.dtype, "device": p.device}
+    cov = torch.cov(p.T, correction=0).reshape(3, 3) + 1e-6 * torch.eye(3, **dd)
+    scatter = (q.T @ q) / p.shape[0]
+    axes0 = torch.linalg.eigh(scatter)[1][:, [3, 2]]
+    shape = (restarts, B, B)
+    size = torch.arange(1, B + 1, device=p.device).repeat(restarts)
+    live = torch.arange(B, device=p.device) < size[:, None]  # (S, B): element (r, b) has b + 1 components
+    return PoseMixture._unchecked(
+        torch.zeros(restarts * B, B, **dd).masked_fill(~live, -math.inf).reshape(shape),
+        p.mean(0).expand(shape + (3,)),
+        torch.linalg.cholesky(cov).expand(shape + (3, 3)),
+        torch.zeros(shape + (3,), **dd),
+        torch.zeros(shape, dtype=torch.bool, device=p.device),
+        axes0.expand(shape + (4, 2)),
+        torch.zeros(shape, **dd),
+        orientation=orientation,
+        offsets=offsets,
+    )
+
+
+def _fit_hard_labels(neutral: PoseMixture, p: Tensor, q: Tensor, labels: Tensor, m_step_options: dict) -> PoseMixture:
+    """One M-step of ``neutral`` (batch (restarts, B)) on the one-hot responsibilities of ``labels`` (S, N),
+    on positions centred on their mean as in ``run_em``."""
+    B = neutral.num_components
+    shift = p.mean(0)
+    F = pose_features(p - shift, q)
+    layout = _layout(neutral.log_weights)
+    hard = (labels[layout.perm // B] == (layout.perm % B)[:, None]).to(p.dtype)  # (A, N) one-hot, laid out
+    opts = _m_step_defaults(m_step_options, p.shape[0])
+    return _shifted(_m_step_laid(_shifted(neutral, -shift), F, hard, layout, **opts), shift)
 
 
 def initial_mixtures(
@@ -607,7 +774,8 @@ def initial_mixtures(
     a pose distance ``|Δp|²/tr Σ_p + 1 − (qᵢ·qⱼ)²`` that treats q and −q alike
     and is largest for a half turn about any axis (two grasp types that differ
     only by such a turn are then seeded apart); for the others uniformly random
-    labels.
+    labels. Steps: ``_start_labels`` (``_pose_distance``, ``_kmeanspp_seeds``,
+    ``_nearest_seed``), ``_neutral_mixtures``, ``_fit_hard_labels``.
 
     Args:
         p: (N, 3) positions; q: (N, 4) unit quaternions.
@@ -619,50 +787,9 @@ def initial_mixtures(
     N, B = p.shape[0], max_components
     if N < 1 or restarts < 1 or B < 1:
         raise ValueError(f"initial_mixtures: need N, restarts, max_components >= 1, got {N}, {restarts}, {B}")
-    dd = {"dtype": p.dtype, "device": p.device}
-    S = restarts * B
-    size = torch.arange(1, B + 1, device=p.device).repeat(restarts)  # (S,) components of each element
-    labels = (torch.rand(S, N, generator=generator, **dd) * size[:, None]).long().clamp_max(B - 1)
-    n_seeded = int(round(seeded_fraction * restarts)) * B
-    if n_seeded > 0:
-        scale = p.var(0, unbiased=False).sum().clamp_min(1e-12)
-        dist = ((p[:, None] - p[None]) ** 2).sum(-1) / scale + 1.0 - (q @ q.T) ** 2  # (N, N)
-        dist = dist.clamp_min(0.0)
-        seeds = torch.empty(n_seeded, B, dtype=torch.long, device=p.device)
-        seeds[:, 0] = torch.randint(N, (n_seeded,), generator=generator, device=p.device)
-        nearest = dist[seeds[:, 0]]
-        for j in range(1, B):  # k-means++ is sequential in the seeds; restarts stay batched
-            # draw ∝ nearest by the inverse CDF (torch.multinomial is about 25x slower here)
-            cdf = (nearest + 1e-12).cumsum(-1)
-            u = torch.rand(n_seeded, 1, generator=generator, **dd) * cdf[:, -1:]
-            seeds[:, j] = torch.searchsorted(cdf, u)[:, 0].clamp_max(N - 1)
-            nearest = torch.minimum(nearest, dist[seeds[:, j]])
-        d = dist[seeds]  # (n_seeded, B, N)
-        d = d.masked_fill(torch.arange(B, device=p.device)[None, :, None] >= size[:n_seeded, None, None], math.inf)
-        labels[:n_seeded] = d.min(1).indices  # (argmin over a middle dimension is 10x slower)
-    cov = torch.cov(p.T, correction=0).reshape(3, 3) + 1e-6 * torch.eye(3, **dd)
-    scatter = (q.T @ q) / N
-    axes0 = torch.linalg.eigh(scatter)[1][:, [3, 2]]
-    shape = (restarts, B, B)
-    live = torch.arange(B, device=p.device) < size[:, None]  # (S, B): element (r, b) has b + 1 components
-    neutral = PoseMixture(
-        torch.zeros(S, B, **dd).masked_fill(~live, -math.inf).reshape(shape),
-        p.mean(0).expand(shape + (3,)),
-        torch.linalg.cholesky(cov).expand(shape + (3, 3)),
-        torch.zeros(shape + (3,), **dd),
-        torch.zeros(shape, dtype=torch.bool, device=p.device),
-        axes0.expand(shape + (4, 2)),
-        torch.zeros(shape, **dd),
-        orientation=orientation,
-        offsets=offsets,
-        validate=False,
-    )
-    shift = p.mean(0)
-    F = pose_features(p - shift, q)
-    layout = _layout(neutral.log_weights)
-    hard = (labels[layout.perm // B] == (layout.perm % B)[:, None]).to(p.dtype)  # (A, N) one-hot, laid out
-    opts = _m_step_defaults(m_step_options, N)
-    return _shifted(_m_step_laid(_shifted(neutral, -shift), F, hard, layout, **opts), shift).cast(dtype)
+    labels = _start_labels(p, q, restarts, B, seeded_fraction, generator)
+    neutral = _neutral_mixtures(p, q, restarts, B, orientation, offsets)
+    return _fit_hard_labels(neutral, p, q, labels, m_step_options).cast(dtype)
 
 
 def _m_step_defaults(options: dict, n: int) -> dict:
