@@ -15,13 +15,15 @@ from typing import NamedTuple
 import torch
 from torch import Tensor, nn
 
-from .tps_rpm import TPSRPMConfig, TPSRPMResult, _place, _prepare, anneal
+from .tps_rpm import MatchProblem, TPSRPMConfig, TPSRPMResult, anneal_problem, match_problem
 
 __all__ = [
     "stereo_pair_cost",
     "stereo_candidate_pairs",
     "epipolar_error",
     "StereoResult",
+    "stereo_problem",
+    "split_views",
     "stereo_tps_rpm",
     "StereoTPSRPM",
 ]
@@ -108,7 +110,42 @@ def _pad_points(x: Tensor, n: int) -> Tensor:
     return torch.nn.functional.pad(x, widths)
 
 
-def _split(res: TPSRPMResult, B: int, N_left: int, N_right: int) -> tuple[TPSRPMResult, TPSRPMResult]:
+def stereo_problem(
+    model: Tensor,
+    scene_left: Tensor,
+    scene_right: Tensor,
+    init_left: tuple[Tensor, Tensor] | None = None,
+    init_right: tuple[Tensor, Tensor] | None = None,
+    model_mask: Tensor | None = None,
+    scene_left_mask: Tensor | None = None,
+    scene_right_mask: Tensor | None = None,
+    deformation: tuple[Tensor, Tensor] | None = None,
+) -> MatchProblem:
+    """Both views of B stereo pairs as one batch of 2B problems, the B left ones first (Algorithm 8).
+
+    Args:
+        as :func:`stereo_tps_rpm`: model (B, K, 2), scenes (B, Nl, 2) and (B, Nr, 2), inits
+        ``(centre (B, 2), scale (B,))`` placing the model in each view, masks (B, K), (B, Nl), (B, Nr).
+    Returns:
+        :class:`~graspnet_affordance.matching.tps_rpm.MatchProblem` of 2B problems; the shorter scene is
+        padded with masked points to N = max(Nl, Nr), and a per-problem deformation model is repeated.
+    """
+    left = match_problem(model, scene_left, model_mask, scene_left_mask, init_left)
+    right = match_problem(model, scene_right, model_mask, scene_right_mask, init_right)
+    N = max(scene_left.shape[1], scene_right.shape[1])
+    scene = torch.cat([_pad_points(scene_left, N), _pad_points(scene_right, N)], 0)
+    smask = torch.cat([_pad_points(left.scene_mask, N), _pad_points(right.scene_mask, N)], 0)
+    if deformation is not None:
+        mean, basis = deformation
+        deformation = (torch.cat([mean, mean], 0) if mean.dim() == 2 else mean,
+                       torch.cat([basis, basis], 0) if basis.dim() == 3 else basis)
+    return MatchProblem(torch.cat([left.control, right.control], 0), scene,
+                        torch.cat([left.model_mask, left.model_mask], 0), smask, deformation=deformation)
+
+
+def split_views(res: TPSRPMResult, B: int, N_left: int, N_right: int) -> tuple[TPSRPMResult, TPSRPMResult]:
+    """The left and right :class:`TPSRPMResult` of a 2B-problem stereo batch, each scene's padding dropped."""
+
     def half(x, sl, n=None):
         x = x[sl]
         return x[..., :n] if n is not None else x
@@ -154,21 +191,11 @@ def stereo_tps_rpm(
     """
     cfg = TPSRPMConfig(**config)
     B = model.shape[0]
-    mm, sl = _prepare(model, scene_left, model_mask, scene_left_mask, None, None, None)
-    _, sr = _prepare(model, scene_right, model_mask, scene_right_mask, None, None, None)
-    Nl, Nr = scene_left.shape[1], scene_right.shape[1]
-    N = max(Nl, Nr)
-    # Both images share one batch; the shorter scene is padded and masked.
-    scene = torch.cat([_pad_points(scene_left, N), _pad_points(scene_right, N)], 0)
-    smask = torch.cat([_pad_points(sl, N), _pad_points(sr, N)], 0)
-    control = torch.cat([_place(model, mm, init_left), _place(model, mm, init_right)], 0)
-    if deformation is not None:
-        mean, basis = deformation
-        deformation = (torch.cat([mean, mean], 0) if mean.dim() == 2 else mean,
-                       torch.cat([basis, basis], 0) if basis.dim() == 3 else basis)
-    res = anneal(control, scene, torch.cat([mm, mm], 0), smask, cfg, deformation=deformation, stereo=True)
-    left, right = _split(res, B, Nl, Nr)
-    epi = epipolar_error(left.warped, right.warped, fundamental, mm)
+    problem = stereo_problem(model, scene_left, scene_right, init_left, init_right, model_mask, scene_left_mask,
+                             scene_right_mask, deformation)
+    res = anneal_problem(problem, cfg, stereo=True)
+    left, right = split_views(res, B, scene_left.shape[1], scene_right.shape[1])
+    epi = epipolar_error(left.warped, right.warped, fundamental, problem.model_mask[:B])
     return StereoResult(left, right, epi, left.score + right.score - epipolar_weight * epi)
 
 
