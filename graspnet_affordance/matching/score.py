@@ -16,6 +16,10 @@ Higher is better:
 
 ``r`` is the size of the matched model: the root-mean-square distance of the
 warped model points from their centroid.
+
+Each term is a function of its own (:func:`matched_points`, :func:`radius_sq`,
+:func:`distance_term`, :func:`affine_deviation`, :func:`bending_term`);
+:func:`matching_score` weighs them.
 """
 
 from __future__ import annotations
@@ -27,7 +31,8 @@ from torch import Tensor
 
 from .tps import bending_energy
 
-__all__ = ["ScoreWeights", "matching_score"]
+__all__ = ["ScoreWeights", "matching_score", "matched_points", "radius_sq", "distance_term", "affine_deviation",
+           "bending_term"]
 
 
 class ScoreWeights(NamedTuple):
@@ -35,6 +40,72 @@ class ScoreWeights(NamedTuple):
     distance: float = 1.0
     affine: float = 1.0
     bending: float = 1.0
+
+
+def matched_points(assignment: Tensor, model_mask: Tensor | None = None, scene_mask: Tensor | None = None) -> Tensor:
+    """Chui and Rangarajan's test for a model point that found a partner: ``max_i m_ai > 1/N``.
+
+    Args:
+        assignment: (B, K, N) soft-assign without outlier row/column.
+        model_mask: (B, K) bool; scene_mask: (B, N) bool (N counts only real points).
+    Returns:
+        (B, K) bool, False on padding and wherever the scene holds no real point.
+    """
+    B, K, N = assignment.shape
+    dtype = assignment.dtype
+    mm = _mask(model_mask, (B, K), assignment.device)
+    sm = _mask(scene_mask, (B, N), assignment.device)
+    n_scene = sm.sum(-1).to(dtype)  # (B,)
+    best = assignment.amax(-1) if N > 0 else torch.zeros(B, K, dtype=dtype, device=assignment.device)
+    return mm & (n_scene[:, None] > 0) & (best > 1.0 / n_scene.clamp_min(1)[:, None])
+
+
+def radius_sq(warped: Tensor, model_mask: Tensor | None = None) -> Tensor:
+    """(B,) ``r^2``, the mean squared distance of the warped model points (B, K, 2) from their centroid
+    (at least the dtype's smallest normal number, so the terms divided by it stay finite)."""
+    B, K, _ = warped.shape
+    dtype = warped.dtype
+    mm = _mask(model_mask, (B, K), warped.device)
+    n_model = mm.sum(-1).to(dtype).clamp_min(1)
+    m = mm.unsqueeze(-1).to(dtype)
+    centroid = (warped * m).sum(1, keepdim=True) / n_model[:, None, None]
+    r2 = ((warped - centroid).square() * m).sum((-2, -1)) / n_model
+    return r2.clamp_min(torch.finfo(dtype).tiny)
+
+
+def distance_term(warped: Tensor, target: Tensor, matched: Tensor, r2: Tensor) -> Tensor:
+    """(B,) ``sum_{a matched} |f(v_a) - u_a|^2 / r^2`` for warped, target (B, K, 2), matched (B, K) bool and
+    r2 (B,) from :func:`radius_sq`."""
+    return ((warped - target).square().sum(-1) * matched.to(warped.dtype)).sum(-1) / r2
+
+
+def affine_deviation(affine: Tensor) -> Tensor:
+    """(B,) ``sum_ij (I - A / sqrt(|det A|))^2`` on the 2x2 linear part A of affine (B, 3, 2): zero for a
+    rotation at any scale (the normalisation removes the scale; a singular A counts as det = tiny)."""
+    lin = affine[:, 1:]
+    dtype = affine.dtype
+    det = torch.linalg.det(lin).abs().clamp_min(torch.finfo(dtype).tiny)
+    eye = torch.eye(2, dtype=dtype, device=affine.device)
+    return (eye - lin / det.sqrt()[:, None, None]).square().sum((-2, -1))
+
+
+def bending_term(control: Tensor, warp: Tensor, r2: Tensor, model_mask: Tensor | None = None,
+                 kernel_warp: Tensor | None = None) -> Tensor:
+    """(B,) ``trace(w^T Phi w) / r^2`` for control, warp (B, K, 2) and r2 (B,) from :func:`radius_sq`.
+
+    ``kernel_warp``: (B, K, 2) ``Phi w`` where the caller has it (the (K x K) kernel is then not formed).
+    """
+    B, K, _ = control.shape
+    mm = _mask(model_mask, (B, K), warp.device)
+    if kernel_warp is None:
+        bending = bending_energy(control, warp, mm)
+    else:
+        bending = (warp * kernel_warp * mm.unsqueeze(-1).to(warp.dtype)).sum((-2, -1))
+    return bending / r2
+
+
+def _mask(mask: Tensor | None, shape: tuple[int, int], device: torch.device) -> Tensor:
+    return torch.ones(shape, dtype=torch.bool, device=device) if mask is None else mask.bool()
 
 
 def matching_score(
@@ -72,30 +143,13 @@ def matching_score(
             f"{tuple(warped.shape)}, {tuple(target.shape)}, {tuple(affine.shape)}"
         )
     dtype = warped.dtype
-    mm = torch.ones(B, K, dtype=torch.bool, device=warped.device) if model_mask is None else model_mask.bool()
-    sm = torch.ones(B, N, dtype=torch.bool, device=warped.device) if scene_mask is None else scene_mask.bool()
-    n_scene = sm.sum(-1).to(dtype)  # (B,)
-    n_model = mm.sum(-1).to(dtype).clamp_min(1)
-    best = assignment.amax(-1) if N > 0 else torch.zeros(B, K, dtype=dtype, device=warped.device)
-    good = mm & (n_scene[:, None] > 0) & (best > 1.0 / n_scene.clamp_min(1)[:, None])  # (B, K)
+    good = matched_points(assignment, model_mask, scene_mask)  # (B, K)
     matched = good.sum(-1).to(dtype)
-
-    m = mm.unsqueeze(-1).to(dtype)
-    centroid = (warped * m).sum(1, keepdim=True) / n_model[:, None, None]
-    radius_sq = ((warped - centroid).square() * m).sum((-2, -1)) / n_model
-    radius_sq = radius_sq.clamp_min(torch.finfo(dtype).tiny)
-
-    distance = ((warped - target).square().sum(-1) * good.to(dtype)).sum(-1) / radius_sq
-    lin = affine[:, 1:]
-    det = torch.linalg.det(lin).abs().clamp_min(torch.finfo(dtype).tiny)
-    eye = torch.eye(2, dtype=dtype, device=warped.device)
-    affine_dev = (eye - lin / det.sqrt()[:, None, None]).square().sum((-2, -1))
-    if kernel_warp is None:
-        bending = bending_energy(control, warp, mm)
-    else:
-        bending = (warp * kernel_warp * m).sum((-2, -1))
-    bending = bending / radius_sq
-
+    n_model = _mask(model_mask, (B, K), warped.device).sum(-1).to(dtype).clamp_min(1)
+    r2 = radius_sq(warped, model_mask)
+    distance = distance_term(warped, target, good, r2)
+    affine_dev = affine_deviation(affine)
+    bending = bending_term(control, warp, r2, model_mask, kernel_warp)
     score = (
         weights.matched * matched / n_model
         - weights.distance * distance
@@ -108,6 +162,6 @@ def matching_score(
         "distance": distance,
         "affine": affine_dev,
         "bending": bending,
-        "radius": radius_sq.sqrt(),
+        "radius": r2.sqrt(),
     }
     return score, terms
