@@ -27,12 +27,15 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
-__all__ = ["window_histograms", "LinearSVM", "train_linear_svm", "scan_windows", "WindowHypotheses",
+__all__ = ["TILE_GRID", "window_histograms", "LinearSVM", "train_linear_svm", "scan_windows", "WindowHypotheses",
            "window_hypotheses", "integral_histogram", "tiled_histograms", "PolynomialSVM", "scan_grid",
            "top_windows", "box_iou_pairs", "pixel_histograms"]
 
+# Tiles across x and y of a window's spatial histogram: Table 8.1 of the seed, 30 tiles (6 x 5).
+TILE_GRID: tuple[int, int] = (6, 5)
 
-def window_histograms(location: Tensor, weight: Tensor, windows: Tensor, grid: tuple[int, int] = (3, 3)) -> Tensor:
+
+def window_histograms(location: Tensor, weight: Tensor, windows: Tensor, grid: tuple[int, int] = TILE_GRID) -> Tensor:
     """Spatial PAS-type histograms of windows.
 
     Args:
@@ -134,7 +137,7 @@ class WindowHypotheses(NamedTuple):
 
 
 def window_hypotheses(svm: LinearSVM, location: Tensor, weight: Tensor, windows: Tensor, scales: Tensor,
-                      grid: tuple[int, int] = (3, 3), top_k: int = 10, nms_iou: float = 0.5) -> WindowHypotheses:
+                      grid: tuple[int, int] = TILE_GRID, top_k: int = 10, nms_iou: float = 0.5) -> WindowHypotheses:
     """Score every window with the SVM and keep the top ones after greedy non-maximum suppression.
 
     Args:
@@ -186,7 +189,7 @@ def integral_histogram(location: Tensor, weight: Tensor, size: tuple[int, int]) 
     return table.cumsum(0).cumsum(1)
 
 
-def tiled_histograms(table: Tensor, windows: Tensor, grid: tuple[int, int] = (3, 3)) -> Tensor:
+def tiled_histograms(table: Tensor, windows: Tensor, grid: tuple[int, int] = TILE_GRID) -> Tensor:
     """The spatial PAS-type histograms of :func:`window_histograms`, read off a summed-area table.
 
     Tile borders are rounded to whole pixels (clamped to the image): for windows whose tile borders are

@@ -6,6 +6,7 @@ import torch
 from sklearn.svm import LinearSVC
 
 from graspnet_affordance.matching.window import (
+    TILE_GRID,
     PolynomialSVM,
     box_iou_pairs,
     integral_histogram,
@@ -113,12 +114,12 @@ def test_scanning_finds_the_planted_window():
         clutter = rng.uniform(0, 40, (6, 2))
         loc, t = np.r_[loc, clutter], np.r_[t, np.full(6, 2)]
         train_x.append(window_histograms(torch.tensor(loc), torch.nn.functional.one_hot(torch.tensor(t), T).double(),
-                                         torch.tensor([[0.0, 0.0, 40.0, 40.0]]))[0])
+                                         torch.tensor([[0.0, 0.0, 40.0, 40.0]]), grid=(3, 3))[0])
         train_y.append(1)
         neg = rng.uniform(0, 40, (20, 2))
         nt = rng.integers(0, T, 20)
         train_x.append(window_histograms(torch.tensor(neg), torch.nn.functional.one_hot(torch.tensor(nt), T).double(),
-                                         torch.tensor([[0.0, 0.0, 40.0, 40.0]]))[0])
+                                         torch.tensor([[0.0, 0.0, 40.0, 40.0]]), grid=(3, 3))[0])
         train_y.append(-1)
     svm = train_linear_svm(torch.stack(train_x), torch.tensor(train_y))
     loc, t = target(120, 60)
@@ -126,7 +127,7 @@ def test_scanning_finds_the_planted_window():
     loc, t = np.r_[loc, clutter], np.r_[t, rng.integers(0, T, 80)]
     windows, scales = scan_windows(200, 160, (40, 40), [0.8, 1.0, 1.25], stride=0.125)
     hyp = window_hypotheses(svm, torch.tensor(loc), torch.nn.functional.one_hot(torch.tensor(t), T).double(),
-                            windows, scales, top_k=5)
+                            windows, scales, grid=(3, 3), top_k=5)
     assert np.linalg.norm(hyp.centre[0].numpy() - [140, 80]) <= 10  # a quarter window
     # The scale: every scanned scale (0.8, 1, 1.25) is within 0.3 of 1, so that cannot fail; instead the
     # detection criterion of PASCAL VOC, an intersection over union of at least 1/2 with the planted window.
@@ -219,3 +220,16 @@ def test_scan_grid_and_top_windows_against_a_sequential_reference():
                 picked.append(i)
         n = min(6, len(picked))
         assert idx[m, :n].tolist() == picked[:n] and found[m].tolist() == [k < n for k in range(6)]
+
+
+def test_histograms_default_to_table_8_1s_tile_grid():
+    # one default for every histogram (Table 8.1: 6 x 5 tiles), the same whichever function computes it
+    assert TILE_GRID == (6, 5)
+    loc, w = _pas(60, 4, (120, 90), 3)
+    windows = torch.tensor([[0.0, 0.0, 60.0, 50.0], [30.0, 10.0, 90.0, 60.0]], dtype=torch.float64)
+    direct = window_histograms(loc, w, windows)
+    assert direct.shape == (2, 6 * 5 * 4)
+    torch.testing.assert_close(direct, window_histograms(loc, w, windows, grid=(6, 5)), rtol=0, atol=0)
+    # tile borders at whole pixels here (10 x 10 tiles): the table reads the same counts
+    table = integral_histogram(loc, w, (120, 90))
+    torch.testing.assert_close(tiled_histograms(table, windows), direct, rtol=0, atol=256 * EPS)
