@@ -24,7 +24,7 @@ from graspnet_affordance.detection.bank import ShapeModelBank
 from graspnet_affordance.detection.config import DetectionConfig, PASConfig
 from graspnet_affordance.detection.windows import window_seeds
 from graspnet_affordance.matching.hough import HoughGrid, HoughHypotheses, ImagePAS, ModelPAS, hough_hypotheses
-from graspnet_affordance.matching.stereo import epipolar_error, stereo_pair_cost
+from graspnet_affordance.matching.stereo import EPIPOLAR_WEIGHT, epipolar_error, stereo_pair_cost
 from graspnet_affordance.matching.tps import scaled_system, tps_system
 from graspnet_affordance.matching.tps_rpm import AnnealState, TPSRPMConfig, tps_rpm
 from graspnet_affordance.vision.codebook import PASCodebook, soft_assign
@@ -224,7 +224,7 @@ def _pair_rank(res: _Annealed, n_sets: int, epipolar_weight: float, mask: Tensor
 
 def anneal_seeds(bank: ShapeModelBank, hyp: HoughHypotheses | list[HoughHypotheses],
                  scenes: SeedScenes | list[SeedScenes], config: DetectionConfig,
-                 epipolar_weight: float = 0.0) -> tuple[_Annealed, Tensor]:
+                 epipolar_weight: float = EPIPOLAR_WEIGHT) -> tuple[_Annealed, Tensor]:
     """Step 3: TPS-RPM from every valid seed, all (model, seed) problems in one batch.
 
     Given two images' seeds (lists ``[left, right]``, seed h of model m in both forming a stereo pair),

@@ -18,6 +18,7 @@ from torch import Tensor, nn
 from .tps_rpm import MatchProblem, TPSRPMConfig, TPSRPMResult, anneal_problem, match_problem
 
 __all__ = [
+    "EPIPOLAR_WEIGHT",
     "stereo_pair_cost",
     "stereo_candidate_pairs",
     "epipolar_error",
@@ -30,6 +31,11 @@ __all__ = [
 
 # For rectified cameras (a horizontal baseline) x_l^T F x_r = y_r - y_l: Eq. 7.2.
 RECTIFIED_F = ((0.0, 0.0, 0.0), (0.0, 0.0, -1.0), (0.0, 1.0, 0.0))
+
+# Wepi, the weight of the epipolar error in a stereo pair's score (Table 8.1 of the seed). The error is the
+# root of the summed squared residuals of all model points in image units (pixels), the single-image scores
+# are O(1): hence a small weight.
+EPIPOLAR_WEIGHT = 0.01
 
 
 def stereo_pair_cost(left_centre: Tensor, left_scale: Tensor, right_centre: Tensor, right_scale: Tensor,
@@ -172,7 +178,7 @@ def stereo_tps_rpm(
     scene_right_mask: Tensor | None = None,
     *,
     fundamental: Tensor | None = None,
-    epipolar_weight: float = 1.0,
+    epipolar_weight: float = EPIPOLAR_WEIGHT,
     deformation: tuple[Tensor, Tensor] | None = None,
     **config: float,
 ) -> StereoResult:
@@ -182,7 +188,8 @@ def stereo_tps_rpm(
         model: (B, K, 2) the shape model (placed per image by ``init_left``/``init_right``,
             each ``(centre (B, 2), scale (B,))``).
         scene_left: (B, Nl, 2), scene_right: (B, Nr, 2) image points; masks (B, K), (B, Nl), (B, Nr).
-        fundamental: (3, 3) or (B, 3, 3), default rectified; epipolar_weight: weight of the term.
+        fundamental: (3, 3) or (B, 3, 3), default rectified; epipolar_weight: weight of the term (Wepi,
+            default :data:`EPIPOLAR_WEIGHT`).
         deformation: as in :func:`~graspnet_affordance.matching.tps_rpm`.
         **config: :class:`~graspnet_affordance.matching.TPSRPMConfig` fields (``stereo_coupling``
             is the pull strength at the first temperature; it decays as Γ / Γ_init).
@@ -202,7 +209,7 @@ def stereo_tps_rpm(
 class StereoTPSRPM(nn.Module):
     """Module form of :func:`stereo_tps_rpm`; plain-number constructor (config fields + epipolar_weight)."""
 
-    def __init__(self, epipolar_weight: float = 1.0, **config: float) -> None:
+    def __init__(self, epipolar_weight: float = EPIPOLAR_WEIGHT, **config: float) -> None:
         super().__init__()
         self.epipolar_weight = float(epipolar_weight)
         self.config = TPSRPMConfig(**config)

@@ -6,6 +6,7 @@ import torch
 from test_tps_rpm import FAST, _planted, _spread, _tol
 
 from graspnet_affordance.matching import epipolar_error, stereo_candidate_pairs, stereo_tps_rpm, tps_rpm
+from graspnet_affordance.matching.stereo import EPIPOLAR_WEIGHT, StereoTPSRPM
 
 EPS = np.finfo(np.float64).eps
 
@@ -66,3 +67,19 @@ def test_coupling_pulls_the_two_warps_together():
 
     assert gap(tied) < gap(free)
     assert torch.isfinite(tied.score).all()
+
+
+def test_default_epipolar_weight_is_table_8_1s_wepi():
+    assert EPIPOLAR_WEIGHT == 0.01
+    model, scene, _, _ = _planted(B=2)
+    right = scene + torch.tensor([0.3, 0.05], dtype=scene.dtype)  # a vertical offset: a non-zero epipolar error
+    cfg = dict(t_final=0.1, anneal_rate=0.7)
+    res = stereo_tps_rpm(model, scene, right, **cfg)
+    assert (res.epipolar > 0.1).all()
+    # the same program as an explicit weight; the score adds up to the round-off of three terms
+    explicit = stereo_tps_rpm(model, scene, right, epipolar_weight=EPIPOLAR_WEIGHT, **cfg)
+    assert torch.equal(res.score, explicit.score)
+    size = float((res.left.score.abs() + res.right.score.abs() + res.epipolar).max())
+    torch.testing.assert_close(res.score, res.left.score + res.right.score - 0.01 * res.epipolar, rtol=0,
+                               atol=4 * EPS * size)
+    assert StereoTPSRPM().epipolar_weight == EPIPOLAR_WEIGHT
