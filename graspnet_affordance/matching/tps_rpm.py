@@ -55,9 +55,10 @@ from torch import Tensor, nn
 from .score import ScoreWeights, matching_score
 from .tps import ThinPlateSystem, thin_matmul, tps_solve, tps_system
 
-__all__ = ["TPSRPMConfig", "TPSRPMResult", "AnnealState", "TPSRPM", "tps_rpm", "anneal", "MatchProblem",
-           "match_problem", "CentredProblem", "centre_problem", "Temperature", "temperature", "SoftAssign",
-           "soft_assign", "tps_update", "coupling_strength", "couple_views", "match_result", "anneal_problem"]
+__all__ = ["TPSRPMConfig", "SEEDED", "BACK_MATCH", "TPSRPMResult", "AnnealState", "TPSRPM", "tps_rpm", "anneal",
+           "MatchProblem", "match_problem", "CentredProblem", "centre_problem", "Temperature", "temperature",
+           "SoftAssign", "soft_assign", "tps_update", "coupling_strength", "couple_views", "match_result",
+           "anneal_problem"]
 
 
 @dataclass(frozen=True)
@@ -105,6 +106,22 @@ class TPSRPMConfig:
     @property
     def score_weights(self) -> ScoreWeights:
         return ScoreWeights(self.w_matched, self.w_distance, self.w_affine, self.w_bending)
+
+
+# Named schedules, one per use; ``dataclasses.replace(SEEDED, ...)`` changes single fields. The class's own
+# defaults are Chui's generic schedule for an unplaced model: it may lie anywhere in the scene, so the
+# annealing starts hot (at t_init = 4.5 the kernel's width sqrt(Γ) is twice the model's radius: every model
+# point sees the whole scene). Where something has already placed the model, starting that hot would only
+# let it slide off onto clutter; these start cold.
+
+#: Seeded matching in images (detection): a Hough vote or a sliding window places the model at its centre
+#: and scale, so the annealing starts cold (sqrt(Γ) about a fifth of the model's radius at t_init = 0.05)
+#: and runs the shorter range at a faster rate; image edgels have orientations, so their term is on.
+SEEDED = TPSRPMConfig(t_init=0.05, t_final=0.002, anneal_rate=0.85, orientation_weight=1.0)
+
+#: Matching a shape model back onto its own training fragments (learning): the fragment's box places the
+#: model, in the box frame, closer than a seed does, so the annealing starts colder still and ends finer.
+BACK_MATCH = TPSRPMConfig(t_init=0.02, t_final=0.001, anneal_rate=0.85, orientation_weight=1.0)
 
 
 class AnnealState(NamedTuple):

@@ -1,11 +1,21 @@
 """TPS-RPM on planted problems: known correspondences, known warps, outliers."""
 
 import math
+from dataclasses import asdict, replace
 
 import pytest
 import torch
 
-from graspnet_affordance.matching import TPSRPM, matching_score, tps_fit, tps_rpm, tps_warp
+from graspnet_affordance.matching import (
+    BACK_MATCH,
+    SEEDED,
+    TPSRPM,
+    TPSRPMConfig,
+    matching_score,
+    tps_fit,
+    tps_rpm,
+    tps_warp,
+)
 
 EPS64 = torch.finfo(torch.float64).eps
 
@@ -421,3 +431,24 @@ def test_same_result_on_every_device(device):
     # perturbation of half an ulp, and every step rounds in float32.
     torch.testing.assert_close(res.warped.cpu().double(), ref.warped, rtol=0, atol=_tol(spread["warped"], res.warped))
     torch.testing.assert_close(res.score.cpu().double(), ref.score, rtol=0, atol=_tol(spread["score"], res.score))
+
+
+def test_named_schedules_start_colder_than_chuis_and_run_as_configs():
+    chui = TPSRPMConfig()
+    assert (chui.t_init, chui.t_final, chui.anneal_rate) == (4.5, 0.009, 0.93)
+    assert (SEEDED.t_init, SEEDED.t_final, SEEDED.anneal_rate, SEEDED.orientation_weight) == (0.05, 0.002, 0.85, 1.0)
+    assert (BACK_MATCH.t_init, BACK_MATCH.t_final, BACK_MATCH.anneal_rate, BACK_MATCH.orientation_weight) == (
+        0.02, 0.001, 0.85, 1.0)
+    # a placed model: cold starts, BACK_MATCH (placed by the fragment's own box) colder still and finer
+    assert BACK_MATCH.t_init < SEEDED.t_init < chui.t_init and BACK_MATCH.t_final < SEEDED.t_final
+    # every other setting is the class default
+    schedule = ("t_init", "t_final", "anneal_rate", "orientation_weight")
+    for cfg in (SEEDED, BACK_MATCH):
+        rest = {k: v for k, v in asdict(cfg).items() if k not in schedule}
+        assert rest == {k: v for k, v in asdict(chui).items() if k in rest}
+    # a schedule's fields are tps_rpm's keywords; replace() changes one
+    model, scene, _, _ = _planted(B=1, K=12, n_out=4)
+    cfg = replace(SEEDED, t_final=0.01)
+    assert len(cfg.temperatures) == math.ceil(math.log(0.2) / math.log(0.85))
+    res = tps_rpm(model, scene, init=(model.mean(1), torch.ones(1, dtype=model.dtype)), **asdict(cfg))
+    assert torch.isfinite(res.score).all()
