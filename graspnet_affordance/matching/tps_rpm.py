@@ -290,7 +290,8 @@ class CentredProblem(NamedTuple):
     the log kernel before the ``1 / 2Γ``; model_dir: (B, K, 2) unit model edgel directions and scene_pairs:
     (B, N, 3) :func:`_unit_pairs` of the scene's (both None without the orientation term); deform: the
     subspace terms of :func:`_project` and normal_lu: the LU factors of ``X^T X`` (both None without a
-    deformation model).
+    deformation model); ones_model: (B, K, 1) and ones_scene: (B, N, 1), the log kernel's constant features
+    (formed once: small allocations per iteration add up on small batches).
     """
 
     centre: Tensor
@@ -309,6 +310,8 @@ class CentredProblem(NamedTuple):
     scene_pairs: Tensor | None
     deform: tuple[Tensor, ...] | None
     normal_lu: tuple[Tensor, Tensor] | None
+    ones_model: Tensor
+    ones_scene: Tensor
 
     def warp_model(self, affine: Tensor, kernel_warp: Tensor) -> Tensor:
         """(B, K, 2) the model points under the TPS ``(affine (B, 3, 2), Phi w = kernel_warp (B, K, 2))``."""
@@ -363,7 +366,8 @@ def centre_problem(problem: MatchProblem, cfg: TPSRPMConfig, system: ThinPlateSy
     if problem.deformation is not None:
         deform, normal_lu = _deformation_terms(problem.deformation, system, dtype)
     return CentredProblem(centre, v0, s, model_mask, scene_mask, rm, cm, n_model, r0_sq, system, log_out,
-                          -(s_sq + col_static), model_dir, scene_pairs, deform, normal_lu)
+                          -(s_sq + col_static), model_dir, scene_pairs, deform, normal_lu,
+                          torch.ones_like(rm).unsqueeze(-1), torch.ones_like(cm).unsqueeze(-1))
 
 
 def _deformation_terms(deformation: tuple[Tensor, Tensor], system: ThinPlateSystem, dtype: torch.dtype
@@ -455,10 +459,8 @@ def _log_kernel_factors(frame: CentredProblem, temp: Temperature, state: AnnealS
     inv2g = temp.inv2g
     warped = state.warped
     row_const = -warped.square().sum(-1) * inv2g[:, None] + temp.row_offset + state.f
-    row = [2 * inv2g[:, None, None] * warped, row_const.unsqueeze(-1),
-           torch.ones_like(frame.model_weight).unsqueeze(-1)]
-    col = [frame.scene, torch.ones_like(frame.scene_weight).unsqueeze(-1),
-           (frame.neg_col * inv2g[:, None] + state.g).unsqueeze(-1)]
+    row = [2 * inv2g[:, None, None] * warped, row_const.unsqueeze(-1), frame.ones_model]
+    col = [frame.scene, frame.ones_scene, (frame.neg_col * inv2g[:, None] + state.g).unsqueeze(-1)]
     if temp.orient is not None:
         # Model edgel directions follow the current linear part of the TPS.
         n_a = frame.model_dir @ state.affine[:, 1:]
