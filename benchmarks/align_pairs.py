@@ -63,7 +63,7 @@ def transformed_copy(m: PoseMixture, gen: torch.Generator) -> PoseMixture:
     Rr = quat_to_matrix(random_quaternion((), generator=gen))
     s = 0.8 + 0.45 * torch.rand(3, generator=gen)
     A_inv = Rr.T @ torch.diag(1.0 / s) @ Rr
-    mean = ((A_inv @ m.mean.unsqueeze(-1)).squeeze(-1) - t) @ R
+    mean = ((A_inv @ m.component_means.unsqueeze(-1)).squeeze(-1) - t) @ R
     tril = torch.linalg.cholesky((R.T @ A_inv @ m.scale_tril) @ (R.T @ A_inv @ m.scale_tril).mT)
     axes = quat_multiply(quat_conjugate(rq), m.axes.transpose(-1, -2)).transpose(-1, -2)
     return PoseMixture(m.log_weights, mean, tril, m.offset, m.girdle, axes, m.kappa)

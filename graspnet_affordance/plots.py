@@ -37,7 +37,7 @@ def pose_mixture_figure(model, p: torch.Tensor, q: torch.Tensor, title: str = ""
         sel = z == k
         ax.scatter(*pn[sel].T, s=4, color=c, alpha=0.35, depthshade=False)  # depth shading: a third of the draw
         ax.scatter(*centres[sel].T, s=6, color=c, marker="x", alpha=0.5, depthshade=False)
-        mu = model.mean[k].numpy()
+        mu = model.component_means[k].numpy()
         L = model.scale_tril[k].numpy()
         u, v = np.mgrid[0:2 * np.pi:16j, 0:np.pi:9j]
         sphere = np.stack([np.cos(u) * np.sin(v), np.sin(u) * np.sin(v), np.cos(v)], -1)

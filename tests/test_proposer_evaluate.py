@@ -449,7 +449,8 @@ def test_evaluate_view_matches_within_the_category_or_against_all(monkeypatch):
     d = SimpleNamespace(category=np.array(["glass", "mug"]), sample_id=np.array(["s0", "s1"]), obj_p=None, obj_q=None)
     args = (None, None, 1, None, AssessmentConfig())
     rec = ev.evaluate_view(Proposer(), d, None, 0, *args[1:], "glass/side")
-    assert calls == [] and rec.record["hypotheses"] == 0 and rec.matches == []  # within its class: the glass has no models, no match
+    # within its class: the glass has no models, no match
+    assert calls == [] and rec.record["hypotheses"] == 0 and rec.matches == []
     ev.evaluate_view(Proposer(), d, None, 1, *args[1:], "mug/handle")
     ev.evaluate_view(Proposer(), d, None, 0, *args[1:], "glass/side", within=False)
     assert calls == [(4, "mug"), (4, None)]  # the mug's models; then every model for the glass view

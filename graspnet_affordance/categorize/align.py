@@ -420,7 +420,7 @@ def mixture_log_prob_fn(model: nn.Module) -> LogProbFn:
     """
     from ..mixtures import girdle_log_normalizer, watson_log_normalizer
 
-    mean, tril, offset = model.mean, model.scale_tril, model.offset  # (..., K, 3), (..., K, 3, 3), (..., K, 3)
+    mean, tril, offset = model.component_means, model.scale_tril, model.offset  # (..., K, 3), (.., K, 3, 3), (.., K, 3)
     dd = {"dtype": mean.dtype, "device": mean.device}
     eye = torch.eye(3, **dd)
     W = torch.linalg.solve_triangular(tril, eye.expand(tril.shape), upper=False)  # L_k^-1
@@ -550,7 +550,7 @@ def stack_mixtures(models: list) -> nn.Module:
     if len(flags) != 1:
         raise ValueError("models: all mixtures must agree on the orientation and offsets flags")
     K = max(m.log_weights.shape[-1] for m in mixtures)
-    ref = mixtures[0].mean
+    ref = mixtures[0].component_means
     dd = {"dtype": ref.dtype, "device": ref.device}
 
     def padded(m: nn.Module) -> list[Tensor]:
@@ -564,7 +564,7 @@ def stack_mixtures(models: list) -> nn.Module:
             torch.eye(4, 2, **dd).expand(pad, 4, 2),
             torch.zeros(pad, **dd),
         )
-        own = (m.log_weights, m.mean, m.scale_tril, m.offset, m.girdle, m.axes, m.kappa)
+        own = (m.log_weights, m.component_means, m.scale_tril, m.offset, m.girdle, m.axes, m.kappa)
         return [torch.cat((a.to(f.dtype), f)) for a, f in zip(own, fills, strict=True)]
 
     columns = zip(*(padded(m) for m in mixtures), strict=True)

@@ -14,6 +14,9 @@ from dataclasses import dataclass
 import torch
 
 from graspnet_affordance.evaluation.assessment import AssessmentConfig
+from graspnet_affordance.matching.stereo import EPIPOLAR_WEIGHT
+from graspnet_affordance.matching.tps_rpm import SEEDED
+from graspnet_affordance.matching.window import TILE_GRID
 
 __all__ = ["PASConfig", "AspectConfig", "LearningConfig", "WindowConfig", "DetectionConfig", "FilterConfig",
            "AssessmentConfig",
@@ -81,7 +84,7 @@ class WindowConfig:
     windows of ``negative_images`` images without the target (other categories' views, backgrounds) and of
     its own training images away from the target (``windows_per_image`` windows per image)."""
 
-    grid: tuple[int, int] = (6, 5)  # tiles across x and y (Table 8.1: 30 tiles)
+    grid: tuple[int, int] = TILE_GRID  # tiles across x and y (Table 8.1: 30 tiles)
     degree: int = 10  # polynomial kernel (gamma <x, y> + coef0) ** degree on L2-normalised histograms
     gamma: float = 1.0
     coef0: float = 1.0
@@ -114,10 +117,10 @@ class DetectionConfig:
     scale_low: float = 0.7  # Hough scales searched, relative to the model's training window diagonal
     scale_high: float = 1.4  # (scale_low = 0: search 8 to 400 pixels, for images of unknown scale)
     max_scene_points: int = 300
-    t_init: float = 0.05  # TPS-RPM schedule: seeds place the model, so annealing starts cold
-    t_final: float = 0.002
-    anneal_rate: float = 0.85
-    orientation_weight: float = 1.0
+    t_init: float = SEEDED.t_init  # TPS-RPM schedule: seeds place the model, so annealing starts cold
+    t_final: float = SEEDED.t_final
+    anneal_rate: float = SEEDED.anneal_rate
+    orientation_weight: float = SEEDED.orientation_weight
     max_anisotropy: float = 0.0  # keep each match's linear part near a similarity (singular-value ratio; 0: off)
     prune_after: float = 0.2  # all seeds annealed over this fraction of the temperatures (0: no pruning) ...
     keep_seeds: int = 1  # ... then only each model's best this many to the end
@@ -208,7 +211,7 @@ class ProposerConfig:
     # Algorithm 8, ranked by the pair's score (left + right - epipolar_weight x epipolar error)
     stereo: str = "independent"
     pair_sigma: float = 16.0  # Eq. 7.3's epipolar tolerance, squared pixels
-    epipolar_weight: float = 0.01  # Table 8.1's Wepi
+    epipolar_weight: float = EPIPOLAR_WEIGHT  # Table 8.1's Wepi
 
     def __post_init__(self) -> None:
         if self.stereo not in ("independent", "joint"):

@@ -388,7 +388,7 @@ def _half(res: _Annealed, i: int, B: int) -> _Annealed:
 def match_bank_stereo(bank: ShapeModelBank, left: ImageContours | PASImage, right: ImageContours | PASImage,
                       config: DetectionConfig | None = None, codebook: PASCodebook | None = None,
                       disparity: tuple[float, float] | None = None, pair_sigma: float = 16.0,
-                      epipolar_weight: float = 0.01) -> StereoBankMatch:
+                      epipolar_weight: float = EPIPOLAR_WEIGHT) -> StereoBankMatch:
     """Best stereo match of every model of ``bank`` in a rectified image pair (seed §7.3.1, Algorithm 8).
 
     Each image's hypotheses (step 1, Hough or sliding windows) are paired by Eq. 7.3

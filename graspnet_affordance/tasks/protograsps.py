@@ -40,7 +40,7 @@ def component_records(model: PoseMixture) -> list[dict]:
             "family": "girdle" if bool(model.girdle[k]) else "watson",
             "kappa": float(model.kappa[k]),
             "axes": model.axes[k].T.tolist() if bool(model.girdle[k]) else [model.axes[k, :, 0].tolist()],
-            "mean": model.mean[k].tolist(),
+            "mean": model.component_means[k].tolist(),
             "covariance": cov[k].tolist(),
             "offset": model.offset[k].tolist(),
         })

@@ -35,7 +35,7 @@ def rigid_copy(m, rng):
     R = Rotation.random(random_state=rng)
     t = rng.uniform(-0.2, 0.2, 3)
     Rm = torch.tensor(R.as_matrix())
-    mean = (m.mean - torch.tensor(t)) @ Rm  # x_obj = R^T (x - t)
+    mean = (m.component_means - torch.tensor(t)) @ Rm  # x_obj = R^T (x - t)
     tril = torch.linalg.cholesky(Rm.T @ m.scale_tril @ m.scale_tril.mT @ Rm)
     conj = R.inv()
     axes = torch.stack([torch.tensor((conj * Rotation.from_quat(m.axes[:, :, c].numpy(), scalar_first=True))
