@@ -31,8 +31,8 @@ from graspnet_affordance.data.format import read_dataset
 from graspnet_affordance.detection import ShapeModelBank
 from graspnet_affordance.detection.images import ImageDataModule
 from graspnet_affordance.detection.match import seed_hypotheses
-from graspnet_affordance.evaluation.assessment import box_iou
 from graspnet_affordance.detection.settings import VisualSettings
+from graspnet_affordance.evaluation.assessment import box_iou
 from graspnet_affordance.tasks.visual_learning import ViewSource, learn_windows
 
 

@@ -1,5 +1,5 @@
-"""experiments/generalisation.py: the view-category x model-category matrix and the two precisions, from
-hand-made per-view records."""
+"""evaluation.generalisation: the view-category x model-category matrix and the two precisions (what
+experiments/generalisation.py writes), from hand-made per-view records."""
 
 import csv
 import json
@@ -7,13 +7,18 @@ import math
 from pathlib import Path
 
 import pytest
-from experiment_scripts import load_script
+
+from graspnet_affordance.errors import UserError
+from graspnet_affordance.evaluation.figures import generalisation_figure
+from graspnet_affordance.evaluation.generalisation import (
+    category_matrix,
+    generalisation_markdown,
+    require_match_all,
+    top1_precision,
+)
+from graspnet_affordance.evaluation.runs import read_views, views_from_rows
 
 FIELDS = ["row", "sample_id", "category", "group", "hypotheses", "top1_group", "top1"]
-
-
-def _module():
-    return load_script("generalisation")
 
 
 def _run(root: Path, match: str, views: list[tuple[str, str, str]]) -> Path:
@@ -30,25 +35,29 @@ def _run(root: Path, match: str, views: list[tuple[str, str, str]]) -> Path:
 
 
 def test_matrix_counts_each_view_under_its_top_model_and_precision_counts_matched_views(tmp_path):
-    mod = _module()
     views = [("mug", "mug/handle", "0"), ("mug", "jug/handle", "0"), ("mug", "jug/handle", "1"),
              ("mug", "", ""), ("jug", "mug/top", "1"), ("jug", "jug/handle", "0"), ("glass", "mug/top", "1")]
     run_all = _run(tmp_path / "all", "all", views)
     run_within = _run(tmp_path / "within", "within", [("mug", "mug/top", "1"), ("jug", "jug/handle", "0")])
-    mod.main(["--all", str(run_all), "--within", str(run_within), "--out", str(tmp_path / "out")])
-    rec = json.loads((tmp_path / "out" / "generalisation.json").read_text())
+    require_match_all(run_all)
+    matrix = category_matrix(read_views(run_all))
+    against_all, within = top1_precision(read_views(run_all)), top1_precision(read_views(run_within))
+    rec = json.loads(json.dumps({"matrix": matrix._asdict(), "top1_precision_against_all": against_all,
+                                 "top1_precision_within": within}))  # generalisation.json as written
     m = rec["matrix"]
     assert m["view_categories"] == ["glass", "jug", "mug"] and m["model_categories"] == ["glass", "jug", "mug"]
     assert m["views"] == [[0, 0, 1], [0, 1, 1], [0, 2, 1]]
     assert m["correct"] == [[0, 0, 0], [0, 1, 0], [0, 1, 1]]
     assert rec["top1_precision_against_all"] == pytest.approx({"glass": 0.0, "jug": 0.5, "mug": 2 / 3})
     assert rec["top1_precision_within"]["mug"] == 0.0 and rec["top1_precision_within"]["jug"] == 1.0
+    generalisation_figure(matrix, tmp_path / "out" / "generalisation.png")
     assert (tmp_path / "out" / "generalisation.png").stat().st_size > 0
-    assert "| mug | 0.67 | 0.00 |" in (tmp_path / "out" / "generalisation.md").read_text()
+    assert "| mug | 0.67 | 0.00 |" in generalisation_markdown(matrix, against_all, within)
 
 
 def test_a_run_evaluated_within_the_class_is_refused_as_the_against_all_run(tmp_path):
     run = _run(tmp_path / "w", "within", [("mug", "mug/top", "0")])
-    with pytest.raises(SystemExit, match="not all"):
-        _module().main(["--all", str(run), "--out", str(tmp_path / "o")])
-    assert math.isnan(_module().precision([{"category": "mug", "top1": ""}])["mug"])
+    with pytest.raises(UserError, match="not all"):
+        require_match_all(run)
+    assert math.isnan(top1_precision(views_from_rows(["category", "top1"], [{"row": "0", "category": "mug",
+                                                                              "top1": ""}]))["mug"])

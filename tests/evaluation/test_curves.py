@@ -1,20 +1,33 @@
-"""experiments/threshold_curves.py: coverage against precision under one threshold and the top 1 by aspect, from
-hand-made evaluation records."""
+"""evaluation.curves: coverage against precision under one threshold, the kappa curves, the top 1 by aspect and
+the box sources, over one run and over folds, from hand-made evaluation records (what
+experiments/threshold_curves.py writes)."""
 
 import csv
 import json
 from pathlib import Path
 
 import pytest
-from experiment_scripts import load_script
+
+from graspnet_affordance.errors import UserError
+from graspnet_affordance.evaluation import figures
+from graspnet_affordance.evaluation.curves import fold_curves, kappa_curves, run_curves, smoothed_map, versus_curves
+from graspnet_affordance.evaluation.measures import detection_measures
+from graspnet_affordance.evaluation.runs import bank_filtering, json_finite, load_evaluation
 
 VIEW_FIELDS = ["row", "sample_id", "category", "group", "hypotheses", "top1", "top2", "top3", "view_elevation_deg"]
 MATCH_FIELDS = ["row", "rank", "model", "model_group", "left_score", "right_score", "score", "threshold", "kept",
                 "verdict"]
 
 
-def _module():
-    return load_script("threshold_curves")
+def _as_written(record: dict) -> dict:
+    """A record as its JSON artefact reads back (NaN and infinities as None)."""
+    return json.loads(json.dumps(json_finite(record)))
+
+
+def _one_run(run: Path, points: int = 60, elevation_bins: int = 6, uniform_t=None, kernel_deg: float = 20.0) -> dict:
+    """threshold_curves.json's numbers of one run, as the script computes them (its defaults)."""
+    return _as_written(run_curves(load_evaluation(run), points, elevation_bins, uniform_t, kernel_deg,
+                                  bank_filtering(run).kappa_threshold))
 
 
 def _write(path: Path, fields, rows):
@@ -43,10 +56,8 @@ def _run(root: Path, matches_mode="all") -> Path:
 
 
 def test_curves_and_aspect_bins_from_hand_made_records(tmp_path):
-    mod = _module()
     run = _run(tmp_path / "run")
-    mod.main([str(run), "--out", str(tmp_path / "out"), "--points", "5", "--elevation-bins", "3"])
-    res = json.loads((tmp_path / "out" / "threshold_curves.json").read_text())
+    res = _one_run(run, points=5, elevation_bins=3)
     mug = res["curves"]["mug"]
     points = list(zip(mug["threshold"], mug["top1"]["tp"], mug["top1"]["fp"], strict=True))
 
@@ -71,15 +82,16 @@ def test_curves_and_aspect_bins_from_hand_made_records(tmp_path):
     cells = res["aspect"]["categories"]["mug"]
     assert [c["views"] for c in cells] == [0, 2, 1]
     assert cells[1]["coverage"] == 0.5 and cells[1]["precision"] == 0.0 and cells[2]["coverage"] == 0.0
+    figures.coverage_precision_figure(res["curves"], tmp_path / "out" / "coverage_precision.png")
+    figures.aspect_figure(res["aspect"], tmp_path / "out" / "aspect.png")
     assert (tmp_path / "out" / "coverage_precision.png").stat().st_size > 0
     assert (tmp_path / "out" / "aspect.png").stat().st_size > 0
 
 
 def test_a_run_that_recorded_only_the_kept_matches_is_refused(tmp_path):
-    mod = _module()
     run = _run(tmp_path / "run", matches_mode="kept")
-    with pytest.raises(SystemExit, match="evaluate.matches=all"):
-        mod.main([str(run)])
+    with pytest.raises(UserError, match="evaluate.matches=all"):
+        load_evaluation(run)
 
 
 def _models_run(root: Path) -> Path:
@@ -110,10 +122,8 @@ def _models_run(root: Path) -> Path:
 
 
 def test_kappa_curves_and_aspect_maps_from_hand_made_records(tmp_path):
-    mod = _module()
     run = _models_run(tmp_path / "run")
-    mod.main([str(run), "--out", str(tmp_path / "out"), "--points", "5"])
-    res = json.loads((tmp_path / "out" / "threshold_curves.json").read_text())
+    res = _one_run(run, points=5)
     k = res["kappa_curves"]["mug"]
     assert k["kappa"] == [0.05, 0.1, 0.2, 0.3]  # the models' kappas and the run's threshold
     top1 = list(zip(k["top1"]["tp"], k["top1"]["fp"], strict=True))
@@ -124,7 +134,7 @@ def test_kappa_curves_and_aspect_maps_from_hand_made_records(tmp_path):
     # top 2 at 0.05: view 0 holds the right 0.9; below t* (0.45 < 0.5) the right kept match never counts
     assert (k["top2"]["tp"][0], k["top2"]["fp"][0]) == (1, 1) and (k["top2"]["tp"][1], k["top2"]["fp"][1]) == (0, 2)
     # the run's own point (kappa_th 0.1) is its images.csv: two views covered, none right
-    own = mod.detection_measures([1, 1, None])
+    own = detection_measures([1, 1, None])
     assert (own["tp"], own["fp"]) == top1[1]
     maps = res["aspect_maps"]["mug"]
     # uniform t: the lowest t* of the kept models (0.4); kept models above it: view 0's 0.8 (wrong boxes) and
@@ -134,8 +144,7 @@ def test_kappa_curves_and_aspect_maps_from_hand_made_records(tmp_path):
     assert h["covered"] == [1, 1, 0] and h["success"] == [0, 0, 0]
     assert h["location"] == [0, 1, 0] and h["location_uniform"] == [0, 1, 0]
     assert h["rates"]["location"] == pytest.approx(1 / 3)
-    mod.main([str(run), "--out", str(tmp_path / "out2"), "--uniform-t", "0.85"])  # above every kept score
-    h2 = json.loads((tmp_path / "out2" / "threshold_curves.json").read_text())["aspect_maps"]["mug"]["types"]
+    h2 = _one_run(run, uniform_t=0.85)["aspect_maps"]["mug"]["types"]  # above every kept score
     assert h2["mug/handle"]["location_uniform"] == [0, 0, 0]
     # Fig. 8.60: the handle models' top 1 (kept hypotheses) on view 0 (its own handle box: the wrong 0.8) against
     # views 1 and 2 (handle boxes synthesised: view 1's wrong 0.7; view 2 no match)
@@ -145,6 +154,9 @@ def test_kappa_curves_and_aspect_maps_from_hand_made_records(tmp_path):
     from scipy.stats import fisher_exact
 
     assert res["box_sources"]["pooled"]["p_coverage"] == pytest.approx(fisher_exact([[1, 0], [1, 1]])[1])
+    figures.box_sources_figure(res["box_sources"], tmp_path / "out" / "box_sources.png")
+    figures.kappa_curves_figure(res["kappa_curves"], 0.1, tmp_path / "out" / "kappa_curves.png")
+    figures.aspect_map_figures(res["aspect_maps"], tmp_path / "out" / "aspect_maps")
     assert (tmp_path / "out" / "box_sources.png").stat().st_size > 0
     assert (tmp_path / "out" / "kappa_curves.png").stat().st_size > 0
     assert (tmp_path / "out" / "aspect_maps" / "mug.png").stat().st_size > 0
@@ -153,9 +165,8 @@ def test_kappa_curves_and_aspect_maps_from_hand_made_records(tmp_path):
 def test_the_smoothed_map_is_the_kernel_mean_and_undefined_far_from_every_view():
     import numpy as np
 
-    mod = _module()
     # two views on the equator, 90 degrees apart, values 1 and 0; a 20-degree kernel
-    mean, support = mod.smoothed_map(np.array([0.0, 0.0]), np.array([0.0, 90.0]), np.array([1.0, 0.0]), 20.0,
+    mean, support = smoothed_map(np.array([0.0, 0.0]), np.array([0.0, 90.0]), np.array([1.0, 0.0]), 20.0,
                                      grid=(18, 36))
     el = np.linspace(-90, 90, 19)[:-1] + 5
     az = np.linspace(-180, 180, 37)[:-1] + 5
@@ -168,16 +179,19 @@ def test_the_smoothed_map_is_the_kernel_mean_and_undefined_far_from_every_view()
 
 
 def test_two_runs_filtered_by_two_measures_are_drawn_against_each_other(tmp_path):
-    mod = _module()
     kappa = _models_run(tmp_path / "kappa")
     ksd = _models_run(tmp_path / "ksd")
     (ksd / "visual_learning" / "bank.json").write_text(json.dumps({"settings": {"filtering": {
         "kappa_threshold": 0.2, "measure": "ksd"}}}))
-    mod.main([str(kappa), "--out", str(tmp_path / "out"), "--versus", str(ksd)])
-    res = json.loads((tmp_path / "out" / "threshold_curves.json").read_text())
-    alone = mod._finite(mod.kappa_curves(*mod.load(ksd), 0.2))
-    assert res["versus"]["measure"] == "ksd" and res["versus"]["threshold"] == 0.2
-    assert res["versus"]["kappa_curves"] == alone
+    res = _one_run(kappa)
+    versus = _as_written(versus_curves(str(ksd), load_evaluation(ksd), bank_filtering(ksd)))
+    alone = json_finite(kappa_curves(*load_evaluation(ksd), 0.2))
+    assert versus["measure"] == "ksd" and versus["threshold"] == 0.2 and versus["run"] == str(ksd)
+    assert versus["kappa_curves"] == alone
+    assert bank_filtering(kappa).measure == "kappa"  # the bank records no measure: kappa
+    runs = {"kappa": figures.MeasureCurves(res["kappa_curves"], 0.1),
+            "ksd": figures.MeasureCurves(versus["kappa_curves"], versus["threshold"])}
+    figures.measures_figure(runs, tmp_path / "out" / "kappa_vs_ksd.png")
     assert (tmp_path / "out" / "kappa_vs_ksd.png").stat().st_size > 0
 
 
@@ -200,10 +214,9 @@ def test_curves_over_folds_are_the_mean_and_sd_on_common_thresholds(tmp_path):
     """--folds: one grid from both folds' scores pooled (0.4, 0.5, 0.6, 0.7, 0.9 for five points), each fold's
     top 1 on it, their mean and SD up to where a fold covers nothing (fold 2 above 0.7); the t* points are the
     folds' means; a category not in every fold (the ball) is left out."""
-    mod = _module()
     a, b = _run(tmp_path / "a"), _second_fold(tmp_path / "b")
-    mod.main([str(a), "--folds", str(b), "--out", str(tmp_path / "out"), "--points", "5"])
-    res = json.loads((tmp_path / "out" / "threshold_curves_folds.json").read_text())
+    folds = fold_curves([load_evaluation(a), load_evaluation(b)], 5, [None, None])
+    res = _as_written({"curves": folds.uniform})
     assert set(res["curves"]) == {"mug"}
     mug = res["curves"]["mug"]
     assert mug["threshold"][0] is None  # -inf
@@ -219,23 +232,23 @@ def test_curves_over_folds_are_the_mean_and_sd_on_common_thresholds(tmp_path):
     own = c["at_t_star"]  # fold 1: view 0's wrong match (1 of 3 views); fold 2: view 10's right one (1 of 2)
     assert own["coverage"] == pytest.approx(5 / 12) and own["precision"] == pytest.approx(0.5)
     assert own["precision_sd"] == pytest.approx(0.5)
-    assert "kappa_curves" not in res  # models=kept runs: no kappa curves
+    assert folds.kappa is None and not folds.all_models  # models=kept runs: no kappa curves
+    figures.fold_curves_figure(folds.uniform, folds.marks, "folds", tmp_path / "out" / "coverage_precision_folds.png")
     assert (tmp_path / "out" / "coverage_precision_folds.png").stat().st_size > 0
 
 
 def test_kappa_curves_over_two_identical_folds_are_the_single_runs_with_no_spread(tmp_path):
-    mod = _module()
     a, b = _models_run(tmp_path / "a"), _models_run(tmp_path / "b")
-    mod.main([str(a), "--out", str(tmp_path / "one"), "--points", "5"])
-    mod.main([str(a), "--folds", str(b), "--out", str(tmp_path / "two"), "--points", "5"])
-    one = json.loads((tmp_path / "one" / "threshold_curves.json").read_text())["kappa_curves"]["mug"]
-    two = json.loads((tmp_path / "two" / "threshold_curves_folds.json").read_text())
-    k = two["kappa_curves"]["mug"]
-    assert k["kappa"] == one["kappa"] == [0.05, 0.1, 0.2, 0.3] and two["kappa_threshold"] == 0.1
+    one = _one_run(a, points=5)["kappa_curves"]["mug"]
+    folds = fold_curves([load_evaluation(a), load_evaluation(b)], 5,
+                        [bank_filtering(a).kappa_threshold, bank_filtering(b).kappa_threshold])
+    k = _as_written(folds.kappa)["mug"]
+    assert k["kappa"] == one["kappa"] == [0.05, 0.1, 0.2, 0.3] and folds.kappa_threshold == 0.1
     for n in (1, 2, 3):
         assert k[f"top{n}"]["coverage"] == pytest.approx(one[f"top{n}"]["coverage"])
         assert k[f"top{n}"]["precision"] == pytest.approx(one[f"top{n}"]["precision"])
         assert k[f"top{n}"]["precision_sd"] == pytest.approx([0, 0, 0, 0])
     mark = k["top1"]["at_kappa_threshold"]
     assert mark["coverage"] == pytest.approx(one["top1"]["coverage"][1]) and mark["precision_sd"] == 0
+    figures.fold_curves_figure(folds.kappa, folds.kappa_marks, "folds", tmp_path / "two" / "kappa_curves_folds.png")
     assert (tmp_path / "two" / "kappa_curves_folds.png").stat().st_size > 0

@@ -1,5 +1,5 @@
-"""experiments/compare_settings.py: two settings' top 1 compared per view and per category-fold, on hand-made
-evaluation records with hand-computed counts and p-values."""
+"""evaluation.compare: two settings' top 1 compared per view and per category-fold, on hand-made evaluation
+records with hand-computed counts and p-values (what experiments/compare_settings.py writes)."""
 
 import csv
 import json
@@ -7,11 +7,9 @@ import math
 from pathlib import Path
 
 import pytest
-from experiment_scripts import load_script
 
-
-def _module():
-    return load_script("compare_settings")
+from graspnet_affordance.errors import UserError
+from graspnet_affordance.evaluation.compare import compare_markdown, compare_runs
 
 
 def _run(root: Path, name: str, views: list[tuple[str, str, str]]) -> Path:
@@ -26,7 +24,6 @@ def _run(root: Path, name: str, views: list[tuple[str, str, str]]) -> Path:
 
 
 def test_counts_and_tests_against_hand_computed(tmp_path):
-    mod = _module()
     # fold 0: mug views m1..m4, ball views b1, b2; fold 1: mug views n1..n3, ball n4
     a0 = _run(tmp_path, "a0", [("m1", "mug", "0"), ("m2", "mug", "1"), ("m3", "mug", ""), ("m4", "mug", "1"),
                                ("b1", "ball", "0"), ("b2", "ball", "1")])
@@ -34,7 +31,7 @@ def test_counts_and_tests_against_hand_computed(tmp_path):
                                ("b1", "ball", "0"), ("b2", "ball", "0")])
     a1 = _run(tmp_path, "a1", [("n1", "mug", "1"), ("n2", "mug", "1"), ("n3", "mug", "0"), ("n4", "ball", "")])
     b1 = _run(tmp_path, "b1", [("n1", "mug", "0"), ("n2", "mug", "0"), ("n3", "mug", "0"), ("n4", "ball", "")])
-    res = mod.compare([a0, a1], [b0, b1])
+    res = compare_runs([a0, a1], [b0, b1])
     mug, ball, total = res["categories"]["mug"], res["categories"]["ball"], res["all"]
     # mug: A right on m1, n3; B right on m2, m3, m4, n1, n2, n3
     assert (mug["views"], mug["a_correct"], mug["a_matched"], mug["b_correct"], mug["b_matched"]) == (7, 2, 6, 6, 7)
@@ -61,19 +58,18 @@ def test_counts_and_tests_against_hand_computed(tmp_path):
     assert total["a_mean_precision"] == pytest.approx((1 / 3 + 1 / 2) / 2)
 
 
-def test_cli_writes_outputs_and_refuses_mismatched_folds(tmp_path, capsys):
-    mod = _module()
+def test_the_record_and_table_of_one_fold_and_mismatched_folds_refused(tmp_path):
     a = _run(tmp_path, "a", [("v1", "mug", "0"), ("v2", "mug", "1")])
     b = _run(tmp_path, "b", [("v1", "mug", "0"), ("v2", "mug", "0")])
-    mod.main(["--a", str(a), "--b", str(b), "--out", str(tmp_path / "out")])
-    res = json.loads((tmp_path / "out" / "compare.json").read_text())
+    res = json.loads(json.dumps(compare_runs([a], [b])))  # compare.json as written
     assert res["all"]["only_b"] == 1 and res["all"]["only_a"] == 0
-    assert "| mug | 2 | 1 / 2 | 2 / 2 |" in (tmp_path / "out" / "compare.md").read_text()
-    assert "McNemar" in capsys.readouterr().out
+    text = compare_markdown(res)
+    assert "| mug | 2 | 1 / 2 | 2 / 2 |" in text
+    assert "McNemar" in text
     other = _run(tmp_path, "c", [("v1", "mug", "0"), ("v3", "mug", "0")])
-    with pytest.raises(SystemExit, match="different views"):
-        mod.compare([a], [other])
-    with pytest.raises(SystemExit, match="same number of runs"):
-        mod.compare([a, a], [b])
-    with pytest.raises(SystemExit, match="no evaluate/images.csv"):
-        mod.compare([tmp_path / "missing"], [b])
+    with pytest.raises(UserError, match="different views"):
+        compare_runs([a], [other])
+    with pytest.raises(UserError, match="same number of runs"):
+        compare_runs([a, a], [b])
+    with pytest.raises(UserError, match="no evaluate/images.csv"):
+        compare_runs([tmp_path / "missing"], [b])
