@@ -2,7 +2,8 @@
 the folds, and the paired one-sided t-tests of top 1 against the random baselines and against top 2, 3, all.
 
 * :func:`precision_table` - per category and measure the folds' precisions, their mean and SD;
-* :func:`baseline_tests` - top 1 above each random baseline (:class:`BaselineTest`), Bonferroni-corrected;
+* :func:`baseline_tests` - top 1 above each random baseline (:class:`BaselineTest`), Bonferroni-corrected over
+  the category's three comparisons (the seed's convention) and, as a second column, over the whole family;
 * :func:`rank_tests` - top 1 below top 2, 3, all and top 3 below top all (:class:`RankTest`);
 * :func:`summarise_folds` - all three (:class:`EvaluationSummary`); :func:`evaluation_markdown` its tables;
 * :func:`pooled_top1` - views whose top 1 is correct / views with a top 1, summed over the folds.
@@ -33,19 +34,29 @@ ALL = "(all)"  # the rank tests' row pooled over every category's folds
 @dataclass
 class BaselineTest:
     """Top 1 above one random baseline for one category: paired one-sided t-test over the ``folds`` where both
-    have a precision; ``p_bonferroni`` corrected over the family's finite tests, ``significant`` at 0.05."""
+    have a precision.
+
+    ``p_bonferroni`` is corrected over the category's ``category_tests`` comparisons (the seed's §8.3.2: its
+    three random baselines, alpha 0.05 / 3 = 0.017; a baseline counts where it has two folds or more, also when
+    it scores exactly as top 1 and the test has no p, as the balls' random orientation) and ``significant`` is
+    ``p_bonferroni < 0.05``; ``p_family`` is corrected over every category's tests with a p (``family_tests``).
+    """
 
     category: str
     baseline: str
     folds: int
     p: float
     p_bonferroni: float = math.nan
+    category_tests: int = 0
     significant: bool = False
+    p_family: float = math.nan
+    family_tests: int = 0
 
     def record(self) -> dict:
         """The JSON record (``significant_0.05`` for :attr:`significant`)."""
         return {"category": self.category, "baseline": self.baseline, "folds": self.folds, "p": self.p,
-                "p_bonferroni": self.p_bonferroni, "significant_0.05": self.significant}
+                "p_bonferroni": self.p_bonferroni, "category_tests": self.category_tests,
+                "significant_0.05": self.significant, "p_family": self.p_family, "family_tests": self.family_tests}
 
 
 @dataclass
@@ -71,7 +82,7 @@ class RankTest:
 
 class EvaluationSummary(NamedTuple):
     """A sweep's summary: ``folds`` jobs, ``precision`` (:func:`precision_table`), the baseline and rank tests,
-    and ``family_tests``, the number of finite baseline tests the correction is over."""
+    and ``family_tests``, the number of finite baseline tests the family-wide correction is over."""
 
     folds: int
     precision: dict
@@ -103,7 +114,8 @@ def precision_table(folds: Sequence[FoldMetrics], names: Sequence[str]) -> dict:
 
 def baseline_tests(table: dict, baselines: Sequence[str]) -> tuple[list[BaselineTest], int]:
     """Top 1 above each baseline per category (paired one-sided t-tests over the folds where both are finite),
-    Bonferroni over every finite (category, baseline) test; (tests, number of finite tests)."""
+    Bonferroni over the category's comparisons (``p_bonferroni``, ``significant``; see :class:`BaselineTest`)
+    and over every (category, baseline) test with a p (``p_family``); (tests, number of tests of the family)."""
     tests = []
     for c, per in table.items():
         for b in baselines:
@@ -111,8 +123,10 @@ def baseline_tests(table: dict, baselines: Sequence[str]) -> tuple[list[Baseline
             ok = np.isfinite(a) & np.isfinite(z)
             tests.append(BaselineTest(c, b, int(ok.sum()), paired_t_p(a[ok], z[ok], "greater")))
     m = finite_count(t.p for t in tests)
+    per_category = {c: sum(1 for t in tests if t.category == c and t.folds >= 2) for c in table}
     for t in tests:
-        t.p_bonferroni = bonferroni(t.p, m)
+        t.category_tests, t.family_tests = per_category[t.category], m
+        t.p_bonferroni, t.p_family = bonferroni(t.p, t.category_tests), bonferroni(t.p, m)
         t.significant = bool(t.p_bonferroni < 0.05) if math.isfinite(t.p) else False
     return tests, m
 
@@ -159,10 +173,12 @@ def evaluation_markdown(summary: EvaluationSummary, tops: Sequence[str], baselin
     lines = [f"Precision over {summary.folds} leave-one-object-out folds (mean ± std)", "",
              "| category | " + " | ".join(n.replace("_", " ") for n in names) + " |", "|---" * (len(names) + 1) + "|"]
     lines += [f"| {c} | " + " | ".join(fmt(table[c][n]) for n in names) + " |" for c in table]
-    lines += ["", "Top 1 > baseline, paired one-sided t-test over the folds, Bonferroni over "
-              f"{summary.family_tests} tests:", "", "| category | baseline | folds | p | p (Bonferroni) |",
-              "|---|---|---|---|---|"]
-    lines += [f"| {t.category} | {t.baseline} | {t.folds} | {t.p:.3g} | {t.p_bonferroni:.3g} |"
+    lines += ["", "Top 1 > baseline, paired one-sided t-test over the folds; p (Bonferroni): over the category's "
+              "comparisons (its three baselines, alpha 0.05 / 3 = 0.017, as the seed's §8.3.2; fewer where a "
+              f"baseline has under two folds); p (family): over all {summary.family_tests} tests with a p:", "",
+              f"| category | baseline | folds | p | p (Bonferroni) | p (family, {summary.family_tests} tests) |",
+              "|---|---|---|---|---|---|"]
+    lines += [f"| {t.category} | {t.baseline} | {t.folds} | {t.p:.3g} | {t.p_bonferroni:.3g} | {t.p_family:.3g} |"
               for t in summary.tests]
     lines += ["", "Top 1 lower than top 2, 3, all and top 3 lower than top all, paired one-sided t-tests (per "
               "category over the folds; (all): over every category's folds); top 1's three tests Bonferroni-adjusted "

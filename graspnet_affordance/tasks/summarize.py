@@ -57,8 +57,9 @@ def summarise_jobs(jobs: list[dict]) -> dict:
 def summarise_evaluation(sweep_dir: Path) -> dict | None:
     """The leave-one-object-out folds' ``evaluate/metrics.json``: precision per category and measure (mean,
     std over folds) and Fig. 8.32's paired one-sided t-tests (:func:`~graspnet_affordance.evaluation.summary.
-    summarise_folds`), written to ``evaluation.json`` and ``evaluation.md``; None where the sweep has no
-    evaluation."""
+    summarise_folds`: top 1 against each random baseline, Bonferroni over the category's three tests and, as a
+    second column, over all; top 1 against top 2, 3, all), written to ``evaluation.json`` and ``evaluation.md``;
+    None where the sweep has no evaluation."""
     from graspnet_affordance.tasks.evaluate import BASELINES, TOP
 
     folds = read_fold_metrics(sweep_dir)
