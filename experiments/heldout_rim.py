@@ -15,6 +15,7 @@ binomial test against the chance rate. It also measures the seeding step on its 
 with IoU > 0.2 (``seed_recall``), against the same number of random boxes of the seeds' sizes.
 ``--objects train`` runs on the models' own training objects instead of the held-out one.
 ``--max-box-shift X`` overrides the bank's ``max_box_shift`` (``inf``: the box follows the fit).
+The hits and chance rates are :class:`graspnet_affordance.evaluation.boxes.HitTally`'s.
 """
 
 from __future__ import annotations
@@ -27,16 +28,16 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from scipy import stats
 
 from graspnet_affordance.data.format import read_dataset
 from graspnet_affordance.data.images import read_view
 from graspnet_affordance.detection import ShapeModelBank, match_bank
 from graspnet_affordance.detection.images import ImageDataModule, view_contours
-from graspnet_affordance.vision.boxes import box_from_mask, box_iou
+from graspnet_affordance.evaluation.boxes import HitTally
+from graspnet_affordance.vision.boxes import box_from_mask
 
 
-def main() -> None:
+def _args() -> argparse.Namespace:
     ap = argparse.ArgumentParser()
     ap.add_argument("run_dir", type=Path)
     ap.add_argument("--data", type=Path, default=None, help="the data set (default: RUN_DIR/dataset)")
@@ -46,7 +47,11 @@ def main() -> None:
     ap.add_argument("--draws", type=int, default=200)
     ap.add_argument("--objects", choices=("test", "train"), default="test", help="whose images to match")
     ap.add_argument("--max-box-shift", type=float, default=None, help="override the run's max_box_shift")
-    args = ap.parse_args()
+    return ap.parse_args()
+
+
+def main() -> None:
+    args = _args()
     bank = ShapeModelBank.load(args.run_dir / "visual_learning" / "bank.pt")
     summary = json.loads((args.run_dir / "visual_learning" / "bank.json").read_text())
     d = read_dataset(args.data or args.run_dir / "dataset")
@@ -54,8 +59,7 @@ def main() -> None:
     models = bank.select(torch.tensor([g == args.group for g in bank.group], dtype=torch.bool))
     if not len(models):
         raise SystemExit(f"no model of {args.group} in the bank")
-    split = summary["split"][cat]
-    test = set(split[args.objects])
+    test = set(summary["split"][cat][args.objects])
     det = bank.detection
     if args.max_box_shift is not None:
         det = dataclasses.replace(det, max_box_shift=args.max_box_shift)
@@ -66,62 +70,26 @@ def main() -> None:
     rows = [r for r in np.flatnonzero((groups == args.group) & np.isin(d.object_id, sorted(test)))
             if np.isfinite(dm.region_boxes[r, 0]).all()]
     rng = np.random.default_rng(0)
-    best_hit, all_hit, chance_best, chance_all, ious = [], [], [], [], []
-    seed_hit, seed_chance = [], []
+    tally = HitTally(args.draws)
     for r in rows:
         img, bg = read_view(d, "img_obj_left", r), read_view(d, "img_bg_left", r)
-        fg = np.abs(img.astype(np.int16) - bg).max(-1) > 20
-        fbox = box_from_mask(fg)
+        fbox = box_from_mask(np.abs(img.astype(np.int16) - bg).max(-1) > 20)  # the object's foreground box
         match = match_bank(models, view_contours(d, "img_obj_left", r, bank.pas, shadow), det)
-        score, box = match.score, match.box
         truth = dm.region_boxes[r, 0]
         for k in range(len(models)):  # the seeds alone: any of the H seed boxes on the region?
             sb = match.seed_boxes[k].numpy()
-            sb = sb[np.isfinite(sb).all(1)]
-            if len(sb) == 0:
-                continue
-            seed_hit.append(bool((np.nan_to_num(box_iou(sb, truth[None]), nan=0.0) > 0.2).any()))
-            sizes = sb[:, 2:] - sb[:, :2]
-            lo = fbox[:2]
-            x0 = rng.uniform(lo, np.maximum(fbox[2:] - sizes[:, None], lo), (len(sb), args.draws, 2))
-            rand = np.concatenate([x0, x0 + sizes[:, None]], -1).reshape(-1, 4)
-            hits = (np.nan_to_num(box_iou(rand, truth[None]), nan=0.0) > 0.2).reshape(len(sb), args.draws)
-            seed_chance.append(float(hits.any(0).mean()))
-        iou = np.nan_to_num(box_iou(box.numpy(), truth[None]), nan=0.0)
-        ok = torch.isfinite(score).numpy()
-        if not ok.any():
-            continue
-        b = int(torch.argmax(score))
-        best_hit.append(iou[b] > 0.2)
-        all_hit.extend((iou[ok] > 0.2).tolist())
-        ious.append(float(iou[b]))
+            tally.add_seeds(sb[np.isfinite(sb).all(1)], truth, fbox, rng)
         # chance: boxes of the predicted sizes at uniform places inside the object's foreground box
-        size = (box[:, 2:] - box[:, :2]).numpy()
-        for k in np.flatnonzero(ok):
-            lo = fbox[:2]
-            hi = np.maximum(fbox[2:] - size[k], lo)
-            x0 = rng.uniform(lo, hi, (args.draws, 2))
-            rand = np.concatenate([x0, x0 + size[k]], 1)
-            hit = (np.nan_to_num(box_iou(rand, truth[None]), nan=0.0) > 0.2).mean()
-            chance_all.append(hit)
-            if k == b:
-                chance_best.append(hit)
-    n = len(best_hit)
-    res = {"group": args.group, "test_objects": sorted(test), "models": len(models), "images": n,
-           "best_model_hit_rate": float(np.mean(best_hit)) if n else None,
-           "best_model_chance_rate": float(np.mean(chance_best)) if n else None,
-           "all_matches": len(all_hit), "all_matches_hit_rate": float(np.mean(all_hit)) if all_hit else None,
-           "all_matches_chance_rate": float(np.mean(chance_all)) if all_hit else None,
-           "best_model_median_iou": float(np.median(ious)) if n else None,
-           "objects": args.objects, "seed_pairs": len(seed_hit),
-           "seed_recall": float(np.mean(seed_hit)) if seed_hit else None,
-           "seed_chance": float(np.mean(seed_chance)) if seed_hit else None}
-    if n:
-        res["p_best_vs_chance"] = float(stats.binomtest(int(np.sum(best_hit)), n, res["best_model_chance_rate"],
-                                                        alternative="greater").pvalue)
-        res["p_all_vs_chance"] = float(stats.binomtest(int(np.sum(all_hit)), len(all_hit),
-                                                       res["all_matches_chance_rate"],
-                                                       alternative="greater").pvalue)
+        tally.add_matches(match.score.numpy(), match.box.numpy(), truth, fbox, rng)
+    h = tally.summary()
+    res = {"group": args.group, "test_objects": sorted(test), "models": len(models), "images": h.images,
+           "best_model_hit_rate": h.best_model_hit_rate, "best_model_chance_rate": h.best_model_chance_rate,
+           "all_matches": h.all_matches, "all_matches_hit_rate": h.all_matches_hit_rate,
+           "all_matches_chance_rate": h.all_matches_chance_rate, "best_model_median_iou": h.best_model_median_iou,
+           "objects": args.objects, "seed_pairs": h.seed_pairs, "seed_recall": h.seed_recall,
+           "seed_chance": h.seed_chance}
+    if h.images:
+        res["p_best_vs_chance"], res["p_all_vs_chance"] = h.p_best_vs_chance, h.p_all_vs_chance
     print(json.dumps(res, indent=2))
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -32,7 +32,7 @@ from graspnet_affordance.detection import ShapeModelBank
 from graspnet_affordance.detection.images import ImageDataModule
 from graspnet_affordance.detection.match import seed_hypotheses
 from graspnet_affordance.detection.settings import VisualSettings
-from graspnet_affordance.evaluation.assessment import box_iou
+from graspnet_affordance.evaluation.boxes import seed_hits
 from graspnet_affordance.tasks.visual_learning import ViewSource, learn_windows
 
 
@@ -59,11 +59,9 @@ def recall(bank: ShapeModelBank, views: ViewSource, rows: list[int], dm, index, 
         hyp = seed_hypotheses(sub, contours, sub.codebook(cat), detection)
         seconds.append(time.perf_counter() - t)
         gt = dm.ground_truth(index[r]).box[:, 0]  # (G, 4) left boxes
-        gt = gt[np.isfinite(gt).all(-1)]
-        boxes = seed_boxes(sub, hyp)  # (M, H, 4)
-        iou = np.nan_to_num(box_iou(boxes[:, :, None, :], gt[None, None]), nan=0.0).max(-1)  # (M, H)
-        hits1 += list(iou[:, 0] > 0.2)
-        hitsH += list((iou > 0.2).any(1))
+        hit1, hitH = seed_hits(seed_boxes(sub, hyp), gt[np.isfinite(gt).all(-1)])  # (M,) each
+        hits1 += list(hit1)
+        hitsH += list(hitH)
     return {"pairs": len(hits1), "hit@1": float(np.mean(hits1)), "hit@H": float(np.mean(hitsH)),
             "seconds_per_image": float(np.mean(seconds))}
 
@@ -104,7 +102,7 @@ def main(argv=None) -> None:
               "models": len(bank)}
     result["hough"] = recall(bank, views, rows, dm, index, dataclasses.replace(s.detection, hypotheses="hough"))
     print("hough", result["hough"], flush=True)
-    ctx = SimpleNamespace(cfg={"progress": False, "seed": 0})
+    ctx = SimpleNamespace(cfg=SimpleNamespace(progress=False, seed=0))  # what learn_windows reads of a run
     for g in args.grids:
         gx, gy = (int(v) for v in g.split("x"))
         wc = dataclasses.replace(s.windows, grid=(gx, gy))

@@ -7,7 +7,9 @@
   filtering settings, a sweep's per-fold metrics (``FoldMetrics``);
 * :mod:`.curves` - coverage-precision and kappa curves, the top 1 by aspect, box sources (Fig. 8.60), the
   curves over folds and their means;
-* :mod:`.stats` - paired t-tests, the exact McNemar test, Fisher's exact test, Bonferroni corrections;
+* :mod:`.stats` - paired t-tests, the exact McNemar test, Fisher's exact test, the binomial test against chance,
+  Bonferroni corrections;
+* :mod:`.boxes` - boxes and seeds on a grasp region (Algorithm 10) against boxes placed at random (chance);
 * :mod:`.summary` - a leave-one-object-out sweep's precision table and Fig. 8.32's t-tests (``task=summarize``);
 * :mod:`.compare` - two settings' top 1 on the same folds (Table 8.1's rows);
 * :mod:`.variants` - Table 7.1's detector variants; :mod:`.generalisation` - view category against top-1

@@ -4,6 +4,7 @@ Bonferroni corrections.
 * :func:`paired_t_p` - a paired t-test's p (scipy.stats.ttest_rel), NaN where it is undefined;
 * :func:`mcnemar_exact_p` - two paired classifiers' discordant views under a fair coin (two-sided);
 * :func:`fisher_exact_p` - two-sided Fisher exact test of a 2 x 2 table;
+* :func:`binomial_greater_p` - one-sided binomial test of a hit count against a chance rate;
 * :func:`bonferroni` - one p-value corrected for ``m`` tests; :func:`finite_count` - how many tests a
   family has (those with a p-value).
 """
@@ -15,7 +16,7 @@ from collections.abc import Iterable
 
 import numpy as np
 
-__all__ = ["paired_t_p", "mcnemar_exact_p", "fisher_exact_p", "bonferroni", "finite_count"]
+__all__ = ["paired_t_p", "mcnemar_exact_p", "fisher_exact_p", "binomial_greater_p", "bonferroni", "finite_count"]
 
 
 def paired_t_p(a: np.ndarray, z: np.ndarray, alternative: str = "two-sided") -> float:
@@ -43,6 +44,13 @@ def fisher_exact_p(table) -> float:
     from scipy.stats import fisher_exact
 
     return float(fisher_exact(table)[1])
+
+
+def binomial_greater_p(hits: int, n: int, chance: float) -> float:
+    """One-sided binomial p of ``hits`` or more successes in ``n`` trials of success rate ``chance``."""
+    from scipy import stats
+
+    return float(stats.binomtest(hits, n, chance, alternative="greater").pvalue)
 
 
 def finite_count(ps: Iterable[float]) -> int:

@@ -6,7 +6,14 @@ import math
 import numpy as np
 import pytest
 
-from graspnet_affordance.evaluation.stats import bonferroni, finite_count, fisher_exact_p, mcnemar_exact_p, paired_t_p
+from graspnet_affordance.evaluation.stats import (
+    binomial_greater_p,
+    bonferroni,
+    finite_count,
+    fisher_exact_p,
+    mcnemar_exact_p,
+    paired_t_p,
+)
 
 
 def _t_df2(d):
@@ -47,6 +54,12 @@ def test_fisher_exact_is_the_hypergeometric_tail():
     # [[2, 1], [0, 2]]: row margins 3, 2, column margins 2, 3; tables by the top-left cell x = 0, 1, 2 have
     # probabilities C(3, x) C(2, 2 - x) / C(5, 2) = 1/10, 6/10, 3/10; two-sided: those no more likely than x = 2
     assert fisher_exact_p([[2, 1], [0, 2]]) == pytest.approx(0.4, rel=1e-12)
+
+
+def test_binomial_greater_is_the_upper_tail():
+    # P(X >= 3 | n 4, 1/4) = C(4,3) (1/4)^3 (3/4) + (1/4)^4 = 13 / 256
+    assert binomial_greater_p(3, 4, 0.25) == pytest.approx(13 / 256, rel=1e-12)
+    assert binomial_greater_p(0, 5, 0.3) == pytest.approx(1.0)
 
 
 def test_bonferroni_and_the_family_size():
