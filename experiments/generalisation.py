@@ -50,7 +50,7 @@ def main(argv: list[str] | None = None) -> None:
     against_all = top1_precision(views)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    record = {"matrix": m._asdict(), "top1_precision_against_all": against_all, "top1_precision_within": within}
+    record = {"matrix": m.record(), "top1_precision_against_all": against_all, "top1_precision_within": within}
     atomic_write_text(out / "generalisation.json", json.dumps(record, indent=1))
     text = generalisation_markdown(m, against_all, within)
     atomic_write_text(out / "generalisation.md", text)

@@ -37,6 +37,10 @@ class CategoryMatrix(NamedTuple):
     views: list[list[int]]
     correct: list[list[int]]
 
+    def record(self) -> dict:
+        """The JSON record: the four fields by name."""
+        return dict(zip(self._fields, self, strict=True))
+
 
 def category_matrix(views: Views) -> CategoryMatrix:
     """Counts and correct top-1 matches per (view category, top-1 model category); views without a top-1

@@ -42,7 +42,7 @@ def test_matrix_counts_each_view_under_its_top_model_and_precision_counts_matche
     require_match_all(run_all)
     matrix = category_matrix(read_views(run_all))
     against_all, within = top1_precision(read_views(run_all)), top1_precision(read_views(run_within))
-    rec = json.loads(json.dumps({"matrix": matrix._asdict(), "top1_precision_against_all": against_all,
+    rec = json.loads(json.dumps({"matrix": matrix.record(), "top1_precision_against_all": against_all,
                                  "top1_precision_within": within}))  # generalisation.json as written
     m = rec["matrix"]
     assert m["view_categories"] == ["glass", "jug", "mug"] and m["model_categories"] == ["glass", "jug", "mug"]
