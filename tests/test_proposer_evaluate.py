@@ -149,7 +149,7 @@ def test_evaluate_on_a_tiny_imaged_set(tmp_path):
     assert "categorize/rand_index" in scalars and "categorize/adjusted_rand_index" in scalars
     assert any(t.startswith("visual_learning_pr/mug/") for t in tensors)
     assert "evaluate_detections/mug" in images
-    # the views' outcomes logged by the evaluation's test_step (self.log), averaged over the views
+    # the views' outcomes averaged over the views (the run's headline scalars)
     assert list(mux.Runs()) == ["."], mux.Runs()  # one TensorBoard run: the Trainers log where the figures go
     top1 = mux.Scalars(".", "evaluate/top1_correct")
     assert len(top1) == 1

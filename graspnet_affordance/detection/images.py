@@ -23,6 +23,7 @@ from graspnet_affordance.data.images import read_rgb, read_view
 from graspnet_affordance.detection.config import PASConfig
 from graspnet_affordance.detection.match import image_pas
 from graspnet_affordance.evaluation.assessment import GroundTruth, girdle_axes
+from graspnet_affordance.progress import bar as progress_bar
 from graspnet_affordance.vision.aspects import camera_in_object, cluster_aspects, pad_groups
 from graspnet_affordance.vision.boxes import BoxSamples, BoxSynthesis, shared_partners, synthesize_boxes
 from graspnet_affordance.vision.contact import ContactParams, extract_regions
@@ -131,16 +132,17 @@ class ImageDataModule(pl.LightningDataModule):
         test_rows: rows served as test images (default every imaged row).
         params: Algorithm 1 parameters; alpha_deg, beta_deg: §4.3 thresholds;
         bandwidth_unidirectional, bandwidth_symmetric: mean-shift bandwidths (§7.1).
-        workers: processes for grasp-region extraction.
+        workers: processes for grasp-region extraction; progress: show its progress bar (stderr).
         orientation_free: categories whose grasps are judged by IoU only (the seed's balls).
     """
 
     def __init__(self, data: GraspDataset, groups: np.ndarray | None = None, symmetric: np.ndarray | None = None,
                  axis: np.ndarray | None = None, test_rows: np.ndarray | None = None, params=None,
                  alpha_deg: float = 10.0, beta_deg: float = 25.0, bandwidth_unidirectional: float = 0.45,
-                 bandwidth_symmetric: float = 0.26, workers: int = 1, orientation_free: tuple[str, ...] = ("ball",)):
+                 bandwidth_symmetric: float = 0.26, workers: int = 1, orientation_free: tuple[str, ...] = ("ball",),
+                 progress: bool = False):
         super().__init__()
-        self.workers = workers
+        self.workers, self.progress = workers, progress
         self.data, self.params = data, params or ContactParams()
         self._groups, self._symmetric, self._axis, self._test_rows = groups, symmetric, axis, test_rows
         self.alpha_deg, self.beta_deg = alpha_deg, beta_deg
@@ -166,7 +168,10 @@ class ImageDataModule(pl.LightningDataModule):
         sym = self.geometry.girdle if self._symmetric is None else np.asarray(self._symmetric, bool)
         axis = self.geometry.axis if self._axis is None else np.asarray(self._axis, float)
         frame_q = _aspect_frames(d.hand_q, d.object_id, groups, sym)
-        table = extract_regions(d, self.params, workers=self.workers)
+        bar = progress_bar(desc="grasp regions (Algorithm 1)", enabled=self.progress,
+                           total=int((d.images["img_grasp_left"] != "").sum()))
+        table = extract_regions(d, self.params, workers=self.workers, step=bar.update)
+        bar.close()
         self.region_boxes = table.boxes  # (S, 2, 4)
         self.problems = table.problems
         have = np.isfinite(table.boxes[:, 0]).all(-1)

@@ -35,7 +35,8 @@ class LearnedModels(NamedTuple):
     codebooks: dict[str, PASCodebook]
 
 
-def learn_models(fragments: Sequence[list[Fragment]], groups: Sequence[str], config: LearningConfig) -> LearnedModels:
+def learn_models(fragments: Sequence[list[Fragment]], groups: Sequence[str], config: LearningConfig,
+                 step: Callable[[], None] | None = None) -> LearnedModels:
     """One codebook per category from its clusters' PAS, then one shape model per cluster.
 
     The codebook takes the PAS of every fragment of the category's clusters, or with
@@ -45,6 +46,7 @@ def learn_models(fragments: Sequence[list[Fragment]], groups: Sequence[str], con
     Args:
         fragments: per cluster its training fragments (both stereo images).
         groups: per cluster its ``category/grasp type``.
+        step: called once per category learned (progress).
     """
     if len(fragments) != len(groups):
         raise ValueError(f"learn_models: {len(fragments)} fragment lists for {len(groups)} groups")
@@ -62,6 +64,8 @@ def learn_models(fragments: Sequence[list[Fragment]], groups: Sequence[str], con
             if m is not None:
                 models.append(m)
                 owner.append(k)
+        if step is not None:
+            step()
     return LearnedModels(models, owner, books)
 
 

@@ -19,11 +19,8 @@ pixels (the seed's "manually selected pixels") and kept in ``meta["vision"]``.
 from __future__ import annotations
 
 import copy
-import math
 import os
 import re
-import sys
-import time
 import warnings
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -35,6 +32,7 @@ import torch
 from graspnet_affordance import geometry as G
 from graspnet_affordance.data.format import GraspDataset
 from graspnet_affordance.io import atomic_write
+from graspnet_affordance.progress import bar as progress_bar
 from graspnet_affordance.synthetic import render as R
 from graspnet_affordance.vision.aspects import camera_in_object, farthest_point_sampling, pad_groups
 from graspnet_affordance.vision.contact import (
@@ -251,25 +249,26 @@ def _render_jobs(data: GraspDataset, root: Path, rows: np.ndarray, objects_meta:
 
 
 def _run_jobs(jobs: list, init: tuple, workers: int, progress: bool) -> tuple[list, list, list]:
-    """Render every job (in ``workers`` processes when there are several); per job its skin pixels, shadow pixel
-    pairs and error (None when it rendered)."""
+    """Render every job (in ``workers`` processes when there are several), with one progress bar; per job its
+    skin pixels, shadow pixel pairs and error (None when it rendered)."""
     skin, shadow, errors = [], [], []
-    t0 = time.perf_counter()
+    bar = progress_bar(desc="dataset: rendering triplets", enabled=progress, total=len(jobs))
     if workers > 1 and len(jobs) > 1:
         with ProcessPoolExecutor(workers, initializer=_init_worker, initargs=init) as pool:
-            for n, (sk, sh, e) in enumerate(pool.map(_render_one, jobs, chunksize=8), 1):
+            for sk, sh, e in pool.map(_render_one, jobs, chunksize=8):
                 skin.append(sk)
                 shadow.append(sh)
                 errors.append(e)
-                _progress(progress, n, len(jobs), t0)
+                bar.update(1)
     else:
         _init_worker(*init)
-        for n, job in enumerate(jobs, 1):
+        for job in jobs:
             sk, sh, e = _render_one(job)
             skin.append(sk)
             shadow.append(sh)
             errors.append(e)
-            _progress(progress, n, len(jobs), t0)
+            bar.update(1)
+    bar.close()
     return skin, shadow, errors
 
 
@@ -319,7 +318,7 @@ def add_images(data: GraspDataset, root: str | os.PathLike, views_per_type: int 
         root: the data set directory; images go to ``root/images/...``.
         views_per_type: protocol views imaged per (object, grasp type).
         seed: background clutter and sensor-noise seed; also shifts the chosen views.
-        progress: print a progress line to stderr.
+        progress: show a progress bar (stderr).
         workers: rendering processes (default: the CPU count, at most 8).
         noise_std: sensor noise std in grey levels (0 by default: sigma = 1 more than doubles the PNG size).
         distractors: objects of other categories, boxes and cylinders placed beside and behind the target in
@@ -353,12 +352,3 @@ def add_images(data: GraspDataset, root: str | os.PathLike, views_per_type: int 
     out = _with_image_columns(data, rows, rels, distractors)
     out.meta = {**data.meta, "vision": _vision_meta(skin, shadow, views_per_type, seed, noise_std, distractors)}
     return out
-
-
-def _progress(enabled: bool, n: int, total: int, t0: float) -> None:
-    if enabled and (n == total or n % max(1, total // 20) == 0):
-        rate = n / max(time.perf_counter() - t0, 1e-9)
-        eta = (total - n) / max(rate, 1e-9)
-        print(f"\rrendering {n}/{total} samples ({rate:.1f}/s, {math.ceil(eta)} s left)", end="" if n < total else "\n",
-              file=sys.stderr, flush=True)
-

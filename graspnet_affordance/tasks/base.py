@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import json
 import logging
-import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -88,16 +87,20 @@ class RunContext:
         prec = self.cfg.trainer.precision
         return default if prec is None else getattr(torch, PRECISIONS[str(prec)])
 
-    def trainer(self):
+    def trainer(self, label: str = ""):
         """A Lightning ``Trainer`` for one stage: the configured accelerator, one device, the run's logger,
-        no checkpoints (the stages write their own artefacts as they go), a progress bar unless ``progress=false``.
+        no checkpoints (the stages write their own artefacts as they go), and, unless ``progress=false``, one
+        progress bar on stderr labelled ``label`` (:func:`graspnet_affordance.progress.lightning_bar`).
         The stages run without gradients of their own (EM and matching are closed-form) except where a module
         enables them (the alignment search), so ``inference_mode`` is off."""
         import pytorch_lightning as pl
 
+        from graspnet_affordance.progress import lightning_bar
+
+        show = bool(self.cfg.progress)
         return pl.Trainer(accelerator=self.device.type, devices=1, logger=self.logger, enable_checkpointing=False,
-                          enable_model_summary=False, enable_progress_bar=bool(self.cfg.progress),
-                          inference_mode=False)
+                          enable_model_summary=False, enable_progress_bar=show,
+                          callbacks=[lightning_bar(label)] if show else None, inference_mode=False)
 
     # --- stages ------------------------------------------------------------------------
     def stage_dir(self, stage: str) -> Path:
@@ -185,11 +188,10 @@ class RunContext:
 
 
 def progress(iterable, desc: str, enabled: bool = True, total: int | None = None):
-    """A tqdm progress bar on stderr (off when not enabled)."""
-    from tqdm import tqdm
+    """A progress bar on stderr (off when not enabled): :func:`graspnet_affordance.progress.bar`."""
+    from graspnet_affordance.progress import bar
 
-    return tqdm(iterable, desc=desc, total=total, disable=not enabled, file=sys.stderr, dynamic_ncols=True,
-                leave=False)
+    return bar(iterable, desc, enabled, total)
 
 
 def write_summary(path: Path, summary: dict) -> None:

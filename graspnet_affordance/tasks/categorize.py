@@ -232,7 +232,6 @@ class PairBlockTask(pl.LightningModule):
     def __init__(self, compute: Callable[[int], dict]):
         super().__init__()
         self.compute = compute
-        self.automatic_optimization = False
 
     def predict_step(self, batch, batch_idx):
         return self.compute(int(batch))
@@ -242,7 +241,7 @@ def _run_blocks(ctx: RunContext, todo: list[int], compute: Callable[[int], dict]
     """``compute`` over the block indices ``todo`` by a :class:`PairBlockTask` and the run's Trainer."""
     if not todo:
         return {}
-    results = ctx.trainer().predict(PairBlockTask(compute), DataLoader(todo, batch_size=None))
+    results = ctx.trainer("categorize: pair blocks").predict(PairBlockTask(compute), DataLoader(todo, batch_size=None))
     return dict(zip(todo, results, strict=True))
 
 

@@ -22,13 +22,11 @@ import csv
 import io
 import os
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, fields
 
 import numpy as np
-import pytorch_lightning as pl
 import torch
-from torch.utils.data import DataLoader
 
 from graspnet_affordance import geometry as G
 from graspnet_affordance.artefacts import load_json
@@ -48,7 +46,7 @@ from graspnet_affordance.evaluation.measures import (
 from graspnet_affordance.evaluation.settings import EvaluateSettings
 from graspnet_affordance.io import atomic_write_json, atomic_write_text
 from graspnet_affordance.records import plain, record_or_error
-from graspnet_affordance.tasks.base import RunContext, log
+from graspnet_affordance.tasks.base import RunContext, log, progress
 
 STAGE = "evaluate"
 TOP = ("top1", "top2", "top3", "top_all")
@@ -203,27 +201,18 @@ def evaluate_view(proposer, d, gt, r: int, rng, draws: int, disparity, assessmen
     return out
 
 
-class EvaluationTask(pl.LightningModule):
-    """The test views through a Lightning ``Trainer.test``: one view (its data-set row) per test step, so the
-    Trainer's progress bar counts views, and each view's outcome goes through ``self.log`` to the run's
-    TensorBoard logger, averaged over the views (``evaluate/top1_correct``, ``evaluate/top1_matched`` (the
-    views with a hypothesis), ``evaluate/hypotheses``, ``evaluate/seconds_per_view``).
-    ``assess(row)`` is :func:`evaluate_view` with the run's proposer and settings; the outcomes it returns
-    collect in :attr:`outcomes`, in the order of the views."""
-
-    def __init__(self, assess: Callable[[int], ViewOutcome]):
-        super().__init__()
-        self.assess = assess
-        self.outcomes: list[ViewOutcome] = []
-
-    def test_step(self, batch, batch_idx):
-        outcome = self.assess(int(batch))
-        self.outcomes.append(outcome)
-        rec = outcome.record
-        for name, value in (("top1_correct", float(rec.get("top1") == CORRECT)),
-                            ("top1_matched", float("top1" in rec)), ("hypotheses", float(rec["hypotheses"])),
-                            ("seconds_per_view", float(rec["seconds"]))):
-            self.log(f"evaluate/{name}", value, on_step=False, on_epoch=True, batch_size=1)
+def log_outcomes(writer, outcomes: list[ViewOutcome]) -> dict[str, float]:
+    """The views' outcomes averaged over the views, as the run's headline scalars (``evaluate/top1_correct``,
+    ``evaluate/top1_matched`` (the views with a hypothesis), ``evaluate/hypotheses``, ``evaluate/seconds_per_view``);
+    returns them."""
+    recs = [o.record for o in outcomes]
+    means = {"top1_correct": float(np.mean([r.get("top1") == CORRECT for r in recs])),
+             "top1_matched": float(np.mean(["top1" in r for r in recs])),
+             "hypotheses": float(np.mean([r["hypotheses"] for r in recs])),
+             "seconds_per_view": float(np.mean([r["seconds"] for r in recs]))} if recs else {}
+    for name, value in means.items():
+        writer.add_scalar(f"evaluate/{name}", value, 0)
+    return means
 
 
 def category_metrics(per_image: list[dict]) -> dict:
@@ -283,7 +272,7 @@ def run_evaluate(ctx: RunContext) -> dict:
     mode = load_json(ctx.stage_dir(VL) / "bank.json", VL).get("grasp_types", "labels")
     groups, _ = grasp_groups(ctx, d, mode)
     dm = ImageDataModule(d, groups=groups, workers=min(8, os.cpu_count() or 1),
-                         orientation_free=assessment.orientation_free)
+                         orientation_free=assessment.orientation_free, progress=bool(ctx.cfg.progress))
     dm.setup()
     index = {int(r): k for k, r in enumerate(dm.test_rows)}
     rng = np.random.default_rng(int(ctx.cfg.seed))
@@ -302,10 +291,14 @@ def run_evaluate(ctx: RunContext) -> dict:
         return out
 
     views = test_views(d, dm, split, ev.max_images, ev.categories)
-    task = EvaluationTask(view)
-    if views:  # one view per test step, in order (the baselines' draws come from one generator)
-        ctx.trainer().test(task, DataLoader(views, batch_size=None), verbose=False)
-    per_image = [o.record for o in task.outcomes]
+    bar = progress(None, "evaluate: test views", bool(ctx.cfg.progress), total=len(views))
+    outcomes = []
+    for r in views:  # in order: the baselines' draws come from one generator
+        outcomes.append(view(r))
+        bar.update(1)
+    bar.close()
+    log_outcomes(ctx.writer, outcomes)
+    per_image = [o.record for o in outcomes]
     metrics = {"split": split.to_dict(), "settings": {"evaluate": {**asdict(ev), "categories": list(ev.categories)},
                                             "assessment": asdict(assessment), "proposer": asdict(proposer.config),
                                             "hypotheses": proposer.detection.hypotheses},
@@ -313,8 +306,8 @@ def run_evaluate(ctx: RunContext) -> dict:
                "seconds_per_view": float(np.mean([r["seconds"] for r in per_image])) if per_image else float("nan")}
     matched = [m["top1"]["precision"] for m in metrics["categories"].values() if m["top1"]["tp"] + m["top1"]["fp"]]
     metrics["mean_top1_precision"] = float(np.mean(matched)) if matched else float("nan")
-    _write(ctx, metrics, task.outcomes)
-    _detection_figures(ctx, d, dm, index, task.outcomes)
+    _write(ctx, metrics, outcomes)
+    _detection_figures(ctx, d, dm, index, outcomes)
     log.info("evaluate: %d images, report %s", len(per_image), ctx.run_dir / STAGE / "report.md")
     ctx.mark_done(STAGE, {"images": len(per_image), "mean_top1_precision": metrics["mean_top1_precision"]}, started)
     return metrics

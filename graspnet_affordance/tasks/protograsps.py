@@ -67,7 +67,6 @@ class ProtoGraspTask(pl.LightningModule):
                             seeded_fraction=seeded_fraction)
         self.seed, self.writer, self.figures = seed, writer, figures
         self.dataset_digest = dataset_digest
-        self.automatic_optimization = False
 
     def _path(self, object_id: str) -> Path:
         return self.out_dir / "objects" / f"{object_id.replace('/', '_')}.pt"
@@ -148,7 +147,8 @@ def run_protograsps(ctx: RunContext) -> dict:
     task = ProtoGraspTask(out, cfg.max_components, cfg.restarts, cfg.steps, cfg.zeta, cfg.kmeanspp_fraction,
                           seed=ctx.cfg.seed, writer=ctx.writer, figures=cfg.figures,
                           dataset_digest=ctx.dataset().digest)
-    results = ctx.trainer().predict(task, datamodule=dm)  # the Trainer moves each object's poses to the device
+    # the Trainer moves each object's poses to the device
+    results = ctx.trainer("protograsps: objects").predict(task, datamodule=dm)
     records = [r for r, _ in results]
     models = {r["object_id"]: m for r, m in results}
     summary = {"objects": len(records), "mean_components": float(np.mean([r["n_components"] for r in records])),

@@ -197,16 +197,22 @@ def _camera_hand(d, rows) -> torch.Tensor:
     return G.quat_multiply(torch.as_tensor(d.obj_q[rows]), torch.as_tensor(d.hand_q[rows]))
 
 
-def learn_bank(d, dm, views: ViewSource, train: set, s: VisualSettings, shadow: dict | None) -> ShapeModelBank:
-    """Codebooks and one model per (grasp type, aspect) cluster with enough training images, as a bank."""
-    clusters, frags = [], []
-    for c in dm.clusters:
-        rows = [int(r) for r in c.rows if d.object_id[r] in train]
-        if len(rows) < s.learning.min_fragments:
-            continue
-        clusters.append(dataclasses.replace(c, rows=rows, boxes=dm.region_boxes[rows, 0]))
-        frags.append([views.fragment(r, v) for r in rows for v in (0, 1) if np.isfinite(dm.region_boxes[r, v]).all()])
-    learned = learn_models(frags, [c.group for c in clusters], s.learning)
+def learn_bank(d, dm, views: ViewSource, train: set, s: VisualSettings, shadow: dict | None,
+               show: bool = False) -> ShapeModelBank:
+    """Codebooks and one model per (grasp type, aspect) cluster with enough training images, as a bank (``show``:
+    progress bars for the training fragments' PAS and for the categories' models)."""
+    clusters = [dataclasses.replace(c, rows=rows, boxes=dm.region_boxes[rows, 0]) for c in dm.clusters
+                if len(rows := [int(r) for r in c.rows if d.object_id[r] in train]) >= s.learning.min_fragments]
+    bar = progress(None, "visual_learning: training fragments", show, total=len(clusters))
+    frags = []
+    for c in clusters:
+        frags.append([views.fragment(r, v) for r in c.rows for v in (0, 1) if np.isfinite(dm.region_boxes[r, v]).all()])
+        bar.update(1)
+    bar.close()
+    bar = progress(None, "visual_learning: codebooks and shape models", show,
+                   total=len({c.group.partition("/")[0] for c in clusters}))
+    learned = learn_models(frags, [c.group for c in clusters], s.learning, step=lambda: bar.update(1))
+    bar.close()
     src = [clusters[k] for k in learned.cluster]
     W, H = d.camera.image_size
     return ShapeModelBank.from_models(
@@ -264,11 +270,11 @@ def run_visual_learning(ctx: RunContext) -> dict:
     dm = ImageDataModule(d, groups=groups, workers=min(8, os.cpu_count() or 1),
                          bandwidth_unidirectional=s.aspects.bandwidth_unidirectional,
                          bandwidth_symmetric=s.aspects.bandwidth_symmetric,
-                         orientation_free=s.assessment.orientation_free)
+                         orientation_free=s.assessment.orientation_free, progress=bool(ctx.cfg.progress))
     dm.setup()
     views = ViewSource(d, dm.region_boxes, s, shadow)
     train = split.objects("train")
-    bank = learn_bank(d, dm, views, train, s, shadow)
+    bank = learn_bank(d, dm, views, train, s, shadow, show=bool(ctx.cfg.progress))
     if s.detection.hypotheses == "window" and len(bank):
         bank = learn_windows(ctx, views, bank, train, s)
     bank, sweep = filter_bank(ctx, dm, views, bank, split.objects("val"), s)

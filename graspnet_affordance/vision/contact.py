@@ -21,7 +21,9 @@ log ratio of a pixel to the same pixel without the shadow.
 
 from __future__ import annotations
 
+import contextlib
 import warnings
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 
@@ -255,7 +257,7 @@ def _extract_chunk(job) -> tuple[np.ndarray, list[ImageProblem]]:
 
 def extract_regions(data, params: ContactParams | None = None, skin: ColourModel | None = None,
                     shadow: ColourModel | None = None, rows: np.ndarray | None = None,
-                    warn: bool = True, workers: int = 1) -> RegionTable:
+                    warn: bool = True, workers: int = 1, step: Callable[[int], None] | None = None) -> RegionTable:
     """Algorithm 1 on every imaged sample (both cameras) of a format-v1 data set.
 
     The colour models default to ``data.meta["vision"]`` when present. A bad sample (a missing or
@@ -267,6 +269,7 @@ def extract_regions(data, params: ContactParams | None = None, skin: ColourModel
         data: a :class:`GraspDataset` with a root and image columns.
         rows: (R,) rows to process (default: every row with images).
         workers: processes reading and processing images (chunks of rows each).
+        step: called with the number of rows done as each chunk finishes (progress).
     Returns:
         :class:`RegionTable` with boxes (S, 2, 4) in pixels.
     """
@@ -286,11 +289,12 @@ def extract_regions(data, params: ContactParams | None = None, skin: ColourModel
     chunks = [c for c in np.array_split(np.asarray(rows), max(1, workers) * 4) if len(c)]
     jobs = [(data, needed, c, skin, shadow, params) for c in chunks]
     problems: list[ImageProblem] = []
-    if workers > 1 and len(chunks) > 1:
-        with ProcessPoolExecutor(workers) as pool:
-            results = list(pool.map(_extract_chunk, jobs))
-    else:
-        results = [_extract_chunk(j) for j in jobs]
+    results = []
+    with ProcessPoolExecutor(workers) if workers > 1 and len(chunks) > 1 else contextlib.nullcontext() as pool:
+        for c, res in zip(chunks, pool.map(_extract_chunk, jobs) if pool else map(_extract_chunk, jobs), strict=True):
+            results.append(res)
+            if step is not None:
+                step(len(c))
     for c, (b, p) in zip(chunks, results, strict=True):
         boxes[c] = b
         problems += p
