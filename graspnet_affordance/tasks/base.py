@@ -56,6 +56,11 @@ class RunContext:
 
             self._logger = TensorBoardLogger(save_dir=str(self.run_dir), name="tensorboard", version="",
                                              default_hp_metric=False)
+            # the resolved configuration from the start, so the first Trainer's hparams.yaml holds it (the
+            # HParams entry with the headline metrics follows at the end: pipeline.log_hparams)
+            config = OmegaConf.to_container(self.cfg, resolve=True) if OmegaConf.is_config(self.cfg) else {}
+            config.pop("hydra", None)
+            self._logger.log_hyperparams(config)
         return self._logger
 
     @property

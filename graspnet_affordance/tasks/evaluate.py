@@ -327,10 +327,13 @@ def _write(ctx: RunContext, metrics: dict, outcomes: list[ViewOutcome]) -> None:
     fig = plots.precision_figure(metrics["categories"], [*BASELINES, *TOP], BASELINES)
     ctx.writer.add_figure("evaluate/precision", fig, 0, close=False)
     plots.save(fig, out / "precision.png")
-    for cat, m in metrics["categories"].items():
+    # one chart per measure, a point per category (step: its index in metrics.json's order, named below)
+    for k, m in enumerate(metrics["categories"].values()):
         for name in TOP:
-            ctx.writer.add_scalar(f"evaluate_{name}/{cat}", m[name]["precision"] if m[name]["tp"] + m[name]["fp"]
-                                  else 0.0, 0)
+            if m[name]["tp"] + m[name]["fp"]:
+                ctx.writer.add_scalar(f"evaluate_precision/{name}", m[name]["precision"], k)
+        ctx.writer.add_scalar("evaluate_coverage/top1", m["top1"]["coverage"], k)
+    ctx.writer.add_text("evaluate/categories", "\n".join(f"    {k}: {c}" for k, c in enumerate(metrics["categories"])))
     ctx.writer.add_text("evaluate/report", report)
 
 

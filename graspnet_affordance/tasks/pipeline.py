@@ -30,13 +30,16 @@ def _dataset_stage(ctx: RunContext) -> dict:
         if not ctx.is_done("dataset"):
             run_generate(ctx)
         ctx._dataset = read_dataset(ctx.stage_dir("dataset"))
-        return summarise(ctx._dataset)
+        s = summarise(ctx._dataset)
+        ctx.writer.add_text("data/summary", "    " + format_summary(s).replace("\n", "\n    "))
+        return s
     started = time.time()
     data = ctx.dataset()
     s = summarise(data)
     if data.images and not ctx.is_done("dataset"):  # the first stage that reads images decodes each once: a
         s["images_decoded"] = decode_all(data)  # damaged file stops the run here, not after minutes of work
     log.info("%s", format_summary(s))
+    ctx.writer.add_text("data/summary", "    " + format_summary(s).replace("\n", "\n    "))
     ctx.mark_done("dataset", {"samples": s["samples"], "root": s["root"]}, started)
     return s
 

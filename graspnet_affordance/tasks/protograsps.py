@@ -116,17 +116,21 @@ class ProtoGraspTask(pl.LightningModule):
         }
         model = {k: v.detach().cpu().clone() if torch.is_tensor(v) else v for k, v in fit.model.state_dict().items()}
         atomic_torch_save(path, {"record": record, "model": model, "dataset_digest": self.dataset_digest})
-        self._log(record, fit.model.to("cpu"), {k: v.cpu() if torch.is_tensor(v) else v for k, v in batch.items()})
+        self._log(batch_idx, record, fit.model.to("cpu"),
+                  {k: v.cpu() if torch.is_tensor(v) else v for k, v in batch.items()})
         return record, model
 
-    def _log(self, record, model, batch):
+    def _log(self, index: int, record, model, batch):
+        """TensorBoard: the object's ICL against the number of components and its EM curve (one chart each), and
+        its log-likelihoods and component count as points of one chart per quantity (step: the object's index in
+        the data set's order, ``protograsps/objects`` names them)."""
         if self.writer is None:
             return
         obj = record["object_id"]
         for k, v in enumerate(record["icl"], start=1):
             self.writer.add_scalar(f"protograsps_icl/{obj}", v, k)
-        for key in ("train_log_likelihood", "val_log_likelihood", "test_log_likelihood"):
-            self.writer.add_scalar(f"protograsps_{key}/{obj}", record[key], 0)
+        for key in ("train_log_likelihood", "val_log_likelihood", "test_log_likelihood", "n_components"):
+            self.writer.add_scalar(f"protograsps/{key}", record[key], index)
         for step, v in enumerate(record.get("em_curve", [])):  # EM's log-likelihood per sample, per step
             self.writer.add_scalar(f"protograsps_em/{obj}", v, step)
         if self.figures:
@@ -151,6 +155,7 @@ def run_protograsps(ctx: RunContext) -> dict:
     results = ctx.trainer("protograsps: objects").predict(task, datamodule=dm)
     records = [r for r, _ in results]
     models = {r["object_id"]: m for r, m in results}
+    ctx.writer.add_text("protograsps/objects", "\n".join(f"    {k}: {r['object_id']}" for k, r in enumerate(records)))
     summary = {"objects": len(records), "mean_components": float(np.mean([r["n_components"] for r in records])),
                "mean_test_log_likelihood": float(np.mean([r["test_log_likelihood"] for r in records]))}
     data = dm.dataset
