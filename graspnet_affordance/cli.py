@@ -40,6 +40,7 @@ def _main(cfg: DictConfig) -> float | None:
         check_config(cfg)
         check_stages(cfg)
     except UserError as err:
+        _forget_run_dir(Path(HydraConfig.get().runtime.output_dir))
         print(f"error: {err}", file=sys.stderr)
         sys.exit(2)
     ctx = RunContext(cfg, HydraConfig.get().runtime.output_dir, overrides=list(HydraConfig.get().overrides.task))
@@ -55,6 +56,22 @@ def _main(cfg: DictConfig) -> float | None:
         sys.exit(2)
     finally:
         ctx.close()
+
+
+def _forget_run_dir(run_dir: Path) -> None:
+    """A start refused before any work leaves no run directory: remove it where it holds only what Hydra wrote
+    (``.hydra/`` and the log), and its date directory once empty."""
+    import logging
+    import shutil
+
+    if not run_dir.is_dir() or any(p.name not in (".hydra", f"{HydraConfig.get().job.name}.log")
+                                   for p in run_dir.iterdir()):
+        return
+    logging.shutdown()  # the log file's handler lets go of it
+    shutil.rmtree(run_dir, ignore_errors=True)
+    parent = run_dir.parent
+    if parent.is_dir() and not any(parent.iterdir()):
+        parent.rmdir()
 
 
 def main() -> None:

@@ -208,23 +208,22 @@ def kappa_figure(thresholds: np.ndarray, values: dict, chosen: dict, ylabel: str
     return fig
 
 
-def threshold_figures(sweep, groups: list[str], gidx, candidates, cluster, measure: str = "kappa") -> dict:
+def threshold_figures(sweep, groups: list[str], gidx, candidates, cluster, measure: str = "kappa"):
     """Fig. 7.5 per grasp type: step II's criterion against each model's threshold (``sweep``: a
     :class:`~graspnet_affordance.vision.filtering.ThresholdSweep` of M models; ``gidx`` (M,) their type
-    among ``groups``; ``candidates`` (M,) bool the step-I survivors; ``cluster`` (M,) their aspects)."""
+    among ``groups``; ``candidates`` (M,) bool the step-I survivors; ``cluster`` (M,) their aspects).
+    Yields ``(grasp type, figure)`` one at a time, so the caller saves and closes each before the next."""
     label = "Cohen's kappa" if measure == "kappa" else "KSD"
     curve = sweep.kappa if measure == "kappa" else sweep.ksd
-    out = {}
     for n, g in enumerate(groups):
         ids = [i for i in range(len(gidx)) if int(gidx[i]) == n and bool(candidates[i])]
         if not ids:
             continue
         names = [f"a{cluster[i]}" for i in ids]
-        out[g] = kappa_figure({k: sweep.thresholds[i].numpy() for k, i in zip(names, ids)},
+        yield g, kappa_figure({k: sweep.thresholds[i].numpy() for k, i in zip(names, ids)},
                               {k: curve[i].numpy() for k, i in zip(names, ids)},
                               {k: (float(sweep.threshold[i]), float(sweep.value[i])) for k, i in zip(names, ids)},
                               label)
-    return out
 
 
 def model_counts_figure(groups: list[str], gidx, kept_energy, kept):

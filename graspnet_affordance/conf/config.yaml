@@ -17,4 +17,5 @@ hydra:
     dir: outputs/multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
     subdir: ${hydra.job.num}
   job:
+    name: graspnet-affordance  # the log file's name and the job's in a launcher (Hydra would take the module's: cli)
     chdir: false

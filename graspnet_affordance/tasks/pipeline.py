@@ -304,6 +304,9 @@ def check_stages(cfg) -> None:
     if from_run and not Path(from_run).is_dir():
         raise UserError(f"from_run={from_run}: no such run directory (from_run names a run directory whose finished "
                         "stages are reused)")
+    if from_run and not any(Path(from_run).glob("*/done.json")):
+        raise UserError(f"from_run={from_run}: no finished stage there (no <stage>/done.json); from_run names a run "
+                        "directory whose finished stages are reused")
     if cfg.get("categorize") is not None:
         check_settings(cfg.categorize)
     if cfg.get("visual_learning") is not None:

@@ -352,7 +352,7 @@ def _figures(ctx: RunContext, views: ViewSource, bank: ShapeModelBank, sweep, me
         w.add_figure(f"visual_learning_models/{cat}", fig, 0, close=False)
         plots.save(fig, out / f"models_{cat}.png")
     groups, gidx = group_index(bank)
-    for g, fig in plots.threshold_figures(sweep, groups, gidx, bank.kept_energy, bank.cluster, measure).items():
+    for g, fig in plots.threshold_figures(sweep, groups, gidx, bank.kept_energy, bank.cluster, measure):
         w.add_figure(f"visual_learning_kappa/{g}", fig, 0, close=False)
         plots.save(fig, out / f"kappa_{g.replace('/', '__')}.png")
     fig = plots.model_counts_figure(groups, gidx, bank.kept_energy, bank.kept)
