@@ -17,7 +17,6 @@ On the default data set's cache entry (generated first if absent; ``GRASPNET_CAC
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import random
 import shutil
