@@ -16,6 +16,7 @@ padded into one ``(B, N, D)`` tensor and iterated together, every seed at once.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import torch
 from torch import Tensor
@@ -23,7 +24,7 @@ from torch import Tensor
 from graspnet_affordance import geometry as G
 
 __all__ = ["camera_in_object", "aspect_vectors", "latitude", "mean_shift", "MeanShiftResult", "cluster_aspects",
-           "farthest_point_sampling", "pad_groups"]
+           "farthest_point_sampling", "pad_groups", "GroupSlots"]
 
 
 def camera_in_object(obj_p: Tensor, obj_q: Tensor, frame_p: Tensor | None = None, frame_q: Tensor | None = None,
@@ -95,9 +96,146 @@ def _sqdist(a: Tensor, b: Tensor) -> Tensor:
 
 
 def _weights(d2: Tensor, h2: Tensor, kernel: str) -> Tensor:
+    """Kernel weights of squared distances ``d2`` for squared bandwidths ``h2`` (broadcast): the normal
+    kernel, or 1 within the bandwidth for the flat one."""
     if kernel == "gaussian":
         return torch.exp(-0.5 * d2 / h2)
     return (d2 <= h2).to(d2.dtype)
+
+
+def _check_mean_shift(x: Tensor, bandwidth: float | Tensor, mask: Tensor | None,
+                      kernel: str) -> tuple[Tensor, Tensor, Tensor]:
+    """Validated inputs of :func:`mean_shift`.
+
+    Args:
+        x: (B, N, D) points; bandwidth: scalar or (B,); mask: (B, N) or None (all real); kernel: its name.
+    Returns:
+        x (B, N, D) with the padding zeroed (so that it cannot turn a product into NaN), mask (B, N) bool and
+        h (B, 1, 1) the bandwidths.
+    """
+    if x.dim() != 3:
+        raise ValueError(f"expected x of shape (B, N, D) or (N, D), got {tuple(x.shape)}")
+    if kernel not in ("gaussian", "flat"):
+        raise ValueError(f"kernel must be 'gaussian' or 'flat', got {kernel!r}")
+    B, N, _ = x.shape
+    mask = torch.ones(B, N, dtype=torch.bool, device=x.device) if mask is None else mask.to(torch.bool)
+    if mask.shape != (B, N):
+        raise ValueError(f"expected mask of shape {(B, N)}, got {tuple(mask.shape)}")
+    h = torch.as_tensor(bandwidth, dtype=x.dtype, device=x.device).expand(B).reshape(B, 1, 1)
+    if not (h > 0).all():
+        raise ValueError("bandwidth must be > 0")
+    if not torch.isfinite(x[mask]).all():
+        raise ValueError("x has non-finite entries")
+    x = torch.where(mask[..., None], x, torch.zeros((), dtype=x.dtype, device=x.device))
+    return x, mask, h
+
+
+def _climb(x: Tensor, mask: Tensor, h: Tensor, kernel: str, max_iter: int, tol: float) -> tuple[Tensor, Tensor]:
+    """Every seed (one per point) climbs the kernel density estimate of the real points.
+
+    A seed moves to the kernel-weighted mean of the points around it until its step is at most
+    ``tol * h`` (or ``max_iter`` steps).
+
+    Args:
+        x: (B, N, D) points, padding zeroed; mask: (B, N) real points; h: (B, 1, 1) bandwidths.
+    Returns:
+        y (B, N, D) where each seed stopped, and y_prev (B, N, D) where it stood before its last step
+        (scikit-learn counts a flat-kernel mode's strength there). Padding seeds do not move.
+    """
+    h2 = h * h
+    valid = mask[:, None, :].to(x.dtype)  # (B, 1, N) only real points pull
+    y = x.clone()
+    y_prev = x.clone()
+    active = mask.clone()
+    for _ in range(max_iter):
+        # Only problems with seeds still moving are iterated; within them every seed at once.
+        rows = torch.nonzero(active.any(1), as_tuple=True)[0]
+        if len(rows) == 0:
+            break
+        yr, xr, act = y[rows], x[rows], active[rows]
+        w = _weights(_sqdist(yr, xr), h2[rows], kernel) * valid[rows]  # (R, N_seeds, N)
+        s = w.sum(-1, keepdim=True)
+        new = torch.where(s > 0, (w @ xr) / s.clamp_min(torch.finfo(x.dtype).tiny), yr)
+        y_prev[rows] = torch.where(act[..., None], yr, y_prev[rows])
+        y[rows] = torch.where(act[..., None], new, yr)
+        active[rows] = act & ((new - yr).norm(dim=-1) > tol * h[rows, :, 0])
+    return y, y_prev
+
+
+def _mode_strength(y: Tensor, y_prev: Tensor, x: Tensor, mask: Tensor, h: Tensor, kernel: str) -> Tensor:
+    """(B, N) strength of each seed's mode: the kernel density of the real points at it (for the flat kernel
+    the number of points within the bandwidth of where the seed stood before its last step, as scikit-learn
+    counts it); -1 for padding.
+
+    Args:
+        y, y_prev: (B, N, D) from :func:`_climb`; x: (B, N, D) points; mask: (B, N); h: (B, 1, 1).
+    """
+    valid = mask[:, None, :].to(x.dtype)
+    strength = (_weights(_sqdist(y_prev if kernel == "flat" else y, x), h * h, kernel) * valid).sum(-1)
+    return torch.where(mask, strength, torch.full_like(strength, -1.0))
+
+
+def _strength_order(y: Tensor, strength: Tensor) -> Tensor:
+    """(B, N) seeds strongest first, ties broken by the mode's coordinates, largest first.
+
+    This is scikit-learn's order (it sorts (strength, centre) pairs in reverse), built as stable sorts
+    from the least significant key to the most; fully tied seeds keep their index order.
+
+    Args:
+        y: (B, N, D) modes; strength: (B, N).
+    """
+    B, N, D = y.shape
+    order = torch.arange(N, device=y.device).expand(B, N)
+    for d in reversed(range(D)):
+        order = order.gather(1, torch.argsort(-y[..., d].gather(1, order), dim=1, stable=True))
+    return order.gather(1, torch.argsort(-strength.gather(1, order), dim=1, stable=True))
+
+
+def _prune_modes(y: Tensor, order: Tensor, mask: Tensor, h: Tensor) -> Tensor:
+    """(B, N) bool, the modes kept: visiting them in ``order``, a mode goes when a kept one lies within
+    one bandwidth of it (distance <= h).
+
+    Args:
+        y: (B, N, D) modes; order: (B, N) visiting order (:func:`_strength_order`); mask: (B, N) real seeds;
+        h: (B, 1, 1) bandwidths.
+    """
+    B, N = mask.shape
+    rank = torch.empty_like(order)
+    rank.scatter_(1, order, torch.arange(N, device=y.device).expand(B, N))
+    stronger = (rank[:, None, :] < rank[:, :, None]) & (_sqdist(y, y) <= h * h) & mask[:, None, :]  # j beats i
+    keep = mask.clone()
+    # Greedy pruning in order of strength as a fixed point: after t sweeps the t strongest
+    # decisions are final, and it settles as soon as nothing changes.
+    for _ in range(N):
+        new_keep = mask & ~(stronger & keep[:, None, :]).any(-1)
+        if torch.equal(new_keep, keep):
+            break
+        keep = new_keep
+    return keep
+
+
+def _label_points(x: Tensor, y: Tensor, keep: Tensor, order: Tensor, mask: Tensor) -> MeanShiftResult:
+    """Every real point joins its nearest kept mode; kept modes are numbered 0..K-1 in ``order``.
+
+    Args:
+        x: (B, N, D) points; y: (B, N, D) modes; keep: (B, N) bool kept modes; order: (B, N) strength order;
+        mask: (B, N) real points.
+    Returns:
+        :class:`MeanShiftResult` with K = the largest number of kept modes of a problem.
+    """
+    B, N, D = x.shape
+    d = _sqdist(x, y).masked_fill(~keep[:, None, :], float("inf"))  # (B, N points, N modes)
+    nearest = d.argmin(-1)
+    kept_rank = torch.cumsum(keep.gather(1, order).long(), 1) - 1  # position among kept, in strength order
+    cid = torch.full_like(order, -1)
+    cid.scatter_(1, order, torch.where(keep.gather(1, order), kept_rank, torch.full_like(kept_rank, -1)))
+    labels = torch.where(mask, cid.gather(1, nearest), torch.full_like(nearest, -1))
+    n_clusters = keep.sum(1)
+    K = int(n_clusters.max()) if B else 0
+    centres = torch.full((B, max(K, 1), D), float("nan"), dtype=x.dtype, device=x.device)
+    bi, mi = torch.nonzero(keep, as_tuple=True)
+    centres[bi, cid[bi, mi]] = y[bi, mi]
+    return MeanShiftResult(labels, centres[:, :K], n_clusters)
 
 
 def mean_shift(x: Tensor, bandwidth: float | Tensor, mask: Tensor | None = None, kernel: str = "gaussian",
@@ -122,83 +260,35 @@ def mean_shift(x: Tensor, bandwidth: float | Tensor, mask: Tensor | None = None,
     if single:
         x = x[None]
         mask = None if mask is None else mask[None]
-    if x.dim() != 3:
-        raise ValueError(f"expected x of shape (B, N, D) or (N, D), got {tuple(x.shape)}")
-    if kernel not in ("gaussian", "flat"):
-        raise ValueError(f"kernel must be 'gaussian' or 'flat', got {kernel!r}")
-    B, N, D = x.shape
-    mask = torch.ones(B, N, dtype=torch.bool, device=x.device) if mask is None else mask.to(torch.bool)
-    if mask.shape != (B, N):
-        raise ValueError(f"expected mask of shape {(B, N)}, got {tuple(mask.shape)}")
-    h = torch.as_tensor(bandwidth, dtype=x.dtype, device=x.device).expand(B).reshape(B, 1, 1)
-    if not (h > 0).all():
-        raise ValueError("bandwidth must be > 0")
-    if not torch.isfinite(x[mask]).all():
-        raise ValueError("x has non-finite entries")
-    x = torch.where(mask[..., None], x, torch.zeros((), dtype=x.dtype, device=x.device))
-    h2 = h * h
-    valid = mask[:, None, :].to(x.dtype)  # (B, 1, N) only real points pull
-    y = x.clone()
-    y_prev = x.clone()  # position before each seed's last step: scikit-learn counts its strength there
-    active = mask.clone()
-    for _ in range(max_iter):
-        # Only problems with seeds still moving are iterated; within them every seed at once.
-        rows = torch.nonzero(active.any(1), as_tuple=True)[0]
-        if len(rows) == 0:
-            break
-        yr, xr, act = y[rows], x[rows], active[rows]
-        w = _weights(_sqdist(yr, xr), h2[rows], kernel) * valid[rows]  # (R, N_seeds, N)
-        s = w.sum(-1, keepdim=True)
-        new = torch.where(s > 0, (w @ xr) / s.clamp_min(torch.finfo(x.dtype).tiny), yr)
-        y_prev[rows] = torch.where(act[..., None], yr, y_prev[rows])
-        y[rows] = torch.where(act[..., None], new, yr)
-        active[rows] = act & ((new - yr).norm(dim=-1) > tol * h[rows, :, 0])
-    # Mode strength: density at the mode (point count within the bandwidth for the flat kernel).
-    dyy = _sqdist(y, y)  # (B, N, N) between modes
-    strength = (_weights(_sqdist(y_prev if kernel == "flat" else y, x), h2, kernel) * valid).sum(-1)
-    strength = torch.where(mask, strength, torch.full_like(strength, -1.0))
-    # Strongest first; ties broken by the mode's coordinates, largest first, as scikit-learn
-    # sorts (strength, centre) in reverse (a stable sort per key, least significant key first).
-    order = torch.arange(N, device=x.device).expand(B, N)
-    for d in reversed(range(D)):
-        order = order.gather(1, torch.argsort(-y[..., d].gather(1, order), dim=1, stable=True))
-    order = order.gather(1, torch.argsort(-strength.gather(1, order), dim=1, stable=True))
-    rank = torch.empty_like(order)
-    rank.scatter_(1, order, torch.arange(N, device=x.device).expand(B, N))
-    stronger = (rank[:, None, :] < rank[:, :, None]) & (dyy <= h2) & mask[:, None, :]  # (B, i, j): j beats i
-    keep = mask.clone()
-    # Greedy pruning in order of strength as a fixed point: after t sweeps the t strongest
-    # decisions are final, and it settles as soon as nothing changes.
-    for _ in range(N):
-        new_keep = mask & ~(stronger & keep[:, None, :]).any(-1)
-        if torch.equal(new_keep, keep):
-            break
-        keep = new_keep
-    d = _sqdist(x, y).masked_fill(~keep[:, None, :], float("inf"))  # (B, N points, N modes)
-    nearest = d.argmin(-1)
-    # Renumber kept modes 0..K-1 by decreasing strength.
-    kept_rank = torch.cumsum(keep.gather(1, order).long(), 1) - 1  # position among kept, in strength order
-    cid = torch.full_like(order, -1)
-    cid.scatter_(1, order, torch.where(keep.gather(1, order), kept_rank, torch.full_like(kept_rank, -1)))
-    labels = torch.where(mask, cid.gather(1, nearest), torch.full_like(nearest, -1))
-    n_clusters = keep.sum(1)
-    K = int(n_clusters.max()) if B else 0
-    centres = torch.full((B, max(K, 1), D), float("nan"), dtype=x.dtype, device=x.device)
-    bi, mi = torch.nonzero(keep, as_tuple=True)
-    centres[bi, cid[bi, mi]] = y[bi, mi]
-    centres = centres[:, :K]
+    x, mask, h = _check_mean_shift(x, bandwidth, mask, kernel)
+    y, y_prev = _climb(x, mask, h, kernel, max_iter, tol)
+    order = _strength_order(y, _mode_strength(y, y_prev, x, mask, h, kernel))
+    res = _label_points(x, y, _prune_modes(y, order, mask, h), order, mask)
     if single:
-        return MeanShiftResult(labels[0], centres[0], n_clusters[0])
-    return MeanShiftResult(labels, centres, n_clusters)
+        return MeanShiftResult(res.labels[0], res.centres[0], res.n_clusters[0])
+    return res
 
 
-def pad_groups(groups: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+class GroupSlots(NamedTuple):
+    """Where the items of a ragged grouping sit in a padded (G, M) layout.
+
+    ids: (G,) the distinct groups, ascending; row: (S,) and col: (S,) long, each item's slot
+    (``padded[row, col] = items``); mask: (G, M) bool, True at the occupied slots.
+    """
+
+    ids: Tensor
+    row: Tensor
+    col: Tensor
+    mask: Tensor
+
+
+def pad_groups(groups: Tensor) -> GroupSlots:
     """Slots of a ragged grouping in a padded (G, M) layout.
 
     Args:
         groups: (S,) long group index per item (any non-negative ids).
     Returns:
-        ids (G,) the distinct groups, row (S,) and col (S,) slot of each item, mask (G, M).
+        :class:`GroupSlots` (ids (G,), row (S,), col (S,), mask (G, M)); items keep their order within a group.
     """
     ids, inverse, counts = torch.unique(groups, return_inverse=True, return_counts=True)
     order = torch.argsort(inverse, stable=True)
@@ -207,7 +297,7 @@ def pad_groups(groups: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     col[order] = torch.arange(len(groups), device=groups.device) - start[inverse[order]]
     M = int(counts.max()) if len(counts) else 0
     mask = torch.arange(M, device=groups.device)[None, :] < counts[:, None]
-    return ids, inverse, col, mask
+    return GroupSlots(ids, inverse, col, mask)
 
 
 def cluster_aspects(direction: Tensor, x_dir: Tensor, groups: Tensor, symmetric: Tensor, axis: Tensor | None = None,

@@ -8,11 +8,17 @@ from sklearn.cluster import MeanShift
 from sklearn.metrics import adjusted_rand_score
 
 from graspnet_affordance.vision.aspects import (
+    _climb,
+    _label_points,
+    _mode_strength,
+    _prune_modes,
+    _strength_order,
     camera_in_object,
     cluster_aspects,
     farthest_point_sampling,
     latitude,
     mean_shift,
+    pad_groups,
 )
 
 
@@ -89,6 +95,90 @@ def test_mean_shift_rejects_bad_input():
         mean_shift(torch.zeros(5, 2), 1.0, kernel="box")
     with pytest.raises(ValueError, match="shape"):
         mean_shift(torch.zeros(5), 1.0)
+    with pytest.raises(ValueError, match="mask"):
+        mean_shift(torch.zeros(2, 5, 2), 1.0, torch.ones(2, 4, dtype=torch.bool))
+    with pytest.raises(ValueError, match="non-finite"):
+        mean_shift(torch.tensor([[0.0, 1.0], [float("nan"), 0.0]]), 1.0)
+
+
+@pytest.mark.parametrize("kernel", ["gaussian", "flat"])
+def test_one_climbing_step_is_the_kernel_weighted_mean_of_the_real_points(kernel):
+    rng = np.random.default_rng(11)
+    X = rng.normal(size=(2, 9, 3))
+    mask = np.ones((2, 9), bool)
+    mask[1, 6:] = False
+    h = np.array([0.9, 1.4])
+    x = torch.tensor(np.where(mask[..., None], X, 0.0))
+    y, y_prev = _climb(x, torch.tensor(mask), torch.tensor(h).view(2, 1, 1), kernel, max_iter=1, tol=1e-3)
+    for b in range(2):
+        real = X[b][mask[b]]
+        for i in range(9):
+            if not mask[b, i]:  # padding seeds stay put
+                assert np.array_equal(y[b, i].numpy(), np.zeros(3))
+                continue
+            d2 = ((real - X[b, i]) ** 2).sum(1)
+            w = np.exp(-0.5 * d2 / h[b] ** 2) if kernel == "gaussian" else (d2 <= h[b] ** 2).astype(float)
+            assert np.allclose(y[b, i].numpy(), w @ real / w.sum())
+    assert torch.equal(y_prev, x)  # one step: every seed stood at its point before it
+
+
+def test_flat_strength_counts_the_points_within_the_bandwidth_of_the_last_start():
+    rng = np.random.default_rng(12)
+    X = rng.normal(size=(1, 12, 2))
+    y_prev = rng.normal(size=(1, 12, 2))
+    mask = np.ones((1, 12), bool)
+    mask[0, -2:] = False
+    s = _mode_strength(torch.tensor(y_prev + 5.0), torch.tensor(y_prev), torch.tensor(X), torch.tensor(mask),
+                       torch.tensor(0.8).view(1, 1, 1), "flat")[0].numpy()
+    ref = (((y_prev[0][:, None] - X[0][mask[0]][None]) ** 2).sum(-1) <= 0.64).sum(1)
+    assert np.array_equal(s[:-2], ref[:-2]) and (s[-2:] == -1).all()
+
+
+def test_strength_order_is_scikit_learns_reverse_sort_of_strength_and_centre():
+    rng = np.random.default_rng(13)
+    y = rng.integers(0, 3, (3, 20, 2)).astype(float)  # ties in strength and in coordinates
+    strength = rng.integers(0, 4, (3, 20)).astype(float)
+    got = _strength_order(torch.tensor(y), torch.tensor(strength)).numpy()
+    for b in range(3):
+        ref = sorted(range(20), key=lambda i: (strength[b, i], tuple(y[b, i])), reverse=True)
+        assert got[b].tolist() == ref
+
+
+def test_mode_pruning_is_the_greedy_loop_in_order_of_strength():
+    rng = np.random.default_rng(14)
+    y = rng.uniform(0, 3, (2, 25, 2))
+    order = np.stack([rng.permutation(25) for _ in range(2)])
+    mask = np.ones((2, 25), bool)
+    mask[1, 20:] = False
+    h = np.array([0.7, 1.1])
+    keep = _prune_modes(torch.tensor(y), torch.tensor(order), torch.tensor(mask), torch.tensor(h).view(2, 1, 1))
+    for b in range(2):
+        kept = []
+        for i in order[b]:
+            if mask[b, i] and all(np.linalg.norm(y[b, i] - y[b, k]) > h[b] for k in kept):
+                kept.append(i)
+        assert sorted(kept) == torch.nonzero(keep[b]).flatten().tolist()
+
+
+def test_points_join_their_nearest_kept_mode_numbered_in_strength_order():
+    x = torch.tensor([[[0.0], [0.2], [5.0], [5.3], [9.0], [0.0]]], dtype=torch.float64)
+    y = torch.tensor([[[0.1], [0.1], [5.1], [5.1], [9.0], [0.0]]], dtype=torch.float64)
+    keep = torch.tensor([[False, True, True, False, True, False]])
+    order = torch.tensor([[2, 3, 4, 1, 0, 5]])  # mode 2 strongest, then 4, then 1
+    mask = torch.tensor([[True] * 5 + [False]])
+    res = _label_points(x, y, keep, order, mask)
+    assert res.labels.tolist() == [[2, 2, 0, 0, 1, -1]]
+    assert res.centres[0, :, 0].tolist() == [5.1, 9.0, 0.1] and res.n_clusters.tolist() == [3]
+
+
+def test_pad_groups_lays_each_group_out_in_one_row_in_item_order():
+    groups = torch.tensor([7, 2, 7, 7, 4, 2])
+    slots = pad_groups(groups)
+    assert slots.ids.tolist() == [2, 4, 7]
+    padded = torch.full(slots.mask.shape, -1)
+    padded[slots.row, slots.col] = torch.arange(6)
+    assert padded.tolist() == [[1, 5, -1], [4, -1, -1], [0, 2, 3]]
+    assert torch.equal(slots.mask, padded >= 0)
 
 
 def test_camera_direction_and_x_axis_in_the_object_frame():
