@@ -136,6 +136,127 @@ class SynthesizedBoxes:
     neighbour: np.ndarray
 
 
+class _SampleViews(NamedTuple):
+    """What box synthesis reads of the S samples, in the forms it computes with.
+
+    direction: (S, 3) float64 camera direction on the aspect sphere; q: (S, 4) float64 object orientation;
+    pix: (S, 2, 2) pixel position and depth: (S, 2) depth of each sensor origin in the left and right
+    cameras; obj: (S,) long object index; types: (S,) long grasp type; upside: (S,) upside-down flags;
+    start, counts: (G,) first column and size of each type's block once the columns are sorted by type.
+    """
+
+    direction: torch.Tensor
+    q: torch.Tensor
+    pix: np.ndarray
+    depth: np.ndarray
+    obj: torch.Tensor
+    types: torch.Tensor
+    upside: torch.Tensor
+    start: torch.Tensor
+    counts: torch.Tensor
+
+
+def _check_box_inputs(samples: BoxSamples, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(S, 2, 4) float boxes and (2, 3, 4) float projections, or a ValueError naming the bad argument."""
+    S = len(samples.object_id)
+    boxes = np.asarray(samples.boxes, float)
+    if (boxes.shape != (S, 2, 4) or samples.obj_p.shape != (S, 3) or samples.obj_q.shape != (S, 4)
+            or len(samples.type_index) != S):
+        raise ValueError(f"expected boxes (S, 2, 4), obj_p (S, 3), obj_q (S, 4), type_index (S,) with S={S}; got "
+                         f"{boxes.shape}, {samples.obj_p.shape}, {samples.obj_q.shape}, "
+                         f"{np.shape(samples.type_index)}")
+    P = np.asarray(P, float)
+    if P.shape != (2, 3, 4):
+        raise ValueError(f"expected P of shape (2, 3, 4), got {P.shape}")
+    return boxes, P
+
+
+def _project_origins(P: np.ndarray, obj_p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel positions (S, 2, 2) and depths (S, 2) of the sensor origins ``obj_p`` (S, 3) in the two cameras
+    ``P`` (2, 3, 4): the homogeneous projection ``P [p; 1]``."""
+    h = np.einsum("vij,sj->svi", P, np.concatenate([obj_p, np.ones((len(obj_p), 1))], 1))  # (S, 2, 3)
+    return h[..., :2] / h[..., 2:], h[..., 2]
+
+
+def _sample_views(samples: BoxSamples, P: np.ndarray, n_types: int) -> _SampleViews:
+    """The :class:`_SampleViews` of ``samples`` seen through the cameras ``P`` (2, 3, 4), ``n_types`` types."""
+    t = lambda a: torch.as_tensor(np.asarray(a, float))  # noqa: E731
+    direction, _ = camera_in_object(t(samples.obj_p), t(samples.obj_q))
+    pix, depth = _project_origins(P, samples.obj_p)
+    _, obj_idx = np.unique(samples.object_id, return_inverse=True)
+    types = torch.as_tensor(np.asarray(samples.type_index), dtype=torch.long)
+    # Columns sorted by type once; within a row, the nearest neighbour of type g is the first
+    # column of g's block after sorting that row by (type, viewing angle).
+    counts = torch.bincount(types, minlength=n_types)
+    return _SampleViews(direction, t(samples.obj_q), pix, depth, torch.as_tensor(obj_idx), types,
+                        torch.as_tensor(samples.upside_down), torch.cumsum(counts, 0) - counts, counts)
+
+
+def _nearest_of_each_type(cos: torch.Tensor, ok: torch.Tensor, views: _SampleViews,
+                          k: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """The ``k`` candidates of every type nearest to each target in viewing angle.
+
+    Args:
+        cos: (R, S) cosine of the viewing angle between each target row and each sample;
+        ok: (R, S) bool, the samples that may lend a target their box (same object, box present).
+    Returns:
+        j (R, G, k) long sample indices, nearest first (meaningless where not found), and found (R, G, k) bool.
+    """
+    S = cos.shape[1]
+    # One sort per row by (type, viewing angle), non-candidates last within their type's block.
+    key = torch.where(ok, 1.0 - cos, torch.full_like(cos, 3.0)) + 4.0 * views.types[None].to(cos.dtype)
+    order = torch.argsort(key, dim=1, stable=True)
+    rank = torch.arange(k)
+    j = order[:, (views.start[:, None] + rank).clamp_max(S - 1)]
+    found = (rank[None] < views.counts[:, None])[None] & ok.gather(1, j.flatten(1)).view(j.shape)
+    return j, found
+
+
+def _passes_rule(views: _SampleViews, rows: torch.Tensor, j: torch.Tensor, found: torch.Tensor, cos: torch.Tensor,
+                 rule: BoxSynthesis) -> torch.Tensor:
+    """(R, G, k) bool: the candidates ``j`` (R, G, k) of the target ``rows`` (R,) within ``alpha`` of viewing
+    angle (``cos`` (R, S)) and ``beta`` of in-plane rotation, in the same placement (upright or upside down)."""
+    close = found & (cos.gather(1, j.flatten(1)).view(j.shape) >= np.cos(np.radians(rule.alpha_deg)))
+    roll = in_plane_rotation(views.q[rows][:, None, None].expand(*j.shape, 4), views.q[j])
+    close &= roll <= np.radians(rule.beta_deg)
+    close &= views.upside[rows][:, None, None] == views.upside[j]
+    return close
+
+
+def _move_boxes(boxes: np.ndarray, pix: np.ndarray, depth: np.ndarray, rows: np.ndarray, j: np.ndarray,
+                close: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """§4.3's move of the neighbours' boxes into the targets' images, in one camera: 2B = p2 + s (1B - p1).
+
+    Args:
+        boxes: (S, 4) the samples' boxes; pix: (S, 2) and depth: (S,) their sensor origins in this camera;
+        rows: (R,) targets; j: (R, G, k) candidates; close: (R, G, k) bool, those that pass the rule.
+    Returns:
+        box (R, G, 4): the moved box (the coordinate-wise median over the passing candidates when k > 1),
+        has (R, G) bool: some candidate passed, and source (R, G): the nearest that passed.
+    """
+    s = (depth[j] / depth[rows][:, None, None])[..., None]  # (R, G, k, 1) Z1 / Z2
+    p1, p2 = np.tile(pix[j], 2), np.tile(pix[rows], 2)[:, None, None]
+    moved = np.where(close[..., None], p2 + s * (boxes[j] - p1), np.nan)
+    with np.errstate(all="ignore"):
+        box = moved[..., 0, :] if j.shape[-1] == 1 else np.nanmedian(moved, axis=2)
+    first = np.argmax(close, -1)  # the nearest one that passed
+    return box, close.any(-1), np.take_along_axis(j, first[..., None], -1)[..., 0]
+
+
+def _borrow_from_partners(out: np.ndarray, nb: np.ndarray, partners: np.ndarray) -> None:
+    """Where a type has no box, take its partner's (the types sharing one grasp region), in place.
+
+    Args:
+        out: (T, G, 2, 4) boxes (NaN where none); nb: (T, G, 2) their source rows; partners: (G,) (-1 none).
+    """
+    has = partners >= 0
+    borrowed = out[:, np.where(has, partners, 0)]
+    nb_borrowed = nb[:, np.where(has, partners, 0)]
+    take = has[None, :, None] & np.isnan(out).any(-1) & np.isfinite(borrowed).all(-1)
+    out[take] = borrowed[take]
+    nb[take] = nb_borrowed[take]
+
+
 def synthesize_boxes(samples: BoxSamples, P: np.ndarray, targets: np.ndarray | None = None, n_types: int | None = None,
                      partners: np.ndarray | None = None, config: BoxSynthesis | None = None,
                      chunk: int = 1024) -> SynthesizedBoxes:
@@ -152,67 +273,28 @@ def synthesize_boxes(samples: BoxSamples, P: np.ndarray, targets: np.ndarray | N
     Returns:
         :class:`SynthesizedBoxes`.
     """
-    boxes, object_id, type_index, obj_p, obj_q, upside_down = samples
-    c = config or BoxSynthesis()
-    alpha_deg, beta_deg, neighbours, exclude_self = c.alpha_deg, c.beta_deg, c.neighbours, c.exclude_self
-    S = len(object_id)
-    boxes = np.asarray(boxes, float)
-    if boxes.shape != (S, 2, 4) or obj_p.shape != (S, 3) or obj_q.shape != (S, 4) or len(type_index) != S:
-        raise ValueError(f"expected boxes (S, 2, 4), obj_p (S, 3), obj_q (S, 4), type_index (S,) with S={S}; got "
-                         f"{boxes.shape}, {obj_p.shape}, {obj_q.shape}, {np.shape(type_index)}")
-    P = np.asarray(P, float)
-    if P.shape != (2, 3, 4):
-        raise ValueError(f"expected P of shape (2, 3, 4), got {P.shape}")
+    rule = config or BoxSynthesis()
+    boxes, P = _check_box_inputs(samples, P)
+    S = len(samples.object_id)
     targets = np.arange(S) if targets is None else np.asarray(targets)
-    G_ = int(n_types if n_types is not None else np.max(type_index) + 1)
-    _, obj_idx = np.unique(object_id, return_inverse=True)
-    t = lambda a: torch.as_tensor(np.asarray(a, float))  # noqa: E731
-    direction, _ = camera_in_object(t(obj_p), t(obj_q))
-    q = t(obj_q)
-    # Homogeneous projections of every sensor origin: pixel position and depth per camera.
-    h = np.einsum("vij,sj->svi", P, np.concatenate([obj_p, np.ones((S, 1))], 1))  # (S, 2, 3)
-    pix, depth = h[..., :2] / h[..., 2:], h[..., 2]
-    cos_a, beta = np.cos(np.radians(alpha_deg)), np.radians(beta_deg)
-    types = torch.as_tensor(np.asarray(type_index), dtype=torch.long)
-    # Columns sorted by type once; within a row, the nearest neighbour of type g is the first
-    # column of g's block after sorting that row by (type, viewing angle).
-    counts = torch.bincount(types, minlength=G_)
-    start = torch.cumsum(counts, 0) - counts
+    G_ = int(n_types if n_types is not None else np.max(samples.type_index) + 1)
+    views = _sample_views(samples, P, G_)
     out = np.full((len(targets), G_, 2, 4), np.nan)
     nb = np.full((len(targets), G_, 2), -1)
     for c0 in range(0, len(targets), chunk):
         rows = torch.as_tensor(targets[c0:c0 + chunk], dtype=torch.long)
-        cos = (direction[rows] @ direction.T).clamp(-1.0, 1.0)  # (R, S)
-        same = torch.as_tensor(obj_idx)[rows][:, None] == torch.as_tensor(obj_idx)[None]
-        if exclude_self:
+        cos = (views.direction[rows] @ views.direction.T).clamp(-1.0, 1.0)  # (R, S)
+        same = views.obj[rows][:, None] == views.obj[None]
+        if rule.exclude_self:
             same &= rows[:, None] != torch.arange(S)[None]
         for v in range(2):
             ok = same & torch.as_tensor(np.isfinite(boxes[:, v]).all(-1))[None]
-            key = torch.where(ok, 1.0 - cos, torch.full_like(cos, 3.0)) + 4.0 * types[None].to(cos.dtype)
-            order = torch.argsort(key, dim=1, stable=True)
-            rank = torch.arange(neighbours)
-            # (R, G, k) the k nearest candidates of each type (the type's block, in viewing-angle order)
-            j = order[:, (start[:, None] + rank).clamp_max(S - 1)]
-            found = (rank[None] < counts[:, None])[None] & ok.gather(1, j.flatten(1)).view(j.shape)
-            close = found & (cos.gather(1, j.flatten(1)).view(j.shape) >= cos_a)
-            close &= in_plane_rotation(q[rows][:, None, None].expand(*j.shape, 4), q[j]) <= beta
-            close &= torch.as_tensor(upside_down)[rows][:, None, None] == torch.as_tensor(upside_down)[j]
-            jr, rr = j.numpy(), rows.numpy()
-            s = (depth[jr, v] / depth[rr, v][:, None, None])[..., None]  # (R, G, k, 1) Z1 / Z2
-            p1, p2 = np.tile(pix[jr, v], 2), np.tile(pix[rr, v], 2)[:, None, None]
-            moved = np.where(close.numpy()[..., None], p2 + s * (boxes[jr, v] - p1), np.nan)
-            cl = close.numpy().any(-1)
-            with np.errstate(all="ignore"):
-                combined = moved[..., 0, :] if neighbours == 1 else np.nanmedian(moved, axis=2)
-            out[c0:c0 + len(rr), :, v][cl] = combined[cl]
-            first = np.argmax(close.numpy(), -1)  # the nearest one that passed
-            nb[c0:c0 + len(rr), :, v][cl] = np.take_along_axis(jr, first[..., None], -1)[..., 0][cl]
+            j, found = _nearest_of_each_type(cos, ok, views, rule.neighbours)
+            close = _passes_rule(views, rows, j, found, cos, rule)
+            box, has, source = _move_boxes(boxes[:, v], views.pix[:, v], views.depth[:, v], rows.numpy(), j.numpy(),
+                                           close.numpy())
+            out[c0:c0 + len(rows), :, v][has] = box[has]
+            nb[c0:c0 + len(rows), :, v][has] = source[has]
     if partners is not None:
-        partners = np.asarray(partners)
-        has = partners >= 0
-        borrowed = out[:, np.where(has, partners, 0)]
-        nb_borrowed = nb[:, np.where(has, partners, 0)]
-        take = has[None, :, None] & np.isnan(out).any(-1) & np.isfinite(borrowed).all(-1)
-        out[take] = borrowed[take]
-        nb[take] = nb_borrowed[take]
+        _borrow_from_partners(out, nb, np.asarray(partners))
     return SynthesizedBoxes(out, nb)

@@ -11,6 +11,11 @@ from graspnet_affordance.data.synthetic import SyntheticSpec, generate, stereo_r
 from graspnet_affordance.vision.boxes import (
     BoxSamples,
     BoxSynthesis,
+    _borrow_from_partners,
+    _move_boxes,
+    _nearest_of_each_type,
+    _project_origins,
+    _sample_views,
     box_from_mask,
     box_iou,
     in_plane_rotation,
@@ -168,3 +173,62 @@ def test_rendered_synthesis_agrees_with_extraction(tmp_path):
     assert item["boxes"].shape == (len(dm.vocabulary), 2, 4) and item["foreground_left"].any()
     frag = next(iter(dm.train_dataloader()))
     assert len(frag["fragments"]) == len(frag["rows"]) and frag["fragments"][0].ndim == 3
+
+
+def test_projected_origins_are_the_homogeneous_projections():
+    rng = np.random.default_rng(0)
+    p = rng.normal([0, 0, 0.8], 0.1, (5, 3))
+    pix, depth = _project_origins(P, p)
+    for s in range(5):
+        for v in range(2):
+            h = P[v] @ np.append(p[s], 1.0)
+            assert np.allclose(pix[s, v], h[:2] / h[2]) and np.isclose(depth[s, v], h[2])
+
+
+def test_nearest_of_each_type_is_the_brute_force_search():
+    rng = np.random.default_rng(1)
+    S, G, k = 40, 4, 3
+    rot = Rotation.random(S, random_state=2)
+    samples = BoxSamples(np.zeros((S, 2, 4)), rng.integers(0, 2, S), rng.integers(0, G - 1, S),  # type 3 empty
+                         np.tile([0.0, 0.0, 0.8], (S, 1)), _wxyz(rot), np.zeros(S, bool))
+    views = _sample_views(samples, P, G)
+    rows = torch.arange(0, S, 4)
+    cos = (views.direction[rows] @ views.direction.T).clamp(-1.0, 1.0)
+    ok = torch.as_tensor(rng.random((len(rows), S)) < 0.7)
+    j, found = _nearest_of_each_type(cos, ok, views, k)
+    for r in range(len(rows)):
+        for g in range(G):
+            cand = [s for s in range(S) if samples.type_index[s] == g and ok[r, s]]
+            ref = sorted(cand, key=lambda s: (1.0 - float(cos[r, s]), s))[:k]
+            assert j[r, g][found[r, g]].tolist() == ref
+            assert found[r, g].tolist() == [True] * len(ref) + [False] * (k - len(ref))
+
+
+def test_moved_boxes_follow_the_depth_ratio_rule_and_take_the_median():
+    boxes = np.array([[0.0, 0.0, 0.0, 0.0], [10.0, 20.0, 30.0, 60.0], [12.0, 22.0, 34.0, 64.0], [0, 0, 0, 0]])
+    pix = np.array([[100.0, 100.0], [20.0, 40.0], [22.0, 42.0], [0.0, 0.0]])
+    depth = np.array([1.0, 2.0, 4.0, 1.0])
+    rows = np.array([0])
+    # one neighbour: 2B = p2 + s (1B - p1) with s = Z1 / Z2 = 2
+    box, has, source = _move_boxes(boxes, pix, depth, rows, np.array([[[1], [3]]]), np.array([[[True], [False]]]))
+    assert np.allclose(box[0, 0], [100 + 2 * (10 - 20), 100 + 2 * (20 - 40), 100 + 2 * (30 - 20),
+                                   100 + 2 * (60 - 40)])
+    assert has.tolist() == [[True, False]] and source[0, 0] == 1 and np.isnan(box[0, 1]).all()
+    # three candidates, the nearest fails: the median of the two that pass, the source the nearest that passes
+    box, has, source = _move_boxes(boxes, pix, depth, rows, np.array([[[3, 1, 2]]]), np.array([[[False, True, True]]]))
+    one = 100 + 2 * (boxes[1] - np.tile(pix[1], 2))
+    two = 100 + 4 * (boxes[2] - np.tile(pix[2], 2))
+    assert np.allclose(box[0, 0], (one + two) / 2) and source[0, 0] == 1 and has.all()
+
+
+def test_partners_lend_their_boxes_only_where_one_is_missing():
+    out = np.full((1, 3, 2, 4), np.nan)
+    out[0, 0, 0] = [1, 2, 3, 4]
+    out[0, 1, 1] = [5, 6, 7, 8]
+    out[0, 2] = [[9, 9, 9, 9], [0, 0, 1, 1]]
+    nb = np.array([[[10, -1], [-1, 11], [12, 13]]])
+    _borrow_from_partners(out, nb, np.array([1, 0, 0]))
+    assert out[0, 0].tolist() == [[1, 2, 3, 4], [5, 6, 7, 8]]  # its right box borrowed from type 1
+    assert out[0, 1].tolist() == [[1, 2, 3, 4], [5, 6, 7, 8]]  # and type 1's left from type 0
+    assert out[0, 2].tolist() == [[9, 9, 9, 9], [0, 0, 1, 1]]  # had both: unchanged
+    assert nb.tolist() == [[[10, 11], [10, 11], [12, 13]]]
