@@ -136,6 +136,99 @@ def _cluster_cost(dist: _Dissimilarity, labels: Tensor, chunk: int) -> Tensor:
     return cost.index_put((order,), out)
 
 
+def _check_descriptors(descriptors: Tensor | np.ndarray, threshold: float, chunk_elements: int) -> Tensor:
+    """(N, 6) floating descriptors (integers become float64), N >= 1, or a ValueError naming the bad argument."""
+    d = torch.as_tensor(descriptors)
+    if not d.is_floating_point():
+        d = d.double()
+    if d.dim() != 2 or d.shape[1] != 6:
+        raise ValueError(f"descriptors: expected (N, 6), got {tuple(d.shape)}")
+    if threshold <= 0:
+        raise ValueError(f"threshold must be positive, got {threshold}")
+    if chunk_elements < 1:
+        raise ValueError(f"chunk_elements must be >= 1, got {chunk_elements}")
+    if d.shape[0] == 0:
+        raise ValueError("descriptors: need at least one PAS to learn a codebook")
+    return d
+
+
+def _leader_order(strength: Tensor | np.ndarray | None, d: Tensor) -> Tensor:
+    """(N,) the order in which PAS may lead clusters: strongest first (ties in input order), or the input
+    order without ``strength`` (N,)."""
+    n = d.shape[0]
+    if strength is None:
+        return torch.arange(n, device=d.device)
+    s = torch.as_tensor(strength, device=d.device)
+    if s.shape != (n,):
+        raise ValueError(f"strength: expected ({n},), got {tuple(s.shape)}")
+    return torch.sort(-s.to(d.dtype), stable=True).indices
+
+
+def _leader_pass(dist: _Dissimilarity, order: Tensor, threshold: float) -> tuple[Tensor, Tensor]:
+    """Leader clustering: the first PAS in ``order`` not yet taken leads a new cluster and takes every untaken
+    PAS with D < ``threshold``, until all are taken.
+
+    Sequential by nature: one step per cluster, each one vector operation over the untaken PAS.
+
+    Args:
+        dist: the dissimilarity of the N descriptors; order: (N,) visiting order.
+    Returns:
+        labels (N,) long cluster of every PAS (0..K-1 in order of creation), leaders (K,) long.
+    """
+    n = order.shape[0]
+    device = order.device
+    labels = torch.full((n,), -1, dtype=torch.long, device=device)
+    leaders = []
+    taken = torch.zeros(n, dtype=torch.bool, device=device)
+    while not bool(taken.all()):
+        i = int(order[~taken[order]][0])
+        free = torch.nonzero(~taken).flatten()
+        members = free[dist(slice(i, i + 1), free)[0] < threshold]
+        labels[members] = len(leaders)
+        labels[i] = len(leaders)
+        taken[members] = True
+        taken[i] = True
+        leaders.append(i)
+    return labels, torch.tensor(leaders, dtype=torch.long, device=device)
+
+
+def _refine_medoids(dist: _Dissimilarity, labels: Tensor, medoid: Tensor, threshold: float, iterations: int,
+                    chunk: int) -> tuple[Tensor, Tensor]:
+    """Alternate "every PAS to its nearest medoid within the threshold" and "medoid of every cluster".
+
+    Args:
+        dist: the dissimilarity of the N descriptors; labels: (N,) clusters of the leader pass;
+        medoid: (K,) long, the leaders; iterations: rounds; chunk: elements per block of D.
+    Returns:
+        labels (N,) long (-1: no medoid within the threshold) and medoid (K,) long after the rounds; a
+        medoid always stays in its own cluster.
+    """
+    n, k = labels.shape[0], medoid.shape[0]
+    for _ in range(iterations):
+        nearest, lab = _nearest(dist, n, medoid, chunk)
+        labels = torch.where(nearest < threshold, lab, torch.full_like(lab, -1))
+        labels[medoid] = torch.arange(k, device=labels.device)
+        medoid = _medoids_from_cost(_cluster_cost(dist, labels, chunk), labels, k)
+    return labels, medoid
+
+
+def _largest_clusters(labels: Tensor, k: int, min_size: int, max_types: int | None) -> tuple[Tensor, Tensor]:
+    """The clusters kept as types: at least ``min_size`` members, largest first (ties by index), at most
+    ``max_types`` of them.
+
+    Args:
+        labels: (N,) long cluster per PAS in [0, k) or -1.
+    Returns:
+        keep (T,) long cluster indices and size (k,) members of every cluster.
+    """
+    size = torch.bincount(labels[labels >= 0], minlength=k)
+    keep = torch.nonzero(size >= min_size).flatten()
+    keep = keep[torch.sort(-size[keep], stable=True).indices]
+    if max_types is not None:
+        keep = keep[:max_types]
+    return keep, size
+
+
 def learn_codebook(
     descriptors: Tensor | np.ndarray,
     strength: Tensor | np.ndarray | None = None,
@@ -164,51 +257,11 @@ def learn_codebook(
     Returns:
         :class:`PASCodebook`.
     """
-    d = torch.as_tensor(descriptors)
-    if not d.is_floating_point():
-        d = d.double()
-    if d.dim() != 2 or d.shape[1] != 6:
-        raise ValueError(f"descriptors: expected (N, 6), got {tuple(d.shape)}")
-    if threshold <= 0:
-        raise ValueError(f"threshold must be positive, got {threshold}")
-    if chunk_elements < 1:
-        raise ValueError(f"chunk_elements must be >= 1, got {chunk_elements}")
-    n = d.shape[0]
-    if n == 0:
-        raise ValueError("descriptors: need at least one PAS to learn a codebook")
-    if strength is None:
-        order = torch.arange(n, device=d.device)
-    else:
-        s = torch.as_tensor(strength, device=d.device)
-        if s.shape != (n,):
-            raise ValueError(f"strength: expected ({n},), got {tuple(s.shape)}")
-        order = torch.sort(-s.to(d.dtype), stable=True).indices
+    d = _check_descriptors(descriptors, threshold, chunk_elements)
     dist = _Dissimilarity(d, w_r, w_theta, rotation_invariant)
-
-    labels = torch.full((n,), -1, dtype=torch.long, device=d.device)
-    leaders = []
-    taken = torch.zeros(n, dtype=torch.bool, device=d.device)
-    while not bool(taken.all()):  # one step per cluster: the leader takes every untaken PAS within the threshold
-        i = int(order[~taken[order]][0])
-        free = torch.nonzero(~taken).flatten()
-        members = free[dist(slice(i, i + 1), free)[0] < threshold]
-        labels[members] = len(leaders)
-        labels[i] = len(leaders)
-        taken[members] = True
-        taken[i] = True
-        leaders.append(i)
-    k = len(leaders)
-    medoid = torch.tensor(leaders, dtype=torch.long, device=d.device)
-    for _ in range(iterations):
-        nearest, lab = _nearest(dist, n, medoid, chunk_elements)
-        labels = torch.where(nearest < threshold, lab, torch.full_like(lab, -1))
-        labels[medoid] = torch.arange(k, device=d.device)  # a medoid always stays in its own cluster
-        medoid = _medoids_from_cost(_cluster_cost(dist, labels, chunk_elements), labels, k)
-    size = torch.bincount(labels[labels >= 0], minlength=k)
-    keep = torch.nonzero(size >= min_size).flatten()
-    keep = keep[torch.sort(-size[keep], stable=True).indices]
-    if max_types is not None:
-        keep = keep[:max_types]
+    labels, leaders = _leader_pass(dist, _leader_order(strength, d), threshold)
+    labels, medoid = _refine_medoids(dist, labels, leaders, threshold, iterations, chunk_elements)
+    keep, size = _largest_clusters(labels, len(leaders), min_size, max_types)
     return PASCodebook(
         types=d[medoid[keep]].clone(),
         size=size[keep],

@@ -7,7 +7,17 @@ import pytest
 import torch
 from sklearn.metrics import adjusted_rand_score
 
-from graspnet_affordance.vision.codebook import assign_types, cluster_medoids, learn_codebook, soft_assign
+from graspnet_affordance.vision.codebook import (
+    _Dissimilarity,
+    _largest_clusters,
+    _leader_order,
+    _leader_pass,
+    _refine_medoids,
+    assign_types,
+    cluster_medoids,
+    learn_codebook,
+    soft_assign,
+)
 
 
 def _reference_distance(a, b, w_r=4.0, w_theta=2.0):
@@ -117,3 +127,68 @@ def test_blocked_dissimilarities_give_the_same_codebook(monkeypatch):
     assert len(whole) >= 5
     with pytest.raises(ValueError, match="chunk_elements"):
         learn_codebook(desc, threshold=1.5, chunk_elements=0)
+
+
+def _reference_matrix(desc):
+    return np.array([[_reference_distance(a, b) for b in desc] for a in desc])
+
+
+def test_leader_pass_is_the_sequential_leader_loop():
+    desc, _, _ = _planted(seed=5, per_type=12)
+    strength = np.random.default_rng(5).uniform(0.2, 1.0, len(desc))
+    threshold = 0.25  # under the members' spread: the planted clusters split, by who leads first
+    D = _reference_matrix(desc)
+    d = torch.tensor(desc)
+    labels, leaders = _leader_pass(_Dissimilarity(d, 4.0, 2.0, False), _leader_order(torch.tensor(strength), d),
+                                   threshold)
+    ref_labels, ref_leaders = np.full(len(desc), -1), []
+    for i in np.argsort(-strength, kind="stable"):
+        if ref_labels[i] >= 0:
+            continue
+        ref_labels[(ref_labels < 0) & (D[i] < threshold)] = len(ref_leaders)
+        ref_labels[i] = len(ref_leaders)
+        ref_leaders.append(i)
+    assert leaders.tolist() == ref_leaders and labels.tolist() == ref_labels.tolist()
+    assert len(ref_leaders) > 5  # the pass did split clusters
+
+
+def test_one_refinement_round_reassigns_to_the_nearest_medoid_then_takes_new_medoids():
+    desc, _, _ = _planted(seed=6, per_type=12)
+    threshold = 0.3
+    D = _reference_matrix(desc)
+    d = torch.tensor(desc)
+    dist = _Dissimilarity(d, 4.0, 2.0, False)
+    labels0, leaders = _leader_pass(dist, _leader_order(None, d), threshold)
+    labels, medoid = _refine_medoids(dist, labels0, leaders, threshold, 1, 1 << 16)
+    lead = leaders.numpy()
+    ref = np.where(D[:, lead].min(1) < threshold, D[:, lead].argmin(1), -1)
+    ref[lead] = np.arange(len(lead))
+    assert labels.tolist() == ref.tolist()
+    for c in range(len(lead)):
+        members = np.nonzero(ref == c)[0]
+        cost = D[np.ix_(members, members)].sum(1)
+        # the least summed D, the lowest index on a tie (a pair's two costs are one sum; the reference's
+        # log ratios make them differ in the last bit)
+        assert medoid[c].item() == members[np.nonzero(cost <= cost.min() + 1e-12)[0][0]]
+    same_labels, same_medoid = _refine_medoids(dist, labels0, leaders, threshold, 0, 1 << 16)
+    assert torch.equal(same_labels, labels0) and torch.equal(same_medoid, leaders)  # no round: the leader pass
+
+
+def test_types_are_the_largest_clusters_of_at_least_min_size():
+    labels = torch.tensor([0, 0, 1, 2, 2, 2, -1, 3, 3, 4, 4])
+    keep, size = _largest_clusters(labels, 6, min_size=2, max_types=None)
+    assert size.tolist() == [2, 1, 3, 2, 2, 0] and keep.tolist() == [2, 0, 3, 4]  # ties by index
+    assert _largest_clusters(labels, 6, min_size=2, max_types=2)[0].tolist() == [2, 0]
+    assert _largest_clusters(labels, 6, min_size=3, max_types=None)[0].tolist() == [2]
+
+
+def test_leaders_go_strongest_first_and_bad_strengths_are_named():
+    d = torch.zeros(4, 6)
+    assert _leader_order(torch.tensor([0.1, 0.5, 0.5, 0.9]), d).tolist() == [3, 1, 2, 0]
+    assert _leader_order(None, d).tolist() == [0, 1, 2, 3]
+    with pytest.raises(ValueError, match="strength"):
+        learn_codebook(np.ones((4, 6)), np.ones(3), threshold=1.0)
+    with pytest.raises(ValueError, match="threshold"):
+        learn_codebook(np.ones((4, 6)), threshold=0.0)
+    with pytest.raises(ValueError, match="at least one"):
+        learn_codebook(np.ones((0, 6)), threshold=1.0)
