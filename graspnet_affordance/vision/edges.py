@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -267,6 +268,72 @@ def _split(pts: np.ndarray, tangent: np.ndarray, i0: int, i1: int, tol: float, m
         stack.append((a, a + k))
 
 
+def _unroll(pts: np.ndarray, closed: bool) -> np.ndarray:
+    """The order in which a chain's edgels (n, 2) are split: (n,) as traced for an open chain; for a closed
+    one (n + 1,) around the contour from its edgel farthest from the centroid (a corner, if it has any) and
+    back to it, so that no side is cut by the tracer's arbitrary start."""
+    n = pts.shape[0]
+    if not closed:
+        return np.arange(n)
+    start = int(np.argmax(((pts - pts.mean(0)) ** 2).sum(1)))
+    return (np.arange(n + 1) + start) % n
+
+
+def _straight_pieces(unrolled: np.ndarray, tangent: np.ndarray, closed: bool, tol: float,
+                     max_turn: float) -> list:
+    """Sorted (a, b) index pairs into ``unrolled`` (L, 2) of the straight runs that tile it (successive runs
+    share their end edgel); ``tangent`` (L,) the local tangent angles. A closed contour (L = n + 1) is split
+    once at the edgel farthest from its start first, so both halves are open runs."""
+    pieces: list = []
+    if closed:
+        n = unrolled.shape[0] - 1
+        far = int(np.argmax(((unrolled - unrolled[0]) ** 2).sum(1)))
+        _split(unrolled, tangent, 0, far, tol, max_turn, pieces)
+        _split(unrolled, tangent, far, n, tol, max_turn, pieces)
+    else:
+        _split(unrolled, tangent, 0, unrolled.shape[0] - 1, tol, max_turn, pieces)
+    return sorted(pieces)
+
+
+class _ChainRuns(NamedTuple):
+    """The s segments found on one chain, in order along it.
+
+    first, last: (s,) int64 indices of the end edgels on the chain; back, front: (s, 2) float the end
+    edgels (x, y); length: (s,) float arclength; strength: (s,) float mean edge strength of the edgels.
+    """
+
+    first: np.ndarray
+    last: np.ndarray
+    back: np.ndarray
+    front: np.ndarray
+    length: np.ndarray
+    strength: np.ndarray
+
+
+def _chain_runs(pts: np.ndarray, closed: bool, strength: np.ndarray, tol: float, max_turn: float,
+                min_length: float) -> _ChainRuns:
+    """The segments of one chain of edgels ``pts`` (n, 2) on the strength map (H, W), those with an
+    arclength at most ``min_length`` dropped (see :func:`chain_segments`)."""
+    n = pts.shape[0]
+    ptsf = pts.astype(np.float64)
+    order = _unroll(ptsf, closed)
+    unrolled = ptsf[order]
+    sm = _smooth(ptsf, closed)
+    tangent = _tangents(sm, closed)[order]
+    arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(sm[order], axis=0).T))])
+    pieces = np.array(_straight_pieces(unrolled, tangent, closed, tol, max_turn), dtype=np.int64).reshape(-1, 2)
+    a, b = pieces[:, 0], pieces[:, 1]
+    length = arc[b] - arc[a]
+    long = length > min_length
+    a, b, length = a[long], b[long], length[long]
+    s_edgel = strength[pts[order, 1], pts[order, 0]]
+    stop = np.where(closed & (b == n), b - 1, b)  # the closing edgel repeats the first
+    # One mean per run, as numpy sums a slice (pairwise, in the map's float32): a cumulative sum would
+    # round differently.
+    mean = np.array([float(s_edgel[i : j + 1].mean()) for i, j in zip(a.tolist(), stop.tolist(), strict=True)])
+    return _ChainRuns(order[a], order[b], unrolled[a], unrolled[b], length, mean.reshape(-1))
+
+
 def chain_segments(
     chains: EdgelChains,
     strength: np.ndarray,
@@ -287,41 +354,13 @@ def chain_segments(
     """
     if tol <= 0 or max_turn <= 0:
         raise ValueError(f"tol and max_turn must be positive, got {tol}, {max_turn}")
-    rows = []  # (chain, first, last, back xy, front xy, length, strength)
-    for c, pts in enumerate(chains.points):
-        closed = bool(chains.closed[c])
-        n = pts.shape[0]
-        ptsf = pts.astype(np.float64)
-        if closed:
-            # Start the closed contour at its edgel farthest from the centroid (a corner, if it has any)
-            # and split once at the edgel farthest from there, so no side is cut by an arbitrary start.
-            start = int(np.argmax(((ptsf - ptsf.mean(0)) ** 2).sum(1)))
-            order = (np.arange(n + 1) + start) % n
-        else:
-            order = np.arange(n)
-        unrolled = ptsf[order]
-        sm = _smooth(ptsf, closed)
-        tangent = _tangents(sm, closed)[order]
-        step = np.hypot(*np.diff(sm[order], axis=0).T)
-        arc = np.concatenate([[0.0], np.cumsum(step)])
-        s_edgel = strength[pts[order, 1], pts[order, 0]]
-        pieces: list = []
-        if closed:
-            far = int(np.argmax(((unrolled - unrolled[0]) ** 2).sum(1)))
-            _split(unrolled, tangent, 0, far, tol, max_turn, pieces)
-            _split(unrolled, tangent, far, n, tol, max_turn, pieces)
-        else:
-            _split(unrolled, tangent, 0, n - 1, tol, max_turn, pieces)
-        for a, b in sorted(pieces):
-            length = arc[b] - arc[a]
-            if length <= min_length:
-                continue
-            stop = b if not (closed and b == n) else b - 1  # the closing edgel repeats the first
-            rows.append((c, order[a], order[b], unrolled[a], unrolled[b], length, float(s_edgel[a : stop + 1].mean())))
-    if not rows:
+    runs = [_chain_runs(pts, bool(chains.closed[c]), strength, tol, max_turn, min_length)
+            for c, pts in enumerate(chains.points)]  # the splits are sequential per chain
+    count = np.array([len(r.first) for r in runs], dtype=np.int64)
+    if not count.sum():
         z2, z1, zi = np.zeros((0, 2)), np.zeros(0), np.zeros(0, dtype=np.int64)
         return Segments(z2, z2, z2, z1, z1, z1, zi, zi, zi)
-    chain, first, last, back, front, length, seg_strength = (np.array(v) for v in zip(*rows, strict=True))
+    first, last, back, front, length, seg_strength = (np.concatenate(v) for v in zip(*runs, strict=True))
     d = front - back
     return Segments(
         back=back,
@@ -330,7 +369,7 @@ def chain_segments(
         orientation=np.mod(np.arctan2(d[:, 1], d[:, 0]), 2 * np.pi),
         length=length.astype(np.float64),
         strength=seg_strength.astype(np.float64),
-        chain=chain.astype(np.int64),
+        chain=np.repeat(np.arange(len(runs), dtype=np.int64), count),
         first=first.astype(np.int64),
         last=last.astype(np.int64),
     )

@@ -6,7 +6,17 @@ import cv2
 import numpy as np
 import pytest
 
-from graspnet_affordance.vision.edges import EdgeMap, chain_edgels, chain_segments, edge_map
+from graspnet_affordance.vision.edges import (
+    EdgeMap,
+    _chain_runs,
+    _smooth,
+    _straight_pieces,
+    _tangents,
+    _unroll,
+    chain_edgels,
+    chain_segments,
+    edge_map,
+)
 
 
 def _undirected_diff(a, b):
@@ -106,3 +116,49 @@ def test_short_chains_dropped_and_deterministic():
     assert len(a) == 1
     assert all(np.array_equal(x, y) for x, y in zip(a.points, b.points, strict=True))
     assert len(chain_edgels(img, min_edgels=3)) == 2
+
+
+def test_unroll_starts_a_closed_contour_at_its_farthest_edgel_and_returns_to_it():
+    pts = np.array([[0, 0], [1, 0], [2, 0], [9, 1], [2, 2], [1, 2], [0, 2]], float)
+    order = _unroll(pts, closed=True)
+    assert order.tolist() == [3, 4, 5, 6, 0, 1, 2, 3]
+    assert _unroll(pts, closed=False).tolist() == list(range(7))
+
+
+def _polyline(corners):
+    """Edgels (x, y) along a polyline of integer corners, one per pixel step, each corner once."""
+    out = [np.asarray(corners[0])]
+    for p, q in zip(corners[:-1], corners[1:], strict=True):
+        n = int(np.abs(np.subtract(q, p)).max())
+        out += [np.asarray(p) + (np.subtract(q, p) * k) // n for k in range(1, n + 1)]
+    return np.array(out, float)
+
+
+def test_straight_pieces_tile_the_chain_and_break_at_corners():
+    pts = _polyline([(0, 0), (40, 0), (40, 30)])  # an L: 71 edgels, the corner at index 40
+    tangent = _tangents(_smooth(pts, False), False)
+    pieces = _straight_pieces(pts, tangent, False, tol=2.0, max_turn=math.pi / 6)
+    assert pieces[0][0] == 0 and pieces[-1][1] == len(pts) - 1
+    assert all(b == a2 for (_, b), (a2, _) in zip(pieces[:-1], pieces[1:], strict=True))  # they share ends
+    assert any(abs(b - 40) <= 3 for _, b in pieces[:-1])  # a break at the corner
+    line = _polyline([(0, 0), (60, 0)])
+    assert _straight_pieces(line, np.zeros(len(line)), False, 2.0, math.pi / 6) == [(0, 60)]
+    square = _polyline([(0, 0), (30, 0), (30, 30), (0, 30), (0, 0)])[:-1]  # closed: 120 edgels
+    order = _unroll(square, True)
+    tangent = _tangents(_smooth(square, True), True)[order]
+    closed = _straight_pieces(square[order], tangent, True, 2.0, math.pi / 6)
+    assert closed[0][0] == 0 and closed[-1][1] == len(square)  # around and back to the start
+    assert len(closed) == 4
+
+
+def test_chain_runs_keep_long_pieces_with_their_arclength_and_mean_strength():
+    pts = _polyline([(5, 5), (45, 5), (45, 12)]).astype(np.int64)  # 40 + 7 edgels: the short leg is dropped
+    strength = np.zeros((20, 50), np.float32)
+    strength[pts[:, 1], pts[:, 0]] = np.linspace(0.2, 1.0, len(pts), dtype=np.float32)
+    runs = _chain_runs(pts, False, strength, 2.0, math.pi / 6, min_length=10.0)
+    assert len(runs.first) == 1 and runs.first[0] == 0 and abs(runs.last[0] - 40) <= 3
+    i, j = runs.first[0], runs.last[0]
+    assert np.array_equal(runs.back[0], pts[i]) and np.array_equal(runs.front[0], pts[j])
+    assert runs.strength[0] == pytest.approx(strength[pts[i:j + 1, 1], pts[i:j + 1, 0]].mean())
+    assert runs.length[0] == pytest.approx(j - i, abs=2.5)  # arclength of the (smoothed) straight run
+    assert len(_chain_runs(pts, False, strength, 2.0, math.pi / 6, min_length=100.0).first) == 0
