@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -133,6 +134,135 @@ def _window_cover(cover, offsets, chain, local, closed, half):
     return np.where(inside, cover[offsets[chain][:, None] + idx], -1)
 
 
+def _chain_neighbour_pairs(chains: EdgelChains, segments: Segments) -> np.ndarray:
+    """(A, 2) pairs of segments adjacent along their chain: successive ones, and a closed chain's last and
+    first (when it has two or more)."""
+    s = len(segments)
+    same = segments.chain[1:] == segments.chain[:-1]  # segments come ordered along their chains
+    successive = np.stack([np.arange(s - 1)[same], np.arange(1, s)[same]], axis=1)
+    seg_ids = np.arange(s)
+    first_of = np.full(len(chains), -1)
+    last_of = np.full(len(chains), -1)
+    np.maximum.at(last_of, segments.chain, seg_ids)
+    first_of[segments.chain[::-1]] = seg_ids[::-1]  # reversed, so the smallest index is written last
+    wrap = chains.closed & (last_of > first_of) & (first_of >= 0)
+    return np.concatenate([successive, np.stack([first_of[wrap], last_of[wrap]], axis=1)])
+
+
+class _ChainLayout(NamedTuple):
+    """The E edgels of C chains concatenated.
+
+    lengths: (C,) edgels per chain; offsets: (C + 1,) where each chain starts; xy: (E, 2) float edgels;
+    owner: (E,) chain of each edgel; local: (E,) its index along the chain; cover: (E,) the segment
+    covering it (-1: none); closed: (C,) bool.
+    """
+
+    lengths: np.ndarray
+    offsets: np.ndarray
+    xy: np.ndarray
+    owner: np.ndarray
+    local: np.ndarray
+    cover: np.ndarray
+    closed: np.ndarray
+
+
+def _chain_layout(chains: EdgelChains, segments: Segments) -> _ChainLayout:
+    """The :class:`_ChainLayout` of ``chains`` and the ``segments`` on them."""
+    lengths = np.array([len(p) for p in chains.points], dtype=np.int64)
+    offsets = np.concatenate([[0], np.cumsum(lengths)])
+    owner = np.repeat(np.arange(len(chains)), lengths)
+    return _ChainLayout(lengths, offsets, np.concatenate(chains.points).astype(np.float64), owner,
+                        np.arange(offsets[-1]) - offsets[owner], _segment_cover(chains, segments, offsets),
+                        chains.closed)
+
+
+class _ChainEnds(NamedTuple):
+    """The 2 O ends of the O open chains, all first ends then all last ends.
+
+    edgel: (2 O,) index of the end edgel in the layout; chain: (2 O,) its chain; tangent: (2 O, 2) unit
+    outward direction; is_first: (2 O,) bool, the chain's first end.
+    """
+
+    edgel: np.ndarray
+    chain: np.ndarray
+    tangent: np.ndarray
+    is_first: np.ndarray
+
+
+def _open_ends(layout: _ChainLayout) -> _ChainEnds:
+    """Endpoints of the open chains with their outward tangents, taken over up to 4 edgels inward (pixel
+    staircases are noisy over fewer)."""
+    open_c = np.nonzero(~layout.closed)[0]
+    k = np.minimum(4, layout.lengths[open_c] - 1)
+    ends = np.concatenate([layout.offsets[open_c], layout.offsets[open_c + 1] - 1])
+    inner = np.concatenate([layout.offsets[open_c] + k, layout.offsets[open_c + 1] - 1 - k])
+    t = layout.xy[ends] - layout.xy[inner]
+    t /= np.linalg.norm(t, axis=1, keepdims=True).clip(1e-9)
+    return _ChainEnds(ends, np.concatenate([open_c, open_c]), t, np.arange(ends.size) < open_c.size)
+
+
+def _edgels_ahead(layout: _ChainLayout, ends: _ChainEnds, reach: float, near_width: float, far_width: float,
+                  min_link_edgels: int) -> tuple[np.ndarray, np.ndarray]:
+    """Every (end, edgel of another chain) in the end's trapezoid: ``near_width`` wide at the end,
+    ``far_width`` wide ``reach`` pixels out along its tangent; links between two chains both shorter than
+    ``min_link_edgels`` are left out (kAS).
+
+    Returns:
+        e_idx (L,) index into ``ends`` and g (L,) edgel index in the layout, L pairs.
+    """
+    hits = cKDTree(layout.xy).query_ball_point(layout.xy[ends.edgel], r=reach + 0.5)
+    n_hits = np.array([len(h) for h in hits], dtype=np.int64)
+    if not n_hits.sum():
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    e_idx = np.repeat(np.arange(ends.edgel.size), n_hits)
+    g = np.concatenate([np.asarray(h, dtype=np.int64) for h in hits if h])  # the ball queries are ragged
+    d = layout.xy[g] - layout.xy[ends.edgel[e_idx]]
+    t = ends.tangent[e_idx]
+    u = (d * t).sum(1)  # along the tangent
+    v = np.abs(d[:, 0] * t[:, 1] - d[:, 1] * t[:, 0])  # across it
+    ok = (u > 0) & (u <= reach) & (v <= near_width / 2 + (far_width - near_width) / 2 * u / reach)
+    ok &= layout.owner[g] != ends.chain[e_idx]
+    ok &= np.maximum(layout.lengths[layout.owner[g]], layout.lengths[ends.chain[e_idx]]) >= min_link_edgels
+    return e_idx[ok], g[ok]
+
+
+def _link_points(layout: _ChainLayout, e_idx: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """One link per (end, other chain) from the pairs of :func:`_edgels_ahead`: to the other chain's endpoint
+    if one is in the trapezoid, else to the median (along that chain) of its edgels there, a T-junction.
+
+    Returns:
+        e_sel (J,) end and g_sel (J,) edgel of each link, sorted by end then chain.
+    """
+    other = layout.owner[g]
+    is_end = (layout.local[g] == 0) | (layout.local[g] == layout.lengths[other] - 1)
+    order = np.lexsort((layout.local[g], ~is_end, other, e_idx))
+    e_idx, g, other, is_end = e_idx[order], g[order], other[order], is_end[order]
+    key = e_idx * len(layout.lengths) + other
+    start = np.nonzero(np.r_[True, key[1:] != key[:-1]])[0]
+    count = np.diff(np.r_[start, key.size])
+    pick = np.where(is_end[start], start, start + count // 2)
+    return e_idx[pick], g[pick]
+
+
+def _link_pairs(layout: _ChainLayout, ends: _ChainEnds, e_sel: np.ndarray, g_sel: np.ndarray,
+                slack: int) -> np.ndarray:
+    """(A, 2) segment pairs of the links (``e_sel``, ``g_sel``) (J,): the linking chain's end segment (the
+    first covered edgel within ``2 slack`` going inward from the end) with every segment covering the other
+    chain within ``slack`` edgels of the link point."""
+    chain = ends.chain[e_sel]
+    src_local = np.where(ends.is_first, 0, layout.lengths[ends.chain] - 1)[e_sel]
+    src_dir = np.where(ends.is_first, 1, -1)[e_sel]
+    walk = src_local[:, None] + src_dir[:, None] * np.arange(2 * slack + 1)[None, :]
+    walk = np.clip(walk, 0, layout.lengths[chain][:, None] - 1)
+    walk_cover = layout.cover[layout.offsets[chain][:, None] + walk]
+    has = (walk_cover >= 0).any(1)
+    src = walk_cover[np.arange(walk.shape[0]), np.argmax(walk_cover >= 0, axis=1)]
+    tgt = _window_cover(layout.cover, layout.offsets, layout.owner[g_sel], layout.local[g_sel], layout.closed, slack)
+    src_b = np.broadcast_to(src[:, None], tgt.shape)
+    ok = has[:, None] & (tgt >= 0)
+    return np.stack([src_b[ok], tgt[ok]], axis=1)
+
+
 def segment_network(
     chains: EdgelChains,
     segments: Segments,
@@ -158,73 +288,14 @@ def segment_network(
     Returns:
         (A, 2) int array of adjacent segment index pairs, i < j, sorted, unique.
     """
-    s = len(segments)
-    if s == 0:
+    if len(segments) == 0:
         return np.zeros((0, 2), dtype=np.int64)
-    pairs = []
-    same = segments.chain[1:] == segments.chain[:-1]  # segments come ordered along their chains
-    pairs.append(np.stack([np.arange(s - 1)[same], np.arange(1, s)[same]], axis=1))
-    seg_ids = np.arange(s)
-    first_of = np.full(len(chains), -1)
-    last_of = np.full(len(chains), -1)
-    np.maximum.at(last_of, segments.chain, seg_ids)
-    first_of[segments.chain[::-1]] = seg_ids[::-1]  # reversed, so the smallest index is written last
-    wrap = chains.closed & (last_of > first_of) & (first_of >= 0)
-    pairs.append(np.stack([first_of[wrap], last_of[wrap]], axis=1))
-
-    lengths = np.array([len(p) for p in chains.points], dtype=np.int64)
-    offsets = np.concatenate([[0], np.cumsum(lengths)])
-    allxy = np.concatenate(chains.points).astype(np.float64)
-    owner = np.repeat(np.arange(len(chains)), lengths)
-    local = np.arange(offsets[-1]) - offsets[owner]
-    cover = _segment_cover(chains, segments, offsets)
-
-    # Endpoints of open chains with their outward tangents (over a few edgels, pixel staircases are noisy).
-    open_c = np.nonzero(~chains.closed)[0]
-    k = np.minimum(4, lengths[open_c] - 1)
-    ends = np.concatenate([offsets[open_c], offsets[open_c + 1] - 1])
-    inner = np.concatenate([offsets[open_c] + k, offsets[open_c + 1] - 1 - k])
-    end_chain = np.concatenate([open_c, open_c])
-    t = allxy[ends] - allxy[inner]
-    t /= np.linalg.norm(t, axis=1, keepdims=True).clip(1e-9)
-    hits = cKDTree(allxy).query_ball_point(allxy[ends], r=reach + 0.5)
-    n_hits = np.array([len(h) for h in hits], dtype=np.int64)
-    if n_hits.sum():
-        e_idx = np.repeat(np.arange(ends.size), n_hits)
-        g = np.concatenate([np.asarray(h, dtype=np.int64) for h in hits if h])
-        d = allxy[g] - allxy[ends[e_idx]]
-        u = (d * t[e_idx]).sum(1)
-        v = np.abs(d[:, 0] * t[e_idx, 1] - d[:, 1] * t[e_idx, 0])
-        ok = (u > 0) & (u <= reach) & (v <= near_width / 2 + (far_width - near_width) / 2 * u / reach)
-        ok &= owner[g] != end_chain[e_idx]
-        ok &= np.maximum(lengths[owner[g]], lengths[end_chain[e_idx]]) >= min_link_edgels
-        e_idx, g = e_idx[ok], g[ok]
-    else:
-        e_idx = g = np.zeros(0, dtype=np.int64)
+    pairs = [_chain_neighbour_pairs(chains, segments)]
+    layout = _chain_layout(chains, segments)
+    ends = _open_ends(layout)
+    e_idx, g = _edgels_ahead(layout, ends, reach, near_width, far_width, min_link_edgels)
     if g.size:
-        # One link per (endpoint, other chain): to the other chain's endpoint if it is inside the trapezoid,
-        # else the median inside edgel along that chain (a T-junction).
-        other = owner[g]
-        is_end = (local[g] == 0) | (local[g] == lengths[other] - 1)
-        order = np.lexsort((local[g], ~is_end, other, e_idx))
-        e_idx, g, other, is_end = e_idx[order], g[order], other[order], is_end[order]
-        key = e_idx * len(chains) + other
-        start = np.nonzero(np.r_[True, key[1:] != key[:-1]])[0]
-        count = np.diff(np.r_[start, key.size])
-        pick = np.where(is_end[start], start, start + count // 2)
-        e_sel, g_sel = e_idx[pick], g[pick]
-        # Source: the chain's end segment, the first covered edgel going inward from the endpoint.
-        src_local = np.where(np.arange(ends.size) < open_c.size, 0, lengths[end_chain] - 1)[e_sel]
-        src_dir = np.where(np.arange(ends.size) < open_c.size, 1, -1)[e_sel]
-        walk = src_local[:, None] + src_dir[:, None] * np.arange(2 * slack + 1)[None, :]
-        walk = np.clip(walk, 0, lengths[end_chain[e_sel]][:, None] - 1)
-        walk_cover = cover[offsets[end_chain[e_sel]][:, None] + walk]
-        has = (walk_cover >= 0).any(1)
-        src = walk_cover[np.arange(walk.shape[0]), np.argmax(walk_cover >= 0, axis=1)]
-        tgt = _window_cover(cover, offsets, owner[g_sel], local[g_sel], chains.closed, slack)
-        src_b = np.broadcast_to(src[:, None], tgt.shape)
-        ok = has[:, None] & (tgt >= 0)
-        pairs.append(np.stack([src_b[ok], tgt[ok]], axis=1))
+        pairs.append(_link_pairs(layout, ends, *_link_points(layout, e_idx, g), slack))
     net = np.concatenate(pairs).astype(np.int64)
     net = np.sort(net, axis=1)
     net = net[net[:, 0] != net[:, 1]]

@@ -8,8 +8,21 @@ import numpy as np
 import pytest
 import torch
 
-from graspnet_affordance.vision.edges import Segments, chain_edgels, chain_segments
-from graspnet_affordance.vision.pas import describe_pas, extract_pas, pas_distance, segment_network
+from graspnet_affordance.vision.edges import EdgelChains, Segments, chain_edgels, chain_segments
+from graspnet_affordance.vision.pas import (
+    _chain_layout,
+    _chain_neighbour_pairs,
+    _ChainEnds,
+    _ChainLayout,
+    _edgels_ahead,
+    _link_pairs,
+    _link_points,
+    _open_ends,
+    describe_pas,
+    extract_pas,
+    pas_distance,
+    segment_network,
+)
 
 
 def _strokes(lines, shape=(240, 320)):
@@ -230,3 +243,70 @@ def test_distance_rejects_bad_shapes():
         pas_distance(torch.zeros(3, 5), torch.zeros(2, 6))
     with pytest.raises(ValueError):
         pas_distance(torch.zeros(6), torch.zeros(2, 6))
+
+
+def _chain_only_segments(chain):
+    """Segments of which only the chain index matters (the pairing along chains reads nothing else)."""
+    chain = np.asarray(chain)
+    z2, z1 = np.zeros((len(chain), 2)), np.zeros(len(chain))
+    return Segments(z2, z2, z2, z1, z1, z1, chain, np.zeros(len(chain), int), np.zeros(len(chain), int))
+
+
+def test_chain_neighbours_are_successive_segments_and_a_closed_chains_ends():
+    chains = EdgelChains(points=[np.zeros((8, 2), int)] * 4, closed=np.array([True, False, True, True]))
+    pairs = _chain_neighbour_pairs(chains, _chain_only_segments([0, 0, 0, 1, 1, 2]))  # chain 3 has none
+    assert sorted(map(tuple, pairs.tolist())) == [(0, 1), (0, 2), (1, 2), (3, 4)]
+
+
+def _layout_of(lines):
+    chains = chain_edgels(_strokes(lines))
+    seg = chain_segments(chains, _strokes(lines))
+    return chains, seg, _chain_layout(chains, seg)
+
+
+def test_edgels_ahead_are_those_in_the_end_trapezoid_of_another_long_chain():
+    # a bar; strokes across its right and left end tangents (seen), one beside its right end and one out of
+    # reach of its left end (not seen)
+    lines = [((50, 100), (150, 100)), ((157, 80), (157, 130)), ((42, 99), (42, 140)), ((153, 104), (153, 160)),
+             ((30, 90), (36, 60))]
+    chains, seg, layout = _layout_of(lines)
+    of = [int(layout.owner[np.nonzero((layout.xy == p).all(1))[0][0]]) for p, _ in lines]  # chain of each stroke
+    assert len(set(of)) == 5
+    ends = _open_ends(layout)
+    reach, near, far = 12.0, 2.0, 6.0
+    for min_link in (8, 120):  # the bar has 101 edgels: at 120 both chains of every link are too short
+        e_idx, g = _edgels_ahead(layout, ends, reach, near, far, min_link)
+        ref = set()
+        for e in range(len(ends.edgel)):
+            p, t, c = layout.xy[ends.edgel[e]], ends.tangent[e], ends.chain[e]
+            for k in range(len(layout.xy)):
+                d = layout.xy[k] - p
+                u, v = d @ t, abs(d[0] * t[1] - d[1] * t[0])
+                if (0 < u <= reach and v <= near / 2 + (far - near) / 2 * u / reach and layout.owner[k] != c
+                        and max(layout.lengths[layout.owner[k]], layout.lengths[c]) >= min_link):
+                    ref.add((e, k))
+        assert set(zip(e_idx.tolist(), g.tolist(), strict=True)) == ref
+        seen = {(int(ends.chain[e]), int(layout.owner[k])) for e, k in ref}
+        assert seen == ({(of[0], of[1]), (of[0], of[2])} if min_link == 8 else set())  # the bar's ends see those
+    # the outward tangent of an end points away from its chain
+    inward = layout.xy[np.where(ends.is_first, ends.edgel + 1, ends.edgel - 1)] - layout.xy[ends.edgel]
+    assert ((inward * ends.tangent).sum(1) < 0).all()
+
+
+def test_a_link_goes_to_the_other_chains_endpoint_else_to_the_median_edgel_ahead():
+    chains = EdgelChains(points=[np.zeros((10, 2), int), np.zeros((20, 2), int)], closed=np.array([False, False]))
+    layout = _ChainLayout(np.array([10, 20]), np.array([0, 10, 30]), np.zeros((30, 2)), np.repeat([0, 1], [10, 20]),
+                          np.r_[np.arange(10), np.arange(20)], np.full(30, -1), chains.closed)
+    # end 0 sees edgels 4, 6, 7 of chain 1 (median: local 6); end 1 sees 18 and chain 1's last edgel (29)
+    e_sel, g_sel = _link_points(layout, np.array([0, 0, 0, 1, 1]), np.array([14, 17, 16, 28, 29]))
+    assert e_sel.tolist() == [0, 1] and g_sel.tolist() == [16, 29]
+
+
+def test_link_pairs_join_the_end_segment_to_the_segments_near_the_link_point():
+    cover = np.r_[[-1, -1, 0, 0, 0, 1, 1, 1, 1, 1], [2] * 8 + [3] * 12]  # chain 0's first two edgels uncovered
+    layout = _ChainLayout(np.array([10, 20]), np.array([0, 10, 30]), np.zeros((30, 2)), np.repeat([0, 1], [10, 20]),
+                          np.r_[np.arange(10), np.arange(20)], cover, np.array([False, False]))
+    ends = _ChainEnds(np.array([0, 9]), np.array([0, 0]), np.zeros((2, 2)), np.array([True, False]))
+    # chain 0's first end links to chain 1 at local 9 (a segment boundary within slack 2), its last at local 15
+    pairs = _link_pairs(layout, ends, np.array([0, 1]), np.array([19, 25]), slack=2)
+    assert sorted(set(map(tuple, pairs.tolist()))) == [(0, 2), (0, 3), (1, 3)]
