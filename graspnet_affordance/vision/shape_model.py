@@ -37,17 +37,18 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import torch
 from torch import Tensor
 
-from graspnet_affordance.matching.tps_rpm import tps_rpm
+from graspnet_affordance.matching.tps_rpm import TPSRPMResult, tps_rpm
 from graspnet_affordance.vision.codebook import PASCodebook, soft_assign
 from graspnet_affordance.vision.pas import ImageContours, PASImage
 
 __all__ = ["Fragment", "ShapeModel", "ShapeModelParams", "fragment_from_contours", "fragment_window", "sample_segments",
-           "learn_shape_models", "deformation_at_scale", "back_match", "match_onto", "BACK_MATCH"]
+           "learn_shape_models", "deformation_at_scale", "back_match", "BackMatch", "match_onto", "BACK_MATCH"]
 
 # Back-matching starts from the box placement, so annealing starts colder than Chui's generic setting.
 BACK_MATCH = dict(t_init=0.02, t_final=0.001, anneal_rate=0.85, orientation_weight=1.0)
@@ -204,21 +205,32 @@ def _subsample(points: Tensor, orient: Tensor, k: int, seed: int) -> tuple[Tenso
     return points[idx], orient[idx]
 
 
+class BackMatch(NamedTuple):
+    """Models matched back onto fragments: ``result`` the
+    :class:`~graspnet_affordance.matching.tps_rpm.TPSRPMResult` of the B pairs, ``scene`` (B, N, 2) the
+    fragments' (subsampled) edgel points it matched and ``scene_mask`` (B, N) bool the real ones."""
+
+    result: TPSRPMResult
+    scene: Tensor
+    scene_mask: Tensor
+
+
 def back_match(points: Tensor, orient: Tensor, mask: Tensor, owner: Tensor, fragments: list[Fragment],
-               params: ShapeModelParams, deformation=None, **config):
+               params: ShapeModelParams, deformation=None, **config) -> BackMatch:
     """TPS-RPM of model ``owner[b]`` onto fragment b, all B pairs in one call (box frame, no placement).
 
     Args:
-        points: (M, K, 2), orient: (M, K), mask: (M, K) models; owner: (B,) model of each fragment.
+        points: (M, K, 2), orient: (M, K), mask: (M, K) models; owner: (B,) model of each fragment;
+        config: TPS-RPM keywords over :data:`BACK_MATCH`.
     Returns:
-        :class:`~graspnet_affordance.matching.tps_rpm.TPSRPMResult` for the B pairs, and the scene mask.
+        :class:`BackMatch` (a named triple: result, scene, scene mask).
     """
     scenes = [_subsample(f.points, f.orientation, params.max_scene_points, i) for i, f in enumerate(fragments)]
     scene, smask = _pad([s[0] for s in scenes])
     sori, _ = _pad([s[1] for s in scenes])
     res = tps_rpm(points[owner], scene, mask[owner], smask, model_orientation=orient[owner],
                   scene_orientation=sori, deformation=deformation, **{**BACK_MATCH, **config})
-    return res, scene, smask
+    return BackMatch(res, scene, smask)
 
 
 def match_onto(points: list[Tensor], orient: list[Tensor], fragments: list[Fragment],
@@ -241,87 +253,229 @@ def match_onto(points: list[Tensor], orient: list[Tensor], fragments: list[Fragm
     return [res.warped[i, : len(q)] for i, q in enumerate(points)]
 
 
-def _parts(frags: list[Fragment], owner: Tensor, n_models: int, book: PASCodebook, p: ShapeModelParams,
-           regions: Tensor):
-    """Model parts: (Q,) model, type, cell centre (Q, 3) = (x, y, log s), strength, and each part's central PAS.
+class _Parts(NamedTuple):
+    """Q model parts (or candidates for them).
 
-    ``regions`` (M, 4): the models' mean grasp-region boxes (``_model_regions``), for ``p.part_region``.
+    model: (Q,) long model of each part; pas_type: (Q,) long its PAS type; centre: (Q, 3) its cell centre
+    (x, y, log s) in the box frame; height: (Q,) the share of its model's fragments that have such a PAS
+    (repeatability); points: (Q, 2 n, 2) and orientation: (Q, 2 n) the sampled segments of its most central
+    occurrence (None for candidates).
     """
+
+    model: Tensor
+    pas_type: Tensor
+    centre: Tensor
+    height: Tensor
+    points: Tensor | None = None
+    orientation: Tensor | None = None
+
+    def select(self, index: Tensor) -> _Parts:
+        """The parts at ``index`` (a (Q,) bool mask or long indices)."""
+        return _Parts(*(None if x is None else x[index] for x in self))
+
+
+class _CellGrid(NamedTuple):
+    """The (x, y, log s) voting grid: cell k spans ``lo + k bins`` to ``lo + (k + 1) bins``; shape: (3,) long
+    cells per axis. It covers the box frame with a margin (x, y in [-0.75, 0.75] box diagonals) and PAS
+    scales from 1e-3 to 2 diagonals."""
+
+    lo: Tensor
+    bins: Tensor
+    shape: Tensor
+
+    @property
+    def size(self) -> int:
+        return int(self.shape.prod())
+
+
+def _cell_grid(p: ShapeModelParams, dtype: torch.dtype) -> _CellGrid:
+    """The :class:`_CellGrid` of bin sizes ``p.bin_xy``, ``p.bin_log_scale``."""
+    lo = torch.tensor([-0.75, -0.75, math.log(1e-3)], dtype=dtype)
+    bins = torch.tensor([p.bin_xy, p.bin_xy, p.bin_log_scale], dtype=dtype)
+    shape = ((torch.tensor([0.75, 0.75, math.log(2.0)], dtype=dtype) - lo) / bins).ceil().long()
+    return _CellGrid(lo, bins, shape)
+
+
+class _PASPool(NamedTuple):
+    """The N PAS of all fragments in one table.
+
+    cell: (N, 3) continuous grid coordinates of (x, y, log s); strength: (N,); frag: (N,) long fragment
+    of each; weight: (N, T) soft assignment to the T types, in the fragments' points' dtype; points:
+    (N, 2 n, 2) and orientation: (N, 2 n) the sampled points of their two segments.
+    """
+
+    cell: Tensor
+    strength: Tensor
+    frag: Tensor
+    weight: Tensor
+    points: Tensor
+    orientation: Tensor
+
+
+def _pas_pool(frags: list[Fragment], book: PASCodebook, grid: _CellGrid) -> _PASPool:
+    """The :class:`_PASPool` of ``frags`` under the codebook ``book``, in the fragments' dtype."""
     dt = frags[0].points.dtype
     loc = torch.cat([f.pas_location for f in frags])
     logs = torch.cat([f.pas_scale for f in frags]).clamp_min(1e-9).log()
-    strength = torch.cat([f.pas_strength for f in frags])
-    frag_of = torch.cat([torch.full((len(f.pas_scale),), i) for i, f in enumerate(frags)])
     w = soft_assign(book, torch.cat([f.pas_descriptor for f in frags]).to(book.types.dtype)).to(dt)  # (N, T)
-    T = w.shape[1]
-    lo = torch.tensor([-0.75, -0.75, math.log(1e-3)], dtype=dt)
-    bins = torch.tensor([p.bin_xy, p.bin_xy, p.bin_log_scale], dtype=dt)
-    nb = ((torch.tensor([0.75, 0.75, math.log(2.0)], dtype=dt) - lo) / bins).ceil().long()
-    u = (torch.cat([loc, logs[:, None]], 1) - lo) / bins  # (N, 3) continuous cell coordinates
-    base = u.floor().long()
-    n_frag = torch.bincount(owner, minlength=n_models).to(dt)
-    F = len(frags)
-    # Per (fragment, type, cell): the best PAS weight; the 2x2x2 block around each PAS counts as "same place".
+    return _PASPool(cell=(torch.cat([loc, logs[:, None]], 1) - grid.lo) / grid.bins,
+                    strength=torch.cat([f.pas_strength for f in frags]),
+                    frag=torch.cat([torch.full((len(f.pas_scale),), i) for i, f in enumerate(frags)]),
+                    weight=w, points=torch.cat([f.pas_points for f in frags]),
+                    orientation=torch.cat([f.pas_orientation for f in frags]))
+
+
+def _cell_counts(pool: _PASPool, owner: Tensor, n_models: int, grid: _CellGrid) -> Tensor:
+    """(M, T, *grid.shape) per model, type and cell: the number of the model's fragments with a PAS of that
+    type voting there (fragments count once per cell, however many of their PAS vote there).
+
+    A PAS votes, with weight ``type weight x strength``, for its cell and the cells one bin above it on
+    each axis (the 2x2x2 block around it: "about the same place").
+
+    Args:
+        owner: (F,) long model of each fragment.
+    """
+    dt = pool.weight.dtype
+    T, C = pool.weight.shape[1], grid.size
+    base = pool.cell.floor().long()
+    n_i, t_i = torch.nonzero(pool.weight > 0, as_tuple=True)
     key_all, val_all = [], []
     for corner in range(8):  # the fixed 8 corners of the block
         off = torch.tensor([(corner >> d) & 1 for d in range(3)])
-        cell = (base + off).clamp(torch.zeros(3, dtype=torch.long), nb - 1)
-        lin = (cell[:, 0] * nb[1] + cell[:, 1]) * nb[2] + cell[:, 2]  # (N,)
-        n_i, t_i = torch.nonzero(w > 0, as_tuple=True)
-        key_all.append((frag_of[n_i] * T + t_i) * int(nb.prod()) + lin[n_i])
-        val_all.append(w[n_i, t_i] * strength[n_i])
+        cell = (base + off).clamp(torch.zeros(3, dtype=torch.long), grid.shape - 1)
+        lin = (cell[:, 0] * grid.shape[1] + cell[:, 1]) * grid.shape[2] + cell[:, 2]  # (N,)
+        key_all.append((pool.frag[n_i] * T + t_i) * C + lin[n_i])
+        val_all.append(pool.weight[n_i, t_i] * pool.strength[n_i])
+    # Per (fragment, type, cell): the best vote; present where it is positive.
     key, val = torch.cat(key_all), torch.cat(val_all)
     uniq, inv = torch.unique(key, return_inverse=True)
     best = torch.zeros(len(uniq), dtype=dt).scatter_reduce(0, inv, val, reduce="amax")
     present = (best > 0).to(dt)
-    C = int(nb.prod())
     frag_u, rest = uniq // (T * C), uniq % (T * C)
     acc = torch.zeros(n_models * T * C, dtype=dt).index_add_(0, owner[frag_u] * T * C + rest, present)
-    vol = acc.view(n_models * T, 1, *nb.tolist())
-    # Per model the recurrence a part needs: min_repeat of its fragments, or (no cell there) the fallback.
-    best_share = acc.view(n_models, -1).amax(1) / n_frag.clamp_min(1)
-    need = torch.where(best_share >= p.min_repeat, torch.full_like(best_share, p.min_repeat),
+    return acc.view(n_models, T, *grid.shape.tolist())
+
+
+def _repeat_needed(counts: Tensor, n_frag: Tensor, p: ShapeModelParams) -> Tensor:
+    """(M,) the share of its fragments a model's part must recur in: ``p.min_repeat``; for a model none of
+    whose cells gets there, ``p.relative_repeat`` x its best share if that reaches ``p.fallback_repeat``;
+    else inf (no part).
+
+    Args:
+        counts: (M, ...) fragments per cell (:func:`_cell_counts`); n_frag: (M,) fragments per model.
+    """
+    best_share = counts.flatten(1).amax(1) / n_frag.clamp_min(1)
+    return torch.where(best_share >= p.min_repeat, torch.full_like(best_share, p.min_repeat),
                        torch.where(best_share >= p.fallback_repeat, p.relative_repeat * best_share,
                                    torch.full_like(best_share, math.inf)))
+
+
+def _peaks(counts: Tensor, need: Tensor, n_frag: Tensor, grid: _CellGrid) -> _Parts:
+    """Candidate parts: the cells that are local maxima of their (model, type) volume (3x3x3), recur in at
+    least ``need`` (M,) of the model's ``n_frag`` (M,) fragments, and in two of them at least.
+
+    Args:
+        counts: (M, T, X, Y, S) from :func:`_cell_counts`.
+    Returns:
+        :class:`_Parts` without points, in (model, type, cell) order.
+    """
+    M, T = counts.shape[:2]
+    vol = counts.reshape(M * T, 1, *counts.shape[2:])
     peak = (vol == torch.nn.functional.max_pool3d(vol, 3, 1, 1)) & (vol >= (need * n_frag).repeat_interleave(
         T).view(-1, 1, 1, 1, 1)) & (vol >= 2)
     mt, _, cx, cy, cs = torch.nonzero(peak, as_tuple=True)
     height = vol[mt, 0, cx, cy, cs] / n_frag[mt // T]
-    centre = lo + (torch.stack([cx, cy, cs], 1).to(dt) + 0.5) * bins  # (Q, 3)
-    q_model, q_type = mt // T, mt % T
-    if p.part_region > 0:  # only parts on or near the grasped part (the models' mean grasp-region boxes)
-        mid, half = (regions[:, :2] + regions[:, 2:]) / 2, (regions[:, 2:] - regions[:, :2]) / 2 * p.part_region
-        inside = ((centre[:, :2] - mid[q_model]).abs() <= half[q_model]).all(1)
-        height, centre, q_model, q_type = (x[inside] for x in (height, centre, q_model, q_type))
-    # Occurrences: in each fragment of the part's model, the PAS of the part's type nearest the cell centre.
-    dist = ((u[None, :, :] - ((centre - lo) / bins)[:, None, :]).abs()).amax(-1)  # (Q, N) in bins
-    ok = (w[:, q_type].T > 0) & (owner[frag_of][None, :] == q_model[:, None]) & (dist <= 1.0)
+    centre = grid.lo + (torch.stack([cx, cy, cs], 1).to(counts.dtype) + 0.5) * grid.bins  # (Q, 3)
+    return _Parts(mt // T, mt % T, centre, height)
+
+
+def _in_part_region(parts: _Parts, regions: Tensor, scale: float) -> Tensor:
+    """(Q,) bool: the part's cell centre lies in its model's mean grasp-region box ``regions`` (M, 4) scaled
+    by ``scale`` about the box centre."""
+    mid, half = (regions[:, :2] + regions[:, 2:]) / 2, (regions[:, 2:] - regions[:, :2]) / 2 * scale
+    return ((parts.centre[:, :2] - mid[parts.model]).abs() <= half[parts.model]).all(1)
+
+
+def _occurrences(parts: _Parts, pool: _PASPool, owner: Tensor, grid: _CellGrid,
+                 n_frags: int) -> tuple[Tensor, Tensor]:
+    """Each part's occurrences: in every fragment of its model, the PAS of its type nearest its cell centre,
+    within one bin (Chebyshev distance in bins).
+
+    Args:
+        owner: (F,) long model of each fragment; n_frags: F.
+    Returns:
+        chosen (Q, N) bool the occurrences (all of a fragment's PAS tied for nearest), cost (Q, N) their
+        distance in bins (inf for PAS that cannot be one).
+    """
+    dt = pool.weight.dtype
+    Q = len(parts.model)
+    dist = ((pool.cell[None, :, :] - ((parts.centre - grid.lo) / grid.bins)[:, None, :]).abs()).amax(-1)  # (Q, N)
+    ok = (pool.weight[:, parts.pas_type].T > 0) & (owner[pool.frag][None, :] == parts.model[:, None]) & (dist <= 1.0)
     cost = torch.where(ok, dist, torch.full_like(dist, math.inf))
-    per_frag = torch.full((len(q_model), F), math.inf, dtype=dt).scatter_reduce(
-        1, frag_of.expand(len(q_model), -1), cost, reduce="amin")
-    chosen = ok & (cost == per_frag.gather(1, frag_of.expand(len(q_model), -1)))  # (Q, N)
-    # Duplicate parts (same PAS in most fragments): suppress the weaker, iterating to a fixed point.
-    shared = chosen.to(dt) @ chosen.to(dt).T / n_frag[q_model][:, None]
+    frag = pool.frag.expand(Q, -1)
+    per_frag = torch.full((Q, n_frags), math.inf, dtype=dt).scatter_reduce(1, frag, cost, reduce="amin")
+    return ok & (cost == per_frag.gather(1, frag)), cost
+
+
+def _suppress_duplicates(chosen: Tensor, height: Tensor, model: Tensor, n_frag: Tensor, overlap: float) -> Tensor:
+    """(Q,) bool parts kept: a part goes when a stronger kept part of its model shares more than ``overlap``
+    of the model's fragments' occurrences (the same PAS), visiting parts strongest first (ties: lower index).
+
+    Args:
+        chosen: (Q, N) bool occurrences; height: (Q,); model: (Q,) long; n_frag: (M,) fragments per model.
+    """
+    dt = height.dtype
+    shared = chosen.to(dt) @ chosen.to(dt).T / n_frag[model][:, None]
+    idx = torch.arange(len(height))
     stronger = (height[None, :] > height[:, None]) | ((height[None, :] == height[:, None])
-                                                      & (torch.arange(len(height))[None, :]
-                                                         < torch.arange(len(height))[:, None]))
-    dup = (shared > p.occurrence_overlap) & stronger & (q_model[:, None] == q_model[None, :])
+                                                      & (idx[None, :] < idx[:, None]))
+    dup = (shared > overlap) & stronger & (model[:, None] == model[None, :])
+    # The greedy visit as a fixed point: after t rounds the t strongest decisions are final.
     keep = torch.ones(len(height), dtype=torch.bool)
     for _ in range(len(height) + 1):  # converges in a few rounds; bounded for safety
         new = ~(dup & keep[None, :]).any(1)
         if bool((new == keep).all()):
             break
         keep = new
-    # At most max_parts per model, strongest first.
+    return keep
+
+
+def _strongest_per_model(height: Tensor, keep: Tensor, model: Tensor, max_parts: int) -> Tensor:
+    """(Q',) long indices of the kept parts, by model, strongest first within a model (ties: lower index),
+    at most ``max_parts`` per model.
+
+    Args:
+        height, keep, model: (Q,) heights, bool kept parts, long models.
+    """
     order = torch.sort(height, descending=True, stable=True).indices
     order = order[keep[order]]
-    order = order[torch.sort(q_model[order], stable=True).indices]
-    first = torch.searchsorted(q_model[order], q_model[order])
-    order = order[(torch.arange(len(order)) - first) < p.max_parts]
+    order = order[torch.sort(model[order], stable=True).indices]
+    first = torch.searchsorted(model[order], model[order])
+    return order[(torch.arange(len(order)) - first) < max_parts]
+
+
+def _parts(frags: list[Fragment], owner: Tensor, n_models: int, book: PASCodebook, p: ShapeModelParams,
+           regions: Tensor) -> _Parts:
+    """The models' parts (module docstring, step 2), with each part's most central occurrence.
+
+    Args:
+        frags: the F fragments of all models; owner: (F,) long model of each; book: the PAS types;
+        regions: (M, 4) the models' mean grasp-region boxes (:func:`_model_regions`), for ``p.part_region``.
+    Returns:
+        :class:`_Parts`, by model, strongest first within a model.
+    """
+    grid = _cell_grid(p, frags[0].points.dtype)
+    pool = _pas_pool(frags, book, grid)
+    n_frag = torch.bincount(owner, minlength=n_models).to(pool.weight.dtype)
+    counts = _cell_counts(pool, owner, n_models, grid)
+    parts = _peaks(counts, _repeat_needed(counts, n_frag, p), n_frag, grid)
+    if p.part_region > 0:  # only parts on or near the grasped part (the models' mean grasp-region boxes)
+        parts = parts.select(_in_part_region(parts, regions, p.part_region))
+    chosen, cost = _occurrences(parts, pool, owner, grid, len(frags))
+    keep = _suppress_duplicates(chosen, parts.height, parts.model, n_frag, p.occurrence_overlap)
+    order = _strongest_per_model(parts.height, keep, parts.model, p.max_parts)
     central = torch.where(chosen[order], cost[order], torch.full_like(cost[order], math.inf)).argmin(1)
-    pas_points = torch.cat([f.pas_points for f in frags])[central]  # (Q, 2n, 2)
-    pas_orient = torch.cat([f.pas_orientation for f in frags])[central]
-    return q_model[order], q_type[order], centre[order], height[order], pas_points, pas_orient
+    return parts.select(order)._replace(points=pool.points[central], orientation=pool.orientation[central])
 
 
 def _connected(q_model: Tensor, pts: Tensor, strength: Tensor, radius: float) -> Tensor:
@@ -418,6 +572,90 @@ def deformation_at_scale(mean: Tensor, basis: Tensor, scale: Tensor) -> tuple[Te
     return mean, basis
 
 
+class _ModelPoints(NamedTuple):
+    """The edgel points of M' models, padded.
+
+    model: (M',) long index of each row's model; points: (M', K, 2); mask: (M', K) bool real points;
+    orientation: (M', K) radians mod pi.
+    """
+
+    model: Tensor
+    points: Tensor
+    mask: Tensor
+    orientation: Tensor
+
+    def select(self, index: Tensor) -> _ModelPoints:
+        """The rows at ``index`` ((M',) bool or long)."""
+        return _ModelPoints(*(x[index] for x in self))
+
+
+def _initial_points(parts: _Parts, p: ShapeModelParams) -> _ModelPoints:
+    """The initial models (module docstring, step 3): the sampled segments of each model's parts, points
+    closer than ``p.point_spacing`` merged; models flatter than ``p.min_spread`` are left out (a model on
+    one straight line has no shape, and its TPS no affine part)."""
+    n_pts = parts.points.shape[1]
+    m_of, pts, ori = _merge_points(parts.model.repeat_interleave(n_pts), parts.points.reshape(-1, 2),
+                                   parts.orientation.reshape(-1), p.point_spacing)
+    have = torch.unique(parts.model)
+    points, mask = _pad([pts[m_of == m] for m in have])
+    orient, _ = _pad([ori[m_of == m] for m in have])
+    return _ModelPoints(have, points, mask, orient).select(_spread(points, mask) >= p.min_spread)
+
+
+def _refine(models: _ModelPoints, match: BackMatch, own: Tensor, p: ShapeModelParams) -> _ModelPoints:
+    """Refined models (module docstring, step 4) from their back-matching ``match`` onto the fragments,
+    ``own`` (B,) the model row of each fragment.
+
+    Each model's points are the generalised Procrustes mean of their correspondences, weighted by matched
+    mass; points farther than ``p.drop_distance`` from the fragment's edgels in most fragments go (unless
+    fewer than 8 would stay); a model that refinement flattens keeps its initial points.
+    """
+    res = match.result
+    weight = (1 - res.outlier).clamp(0, 1) * models.mask[own]
+    near = torch.cdist(res.warped, match.scene).masked_fill(~match.scene_mask[:, None, :], math.inf).amin(-1)  # (B, K)
+    rows, oris = [], []
+    for i in range(len(models.model)):  # models differ in K and fragment count; each step below is batched
+        b = own == i
+        refined = _procrustes(res.target[b], weight[b], p.procrustes_iters)
+        far = (near[b] > p.drop_distance).to(models.points.dtype).mean(0) > 0.5
+        keep = models.mask[i] & ~far if int((models.mask[i] & ~far).sum()) >= 8 else models.mask[i]
+        rows.append(refined[keep])
+        oris.append(models.orientation[i][keep])
+    points, mask = _pad(rows)
+    spread = _spread(points, mask)
+    if not bool((spread >= p.min_spread).all()):  # refinement flattened a model: keep its start
+        bad = torch.nonzero(spread < p.min_spread).flatten().tolist()
+        rows = [models.points[i][models.mask[i]] if i in bad else rows[i] for i in range(len(rows))]
+        oris = [models.orientation[i][models.mask[i]] if i in bad else oris[i] for i in range(len(oris))]
+        points, mask = _pad(rows)
+    orient, _ = _pad(oris)
+    return _ModelPoints(models.model, points, mask, orient)
+
+
+def _deformation_model(theta: Tensor, p: ShapeModelParams) -> tuple[Tensor, Tensor]:
+    """A model's deformation subspace (module docstring, step 5) from its training fits.
+
+    Args:
+        theta: (F, 6 + 2 k) TPS parameters ``[affine, warp]`` of its F training matches.
+    Returns:
+        mean (6 + 2 k,) and basis (6 + 2 k, 6 + q): the affine part free, the warp's q principal modes
+        (those holding ``p.variance_kept`` of the variance, at most F - 1) scaled by ``p.relaxation``
+        x sqrt(lambda).
+    """
+    warp = theta[:, 6:]
+    k2 = warp.shape[1]
+    lam, vec = torch.linalg.eigh(torch.cov(warp.T).reshape(k2, k2) if len(warp) > 1
+                                 else torch.zeros(k2, k2, dtype=warp.dtype))
+    lam, vec = lam.flip(0).clamp_min(0), vec.flip(1)
+    share = lam.cumsum(0) / lam.sum().clamp_min(1e-30)
+    q = int((share < p.variance_kept).sum()) + 1 if float(lam.sum()) > 0 else 0
+    q = min(q, max(len(warp) - 1, 0))
+    basis = torch.zeros(6 + k2, 6 + q, dtype=warp.dtype)
+    basis[:6, :6] = torch.eye(6, dtype=warp.dtype)
+    basis[6:, 6:] = vec[:, :q] * (p.relaxation * lam[:q].sqrt())
+    return torch.cat([theta[:, :6].mean(0), warp.mean(0)]), basis
+
+
 def learn_shape_models(fragments: list[list[Fragment]], codebook: PASCodebook,
                        params: ShapeModelParams | None = None) -> list[ShapeModel | None]:
     """Learn one shape model per fragment list (all models at once).
@@ -433,72 +671,35 @@ def learn_shape_models(fragments: list[list[Fragment]], codebook: PASCodebook,
     M = len(fragments)
     owner = torch.cat([torch.full((len(fs),), m) for m, fs in enumerate(fragments)])
     regions = _model_regions(frags, owner, M, frags[0].points.dtype)
-    q_model, q_type, centre, height, seg_pts, seg_ori = _parts(frags, owner, M, codebook, p, regions)
+    parts = _parts(frags, owner, M, codebook, p, regions)
     out: list[ShapeModel | None] = [None] * M
-    if len(q_model) == 0:
+    if len(parts.model) == 0:
         return out
-    keep = _connected(q_model, seg_pts, height, p.link_radius)
-    q_model, q_type, centre, height, seg_pts, seg_ori = (x[keep] for x in (q_model, q_type, centre, height,
-                                                                           seg_pts, seg_ori))
-    n_pts = seg_pts.shape[1]
-    m_of, pts, ori = _merge_points(q_model.repeat_interleave(n_pts), seg_pts.reshape(-1, 2), seg_ori.reshape(-1),
-                                   p.point_spacing)
-    have = torch.unique(q_model)
-    points, mask = _pad([pts[m_of == m] for m in have])
-    orient, _ = _pad([ori[m_of == m] for m in have])
-    flat = _spread(points, mask) >= p.min_spread  # a model on one straight line has no shape (and no TPS affine)
-    have, points, mask, orient = have[flat], points[flat], mask[flat], orient[flat]
-    if len(have) == 0:
+    parts = parts.select(_connected(parts.model, parts.points, parts.height, p.link_radius))
+    initial = _initial_points(parts, p)
+    if len(initial.model) == 0:
         return out
-    idx = {int(m): i for i, m in enumerate(have)}
+    idx = {int(m): i for i, m in enumerate(initial.model)}
     sel = [b for b in range(len(frags)) if int(owner[b]) in idx]
     own = torch.tensor([idx[int(owner[b])] for b in sel])
     sub = [frags[b] for b in sel]
-    res, scene, smask = back_match(points, orient, mask, own, sub, p)
-    # Refine: Procrustes mean of the correspondences, per model (weights: matched mass).
-    weight = (1 - res.outlier).clamp(0, 1) * mask[own]
-    near = torch.cdist(res.warped, scene).masked_fill(~smask[:, None, :], math.inf).amin(-1)  # (B, K)
-    refined, keep_pt = [], []
-    for i in range(len(have)):  # models differ in K and fragment count; each step below is batched
+    final = _refine(initial, back_match(initial.points, initial.orientation, initial.mask, own, sub, p), own, p)
+    res = back_match(final.points, final.orientation, final.mask, own, sub, p).result
+    energy = res.terms["distance"] + res.terms["affine"] + res.terms["bending"]
+    K = final.points.shape[1]
+    for i, m in enumerate(final.model.tolist()):
         b = own == i
-        refined.append(_procrustes(res.target[b], weight[b], p.procrustes_iters))
-        far = (near[b] > p.drop_distance).to(points.dtype).mean(0) > 0.5
-        keep_pt.append(mask[i] & ~far if int((mask[i] & ~far).sum()) >= 8 else mask[i])
-    points2, mask2 = _pad([refined[i][keep_pt[i]] for i in range(len(have))])
-    orient2, _ = _pad([orient[i][keep_pt[i]] for i in range(len(have))])
-    if not bool((_spread(points2, mask2) >= p.min_spread).all()):  # refinement flattened a model: keep its start
-        bad = torch.nonzero(_spread(points2, mask2) < p.min_spread).flatten().tolist()
-        rows = [points[i][mask[i]] if i in bad else refined[i][keep_pt[i]] for i in range(len(have))]
-        oris = [orient[i][mask[i]] if i in bad else orient[i][keep_pt[i]] for i in range(len(have))]
-        points2, mask2 = _pad(rows)
-        orient2, _ = _pad(oris)
-    res2, _, _ = back_match(points2, orient2, mask2, own, sub, p)
-    energy = res2.terms["distance"] + res2.terms["affine"] + res2.terms["bending"]
-    K2 = points2.shape[1]
-    for i, m in enumerate(have.tolist()):
-        b = own == i
-        k = int(mask2[i].sum())
-        theta = torch.cat([res2.parameters[b][:, :6], res2.parameters[b][:, 6:].view(-1, K2, 2)[:, :k].flatten(1)],
-                          1)
-        warp = theta[:, 6:]
-        mu = warp.mean(0)
-        lam, vec = torch.linalg.eigh(torch.cov(warp.T).reshape(2 * k, 2 * k) if len(warp) > 1
-                                     else torch.zeros(2 * k, 2 * k, dtype=warp.dtype))
-        lam, vec = lam.flip(0).clamp_min(0), vec.flip(1)
-        share = lam.cumsum(0) / lam.sum().clamp_min(1e-30)
-        q = int((share < p.variance_kept).sum()) + 1 if float(lam.sum()) > 0 else 0
-        q = min(q, max(len(warp) - 1, 0))
-        basis = torch.zeros(6 + 2 * k, 6 + q, dtype=warp.dtype)
-        basis[:6, :6] = torch.eye(6, dtype=warp.dtype)
-        basis[6:, 6:] = vec[:, :q] * (p.relaxation * lam[:q].sqrt())
-        sel_q = q_model == m
+        k = int(final.mask[i].sum())
+        fit = res.parameters[b]
+        mean, basis = _deformation_model(torch.cat([fit[:, :6], fit[:, 6:].view(-1, K, 2)[:, :k].flatten(1)], 1), p)
+        sel_q = parts.model == m
         out[m] = ShapeModel(
-            points=points2[i, :k].clone(), orientation=orient2[i, :k].clone(),
-            part_pos=centre[sel_q, :2].clone(), part_scale=centre[sel_q, 2].exp(),
-            part_type=q_type[sel_q].clone(), part_weight=height[sel_q].clone(),
-            deformation_mean=torch.cat([theta[:, :6].mean(0), mu]), deformation_basis=basis,
+            points=final.points[i, :k].clone(), orientation=final.orientation[i, :k].clone(),
+            part_pos=parts.centre[sel_q, :2].clone(), part_scale=parts.centre[sel_q, 2].exp(),
+            part_type=parts.pas_type[sel_q].clone(), part_weight=parts.height[sel_q].clone(),
+            deformation_mean=mean, deformation_basis=basis,
             energy=energy[b].clone(), mean_energy=float(energy[b].mean()),
             box_diagonal=float(np.mean([f.diagonal for f in fragments[m]])),
-            region=regions[m].to(points2.dtype),
+            region=regions[m].to(final.points.dtype),
         )
     return out

@@ -1,6 +1,8 @@
 """Shape-model learning on drawn fragments with a planted common shape (seed §7.2, FJS10 §4)."""
 
 import dataclasses
+import itertools
+import math
 
 import cv2
 import numpy as np
@@ -13,6 +15,18 @@ from graspnet_affordance.matching.tps import tps_fit
 from graspnet_affordance.vision.codebook import learn_codebook
 from graspnet_affordance.vision.pas import extract_pas
 from graspnet_affordance.vision.shape_model import (
+    ShapeModelParams,
+    _cell_counts,
+    _cell_grid,
+    _deformation_model,
+    _initial_points,
+    _occurrences,
+    _Parts,
+    _PASPool,
+    _peaks,
+    _repeat_needed,
+    _strongest_per_model,
+    _suppress_duplicates,
     deformation_at_scale,
     fragment_from_contours,
     fragment_window,
@@ -361,3 +375,136 @@ def test_codebook_from_at_most_codebook_images_fragments_evenly_spaced():
     assert len(some.models) == 2 and [len(m.energy) for m in some.models] == [6, 4]
     with pytest.raises(ValueError, match="codebook_images"):
         LearningConfig(codebook_images=-1)
+
+
+def _pool(rng, n=40, n_frags=6, T=3, grid=None):
+    """A PAS pool of n PAS over n_frags fragments, T types (some weights 0), cells inside the grid."""
+    grid = grid or _cell_grid(ShapeModelParams(), torch.float64)
+    hi = grid.shape.to(torch.float64) - 1e-6
+    cell = torch.tensor(rng.uniform(0, 1, (n, 3))) * torch.tensor([4.0, 4.0, 3.0]) + (hi / 2 - 2).clamp_min(0)
+    weight = torch.tensor(rng.uniform(0, 1, (n, T)) * (rng.uniform(0, 1, (n, T)) < 0.5))
+    strength = torch.tensor(rng.uniform(0.1, 1.0, n))
+    strength[0] = 0.0  # votes nothing
+    frag = torch.tensor(rng.integers(0, n_frags, n))
+    return grid, _PASPool(cell, strength, frag, weight, torch.zeros(n, 12, 2), torch.zeros(n, 12))
+
+
+def test_cell_counts_count_the_fragments_voting_in_each_cell_block():
+    rng = np.random.default_rng(0)
+    grid, pool = _pool(rng)
+    owner = torch.tensor([0, 0, 1, 1, 1, 0])
+    counts = _cell_counts(pool, owner, 2, grid)
+    shape = grid.shape.tolist()
+    voters = {}
+    for i in range(len(pool.frag)):
+        for t in range(pool.weight.shape[1]):
+            if pool.weight[i, t] * pool.strength[i] <= 0:
+                continue
+            base = np.floor(pool.cell[i].numpy()).astype(int)
+            for off in itertools.product((0, 1), repeat=3):  # the cell and those one bin above it
+                c = tuple(min(max(b + o, 0), s - 1) for b, o, s in zip(base, off, shape, strict=True))
+                voters.setdefault((int(owner[pool.frag[i]]), t, *c), set()).add(int(pool.frag[i]))
+    ref = torch.zeros_like(counts)
+    for key, frags in voters.items():
+        ref[key] = len(frags)
+    assert torch.equal(counts, ref) and counts.max() >= 2
+
+
+def test_repeat_needed_falls_back_to_the_best_cell_or_to_no_part():
+    p = ShapeModelParams(min_repeat=0.3, fallback_repeat=0.15, relative_repeat=0.8)
+    counts = torch.zeros(3, 1, 1, 1, 2, dtype=torch.float64)
+    counts[0, 0, 0, 0, 1], counts[1, 0, 0, 0, 0], counts[2, 0, 0, 0, 0] = 5, 2, 1
+    need = _repeat_needed(counts, torch.tensor([10.0, 10.0, 10.0], dtype=torch.float64), p)
+    assert need.tolist() == [0.3, pytest.approx(0.16), math.inf]
+
+
+def test_peaks_are_local_maxima_that_recur_often_enough():
+    grid = _cell_grid(ShapeModelParams(), torch.float64)
+    counts = torch.zeros(1, 2, 5, 5, 3, dtype=torch.float64)
+    counts[0, 0, 2, 2, 1], counts[0, 0, 2, 3, 1] = 6, 5  # a maximum and its lower neighbour
+    counts[0, 1, 0, 0, 0], counts[0, 1, 4, 4, 2], counts[0, 1, 2, 2, 2] = 3, 1, 2  # enough; under 2; under need
+    parts = _peaks(counts, torch.tensor([0.3], dtype=torch.float64), torch.tensor([10.0], dtype=torch.float64), grid)
+    assert parts.model.tolist() == [0, 0] and parts.pas_type.tolist() == [0, 1]
+    assert parts.height.tolist() == [0.6, 0.3]
+    torch.testing.assert_close(parts.centre, grid.lo + (torch.tensor([[2, 2, 1], [0, 0, 0]]) + 0.5) * grid.bins)
+
+
+def test_occurrences_are_each_fragments_nearest_pas_of_the_type_within_a_bin():
+    rng = np.random.default_rng(1)
+    grid, pool = _pool(rng, n=60)
+    owner = torch.tensor([0, 0, 1, 1, 1, 0])
+    centre = grid.lo + torch.tensor(rng.uniform(0, 1, (5, 3))) * 4 * grid.bins + (grid.shape / 2 - 2) * grid.bins
+    parts = _Parts(torch.tensor([0, 1, 0, 1, 1]), torch.tensor([0, 1, 2, 0, 2]), centre, torch.ones(5))
+    chosen, cost = _occurrences(parts, pool, owner, grid, 6)
+    for q in range(5):
+        at = ((centre[q] - grid.lo) / grid.bins).numpy()
+        for f in range(6):
+            cand = [i for i in range(60) if pool.frag[i] == f and owner[f] == parts.model[q]
+                    and pool.weight[i, parts.pas_type[q]] > 0 and np.abs(pool.cell[i].numpy() - at).max() <= 1]
+            d = {i: np.abs(pool.cell[i].numpy() - at).max() for i in cand}
+            ref = {i for i in cand if d[i] == min(d.values())}
+            assert {int(i) for i in torch.nonzero(chosen[q] & (pool.frag == f)).flatten()} == ref
+    assert chosen.any()
+
+
+def test_duplicate_suppression_is_the_greedy_visit_strongest_first():
+    rng = np.random.default_rng(2)
+    Q = 14
+    chosen = torch.tensor(rng.uniform(0, 1, (Q, 30)) < 0.3)
+    chosen[1::3] = chosen[0::3][: len(chosen[1::3])]  # some parts share their occurrences
+    height = torch.tensor(rng.integers(1, 5, Q) / 10.0)  # ties
+    model = torch.tensor(rng.integers(0, 2, Q))
+    n_frag = torch.tensor([8.0, 10.0], dtype=torch.float64)
+    keep = _suppress_duplicates(chosen, height, model, n_frag, 0.5)
+    c = chosen.numpy().astype(float)
+    kept = []
+    for i in sorted(range(Q), key=lambda i: (-height[i].item(), i)):
+        share = [(c[i] @ c[j]) / n_frag[model[i]].item() for j in kept if model[j] == model[i]]
+        if not any(s > 0.5 for s in share):
+            kept.append(i)
+    assert sorted(kept) == torch.nonzero(keep).flatten().tolist() and 0 < len(kept) < Q
+
+
+def test_strongest_parts_per_model_in_order_at_most_max_parts():
+    height = torch.tensor([0.5, 0.9, 0.5, 0.7, 0.3, 0.9, 0.6])
+    keep = torch.tensor([True, True, True, True, True, False, True])
+    model = torch.tensor([1, 0, 1, 1, 0, 1, 0])
+    assert _strongest_per_model(height, keep, model, 2).tolist() == [1, 6, 3, 0]
+    assert _strongest_per_model(height, keep, model, 5).tolist() == [1, 6, 4, 3, 0, 2]
+
+
+def test_initial_points_merge_near_duplicates_and_leave_out_flat_models():
+    seg = torch.tensor([[0.0, 0.0], [0.1, 0.0], [0.2, 0.0]])
+    up = torch.tensor([[0.0, 0.05], [0.0, 0.15], [0.0, 0.25]])
+    along = seg + torch.tensor([0.3, 0.0])
+    # model 0: two parts, an L each, 0.003 apart (one grid cell of 0.02); model 1: one straight line
+    points = torch.stack([torch.cat([seg, up]), torch.cat([seg + 0.003, up]), torch.cat([seg, along])]).double()
+    orient = torch.tensor([[0.0] * 3 + [math.pi / 2] * 3] * 2 + [[0.0] * 6], dtype=torch.float64)
+    parts = _Parts(torch.tensor([0, 0, 1]), torch.zeros(3, dtype=torch.long), torch.zeros(3, 3), torch.ones(3),
+                   points, orient)
+    got = _initial_points(parts, ShapeModelParams(point_spacing=0.02, min_spread=0.01))
+    assert got.model.tolist() == [0]  # model 1 has no shape
+    assert int(got.mask[0].sum()) == 6  # the two Ls merged point by point, at their means
+    torch.testing.assert_close(got.points[0][got.mask[0]].sort(0).values,
+                               torch.cat([seg + 0.0015, up]).double().sort(0).values)
+    torch.testing.assert_close(got.orientation[0][got.mask[0]].sort().values, orient[0].sort().values)
+
+
+def test_deformation_model_is_the_principal_subspace_of_the_warps():
+    rng = np.random.default_rng(3)
+    F, k2 = 12, 8
+    modes = np.linalg.qr(rng.normal(size=(k2, k2)))[0]
+    warp = rng.normal(size=(F, k2)) * [3.0, 1.5, 0.3, 0.1, 0.01, 0.0, 0.0, 0.0] @ modes.T + rng.normal(size=k2)
+    theta = torch.tensor(np.concatenate([rng.normal(size=(F, 6)), warp], 1))
+    p = ShapeModelParams(variance_kept=0.95, relaxation=3.0)
+    mean, basis = _deformation_model(theta, p)
+    torch.testing.assert_close(mean, theta.mean(0))
+    lam, vec = np.linalg.eigh(np.cov(warp.T))
+    lam, vec = lam[::-1], vec[:, ::-1]
+    q = int(np.searchsorted(np.cumsum(lam) / lam.sum(), 0.95) + 1)
+    assert basis.shape == (6 + k2, 6 + q) and 1 <= q < k2
+    assert torch.equal(basis[:6, :6], torch.eye(6, dtype=torch.float64)) and not basis[:6, 6:].any()
+    ref = vec[:, :q] * (3.0 * np.sqrt(lam[:q]))
+    np.testing.assert_allclose(basis[6:, 6:].numpy() @ basis[6:, 6:].numpy().T, ref @ ref.T, atol=1e-9)
+    _, one = _deformation_model(theta[:1], p)  # one fit: no variance, the affine part only
+    assert one.shape == (6 + k2, 6)
