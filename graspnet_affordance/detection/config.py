@@ -13,31 +13,11 @@ from dataclasses import dataclass
 
 import torch
 
+from graspnet_affordance.vision.pas import PASConfig  # defined where it is read (extract_pas); re-exported here
+
 __all__ = ["PASConfig", "AspectConfig", "LearningConfig", "WindowConfig", "DetectionConfig", "FilterConfig",
            "AssessmentConfig",
            "ProposerConfig"]
-
-
-@dataclass(frozen=True)
-class PASConfig:
-    """Image -> PAS (:func:`~graspnet_affordance.vision.pas.extract_pas`), with the foreground isolated.
-
-    The thresholds and lengths suit 320 x 240 images whose objects span 40-80 pixels; ``extract_pas``'s
-    own defaults find only a handful of segments on such an object.
-    """
-
-    low: float = 0.02  # Canny hysteresis thresholds on the normalised gradient magnitude
-    high: float = 0.05
-    sigma: float = 0.8  # Gaussian smoothing before the gradient, pixels
-    min_length: float = 6.0  # shortest segment kept, pixels
-    min_link_edgels: int = 8  # shortest edgel chain linked into the segment network
-    suppress_background: bool = True  # grey out what the triplet's background image explains
-    suppress_shadow: bool = True  # ... and the cast shadow (the data set's shadow colour model, where it has one)
-
-    def extract_kwargs(self) -> dict:
-        """The keywords of :func:`~graspnet_affordance.vision.pas.extract_pas`."""
-        return {"low": self.low, "high": self.high, "sigma": self.sigma, "min_length": self.min_length,
-                "min_link_edgels": self.min_link_edgels}
 
 
 @dataclass(frozen=True)

@@ -31,7 +31,7 @@ the order is unstable under noise, so both orders are tried and the smaller D ke
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import NamedTuple
 
 import numpy as np
@@ -41,10 +41,51 @@ from torch import Tensor
 
 from graspnet_affordance.vision.edges import EdgelChains, EdgeMap, Segments, chain_edgels, chain_segments, edge_map
 
-__all__ = ["PASFeatures", "ImageContours", "PASImage", "segment_network", "describe_pas", "extract_pas", "pas_distance",
-           "ORDER_THRESHOLD"]
+__all__ = ["PASConfig", "PASFeatures", "ImageContours", "PASImage", "segment_network", "describe_pas", "extract_pas",
+           "pas_distance", "ORDER_THRESHOLD"]
 
 ORDER_THRESHOLD = 0.2  # |r_x| / N_d above which the left segment comes first (the seed's ordering rule)
+
+
+@dataclass(frozen=True)
+class PASConfig:
+    """Image -> PAS (:func:`extract_pas`), with the foreground isolated
+    (:func:`~graspnet_affordance.detection.image_pas`): the one place these settings' defaults live (the CLI's
+    ``visual_learning.pas.*`` keys are generated from the fields).
+
+    The thresholds and lengths suit 320 x 240 images whose objects span 40-80 pixels. kAS's settings on
+    pb edges (sigma 1, hysteresis 0.04 / 0.1, segments over 10 px, links only from chains of 30 edgels)
+    find only a handful of segments on such an object; they suit outlines of a hundred pixels and more.
+    """
+
+    low: float = 0.02  # Canny hysteresis thresholds on the normalised gradient magnitude (contrast units)
+    high: float = 0.05
+    sigma: float = 0.8  # Gaussian smoothing before the gradient, pixels
+    min_length: float = 6.0  # shortest segment kept (arclength), pixels
+    min_link_edgels: int = 8  # a link between two chains needs one of them this long (edgels)
+    suppress_background: bool = True  # grey out what the triplet's background image explains
+    suppress_shadow: bool = True  # ... and the cast shadow (the data set's shadow colour model, where it has one)
+    tol: float = 2.0  # largest distance of a segment's edgels from its chord, pixels
+    max_turn: float = math.pi / 6  # largest turn of the local tangent away from a segment's direction (kAS)
+    reach: float = 12.0  # how far along a chain's end tangent it links to another chain, pixels
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.low <= self.high:
+            raise ValueError(f"low, high: expected 0 <= low <= high, got low={self.low}, high={self.high}")
+        for name in ("sigma", "min_length", "min_link_edgels"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        for name in ("tol", "max_turn", "reach"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+
+    def extract_kwargs(self) -> dict:
+        """The settings :func:`extract_pas` reads, as its keywords (every field but the two suppressions)."""
+        return {name: getattr(self, name) for name in _EXTRACT_FIELDS}
+
+
+# The fields of PASConfig that extract_pas reads; the suppressions act on the image before it.
+_EXTRACT_FIELDS = ("low", "high", "sigma", "min_length", "min_link_edgels", "tol", "max_turn", "reach")
 
 
 @dataclass
@@ -346,29 +387,32 @@ def describe_pas(segments: Segments, network: np.ndarray, rotation_invariant: bo
     )
 
 
-def extract_pas(
-    image: np.ndarray,
-    rotation_invariant: bool = False,
-    sigma: float = 1.0,
-    low: float = 0.04,
-    high: float = 0.1,
-    tol: float = 2.0,
-    max_turn: float = math.pi / 6,
-    min_length: float = 10.0,
-    reach: float = 12.0,
-    min_link_edgels: int = 30,
-) -> ImageContours:
-    """Image -> edge map -> chains -> segments -> network -> PAS (parameters as in the functions called).
+def extract_pas(image: np.ndarray, config: PASConfig | None = None, rotation_invariant: bool = False,
+                **overrides) -> ImageContours:
+    """Image -> edge map -> chains -> segments -> network -> PAS.
 
     Args:
         image: (H, W) grey or (H, W, 3) RGB, uint8 or float in [0, 1].
+        config: the settings (:class:`PASConfig`, default its defaults); the suppressions are not read here.
+        rotation_invariant: the Appendix A descriptor variant (a property of the codebook and models that
+            read the PAS, so not a setting of its own).
+        overrides: keywords replacing fields of ``config`` (any of :meth:`PASConfig.extract_kwargs`' keys).
     Returns:
         :class:`ImageContours`.
     """
-    edges = edge_map(image, sigma=sigma, low=low, high=high)
+    config = config if config is not None else PASConfig()
+    if not isinstance(config, PASConfig):
+        raise TypeError(f"config: expected a PASConfig or None, got {type(config).__name__}")
+    if overrides:
+        unknown = sorted(set(overrides) - set(_EXTRACT_FIELDS))
+        if unknown:
+            raise TypeError(f"extract_pas: unknown keywords {unknown}; the settings are {list(_EXTRACT_FIELDS)}")
+        config = replace(config, **overrides)
+    edges = edge_map(image, sigma=config.sigma, low=config.low, high=config.high)
     chains = chain_edgels(edges)
-    segments = chain_segments(chains, edges.strength, tol=tol, max_turn=max_turn, min_length=min_length)
-    network = segment_network(chains, segments, reach=reach, min_link_edgels=min_link_edgels)
+    segments = chain_segments(chains, edges.strength, tol=config.tol, max_turn=config.max_turn,
+                              min_length=config.min_length)
+    network = segment_network(chains, segments, reach=config.reach, min_link_edgels=config.min_link_edgels)
     pas = describe_pas(segments, network, rotation_invariant=rotation_invariant)
     return ImageContours(edges=edges, chains=chains, segments=segments, network=network, pas=pas)
 

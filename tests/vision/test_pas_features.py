@@ -1,5 +1,6 @@
 """PAS network, descriptors and dissimilarity against drawn shapes with known segments."""
 
+import dataclasses
 import itertools
 import math
 
@@ -10,6 +11,7 @@ import torch
 
 from graspnet_affordance.vision.edges import EdgelChains, Segments, chain_edgels, chain_segments
 from graspnet_affordance.vision.pas import (
+    PASConfig,
     _chain_layout,
     _chain_neighbour_pairs,
     _ChainEnds,
@@ -23,6 +25,10 @@ from graspnet_affordance.vision.pas import (
     pas_distance,
     segment_network,
 )
+
+# These drawn shapes span 100-200 px: extracted with kAS's settings (sigma 1, hysteresis 0.04 / 0.1, segments
+# over 10 px, links from chains of 30 edgels), which suit that size (PASConfig's defaults suit 40-80 px objects).
+KAS = PASConfig(sigma=1.0, low=0.04, high=0.1, min_length=10.0, min_link_edgels=30)
 
 
 def _strokes(lines, shape=(240, 320)):
@@ -76,7 +82,7 @@ def _match_by_location(feats, want):
 def test_filled_rectangle_pas_are_the_four_corners():
     img = np.zeros((240, 320), np.uint8)
     cv2.rectangle(img, (60, 50), (200, 150), 255, -1)
-    c = extract_pas(img)
+    c = extract_pas(img, KAS)
     assert len(c.segments) == 4 and len(c.pas) == 4
     # Around a closed contour each side is adjacent to exactly its two neighbours: a 4-cycle.
     assert np.bincount(c.network.ravel(), minlength=4).tolist() == [2, 2, 2, 2]
@@ -145,8 +151,8 @@ def test_rotation_invariant_descriptors_survive_rotation(angle):
     rot = np.array([[c, -s], [s, c]])
     results = {}
     for ri in (False, True):
-        a = extract_pas(_quad(0.0), rotation_invariant=ri).pas
-        b = extract_pas(_quad(angle), rotation_invariant=ri).pas
+        a = extract_pas(_quad(0.0), KAS, rotation_invariant=ri).pas
+        b = extract_pas(_quad(angle), KAS, rotation_invariant=ri).pas
         assert len(a) == len(b) == 4
         moved = (a.location - centre) @ rot.T + centre
         nearest = np.argmin(np.linalg.norm(moved[:, None] - b.location[None], axis=2), axis=1)
@@ -310,3 +316,54 @@ def test_link_pairs_join_the_end_segment_to_the_segments_near_the_link_point():
     # chain 0's first end links to chain 1 at local 9 (a segment boundary within slack 2), its last at local 15
     pairs = _link_pairs(layout, ends, np.array([0, 1]), np.array([19, 25]), slack=2)
     assert sorted(set(map(tuple, pairs.tolist()))) == [(0, 2), (0, 3), (1, 3)]
+
+
+def test_pas_config_holds_the_one_default_of_each_extraction_setting():
+    import inspect
+
+    from graspnet_affordance import detection
+    from graspnet_affordance.detection import config as detection_config
+    from graspnet_affordance.vision.edges import edge_map
+
+    assert detection.PASConfig is PASConfig and detection_config.PASConfig is PASConfig
+    c = PASConfig()
+    # the CLI's values (visual_learning.pas.*), the record the runs use
+    assert (c.low, c.high, c.sigma, c.min_length, c.min_link_edgels) == (0.02, 0.05, 0.8, 6.0, 8)
+    assert (c.tol, c.max_turn, c.reach) == (2.0, math.pi / 6, 12.0)
+    params = inspect.signature(extract_pas).parameters
+    assert set(params) == {"image", "config", "rotation_invariant", "overrides"}  # no default of its own
+    img = np.zeros((240, 320), np.uint8)
+    cv2.rectangle(img, (100, 80), (160, 130), 255, -1)
+    cv2.line(img, (20, 200), (120, 220), 180, 1)
+    default, given = extract_pas(img), extract_pas(img, PASConfig())
+    by_keywords = extract_pas(img, **c.extract_kwargs())
+    # the same steps called by hand with the record's values
+    edges = edge_map(img, sigma=c.sigma, low=c.low, high=c.high)
+    chains = chain_edgels(edges)
+    seg = chain_segments(chains, edges.strength, tol=c.tol, max_turn=c.max_turn, min_length=c.min_length)
+    net = segment_network(chains, seg, reach=c.reach, min_link_edgels=c.min_link_edgels)
+    for other in (given, by_keywords):
+        assert np.array_equal(other.network, default.network)
+        assert np.array_equal(other.pas.descriptor, default.pas.descriptor)
+    assert np.array_equal(net, default.network) and np.array_equal(seg.centre, default.segments.centre)
+    # a keyword replaces one field of the record
+    kas = extract_pas(img, KAS)
+    assert np.array_equal(extract_pas(img, KAS, min_length=6.0).segments.centre,
+                          extract_pas(img, dataclasses.replace(KAS, min_length=6.0)).segments.centre)
+    assert not np.array_equal(kas.segments.length, default.segments.length)  # the settings do matter here
+
+
+def test_pas_config_names_a_bad_setting():
+    with pytest.raises(ValueError, match="low"):
+        PASConfig(low=0.2, high=0.1)
+    with pytest.raises(ValueError, match="min_length"):
+        PASConfig(min_length=-1.0)
+    with pytest.raises(ValueError, match="reach"):
+        PASConfig(reach=0.0)
+    img = np.zeros((20, 20), np.uint8)
+    with pytest.raises(TypeError, match="suppress_shadow"):
+        extract_pas(img, suppress_shadow=False)  # acts on the image before extraction, not in it
+    with pytest.raises(TypeError, match="config"):
+        extract_pas(img, True)
+    with pytest.raises(ValueError, match="tol"):
+        extract_pas(img, tol=-1.0)

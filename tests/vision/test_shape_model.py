@@ -13,7 +13,7 @@ from drawn_shapes import SHAPE, drawn_bank, drawn_model, fragments, polyline_dis
 from graspnet_affordance.detection import DetectionConfig, match_bank
 from graspnet_affordance.matching.tps import tps_fit
 from graspnet_affordance.vision.codebook import learn_codebook
-from graspnet_affordance.vision.pas import extract_pas
+from graspnet_affordance.vision.pas import PASConfig, extract_pas
 from graspnet_affordance.vision.shape_model import (
     ShapeModelParams,
     _cell_counts,
@@ -34,14 +34,20 @@ from graspnet_affordance.vision.shape_model import (
     match_onto,
 )
 
+# The drawn outlines span 100-150 px: the tests that learn their own models extract them with kAS's settings
+# (sigma 1, hysteresis 0.04 / 0.1, segments over 10 px, links from chains of 30 edgels), which suit that size
+# (PASConfig's defaults suit objects of 40-80 px), and let parts lie anywhere in the box (part_region 0).
+KAS = PASConfig(sigma=1.0, low=0.04, high=0.1, min_length=10.0, min_link_edgels=30)
+ANYWHERE = ShapeModelParams(part_region=0.0)
+
 
 def test_model_points_lie_on_the_planted_shape():
     frags = []
     for img, box in fragments(12, 0):
-        frags.append(fragment_from_contours(extract_pas(img), box))
+        frags.append(fragment_from_contours(extract_pas(img, KAS), box))
     desc = torch.cat([f.pas_descriptor for f in frags])
     book = learn_codebook(desc, torch.cat([f.pas_strength for f in frags]), threshold=1.0, max_types=30)
-    (model,) = learn_shape_models([frags], book)
+    (model,) = learn_shape_models([frags], book, ANYWHERE)
     assert model is not None
     pts = model.points.numpy()
     # the box unit is the diagonal, the planted shape was drawn in those units about the box centre
@@ -77,24 +83,23 @@ def _clutter(n, seed):
 def test_a_shape_in_few_fragments_gets_a_model_only_through_the_fallback():
     # The planted shape in 5 of 24 fragments (21 %, under min_repeat = 30 %), clutter in the rest: the plain
     # rule learns nothing; the fallback (best cell >= 15 %) learns the planted shape, not the clutter.
-    from graspnet_affordance.vision.shape_model import ShapeModelParams
-
     data = fragments(5, 3) + _clutter(19, 4)
-    frags = [fragment_from_contours(extract_pas(img), box) for img, box in data]
+    frags = [fragment_from_contours(extract_pas(img, KAS), box) for img, box in data]
     book = learn_codebook(torch.cat([f.pas_descriptor for f in frags]), torch.cat([f.pas_strength for f in frags]),
                           threshold=1.0, max_types=30)
-    (none,) = learn_shape_models([frags], book, ShapeModelParams(fallback_repeat=1.0))
+    no_fallback = dataclasses.replace(ANYWHERE, fallback_repeat=1.0)
+    (none,) = learn_shape_models([frags], book, no_fallback)
     assert none is None
-    (model,) = learn_shape_models([frags], book)
+    (model,) = learn_shape_models([frags], book, ANYWHERE)
     assert model is not None
     d = polyline_distance(model.points.numpy(), SHAPE)
     assert np.mean(d < 0.03) > 0.8, np.sort(d)[-10:]
     # a model that reaches min_repeat is learnt as before (the fallback does not apply)
-    full = [fragment_from_contours(extract_pas(img), box) for img, box in fragments(12, 0)]
+    full = [fragment_from_contours(extract_pas(img, KAS), box) for img, box in fragments(12, 0)]
     book12 = learn_codebook(torch.cat([f.pas_descriptor for f in full]), torch.cat([f.pas_strength for f in full]),
                             threshold=1.0, max_types=30)
-    (a,) = learn_shape_models([full], book12)
-    (b,) = learn_shape_models([full], book12, ShapeModelParams(fallback_repeat=1.0))
+    (a,) = learn_shape_models([full], book12, ANYWHERE)
+    (b,) = learn_shape_models([full], book12, no_fallback)
     torch.testing.assert_close(a.points, b.points)
 
 
@@ -102,18 +107,17 @@ def test_part_region_keeps_the_model_on_the_grasp_region():
     # The grasp region is the cup's top edge; the window (fixed size) holds the whole cup. Without the
     # bound the parts spread over the outline; with part_region=1 every part lies in the region box and
     # the model's points follow the top edge.
-    from graspnet_affordance.vision.shape_model import ShapeModelParams
-
     frags = []
     for img, box in fragments(12, 0):
         diag = float(np.hypot(*(box[2:] - box[:2])))
         mid = (box[:2] + box[2:]) / 2 + np.array([0.0, 0.22 * diag])  # the top edge (SHAPE y = 0.22)
         half = np.array([0.3, 0.08]) * diag
-        frags.append(fragment_from_contours(extract_pas(img), np.concatenate([mid - half, mid + half]), window=diag))
+        frags.append(fragment_from_contours(extract_pas(img, KAS), np.concatenate([mid - half, mid + half]),
+                                            window=diag))
     book = learn_codebook(torch.cat([f.pas_descriptor for f in frags]), torch.cat([f.pas_strength for f in frags]),
                           threshold=1.0, max_types=30)
     region = torch.stack([f.region for f in frags]).mean(0)  # centred on the frame's origin
-    (free,) = learn_shape_models([frags], book)
+    (free,) = learn_shape_models([frags], book, ANYWHERE)
     (bound,) = learn_shape_models([frags], book, ShapeModelParams(part_region=1.0))
     assert free is not None and bound is not None
 
@@ -220,7 +224,7 @@ def test_region_box_moves_at_most_max_box_shift_from_its_seed():
 def test_fragment_window_fixes_the_frame_whatever_the_box():
     img = np.full((160, 200), 40, np.uint8)
     cv2.rectangle(img, (70, 50), (130, 110), 220, 2)
-    c = extract_pas(img)
+    c = extract_pas(img, KAS)
     small = fragment_from_contours(c, np.array([95.0, 75, 105, 85]), window=60.0)
     large = fragment_from_contours(c, np.array([85.0, 65, 115, 95]), window=60.0)
     # same window centre and size: the same points in the same frame; only the recorded region differs
@@ -308,7 +312,7 @@ def test_light_contours_give_the_same_fragments_and_matches():
     import pickle
 
     data = fragments(12, 0)
-    full = [extract_pas(img) for img, _ in data]
+    full = [extract_pas(img, KAS) for img, _ in data]
     light = [c.light() for c in full]
     for c, lc, (img, box) in zip(full, light, data, strict=True):
         assert lc.shape == img.shape[:2]
@@ -321,7 +325,7 @@ def test_light_contours_give_the_same_fragments_and_matches():
     frags = [fragment_from_contours(c, box) for c, (_, box) in zip(full, data, strict=True)]
     book = learn_codebook(torch.cat([f.pas_descriptor for f in frags]), torch.cat([f.pas_strength for f in frags]),
                           threshold=1.0, max_types=30)
-    (model,) = learn_shape_models([frags], book)
+    (model,) = learn_shape_models([frags], book, ANYWHERE)
     bank = drawn_bank([model], book)
     m_full, m_light = match_bank(bank, full[3]), match_bank(bank, light[3])
     for x, y in zip(m_full, m_light, strict=True):
@@ -358,7 +362,7 @@ def test_codebook_from_at_most_codebook_images_fragments_evenly_spaced():
     from graspnet_affordance.detection.config import LearningConfig
     from graspnet_affordance.detection.learning import learn_models
 
-    frags = [fragment_from_contours(extract_pas(img), box) for img, box in fragments(10, 3)]
+    frags = [fragment_from_contours(extract_pas(img, KAS), box) for img, box in fragments(10, 3)]
     clusters, groups = [frags[:6], frags[6:]], ["thing/a", "thing/b"]
 
     def book(pool):
@@ -508,3 +512,4 @@ def test_deformation_model_is_the_principal_subspace_of_the_warps():
     np.testing.assert_allclose(basis[6:, 6:].numpy() @ basis[6:, 6:].numpy().T, ref @ ref.T, atol=1e-9)
     _, one = _deformation_model(theta[:1], p)  # one fit: no variance, the affine part only
     assert one.shape == (6 + k2, 6)
+
