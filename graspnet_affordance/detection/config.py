@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import torch
 
+from graspnet_affordance.vision.codebook import CODEBOOK_THRESHOLD
 from graspnet_affordance.vision.pas import PASConfig  # defined where it is read (extract_pas); re-exported here
 
 __all__ = ["PASConfig", "AspectConfig", "LearningConfig", "WindowConfig", "DetectionConfig", "FilterConfig",
@@ -36,7 +37,7 @@ class AspectConfig:
 class LearningConfig:
     """PAS codebooks and shape-model learning (seed §7.2)."""
 
-    codebook_threshold: float = 1.0  # PAS descriptor distance at which codebook clusters stop merging
+    codebook_threshold: float = CODEBOOK_THRESHOLD  # PAS descriptor distance at which codebook clusters stop merging
     max_types: int = 30  # PAS types per category codebook
     codebook_images: int = 0  # a codebook from at most this many training fragments, evenly spaced (0: all; seed: 10)
     min_fragments: int = 3  # an aspect cluster needs this many training images to learn a model

@@ -30,7 +30,12 @@ from torch import Tensor
 
 from graspnet_affordance.vision.pas import pas_distance
 
-__all__ = ["PASCodebook", "learn_codebook", "cluster_medoids", "assign_types", "soft_assign"]
+__all__ = ["PASCodebook", "learn_codebook", "cluster_medoids", "assign_types", "soft_assign", "CODEBOOK_THRESHOLD"]
+
+# D below which a PAS joins a cluster: learn_codebook's default and the visual stages'
+# (visual_learning.learning.codebook_threshold). The seed's 4.0 presumably refers to its own descriptor
+# scale; Ferrari's notes suggest 1-1.5; docs/reproduction.md compares 4.0 with this on detection.
+CODEBOOK_THRESHOLD = 1.0
 
 
 @dataclass
@@ -232,7 +237,7 @@ def _largest_clusters(labels: Tensor, k: int, min_size: int, max_types: int | No
 def learn_codebook(
     descriptors: Tensor | np.ndarray,
     strength: Tensor | np.ndarray | None = None,
-    threshold: float = 1.5,
+    threshold: float = CODEBOOK_THRESHOLD,
     iterations: int = 3,
     min_size: int = 2,
     max_types: int | None = None,
@@ -246,7 +251,7 @@ def learn_codebook(
     Args:
         descriptors: (N, 6) PAS descriptors (float32 or float64, any device).
         strength: (N,) PAS strengths; stronger PAS lead clusters first (default: input order).
-        threshold: D below which a PAS joins a cluster (the seed used 4.0; Ferrari's notes suggest 1-1.5).
+        threshold: D below which a PAS joins a cluster (default :data:`CODEBOOK_THRESHOLD`; the seed used 4.0).
         iterations: medoid / reassignment rounds after the leader pass.
         min_size: smaller clusters are dropped.
         max_types: keep at most this many types, largest clusters first (the seed: 30).

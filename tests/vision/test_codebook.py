@@ -192,3 +192,13 @@ def test_leaders_go_strongest_first_and_bad_strengths_are_named():
         learn_codebook(np.ones((4, 6)), threshold=0.0)
     with pytest.raises(ValueError, match="at least one"):
         learn_codebook(np.ones((0, 6)), threshold=1.0)
+
+
+def test_the_codebook_threshold_has_one_default():
+    import inspect
+
+    from graspnet_affordance.detection import LearningConfig
+    from graspnet_affordance.vision.codebook import CODEBOOK_THRESHOLD
+
+    assert inspect.signature(learn_codebook).parameters["threshold"].default == CODEBOOK_THRESHOLD
+    assert LearningConfig().codebook_threshold == CODEBOOK_THRESHOLD == 1.0  # the visual stages' value
