@@ -15,6 +15,7 @@ import torch
 
 from graspnet_affordance.vision.codebook import CODEBOOK_THRESHOLD
 from graspnet_affordance.vision.pas import PASConfig  # defined where it is read (extract_pas); re-exported here
+from graspnet_affordance.vision.shape_model import PART_REGION
 
 __all__ = ["PASConfig", "AspectConfig", "LearningConfig", "WindowConfig", "DetectionConfig", "FilterConfig",
            "AssessmentConfig",
@@ -41,7 +42,7 @@ class LearningConfig:
     max_types: int = 30  # PAS types per category codebook
     codebook_images: int = 0  # a codebook from at most this many training fragments, evenly spaced (0: all; seed: 10)
     min_fragments: int = 3  # an aspect cluster needs this many training images to learn a model
-    part_region: float = 2.0  # model parts only in the grasp-region box scaled by this about its centre (0: anywhere)
+    part_region: float = PART_REGION  # model parts only in the grasp-region box scaled by this about its centre
     window_metres: float = 0.15  # a fragment's window: this size at the object's depth (0: from the box)
     context: float = 1.0  # without object poses: the grasp-region box widened by this (x size)
     min_window: float = 48.0  # ... and at least this many pixels wide and high

@@ -48,7 +48,13 @@ from graspnet_affordance.vision.codebook import PASCodebook, soft_assign
 from graspnet_affordance.vision.pas import ImageContours, PASImage
 
 __all__ = ["Fragment", "ShapeModel", "ShapeModelParams", "fragment_from_contours", "fragment_window", "sample_segments",
-           "learn_shape_models", "deformation_at_scale", "back_match", "BackMatch", "match_onto", "BACK_MATCH"]
+           "learn_shape_models", "deformation_at_scale", "back_match", "BackMatch", "match_onto", "BACK_MATCH",
+           "PART_REGION"]
+
+# Model parts only within the mean grasp-region box scaled by this about its centre (0: anywhere): with a
+# fixed-size window a model's parts would otherwise come from anywhere in it (docs/shape_models.md measures
+# 2.0 against 0). The default of ShapeModelParams.part_region and of LearningConfig.part_region.
+PART_REGION = 2.0
 
 # Back-matching starts from the box placement, so annealing starts colder than Chui's generic setting.
 BACK_MATCH = dict(t_init=0.02, t_final=0.001, anneal_rate=0.85, orientation_weight=1.0)
@@ -106,7 +112,11 @@ class ShapeModel:
 
 @dataclass(frozen=True)
 class ShapeModelParams:
-    """Settings of model learning (FJS10 §4; inferred defaults marked in docs/shape_models.md)."""
+    """Settings of model learning (FJS10 §4; inferred defaults marked in docs/shape_models.md).
+
+    ``part_region`` is also :class:`~graspnet_affordance.detection.LearningConfig`'s (the CLI's
+    ``visual_learning.learning.part_region``); the other fields are not CLI settings.
+    """
 
     bin_xy: float = 0.06  # of the box diagonal
     bin_log_scale: float = 0.3
@@ -121,9 +131,11 @@ class ShapeModelParams:
     procrustes_iters: int = 3
     variance_kept: float = 0.95
     relaxation: float = 3.0
-    max_scene_points: int = 400
+    # Edgel points of each training fragment a model is matched back onto (a seeded random subset). Not
+    # DetectionConfig.max_scene_points: that caps a seed's scene in a test image, this a fragment's in learning.
+    back_match_scene_points: int = 400
     min_spread: float = 0.01  # minor-axis std of a model's points, box diagonals; flatter models are dropped
-    part_region: float = 0.0  # parts lie in the mean grasp-region box scaled by this about its centre (0: anywhere)
+    part_region: float = PART_REGION  # parts lie in the mean grasp-region box scaled by this about its centre
 
 
 def sample_segments(back: np.ndarray, front: np.ndarray, n: int = 6) -> tuple[np.ndarray, np.ndarray]:
@@ -225,7 +237,7 @@ def back_match(points: Tensor, orient: Tensor, mask: Tensor, owner: Tensor, frag
     Returns:
         :class:`BackMatch` (a named triple: result, scene, scene mask).
     """
-    scenes = [_subsample(f.points, f.orientation, params.max_scene_points, i) for i, f in enumerate(fragments)]
+    scenes = [_subsample(f.points, f.orientation, params.back_match_scene_points, i) for i, f in enumerate(fragments)]
     scene, smask = _pad([s[0] for s in scenes])
     sori, _ = _pad([s[1] for s in scenes])
     res = tps_rpm(points[owner], scene, mask[owner], smask, model_orientation=orient[owner],

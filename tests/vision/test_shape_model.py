@@ -513,3 +513,23 @@ def test_deformation_model_is_the_principal_subspace_of_the_warps():
     _, one = _deformation_model(theta[:1], p)  # one fit: no variance, the affine part only
     assert one.shape == (6 + k2, 6)
 
+
+def test_part_region_has_one_default_and_back_matching_its_own_scene_cap():
+    from graspnet_affordance.detection import LearningConfig
+    from graspnet_affordance.vision.shape_model import PART_REGION, Fragment, back_match
+
+    assert ShapeModelParams().part_region == LearningConfig().part_region == PART_REGION == 2.0
+    # back-matching caps each training fragment's edgels (a setting of learning, 400), not a test image's
+    # seed scene (DetectionConfig.max_scene_points, 300)
+    assert ShapeModelParams().back_match_scene_points == 400 and DetectionConfig().max_scene_points == 300
+    g = torch.Generator().manual_seed(0)
+    z = torch.zeros(0, dtype=torch.float64)
+    frags = [Fragment(torch.rand(n, 2, generator=g, dtype=torch.float64) - 0.5, torch.zeros(n, dtype=torch.float64),
+                      z.view(0, 2), z, z, z.view(0, 6), z.view(0, 12, 2), z.view(0, 12), 100.0) for n in (30, 90)]
+    model = torch.rand(1, 10, 2, generator=g, dtype=torch.float64) - 0.5
+    match = back_match(model, torch.zeros(1, 10, dtype=torch.float64), torch.ones(1, 10, dtype=torch.bool),
+                       torch.tensor([0, 0]), frags, ShapeModelParams(back_match_scene_points=50))
+    assert match.scene.shape[:2] == (2, 50) and match.scene_mask.sum(1).tolist() == [30, 50]
+    assert match.result.warped.shape == (2, 10, 2)
+    # the subset is the fragment's own points
+    assert (match.scene[1][match.scene_mask[1]][:, None] == frags[1].points[None]).all(-1).any(1).all()
