@@ -17,32 +17,13 @@ from graspnet_affordance.evaluation.assessment import AssessmentConfig
 from graspnet_affordance.matching.stereo import EPIPOLAR_WEIGHT
 from graspnet_affordance.matching.tps_rpm import SEEDED
 from graspnet_affordance.matching.window import TILE_GRID
+from graspnet_affordance.vision.codebook import CODEBOOK_THRESHOLD
+from graspnet_affordance.vision.pas import PASConfig  # defined where it is read (extract_pas); re-exported here
+from graspnet_affordance.vision.shape_model import PART_REGION
 
 __all__ = ["PASConfig", "AspectConfig", "LearningConfig", "WindowConfig", "DetectionConfig", "FilterConfig",
            "AssessmentConfig",
            "ProposerConfig"]
-
-
-@dataclass(frozen=True)
-class PASConfig:
-    """Image -> PAS (:func:`~graspnet_affordance.vision.pas.extract_pas`), with the foreground isolated.
-
-    The thresholds and lengths suit 320 x 240 images whose objects span 40-80 pixels; ``extract_pas``'s
-    own defaults find only a handful of segments on such an object.
-    """
-
-    low: float = 0.02  # Canny hysteresis thresholds on the normalised gradient magnitude
-    high: float = 0.05
-    sigma: float = 0.8  # Gaussian smoothing before the gradient, pixels
-    min_length: float = 6.0  # shortest segment kept, pixels
-    min_link_edgels: int = 8  # shortest edgel chain linked into the segment network
-    suppress_background: bool = True  # grey out what the triplet's background image explains
-    suppress_shadow: bool = True  # ... and the cast shadow (the data set's shadow colour model, where it has one)
-
-    def extract_kwargs(self) -> dict:
-        """The keywords of :func:`~graspnet_affordance.vision.pas.extract_pas`."""
-        return {"low": self.low, "high": self.high, "sigma": self.sigma, "min_length": self.min_length,
-                "min_link_edgels": self.min_link_edgels}
 
 
 @dataclass(frozen=True)
@@ -61,11 +42,11 @@ class AspectConfig:
 class LearningConfig:
     """PAS codebooks and shape-model learning (seed §7.2)."""
 
-    codebook_threshold: float = 1.0  # PAS descriptor distance at which codebook clusters stop merging
+    codebook_threshold: float = CODEBOOK_THRESHOLD  # PAS descriptor distance at which codebook clusters stop merging
     max_types: int = 30  # PAS types per category codebook
     codebook_images: int = 0  # a codebook from at most this many training fragments, evenly spaced (0: all; seed: 10)
     min_fragments: int = 3  # an aspect cluster needs this many training images to learn a model
-    part_region: float = 2.0  # model parts only in the grasp-region box scaled by this about its centre (0: anywhere)
+    part_region: float = PART_REGION  # model parts only in the grasp-region box scaled by this about its centre
     window_metres: float = 0.15  # a fragment's window: this size at the object's depth (0: from the box)
     context: float = 1.0  # without object poses: the grasp-region box widened by this (x size)
     min_window: float = 48.0  # ... and at least this many pixels wide and high
