@@ -36,14 +36,14 @@ boxes of both stereo images. All models are learnt together, as padded tensors:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import NamedTuple
 
 import numpy as np
 import torch
 from torch import Tensor
 
-from graspnet_affordance.matching.tps_rpm import TPSRPMResult, tps_rpm
+from graspnet_affordance.matching.tps_rpm import BACK_MATCH, TPSRPMResult, tps_rpm
 from graspnet_affordance.vision.codebook import PASCodebook, soft_assign
 from graspnet_affordance.vision.pas import ImageContours, PASImage
 
@@ -56,8 +56,6 @@ __all__ = ["Fragment", "ShapeModel", "ShapeModelParams", "fragment_from_contours
 # 2.0 against 0). The default of ShapeModelParams.part_region and of LearningConfig.part_region.
 PART_REGION = 2.0
 
-# Back-matching starts from the box placement, so annealing starts colder than Chui's generic setting.
-BACK_MATCH = dict(t_init=0.02, t_final=0.001, anneal_rate=0.85, orientation_weight=1.0)
 
 
 @dataclass
@@ -233,7 +231,8 @@ def back_match(points: Tensor, orient: Tensor, mask: Tensor, owner: Tensor, frag
 
     Args:
         points: (M, K, 2), orient: (M, K), mask: (M, K) models; owner: (B,) model of each fragment;
-        config: TPS-RPM keywords over :data:`BACK_MATCH`.
+        config: TPS-RPM settings over :data:`~graspnet_affordance.matching.tps_rpm.BACK_MATCH` (back-matching
+            starts from the box placement, so its annealing starts colder than Chui's generic schedule).
     Returns:
         :class:`BackMatch` (a named triple: result, scene, scene mask).
     """
@@ -241,7 +240,7 @@ def back_match(points: Tensor, orient: Tensor, mask: Tensor, owner: Tensor, frag
     scene, smask = _pad([s[0] for s in scenes])
     sori, _ = _pad([s[1] for s in scenes])
     res = tps_rpm(points[owner], scene, mask[owner], smask, model_orientation=orient[owner],
-                  scene_orientation=sori, deformation=deformation, **{**BACK_MATCH, **config})
+                  scene_orientation=sori, deformation=deformation, **asdict(replace(BACK_MATCH, **config)))
     return BackMatch(res, scene, smask)
 
 
