@@ -29,7 +29,7 @@ import torch
 
 from graspnet_affordance.errors import UserError
 
-__all__ = ["ArtefactError", "inputs_changed", "STAGE_ARTEFACTS", "load_torch", "load_json", "stage_record",
+__all__ = ["run_chain", "ArtefactError", "inputs_changed", "STAGE_ARTEFACTS", "load_torch", "load_json", "stage_record",
            "check_finished", "check_pose_mixtures", "check_alignments", "check_bank", "load_pose_mixtures",
            "load_alignments", "load_bank"]
 
@@ -289,3 +289,18 @@ def load_bank(stage_dir: str | os.PathLike):
 def _check_bank_summary(summary) -> None:
     if not isinstance(summary, dict) or not isinstance(summary.get("models_learned", 0), int):
         raise TypeError("expected a JSON object with the model counts")
+
+
+def run_chain(run_dir: str | Path) -> list[Path]:
+    """A run directory and the runs it took finished stages from (``from_run=``, as its data-set record says)."""
+    runs = [Path(run_dir)]
+    while len(runs) < 32:
+        record = runs[-1] / "dataset" / "source.json"
+        try:
+            nxt = json.loads(record.read_text()).get("from_run") if record.is_file() else None
+        except (OSError, ValueError):
+            nxt = None
+        if not nxt or Path(nxt) in runs:
+            break
+        runs.append(Path(nxt))
+    return runs

@@ -48,6 +48,7 @@ import numpy as np
 import torch
 
 from graspnet_affordance import geometry as G
+from graspnet_affordance.artefacts import run_chain  # a run and the runs it reused (re-exported)
 from graspnet_affordance.data.format import Camera, camera_from_yaml, read_camera
 from graspnet_affordance.detection import (
     DetectionConfig,
@@ -123,21 +124,6 @@ def _check_image(image, name: str, like: np.ndarray | None = None) -> np.ndarray
     return image
 
 
-def run_chain(run_dir: str | Path) -> list[Path]:
-    """A run directory and the runs it took finished stages from (``from_run=``, as its data-set record says)."""
-    runs = [Path(run_dir)]
-    while len(runs) < 32:
-        record = runs[-1] / "dataset" / "source.json"
-        try:
-            nxt = json.loads(record.read_text()).get("from_run") if record.is_file() else None
-        except (OSError, ValueError):
-            nxt = None
-        if not nxt or Path(nxt) in runs:
-            break
-        runs.append(Path(nxt))
-    return runs
-
-
 def run_camera(run_dir: str | Path) -> Camera | None:
     """The stereo rig of a run's data set: its copy in ``<run>/dataset``, else the record of the data set it read."""
     here = Path(run_dir) / "dataset"
@@ -198,7 +184,7 @@ class GraspProposer:
         from (``from_run=``, followed along a chain); the camera is that of the run's data set: its copy in
         ``<run>/dataset`` or the record of the data set it read (``<run>/dataset/source.json``).
         """
-        from graspnet_affordance.artefacts import load_bank
+        from graspnet_affordance.artefacts import load_bank, run_chain
 
         runs = run_chain(run_dir)
         stage = next((r / "visual_learning" for r in runs if (r / "visual_learning" / "done.json").is_file()),

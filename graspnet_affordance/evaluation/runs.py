@@ -207,7 +207,7 @@ def load_evaluation(run: str | Path) -> EvaluationRecords:
 def bank_filtering(run: str | Path) -> BankFiltering:
     """Step II's filtering settings of the run's bank: the first ``visual_learning/bank.json`` along the run
     and the runs it took finished stages from (``from_run``)."""
-    from graspnet_affordance.proposer import run_chain
+    from graspnet_affordance.artefacts import run_chain
 
     for r in run_chain(run):
         path = r / "visual_learning" / "bank.json"
