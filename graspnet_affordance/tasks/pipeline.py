@@ -307,6 +307,16 @@ def check_stages(cfg) -> None:
     if from_run and not any(Path(from_run).glob("*/done.json")):
         raise UserError(f"from_run={from_run}: no finished stage there (no <stage>/done.json); from_run names a run "
                         "directory whose finished stages are reused")
+    data = cfg.get("data") or {}
+    if data.get("source") == "directory":  # the data set's directory, before a run directory is kept for it
+        root = data.get("root")
+        if not root:
+            raise UserError("data.root must name a format-v1 directory when data=directory")
+        if Path(root).exists() and not Path(root).is_dir():
+            raise UserError(f"{root}: is not a directory (a format-v1 data set is a directory holding dataset.yaml "
+                            "and samples.csv)")
+        if not Path(root).is_dir():
+            raise UserError(f"{root}: data set directory does not exist")
     if cfg.get("categorize") is not None:
         check_settings(cfg.categorize)
     if cfg.get("visual_learning") is not None:
