@@ -149,42 +149,44 @@ class ImageDataModule(pl.LightningDataModule):
         self.bandwidths = (bandwidth_unidirectional, bandwidth_symmetric)
         self.orientation_free = tuple(orientation_free)
 
-    def setup(self, stage: str | None = None) -> None:
-        if getattr(self, "clusters", None) is not None:
-            return
+    def _groups_checked(self) -> np.ndarray:
+        """(S,) the grasp type of every sample (``category/grasp_label`` unless given), checked."""
         d = self.data
-        S = len(d)
         groups = self._groups
         if groups is None:
             if d.category is None or d.grasp_label is None:
                 raise ValueError("pass groups: the data set has no category / grasp_label columns")
             groups = np.char.add(np.char.add(d.category.astype(str), "/"), d.grasp_label.astype(str))
         groups = np.asarray(groups).astype(str)
-        if groups.shape != (S,):
-            raise ValueError(f"groups must have shape ({S},), got {groups.shape}")
+        if groups.shape != (len(d),):
+            raise ValueError(f"groups must have shape ({len(d)},), got {groups.shape}")
         if d.obj_q is None or d.hand_q is None:
             raise ValueError("the visual stages need object poses in the camera frame (obj_* columns)")
-        self.geometry = estimate_type_geometry(d.obj_q, d.hand_q, d.object_id, groups)
-        sym = self.geometry.girdle if self._symmetric is None else np.asarray(self._symmetric, bool)
-        axis = self.geometry.axis if self._axis is None else np.asarray(self._axis, float)
-        frame_q = _aspect_frames(d.hand_q, d.object_id, groups, sym)
+        return groups
+
+    def _regions(self):
+        """Algorithm 1 on every imaged sample (one progress bar): :class:`~graspnet_affordance.vision.contact.
+        RegionTable`."""
+        d = self.data
         bar = progress_bar(desc="grasp regions (Algorithm 1)", enabled=self.progress,
                            total=int((d.images["img_grasp_left"] != "").sum()))
         table = extract_regions(d, self.params, workers=self.workers, step=bar.update)
         bar.close()
-        self.region_boxes = table.boxes  # (S, 2, 4)
-        self.problems = table.problems
-        have = np.isfinite(table.boxes[:, 0]).all(-1)
-        rows = np.flatnonzero(have)
-        # Aspect frame: the camera's position and X direction seen from the object frame's origin, turned into
-        # the type's mean hand frame on that object for unidirectional types (it aligns the objects of a
-        # category: the hand grasps the same part alike), kept in the object frame for symmetric ones (only
-        # the latitude about their axis counts).
-        fq = torch.as_tensor(frame_q[rows])
+        return table
+
+    def _cluster(self, groups: np.ndarray, sym: np.ndarray, axis: np.ndarray) -> None:
+        """The aspect clusters of every grasp type's views with a grasp region (``aspect_cluster``, ``clusters``).
+
+        Aspect frame: the camera's position and X direction seen from the object frame's origin, turned into
+        the type's mean hand frame on that object for unidirectional types (it aligns the objects of a
+        category: the hand grasps the same part alike), kept in the object frame for symmetric ones (only
+        the latitude about their axis counts)."""
+        d, S = self.data, len(self.data)
+        rows = np.flatnonzero(np.isfinite(self.region_boxes[:, 0]).all(-1))
+        fq = torch.as_tensor(_aspect_frames(d.hand_q, d.object_id, groups, sym)[rows])
         direction, x_dir = camera_in_object(torch.as_tensor(d.obj_p[rows]), torch.as_tensor(d.obj_q[rows]),
                                             torch.zeros(len(rows), 3, dtype=fq.dtype), fq)
-        self.vocabulary, gidx = np.unique(groups, return_inverse=True)
-        self.group_index = gidx  # (S,) each sample's entry of the vocabulary
+        gidx = self.group_index
         cl = cluster_aspects(direction, x_dir, torch.as_tensor(gidx[rows]), torch.as_tensor(sym[rows]),
                              torch.as_tensor(axis[rows]), *self.bandwidths).numpy()
         self.aspect_cluster = np.full(S, -1)
@@ -195,16 +197,35 @@ class ImageDataModule(pl.LightningDataModule):
             r = rows[key == k]
             self.clusters.append(AspectCluster(str(self.vocabulary[gidx[r[0]]]), int(self.aspect_cluster[r[0]]), r,
                                                self.region_boxes[r, 0]))
-        imaged = np.flatnonzero(d.images["img_obj_left"] != "")
-        test = imaged if self._test_rows is None else np.asarray(self._test_rows)
-        # One policy for an image that cannot be read: region extraction skipped its sample with a warning that
-        # counts them, and no validation or test view is taken from it either
-        unreadable = {p.sample_id for p in table.problems if p.kind in ("missing file", "unreadable")}
-        self.test_rows = test[~np.isin(d.sample_id[test].astype(str), list(unreadable))] if unreadable else test
+
+    def _readable_test_rows(self, problems) -> np.ndarray:
+        """The test views: every imaged row (or those given) but the ones whose images cannot be read. One policy
+        for an image that cannot be read: region extraction skipped its sample with a warning that counts them,
+        and no validation or test view is taken from it either."""
+        d = self.data
+        test = np.flatnonzero(d.images["img_obj_left"] != "") if self._test_rows is None else \
+            np.asarray(self._test_rows)
+        unreadable = {p.sample_id for p in problems if p.kind in ("missing file", "unreadable")}
+        return test[~np.isin(d.sample_id[test].astype(str), list(unreadable))] if unreadable else test
+
+    def setup(self, stage: str | None = None) -> None:
+        if getattr(self, "clusters", None) is not None:
+            return
+        d = self.data
+        groups = self._groups_checked()
+        self.geometry = estimate_type_geometry(d.obj_q, d.hand_q, d.object_id, groups)
+        sym = self.geometry.girdle if self._symmetric is None else np.asarray(self._symmetric, bool)
+        axis = self.geometry.axis if self._axis is None else np.asarray(self._axis, float)
+        table = self._regions()
+        self.region_boxes = table.boxes  # (S, 2, 4)
+        self.problems = table.problems
+        self.vocabulary, self.group_index = np.unique(groups, return_inverse=True)  # group_index: (S,)
+        self._cluster(groups, sym, axis)
+        self.test_rows = self._readable_test_rows(table.problems)
         cats = np.array([v.partition("/")[0] for v in self.vocabulary])
         labs = np.array([v.partition("/")[2] for v in self.vocabulary])
         P = np.stack([d.camera.P_left, d.camera.P_right])
-        syn = synthesize_boxes(BoxSamples(self.region_boxes, d.object_id, gidx, d.obj_p, d.obj_q,
+        syn = synthesize_boxes(BoxSamples(self.region_boxes, d.object_id, self.group_index, d.obj_p, d.obj_q,
                                           self.geometry.placement), P,
                                targets=self.test_rows, n_types=len(self.vocabulary),
                                partners=shared_partners(cats, labs, list(self.vocabulary)),
