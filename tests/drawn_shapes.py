@@ -9,6 +9,9 @@ from graspnet_affordance.vision.codebook import learn_codebook
 from graspnet_affordance.vision.pas import extract_pas
 from graspnet_affordance.vision.shape_model import fragment_from_contours, learn_shape_models
 
+# a fragment framed by its grasp-region box itself (the library's default widens it: LearningConfig.context)
+TIGHT = dict(context=0.0, min_window=0.0)
+
 # A cup-like outline in box units (box = [-0.5, 0.5] x [-0.35, 0.35] scaled below), as a closed polyline.
 SHAPE = np.array([[-0.3, -0.2], [-0.22, 0.22], [0.22, 0.22], [0.3, -0.2], [0.1, -0.2], [0.1, -0.05],
                   [-0.1, -0.05], [-0.1, -0.2]])
@@ -43,7 +46,7 @@ def fragments(n, seed):
 
 def drawn_model():
     """A model learned from 12 drawn fragments of SHAPE with clutter: (fragments, codebook, model)."""
-    frags = [fragment_from_contours(extract_pas(img), box) for img, box in fragments(12, 0)]
+    frags = [fragment_from_contours(extract_pas(img), box, **TIGHT) for img, box in fragments(12, 0)]
     book = learn_codebook(torch.cat([f.pas_descriptor for f in frags]), torch.cat([f.pas_strength for f in frags]),
                           threshold=1.0, max_types=30)
     (model,) = learn_shape_models([frags], book)

@@ -52,6 +52,8 @@ DISTINCT = {
     ("graspnet_affordance.matching.hough.HoughGrid.covering", "bin_xy"): "Hough bins in pixels; the model "
                                                                           "learning's are box diagonals",
     ("graspnet_affordance.matching.hough.HoughGrid.covering", "bin_log_scale"): "as bin_xy",
+    ("graspnet_affordance.evaluation.curves.smoothed_map", "grid"): "an aspect map's resolution (elevation x azimuth)",
+    ("graspnet_affordance.vision.aspects.mean_shift", "tol"): "mean shift's convergence tolerance",
     ("graspnet_affordance.vision.shape_model.fragment_from_contours", "margin"): "the fragment crop's margin, not "
                                                                                  "the pair screen's",
 }

@@ -19,7 +19,7 @@ from graspnet_affordance.matching.tps_rpm import SEEDED
 from graspnet_affordance.matching.window import TILE_GRID
 from graspnet_affordance.vision.codebook import CODEBOOK_THRESHOLD
 from graspnet_affordance.vision.pas import PASConfig  # defined where it is read (extract_pas); re-exported here
-from graspnet_affordance.vision.shape_model import PART_REGION
+from graspnet_affordance.vision.shape_model import FRAGMENT_CONTEXT, FRAGMENT_MIN_WINDOW, PART_REGION
 
 __all__ = ["PASConfig", "AspectConfig", "LearningConfig", "WindowConfig", "DetectionConfig", "FilterConfig",
            "AssessmentConfig",
@@ -48,8 +48,8 @@ class LearningConfig:
     min_fragments: int = 3  # an aspect cluster needs this many training images to learn a model
     part_region: float = PART_REGION  # model parts only in the grasp-region box scaled by this about its centre
     window_metres: float = 0.15  # a fragment's window: this size at the object's depth (0: from the box)
-    context: float = 1.0  # without object poses: the grasp-region box widened by this (x size)
-    min_window: float = 48.0  # ... and at least this many pixels wide and high
+    context: float = FRAGMENT_CONTEXT  # without object poses: the grasp-region box widened by this (x size)
+    min_window: float = FRAGMENT_MIN_WINDOW  # ... and at least this many pixels wide and high
 
     def __post_init__(self) -> None:
         if self.min_fragments < 1 or self.max_types < 1 or self.codebook_threshold <= 0 or self.part_region < 0:

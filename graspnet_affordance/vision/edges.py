@@ -37,6 +37,12 @@ import numpy as np
 
 __all__ = ["EdgeMap", "EdgelChains", "Segments", "edge_map", "chain_edgels", "chain_segments"]
 
+# The edge and segment settings' one default each (PASConfig's fields read them): they suit 320 x 240 images
+# whose objects span 40-80 pixels (docs/pas.md; kAS's sigma 1, hysteresis 0.04 / 0.1 and 10-pixel segments
+# find only a handful of segments on such an object).
+EDGE_SIGMA, EDGE_LOW, EDGE_HIGH = 0.8, 0.02, 0.05
+SEGMENT_TOL, SEGMENT_MAX_TURN, SEGMENT_MIN_LENGTH = 2.0, math.pi / 6, 6.0
+
 # Neighbour offsets in the order the tracer prefers them: 4-neighbours, diagonals, outer ring of the 5x5 window.
 _FOUR = [(1, 0), (0, 1), (-1, 0), (0, -1)]
 _DIAG = [(1, 1), (-1, 1), (-1, -1), (1, -1)]
@@ -124,7 +130,7 @@ def _step_response(sigma: float) -> float:
     return float(np.abs(cv2.Sobel(step, cv2.CV_32F, 1, 0, ksize=3)).max())
 
 
-def edge_map(image: np.ndarray, sigma: float = 1.0, low: float = 0.04, high: float = 0.1) -> EdgeMap:
+def edge_map(image: np.ndarray, sigma: float = EDGE_SIGMA, low: float = EDGE_LOW, high: float = EDGE_HIGH) -> EdgeMap:
     """Canny edgels with strength = gradient magnitude in units of a unit-contrast step, clipped to [0, 1].
 
     Args:
@@ -337,9 +343,9 @@ def _chain_runs(pts: np.ndarray, closed: bool, strength: np.ndarray, tol: float,
 def chain_segments(
     chains: EdgelChains,
     strength: np.ndarray,
-    tol: float = 2.0,
-    max_turn: float = math.pi / 6,
-    min_length: float = 10.0,
+    tol: float = SEGMENT_TOL,
+    max_turn: float = SEGMENT_MAX_TURN,
+    min_length: float = SEGMENT_MIN_LENGTH,
 ) -> Segments:
     """Cut every chain into roughly straight segments.
 

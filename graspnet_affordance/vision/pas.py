@@ -39,7 +39,20 @@ import torch
 from scipy.spatial import cKDTree
 from torch import Tensor
 
-from graspnet_affordance.vision.edges import EdgelChains, EdgeMap, Segments, chain_edgels, chain_segments, edge_map
+from graspnet_affordance.vision.edges import (
+    EDGE_HIGH,
+    EDGE_LOW,
+    EDGE_SIGMA,
+    SEGMENT_MAX_TURN,
+    SEGMENT_MIN_LENGTH,
+    SEGMENT_TOL,
+    EdgelChains,
+    EdgeMap,
+    Segments,
+    chain_edgels,
+    chain_segments,
+    edge_map,
+)
 
 __all__ = ["PASConfig", "PASFeatures", "ImageContours", "PASImage", "segment_network", "describe_pas", "extract_pas",
            "pas_distance", "ORDER_THRESHOLD"]
@@ -58,15 +71,15 @@ class PASConfig:
     find only a handful of segments on such an object; they suit outlines of a hundred pixels and more.
     """
 
-    low: float = 0.02  # Canny hysteresis thresholds on the normalised gradient magnitude (contrast units)
-    high: float = 0.05
-    sigma: float = 0.8  # Gaussian smoothing before the gradient, pixels
-    min_length: float = 6.0  # shortest segment kept (arclength), pixels
+    low: float = EDGE_LOW  # Canny hysteresis thresholds on the normalised gradient magnitude (contrast units)
+    high: float = EDGE_HIGH
+    sigma: float = EDGE_SIGMA  # Gaussian smoothing before the gradient, pixels
+    min_length: float = SEGMENT_MIN_LENGTH  # shortest segment kept (arclength), pixels
     min_link_edgels: int = 8  # a link between two chains needs one of them this long (edgels)
     suppress_background: bool = True  # grey out what the triplet's background image explains
     suppress_shadow: bool = True  # ... and the cast shadow (the data set's shadow colour model, where it has one)
-    tol: float = 2.0  # largest distance of a segment's edgels from its chord, pixels
-    max_turn: float = math.pi / 6  # largest turn of the local tangent away from a segment's direction (kAS)
+    tol: float = SEGMENT_TOL  # largest distance of a segment's edgels from its chord, pixels
+    max_turn: float = SEGMENT_MAX_TURN  # largest turn of the local tangent away from a segment's direction (kAS)
     reach: float = 12.0  # how far along a chain's end tangent it links to another chain, pixels
 
     def __post_init__(self) -> None:
@@ -307,10 +320,10 @@ def _link_pairs(layout: _ChainLayout, ends: _ChainEnds, e_sel: np.ndarray, g_sel
 def segment_network(
     chains: EdgelChains,
     segments: Segments,
-    reach: float = 12.0,
+    reach: float = PASConfig.reach,
     near_width: float = 2.0,
     far_width: float = 6.0,
-    min_link_edgels: int = 30,
+    min_link_edgels: int = PASConfig.min_link_edgels,
     slack: int = 6,
 ) -> np.ndarray:
     """Adjacent segment pairs of the contour segment network (Ferrari et al. 2006; kAS ``BuildMainLinesNetwork``).

@@ -56,6 +56,12 @@ __all__ = ["Fragment", "ShapeModel", "ShapeModelParams", "fragment_from_contours
 # 2.0 against 0). The default of ShapeModelParams.part_region and of LearningConfig.part_region.
 PART_REGION = 2.0
 
+# Without a window of known size (object poses), a fragment's window is its grasp-region box widened by
+# FRAGMENT_CONTEXT (per side: size x (1 + context)) and at least FRAGMENT_MIN_WINDOW pixels wide and high: a grasp
+# region of a few pixels holds too few segments to learn a shape from. The defaults of LearningConfig.context
+# and .min_window.
+FRAGMENT_CONTEXT, FRAGMENT_MIN_WINDOW = 1.0, 48.0
+
 
 
 @dataclass
@@ -144,7 +150,7 @@ def sample_segments(back: np.ndarray, front: np.ndarray, n: int = 6) -> tuple[np
     return pts, np.mod(np.arctan2(d[:, 1], d[:, 0]), np.pi)
 
 
-def fragment_window(box: np.ndarray, context: float = 0.0, min_window: float = 0.0,
+def fragment_window(box: np.ndarray, context: float = FRAGMENT_CONTEXT, min_window: float = FRAGMENT_MIN_WINDOW,
                     window: float | None = None) -> np.ndarray:
     """(2,) width and height in pixels of the fragment window of ``fragment_from_contours`` around ``box``."""
     box = np.asarray(box, float)
@@ -153,8 +159,9 @@ def fragment_window(box: np.ndarray, context: float = 0.0, min_window: float = 0
     return np.maximum((box[2:] - box[:2]) * (1 + context), min_window)
 
 
-def fragment_from_contours(c: ImageContours | PASImage, box: np.ndarray, margin: float = 0.1, context: float = 0.0,
-                           min_window: float = 0.0, window: float | None = None, per_segment: int = 6,
+def fragment_from_contours(c: ImageContours | PASImage, box: np.ndarray, margin: float = 0.1,
+                           context: float = FRAGMENT_CONTEXT, min_window: float = FRAGMENT_MIN_WINDOW,
+                           window: float | None = None, per_segment: int = 6,
                            dtype=torch.float64) -> Fragment:
     """The PAS and edgel points of an image around ``box``, in the frame of its window.
 

@@ -34,6 +34,9 @@ from graspnet_affordance.vision.shape_model import (
     match_onto,
 )
 
+# a fragment framed by its grasp-region box itself (the library's default widens it: LearningConfig.context)
+TIGHT = dict(context=0.0, min_window=0.0)
+
 # The drawn outlines span 100-150 px: the tests that learn their own models extract them with kAS's settings
 # (sigma 1, hysteresis 0.04 / 0.1, segments over 10 px, links from chains of 30 edgels), which suit that size
 # (PASConfig's defaults suit objects of 40-80 px), and let parts lie anywhere in the box (part_region 0).
@@ -44,7 +47,7 @@ ANYWHERE = ShapeModelParams(part_region=0.0)
 def test_model_points_lie_on_the_planted_shape():
     frags = []
     for img, box in fragments(12, 0):
-        frags.append(fragment_from_contours(extract_pas(img, KAS), box))
+        frags.append(fragment_from_contours(extract_pas(img, KAS), box, **TIGHT))
     desc = torch.cat([f.pas_descriptor for f in frags])
     book = learn_codebook(desc, torch.cat([f.pas_strength for f in frags]), threshold=1.0, max_types=30)
     (model,) = learn_shape_models([frags], book, ANYWHERE)
@@ -84,7 +87,7 @@ def test_a_shape_in_few_fragments_gets_a_model_only_through_the_fallback():
     # The planted shape in 5 of 24 fragments (21 %, under min_repeat = 30 %), clutter in the rest: the plain
     # rule learns nothing; the fallback (best cell >= 15 %) learns the planted shape, not the clutter.
     data = fragments(5, 3) + _clutter(19, 4)
-    frags = [fragment_from_contours(extract_pas(img, KAS), box) for img, box in data]
+    frags = [fragment_from_contours(extract_pas(img, KAS), box, **TIGHT) for img, box in data]
     book = learn_codebook(torch.cat([f.pas_descriptor for f in frags]), torch.cat([f.pas_strength for f in frags]),
                           threshold=1.0, max_types=30)
     no_fallback = dataclasses.replace(ANYWHERE, fallback_repeat=1.0)
@@ -95,7 +98,7 @@ def test_a_shape_in_few_fragments_gets_a_model_only_through_the_fallback():
     d = polyline_distance(model.points.numpy(), SHAPE)
     assert np.mean(d < 0.03) > 0.8, np.sort(d)[-10:]
     # a model that reaches min_repeat is learnt as before (the fallback does not apply)
-    full = [fragment_from_contours(extract_pas(img, KAS), box) for img, box in fragments(12, 0)]
+    full = [fragment_from_contours(extract_pas(img, KAS), box, **TIGHT) for img, box in fragments(12, 0)]
     book12 = learn_codebook(torch.cat([f.pas_descriptor for f in full]), torch.cat([f.pas_strength for f in full]),
                             threshold=1.0, max_types=30)
     (a,) = learn_shape_models([full], book12, ANYWHERE)
@@ -233,12 +236,12 @@ def test_fragment_window_fixes_the_frame_whatever_the_box():
     torch.testing.assert_close(small.region, torch.tensor([-5.0, -5, 5, 5], dtype=torch.float64) / small.diagonal)
     torch.testing.assert_close(large.region, 3 * small.region)
     # without a window the frame is the box's (context 0) or the widened box's
-    box = fragment_from_contours(c, np.array([85.0, 65, 115, 95]))
+    box = fragment_from_contours(c, np.array([85.0, 65, 115, 95]), **TIGHT)
     assert box.diagonal == pytest.approx(30 * np.sqrt(2))
     wide = fragment_from_contours(c, np.array([95.0, 75, 105, 85]), context=1.0, min_window=48.0)
     assert wide.diagonal == pytest.approx(48 * np.sqrt(2))
     # fragment_window gives the frame (the figures draw models with it): its diagonal is the fragment's
-    for f, args in ((small, (0.0, 0.0, 60.0)), (box, ()), (wide, (1.0, 48.0))):
+    for f, args in ((small, (0.0, 0.0, 60.0)), (box, (0.0, 0.0)), (wide, ())):  # wide: the defaults
         b = np.array([95.0, 75, 105, 85]) if f is not box else np.array([85.0, 65, 115, 95])
         assert np.hypot(*fragment_window(b, *args)) == pytest.approx(f.diagonal)
     # ... and maps the frame back to pixels: the points lie on the drawn rectangle's outline
@@ -246,7 +249,7 @@ def test_fragment_window_fixes_the_frame_whatever_the_box():
     on_edge = np.minimum(np.abs(px[:, 0:1] - [70, 130]).min(1), np.abs(px[:, 1:2] - [50, 110]).min(1))
     assert len(px) > 20 and on_edge.max() < 2.5
     with pytest.raises(ValueError):
-        fragment_from_contours(c, np.array([10.0, 10, 10, 20]))
+        fragment_from_contours(c, np.array([10.0, 10, 10, 20]), **TIGHT)
 
 
 def test_a_models_match_does_not_depend_on_the_rest_of_the_batch_nor_on_missing_peaks():
@@ -316,13 +319,13 @@ def test_light_contours_give_the_same_fragments_and_matches():
     light = [c.light() for c in full]
     for c, lc, (img, box) in zip(full, light, data, strict=True):
         assert lc.shape == img.shape[:2]
-        a, b = fragment_from_contours(c, box), fragment_from_contours(lc, box)
+        a, b = fragment_from_contours(c, box, **TIGHT), fragment_from_contours(lc, box, **TIGHT)
         for x, y in zip(dataclasses.astuple(a), dataclasses.astuple(b), strict=True):
             if isinstance(x, torch.Tensor):
                 torch.testing.assert_close(x, y, rtol=0, atol=0)
             else:
                 assert x == y
-    frags = [fragment_from_contours(c, box) for c, (_, box) in zip(full, data, strict=True)]
+    frags = [fragment_from_contours(c, box, **TIGHT) for c, (_, box) in zip(full, data, strict=True)]
     book = learn_codebook(torch.cat([f.pas_descriptor for f in frags]), torch.cat([f.pas_strength for f in frags]),
                           threshold=1.0, max_types=30)
     (model,) = learn_shape_models([frags], book, ANYWHERE)
@@ -342,7 +345,7 @@ def test_match_onto_puts_the_model_on_the_fragments_edges():
     drawn = SHAPE * [1.2, 0.9] + [0.06, -0.04]  # in box units about the box centre
     cv2.polylines(img, [(centre + drawn * diag).round().astype(np.int32)], True, 220, 2)
     size = np.array([0.8, 0.6]) * diag / np.hypot(0.8, 0.6)
-    frag = fragment_from_contours(extract_pas(img), np.concatenate([centre - size / 2, centre + size / 2]))
+    frag = fragment_from_contours(extract_pas(img), np.concatenate([centre - size / 2, centre + size / 2]), **TIGHT)
     (warped,) = match_onto([model.points], [model.orientation], [frag])
     assert warped.shape == model.points.shape
     before = polyline_distance(model.points.numpy(), drawn)
@@ -362,7 +365,7 @@ def test_codebook_from_at_most_codebook_images_fragments_evenly_spaced():
     from graspnet_affordance.detection.config import LearningConfig
     from graspnet_affordance.detection.learning import learn_models
 
-    frags = [fragment_from_contours(extract_pas(img, KAS), box) for img, box in fragments(10, 3)]
+    frags = [fragment_from_contours(extract_pas(img, KAS), box, **TIGHT) for img, box in fragments(10, 3)]
     clusters, groups = [frags[:6], frags[6:]], ["thing/a", "thing/b"]
 
     def book(pool):
