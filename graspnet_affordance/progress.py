@@ -49,4 +49,8 @@ def lightning_bar(label: str):
         def get_metrics(self, trainer, pl_module):
             return {}
 
+        def on_predict_batch_start(self, trainer, pl_module, batch, batch_idx, dataloader_idx=0):
+            super().on_predict_batch_start(trainer, pl_module, batch, batch_idx, dataloader_idx)
+            self.predict_progress_bar.set_description(label)  # not Lightning's "Predicting DataLoader 0"
+
     return _StageBar()
