@@ -1,13 +1,13 @@
 """The synthetic generator: determinism, caching, and that its ground truth is what it claims."""
 
 import json
+import os
 
 import numpy as np
 import pytest
 import torch
 
 from graspnet_affordance import geometry as G
-from graspnet_affordance.data.format import DatasetFormatError
 from graspnet_affordance.synthetic.generator import SyntheticSpec, generate, load_or_generate, write_synthetic
 from graspnet_affordance.synthetic.objects import DEFAULT_CATEGORIES as CATEGORIES
 from graspnet_affordance.synthetic.objects import EXTRA_CATEGORIES, make_object
@@ -161,10 +161,13 @@ def test_cache_generates_once_and_detects_tampering(tmp_path):
     np.testing.assert_array_equal(a.hand_p, b.hand_p)
     other = SyntheticSpec(categories=["mug", "ball"], objects_per_category=1, samples_per_type=6, views_per_type=0)
     assert other.digest() != spec.digest()
-    with open(root / "samples.csv", "a") as fh:
+    original = (root / "samples.csv").read_bytes()
+    os.chmod(root / "samples.csv", 0o644)  # (the cache's files are read-only)
+    with open(root / "samples.csv", "a") as fh:  # tampered with: the entry is generated again, whole
         fh.write("\n")
-    with pytest.raises(DatasetFormatError, match="differs from its manifest"):
-        load_or_generate(spec, tmp_path)
+    c = load_or_generate(spec, tmp_path)
+    assert (root / "samples.csv").read_bytes() == original
+    np.testing.assert_array_equal(a.hand_p, c.hand_p)
 
 
 def test_bad_spec():
