@@ -36,7 +36,7 @@ import torch
 from graspnet_affordance import geometry as G
 from graspnet_affordance.data.format import Camera, GraspDataset, read_dataset, write_dataset
 from graspnet_affordance.synthetic.cache import CacheMismatch, seal_entry, verify_entry
-from graspnet_affordance.synthetic.objects import CATEGORIES, DEFAULT_CATEGORIES, ObjectModel, make_object
+from graspnet_affordance.synthetic.objects import CATEGORIES, DEFAULT_CATEGORIES, WORLDS, ObjectModel, make_object
 
 GENERATOR_VERSION = 1
 log = logging.getLogger("graspnet_affordance")
@@ -62,6 +62,7 @@ class SyntheticSpec:
     image_noise: float = 0.0  # sensor noise std of the rendered images, grey levels
     size_spread: float = 1.0  # >1: each object scaled by a log-uniform factor in [1/size_spread, size_spread]
     distractors: int = 0  # objects, boxes and cylinders beside and behind the target in every imaged triplet
+    world: str = "primitive"  # primitive: flat-shaded solids; photo: real shapes, shading, textures (docs/world.md)
 
     def validate(self) -> None:
         unknown = [c for c in self.categories if c not in CATEGORIES]
@@ -77,6 +78,8 @@ class SyntheticSpec:
             raise ValueError(f"distractors must be >= 0, got {self.distractors}")
         if self.size_spread < 1:
             raise ValueError(f"size_spread must be >= 1, got {self.size_spread}")
+        if self.world not in WORLDS:
+            raise ValueError(f"unknown world {self.world!r}; known: {', '.join(WORLDS)}")
 
     def digest(self) -> str:
         fields = asdict(self)
@@ -87,6 +90,8 @@ class SyntheticSpec:
             fields.pop("size_spread")
         if not self.distractors:
             fields.pop("distractors")
+        if self.world == "primitive":
+            fields.pop("world")
         payload = json.dumps({"version": GENERATOR_VERSION, **fields}, sort_keys=True)
         return hashlib.sha256(payload.encode()).hexdigest()[:16]
 
@@ -204,7 +209,7 @@ def generate(spec: SyntheticSpec) -> GraspDataset:
     objects_meta = {}
     for cat in spec.categories:
         for k in range(spec.objects_per_category):
-            obj = make_object(cat, rng, spec.size_spread)
+            obj = make_object(cat, rng, spec.size_spread, spec.world)
             object_id = f"{cat}_{k + 1}"
             sensor_q = G.random_quaternion((), generator=torch.Generator().manual_seed(int(rng.integers(2**31))),
                                            dtype=torch.float64)
@@ -248,7 +253,8 @@ def write_synthetic(spec: SyntheticSpec, root: str | os.PathLike, progress: bool
         from graspnet_affordance.synthetic.images import add_images
 
         data = add_images(data, root, views_per_type=spec.views_per_type, seed=spec.seed,
-                          noise_std=spec.image_noise, progress=progress, distractors=spec.distractors)
+                          noise_std=spec.image_noise, progress=progress, distractors=spec.distractors,
+                          world=spec.world)
     write_dataset(data, root)
     manifest = {"spec": asdict(spec), "generator_version": GENERATOR_VERSION, "digest": spec.digest(),
                 "samples_sha256": _sha256(root / "samples.csv")}

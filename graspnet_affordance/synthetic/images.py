@@ -22,6 +22,7 @@ import copy
 import os
 import re
 import warnings
+import zlib
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -33,7 +34,10 @@ from graspnet_affordance import geometry as G
 from graspnet_affordance.data.format import GraspDataset
 from graspnet_affordance.io import atomic_write
 from graspnet_affordance.progress import bar as progress_bar
+from graspnet_affordance.synthetic import photo as PH
 from graspnet_affordance.synthetic import render as R
+from graspnet_affordance.synthetic import textures as T
+from graspnet_affordance.synthetic.objects import WORLDS
 from graspnet_affordance.vision.aspects import camera_in_object, farthest_point_sampling, pad_groups
 from graspnet_affordance.vision.contact import (
     fit_colour_model,
@@ -134,18 +138,30 @@ def _object_poses(data: GraspDataset, rows: np.ndarray, objects_meta: dict):
 _WORKER: dict = {}
 
 
-def _init_worker(camera, scene, noise_std, objects_meta):
+def _renderer(camera, scene, noise_std: float, world: str):
+    """The world's stereo renderer (``primitive``: ``render.StereoRenderer``; ``photo``: ``photo.PhotoRenderer``)."""
+    cls = PH.PhotoRenderer if world == "photo" else R.StereoRenderer
+    return cls(camera.P_left, camera.P_right, tuple(camera.image_size), scene, noise_std)
+
+
+def _init_worker(camera, scene, noise_std, objects_meta, world="primitive"):
     torch.set_num_threads(1)
-    _WORKER["renderer"] = R.StereoRenderer(camera.P_left, camera.P_right, tuple(camera.image_size), scene, noise_std)
+    _WORKER["renderer"] = _renderer(camera, scene, noise_std, world)
     _WORKER["objects"] = objects_meta
     _WORKER["meshes"] = {}
+    _WORKER["world"] = world
 
 
 def _object_layer(object_id: str):
     cache = _WORKER["meshes"]
     if object_id not in cache:
         m = _WORKER["objects"][object_id]
-        cache[object_id] = (R.object_mesh(m["parts"]), R.object_albedo(m["parts"], m["colours"]))
+        if _WORKER["world"] == "photo":
+            seed = zlib.crc32(object_id.encode())
+            cache[object_id] = (R.object_mesh(m["parts"], PH.PhotoLook().segments),
+                                T.object_surface(m["parts"], m["colours"], seed))
+        else:
+            cache[object_id] = (R.object_mesh(m["parts"]), R.object_albedo(m["parts"], m["colours"]))
     return cache[object_id]
 
 
@@ -153,7 +169,10 @@ def _hand_layer(reach: float):
     key = ("hand", round(reach, 4))
     cache = _WORKER["meshes"]
     if key not in cache:
-        cache[key] = (R.hand_mesh(reach), lambda part, xyz: np.broadcast_to(R.SKIN_ALBEDO, (len(part), 3)))
+        if _WORKER["world"] == "photo":
+            cache[key] = (PH.photo_hand_mesh(reach), PH.skin_surface())
+        else:
+            cache[key] = (R.hand_mesh(reach), lambda part, xyz: np.broadcast_to(R.SKIN_ALBEDO, (len(part), 3)))
     return cache[key]
 
 
@@ -189,8 +208,13 @@ def _render_sample(job):
     rng = np.random.default_rng(noise_seed)
     scene = []
     if distractors:
+        front = None
+        if _WORKER["world"] == "photo":  # clutter may hide part of the target, never the grasp region or hand
+            centre = rend.to_world((hand_pose[0] @ np.array([0.0, 0.0, reach]) + hand_pose[1])[None])[0]
+            front = R.FrontPlacement(rend.scene.front_share, centre, rend.to_world(hand.vertices), PH.distractor_item)
         placed = R.place_distractors(np.random.default_rng([noise_seed, 11]), rend.to_world(obj.vertices),
-                                     _distractor_pool(_WORKER["objects"][object_id].get("category")), distractors)
+                                     _distractor_pool(_WORKER["objects"][object_id].get("category")), distractors,
+                                     front=front)
         scene = [(rend.to_camera(m), a, R.LABEL_CLUTTER) for m, a in placed]
     skin, shadow = [], []
     for v, side in enumerate(_SIDES):
@@ -293,13 +317,16 @@ def _with_image_columns(data: GraspDataset, rows: np.ndarray, rels: dict, distra
     return out
 
 
-def _vision_meta(skin: list, shadow: list, views_per_type: int, seed: int, noise_std: float, distractors: int) -> dict:
+def _vision_meta(skin: list, shadow: list, views_per_type: int, seed: int, noise_std: float, distractors: int,
+                 world: str = "primitive") -> dict:
     """``meta["vision"]``: how the images were made, and the skin and shadow colour models of Algorithm 1 fitted
     from the renderer's labelled pixels."""
     skin_px, shadow_px = np.concatenate(skin), np.concatenate(shadow)
     vision = {"views_per_type": int(views_per_type), "render_seed": int(seed), "noise_std": float(noise_std)}
     if distractors:
         vision["distractors"] = int(distractors)
+    if world != "primitive":
+        vision["world"] = world
     if len(skin_px) >= 3:
         vision["skin_model"] = fit_colour_model(skin_features(skin_px)).to_dict()
     if len(shadow_px) >= 4:
@@ -309,7 +336,7 @@ def _vision_meta(skin: list, shadow: list, views_per_type: int, seed: int, noise
 
 def add_images(data: GraspDataset, root: str | os.PathLike, views_per_type: int = 12, seed: int = 0,
                progress: bool = True, workers: int | None = None, noise_std: float = 0.0,
-               distractors: int = 0) -> GraspDataset:
+               distractors: int = 0, world: str | None = None) -> GraspDataset:
     """Render image triplets for a synthetic data set into ``root/images`` (PNG, atomic writes).
 
     Args:
@@ -323,25 +350,32 @@ def add_images(data: GraspDataset, root: str | os.PathLike, views_per_type: int 
         noise_std: sensor noise std in grey levels (0 by default: sigma = 1 more than doubles the PNG size).
         distractors: objects of other categories, boxes and cylinders placed beside and behind the target in
             all three images of each triplet (``render.place_distractors``); each triplet then has its own
-            background pair. 0: the shared background of the table scene alone.
+            background pair. 0: the shared background of the table scene alone. In the photo world some of
+            them may stand in front of the target and hide part of it, never its grasp region.
+        world: ``primitive`` (flat-shaded solids, ``render.StereoRenderer``) or ``photo`` (the objects' photo
+            shapes shaded, textured, anti-aliased, with soft shadows, blur and sensor noise: ``photo.PhotoRenderer``);
+            default: the world the data set was generated in (``meta["synthetic"]["spec"]["world"]``).
     Returns:
         A copy of ``data`` with image columns filled for the imaged samples (empty otherwise), the
         contact-mask columns, and ``meta["vision"]`` holding the fitted skin and shadow models.
     """
     root = Path(root)
     objects_meta = _check_renderable(data, distractors)
+    if world is None:
+        world = ((data.meta.get("synthetic") or {}).get("spec") or {}).get("world", "primitive")
+    if world not in WORLDS:
+        raise ValueError(f"unknown world {world!r}; known: {', '.join(WORLDS)}")
     rows = np.flatnonzero(select_views(data, views_per_type, seed))
     if not len(rows):
         raise ValueError(f"views_per_type={views_per_type}: no sample lies in the chosen views of the 10 x 12 "
                          "protocol grid (too few samples per grasp type); raise views_per_type or samples_per_type")
     jobs, rels = _render_jobs(data, root, rows, objects_meta, seed, distractors)
-    scene = R.TableScene(seed=seed)
+    scene = PH.PhotoScene(seed=seed) if world == "photo" else R.TableScene(seed=seed)
     if not distractors:
-        renderer = R.StereoRenderer(data.camera.P_left, data.camera.P_right, tuple(data.camera.image_size), scene,
-                                    noise_std)
+        renderer = _renderer(data.camera, scene, noise_std, world)
         for v, side in enumerate(_SIDES):
             write_png(root / f"images/background_{side}.png", renderer.background(v).rgb)
-    init = (data.camera, scene, noise_std, objects_meta)
+    init = (data.camera, scene, noise_std, objects_meta, world)
     skin, shadow, errors = _run_jobs(jobs, init, workers or min(8, os.cpu_count() or 1), progress)
     failed = [i for i, e in zip(rows, errors, strict=True) if e is not None]
     if failed:
@@ -350,5 +384,5 @@ def add_images(data: GraspDataset, root: str | os.PathLike, views_per_type: int 
                       f"first ({data.sample_id[failed[0]]}): {first}", stacklevel=2)
         rows = np.setdiff1d(rows, failed)
     out = _with_image_columns(data, rows, rels, distractors)
-    out.meta = {**data.meta, "vision": _vision_meta(skin, shadow, views_per_type, seed, noise_std, distractors)}
+    out.meta = {**data.meta, "vision": _vision_meta(skin, shadow, views_per_type, seed, noise_std, distractors, world)}
     return out

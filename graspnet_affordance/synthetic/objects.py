@@ -26,7 +26,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["GraspType", "ObjectModel", "CATEGORIES", "DEFAULT_CATEGORIES", "EXTRA_CATEGORIES", "make_object"]
+__all__ = ["GraspType", "ObjectModel", "CATEGORIES", "DEFAULT_CATEGORIES", "EXTRA_CATEGORIES", "PHOTO_CATEGORIES",
+           "WORLDS", "make_object"]
 
 
 @dataclass
@@ -284,7 +285,274 @@ CATEGORIES = {
 }
 
 
-_LENGTHS = ("radii", "heights", "centre", "size", "start", "end", "radius", "tube")
+# --- The photo world (SyntheticSpec.world = "photo"): the same categories and grasp types with real proportions
+# and parts (synthetic.solids: lathe, torus, slab), materials and prints (synthetic.textures). Grasp centres,
+# approach directions and symmetry axes follow the new geometry; labels, girdle/Watson and placements are those
+# of the primitive builders above.
+
+
+def _arc(cr: float, cz: float, radius: float, a0: float, a1: float, n: int) -> list[list[float]]:
+    """Profile points on a circle about (cr, cz), angles a0 -> a1 in degrees (0 along +r, 90 along +z)."""
+    a = np.radians(np.linspace(a0, a1, n))
+    return np.stack([cr + radius * np.cos(a), cz + radius * np.sin(a)], -1).tolist()
+
+
+def _vessel(outer: list, wall: float, floor: float) -> tuple[dict, dict]:
+    """A hollow vessel of revolution: its outside (``outer`` from the bottom centre up to the rim, the rim
+    included) and its inside, a wall ``wall`` thick down to a floor at height ``floor``. Two parts, so that
+    the inside has its own colour."""
+    rim_r, rim_z = outer[-1]
+    out = {"kind": "lathe", "profile": [*outer, [rim_r - wall, rim_z]]}
+    inner = {"kind": "lathe", "profile": [[rim_r - wall, rim_z], *_inner_wall(outer, wall, floor), [0.0, floor]]}
+    return out, inner
+
+
+def _inner_wall(outer: list, wall: float, floor: float) -> list[list[float]]:
+    """The outer profile moved ``wall`` inward, from the rim down to ``floor`` (top to bottom)."""
+    pts = np.asarray(outer, float)[::-1]
+    pts = pts[pts[:, 1] > floor]
+    pts[:, 0] = np.maximum(pts[:, 0] - wall, 0.0)
+    return [*pts[1:].tolist(), [float(pts[-1, 0]), floor]]
+
+
+def _photo_mug(rng):
+    """A ceramic mug with a D handle of real size: a torus arc whose inside leaves >= 2 cm for the fingers."""
+    r, h = _u(rng, 0.038, 0.045), _u(rng, 0.085, 0.105)
+    hr, tube, gap = _u(rng, 0.026, 0.032), 0.0055, 0.004  # handle arc radius, half thickness, centre off the wall
+    zc = 0.52 * h
+    outer = [[0.0, 0.0], [r - 0.004, 0.0], *_arc(r - 0.004, 0.004, 0.004, -90, 0, 4)[1:], [r, h]]
+    out, inner = _vessel(outer, 0.0045, 0.009)
+    ends = float(np.degrees(np.arccos(-gap / hr))) + 4.0  # the arc's ends run into the wall
+    parts = [{**out, "name": "body", "material": "ceramic", "print": "pattern", "print_span": [0.2 * h, 0.85 * h]},
+             {**inner, "name": "inside", "material": "ceramic", "colour": "inside"},
+             {"kind": "torus", "centre": [r + gap, 0.0, zc], "radius": hr, "tube": tube, "tube_ratio": 1.5,
+              "normal": [0, 1, 0], "arc": [-ends, ends], "caps": False, "name": "handle", "material": "ceramic"}]
+    types = [_girdle("top", [0, 0, h + 0.01], -Z, X, 0.09),
+             _watson("handle", [r + gap + 0.7 * hr, 0, zc], -X, Z, 0.075)]
+    params = {"radius": r, "height": h, "handle_radius": hr, "handle_tube": tube, "handle_offset": gap,
+              "handle_clearance": gap + hr - tube}
+    return params, parts, types
+
+
+def _photo_glass(rng):
+    """A tapered tumbler with a thick base (tinted glass: glossy, darker than its colour)."""
+    r, h = _u(rng, 0.033, 0.042), _u(rng, 0.11, 0.15)
+    taper = _u(rng, 0.72, 0.88)
+    rb = r * taper
+    outer = [[0.0, 0.0], [rb - 0.002, 0.0], [rb, 0.002], [r, h]]
+    out, inner = _vessel(outer, 0.0028, 0.012)
+    parts = [{**out, "name": "body", "material": "glass"}, {**inner, "name": "inside", "material": "glass"}]
+    side_reach = 0.5 * (rb + r) + 0.06
+    types = [_girdle("top", [0, 0, h + 0.01], -Z, X, 0.09),
+             _girdle("bottom", [0, 0, -0.01], Z, X, 0.09, placement="upside_down"),
+             _girdle("side", [0, 0, 0.5 * h], -X, Z, side_reach),
+             _girdle("side_upside_down", [0, 0, 0.5 * h], -X, -Z, side_reach, placement="upside_down")]
+    return {"radius": r, "height": h, "taper": taper, "base_radius": rb}, parts, types
+
+
+def _photo_wine_bottle(rng):
+    """A bottle with a rounded shoulder, a neck, a lip, a foil capsule and a paper label."""
+    r, hb = _u(rng, 0.036, 0.042), _u(rng, 0.17, 0.21)
+    rn, ln, sh = _u(rng, 0.0125, 0.015), _u(rng, 0.07, 0.09), _u(rng, 0.045, 0.06)
+    top = hb + sh + ln
+    a = np.linspace(0.0, 1.0, 9)[1:]
+    shoulder = np.stack([rn + (r - rn) * 0.5 * (1 + np.cos(np.pi * a)), hb + sh * a], -1).tolist()
+    body = [[0.0, 0.0], [r - 0.004, 0.0], [r, 0.004], [r, hb], *shoulder, [rn, top - 0.03]]
+    foil = [[rn, top - 0.03], [rn, top - 0.008], [rn + 0.0022, top - 0.008], [rn + 0.0022, top], [0.0, top]]
+    parts = [{"kind": "lathe", "profile": body, "name": "body", "material": "glass", "print": "label",
+              "print_span": [0.3 * hb, 0.8 * hb]},
+             {"kind": "lathe", "profile": foil, "name": "capsule", "material": "metal", "colour": "accent"}]
+    zn = hb + sh + 0.5 * ln
+    types = [_girdle("neck", [0, 0, zn], -X, Z, rn + 0.06),
+             _girdle("neck_upside_down", [0, 0, zn], -X, -Z, rn + 0.06, placement="upside_down"),
+             _girdle("side", [0, 0, 0.5 * hb], -X, Z, r + 0.06),
+             _girdle("side_upside_down", [0, 0, 0.5 * hb], -X, -Z, r + 0.06, placement="upside_down"),
+             _girdle("bottom", [0, 0, -0.01], Z, X, 0.09, placement="upside_down")]
+    params = {"radius": r, "body_height": hb, "neck_radius": rn, "neck_length": ln, "shoulder": sh}
+    return params, parts, types
+
+
+def _photo_spray_bottle(rng):
+    """A round bottle with a shoulder and a collar, a trigger sprayer head (hood, nozzle, trigger lever)."""
+    r, hb, head = _u(rng, 0.035, 0.045), _u(rng, 0.13, 0.17), _u(rng, 0.05, 0.065)
+    hc = hb + 0.035  # top of the collar, bottom of the head
+    a = np.linspace(0.0, 1.0, 6)[1:]
+    shoulder = np.stack([0.016 + (r - 0.016) * 0.5 * (1 + np.cos(np.pi * a)), hb + 0.02 * a], -1).tolist()
+    body = [[0.0, 0.0], [r - 0.003, 0.0], [r, 0.003], [r, hb], *shoulder, [0.016, hc - 0.012]]
+    collar = [[0.0, hc - 0.012], [0.019, hc - 0.012], [0.019, hc], [0.0, hc]]
+    hood = [[-0.022, 0.0], [0.03, 0.0], [0.048, 0.55 * head], [0.045, 0.85 * head], [0.015, head],
+            [-0.018, head], [-0.024, 0.6 * head]]
+    lever = [[0.02, -0.004], [0.034, -0.004], [0.03, -0.038], [0.022, -0.036]]
+    parts = [{"kind": "lathe", "profile": body, "name": "body", "material": "plastic", "print": "label",
+              "print_span": [0.25 * hb, 0.8 * hb]},
+             {"kind": "lathe", "profile": collar, "name": "collar", "material": "plastic", "colour": "accent"},
+             {"kind": "slab", "outline": hood, "thickness": 0.032, "origin": [0, 0, hc], "axes": [[1, 0, 0], [0, 0, 1]],
+              "name": "head", "material": "plastic", "colour": "accent"},
+             {"kind": "lathe", "profile": [[0.0, 0.0], [0.007, 0.0], [0.007, 0.014], [0.0, 0.014]],
+              "origin": [0.046, 0, hc + 0.7 * head], "axis": [1, 0, 0], "name": "nozzle", "material": "plastic",
+              "colour": "ink"},
+             {"kind": "slab", "outline": lever, "thickness": 0.014, "origin": [0, 0, hc],
+              "axes": [[1, 0, 0], [0, 0, 1]], "name": "trigger", "material": "plastic", "colour": "accent"}]
+    types = (_pair(_watson("nozzle", [0.01, 0, hc + 0.6 * head], -Z, X, 0.085))
+             + [_watson("trigger", [0.01, 0, hc - 0.015], X, Z, 0.09)]
+             + _pair(_watson("side", [0, 0, 0.5 * hb], -Y, Z, r + 0.06))
+             + _pair(_watson("bottom", [0, 0, -0.01], Z, X, 0.09, placement="upside_down")))
+    return {"radius": r, "body_height": hb, "head": head}, parts, types
+
+
+def _rounded_rect(x0: float, y0: float, x1: float, y1: float, radius: float, n: int = 4) -> list[list[float]]:
+    """A counter-clockwise rectangle outline with rounded corners."""
+    pts = []
+    for cx, cy, a0 in ((x1 - radius, y0 + radius, -90), (x1 - radius, y1 - radius, 0), (x0 + radius, y1 - radius, 90),
+                       (x0 + radius, y0 + radius, 180)):
+        a = np.radians(np.linspace(a0, a0 + 90, n))
+        pts += np.stack([cx + radius * np.cos(a), cy + radius * np.sin(a)], -1).tolist()
+    return pts
+
+
+def _photo_hammer(rng):
+    """A claw hammer lying on its side: a wooden handle along x with a rubber grip, a steel head across it
+    (a round striking face on -y, the claw curving down on +y)."""
+    length, rad = _u(rng, 0.26, 0.32), _u(rng, 0.013, 0.016)
+    head_len, head_h = _u(rng, 0.1, 0.12), _u(rng, 0.026, 0.032)
+    zc = 0.5 * head_h
+    handle = [[0.0, -0.006], [rad * 1.1, -0.006], [rad * 1.15, 0.0], [rad, 0.3 * length], [0.8 * rad, 0.85 * length],
+              [0.85 * rad, length], [0.0, length]]
+    grip = [[0.0, -0.008], [rad * 1.2, -0.008], [rad * 1.25, 0.0], [rad * 1.1, 0.33 * length], [0.0, 0.33 * length]]
+    hy = 0.5 * head_len
+    claw = [[-hy, -0.5 * head_h], [-0.2 * hy, -0.42 * head_h], [0.25 * hy, -0.3 * head_h], [hy, -0.9 * head_h],
+            [0.95 * hy, -0.6 * head_h], [0.4 * hy, 0.5 * head_h], [-hy, 0.5 * head_h]]
+    parts = [{"kind": "lathe", "profile": handle, "origin": [0, 0, zc], "axis": [1, 0, 0], "name": "handle",
+              "material": "wood", "colour": "wood", "print": "grain"},
+             {"kind": "lathe", "profile": grip, "origin": [0, 0, zc], "axis": [1, 0, 0], "name": "grip",
+              "material": "rubber", "colour": "accent"},
+             {"kind": "slab", "outline": claw, "thickness": 0.022, "origin": [length, 0, zc],
+              "axes": [[0, 1, 0], [0, 0, 1]], "name": "head", "material": "metal", "colour": "steel"},
+             {"kind": "lathe", "profile": [[0.0, 0.0], [0.5 * head_h, 0.0], [0.56 * head_h, 0.012],
+                                           [0.5 * head_h, 0.02], [0.0, 0.02]],
+              "origin": [length, -hy - 0.012, zc], "axis": [0, 1, 0],
+              "name": "face", "material": "metal", "colour": "steel"}]
+    types = [_girdle("handle_precision", [0.55 * length, 0, zc], -Z, X, 0.08, axis=X),
+             _girdle("handle_power", [0.2 * length, 0, zc], -Z, Y, 0.075, axis=X)]
+    types += _pair(_watson("top", [length, 0, zc + 0.5 * head_h + 0.01], -Z, Y, 0.085))
+    return {"length": length, "handle_radius": rad, "head_length": head_len, "head_height": head_h}, parts, types
+
+
+def _photo_hand_drill(rng):
+    """A cordless drill: a motor barrel with a chuck, a slanted rubber grip, a trigger and a battery pack."""
+    barrel, grip = _u(rng, 0.16, 0.2), _u(rng, 0.1, 0.125)
+    rb = _u(rng, 0.026, 0.032)
+    bat = 0.035  # battery height
+    zb = bat + grip + rb
+    grip_out = [[-0.022, bat - 0.002], [0.02, bat - 0.002], [0.03, bat + grip + 0.004], [-0.008, bat + grip + 0.004]]
+    chuck = [[0.0, 0.0], [0.017, 0.0], [0.015, 0.03], [0.011, 0.04], [0.0, 0.04]]
+    housing = [[0.0, -0.045], [0.6 * rb, -0.045], *_arc(0.6 * rb, -0.045 + 0.4 * rb, 0.4 * rb, -90, 0, 4)[1:],
+               [rb, barrel - 0.04], [0.75 * rb, barrel - 0.03], [0.0, barrel - 0.03]]
+    parts = [{"kind": "slab", "outline": grip_out, "thickness": 0.034, "axes": [[1, 0, 0], [0, 0, 1]], "name": "grip",
+              "material": "rubber", "colour": "ink"},
+             {"kind": "lathe", "profile": housing, "origin": [0, 0, zb], "axis": [1, 0, 0], "name": "barrel",
+              "material": "plastic", "print": "band", "print_span": [0.02, 0.06]},
+             {"kind": "lathe", "profile": chuck, "origin": [barrel - 0.03, 0, zb], "axis": [1, 0, 0], "name": "chuck",
+              "material": "metal", "colour": "steel"},
+             {"kind": "slab", "outline": [[0.024, bat + grip - 0.035], [0.036, bat + grip - 0.032],
+                                          [0.038, bat + grip - 0.006], [0.027, bat + grip - 0.004]],
+              "thickness": 0.012, "axes": [[1, 0, 0], [0, 0, 1]], "name": "trigger", "material": "plastic",
+              "colour": "accent"},
+             {"kind": "slab", "outline": _rounded_rect(-0.045, -0.035, 0.045, 0.035, 0.008), "thickness": bat,
+              "origin": [0.0, 0.0, 0.5 * bat], "name": "battery", "material": "plastic", "colour": "ink"}]
+    types = [_watson("handle", [0.004, 0, bat + 0.5 * grip], X, Z, 0.09)]
+    types += _pair(_watson("barrel", [0.5 * barrel, 0, zb + rb], -Z, X, 0.085, placement="rotated_90"))
+    types += [_watson("trigger", [0.026, 0, bat + grip - 0.02], -Y, X, 0.08)]
+    return {"barrel": barrel, "grip": grip, "barrel_radius": rb, "battery": bat}, parts, types
+
+
+def _photo_detergent_bottle(rng):
+    """A flat jug-shaped bottle: rounded side outline with a sloping shoulder up to the cap, an integral loop
+    handle at the back, a front label."""
+    w, d, h = _u(rng, 0.10, 0.13), _u(rng, 0.065, 0.08), _u(rng, 0.2, 0.26)
+    xc = -0.25 * w  # the cap's axis
+    outline = [*_rounded_rect(-0.5 * w, 0.0, 0.5 * w, 0.78 * h, 0.018)[:8], [0.32 * w, 0.9 * h],
+               [xc + 0.03, h], [xc - 0.03, h], [-0.5 * w, 0.88 * h], *_rounded_rect(-0.5 * w, 0.0, 0.5 * w, 0.78 * h,
+                                                                                   0.018)[12:]]
+    hr = _u(rng, 0.034, 0.04)
+    zh = 0.8 * h - hr
+    parts = [{"kind": "slab", "outline": outline, "thickness": d, "axes": [[1, 0, 0], [0, 0, 1]], "name": "body",
+              "material": "plastic", "print": "label", "print_span": [0.15 * h, 0.65 * h]},
+             {"kind": "lathe", "profile": [[0.0, h - 0.004], [0.022, h - 0.004], [0.023, h + 0.026], [0.021, h + 0.03],
+                                           [0.0, h + 0.03]], "origin": [xc, 0, 0], "name": "cap",
+              "material": "plastic", "colour": "accent"},
+             {"kind": "torus", "centre": [0.5 * w - 0.012, 0.0, zh + 0.5 * hr], "radius": hr, "tube": 0.011,
+              "tube_ratio": 1.3, "normal": [0, 1, 0], "arc": [-95.0, 95.0], "caps": False, "name": "handle",
+              "material": "plastic"}]
+    types = [_girdle("cap", [xc, 0, h + 0.035], -Z, X, 0.085),
+             _watson("handle", [0.5 * w - 0.012 + 0.75 * hr, 0, zh + 0.5 * hr], -X, Z, 0.075),
+             _watson("side", [0, 0, 0.45 * h], Y, Z, 0.5 * d + 0.06)]
+    types += _pair(_watson("bottom", [0, 0, -0.01], Z, X, 0.09, placement="upside_down"))
+    return {"width": w, "depth": d, "height": h, "handle_radius": hr}, parts, types
+
+
+def _photo_bowl(rng):
+    """A ceramic bowl on a foot ring, hollow, glazed inside in its own colour."""
+    r, h = _u(rng, 0.07, 0.1), _u(rng, 0.05, 0.075)
+    rf = 0.42 * r
+    a = np.linspace(0.0, 1.0, 10)[1:]
+    wall = np.stack([rf + (r - rf) * np.sin(0.5 * np.pi * a), 0.008 + (h - 0.008) * a ** 1.4], -1).tolist()
+    outer = [[0.0, 0.002], [rf - 0.004, 0.002], [rf - 0.004, 0.0], [rf, 0.0], [rf, 0.008], *wall]
+    out, inner = _vessel(outer, 0.005, 0.014)
+    parts = [{**out, "name": "body", "material": "ceramic", "print": "band", "print_span": [0.55 * h, 0.95 * h]},
+             {**inner, "name": "inside", "material": "ceramic", "colour": "inside"}]
+    rim = _girdle("rim", [r, 0, h], -Z, -X, 0.08, axis=Z, axis_point=[0, 0, h])
+    return {"radius": r, "height": h, "foot_radius": rf}, parts, _pair(rim, ("thumb_in", "thumb_out"))
+
+
+def _photo_spatula(rng):
+    """A turner: a rounded handle, a thin neck and a thin blade with rounded front corners, lying flat."""
+    length, width = _u(rng, 0.15, 0.19), _u(rng, 0.022, 0.028)
+    blade_l, blade_w = _u(rng, 0.08, 0.1), _u(rng, 0.06, 0.075)
+    t = 0.012
+    handle = [[0.0, -0.4 * width], [0.75 * length, -0.5 * width], [length, -0.18 * width], [length, 0.18 * width],
+              [0.75 * length, 0.5 * width], [0.0, 0.4 * width], [-0.006, 0.0]]
+    x0 = length + 0.02
+    blade = _rounded_rect(x0, -0.5 * blade_w, x0 + blade_l, 0.5 * blade_w, 0.012)
+    parts = [{"kind": "slab", "outline": handle, "thickness": t, "origin": [0, 0, 0.5 * t], "name": "handle",
+              "material": "wood", "colour": "wood", "print": "grain"},
+             {"kind": "slab", "outline": [[length - 0.01, -0.006], [x0 + 0.005, -0.012], [x0 + 0.005, 0.012],
+                                          [length - 0.01, 0.006]], "thickness": 0.004, "origin": [0, 0, 0.004],
+              "name": "neck", "material": "metal", "colour": "steel"},
+             {"kind": "slab", "outline": blade, "thickness": 0.003, "origin": [0, 0, 0.0015], "name": "blade",
+              "material": "metal", "colour": "steel"}]
+    types = _pair(_watson("handle", [0.45 * length, 0, t], -Z, X, 0.075))
+    return {"length": length, "width": width, "blade_length": blade_l, "blade_width": blade_w}, parts, types
+
+
+def _photo_ball(rng):
+    """A ball with six coloured panels and dark seams."""
+    r = _u(rng, 0.03, 0.05)
+    prof = _arc(0.0, r, r, -90, 90, 25)
+    prof[0][0] = prof[-1][0] = 0.0
+    parts = [{"kind": "lathe", "profile": prof, "name": "body", "material": "rubber", "print": "panels",
+              "origin": [0, 0, 0]}]
+    down = np.array([-1.0, 0.0, -1.0]) / np.sqrt(2.0)
+    return {"radius": r}, parts, [_girdle("ball", [0, 0, r], down, [0.0, 1.0, 0.0], r + 0.06)]
+
+
+PHOTO_CATEGORIES = {
+    "mug": _photo_mug,
+    "glass": _photo_glass,
+    "spray_bottle": _photo_spray_bottle,
+    "hammer": _photo_hammer,
+    "hand_drill": _photo_hand_drill,
+    "wine_bottle": _photo_wine_bottle,
+    "detergent_bottle": _photo_detergent_bottle,
+    "bowl": _photo_bowl,
+    "spatula": _photo_spatula,
+    "ball": _photo_ball,
+}
+WORLDS = ("primitive", "photo")
+
+
+_LENGTHS = ("radii", "heights", "centre", "size", "start", "end", "radius", "tube", "profile", "outline", "thickness",
+            "origin", "print_span")
 _RATIOS = ("taper",)  # shape parameters without a unit: unchanged by scaling
 
 
@@ -297,18 +565,23 @@ def _scaled(params: dict, parts: list, types: list, s: float):
     return params, parts, types
 
 
-def make_object(category: str, rng: np.random.Generator, size_spread: float = 1.0) -> ObjectModel:
+def make_object(category: str, rng: np.random.Generator, size_spread: float = 1.0,
+                world: str = "primitive") -> ObjectModel:
     """Draw one object of a category: shape parameters, solids, grasp types and colours.
 
     ``size_spread`` > 1 scales each object by a factor drawn log-uniformly from
     [1 / size_spread, size_spread] (1: the category's own sizes, and no draw, so the
-    default data set is unchanged).
+    default data set is unchanged). ``world="photo"`` draws the category's photo-world shape
+    (``PHOTO_CATEGORIES``; a category without one keeps its primitive shape) and its materials' colours.
     """
     if category not in CATEGORIES:
         raise ValueError(f"unknown category {category!r}; known: {', '.join(CATEGORIES)}")
     if size_spread < 1.0:
         raise ValueError(f"size_spread must be >= 1, got {size_spread}")
-    params, parts, types = CATEGORIES[category](rng)
+    if world not in WORLDS:
+        raise ValueError(f"unknown world {world!r}; known: {', '.join(WORLDS)}")
+    build = PHOTO_CATEGORIES.get(category, CATEGORIES[category]) if world == "photo" else CATEGORIES[category]
+    params, parts, types = build(rng)
     if size_spread > 1.0:
         s = float(np.exp(rng.uniform(-np.log(size_spread), np.log(size_spread))))
         params, parts, types = _scaled(params, parts, types, s)
@@ -316,4 +589,16 @@ def make_object(category: str, rng: np.random.Generator, size_spread: float = 1.
     # Each object its own colours: a category shares shape, not appearance (seed §4.1).
     colours = {"body": rng.uniform(0.1, 0.95, 3).round(3).tolist(),
                "accent": rng.uniform(0.1, 0.95, 3).round(3).tolist(), "stripes": int(rng.integers(0, 4))}
+    if world == "photo":
+        colours.update(_photo_colours(rng))
     return ObjectModel(category, params, parts, types, colours)
+
+
+def _photo_colours(rng: np.random.Generator) -> dict:
+    """The photo world's further colours of an object: its inside glaze, print ink, label paper, wood, steel
+    and the pattern printed on a mug."""
+    return {"inside": [0.92, 0.91, 0.88] if rng.random() < 0.6 else rng.uniform(0.1, 0.95, 3).round(3).tolist(),
+            "ink": rng.uniform(0.03, 0.3, 3).round(3).tolist(), "paper": rng.uniform(0.8, 0.97, 3).round(3).tolist(),
+            "wood": (np.array([0.55, 0.38, 0.22]) * rng.uniform(0.75, 1.15)).round(3).tolist(),
+            "steel": (np.array([0.62, 0.63, 0.65]) * rng.uniform(0.85, 1.1)).round(3).tolist(),
+            "pattern": str(rng.choice(["band", "dots", "stripes", "label", "plain"]))}

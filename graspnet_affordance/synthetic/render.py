@@ -23,9 +23,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["Mesh", "Frame", "TableScene", "StereoRenderer", "object_mesh", "hand_mesh", "rasterize",
-           "standing_mesh", "place_distractors", "LABEL_BACKGROUND", "LABEL_OBJECT", "LABEL_HAND", "LABEL_SHADOW",
-           "LABEL_CLUTTER", "SKIN_ALBEDO"]
+__all__ = ["Mesh", "Frame", "TableScene", "StereoRenderer", "object_mesh", "hand_mesh", "rasterize", "fragments",
+           "standing_mesh", "place_distractors", "FrontPlacement", "LABEL_BACKGROUND", "LABEL_OBJECT", "LABEL_HAND",
+           "LABEL_SHADOW", "LABEL_CLUTTER", "SKIN_ALBEDO"]
 
 LABEL_BACKGROUND, LABEL_OBJECT, LABEL_HAND, LABEL_SHADOW, LABEL_CLUTTER = 0, 1, 2, 3, 4
 SKIN_ALBEDO = np.array([0.86, 0.63, 0.50])
@@ -35,23 +35,29 @@ _NEAR = 0.05  # metres; triangles closer to a camera than this are dropped
 @dataclass
 class Mesh:
     """A triangle mesh: ``vertices`` (V, 3), ``faces`` (F, 3) int, ``part`` (F,) int part index,
-    ``local`` (V, 3) coordinates in the mesh's own frame (texture is a function of them)."""
+    ``local`` (V, 3) coordinates in the mesh's own frame (texture is a function of them), and optionally
+    ``normals`` (V, 3) outward unit vertex normals with faces wound to agree (the photo world's solids,
+    ``synthetic.solids``; the primitive world's meshes have none)."""
 
     vertices: np.ndarray
     faces: np.ndarray
     part: np.ndarray
     local: np.ndarray
+    normals: np.ndarray | None = None
 
     @staticmethod
     def concat(meshes: list[Mesh]) -> Mesh:
         offsets = np.cumsum([0] + [len(m.vertices) for m in meshes[:-1]])
+        normals = (np.concatenate([m.normals for m in meshes]) if all(m.normals is not None for m in meshes)
+                   else None)
         return Mesh(np.concatenate([m.vertices for m in meshes]),
                     np.concatenate([m.faces + o for m, o in zip(meshes, offsets, strict=True)]),
-                    np.concatenate([m.part for m in meshes]), np.concatenate([m.local for m in meshes]))
+                    np.concatenate([m.part for m in meshes]), np.concatenate([m.local for m in meshes]), normals)
 
     def transformed(self, R: np.ndarray, t: np.ndarray) -> Mesh:
         """The mesh with vertices x -> R x + t (``local`` kept, so texture sticks to the surface)."""
-        return Mesh(self.vertices @ R.T + t, self.faces, self.part, self.local)
+        return Mesh(self.vertices @ R.T + t, self.faces, self.part, self.local,
+                    None if self.normals is None else self.normals @ R.T)
 
 
 def _grid_faces(rows: int, cols: int, wrap: bool = True) -> np.ndarray:
@@ -144,10 +150,30 @@ def object_mesh(parts: list[dict], segments: int = 32) -> Mesh:
             v, f = _cylinder(p["start"], p["end"], p["radius"], segments)
         elif kind == "tube":
             v, f = _tube(p["centre"], p["radius"], p["tube"], p["normal"], p["arc"], segments)
+        elif kind in _SMOOTH_KINDS:
+            v, f, n = _smooth_solid(p, segments)
+            meshes.append(Mesh(v, f, np.full(len(f), k), v.copy(), n))
+            continue
         else:
             raise ValueError(f"unknown solid kind {kind!r} in part {k}")
         meshes.append(Mesh(v, f, np.full(len(f), k), v.copy()))
     return Mesh.concat(meshes)
+
+
+_SMOOTH_KINDS = ("lathe", "torus", "slab")
+
+
+def _smooth_solid(p: dict, segments: int):
+    """The photo world's solids with normals (``synthetic.solids``)."""
+    from graspnet_affordance.synthetic import solids
+
+    if p["kind"] == "lathe":
+        return solids.lathe(p["profile"], segments, p.get("origin", (0.0, 0.0, 0.0)), p.get("axis", (0.0, 0.0, 1.0)))
+    if p["kind"] == "torus":
+        return solids.torus(p["centre"], p["radius"], p["tube"], p["normal"], p["arc"], segments,
+                            p.get("tube_ratio", 1.0), p.get("caps", True))
+    return solids.slab(p["outline"], p["thickness"], p.get("origin", (0.0, 0.0, 0.0)),
+                       p.get("axes", ((1.0, 0, 0), (0, 1.0, 0))))
 
 
 def hand_mesh(reach: float, segments: int = 12) -> Mesh:
@@ -185,6 +211,20 @@ def rasterize(xy: np.ndarray, depth: np.ndarray, faces: np.ndarray, zbuffer: np.
     face_out = np.full((H, W), -1, np.int64)
     bary_out = np.zeros((H, W, 3))
     z_out = zbuffer.copy()
+    frag = fragments(xy, depth, faces, zbuffer)
+    if frag is None:
+        return face_out, bary_out, z_out
+    pix, fid, bary, z = frag
+    face_out.reshape(-1)[pix] = fid
+    bary_out.reshape(-1, 3)[pix] = bary
+    z_out.reshape(-1)[pix] = z
+    return face_out, bary_out, z_out
+
+
+def fragments(xy: np.ndarray, depth: np.ndarray, faces: np.ndarray, zbuffer: np.ndarray):
+    """The visible fragments of :func:`rasterize` without its full-image buffers: (pix (N,) flat pixel index,
+    face (N,), bary (N, 3), depth (N,)) of every pixel a triangle wins, or None where none does."""
+    H, W = zbuffer.shape
     tz = depth[faces]
     keep = (tz > _NEAR).all(1)
     tri = xy[faces]  # (F, 3, 2)
@@ -199,7 +239,7 @@ def rasterize(xy: np.ndarray, depth: np.ndarray, faces: np.ndarray, zbuffer: np.
     count = np.where(keep, bw * bh, 0)
     total = int(count.sum())
     if total == 0:
-        return face_out, bary_out, z_out
+        return None
     fid = np.repeat(np.arange(len(faces)), count)  # (N,) fragment -> face
     local = np.arange(total) - np.repeat(np.cumsum(count) - count, count)
     px = x0[fid] + local % bw[fid]
@@ -223,10 +263,7 @@ def rasterize(xy: np.ndarray, depth: np.ndarray, faces: np.ndarray, zbuffer: np.
     fid, pix, z, w = fid[front], pix[front], z[front], w[front]
     order = np.lexsort((z, pix))
     first = order[np.r_[True, pix[order][1:] != pix[order][:-1]]] if len(order) else order
-    face_out.reshape(-1)[pix[first]] = fid[first]
-    bary_out.reshape(-1, 3)[pix[first]] = w[first] * z[first, None]
-    z_out.reshape(-1)[pix[first]] = z[first]
-    return face_out, bary_out, z_out
+    return pix[first], fid[first], w[first] * z[first, None], z[first]
 
 
 def _look_at(position, target) -> tuple[np.ndarray, np.ndarray]:
@@ -300,15 +337,59 @@ def _solid(vertices: np.ndarray, faces: np.ndarray) -> Mesh:
     return Mesh(vertices, faces, np.zeros(len(faces), np.int64), vertices.copy())
 
 
+@dataclass(frozen=True)
+class FrontPlacement:
+    """Distractors allowed in front of the target (the photo world's clutter): each one with probability
+    ``share`` stands between the camera and the target, overlapping its footprint's width, no taller than
+    ``margin`` below the grasp centre ``centre`` (world (3,)): every line of sight from the cameras (above
+    the table, looking down) to the grasp centre passes above it, so the grasp region stays visible while
+    the target's lower part may be hidden. No distractor, in front or not, comes within ``margin`` of a
+    point of ``avoid`` (world (N, 3): the hand and forearm). ``item(rng, max_height)`` makes a generic
+    distractor: (standing mesh, surface, footprint radius)."""
+
+    share: float
+    centre: np.ndarray
+    avoid: np.ndarray
+    item: Callable
+    margin: float = 0.03
+
+
+def _generic_distractor(rng: np.random.Generator):
+    """A box or a cylinder of a random colour standing on z = 0: (mesh, albedo, footprint radius)."""
+    h, colour = rng.uniform(0.05, 0.2), rng.uniform(0.15, 0.9, 3)
+    if rng.random() < 0.5:
+        sx, sy = rng.uniform(0.04, 0.12, 2)
+        mesh, radius = _solid(*_box([0, 0, 0.5 * h], [sx, sy, h])), 0.5 * float(np.hypot(sx, sy))
+    else:
+        radius = rng.uniform(0.02, 0.05)
+        mesh = _solid(*_cylinder([0, 0, 0], [0, 0, h], radius, 20))
+
+    def albedo(part, xyz, c=colour):
+        return np.broadcast_to(c, (len(part), 3))
+
+    return mesh, albedo, radius
+
+
+def _clear_of(avoid: np.ndarray | None, x: float, y: float, radius: float, height: float, margin: float) -> bool:
+    """Whether no point of ``avoid`` lies in the cylinder of the footprint (x, y, radius) up to ``height``,
+    grown by ``margin``."""
+    if avoid is None or not len(avoid):
+        return True
+    near = np.hypot(avoid[:, 0] - x, avoid[:, 1] - y) < radius + margin
+    return not (near & (avoid[:, 2] < height + margin)).any()
+
+
 def place_distractors(rng: np.random.Generator, target_world: np.ndarray, pool: list[tuple[Mesh, Callable]],
-                      count: int, object_share: float = 0.5, tries: int = 20) -> list[tuple[Mesh, Callable]]:
+                      count: int, object_share: float = 0.5, tries: int = 20,
+                      front: FrontPlacement | None = None) -> list[tuple[Mesh, Callable]]:
     """``count`` distractors standing on the table (world z = 0) beside and behind a target.
 
     Each distractor is, with probability ``object_share``, one of ``pool`` (meshes from
     :func:`standing_mesh` with their albedo: other categories' objects), else a box or a cylinder of a
     random colour. It stands beside the target (left or right of its footprint, up to 0.3 m behind its
     front) or behind it, never nearer to the camera (world -y) than the target's front, so it may be
-    occluded by the target but never covers it; distractors do not overlap each other.
+    occluded by the target but never covers it; distractors do not overlap each other. With ``front``
+    (:class:`FrontPlacement`) some stand in front of the target and hide part of it, and none touches the hand.
 
     Args:
         rng: the random source (one per triplet: the three images show the same scene).
@@ -319,34 +400,23 @@ def place_distractors(rng: np.random.Generator, target_world: np.ndarray, pool: 
         [(world-frame mesh, albedo)].
     """
     lo, hi = target_world.min(0), target_world.max(0)
-    cx, cy = 0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1])
-    half_x, half_y = 0.5 * (hi[0] - lo[0]), 0.5 * (hi[1] - lo[1])
     placed: list[tuple[float, float, float]] = []
     out = []
     for _ in range(count):
-        if pool and rng.random() < object_share:
+        cap = None if front is None else float(front.centre[2]) - front.margin
+        in_front = front is not None and rng.random() < front.share and cap > 0.03
+        if in_front:
+            mesh, albedo, radius = front.item(rng, cap)
+        elif pool and rng.random() < object_share:
             mesh, albedo = pool[rng.integers(len(pool))]
             radius = float(np.linalg.norm(mesh.vertices[:, :2], axis=1).max())
         else:
-            h, colour = rng.uniform(0.05, 0.2), rng.uniform(0.15, 0.9, 3)
-            if rng.random() < 0.5:
-                sx, sy = rng.uniform(0.04, 0.12, 2)
-                mesh, radius = _solid(*_box([0, 0, 0.5 * h], [sx, sy, h])), 0.5 * float(np.hypot(sx, sy))
-            else:
-                radius = rng.uniform(0.02, 0.05)
-                mesh = _solid(*_cylinder([0, 0, 0], [0, 0, h], radius, 20))
-
-            def albedo(part, xyz, c=colour):
-                return np.broadcast_to(c, (len(part), 3))
+            mesh, albedo, radius = _generic_distractor(rng) if front is None else front.item(rng, None)
+        height = float(mesh.vertices[:, 2].max())
         for _ in range(tries):
-            if rng.random() < 0.6:  # beside
-                side = rng.choice([-1.0, 1.0])
-                x = cx + side * (half_x + radius + rng.uniform(0.01, 0.25))
-                y = cy + rng.uniform(-half_y + radius, 0.3)
-            else:  # behind
-                x = cx + rng.uniform(-0.25, 0.25)
-                y = cy + half_y + radius + rng.uniform(0.02, 0.3)
-            if all(np.hypot(x - px, y - py) > radius + pr + 0.01 for px, py, pr in placed):
+            x, y = _distractor_spot(rng, lo, hi, radius, in_front)
+            if (all(np.hypot(x - px, y - py) > radius + pr + 0.01 for px, py, pr in placed)
+                    and (front is None or _clear_of(front.avoid, x, y, radius, height, front.margin))):
                 break
         else:
             continue
@@ -355,6 +425,19 @@ def place_distractors(rng: np.random.Generator, target_world: np.ndarray, pool: 
         R = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1.0]])
         out.append((mesh.transformed(R, np.array([x, y, 0.0])), albedo))
     return out
+
+
+def _distractor_spot(rng: np.random.Generator, lo: np.ndarray, hi: np.ndarray, radius: float,
+                     in_front: bool) -> tuple[float, float]:
+    """A footprint centre beside, behind or (``in_front``) in front of the target's box [lo, hi]."""
+    cx, cy = 0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1])
+    half_x, half_y = 0.5 * (hi[0] - lo[0]), 0.5 * (hi[1] - lo[1])
+    if in_front:
+        return cx + rng.uniform(-1.0, 1.0) * half_x, lo[1] - radius - rng.uniform(0.02, 0.15)
+    if rng.random() < 0.6:  # beside
+        side = rng.choice([-1.0, 1.0])
+        return cx + side * (half_x + radius + rng.uniform(0.01, 0.25)), cy + rng.uniform(-half_y + radius, 0.3)
+    return cx + rng.uniform(-0.25, 0.25), cy + half_y + radius + rng.uniform(0.02, 0.3)  # behind
 
 
 def object_albedo(parts: list[dict], colours: dict) -> Callable:
@@ -399,12 +482,14 @@ def object_albedo(parts: list[dict], colours: dict) -> Callable:
 @dataclass
 class Frame:
     """One rendered image: ``rgb`` (H, W, 3) uint8, ``label`` (H, W) uint8 (LABEL_*), ``depth`` (H, W),
-    ``clean`` (H, W, 3) float noiseless colours in [0, 1]."""
+    ``clean`` (H, W, 3) float noiseless colours in [0, 1], ``gbuffer`` the photo world's supersampled buffers
+    (``synthetic.photo.GBuffer``) that a later layer is drawn over."""
 
     rgb: np.ndarray
     label: np.ndarray
     depth: np.ndarray
     clean: np.ndarray | None = None
+    gbuffer: object | None = None
 
 
 @dataclass
