@@ -122,7 +122,7 @@ class PhotoScene(R.TableScene):
     skirting board, and clutter (printed boxes, labelled cans) at the sides and the back. The camera
     placement and the light are those of :class:`render.TableScene`."""
 
-    cloth: tuple[float, float, float, float] = (-0.32, -0.3, 0.32, 0.45)  # x0, y0, x1, y1 on the table
+    cloth: tuple[float, float, float, float] = (-0.24, -0.16, 0.26, 0.3)  # x0, y0, x1, y1 on the table
     front_share: float = 0.35  # share of a triplet's distractors placed in front of the target (FrontPlacement)
 
     def meshes(self) -> tuple[list[R.Mesh], list[Callable]]:

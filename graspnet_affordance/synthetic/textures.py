@@ -28,7 +28,7 @@ class Material:
 
 MATERIALS = {
     "ceramic": Material(0.45, 60.0),
-    "glass": Material(0.9, 140.0, 0.45),
+    "glass": Material(0.9, 140.0, 0.7),
     "plastic": Material(0.3, 32.0),
     "rubber": Material(0.05, 8.0),
     "metal": Material(0.75, 45.0),
@@ -79,13 +79,13 @@ def wood(u: np.ndarray, v: np.ndarray, seed: int, base=(0.52, 0.36, 0.22), board
     return np.asarray(base)[None] * level[:, None]
 
 
-def fabric(u: np.ndarray, v: np.ndarray, seed: int, colour=(0.62, 0.16, 0.15), check: float = 0.025) -> np.ndarray:
+def fabric(u: np.ndarray, v: np.ndarray, seed: int, colour=(0.5, 0.58, 0.68), check: float = 0.02) -> np.ndarray:
     """(N, 3) a gingham tablecloth: threads dyed in bands of width ``check`` across both directions, so a
     square is white, half or full colour; a faint weave and slub noise on top."""
     a = (np.floor(u / check) % 2).astype(float)
     b = (np.floor(v / check) % 2).astype(float)
     dye = 0.5 * (a + b)  # 0 white, 0.5 mixed, 1 dyed
-    white = np.array([0.9, 0.88, 0.84])
+    white = np.array([0.86, 0.84, 0.78])
     col = white[None] + dye[:, None] * (np.asarray(colour)[None] - white[None])
     weave = 0.94 + 0.06 * fbm(u * 400.0, v * 400.0, seed + 5, 1) - 0.04 * fbm(u * 8.0, v * 8.0, seed + 6, 2)
     return col * weave[:, None]
