@@ -168,15 +168,15 @@ def distractor_item(rng: np.random.Generator, max_height: float | None = None) -
     ``max_height`` tall: (mesh, surface, footprint radius)."""
     colours = {"body": rng.uniform(0.15, 0.9, 3).tolist(), "accent": rng.uniform(0.1, 0.9, 3).tolist()}
     seed = int(rng.integers(2**31))
-    top = 0.22 if max_height is None else max(min(0.22, max_height), 0.04)
+    top = 0.22 if max_height is None else min(0.22, max_height)
     if rng.random() < 0.5:
-        w, d, h = rng.uniform(0.05, 0.14), rng.uniform(0.04, 0.1), rng.uniform(0.04, top)
+        w, d, h = rng.uniform(0.05, 0.14), rng.uniform(0.04, 0.1), rng.uniform(min(0.04, 0.5 * top), top)
         part = {"kind": "slab", "outline": [[-w / 2, 0], [w / 2, 0], [w / 2, h], [-w / 2, h]], "thickness": d,
                 "axes": ((1.0, 0, 0), (0, 0, 1.0)), "material": "paper", "print": "label",
                 "print_span": (0.1, h - 0.01)}
         radius = 0.5 * float(np.hypot(w, d))
     else:
-        r, h = rng.uniform(0.025, 0.045), rng.uniform(0.04, min(top, 0.16))
+        r, h = rng.uniform(0.025, 0.045), rng.uniform(min(0.04, 0.5 * top), min(top, 0.16))
         part = {"kind": "lathe", "profile": [[0, 0], [r * 0.94, 0], [r, 0.006], [r, h - 0.006], [r * 0.94, h], [0, h]],
                 "material": "metal", "colour": (0.7, 0.7, 0.72), "print": "label", "print_span": (0.1 * h, 0.9 * h)}
         radius = r

@@ -277,3 +277,22 @@ def test_categories_without_a_photo_shape_keep_their_primitive_one():
         a = make_object(cat, np.random.default_rng(3))
         b = make_object(cat, np.random.default_rng(3), world="photo")
         assert a.parts == b.parts and [t.label for t in a.grasp_types] == [t.label for t in b.grasp_types]
+
+
+def test_front_distractors_stay_below_the_grasp_centre_and_clear_of_the_hand():
+    target = R.object_mesh([{"kind": "box", "centre": [0, 0.05, 0.15], "size": [0.08, 0.08, 0.12]}]).vertices
+    centre = np.array([0.0, 0.05, 0.17])
+    arm = np.stack([np.linspace(0.05, 0.3, 50), np.full(50, 0.05), np.linspace(0.17, 0.02, 50)], -1)  # to the table
+    front = R.FrontPlacement(0.6, centre, arm, PH.distractor_item)
+    seen_front = 0
+    for seed in range(10):
+        for mesh, _ in R.place_distractors(np.random.default_rng(seed), target, [], 6, front=front):
+            v = mesh.vertices
+            foot = 0.5 * (v[:, :2].min(0) + v[:, :2].max(0))
+            radius = np.linalg.norm(v[:, :2] - foot, axis=1).max()
+            near = np.hypot(*(arm[:, :2] - foot).T) < radius + front.margin
+            assert not (near & (arm[:, 2] < v[:, 2].max() + front.margin)).any()  # clear of the arm
+            if v[:, 1].max() < target[:, 1].min():  # in front of the target
+                seen_front += 1
+                assert v[:, 2].max() <= centre[2] - front.margin + 1e-9
+    assert seen_front >= 5
