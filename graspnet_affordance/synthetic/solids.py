@@ -164,7 +164,8 @@ def slab(outline, thickness: float, origin=(0.0, 0.0, 0.0), axes=((1.0, 0, 0), (
          crease_deg: float = CREASE_DEG) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """An outline ``[[a, b], ...]`` (counter-clockwise, star-shaped about its mean) extruded by ``thickness``."""
     pts = np.asarray(outline, float)
-    if np.cross(pts - pts.mean(0), np.roll(pts, -1, axis=0) - pts.mean(0)).sum() < 0:
+    a, b = pts - pts.mean(0), np.roll(pts, -1, axis=0) - pts.mean(0)
+    if (a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]).sum() < 0:
         pts = pts[::-1]  # counter-clockwise, so that the turned tangents point outward
     u, w = np.asarray(axes[0], float), np.asarray(axes[1], float)
     nz = _unit(np.cross(u, w))
