@@ -2,6 +2,7 @@
 
     python benchmarks/render_dataset.py [--views 12] [--workers 2] [--root DIR] [--agreement-objects 1]
     python benchmarks/render_dataset.py --figures-from DIR   # docs/figures from a rendered DIR
+    python benchmarks/render_dataset.py --world photo --no-agreement   # the photo world (docs/world.md)
 
 1. generate() the default spec (10 categories x 5 objects), add_images() at --views, timing it
    and measuring the size of root/images;
@@ -127,11 +128,12 @@ def make_figures(root: Path, out: Path) -> None:
     plt.close(fig)
 
 
-def agreement(objects: int, views: int, workers: int, noise_free: bool, neighbours: tuple = (1,)) -> None:
+def agreement(objects: int, views: int, workers: int, noise_free: bool, neighbours: tuple = (1,),
+              world: str = "primitive") -> None:
     """Synthesised (nearest other demonstration of the same type) vs extracted boxes."""
     agree_root = Path(tempfile.mkdtemp(prefix="agree-bench-"))
     noise = {"position_noise": 0.0, "orientation_noise_deg": 0.0, "girdle_jitter_deg": 0.0} if noise_free else {}
-    spec = SyntheticSpec(objects_per_category=objects, samples_per_type=240, **noise)
+    spec = SyntheticSpec(objects_per_category=objects, samples_per_type=240, world=world, **noise)
     a = add_images(generate(spec), agree_root, views_per_type=views, workers=workers, progress=False)
     write_dataset(a, agree_root)
     adm = ImageDataModule(read_dataset(agree_root), workers=workers)
@@ -168,10 +170,11 @@ def main() -> None:
     ap.add_argument("--no-agreement", action="store_true", help="skip the agreement data sets")
     ap.add_argument("--evaluate", action="store_true", help="reuse the images already rendered in --root")
     ap.add_argument("--noise", type=float, default=None, help="sensor noise std (default: add_images' default)")
+    ap.add_argument("--world", default="primitive", help="the synthetic world: primitive or photo")
     args = ap.parse_args()
     if args.agreement_only:
         for noise_free in (False, True):
-            agreement(args.agreement_objects, args.views, args.workers, noise_free, args.neighbours)
+            agreement(args.agreement_objects, args.views, args.workers, noise_free, args.neighbours, args.world)
         return
     if args.figures_from is not None:
         make_figures(args.figures_from, args.figures)
@@ -179,7 +182,7 @@ def main() -> None:
     root = args.root or Path(tempfile.mkdtemp(prefix="render-bench-"))
     if not args.evaluate:
         shutil.rmtree(root, ignore_errors=True)
-        data = generate(SyntheticSpec())
+        data = generate(SyntheticSpec(world=args.world))
         t0 = time.perf_counter()
         noise = {} if args.noise is None else {"noise_std": args.noise}
         data = add_images(data, root, views_per_type=args.views, workers=args.workers, **noise)
@@ -225,7 +228,7 @@ def main() -> None:
           f"its object) pairs; clusters: {len(dm.clusters)} (group, aspect) sets")
 
     for noise_free in () if args.no_agreement else (False, True):
-        agreement(args.agreement_objects, args.views, args.workers, noise_free, args.neighbours)
+        agreement(args.agreement_objects, args.views, args.workers, noise_free, args.neighbours, args.world)
     if args.root is None:
         shutil.rmtree(root, ignore_errors=True)
 
