@@ -29,7 +29,7 @@ def lightning_bar(label: str):
 
     class _StageBar(TQDMProgressBar):
         def _bar(self, total_desc: str):
-            return bar(desc=label, total=None)
+            return bar(desc=label, total=0)
 
         def init_predict_tqdm(self):
             return self._bar("predict")
@@ -50,7 +50,9 @@ def lightning_bar(label: str):
             return {}
 
         def on_predict_batch_start(self, trainer, pl_module, batch, batch_idx, dataloader_idx=0):
-            super().on_predict_batch_start(trainer, pl_module, batch, batch_idx, dataloader_idx)
-            self.predict_progress_bar.set_description(label)  # not Lightning's "Predicting DataLoader 0"
+            # Lightning's own resets the bar as "Predicting DataLoader 0"; this one keeps the stage's label
+            if self.has_dataloader_changed(dataloader_idx):
+                total = self.total_predict_batches_current_dataloader
+                self.predict_progress_bar.reset(total=None if total == float("inf") else int(total))
 
     return _StageBar()

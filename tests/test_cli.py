@@ -225,7 +225,7 @@ def test_the_cli_returns_the_objective_a_sweep_optimises(tmp_path, cli_env):
         else:
             os.environ["GRASPNET_CACHE"] = old
     r = run_cli(["task=protograsps", *TINY, "data.synthetic.views_per_type=0", "task.objective=protograsps.nope",
-                 f"hydra.run.dir={tmp_path / 'r'}"], cli_env, tmp_path)
+                 "progress=false", f"hydra.run.dir={tmp_path / 'r'}"], cli_env, tmp_path)
     assert "task.objective=protograsps.nope: protograsps has no 'nope'; it has " in one_error_line(r)
 
 
@@ -272,7 +272,7 @@ def test_a_sharded_categorisation_gives_the_unsharded_similarities_and_categorie
     assert not (tmp_path / "shards" / "0" / "categorize" / "done.json").exists()  # a shard does not cluster
     r = run_cli(["task=categorize", *common, f"hydra.run.dir={tmp_path / 'final'}"], cli_env, tmp_path)
     assert r.returncode == 0, r.stderr
-    assert "pair block" not in (tmp_path / "final" / "cli.log").read_text()  # nothing left to compute
+    assert "pair block" not in (tmp_path / "final" / "graspnet-affordance.log").read_text()  # nothing left to compute
     r = run_cli(["task=categorize", *small, f"from_run={pose}", f"hydra.run.dir={tmp_path / 'whole'}"], cli_env,
                 tmp_path)
     assert r.returncode == 0, r.stderr
@@ -331,7 +331,7 @@ def test_a_setting_out_of_range_through_the_cli(tmp_path, cli_env, override, nam
     (["data=directory", "data.root=/no/such/set"], "error: /no/such/set: data set directory does not exist"),
     (["categorize.n_starts=0"], "error: categorize: "),
     (["categorize.prune=sometimes"], "error: categorize.prune must be true, false or auto"),
-    (["visual_learning.detection.dtype=float16"], "error: visual_learning.detection: dtype: float32 or float64"),
+    (["visual_learning.detection.dtype=float16"], "error: visual_learning.detection.dtype: float32 or float64"),
     (["visual_learning.grasp_types=mine"], "error: visual_learning.grasp_types must be one of"),
     (["assessment.iou_threshold=2"], "error: assessment: need 0 <= iou_threshold < 1"),
     (["evaluate.proposer.disparity_steps=0"], "error: evaluate.proposer: "),
