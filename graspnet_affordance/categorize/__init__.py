@@ -10,7 +10,16 @@
 * ``unified``: one model per found category, grasp types per sample (§5.4).
 """
 
-from .align import Alignment, ObjectAligner, align_to_mixture, apply_alignment, mixture_log_prob_fn, stack_mixtures
+from .align import (
+    SCREEN_SEARCH,
+    Alignment,
+    AlignSearch,
+    ObjectAligner,
+    align_to_mixture,
+    apply_alignment,
+    mixture_log_prob_fn,
+    stack_mixtures,
+)
 from .edges import (
     DEFAULT_THRESHOLDS,
     EDGE_RULES,
@@ -39,6 +48,8 @@ from .similarity import (
 from .unified import UnifiedCategoryModel, grasp_type_agreement, unified_category_model, unified_category_models
 
 __all__ = [
+    "AlignSearch",
+    "SCREEN_SEARCH",
     "EDGE_RULES",
     "EdgeRule",
     "edge_levels",

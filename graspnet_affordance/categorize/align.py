@@ -33,6 +33,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import torch
 from torch import Tensor, nn
@@ -40,6 +41,8 @@ from torch import Tensor, nn
 from ..geometry import quat_conjugate, quat_multiply, quat_normalize, quat_rotate, quat_to_matrix, rotation_grid
 
 __all__ = [
+    "AlignSearch",
+    "SCREEN_SEARCH",
     "Alignment",
     "ObjectAligner",
     "align_to_mixture",
@@ -134,6 +137,89 @@ def _take(v: Tensor, index: Tensor, dim: int) -> Tensor:
     return torch.gather(v, dim, idx).squeeze(dim)
 
 
+def _gather_starts(state: dict[str, Tensor], index: Tensor) -> dict[str, Tensor]:
+    """The starts ``index`` (S', ...) of every problem: each state tensor (S, ..., d) -> (S', ..., d)."""
+    return {k: torch.gather(v, 0, index.unsqueeze(-1).expand(index.shape + v.shape[-1:])) for k, v in state.items()}
+
+
+def _mean_curve(curves: list[Tensor]) -> Tensor:
+    """The search's curve: phase curves (T_k, ...) -> (sum T_k,), the mean over problems of the best start's L
+    at each step (non-finite values left out)."""
+    curve = torch.cat(curves).flatten(1)  # (T, problems)
+    finite = torch.isfinite(curve)
+    return torch.where(finite, curve, 0.0).sum(1) / finite.sum(1).clamp_min(1)
+
+
+@dataclass(frozen=True)
+class AlignSearch:
+    """The settings of one alignment search (``ObjectAligner``), the one place their defaults live.
+
+    The defaults are the full search of ``categorize.*`` (``config.CategorizeConfig`` repeats them as config
+    keys; a test holds the two equal); ``SCREEN_SEARCH`` is the cheap search of ``categorize.screen``.
+
+    Attributes:
+        n_starts: number of grid rotations q^ (Algorithm 2's ``qs``).
+        explore_steps: steps every start takes before pruning (0: no pruning, every start is refined).
+        keep: starts per problem that survive pruning.
+        steps: refinement steps of the kept starts.
+        lr: initial step size (quaternion components and translation in units of the sample spread, the
+            scale logits as they are).
+        max_samples: the search sees at most this many samples per problem (a fixed random subset; None:
+            all); the returned L is the mean over all samples after ``polish_steps`` steps on all of them.
+        scale_bounds: (s_min, s_max), the seed's [0.5, 2]; 0 < s_min <= 1 <= s_max.
+        polish_steps: Adam steps on all samples (a tenth of ``lr``) after a subsampled search (not a config
+            key: the full search polishes, the screen does not).
+    """
+
+    n_starts: int = 32
+    explore_steps: int = 20
+    keep: int = 4
+    steps: int = 80
+    lr: float = 0.08
+    max_samples: int | None = 64
+    scale_bounds: tuple[float, float] = (0.5, 2.0)
+    polish_steps: int = 10
+
+    def __post_init__(self):
+        n_starts, steps, explore, keep, polish = (self.n_starts, self.steps, self.explore_steps, self.keep,
+                                                  self.polish_steps)
+        if n_starts < 1 or steps < 0 or explore < 0 or keep < 1 or polish < 0:
+            raise ValueError(
+                f"need n_starts >= 1, keep >= 1, steps >= 0, explore_steps >= 0, polish_steps >= 0; got {n_starts}, "
+                f"{keep}, {steps}, {explore}, {polish}"
+            )
+        lo, hi = self.scale_bounds
+        if not 0.0 < lo <= 1.0 <= hi:
+            raise ValueError(f"scale_bounds must satisfy 0 < s_min <= 1 <= s_max, got {self.scale_bounds}")
+        object.__setattr__(self, "scale_bounds", (float(lo), float(hi)))
+        if self.max_samples is not None and self.max_samples < 1:
+            raise ValueError(f"max_samples must be >= 1 or None, got {self.max_samples}")
+
+
+# The screen of ``categorize.prune`` (``config.ScreenConfig``): a tenth of the full search's cost, no polish; the
+# step size and scale bounds are the full search's (``dataclasses.replace`` with them).
+SCREEN_SEARCH = AlignSearch(n_starts=32, explore_steps=10, keep=2, steps=20, max_samples=8, polish_steps=0)
+_DEFAULT = AlignSearch()
+
+
+class _SearchData(NamedTuple):
+    """The samples one phase of the search sees (batch ``(...)``, M samples: all N or the search subset).
+
+    p (..., M, 3) centred on object 2's centroid; q (..., M, 4); w (..., M) 1 for real samples, 0 for
+    padding; n (...) the count of real samples; spread (..., 1) RMS distance of object 2's samples from
+    their centroid (the translation's unit); pivot (..., 3) the scaling pivot (object 1's centroid or 0);
+    centroid (..., 3) object 2's centroid c2 (of all its real samples).
+    """
+
+    p: Tensor
+    q: Tensor
+    w: Tensor
+    n: Tensor
+    spread: Tensor
+    pivot: Tensor
+    centroid: Tensor
+
+
 class ObjectAligner(nn.Module):
     """Batched multi-start maximisation of Eq. 5.1 (Algorithms 2 to 5).
 
@@ -159,55 +245,40 @@ class ObjectAligner(nn.Module):
     independent objectives of all starts and pairs advances each one exactly
     as if it were optimised alone.
 
-    Args:
-        n_starts: number of grid rotations q^ (Algorithm 2's ``qs``).
-        steps: refinement steps of the kept starts.
-        explore_steps: steps every start takes before pruning (0: no pruning,
-            every start is refined).
-        keep: starts per problem that survive pruning.
-        lr: initial step size (quaternion components and translation in units
-            of the sample spread, ``z`` as is).
-        scale_bounds: (s_min, s_max), the seed's [0.5, 2].
+    Args: the fields of :class:`AlignSearch` (its defaults; ``from_search`` builds the search from a
+    record, ``search`` is the record of an instance), and
         max_elements: memory bound: starts are processed in chunks so that one
             chunk holds at most this many (start x problem x sample) poses.
-        max_samples: the search sees at most this many samples per problem (a
-            fixed random subset, None: all); the returned L is the mean over all
-            samples after ``polish_steps`` refinement steps on all of them. A
-            rigid-plus-scale fit is determined by far fewer samples than an
-            object has, and the search cost is linear in them.
-        polish_steps: Adam steps on all samples (a tenth of ``lr``) after a
-            subsampled search.
     """
 
     def __init__(
         self,
-        n_starts: int = 32,
-        steps: int = 80,
-        explore_steps: int = 20,
-        keep: int = 4,
-        lr: float = 0.08,
-        scale_bounds: tuple[float, float] = (0.5, 2.0),
+        n_starts: int = _DEFAULT.n_starts,
+        steps: int = _DEFAULT.steps,
+        explore_steps: int = _DEFAULT.explore_steps,
+        keep: int = _DEFAULT.keep,
+        lr: float = _DEFAULT.lr,
+        scale_bounds: tuple[float, float] = _DEFAULT.scale_bounds,
         max_elements: int = 2**22,
-        max_samples: int | None = 64,
-        polish_steps: int = 10,
+        max_samples: int | None = _DEFAULT.max_samples,
+        polish_steps: int = _DEFAULT.polish_steps,
     ) -> None:
         super().__init__()
-        if n_starts < 1 or steps < 0 or explore_steps < 0 or keep < 1 or polish_steps < 0:
-            raise ValueError(
-                f"need n_starts >= 1, keep >= 1, steps >= 0, explore_steps >= 0, polish_steps >= 0; got {n_starts}, "
-                f"{keep}, {steps}, {explore_steps}, {polish_steps}"
-            )
-        lo, hi = scale_bounds
-        if not 0.0 < lo <= 1.0 <= hi:
-            raise ValueError(f"scale_bounds must satisfy 0 < s_min <= 1 <= s_max, got {scale_bounds}")
+        self.search = AlignSearch(n_starts=n_starts, explore_steps=explore_steps, keep=keep, steps=steps, lr=lr,
+                                  max_samples=max_samples, scale_bounds=tuple(scale_bounds), polish_steps=polish_steps)
         self.n_starts, self.steps, self.explore_steps, self.keep, self.lr = n_starts, steps, explore_steps, keep, lr
-        self.scale_bounds = (float(lo), float(hi))
+        self.scale_bounds = self.search.scale_bounds
         self.max_elements = max_elements
-        if max_samples is not None and max_samples < 1:
-            raise ValueError(f"max_samples must be >= 1 or None, got {max_samples}")
         self.max_samples = max_samples
         self.polish_steps = polish_steps
         self.history: Tensor | None = None  # after forward: the search's curve (see forward)
+
+    @classmethod
+    def from_search(cls, search: AlignSearch, max_elements: int = 2**22) -> ObjectAligner:
+        """The search with the settings of an ``AlignSearch`` record."""
+        return cls(n_starts=search.n_starts, steps=search.steps, explore_steps=search.explore_steps,
+                   keep=search.keep, lr=search.lr, scale_bounds=search.scale_bounds, max_elements=max_elements,
+                   max_samples=search.max_samples, polish_steps=search.polish_steps)
 
     def scales_from_logits(self, z: Tensor) -> Tensor:
         """Bounded scales: z (..., 3) -> s (..., 3) in [s_min, s_max]."""
@@ -255,6 +326,28 @@ class ObjectAligner(nn.Module):
         at each step, the mean over problems of the best start's L (on the search subset; the
         polish steps on all samples), for a loss curve in TensorBoard.
         """
+        data = self._prepare(p, q, mask, target_centroid)
+        search = self._search_subset(data, mask, sample_keys)
+        state = self._starts(data, target_centroid is not None)
+        curves = []
+        if self.explore_steps > 0 and self.keep < self.n_starts:
+            state, L, c = self._optimise(log_prob_fn, search, state, self.explore_steps, decay=False)
+            curves.append(c)
+            state = _gather_starts(state, L.topk(self.keep, dim=0).indices)  # (keep, ...)
+        state, L, c = self._optimise(log_prob_fn, search, state, self.steps, decay=True)
+        curves.append(c)
+        if search is not data:
+            state, L, c = self._polish(log_prob_fn, data, state, L)
+            curves.append(c)
+        self.history = _mean_curve(curves)
+        return self._best(state, L, data)
+
+    def _prepare(self, p: Tensor, q: Tensor, mask: Tensor | None, target_centroid: Tensor | None) -> _SearchData:
+        """Check the inputs and centre them: all samples of every problem as a ``_SearchData``.
+
+        p (..., N, 3), q (..., N, 4), mask (..., N) or None, target_centroid (..., 3) or None. Padding is
+        replaced by object 2's centroid (and the identity orientation) so that the model never sees garbage.
+        """
         _check_poses(p, q, mask)
         batch = p.shape[:-2]
         if target_centroid is not None and target_centroid.shape != batch + (3,):
@@ -267,61 +360,61 @@ class ObjectAligner(nn.Module):
         w = mask.to(p.dtype)  # (..., N)
         n = w.sum(-1)  # (...)
         c2 = (p * w.unsqueeze(-1)).sum(-2) / n.unsqueeze(-1)  # (..., 3)
-        # Padding is replaced by the centroid so the model never sees garbage.
         p = torch.where(mask.unsqueeze(-1), p, c2.unsqueeze(-2))
         q = torch.where(mask.unsqueeze(-1), q, q.new_tensor([1.0, 0.0, 0.0, 0.0]))
         spread = (((p - c2.unsqueeze(-2)).square().sum(-1) * w).sum(-1) / n).sqrt().unsqueeze(-1)
         spread = spread.clamp_min(1e-3 * spread.max().clamp_min(torch.finfo(p.dtype).tiny))  # (..., 1)
         pivot = torch.zeros_like(c2) if target_centroid is None else target_centroid.to(p)
-        data = full = (p - c2.unsqueeze(-2), q, w, n, spread, pivot)
-        if self.max_samples is not None and self.max_samples < p.shape[-2]:
-            # A fixed random subset per problem (real samples first, padding last).
-            if sample_keys is None:
-                sample_keys = torch.rand(mask.shape, generator=torch.Generator(device="cpu").manual_seed(0))
-            keys = sample_keys.to(p).expand(mask.shape) + (~mask).to(p.dtype)
-            idx = keys.topk(self.max_samples, dim=-1, largest=False).indices  # (..., M)
-            ws = torch.gather(w, -1, idx)
-            data = (torch.gather(full[0], -2, idx.unsqueeze(-1).expand(idx.shape + (3,))),
-                    torch.gather(q, -2, idx.unsqueeze(-1).expand(idx.shape + (4,))), ws, ws.sum(-1), spread, pivot)
+        return _SearchData(p - c2.unsqueeze(-2), q, w, n, spread, pivot, c2)
 
-        q0 = rotation_grid(self.n_starts, dtype=p.dtype, device=p.device)
+    def _search_subset(self, data: _SearchData, mask: Tensor | None, sample_keys: Tensor | None) -> _SearchData:
+        """The samples the search sees: ``data`` itself, or per problem the ``max_samples`` real samples of
+        smallest key (a fixed random subset, real samples first, padding last; see ``forward``)."""
+        if self.max_samples is None or self.max_samples >= data.p.shape[-2]:
+            return data
+        mask = data.w > 0 if mask is None else mask
+        if sample_keys is None:
+            sample_keys = torch.rand(mask.shape, generator=torch.Generator(device="cpu").manual_seed(0))
+        keys = sample_keys.to(data.p).expand(mask.shape) + (~mask).to(data.p.dtype)
+        idx = keys.topk(self.max_samples, dim=-1, largest=False).indices  # (..., M)
+        ws = torch.gather(data.w, -1, idx)
+        return _SearchData(torch.gather(data.p, -2, idx.unsqueeze(-1).expand(idx.shape + (3,))),
+                           torch.gather(data.q, -2, idx.unsqueeze(-1).expand(idx.shape + (4,))), ws, ws.sum(-1),
+                           data.spread, data.pivot, data.centroid)
+
+    def _starts(self, data: _SearchData, centred: bool) -> dict[str, Tensor]:
+        """Algorithm 2's starts, each (S, ..., d) with S = ``n_starts``: q^ on the rotation grid, r^ = 1,
+        s^ = 1 (``z``), translation offset 0 (``delta``) from ``t0``.
+
+        ``t0`` is each start's translation t: p^ = c1 - R(q^) c2 is t = 0 (``centred``, a target centroid
+        given); the seed's p^ = 0 (with pivot 0) is t = R(q^) c2.
+        """
+        batch = data.p.shape[:-2]
+        ref = data.p
+        q0 = rotation_grid(self.n_starts, dtype=ref.dtype, device=ref.device)
         q0 = q0.reshape((-1,) + (1,) * len(batch) + (4,)).expand((-1,) + batch + (4,))
-        state = {
+        return {
             "q": q0,
-            "r": p.new_tensor([1.0, 0.0, 0.0, 0.0]).expand(q0.shape),
-            "delta": p.new_zeros(q0.shape[:-1] + (3,)),
-            "z": p.new_full(q0.shape[:-1] + (3,), self._logit_of_one()),
-            # Offset of each start's translation t: p^ = c1 - R(q^) c2 is t = 0; the seed's p^ = 0 (with
-            # pivot 0) is t = R(q^) c2.
-            "t0": p.new_zeros(q0.shape[:-1] + (3,)) if target_centroid is not None else quat_rotate(q0, c2),
+            "r": ref.new_tensor([1.0, 0.0, 0.0, 0.0]).expand(q0.shape),
+            "delta": ref.new_zeros(q0.shape[:-1] + (3,)),
+            "z": ref.new_full(q0.shape[:-1] + (3,), self._logit_of_one()),
+            "t0": ref.new_zeros(q0.shape[:-1] + (3,)) if centred else quat_rotate(q0, data.centroid),
         }
-        curves = []
-        if self.explore_steps > 0 and self.keep < self.n_starts:
-            state, L, c = self._optimise(log_prob_fn, data, state, self.explore_steps, decay=False)
-            curves.append(c)
-            top = L.topk(self.keep, dim=0).indices  # (keep, ...)
-            state = {k: torch.gather(v, 0, top.unsqueeze(-1).expand(top.shape + v.shape[-1:]))
-                     for k, v in state.items()}  # fmt: skip
-        state, L, c = self._optimise(log_prob_fn, data, state, self.steps, decay=True)
-        curves.append(c)
-        if data is not full:
-            # The best start on the subset gets a short polish on all samples at a tenth of
-            # the step size, which removes the subset's bias.
-            best = L.argmax(0, keepdim=True)  # (1, ...)
-            state = {k: torch.gather(v, 0, best.unsqueeze(-1).expand(best.shape + v.shape[-1:]))
-                     for k, v in state.items()}  # fmt: skip
-            state, L, c = self._optimise(log_prob_fn, full, state, self.polish_steps, decay=True,
-                                         lr=0.1 * self.lr)
-            curves.append(c)
-        curve = torch.cat(curves).flatten(1)  # (T, problems)
-        finite = torch.isfinite(curve)
-        self.history = torch.where(finite, curve, 0.0).sum(1) / finite.sum(1).clamp_min(1)
+
+    def _polish(self, log_prob_fn, data: _SearchData, state: dict[str, Tensor], L: Tensor):
+        """The best start on the subset, polished for ``polish_steps`` on all samples at a tenth of the step
+        size, which removes the subset's bias. Returns ``_optimise``'s (state, L, curve) with S = 1."""
+        state = _gather_starts(state, L.argmax(0, keepdim=True))  # (1, ...)
+        return self._optimise(log_prob_fn, data, state, self.polish_steps, decay=True, lr=0.1 * self.lr)
+
+    def _best(self, state: dict[str, Tensor], L: Tensor, data: _SearchData) -> Alignment:
+        """The best start per problem as an ``Alignment`` of Eq. 5.1 (translation back to the origin pivot)."""
         with torch.no_grad():
             rot, r = quat_normalize(state["q"]), quat_normalize(state["r"])
-            t, s = state["t0"] + spread * state["delta"], self.scales_from_logits(state["z"])
+            t, s = state["t0"] + data.spread * state["delta"], self.scales_from_logits(state["z"])
             # Eq. 5.1 scales about the origin: y = A (R p + p12) with p12 = t - R c2 + A^-1 c.
-            a_inv_c = quat_rotate(quat_conjugate(r), quat_rotate(r, pivot.expand_as(t)) / s)
-            found = Alignment(rot, t - quat_rotate(rot, c2) + a_inv_c, r, s, L)
+            a_inv_c = quat_rotate(quat_conjugate(r), quat_rotate(r, data.pivot.expand_as(t)) / s)
+            found = Alignment(rot, t - quat_rotate(rot, data.centroid) + a_inv_c, r, s, L)
             return found.select(L.argmax(0, keepdim=True), dim=0)
 
     def _optimise(self, log_prob_fn, data, state, steps, decay, lr=None) -> tuple[dict[str, Tensor], Tensor, Tensor]:
@@ -331,7 +424,7 @@ class ObjectAligner(nn.Module):
         -inf so that a broken start never wins, and the curve (steps, ...): the best start's
         L before each step.
         """
-        p = data[0]
+        p = data.p
         S = state["q"].shape[0]
         lr = self.lr if lr is None else lr
         chunk = max(1, min(S, self.max_elements // max(1, p[..., 0].numel())))
@@ -366,7 +459,7 @@ class ObjectAligner(nn.Module):
 
     def _mean_log_likelihood(self, log_prob_fn, data, state) -> Tensor:
         """Eq. 5.1 per start and problem: (S, ...) mean log-density of the mapped samples."""
-        p, q, w, n, spread, pivot = data
+        p, q, w, n, spread, pivot = data.p, data.q, data.w, data.n, data.spread, data.pivot
         rot, r = quat_normalize(state["q"]), quat_normalize(state["r"])
         t, s = state["t0"] + spread * state["delta"], self.scales_from_logits(state["z"])
         # p here is centred on object 2's centroid c2, and y = c + A (R (p - c2) + t) with
