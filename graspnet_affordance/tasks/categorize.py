@@ -19,6 +19,7 @@ import dataclasses
 import io
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +29,9 @@ from torch import Tensor
 from torch.utils.data import DataLoader
 
 from graspnet_affordance.categorize import (
+    SCREEN_SEARCH,
     Alignment,
+    AlignSearch,
     EdgeRule,
     ObjectAligner,
     adjusted_rand_index,
@@ -94,22 +97,38 @@ def _inputs(ctx: RunContext):
     return dm, objects, [models[o].cast(dtype) for o in objects], parts
 
 
-def _aligner(cfg) -> ObjectAligner:
+def full_search(cfg) -> AlignSearch:
+    """The full alignment search of ``categorize.*`` (its keys n_starts ... scale_bounds)."""
     try:
-        return ObjectAligner(n_starts=cfg.n_starts, steps=cfg.steps, explore_steps=cfg.explore_steps, keep=cfg.keep,
-                             lr=cfg.lr, max_samples=cfg.max_samples, scale_bounds=tuple(cfg.scale_bounds))
+        return AlignSearch(n_starts=cfg.n_starts, explore_steps=cfg.explore_steps, keep=cfg.keep, steps=cfg.steps,
+                           lr=cfg.lr, max_samples=cfg.max_samples, scale_bounds=tuple(cfg.scale_bounds))
     except ValueError as e:
         raise UserError(f"categorize: {e}") from None
+
+
+def screen_search(cfg) -> AlignSearch:
+    """The cheap search of ``categorize.screen`` (its search keys; the step size and scale bounds of the full
+    search; no polish, as ``SCREEN_SEARCH``)."""
+    sc = cfg.screen
+    try:
+        return AlignSearch(n_starts=sc.n_starts, explore_steps=sc.explore_steps, keep=sc.keep, steps=sc.steps,
+                           lr=cfg.lr, max_samples=sc.max_samples, scale_bounds=tuple(cfg.scale_bounds),
+                           polish_steps=SCREEN_SEARCH.polish_steps)
+    except ValueError as e:
+        raise UserError(f"categorize.screen: {e}") from None
+
+
+def _aligner(cfg) -> ObjectAligner:
+    return ObjectAligner.from_search(full_search(cfg))
 
 
 def prune_enabled(cfg, n_objects: int | None) -> bool:
     """Whether the pair screen runs: ``categorize.prune`` true, false, or auto (from ``prune_from`` objects up,
     and never with edge_rule=ratio_auto, whose threshold depends on every pair). ``n_objects`` None: only
     check the settings (auto is then off)."""
-    value = cfg.get("prune", "auto")
-    mode = str(value).lower()
+    mode = str(cfg.prune).lower()
     if mode not in ("true", "false", "auto"):
-        raise UserError(f"categorize.prune must be true, false or auto, got {value!r}")
+        raise UserError(f"categorize.prune must be true, false or auto, got {cfg.prune!r}")
     if mode == "true" and cfg.edge_rule == "ratio_auto":
         raise UserError("categorize.prune: edge_rule=ratio_auto picks its threshold from every pair, so no pair "
                         "can be skipped; choose a rule with a fixed threshold or prune=false")
@@ -122,13 +141,7 @@ def _screen(cfg, n_objects: int | None = None) -> ObjectAligner | None:
     """The cheap search of ``categorize.prune`` (None: pruning off)."""
     if not prune_enabled(cfg, n_objects):
         return None
-    sc = cfg.screen
-    try:
-        return ObjectAligner(n_starts=sc.n_starts, steps=sc.steps, explore_steps=sc.explore_steps, keep=sc.keep,
-                             lr=cfg.lr, max_samples=sc.max_samples, scale_bounds=tuple(cfg.scale_bounds),
-                             polish_steps=0)
-    except ValueError as e:
-        raise UserError(f"categorize.screen: {e}") from None
+    return ObjectAligner.from_search(screen_search(cfg))
 
 
 def blocks_of(n: int, block_size: int) -> list[range]:
@@ -138,7 +151,7 @@ def blocks_of(n: int, block_size: int) -> list[range]:
 
 
 def _blocks_dir(ctx: RunContext) -> Path:
-    d = ctx.cfg.categorize.get("blocks_dir")
+    d = ctx.cfg.categorize.blocks_dir
     return Path(d) if d else ctx.run_dir / STAGE / "blocks"
 
 
@@ -147,17 +160,113 @@ def _block_inputs(ctx: RunContext, objects: list[str]) -> dict:
     c = ctx.cfg.categorize
     keys = ("n_starts", "explore_steps", "keep", "steps", "lr", "max_samples", "scale_bounds", "block_size")
     inputs = {"objects": list(objects), "dataset_digest": ctx.dataset().digest, "seed": int(ctx.cfg.seed),
-              "data": {k: ctx.cfg.data.get(k) for k in ("fold", "n_folds", "n_train_folds", "split_seed")},
-              "categorize": {k: (list(c.get(k)) if k == "scale_bounds" else c.get(k)) for k in keys}}
+              "data": {k: ctx.cfg.data[k] for k in ("fold", "n_folds", "n_train_folds", "split_seed")},
+              "categorize": {k: (list(c[k]) if k == "scale_bounds" else c[k]) for k in keys}}
     if prune_enabled(c, len(objects)):  # which pairs survive the screen depends on the rule and the screen
-        screen = {k: c.screen.get(k) for k in c.screen if k != "repair_common"}  # the repair is not in blocks
+        screen = {k: c.screen[k] for k in c.screen if k != "repair_common"}  # the repair is not in blocks
         inputs["prune"] = {"edge_rule": str(edge_rule(c)), **screen}
     return inputs
 
 
-def _load_block(path: Path, inputs: dict, k: int):
+_ALIGNMENT_FIELDS = tuple(f.name for f in dataclasses.fields(Alignment))
+
+
+def _alignment_state(a: Alignment) -> dict[str, Tensor]:
+    return {f: getattr(a, f) for f in _ALIGNMENT_FIELDS}
+
+
+@dataclass
+class SearchInputs:
+    """What every pair search of a run reads, on the search's device and in its dtype.
+
+    Attributes:
+        models: PoseMixture with batch shape (n,), object i's proto-grasps at i.
+        p, q, mask: (n, N, 3), (n, N, 4), (n, N) each object's EM-training samples, padded.
+        centroids: (n, 3) each object's sample centroid (the translation starts).
+        keys: (n, N) each object's search-subset keys, drawn once per run (``ObjectAligner``).
+    """
+
+    models: PoseMixture
+    p: Tensor
+    q: Tensor
+    mask: Tensor
+    centroids: Tensor
+    keys: Tensor
+
+    def align(self, rows: Tensor, cols: Tensor, search: ObjectAligner) -> tuple[Tensor, Alignment]:
+        """``pair_log_likelihood`` of the pairs (rows[p], cols[p]) with this search: L (P,), Alignment (P,)."""
+        return pair_log_likelihood(self.models, self.p, self.q, rows, cols, self.mask, aligner=search,
+                                   model_centroids=self.centroids, sample_keys=self.keys)
+
+
+@dataclass
+class PairBlock:
+    """One finished block of the pair matrix, as computed or read back from its file.
+
+    Exhaustive blocks hold every model against the data objects ``columns`` (L (n, |columns|)); the diagonal
+    (``block`` -1) and the screened blocks hold the pairs (rows[p], cols[p]) (L (P,)), screened blocks also
+    ``screen_L`` (P,) and ``pruned`` (P,) bool, the directions left with their screened L.
+    """
+
+    block: int
+    inputs: dict
+    L: Tensor
+    alignment: Alignment
+    columns: list[int] | None = None
+    rows: Tensor | None = None
+    cols: Tensor | None = None
+    screen_L: Tensor | None = None
+    pruned: Tensor | None = None
+
+    def state(self) -> dict:
+        """The block file's content (plain tensors and lists: ``torch.load(weights_only=True)`` reads it)."""
+        out = {"block": self.block}
+        if self.columns is not None:
+            out["columns"] = self.columns
+        if self.rows is not None:
+            out.update(rows=self.rows, cols=self.cols)
+        out.update(inputs=self.inputs, L=self.L)
+        if self.screen_L is not None:
+            out.update(screen_L=self.screen_L, pruned=self.pruned)
+        out["alignment"] = _alignment_state(self.alignment)
+        return _cpu(out)
+
+    @classmethod
+    def from_state(cls, saved: dict) -> PairBlock:
+        return cls(block=saved["block"], inputs=saved["inputs"], L=saved["L"],
+                   alignment=Alignment(**{f: saved["alignment"][f] for f in _ALIGNMENT_FIELDS}),
+                   columns=saved.get("columns"), rows=saved.get("rows"), cols=saved.get("cols"),
+                   screen_L=saved.get("screen_L"), pruned=saved.get("pruned"))
+
+
+@dataclass
+class PairMatrix:
+    """Every ordered pair of a run (``_pairwise``).
+
+    Attributes:
+        L: (n, n) float64, mean log-density per sample, model i (row), data j (column).
+        reference: (n,) float64, each object's reference mean log-density.
+        alignment: Alignment with batch shape (n, n), entry (i, j) mapping object j into i.
+        seconds: the searches' wall time.
+        pruned: with ``categorize.prune``, (n, n) bool, the directions left with their screened L; None without.
+        repaired: with the screen, the directions aligned in full after the screen missed both of a pair's.
+    """
+
+    L: Tensor
+    reference: Tensor
+    alignment: Alignment
+    seconds: float
+    pruned: Tensor | None = None
+    repaired: int = 0
+
+
+def _load_block(path: Path, inputs: dict, k: int) -> PairBlock | None:
+    """Block ``k`` from its file, or None when there is none, it is unreadable or was computed under other
+    inputs (then it is recomputed)."""
     from graspnet_affordance.artefacts import ArtefactError, load_torch
 
+    if not path.is_file():
+        return None
     try:
         saved = load_torch(path, STAGE)
     except ArtefactError as err:  # a damaged block is recomputed, never trusted
@@ -166,20 +275,12 @@ def _load_block(path: Path, inputs: dict, k: int):
     if not isinstance(saved, dict) or saved.get("inputs") != inputs or saved.get("block") != k:
         log.warning("categorize: %s was computed with other inputs; recomputing it", path)
         return None
-    return saved
+    return PairBlock.from_state(saved)
 
 
-def _pairwise(ctx: RunContext, models, parts, objects, only: set[int] | None = None):
-    """L for every ordered pair (float64), each object's reference log-density, the alignments, seconds, and
-    with ``categorize.prune`` {"pruned": (n, n) bool, the directions left screened, "repaired": count of
-    directions aligned in full after both were missed} (None without).
-
-    The pair matrix is computed in blocks of data objects (``categorize.block_size`` columns each), every
-    block seeded by its index and written atomically to ``categorize.blocks_dir`` as it finishes: an
-    interrupted run resumes from the finished blocks, and the jobs of a sharded run (``categorize.shards``,
-    ``categorize.shard``) compute disjoint blocks that the final run assembles. ``only``: compute just these
-    blocks and return None (a shard's job)."""
-    cfg = ctx.cfg.categorize
+def _search_inputs(ctx: RunContext, models, parts) -> tuple[SearchInputs, Tensor]:
+    """The pair searches' inputs on the run's device (float32 unless trainer.precision says otherwise) and each
+    object's reference log-density (float64)."""
     # The search runs in float32 unless trainer.precision says otherwise: twice the speed of float64, and L
     # differs from it by far less than the gaps between categories.
     dtype, device = ctx.dtype(torch.float32), ctx.device
@@ -190,39 +291,52 @@ def _pairwise(ctx: RunContext, models, parts, objects, only: set[int] | None = N
     keys = torch.rand(mask.shape, generator=torch.Generator().manual_seed(int(ctx.cfg.seed)), dtype=dtype)
     stacked = stack_mixtures(models).to(dtype).to(device)
     p, q, mask, keys = p.to(device), q.to(device), mask.to(device), keys.to(device)
-    centroids = sample_centroids(p, mask)
-    blocks = blocks_of(len(objects), int(cfg.get("block_size", 0)))
+    return SearchInputs(stacked, p, q, mask, sample_centroids(p, mask), keys), reference
+
+
+def _pairwise(ctx: RunContext, models, parts, objects, only: set[int] | None = None) -> PairMatrix | None:
+    """L for every ordered pair, each object's reference log-density and the alignments (a ``PairMatrix``;
+    with ``categorize.prune`` its ``pruned`` and ``repaired``).
+
+    The pair matrix is computed in blocks of data objects (``categorize.block_size`` columns each), every
+    block seeded by its index and written atomically to ``categorize.blocks_dir`` as it finishes: an
+    interrupted run resumes from the finished blocks, and the jobs of a sharded run (``categorize.shards``,
+    ``categorize.shard``) compute disjoint blocks that the final run assembles. ``only``: compute just these
+    blocks and return None (a shard's job)."""
+    cfg = ctx.cfg.categorize
+    inp, reference = _search_inputs(ctx, models, parts)
+    blocks = blocks_of(len(objects), int(cfg.block_size))
     inputs = _block_inputs(ctx, objects)
     folder = _blocks_dir(ctx)
     todo = [k for k in range(len(blocks)) if only is None or k in only]
     if prune_enabled(cfg, len(objects)):
-        return _pairwise_pruned(ctx, stacked, p, q, mask, centroids, keys, reference, blocks, todo, inputs, folder,
-                                only is not None)
+        return _pairwise_pruned(ctx, inp, reference, blocks, todo, inputs, folder, only is not None)
     t0 = time.time()
 
-    def block(k: int) -> dict:
+    def block(k: int) -> PairBlock:
         path = folder / f"block_{k:04d}.pt"
-        saved = _load_block(path, inputs, k) if path.is_file() else None
+        saved = _load_block(path, inputs, k)
         if saved is None:
             cols = list(blocks[k])
             torch.manual_seed(int(ctx.cfg.seed) * 1_000_003 + k)
             search = _aligner(cfg)
-            L, a = pairwise_log_likelihood(stacked, p[cols], q[cols], mask[cols], aligner=search,
-                                           model_centroids=centroids, sample_keys=keys[cols])
-            saved = _cpu({"block": k, "columns": cols, "inputs": inputs, "L": L,
-                          "alignment": {f: getattr(a, f) for f in _ALIGNMENT_FIELDS}})
+            L, a = pairwise_log_likelihood(inp.models, inp.p[cols], inp.q[cols], inp.mask[cols], aligner=search,
+                                           model_centroids=inp.centroids, sample_keys=inp.keys[cols])
+            saved = PairBlock(block=k, inputs=inputs, L=L, alignment=a, columns=cols)
+            state = saved.state()
+            saved = PairBlock.from_state(state)
             _log_curve(ctx, f"block_{k:04d}", search.history)
-            atomic_torch_save(path, saved)
+            atomic_torch_save(path, state)
             log.info("categorize: pair block %d of %d (%d pairs) in %s", k + 1, len(blocks), L.numel(), path)
         return saved
 
     found = _run_blocks(ctx, todo, block)
     if only is not None:
         return None
-    L = torch.cat([found[k]["L"] for k in range(len(blocks))], 1)
-    alignment = Alignment(*(torch.cat([found[k]["alignment"][f] for k in range(len(blocks))], 1)
+    L = torch.cat([found[k].L for k in range(len(blocks))], 1)
+    alignment = Alignment(*(torch.cat([getattr(found[k].alignment, f) for k in range(len(blocks))], 1)
                             for f in _ALIGNMENT_FIELDS))
-    return L.double(), reference, alignment, time.time() - t0, None
+    return PairMatrix(L.double(), reference, alignment, time.time() - t0)
 
 
 class PairBlockTask(pl.LightningModule):
@@ -231,7 +345,7 @@ class PairBlockTask(pl.LightningModule):
     search tensors live on. ``compute(k)`` computes block k, or reads it where a finished one is on disk, and
     returns its record (CPU tensors)."""
 
-    def __init__(self, compute: Callable[[int], dict]):
+    def __init__(self, compute: Callable[[int], PairBlock]):
         super().__init__()
         self.compute = compute
         self.automatic_optimization = False
@@ -240,7 +354,7 @@ class PairBlockTask(pl.LightningModule):
         return self.compute(int(batch))
 
 
-def _run_blocks(ctx: RunContext, todo: list[int], compute: Callable[[int], dict]) -> dict[int, dict]:
+def _run_blocks(ctx: RunContext, todo: list[int], compute: Callable[[int], PairBlock]) -> dict[int, PairBlock]:
     """``compute`` over the block indices ``todo`` by a :class:`PairBlockTask` and the run's Trainer."""
     if not todo:
         return {}
@@ -257,21 +371,13 @@ def _cpu(record):
     return record
 
 
-_ALIGNMENT_FIELDS = tuple(f.name for f in dataclasses.fields(Alignment))
-
-
 def _log_curve(ctx: RunContext, name: str, curve) -> None:
     """One alignment search's curve (mean over its pairs of the best start's L per step) to TensorBoard."""
     for step, value in enumerate(curve.tolist()):
         ctx.writer.add_scalar(f"categorize_alignment/{name}", value, step)
 
 
-def _saved_or_none(path: Path, inputs: dict, k: int):
-    return _load_block(path, inputs, k) if path.is_file() else None
-
-
-def _pairwise_pruned(ctx, stacked, p, q, mask, centroids, keys, reference, blocks, todo, inputs, folder,
-                     shard_only: bool):
+def _pairwise_pruned(ctx, inp: SearchInputs, reference, blocks, todo, inputs, folder, shard_only: bool):
     """``_pairwise`` with the screen (``categorize.prune``).
 
     First the self-fits L_ii (``diagonal.pt``), which fix every pair's edge level (``edge_levels``).
@@ -283,94 +389,124 @@ def _pairwise_pruned(ctx, stacked, p, q, mask, centroids, keys, reference, block
     keeps its screened L and alignment (``pruned``). Blocks need only the diagonal, so the shards of a
     sharded run stay independent (each computes the diagonal or reads it)."""
     cfg = ctx.cfg.categorize
-    full, screen, margin = _aligner(cfg), _screen(cfg, p.shape[0]), float(cfg.screen.margin)
-    n, t0, device = p.shape[0], time.time(), p.device
-    path = folder / "diagonal.pt"
-    diag = _saved_or_none(path, inputs, -1)
-    if diag is None:
-        idx = torch.arange(n, device=device)
-        torch.manual_seed(int(ctx.cfg.seed) * 1_000_003 - 1)
-        Ld, a = pair_log_likelihood(stacked, p, q, idx, idx, mask, aligner=full, model_centroids=centroids,
-                                    sample_keys=keys)
-        diag = _cpu({"block": -1, "rows": idx, "cols": idx, "inputs": inputs, "L": Ld,
-                     "alignment": {f: getattr(a, f) for f in _ALIGNMENT_FIELDS}})
-        atomic_torch_save(path, diag)
-        log.info("categorize: %d self-fits in %s", n, path)
-    level, scale = edge_levels(diag["L"].double(), reference, edge_rule(cfg))
-
-    def block(k: int) -> dict:
-        path = folder / f"block_{k:04d}.pt"
-        saved = _saved_or_none(path, inputs, k)
-        if saved is None:
-            torch.manual_seed(int(ctx.cfg.seed) * 1_000_003 + k)
-            saved = _cpu(_screened_block(stacked, p, q, mask, centroids, keys, blocks[k], level.to(device),
-                                         scale.to(device), screen, full, margin, diag["alignment"]))
-            for name, curve in saved.pop("curves").items():
-                _log_curve(ctx, f"{name}/block_{k:04d}", curve)
-            saved.update(block=k, inputs=inputs)
-            atomic_torch_save(path, saved)
-            log.info("categorize: pair block %d of %d (%d pairs screened, %d of their directions aligned in full) "
-                     "in %s", k + 1, len(blocks), len(saved["L"]) // 2, int((~saved["pruned"]).sum()), path)
-        return saved
-
-    found = _run_blocks(ctx, todo, block)
+    t0 = time.time()
+    diag = _self_fits(ctx, inp, inputs, folder)
+    level, scale = edge_levels(diag.L.double(), reference, edge_rule(cfg))
+    found = _screened_blocks(ctx, inp, blocks, todo, inputs, folder, level, scale, diag)
     if shard_only:
         return None
+    L, pruned, alignment = _assemble(inp.p.shape[0], [diag, *(found[k] for k in range(len(blocks)))])
+    repaired = _repair(cfg, inp, L, pruned, alignment, reference)
+    return PairMatrix(L.double(), reference, alignment, time.time() - t0, pruned, repaired)
+
+
+def _self_fits(ctx: RunContext, inp: SearchInputs, inputs: dict, folder: Path) -> PairBlock:
+    """The diagonal L_ii by the full search (``diagonal.pt``, block -1), computed or read back."""
+    path = folder / "diagonal.pt"
+    diag = _load_block(path, inputs, -1)
+    if diag is None:
+        n = inp.p.shape[0]
+        idx = torch.arange(n, device=inp.p.device)
+        torch.manual_seed(int(ctx.cfg.seed) * 1_000_003 - 1)
+        Ld, a = inp.align(idx, idx, _aligner(ctx.cfg.categorize))
+        state = PairBlock(block=-1, inputs=inputs, L=Ld, alignment=a, rows=idx, cols=idx).state()
+        diag = PairBlock.from_state(state)
+        atomic_torch_save(path, state)
+        log.info("categorize: %d self-fits in %s", n, path)
+    return diag
+
+
+def _screened_blocks(ctx: RunContext, inp: SearchInputs, blocks: list[range], todo: list[int], inputs: dict,
+                     folder: Path, level: Tensor, scale: Tensor, diag: PairBlock) -> dict[int, PairBlock]:
+    """The blocks ``todo`` of the screened pair matrix (``_screened_block``), each computed or read back."""
+    cfg = ctx.cfg.categorize
+    full, screen, margin = _aligner(cfg), _screen(cfg, inp.p.shape[0]), float(cfg.screen.margin)
+    device = inp.p.device
+
+    def block(k: int) -> PairBlock:
+        path = folder / f"block_{k:04d}.pt"
+        saved = _load_block(path, inputs, k)
+        if saved is None:
+            torch.manual_seed(int(ctx.cfg.seed) * 1_000_003 + k)
+            screened, curves = _screened_block(inp, blocks[k], level.to(device), scale.to(device), screen, full,
+                                               margin, diag.alignment)
+            for name, curve in curves.items():
+                _log_curve(ctx, f"{name}/block_{k:04d}", curve)
+            screened.block, screened.inputs = k, inputs
+            state = screened.state()
+            saved = PairBlock.from_state(state)
+            atomic_torch_save(path, state)
+            log.info("categorize: pair block %d of %d (%d pairs screened, %d of their directions aligned in full) "
+                     "in %s", k + 1, len(blocks), len(saved.L) // 2, int((~saved.pruned).sum()), path)
+        return saved
+
+    return _run_blocks(ctx, todo, block)
+
+
+def _assemble(n: int, parts: list[PairBlock]) -> tuple[Tensor, Tensor, Alignment]:
+    """The (n, n) matrices from the diagonal and the screened blocks: L (float32), pruned (bool, the directions
+    left screened) and the alignments (CPU)."""
     L = torch.empty(n, n, dtype=torch.float32)
     pruned = torch.zeros(n, n, dtype=torch.bool)
-    alignment = {f: v.new_empty((n, n) + v.shape[1:]) for f, v in diag["alignment"].items()}
-    for part in [diag, *(found[k] for k in range(len(blocks)))]:
-        r, c = part["rows"], part["cols"]
-        L[r, c] = part["L"]
-        if "pruned" in part:
-            pruned[r, c] = part["pruned"]
+    template = parts[0].alignment
+    alignment = Alignment(*(v.new_empty((n, n) + v.shape[1:]) for v in (getattr(template, f)
+                                                                        for f in _ALIGNMENT_FIELDS)))
+    for part in parts:
+        r, c = part.rows, part.cols
+        L[r, c] = part.L
+        if part.pruned is not None:
+            pruned[r, c] = part.pruned
         for f in _ALIGNMENT_FIELDS:
-            alignment[f][r, c] = part["alignment"][f]
-    # A pair the screen missed in both directions inside a dense group (many common neighbours among the
-    # edges found) is aligned in full, until no such pair is left.
-    repaired, min_common = 0, int(cfg.screen.get("repair_common", 0))
+            getattr(alignment, f)[r, c] = getattr(part.alignment, f)
+    return L, pruned, alignment
+
+
+def _repair(cfg, inp: SearchInputs, L: Tensor, pruned: Tensor, alignment: Alignment, reference: Tensor) -> int:
+    """A pair the screen missed in both directions inside a dense group (``categorize.screen.repair_common``
+    common neighbours among the edges found, ``repair_candidates``) is aligned in full, until no such pair
+    is left; ``L``, ``pruned`` and ``alignment`` are updated in place. Returns the directions repaired."""
+    repaired, min_common = 0, int(cfg.screen.repair_common)
+    full, device = _aligner(cfg), inp.p.device
     while min_common > 0:
         todo = repair_candidates(edge_weights(L.double(), reference, edge_rule(cfg)) > 0, pruned, min_common)
         if not bool(todo.any()):
             break
         r, c = todo.nonzero(as_tuple=True)
-        Lf, af = pair_log_likelihood(stacked, p, q, r.to(device), c.to(device), mask, aligner=full,
-                                     model_centroids=centroids, sample_keys=keys)
+        Lf, af = inp.align(r.to(device), c.to(device), full)
         L[r, c], pruned[r, c] = Lf.cpu(), False
         for f in _ALIGNMENT_FIELDS:
-            alignment[f][r, c] = getattr(af, f).cpu()
+            getattr(alignment, f)[r, c] = getattr(af, f).cpu()
         repaired += len(r)
         log.info("categorize: %d pair directions the screen missed, with >= %d common neighbours, aligned in full",
                  len(r), min_common)
-    return L.double(), reference, Alignment(**alignment), time.time() - t0, {"pruned": pruned, "repaired": repaired}
+    return repaired
 
 
-def _screened_block(stacked, p, q, mask, centroids, keys, columns: range, level, scale, screen, full,
-                    margin, template: dict) -> dict:
+def _screened_block(inp: SearchInputs, columns: range, level: Tensor, scale: Tensor, screen: ObjectAligner,
+                    full: ObjectAligner, margin: float, template: Alignment) -> tuple[PairBlock, dict[str, Tensor]]:
     """One block of ``_pairwise_pruned``: the pairs {i, j}, i < j, j in ``columns``, both directions
-    (``template``: an alignment record whose fields give an empty block its shapes)."""
-    n = p.shape[0]
-    ii, jj = torch.tril_indices(n, n, -1, device=p.device)  # i > j: pair {j, i}; keep those whose larger index is here
+    (``template``: an alignment whose fields give an empty block its shapes). Returns the block (its ``block``
+    and ``inputs`` left for the caller) and the searches' curves."""
+    n, device = inp.p.shape[0], inp.p.device
+    ii, jj = torch.tril_indices(n, n, -1, device=device)  # i > j: pair {j, i}; keep those whose larger index is here
     sel = (ii >= columns.start) & (ii < columns.stop)
     hi, lo = ii[sel], jj[sel]
     rows, cols = torch.cat([lo, hi]), torch.cat([hi, lo])  # both directions of every pair
     if len(rows) == 0:  # a block of the first object alone holds no pair
-        return {"rows": rows, "cols": cols, "L": p.new_zeros(0), "screen_L": p.new_zeros(0),
-                "pruned": torch.zeros(0, dtype=torch.bool), "alignment": {f: v[:0] for f, v in template.items()},
-                "curves": {}}
-    L, a = pair_log_likelihood(stacked, p, q, rows, cols, mask, aligner=screen, model_centroids=centroids,
-                               sample_keys=keys)
+        empty = Alignment(*(getattr(template, f)[:0] for f in _ALIGNMENT_FIELDS))
+        return PairBlock(block=-2, inputs={}, L=inp.p.new_zeros(0), alignment=empty, rows=rows, cols=cols,
+                         screen_L=inp.p.new_zeros(0), pruned=torch.zeros(0, dtype=torch.bool)), {}
+    L, a = inp.align(rows, cols, screen)
     screened, fields = L.clone(), {f: getattr(a, f).clone() for f in _ALIGNMENT_FIELDS}
     lev = level[rows, cols]
     reach = L.double() > lev - margin * scale[rows, cols]
     half = len(hi)
-    other = torch.cat([torch.arange(half, 2 * half), torch.arange(half)]).to(p.device)  # the reverse direction
+    other = torch.cat([torch.arange(half, 2 * half), torch.arange(half)]).to(device)  # the reverse direction
     done = torch.zeros_like(reach)
 
     def align_in_full(which: Tensor) -> None:
         if bool(which.any()):
-            Lf, af = pair_log_likelihood(stacked, p, q, rows[which], cols[which], mask, aligner=full,
-                                         model_centroids=centroids, sample_keys=keys)
+            Lf, af = inp.align(rows[which], cols[which], full)
             L[which] = Lf
             for f in _ALIGNMENT_FIELDS:
                 fields[f][which] = getattr(af, f)
@@ -383,8 +519,8 @@ def _screened_block(stacked, p, q, mask, centroids, keys, columns: range, level,
         align_in_full(reach)
         curves["full"] = full.history
     align_in_full(~reach & reach[other] & (L.double() > lev)[other])
-    return {"rows": rows, "cols": cols, "L": L, "screen_L": screened, "pruned": ~done, "alignment": fields,
-            "curves": curves}
+    return PairBlock(block=-2, inputs={}, L=L, alignment=Alignment(**fields), rows=rows, cols=cols,
+                     screen_L=screened, pruned=~done), curves
 
 
 def _unified(ctx: RunContext, dm, models, parts, labels):
@@ -441,11 +577,11 @@ def check_settings(cfg) -> EdgeRule:
     setting is a :class:`~graspnet_affordance.errors.UserError` naming the key. Returns the edge rule."""
     rule = edge_rule(cfg)
     _aligner(cfg), _screen(cfg, 2**31)
-    shards, shard = int(cfg.get("shards", 1)), cfg.get("shard")
+    shards, shard = int(cfg.shards), cfg.shard
     if shards < 1 or (shard is not None and not 0 <= int(shard) < shards):
         raise UserError(f"categorize.shard must lie in [0, categorize.shards) and shards >= 1: got shard={shard}, "
                         f"shards={shards}")
-    if int(cfg.get("block_size", 0)) < 0:
+    if int(cfg.block_size) < 0:
         raise UserError(f"categorize.block_size must be >= 0 (0: one block), got {cfg.block_size}")
     return rule
 
@@ -453,17 +589,18 @@ def check_settings(cfg) -> EdgeRule:
 def run_categorize(ctx: RunContext) -> dict:
     started = time.time()
     rule = check_settings(ctx.cfg.categorize)  # bad settings fail before any work
-    shards, shard = int(ctx.cfg.categorize.get("shards", 1)), ctx.cfg.categorize.get("shard")
+    shards, shard = int(ctx.cfg.categorize.shards), ctx.cfg.categorize.shard
     dm, objects, models, parts = _inputs(ctx)
     if shard is not None:  # one job of a sharded run: its blocks only, no clustering
-        n = len(blocks_of(len(objects), int(ctx.cfg.categorize.get("block_size", 0))))
+        n = len(blocks_of(len(objects), int(ctx.cfg.categorize.block_size)))
         mine = {k for k in range(n) if k % shards == int(shard)}
         _pairwise(ctx, models, parts, objects, only=mine)
         log.info("categorize: shard %d of %d wrote blocks %s to %s; assemble with task=categorize (no shard)",
                  int(shard), shards, sorted(mine), _blocks_dir(ctx))
         return {"shard": int(shard), "shards": shards, "blocks": sorted(mine), "blocks_dir": str(_blocks_dir(ctx))}
-    L, reference, alignment, align_seconds, screened = _pairwise(ctx, models, parts, objects)
-    pruned = None if screened is None else screened["pruned"]
+    pairs = _pairwise(ctx, models, parts, objects)
+    L, reference, alignment, align_seconds, pruned = (pairs.L, pairs.reference, pairs.alignment, pairs.seconds,
+                                                      pairs.pruned)
     m = edge_weights(L, reference, rule)
     hcs = modified_hcs(m, 0.0)
     labels = hcs.labels
@@ -472,7 +609,7 @@ def run_categorize(ctx: RunContext) -> dict:
                "edge_rule": rule.name, "threshold": threshold_used(L, reference, rule),
                "pairs_aligned": n * n if pruned is None else n * n - int(pruned.sum()),
                "pairs_pruned": 0 if pruned is None else int(pruned.sum()),
-               "pairs_repaired": 0 if screened is None else screened["repaired"], "pruning": screened is not None}
+               "pairs_repaired": pairs.repaired, "pruning": pruned is not None}
     truth = None
     if dm.dataset.category is not None:
         truth = np.array([o.category for o in dm.objects])
