@@ -247,6 +247,20 @@ def _jug(rng):
     return {**params, "handle_radius": hr}, parts, types
 
 
+def _pitcher(rng):
+    """A jar's body and grasps plus a handle right beside the side grasp: the handle stands a few centimetres
+    off the body at the side grasp's height and is held like the side grasp (approach towards the axis, thumb
+    up), so the hand sits where a side grasp would, moved out by the handle's offset; unidirectional. The jar's
+    grasp types are a subset of the pitcher's, and the one it lacks lies next to one it has."""
+    params, parts, types = _jar(rng)
+    r, h = params["radius"], params["height"]
+    out = _u(rng, 0.025, 0.035)
+    parts.append({"kind": "tube", "centre": [r, 0.0, 0.45 * h], "radius": out, "tube": 0.008, "normal": [0, 1, 0],
+                  "arc": [-90.0, 90.0], "name": "handle"})
+    types.append(_watson("handle", [r + out, 0, 0.45 * h], -X, Z, 0.06))
+    return {**params, "handle_offset": out}, parts, types
+
+
 def _kettle(rng):
     """Shares the mug's top grasp and differs in its other grasp, a bail handle over the lid."""
     r, h = _u(rng, 0.06, 0.08), _u(rng, 0.12, 0.16)
@@ -264,13 +278,15 @@ def _kettle(rng):
 DEFAULT_CATEGORIES = ("mug", "glass", "spray_bottle", "hammer", "hand_drill", "wine_bottle", "detergent_bottle",
                       "bowl", "spatula", "ball")
 # Harder category structures, off by default (data.synthetic.categories): jar's grasp types are a subset of
-# jug's (nested); kettle shares the mug's top grasp and differs in the others.
-EXTRA_CATEGORIES = ("jar", "jug", "kettle")
+# jug's (nested), and of pitcher's, whose extra type lies beside the jar's side grasp; kettle shares the mug's top
+# grasp and differs in the others.
+EXTRA_CATEGORIES = ("jar", "jug", "kettle", "pitcher")
 
 CATEGORIES = {
     "jar": _jar,
     "jug": _jug,
     "kettle": _kettle,
+    "pitcher": _pitcher,
     "mug": _mug,
     "glass": _glass,
     "spray_bottle": _spray_bottle,
