@@ -4,6 +4,7 @@
   another object's affordance model (Algorithms 2 to 5).
 * ``similarity``: L for all ordered pairs, s = min(L, L^T) (Eq. 5.2), the
   weighted adjacency and unit-free normalisations.
+* ``per_type``: the similarity per grasp type (every proto-grasp component of an object explained).
 * ``edges``: the edge rules that turn L into the graph HCS cuts (``EdgeRule``).
 * ``hcs``: the modified Highly Connected Subgraphs clustering (Algorithms 6, 7).
 * ``metrics``: Rand and adjusted Rand index.
@@ -23,15 +24,29 @@ from .align import (
 from .edges import (
     DEFAULT_THRESHOLDS,
     EDGE_RULES,
+    SIMILARITIES,
+    Categories,
     EdgeRule,
+    cluster_objects,
     edge_levels,
     edge_weights,
     largest_gap_threshold,
+    one_way_weights,
     repair_candidates,
+    rule_log_likelihood,
     threshold_used,
 )
-from .hcs import HCSResult, HCSStep, edge_connectivity, edge_cut, modified_hcs
+from .hcs import HCSResult, HCSStep, attach_singletons, edge_connectivity, edge_cut, modified_hcs
 from .metrics import adjusted_rand_index, contingency_table, rand_index
+from .per_type import (
+    TypeScores,
+    aligned_sample_log_density,
+    component_responsibilities,
+    reference_sample_log_density,
+    type_log_likelihood,
+    type_ratios,
+    type_scores,
+)
 from .similarity import (
     gap_adjacency,
     log_likelihood_gap,
@@ -48,6 +63,19 @@ from .similarity import (
 from .unified import UnifiedCategoryModel, grasp_type_agreement, unified_category_model, unified_category_models
 
 __all__ = [
+    "Categories",
+    "cluster_objects",
+    "SIMILARITIES",
+    "TypeScores",
+    "aligned_sample_log_density",
+    "attach_singletons",
+    "component_responsibilities",
+    "one_way_weights",
+    "reference_sample_log_density",
+    "rule_log_likelihood",
+    "type_log_likelihood",
+    "type_ratios",
+    "type_scores",
     "AlignSearch",
     "SCREEN_SEARCH",
     "EDGE_RULES",

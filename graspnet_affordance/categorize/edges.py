@@ -19,6 +19,11 @@ ratio_auto the ratio rule with t chosen from the data: the midpoint of    none (
            the positive m_ij (``largest_gap_threshold``)
 ========== ============================================================ ====================
 
+Every rule takes either similarity (``EdgeRule.similarity``): ``object``, Eq. 5.2's L as it is, or ``type``,
+L replaced by the per-type ``L~`` of ``categorize.per_type`` (every grasp type of the data object must be
+explained, not the average; ``L~ <= L``, so an edge under ``type`` is an edge under ``object`` and
+``edge_levels`` stay necessary conditions for it).
+
 ``seed`` is Eq. 5.2 with the seed's threshold 0; it depends on the units of the positions (a
 change of units shifts every L by one constant). ``relative`` and ``gap`` are invariant to
 that shift, ``ratio`` is also free of the scale of L: t is the share of the better self-fit's
@@ -33,23 +38,32 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 from torch import Tensor
 
+from .hcs import HCSResult, attach_singletons, modified_hcs
+from .per_type import TypeScores, type_log_likelihood
 from .similarity import gap_adjacency, relative_log_likelihood, similarity_matrix, weighted_adjacency
 
 __all__ = [
+    "Categories",
     "DEFAULT_THRESHOLDS",
     "EDGE_RULES",
+    "cluster_objects",
+    "SIMILARITIES",
     "EdgeRule",
     "edge_levels",
     "edge_weights",
+    "one_way_weights",
+    "rule_log_likelihood",
     "repair_candidates",
     "largest_gap_threshold",
     "threshold_used",
 ]
 
 EDGE_RULES = ("seed", "relative", "ratio", "gap", "ratio_auto")
+SIMILARITIES = ("object", "type")
 
 
 # Each rule's own default threshold (the panel of docs/categorize.md): a rule chosen without a threshold never
@@ -59,15 +73,19 @@ DEFAULT_THRESHOLDS = {"seed": 0.0, "relative": 0.0, "ratio": 0.65, "gap": 2.0, "
 
 @dataclass(frozen=True)
 class EdgeRule:
-    """One edge rule: ``name`` in ``EDGE_RULES`` and its threshold t (see the module's table; None: the
-    rule's default, ``DEFAULT_THRESHOLDS``)."""
+    """One edge rule: ``name`` in ``EDGE_RULES``, its threshold t (see the module's table; None: the rule's
+    default, ``DEFAULT_THRESHOLDS``) and the similarity it reads, ``object`` (L) or ``type`` (the per-type L~,
+    ``categorize.per_type``)."""
 
     name: str = "ratio"
     threshold: float | None = None
+    similarity: str = "object"
 
     def __post_init__(self):
         if self.name not in EDGE_RULES:
             raise ValueError(f"edge rule: expected one of {EDGE_RULES}, got {self.name!r}")
+        if self.similarity not in SIMILARITIES:
+            raise ValueError(f"similarity: expected one of {SIMILARITIES}, got {self.similarity!r}")
         if self.threshold is None:
             object.__setattr__(self, "threshold", DEFAULT_THRESHOLDS[self.name])
         object.__setattr__(self, "threshold", float(self.threshold))
@@ -77,19 +95,44 @@ class EdgeRule:
             raise ValueError(f"edge rule 'gap': threshold must be > 0 nats per sample, got {self.threshold}")
 
     def __str__(self) -> str:
-        return f"{self.name} {self.threshold:g}"
+        return f"{self.name} {self.threshold:g}" + (" per type" if self.similarity == "type" else "")
 
 
-def edge_weights(L: Tensor, reference: Tensor, rule: EdgeRule) -> Tensor:
+def rule_log_likelihood(L: Tensor, reference: Tensor, rule: EdgeRule, types: TypeScores | None = None) -> Tensor:
+    """The L a rule reads: L itself (similarity ``object``) or the per-type L~ (``type``, from ``types``).
+
+    Args:
+        L: (n, n) mean log-density per sample, model i (row), data j (column).
+        reference: (n,) each object's reference mean log-density.
+        rule: the edge rule.
+        types: the pairs' ``TypeScores`` (needed for similarity ``type``).
+    Returns:
+        (n, n) in L's dtype.
+    """
+    if rule.similarity == "object":
+        return L
+    if types is None:
+        raise ValueError("edge rule with similarity 'type': needs the pairs' TypeScores (types)")
+    return type_log_likelihood(L, reference, types)
+
+
+def edge_weights(L: Tensor, reference: Tensor, rule: EdgeRule, types: TypeScores | None = None) -> Tensor:
     """Weighted adjacency of a rule.
 
     Args:
         L: (n, n) mean log-density per sample, model i (row), data j (column).
         reference: (n,) each object's reference mean log-density (``reference_log_density``).
         rule: the edge rule.
+        types: the pairs' ``TypeScores``, for similarity ``type`` (ignored for ``object``).
     Returns:
         (n, n) symmetric weights in [0, 1], zero diagonal; an edge exactly where > 0.
     """
+    L = rule_log_likelihood(L, reference, rule, types)
+    return _weights(L, reference, rule)
+
+
+def _weights(L: Tensor, reference: Tensor, rule: EdgeRule) -> Tensor:
+    """``edge_weights`` on the L the rule reads."""
     if rule.name == "seed":
         return weighted_adjacency(similarity_matrix(L), rule.threshold)
     s = similarity_matrix(relative_log_likelihood(L, reference))
@@ -162,10 +205,39 @@ def repair_candidates(edges: Tensor, unsure: Tensor, min_common: int) -> Tensor:
     return out & ~torch.eye(out.shape[0], dtype=torch.bool, device=out.device)
 
 
-def threshold_used(L: Tensor, reference: Tensor, rule: EdgeRule) -> float:
+def one_way_weights(L: Tensor, reference: Tensor, rule: EdgeRule, types: TypeScores | None = None) -> Tensor:
+    """The weight each pair would get if both its directions were the one direction (model i, data j).
+
+    ``edge_weights`` reads ``min(L_ij, L_ji)`` (Eq. 5.2); here entry (i, j) is the rule's weight of the
+    symmetric pair whose both directions are L_ij, so ``edge_weights`` is the elementwise minimum of this
+    matrix and its transpose (for ``ratio_auto`` with the threshold found in ``edge_weights``'s pairs).
+    Entry (i, j) > 0: model i explains object j's grasps well enough for an edge, whatever object j's
+    model does with object i's.
+
+    Args:
+        L, reference, rule, types: as for ``edge_weights``.
+    Returns:
+        (n, n) weights in [0, 1], zero diagonal, not symmetric.
+    """
+    L = rule_log_likelihood(L, reference, rule, types)
+    if rule.name == "ratio_auto":
+        rule = EdgeRule("ratio", threshold_used(L, reference, EdgeRule("ratio_auto")))
+    # The rule reads L relative to the data object's reference (all but seed): the mirrored entry (j, i) gets
+    # the L whose relative value is L_ij's, L_ij - ref_j + ref_i.
+    ref = torch.zeros_like(reference) if rule.name == "seed" else reference
+    mirrored = (L - ref.unsqueeze(0)).transpose(0, 1) + ref.unsqueeze(0)
+    upper = torch.triu(torch.ones_like(L, dtype=torch.bool), 1)
+    lower = upper.transpose(0, 1)
+    down = torch.where(lower, mirrored, L)  # (i, j) and (j, i) both read L_ij for i < j
+    up = torch.where(upper, mirrored, L)  # both read L_ij for i > j
+    return torch.where(upper, _weights(down, reference, rule), _weights(up, reference, rule))
+
+
+def threshold_used(L: Tensor, reference: Tensor, rule: EdgeRule, types: TypeScores | None = None) -> float:
     """The threshold the rule applies to these L: its own, or for ``ratio_auto`` the one found in the data."""
     if rule.name != "ratio_auto":
         return rule.threshold
+    L = rule_log_likelihood(L, reference, rule, types)
     s = similarity_matrix(relative_log_likelihood(L, reference))
     return largest_gap_threshold(weighted_adjacency(s, 0.0))
 
@@ -186,3 +258,42 @@ def largest_gap_threshold(m: Tensor) -> float:
         return 0.0
     k = int(torch.argmax(v[1:] - v[:-1]))
     return float(0.5 * (v[k] + v[k + 1]))
+
+
+@dataclass
+class Categories:
+    """The categories a rule finds (``cluster_objects``).
+
+    Attributes:
+        labels: (n,) int category of each object, numbered by each category's smallest object index.
+        weights: (n, n) the rule's edge weights (``edge_weights``).
+        hcs: the modified HCS result on them (its labels before any attachment).
+        attached: (n,) bool, objects HCS left alone that joined a category (``attach_singletons``).
+    """
+
+    labels: np.ndarray
+    weights: Tensor
+    hcs: HCSResult
+    attached: np.ndarray
+
+
+def cluster_objects(L: Tensor, reference: Tensor, rule: EdgeRule, types: TypeScores | None = None,
+                    attach: bool = False) -> Categories:
+    """Categories from the pair matrix: the rule's edge weights, modified HCS, and with ``attach`` every object
+    HCS leaves alone joined to the category it relates to one way (``attach_singletons``, on the rule's
+    ``one_way_weights``).
+
+    Args:
+        L: (n, n) mean log-density per sample, model i (row), data j (column).
+        reference: (n,) each object's reference mean log-density.
+        rule: the edge rule; types: the pairs' ``TypeScores`` (for similarity ``type``).
+        attach: attach the singletons.
+    Returns:
+        Categories.
+    """
+    m = edge_weights(L, reference, rule, types)
+    hcs = modified_hcs(m, 0.0)
+    labels, attached = hcs.labels, np.zeros(len(hcs.labels), dtype=bool)
+    if attach:
+        labels, attached = attach_singletons(labels, one_way_weights(L, reference, rule, types))
+    return Categories(labels, m, hcs, attached)

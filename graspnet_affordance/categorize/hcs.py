@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["HCSResult", "HCSStep", "edge_connectivity", "edge_cut", "modified_hcs"]
+__all__ = ["HCSResult", "HCSStep", "attach_singletons", "edge_connectivity", "edge_cut", "modified_hcs"]
 
 
 @dataclass
@@ -230,3 +230,52 @@ def modified_hcs(weights, threshold: float = 0.0) -> HCSResult:
         labels[members] = label
     history.append(HCSStep("final", _edge_list(adj), all_nodes))
     return HCSResult(labels, history)
+
+
+def attach_singletons(labels, one_way) -> tuple[np.ndarray, np.ndarray]:
+    """Every category has more than one object: an object HCS leaves alone joins the cluster it relates to
+    one way.
+
+    Modified HCS never cuts a single object off a component (Algorithm 7), so a singleton of its result is
+    an object without any edge. Edges need both directions of a pair (Eq. 5.2); an object that differs
+    from the rest of its category by one grasp type (skipped there, or shown on it alone) is explained one
+    way only, by every other member's model or explaining every other member's data. Such an object joins
+    the cluster (of two or more objects) with which it has a one-way edge, either direction, to more than
+    half the members (HCS's own bar, k > n / 2); of several such clusters, the one with the highest mean
+    one-way weight max(w_ij, w_ji) over its members (ties: the lowest label). Singletons are attached to
+    the clusters of ``labels`` all at once (one never joins another singleton, nor a cluster another
+    singleton joined). Two or more objects that share a difference form a cluster of their own: the data
+    cannot tell them from a nested category.
+
+    Args:
+        labels: (n,) int cluster labels (``modified_hcs``).
+        one_way: (n, n) weights of the single directions (``one_way_weights``), > 0 where the direction
+            (model i, data j) alone would make an edge.
+    Returns:
+        labels: (n,) int, renumbered in order of each cluster's smallest node index, as ``modified_hcs``.
+        attached: (n,) bool, the objects that joined a cluster.
+    """
+    labels = np.asarray(labels)
+    w = one_way.detach().cpu().numpy() if hasattr(one_way, "detach") else np.asarray(one_way, dtype=np.float64)
+    n = len(labels)
+    if w.shape != (n, n):
+        raise ValueError(f"one_way: expected shape ({n}, {n}), got {w.shape}")
+    sizes = np.bincount(labels, minlength=int(labels.max()) + 1)
+    either = np.maximum(w, w.T)  # (n, n) one-way weight of the pair, either direction
+    out = labels.copy()
+    attached = np.zeros(n, dtype=bool)
+    for j in np.flatnonzero(sizes[labels] == 1):
+        best, best_score = None, -np.inf
+        for c in np.flatnonzero(sizes >= 2):
+            members = np.flatnonzero(labels == c)
+            support = int((either[j, members] > 0).sum())
+            score = float(either[j, members].mean())
+            if 2 * support > len(members) and score > best_score:
+                best, best_score = c, score
+        if best is not None:
+            out[j], attached[j] = best, True
+    _, first = np.unique(out, return_index=True)
+    order = np.argsort(first)  # clusters by smallest node index
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    return rank[np.searchsorted(np.unique(out), out)], attached
