@@ -26,20 +26,27 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from graspnet_affordance.artefacts import load_torch
 from graspnet_affordance.categorize import (
+    SIMILARITIES,
+    Alignment,
     EdgeRule,
+    TypeScores,
     adjusted_rand_index,
-    edge_weights,
-    modified_hcs,
+    cluster_objects,
     pad_samples,
     rand_index,
     reference_log_density,
+    stack_mixtures,
+    type_scores,
 )
+from graspnet_affordance.config import CategorizeConfig
 from graspnet_affordance.data.datamodule import GraspDataModule
 from graspnet_affordance.data.format import read_dataset
 from graspnet_affordance.io import atomic_write_json
+from graspnet_affordance.tasks.protograsps import load_models
 
 PANEL = {
     # The default data set itself (no options): Fig. 6.17's own curve beside the harder sets.
@@ -55,10 +62,71 @@ PANEL = {
     "noisy": {"categories": "[jar,jug,kettle,mug,spray_bottle]", "samples_per_type": 60, "position_noise": 0.016,
               "orientation_noise_deg": 14.0, "seed": 15},
     "many": {"categories": "[jar,jug,kettle,mug,detergent_bottle,glass]", "objects_per_category": 10, "seed": 16},
+    # Sets built to break a similarity per grasp type. "thin" post-processes the generated data set: on every
+    # object whose id matches the pattern (fnmatch), each named grasp type keeps this share of the object's
+    # samples (0: the type is dropped, as if the demonstrator had skipped it); the result is categorised as a
+    # format-v1 directory.
+    # The pitcher's handle grasp is the jar's side grasp moved 2.5 to 3.5 cm out: the type the jar lacks lies
+    # right beside one it has.
+    "adjacent": {"categories": "[jar,pitcher,mug,glass,bowl]", "seed": 21},
+    # The jug's handle thinned to 10 % of each jug's samples: the type the jar lacks is a small share.
+    "few": {"categories": "[jar,jug,mug,glass,bowl]", "seed": 22, "thin": {"jug_*": {"handle": 0.10}}},
+    # The adjacent set with 1.5 times the default pose noise (12 mm, 10.5 deg): types blur into each other.
+    "noisy_types": {"categories": "[jar,pitcher,mug,glass,bowl]", "position_noise": 0.012,
+                    "orientation_noise_deg": 10.5, "seed": 23},
+    # The opposite error: in four categories one object differs from the rest by one grasp type, the
+    # demonstrator having skipped it there (glass, wine bottle, spray bottle) or shown it on that object only
+    # (the detergent bottle's handle); the mugs are untouched. None of these may split its category.
+    "skip": {"categories": "[glass,wine_bottle,spray_bottle,detergent_bottle,mug]", "seed": 24,
+             "thin": {"glass_2": {"bottom": 0.0}, "wine_bottle_3": {"side_upside_down": 0.0},
+                      "spray_bottle_4": {"trigger": 0.0}, "detergent_bottle_[2-5]": {"handle": 0.0}}},
 }
-RATIO_GRID = np.round(np.arange(0.0, 0.91, 0.05), 2)
+RATIO_GRID = np.round(np.concatenate([np.arange(0.0, 0.3, 0.05), np.arange(0.3, 0.951, 0.01)]), 2)
 RULES = ([EdgeRule("seed", 0.0), EdgeRule("relative", 0.0)] + [EdgeRule("ratio", float(t)) for t in RATIO_GRID[1:]]
          + [EdgeRule("gap", t) for t in (1.0, 2.0, 4.0)] + [EdgeRule("ratio_auto", 0.0)])
+GOAL = 0.95  # the ARI every panel set should reach
+# The default rule (name, threshold, similarity, attach): config.CategorizeConfig's edge_rule, threshold,
+# similarity and attach_singletons.
+_C = CategorizeConfig()
+DEFAULT_RULE = (_C.edge_rule, EdgeRule(_C.edge_rule, _C.threshold).threshold, _C.similarity, _C.attach_singletons)
+
+
+def thinned(options: dict, folder: Path) -> Path:
+    """The data set of a panel entry with a ``thin`` key: generated (``data.synthetic.*`` options, no images),
+    thinned per object and grasp type, written to ``folder`` in format v1 (once; its path is returned)."""
+    from fnmatch import fnmatch
+
+    from graspnet_affordance.data.format import write_dataset
+    from graspnet_affordance.data.synthetic import SyntheticSpec, load_or_generate
+
+    if (folder / "samples.csv").is_file():
+        return folder
+    spec = {k: v for k, v in options.items() if not k.startswith("+") and k != "thin"}
+    if "categories" in spec:
+        spec["categories"] = spec["categories"].strip("[]").split(",")
+    data = load_or_generate(SyntheticSpec(**spec, views_per_type=0))
+    keep = np.ones(len(data), dtype=bool)
+    rng = np.random.default_rng(int(spec.get("seed", 0)))
+    for obj in data.objects:
+        rows = data.rows_of(obj)
+        for pattern, types in options["thin"].items():
+            if not fnmatch(obj, pattern):
+                continue
+            for label, share in types.items():
+                mine = rows[data.grasp_label[rows] == label]
+                others = int(keep[rows].sum()) - int(keep[mine].sum())
+                n = min(len(mine), round(share / (1.0 - share) * others))
+                drop = rng.permutation(mine)[n:]
+                keep[drop] = False
+    fields = {f: getattr(data, f) for f in ("sample_id", "object_id", "hand_p", "hand_q", "category", "grasp_label",
+                                             "obj_p", "obj_q")}
+    extra = {k: v[keep] for k, v in data.extra_columns.items()}
+    meta = {**data.meta, "thin": options["thin"]}
+    out = type(data)(root=None, name=f"{data.name}-thinned", units=data.units, camera=data.camera,
+                     extra_columns=extra, meta=meta, **{k: None if v is None else v[keep] for k, v in fields.items()})
+    folder.mkdir(parents=True, exist_ok=True)
+    write_dataset(out, folder)
+    return folder
 
 
 def run_set(name: str, options: dict, out: Path, train_folds: int = 9) -> Path:
@@ -69,15 +137,24 @@ def run_set(name: str, options: dict, out: Path, train_folds: int = 9) -> Path:
     if (run / "categorize" / "done.json").exists():
         return run
     args = [sys.executable, "-m", "graspnet_affordance.cli", "task=categorize", "progress=false",
-            "protograsps.figures=false", "data.synthetic.views_per_type=0", f"hydra.run.dir={run}"]
+            "protograsps.figures=false", f"hydra.run.dir={run}"]
+    if "thin" in options:
+        args += ["data=directory", f"data.root={thinned(options, out / 'data' / name)}"]
+        options = {k: v for k, v in options.items() if k.startswith("+")}
+    else:
+        args.append("data.synthetic.views_per_type=0")
     args += [f"{k[1:]}={v}" if k.startswith("+") else f"data.synthetic.{k}={v}" for k, v in options.items()]
     print(f"{name}: {' '.join(args[3:])}", flush=True)
     subprocess.run(args, check=True, env={**os.environ, "HYDRA_FULL_ERROR": "1"})
     return run
 
 
-def rule_scores(run: Path) -> dict:
-    """ARI and cluster count of every rule on one finished run's L."""
+def run_inputs(run: Path):
+    """A finished run's pair matrix and what the per-type similarity needs: the saved alignments
+    (``alignments.pt``), the true categories, and the pairs' TypeScores (saved by the run, or computed from its
+    alignments, proto-grasps and EM-training samples: the same alignments, no search)."""
+    from omegaconf import OmegaConf
+
     saved = load_torch(run / "categorize" / "alignments.pt", "categorize")
     data = read_dataset(run / "dataset") if (run / "dataset" / "samples.csv").exists() else None
     if data is None:
@@ -85,34 +162,120 @@ def rule_scores(run: Path) -> dict:
         data = read_dataset(source["root"])
     first = {o: c for o, c in zip(data.object_id[::-1], data.category[::-1])}
     truth = np.array([first[o] for o in saved["objects"]])
-    if "reference" not in saved:  # runs from before the reference was stored: recomputed (default split)
-        dm = GraspDataModule(lambda: data)
-        dm.setup()
-        assert [o.object_id for o in dm.objects] == list(saved["objects"])
-        parts = [o.part("em_train") for o in dm.objects]
-        p, _, mask = pad_samples([a for a, _ in parts], [b for _, b in parts])
+    d = OmegaConf.load(run / ".hydra" / "config.yaml").data
+    dm = GraspDataModule(lambda: data, fold=d.fold, n_train_folds=d.n_train_folds, n_folds=d.n_folds,
+                         split_seed=d.split_seed, dtype=torch.float64)
+    dm.setup()
+    assert [o.object_id for o in dm.objects] == list(saved["objects"])
+    parts = [o.part("em_train") for o in dm.objects]
+    p, q, mask = pad_samples([a for a, _ in parts], [b for _, b in parts])
+    if "reference" not in saved:  # runs from before the reference was stored
         saved["reference"] = reference_log_density(p.double(), mask)
+    if "type_log_likelihood" in saved:
+        types = TypeScores(saved["type_log_likelihood"], saved["type_reference"], saved["type_share"])
+    else:
+        models = load_models(run / "protograsps")
+        stacked = stack_mixtures([models[o].cast(torch.float64) for o in saved["objects"]])
+        alignment = Alignment(saved["rotation"], saved["translation"], saved["scale_axes"], saved["scales"],
+                              saved["L"])
+        types = type_scores(stacked, p, q, alignment, mask)
+    return saved, truth, types
+
+
+def variants() -> list[tuple[str, EdgeRule, bool]]:
+    """(key, rule, attach) of every rule scored: each rule of ``RULES`` on either similarity, with and without
+    the singleton attachment."""
+    out = []
+    for sim in SIMILARITIES:
+        for rule in RULES:
+            r = EdgeRule(rule.name, rule.threshold, sim)
+            for attach in (False, True):
+                out.append((str(r) + (" +attach" if attach else ""), r, attach))
+    return out
+
+
+def rule_scores(run: Path) -> dict:
+    """ARI, Rand index and cluster count of every rule variant on one finished run's L (HCS only)."""
+    saved, truth, types = run_inputs(run)
     scores = {}
-    for rule in RULES:
-        labels = modified_hcs(edge_weights(saved["L"], saved["reference"], rule), 0.0).labels
-        scores[str(rule)] = {"ari": adjusted_rand_index(truth, labels), "rand": rand_index(truth, labels),
-                             "clusters": int(labels.max() + 1)}
+    for key, rule, attach in variants():
+        labels = cluster_objects(saved["L"], saved["reference"], rule, types, attach).labels
+        scores[key] = {"ari": adjusted_rand_index(truth, labels), "rand": rand_index(truth, labels),
+                       "clusters": int(labels.max() + 1)}
     return {"objects": len(truth), "categories": len(set(truth)), "rules": scores}
 
 
+def family(similarity: str, attach: bool) -> str:
+    return ("per type" if similarity == "type" else "object") + (" +attach" if attach else "")
+
+
+def _key(t: float, similarity: str, attach: bool) -> str:
+    return str(EdgeRule("ratio", float(t), similarity)) + (" +attach" if attach else "")
+
+
+def selection(results: dict, goal: float = GOAL) -> dict:
+    """The ratio threshold of each rule family by the worst case over the sets: per family and grid threshold
+    the lowest ARI over ``results``; the chosen t maximises it (ties: the middle of the widest run of tied
+    thresholds). Each set's margin: the distance from the chosen t to the nearest grid threshold where the
+    set's ARI falls below ``goal``, on either side (None: no such threshold on the grid)."""
+    out = {}
+    grid = RATIO_GRID[RATIO_GRID > 0]
+    for sim in SIMILARITIES:
+        for attach in (False, True):
+            worst = np.array([min(r["rules"][_key(t, sim, attach)]["ari"] for r in results.values()) for t in grid])
+            best = worst.max()
+            tied = np.flatnonzero(np.isclose(worst, best, rtol=0, atol=1e-12))
+            runs = np.split(tied, np.flatnonzero(np.diff(tied) > 1) + 1)
+            widest = max(runs, key=len)
+            t = float(grid[widest[len(widest) // 2]])
+            margins = {}
+            for name, r in results.items():
+                fail = [float(u) for u in grid if r["rules"][_key(u, sim, attach)]["ari"] < goal]
+                below = [t - u for u in fail if u < t]
+                above = [u - t for u in fail if u > t]
+                margins[name] = {"below": round(min(below), 4) if below else None,
+                                 "above": round(min(above), 4) if above else None,
+                                 "ari": r["rules"][_key(t, sim, attach)]["ari"]}
+            out[family(sim, attach)] = {"threshold": t, "worst_ari": float(best),
+                                        "worst_by_threshold": dict(zip(map(float, grid), map(float, worst))),
+                                        "margins": margins}
+    return out
+
+
 def _figure(results: dict, path: Path) -> None:
+    """ARI against the ratio threshold, one panel per data set: the object-level rule (the old default's
+    family) and the per-type rule with the singleton attachment (the new default's)."""
     from graspnet_affordance.plots import plt, save
 
-    fig, ax = plt.subplots(figsize=(6.4, 4.0))
-    for name, r in results.items():
-        ax.plot(RATIO_GRID[1:], [r["rules"][f"ratio {t:g}"]["ari"] for t in RATIO_GRID[1:]], marker="o", ms=3,
-                label=f"{name} ({r['objects']} objects)")
-    ax.axvline(EdgeRule().threshold, color="k", lw=0.8, ls="--", label=f"default ({EdgeRule()})")
-    ax.set(xlabel="ratio threshold t  (edge where m_ij > t)", ylabel="adjusted Rand index", ylim=(0.0, 1.02))
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
+    grid = RATIO_GRID[RATIO_GRID > 0]
+    names = list(results)
+    cols = 4
+    rows = -(-len(names) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.4 * rows), sharex=True, sharey=True, squeeze=False)
+    for ax, name in zip(axes.flat, names, strict=False):
+        r = results[name]
+        for sim, attach, style in (("object", False, "-"), ("type", True, "-"), ("type", False, ":"),
+                                   ("object", True, ":")):
+            ax.plot(grid, [r["rules"][_key(t, sim, attach)]["ari"] for t in grid], ls=style, lw=1.2,
+                    label=family(sim, attach))
+        ax.axvline(EdgeRule().threshold, color="k", lw=0.7, ls="--")
+        ax.axhline(GOAL, color="grey", lw=0.6, ls=":")
+        ax.set_title(f"{name} ({r['objects']} objects)", fontsize=8)
+        ax.grid(alpha=0.3)
+        ax.set_ylim(0.0, 1.03)
+    for ax in axes.flat[len(names):]:
+        ax.axis("off")
+    for ax in axes[-1]:
+        ax.set_xlabel("ratio threshold t", fontsize=8)
+    for ax in axes[:, 0]:
+        ax.set_ylabel("ARI", fontsize=8)
+    axes.flat[0].legend(fontsize=6, loc="lower left")
     fig.tight_layout()
     save(fig, path)
+
+
+SHOWN = ["ratio 0.65", "ratio 0.8", "ratio 0.65 per type", "ratio 0.65 per type +attach", "ratio 0.65 +attach",
+         "relative 0", "relative 0 per type +attach", "gap 2", "gap 2 per type +attach"]
 
 
 def main() -> None:
@@ -122,18 +285,31 @@ def main() -> None:
     ap.add_argument("--default", type=Path, help="a finished run (categorize stage) on the default data set")
     ap.add_argument("--train-folds", nargs="*", type=int, default=[],
                     help="Fig. 6.17 on the panel: also categorise with these numbers of training folds (1 to 8)")
+    ap.add_argument("--fold-sets", nargs="*", choices=list(PANEL),
+                    help="the sets of --train-folds (default: --sets)")
     a = ap.parse_args()
     results = {name: rule_scores(run_set(name, PANEL[name], a.out)) for name in a.sets}
     if a.default:
         results["default (given run)"] = rule_scores(a.default)
-    shown = ["seed 0", "relative 0", "ratio 0.5", "ratio 0.55", "ratio 0.6", "ratio 0.65", "ratio 0.7", "ratio 0.75",
-             "gap 1", "gap 2", "ratio_auto 0"]
-    print("| data set | objects | categories | " + " | ".join(shown) + " |")
-    print("|---|---|---|" + "---|" * len(shown))
+    print("| data set | objects | categories | " + " | ".join(SHOWN) + " |")
+    print("|---|---|---|" + "---|" * len(SHOWN))
     for name, r in results.items():
-        cells = [f"{r['rules'][k]['ari']:.3f} ({r['rules'][k]['clusters']})" for k in shown]
+        cells = [f"{r['rules'][k]['ari']:.3f} ({r['rules'][k]['clusters']})" for k in SHOWN]
         print(f"| {name} | {r['objects']} | {r['categories']} | " + " | ".join(cells) + " |")
-    atomic_write_json(a.out / "panel.json", results)
+    chosen = selection(results)
+    print("\n| rule family | t by the worst case | worst ARI there | " + " | ".join(results) + " |")
+    print("|---|---|---|" + "---|" * len(results))
+    for fam, c in chosen.items():
+        cells = []
+        for name in results:
+            m = c["margins"][name]
+            lo = "none" if m["below"] is None else f"{m['below']:.2f}"
+            hi = "none" if m["above"] is None else f"{m['above']:.2f}"
+            cells.append(f"{m['ari']:.3f} (-{lo} / +{hi})")
+        print(f"| {fam} | {c['threshold']:.2f} | {c['worst_ari']:.3f} | " + " | ".join(cells) + " |")
+    atomic_write_json(a.out / "panel.json", {"sets": results, "selection": chosen,
+                                             "default_rule": _key(*DEFAULT_RULE[1:]),
+                                             "goal": GOAL})
     _figure(results, a.out / "panel.png")
     print(f"wrote {a.out / 'panel.json'} and {a.out / 'panel.png'}")
     if a.train_folds:
@@ -141,25 +317,31 @@ def main() -> None:
 
 
 def _folds(a, results: dict) -> None:
-    """Rand index and ARI of the default rule against the number of training folds, per panel set."""
+    """Rand index and ARI of the old and the new default rule against the number of training folds."""
     from graspnet_affordance.plots import plt, save
 
-    rule = str(EdgeRule())
+    old, new = "ratio 0.65", _key(DEFAULT_RULE[1], DEFAULT_RULE[2], DEFAULT_RULE[3])
     counts = sorted(set(a.train_folds) | {9})
-    curves = {name: {n: results[name]["rules"][rule] if n == 9 else
-                     rule_scores(run_set(name, PANEL[name], a.out, n))["rules"][rule] for n in counts}
-              for name in a.sets}
-    print(f"\n| data set ({rule}) | " + " | ".join(f"{n} folds" for n in counts) + " |")
-    print("|---|" + "---|" * len(counts))
-    for name, c in curves.items():
-        print(f"| {name} | " + " | ".join(f"{c[n]['ari']:.3f} / {c[n]['rand']:.3f}" for n in counts) + " |")
-    atomic_write_json(a.out / "panel_folds.json", curves)
-    fig, ax = plt.subplots(figsize=(6.4, 4.0))
-    for name, c in curves.items():
-        ax.plot(counts, [c[n]["ari"] for n in counts], marker="o", ms=3, label=name)
-    ax.set(xlabel="training folds", ylabel=f"adjusted Rand index ({rule})", ylim=(0.0, 1.02))
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
+    sets = a.fold_sets or a.sets
+    curves = {name: {n: (results[name] if n == 9 and name in results else
+                         rule_scores(run_set(name, PANEL[name], a.out, n)))["rules"] for n in counts}
+              for name in sets}
+    curves = {name: {rule: {n: c[n][rule] for n in counts} for rule in (old, new)} for name, c in curves.items()}
+    for rule in (old, new):
+        print(f"\n| data set ({rule}) | " + " | ".join(f"{n} folds" for n in counts) + " |")
+        print("|---|" + "---|" * len(counts))
+        for name, c in curves.items():
+            print(f"| {name} | " + " | ".join(f"{c[rule][n]['ari']:.3f} / {c[rule][n]['rand']:.3f}" for n in counts)
+                  + " |")
+    atomic_write_json(a.out / "panel_folds.json", {"counts": counts, "rules": [old, new], "curves": curves})
+    fig, axes = plt.subplots(1, 2, figsize=(9.6, 3.6), sharey=True)
+    for ax, rule in zip(axes, (old, new), strict=True):
+        for name, c in curves.items():
+            ax.plot(counts, [c[rule][n]["ari"] for n in counts], marker="o", ms=3, label=name)
+        ax.set(xlabel="training folds", title=rule, ylim=(0.0, 1.03))
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("adjusted Rand index")
+    axes[0].legend(fontsize=7)
     fig.tight_layout()
     save(fig, a.out / "panel_folds.png")
     print(f"wrote {a.out / 'panel_folds.json'} and {a.out / 'panel_folds.png'}")

@@ -120,6 +120,11 @@ class CategorizeConfig:
     # The rule's threshold (ratio: a share in [0, 1); seed, relative, gap: nats per sample); None: the rule's own
     # default (categorize.edges.DEFAULT_THRESHOLDS: ratio 0.65, seed and relative 0, gap 2)
     threshold: Optional[float] = None
+    # object: the rule reads Eq. 5.2's L; type: the per-type L~, every grasp type (proto-grasp component) of an
+    # object explained, not the average (categorize.per_type; docs/categorize.md)
+    similarity: str = "object"
+    # an object HCS leaves without an edge joins the category it relates to one way (docs/categorize.md)
+    attach_singletons: bool = False
     n_starts: int = 32  # rotation-grid starts per pair (Algorithm 2)
     explore_steps: int = 20
     keep: int = 4

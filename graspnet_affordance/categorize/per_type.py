@@ -18,11 +18,23 @@ A component's ratio is the share of its own self-fit advantage over the blob tha
 
     rho_ij^k = (L_ij^k - B_j^k) / (L_jj^k - B_j^k),
 
-1 on the diagonal. The pair's ratio is the smallest over object j's components (the worst explained
-grasp type), and the per-type log-likelihood is the object-level L at which object j's self-fit share
-equals it, capped at L:
+1 on the diagonal. Its shortfall counts in proportion to the component's share of object j's samples, up to
+an even share (1 / K_j of them, K_j the object's components): a grasp type at an even share or more counts
+fully, one with a tenth of the samples among three types (a share of 0.3 of an even one) with 0.3 of its
+shortfall,
 
-    L~_ij = min(L_ij, R_j + min_k rho_ij^k (L_jj - R_j)),  L~_jj = L_jj.
+    rho~_ij^k = 1 - (1 - rho_ij^k) min(1, K_j pi_jk).
+
+(Proto-grasp fits of one category differ in how finely they split small types: an object whose fit merged a
+small type into a neighbour's component has a broader model there, which explains another object's tight
+component of that type at about half its self-fit. Counted in full, that shortfall splits the category; a
+type missing altogether, as across a nested pair, falls far below 0 and stays below any threshold after the
+discount. docs/categorize.md, the panel's ``few`` set.)
+
+The pair's ratio is the smallest over object j's components (the worst explained grasp type), and the
+per-type log-likelihood is the object-level L at which object j's self-fit share equals it, capped at L:
+
+    L~_ij = min(L_ij, R_j + min_k rho~_ij^k (L_jj - R_j)),  L~_jj = L_jj.
 
 Every edge rule then applies to L~ unchanged (``EdgeRule(similarity="type")``), and since L~ <= L, an
 edge under the per-type similarity is an edge under the object-level one: ``edge_levels`` (from the
@@ -135,14 +147,15 @@ def aligned_sample_log_density(
         p: (J, N, 3), q: (J, N, 4) the data objects' samples; mask: optional (J, N).
         rows, cols: (P,) model index i and data index j of each pair.
         alignment: Alignment with batch shape (P,), mapping object cols[p] into rows[p]'s frame.
-        max_elements: memory bound, pairs are evaluated in chunks of at most this many (pair x sample).
+        max_elements: memory bound, pairs are evaluated in chunks of at most this many (pair x sample x 4K)
+            density terms.
     Returns:
         (P, N) log-densities in the models' dtype, 0 at padding.
     """
     dtype = models.mean.dtype
     P, N = rows.shape[0], p.shape[-2]
     out = p.new_zeros((P, N), dtype=dtype)
-    chunk = max(1, max_elements // max(1, N))
+    chunk = max(1, max_elements // max(1, N * 4 * models.log_weights.shape[-1]))  # the (P, N, 4K) features
     for s in range(0, P, chunk):
         r, c = rows[s : s + chunk], cols[s : s + chunk]
         a = Alignment(*(v[s : s + chunk].to(dtype) for v in alignment.__dict__.values()))
@@ -198,13 +211,14 @@ def type_scores(
 
 
 def type_ratios(scores: TypeScores) -> tuple[Tensor, Tensor]:
-    """The worst explained grasp type of every pair: ``min_k rho_ij^k`` over object j's components.
+    """The worst explained grasp type of every pair: ``min_k rho~_ij^k`` over object j's components.
 
     Args:
         scores: TypeScores with log_likelihood (n, n, K).
     Returns:
-        ratio: (n, n) min_k (L_ij^k - B_j^k) / (L_jj^k - B_j^k) over the components k of object j with
-            samples and a self-fit above the blob (+inf where object j has none).
+        ratio: (n, n) min_k 1 - (1 - rho_ij^k) min(1, K_j pi_jk), rho_ij^k = (L_ij^k - B_j^k) / (L_jj^k - B_j^k),
+            over the K_j components k of object j with samples and a self-fit above the blob (+inf where
+            object j has none).
         worst: (n, n) long, the component that attains it (-1 where none).
     """
     L, B = scores.log_likelihood, scores.reference
@@ -212,7 +226,9 @@ def type_ratios(scores: TypeScores) -> tuple[Tensor, Tensor]:
     idx = torch.arange(n, device=L.device)
     own = L[idx, idx] - B  # (n, K) the self-fit advantage of each component of object j
     valid = (scores.share > 0) & (own > 0)  # NaN (empty) compares False
-    ratio = (L - B.unsqueeze(0)) / torch.where(valid, own, torch.ones_like(own)).unsqueeze(0)
+    rho = (L - B.unsqueeze(0)) / torch.where(valid, own, torch.ones_like(own)).unsqueeze(0)
+    even = (scores.share * valid.sum(-1, keepdim=True)).clamp(max=1.0)  # (n, K) share against an even one
+    ratio = 1.0 - (1.0 - rho) * even.unsqueeze(0)
     ratio = torch.where(valid.unsqueeze(0), ratio, torch.full_like(ratio, math.inf))
     best, worst = ratio.min(-1)
     return best, torch.where(torch.isfinite(best), worst, torch.full_like(worst, -1))

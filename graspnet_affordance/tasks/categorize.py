@@ -2,13 +2,17 @@
 
 1. L_ij for every ordered pair of objects (Eq. 5.1): object j's EM-training
    samples aligned to object i's proto-grasp model, all pairs and starts batched.
-2. s_ij = min(L_ij, L_ji) (Eq. 5.2), the edge rule's weighted adjacency
-   (``categorize.edges``), the modified HCS clustering (Algorithms 6 and 7).
+2. s_ij = min(L_ij, L_ji) (Eq. 5.2) on L or, with ``categorize.similarity=type``, on the per-type L~
+   (``categorize.per_type``: every grasp type of an object explained, from the same alignments), the edge
+   rule's weighted adjacency (``categorize.edges``), the modified HCS clustering (Algorithms 6 and 7) and,
+   with ``categorize.attach_singletons``, every object left alone joined to the category it relates to one
+   way.
 3. Per found category one unified model (ζ = 13) and a grasp type for every sample
    (each object's samples mapped through its alignment to the category's first object).
 
 Artefacts in ``<run>/categorize/``: ``similarity.csv`` (raw L, model i = row),
-``categories.csv``, ``alignments.pt`` (+ ``alignments.json``), ``grasp_types.csv``,
+``categories.csv``, ``alignments.pt`` (+ ``alignments.json``; with the per-type statistics
+``type_log_likelihood`` (n, n, K), ``type_reference`` and ``type_share`` (n, K)), ``grasp_types.csv``,
 ``unified_models.pt``, ``metrics.json``.
 """
 
@@ -34,11 +38,12 @@ from graspnet_affordance.categorize import (
     AlignSearch,
     EdgeRule,
     ObjectAligner,
+    TypeScores,
     adjusted_rand_index,
+    cluster_objects,
     edge_levels,
     edge_weights,
     grasp_type_agreement,
-    modified_hcs,
     pad_samples,
     pair_log_likelihood,
     pairwise_log_likelihood,
@@ -48,6 +53,7 @@ from graspnet_affordance.categorize import (
     sample_centroids,
     stack_mixtures,
     threshold_used,
+    type_scores,
     unified_category_models,
 )
 from graspnet_affordance.data.datamodule import GraspDataModule
@@ -69,11 +75,18 @@ def _csv(header, rows) -> str:
 
 
 def edge_rule(cfg) -> EdgeRule:
-    """The configured edge rule; a bad name or threshold is a one-line error."""
+    """The configured edge rule (``categorize.edge_rule``, ``threshold``, ``similarity``); a bad name or threshold
+    is a one-line error."""
     try:
-        return EdgeRule(cfg.edge_rule, None if cfg.threshold is None else float(cfg.threshold))
+        return EdgeRule(cfg.edge_rule, None if cfg.threshold is None else float(cfg.threshold), cfg.similarity)
     except ValueError as e:
-        raise UserError(f"categorize.edge_rule / categorize.threshold: {e}") from None
+        raise UserError(f"categorize.edge_rule / categorize.threshold / categorize.similarity: {e}") from None
+
+
+def _object_level(rule: EdgeRule) -> EdgeRule:
+    """The rule on Eq. 5.2's L: its edges include the per-type rule's (L~ <= L), and its levels are the ones the
+    screen can decide from the self-fits."""
+    return dataclasses.replace(rule, similarity="object")
 
 
 def _inputs(ctx: RunContext):
@@ -164,7 +177,7 @@ def _block_inputs(ctx: RunContext, objects: list[str]) -> dict:
               "categorize": {k: (list(c[k]) if k == "scale_bounds" else c[k]) for k in keys}}
     if prune_enabled(c, len(objects)):  # which pairs survive the screen depends on the rule and the screen
         screen = {k: c.screen[k] for k in c.screen if k != "repair_common"}  # the repair is not in blocks
-        inputs["prune"] = {"edge_rule": str(edge_rule(c)), **screen}
+        inputs["prune"] = {"edge_rule": str(_object_level(edge_rule(c))), **screen}
     return inputs
 
 
@@ -391,7 +404,7 @@ def _pairwise_pruned(ctx, inp: SearchInputs, reference, blocks, todo, inputs, fo
     cfg = ctx.cfg.categorize
     t0 = time.time()
     diag = _self_fits(ctx, inp, inputs, folder)
-    level, scale = edge_levels(diag.L.double(), reference, edge_rule(cfg))
+    level, scale = edge_levels(diag.L.double(), reference, _object_level(edge_rule(cfg)))
     found = _screened_blocks(ctx, inp, blocks, todo, inputs, folder, level, scale, diag)
     if shard_only:
         return None
@@ -464,11 +477,12 @@ def _assemble(n: int, parts: list[PairBlock]) -> tuple[Tensor, Tensor, Alignment
 def _repair(cfg, inp: SearchInputs, L: Tensor, pruned: Tensor, alignment: Alignment, reference: Tensor) -> int:
     """A pair the screen missed in both directions inside a dense group (``categorize.screen.repair_common``
     common neighbours among the edges found, ``repair_candidates``) is aligned in full, until no such pair
-    is left; ``L``, ``pruned`` and ``alignment`` are updated in place. Returns the directions repaired."""
+    is left; ``L``, ``pruned`` and ``alignment`` are updated in place. Returns the directions repaired. The
+    edges found are the object-level rule's (with similarity ``type`` a superset of the rule's own)."""
     repaired, min_common = 0, int(cfg.screen.repair_common)
-    full, device = _aligner(cfg), inp.p.device
+    full, device, rule = _aligner(cfg), inp.p.device, _object_level(edge_rule(cfg))
     while min_common > 0:
-        todo = repair_candidates(edge_weights(L.double(), reference, edge_rule(cfg)) > 0, pruned, min_common)
+        todo = repair_candidates(edge_weights(L.double(), reference, rule) > 0, pruned, min_common)
         if not bool(todo.any()):
             break
         r, c = todo.nonzero(as_tuple=True)
@@ -553,7 +567,19 @@ def _unified(ctx: RunContext, dm, models, parts, labels):
     return states, rows, agreement
 
 
-def _write(out, objects, L, reference, labels, alignment, unified_states, unified_rows, pruned=None) -> None:
+def _type_scores(ctx: RunContext, models, parts, alignment: Alignment) -> TypeScores:
+    """The pairs' per-type statistics (``categorize.per_type``) from the alignments that gave L (no search), in
+    the proto-grasps' dtype on the run's device; CPU tensors. With the screen, a direction left screened has
+    its screened alignment's (its L~ stays below its level, as its L)."""
+    device = ctx.device
+    p, q, mask = pad_samples([a for a, _ in parts], [b for _, b in parts])
+    moved = Alignment(*(getattr(alignment, f).to(device) for f in _ALIGNMENT_FIELDS))
+    types = type_scores(stack_mixtures(models).to(device), p.to(device), q.to(device), moved, mask.to(device))
+    return TypeScores(*(v.cpu() for v in (types.log_likelihood, types.reference, types.share)))
+
+
+def _write(out, objects, L, reference, labels, alignment, unified_states, unified_rows, types: TypeScores,
+           pruned=None) -> None:
     n = len(objects)
     atomic_write_text(out / "similarity.csv", _csv(["model_object", *objects],
                                                    [[objects[i], *map(float, L[i].tolist())] for i in range(n)]))
@@ -566,7 +592,9 @@ def _write(out, objects, L, reference, labels, alignment, unified_states, unifie
                                               "translation": alignment.translation,
                                               "scale_axes": alignment.scale_axes, "scales": alignment.scales,
                                               "pruned": torch.zeros_like(L, dtype=torch.bool)
-                                              if pruned is None else pruned})
+                                              if pruned is None else pruned,
+                                              "type_log_likelihood": types.log_likelihood,
+                                              "type_reference": types.reference, "type_share": types.share})
     atomic_torch_save(out / "unified_models.pt", unified_states)
     atomic_write_json(out / "unified_models.json",
                       {c: component_records(PoseMixture.from_state_dict(s)) for c, s in unified_states.items()})
@@ -601,12 +629,16 @@ def run_categorize(ctx: RunContext) -> dict:
     pairs = _pairwise(ctx, models, parts, objects)
     L, reference, alignment, align_seconds, pruned = (pairs.L, pairs.reference, pairs.alignment, pairs.seconds,
                                                       pairs.pruned)
-    m = edge_weights(L, reference, rule)
-    hcs = modified_hcs(m, 0.0)
-    labels = hcs.labels
+    t1 = time.time()
+    types = _type_scores(ctx, models, parts, alignment)
+    found = cluster_objects(L, reference, rule, types, attach=bool(ctx.cfg.categorize.attach_singletons))
+    m, hcs, labels = found.weights, found.hcs, found.labels
     n = len(objects)
     metrics = {"objects": n, "categories_found": int(labels.max() + 1), "align_seconds": align_seconds,
-               "edge_rule": rule.name, "threshold": threshold_used(L, reference, rule),
+               "type_seconds": time.time() - t1, "edge_rule": rule.name,
+               "threshold": threshold_used(L, reference, rule, types), "similarity": rule.similarity,
+               "attach_singletons": bool(ctx.cfg.categorize.attach_singletons),
+               "singletons_attached": [objects[i] for i in np.flatnonzero(found.attached)],
                "pairs_aligned": n * n if pruned is None else n * n - int(pruned.sum()),
                "pairs_pruned": 0 if pruned is None else int(pruned.sum()),
                "pairs_repaired": pairs.repaired, "pruning": pruned is not None}
@@ -622,7 +654,7 @@ def run_categorize(ctx: RunContext) -> dict:
         metrics["grasp_type_ari_per_category"] = type_agreement
         metrics["grasp_type_ari_mean"] = float(np.mean(list(type_agreement.values())))
     out = ctx.run_dir / STAGE
-    _write(out, objects, L, reference, labels, alignment, unified_states, unified_rows, pruned)
+    _write(out, objects, L, reference, labels, alignment, unified_states, unified_rows, types, pruned)
     metrics["seconds"] = time.time() - started
     atomic_write_json(out / "metrics.json", metrics)
     _log(ctx, L, m, labels, objects, truth, hcs)

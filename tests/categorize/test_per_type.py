@@ -184,9 +184,9 @@ def planted_scores(L, ref_obj, comps):
     Lk = torch.full((n, n, K), math.nan, dtype=torch.float64)
     for j, (sh, adv) in enumerate(comps):
         k = len(sh)
-        share[j, :k] = torch.tensor(sh)
+        share[j, :k] = torch.tensor(sh, dtype=torch.float64)
         B[j, :k] = ref_obj[j]
-        Lk[:, j, :k] = ref_obj[j] + L[:, j, :k] * torch.tensor(adv)
+        Lk[:, j, :k] = ref_obj[j] + L[:, j, :k] * torch.tensor(adv, dtype=torch.float64)
     return TypeScores(Lk, B, share)
 
 
@@ -209,10 +209,13 @@ def test_type_ratios_and_type_log_likelihood_against_loops():
             if not valid:
                 assert ratio[i, j] == math.inf and worst[i, j] == -1 and Lt[i, j] == L[i, j]
                 continue
-            k = min(valid, key=lambda k: float(rho[i, j, k]))
+            # A shortfall counts in proportion to the share, up to an even share of the valid components.
+            w = [min(1.0, sh[k] * len(valid)) for k in range(len(sh))]
+            soft = {k: 1.0 - (1.0 - float(rho[i, j, k])) * w[k] for k in valid}
+            k = min(valid, key=lambda k: soft[k])
             assert int(worst[i, j]) == k
-            assert float(ratio[i, j]) == pytest.approx(float(rho[i, j, k]), rel=0, abs=16 * EPS)
-            expect = L[i, j] if i == j else min(float(L[i, j]), float(ref[j] + rho[i, j, k] * (L[j, j] - ref[j])))
+            assert float(ratio[i, j]) == pytest.approx(soft[k], rel=0, abs=16 * EPS)
+            expect = L[i, j] if i == j else min(float(L[i, j]), float(ref[j] + soft[k] * (L[j, j] - ref[j])))
             assert float(Lt[i, j]) == pytest.approx(float(expect), rel=0, abs=64 * EPS * 10)
     assert bool((Lt <= L).all()) and torch.equal(Lt.diagonal(), L.diagonal())
 
@@ -360,3 +363,33 @@ def test_a_nested_pair_whose_missing_type_sits_beside_one_it_has(nested):
     own = L.diagonal() - reference
     cross = (L[:3, 3:] - reference[3:]) / torch.maximum(own[:3, None], own[None, 3:])
     assert float(cross.min()) > 0.7
+
+
+def test_a_small_type_counts_by_its_share_of_an_even_one():
+    """Objects 0-3 have types A, B (0.45 each) and C (0.10); the models of objects 0 and 1 are coarse at C and
+    explain the others' C at half their self-fit. Objects 4-6 lack C: every other model explains their grasps,
+    their models leave C below the blob (rho = -0.7). Counted by its share against an even one (0.3), C's
+    shortfall keeps objects 0-3 together (rho~ = 0.85) and still cuts the nested pairs (rho~ = 0.49); the
+    strict minimum, written out here, would cut objects 0 and 1 off the others of their category."""
+    n, ref = 7, torch.zeros(7)
+    comps = [([0.45, 0.45, 0.10], [8.0, 8.0, 8.0])] * 4 + [([0.5, 0.5], [8.0, 8.0])] * 3
+    rho = torch.full((n, n, 3), 0.95, dtype=torch.float64)
+    rho[:2, :4, 2] = 0.5  # coarse models of objects 0 and 1 on the others' C
+    rho[4:, :4, 2] = -0.7  # the subset objects' models miss C
+    for j in range(n):
+        rho[j, j] = 1.0
+    L = torch.full((n, n), 7.6, dtype=torch.float64)
+    L.fill_diagonal_(8.0)
+    scores = planted_scores(rho, ref, comps)
+    ratio, _ = type_ratios(scores)
+    assert float(ratio[0, 2]) == pytest.approx(1.0 - 0.5 * 0.3, abs=1e-12)
+    assert float(ratio[4, 2]) == pytest.approx(1.0 - 1.7 * 0.3, abs=1e-12)
+    rule = EdgeRule("ratio", 0.65, "type")
+    got = cluster_objects(L, ref, rule, scores, attach=True).labels
+    assert got.tolist() == [0, 0, 0, 0, 1, 1, 1]
+    strict = rho.clone()
+    strict[:, 4:, 2] = math.inf  # objects 4-6 have no C
+    s = strict.min(-1).values
+    edges = (torch.minimum(s, s.T) > 0.65).numpy()
+    np.fill_diagonal(edges, False)
+    assert not edges[0, 2] and not edges[1, 3] and edges[2, 3]  # the strict minimum cuts the coarse models off
