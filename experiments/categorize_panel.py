@@ -214,31 +214,50 @@ def _key(t: float, similarity: str, attach: bool) -> str:
 
 
 def selection(results: dict, goal: float = GOAL) -> dict:
-    """The ratio threshold of each rule family by the worst case over the sets: per family and grid threshold
-    the lowest ARI over ``results``; the chosen t maximises it (ties: the middle of the widest run of tied
-    thresholds). Each set's margin: the distance from the chosen t to the nearest grid threshold where the
-    set's ARI falls below ``goal``, on either side (None: no such threshold on the grid)."""
+    """The ratio threshold of each rule family, by the margin from the nearest failure.
+
+    Per family: the grid thresholds where the most sets reach ``goal``; of those, the middle of the widest run
+    of neighbouring ones (the threshold farthest from the nearest one where a set that reaches the goal there
+    falls below it). Sets below the goal at every threshold of the family (the alignment or the fits fail
+    there, whatever the threshold) do not choose it; its worst case over all sets is reported beside it.
+    Each set's margin: the distance from the chosen t to the nearest grid threshold on either side where the
+    set's ARI falls below ``goal`` (None: none on the grid; a set below ``goal`` at t has margins 0)."""
     out = {}
     grid = RATIO_GRID[RATIO_GRID > 0]
     for sim in SIMILARITIES:
         for attach in (False, True):
-            worst = np.array([min(r["rules"][_key(t, sim, attach)]["ari"] for r in results.values()) for t in grid])
-            best = worst.max()
-            tied = np.flatnonzero(np.isclose(worst, best, rtol=0, atol=1e-12))
-            runs = np.split(tied, np.flatnonzero(np.diff(tied) > 1) + 1)
+            table = np.array([[r["rules"][_key(t, sim, attach)]["ari"] for r in results.values()] for t in grid])
+            passed = (table >= goal).sum(1)
+            best = np.flatnonzero(passed == passed.max())
+            runs = np.split(best, np.flatnonzero(np.diff(best) > 1) + 1)
             widest = max(runs, key=len)
-            t = float(grid[widest[len(widest) // 2]])
+            k = int(widest[(len(widest) - 1) // 2])
+            t = float(grid[k])
             margins = {}
+            for col, name in enumerate(results):
+                ari = float(table[k, col])
+                fail = grid[table[:, col] < goal]
+                below, above = fail[fail < t], fail[fail > t]
+                low = round(t - float(below.max()), 4) if len(below) else None
+                high = round(float(above.min()) - t, 4) if len(above) else None
+                margins[name] = {"ari": ari, "below": 0.0 if ari < goal else low, "above": 0.0 if ari < goal else high}
+            out[family(sim, attach)] = {"threshold": t, "worst_ari": float(table[k].min()),
+                                        "worst_set": list(results)[int(table[k].argmin())],
+                                        "sets_at_goal": int(passed[k]), "margins": margins,
+                                        "worst_by_threshold": dict(zip(map(float, grid), map(float, table.min(1))))}
+    return out
+
+
+def windows(results: dict, goal: float = GOAL) -> dict:
+    """Per family and set, the grid thresholds where ARI >= ``goal``: [lowest, highest] and their count."""
+    grid = RATIO_GRID[RATIO_GRID > 0]
+    out = {}
+    for sim in SIMILARITIES:
+        for attach in (False, True):
+            fam = out.setdefault(family(sim, attach), {})
             for name, r in results.items():
-                fail = [float(u) for u in grid if r["rules"][_key(u, sim, attach)]["ari"] < goal]
-                below = [t - u for u in fail if u < t]
-                above = [u - t for u in fail if u > t]
-                margins[name] = {"below": round(min(below), 4) if below else None,
-                                 "above": round(min(above), 4) if above else None,
-                                 "ari": r["rules"][_key(t, sim, attach)]["ari"]}
-            out[family(sim, attach)] = {"threshold": t, "worst_ari": float(best),
-                                        "worst_by_threshold": dict(zip(map(float, grid), map(float, worst))),
-                                        "margins": margins}
+                ok = [float(t) for t in grid if r["rules"][_key(t, sim, attach)]["ari"] >= goal]
+                fam[name] = {"from": min(ok) if ok else None, "to": max(ok) if ok else None, "count": len(ok)}
     return out
 
 
@@ -278,6 +297,43 @@ SHOWN = ["ratio 0.65", "ratio 0.8", "ratio 0.65 per type", "ratio 0.65 per type 
          "relative 0", "relative 0 per type +attach", "gap 2", "gap 2 per type +attach"]
 
 
+def report(panel: dict, figure: Path | None = None) -> None:
+    """The Markdown tables of a panel record (``panel.json``): ARI per set and rule, the worst-case choice
+    per rule family with each set's margin, each family's window at the goal; and its figure."""
+    results, chosen = panel["sets"], panel["selection"]
+    print("| data set | objects | categories | " + " | ".join(SHOWN) + " |")
+    print("|---|---|---|" + "---|" * len(SHOWN))
+    for name, r in results.items():
+        cells = [f"{r['rules'][k]['ari']:.3f} ({r['rules'][k]['clusters']})" for k in SHOWN]
+        print(f"| {name} | {r['objects']} | {r['categories']} | " + " | ".join(cells) + " |")
+    print(f"\nARI at each family's threshold (``selection``), margin below / above it to the nearest threshold "
+          f"with ARI < {panel['goal']}; 'fails': below it there:\n")
+    print("| rule family | t | worst ARI (set) | sets >= goal | " + " | ".join(results) + " |")
+    print("|---|---|---|---|" + "---|" * len(results))
+    for fam, c in chosen.items():
+        cells = []
+        for name in results:
+            m = c["margins"][name]
+            if m["ari"] < panel["goal"]:
+                cells.append(f"{m['ari']:.3f} fails")
+                continue
+            lo = "-" if m["below"] is None else f"{m['below']:.2f}"
+            hi = "-" if m["above"] is None else f"{m['above']:.2f}"
+            cells.append(f"{m['ari']:.3f} ({lo} / {hi})")
+        print(f"| {fam} | {c['threshold']:.2f} | {c['worst_ari']:.3f} ({c['worst_set']}) | "
+              f"{c['sets_at_goal']} of {len(results)} | "
+              + " | ".join(cells) + " |")
+    print(f"\nThresholds with ARI >= {panel['goal']} (grid 0.05 to 0.3 by 0.05, then by 0.01 to 0.95):\n")
+    print("| rule family | " + " | ".join(results) + " |")
+    print("|---|" + "---|" * len(results))
+    for fam, w in panel["windows"].items():
+        cells = ["none" if w[n]["from"] is None else f"{w[n]['from']:.2f}-{w[n]['to']:.2f}" for n in results]
+        print(f"| {fam} | " + " | ".join(cells) + " |")
+    if figure is not None:
+        _figure(results, figure)
+        print(f"\nwrote {figure}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=Path("outputs/panel"))
@@ -287,64 +343,65 @@ def main() -> None:
                     help="Fig. 6.17 on the panel: also categorise with these numbers of training folds (1 to 8)")
     ap.add_argument("--fold-sets", nargs="*", choices=list(PANEL),
                     help="the sets of --train-folds (default: --sets)")
+    ap.add_argument("--report", nargs="+", type=Path, metavar="JSON",
+                    help="only print the tables of finished records (panel.json, panel_folds.json) and write their "
+                         "figures beside them (same name, .png): no runs")
     a = ap.parse_args()
+    if a.report:
+        for path in a.report:
+            record = json.loads(path.read_text())
+            (report if "sets" in record else folds_report)(record, path.with_suffix(".png"))
+        return
     results = {name: rule_scores(run_set(name, PANEL[name], a.out)) for name in a.sets}
     if a.default:
         results["default (given run)"] = rule_scores(a.default)
-    print("| data set | objects | categories | " + " | ".join(SHOWN) + " |")
-    print("|---|---|---|" + "---|" * len(SHOWN))
-    for name, r in results.items():
-        cells = [f"{r['rules'][k]['ari']:.3f} ({r['rules'][k]['clusters']})" for k in SHOWN]
-        print(f"| {name} | {r['objects']} | {r['categories']} | " + " | ".join(cells) + " |")
-    chosen = selection(results)
-    print("\n| rule family | t by the worst case | worst ARI there | " + " | ".join(results) + " |")
-    print("|---|---|---|" + "---|" * len(results))
-    for fam, c in chosen.items():
-        cells = []
-        for name in results:
-            m = c["margins"][name]
-            lo = "none" if m["below"] is None else f"{m['below']:.2f}"
-            hi = "none" if m["above"] is None else f"{m['above']:.2f}"
-            cells.append(f"{m['ari']:.3f} (-{lo} / +{hi})")
-        print(f"| {fam} | {c['threshold']:.2f} | {c['worst_ari']:.3f} | " + " | ".join(cells) + " |")
-    atomic_write_json(a.out / "panel.json", {"sets": results, "selection": chosen,
-                                             "default_rule": _key(*DEFAULT_RULE[1:]),
-                                             "goal": GOAL})
-    _figure(results, a.out / "panel.png")
-    print(f"wrote {a.out / 'panel.json'} and {a.out / 'panel.png'}")
+    panel = {"sets": results, "selection": selection(results), "windows": windows(results),
+             "default_rule": _key(*DEFAULT_RULE[1:]), "goal": GOAL}
+    atomic_write_json(a.out / "panel.json", panel)
+    report(panel, a.out / "panel.png")
     if a.train_folds:
         _folds(a, results)
 
 
 def _folds(a, results: dict) -> None:
-    """Rand index and ARI of the old and the new default rule against the number of training folds."""
-    from graspnet_affordance.plots import plt, save
-
-    old, new = "ratio 0.65", _key(DEFAULT_RULE[1], DEFAULT_RULE[2], DEFAULT_RULE[3])
+    """Rand index and ARI of the old and the new default rule against the number of training folds, per set."""
+    old, new = "ratio 0.65", _key(*DEFAULT_RULE[1:])
     counts = sorted(set(a.train_folds) | {9})
     sets = a.fold_sets or a.sets
-    curves = {name: {n: (results[name] if n == 9 and name in results else
+    scores = {name: {n: (results[name] if n == 9 and name in results else
                          rule_scores(run_set(name, PANEL[name], a.out, n)))["rules"] for n in counts}
               for name in sets}
-    curves = {name: {rule: {n: c[n][rule] for n in counts} for rule in (old, new)} for name, c in curves.items()}
-    for rule in (old, new):
+    curves = {name: {rule: {str(n): c[n][rule] for n in counts} for rule in (old, new)} for name, c in scores.items()}
+    record = {"counts": counts, "rules": [old, new], "curves": curves}
+    atomic_write_json(a.out / "panel_folds.json", record)
+    folds_report(record, a.out / "panel_folds.png")
+
+
+def folds_report(record: dict, figure: Path | None = None) -> None:
+    """The tables (ARI / Rand index per set and count of training folds, per rule) and the figure of a
+    ``panel_folds.json`` record."""
+    counts, rules, curves = record["counts"], record["rules"], record["curves"]
+    for rule in rules:
         print(f"\n| data set ({rule}) | " + " | ".join(f"{n} folds" for n in counts) + " |")
         print("|---|" + "---|" * len(counts))
         for name, c in curves.items():
-            print(f"| {name} | " + " | ".join(f"{c[rule][n]['ari']:.3f} / {c[rule][n]['rand']:.3f}" for n in counts)
-                  + " |")
-    atomic_write_json(a.out / "panel_folds.json", {"counts": counts, "rules": [old, new], "curves": curves})
-    fig, axes = plt.subplots(1, 2, figsize=(9.6, 3.6), sharey=True)
-    for ax, rule in zip(axes, (old, new), strict=True):
+            cells = [f"{c[rule][str(n)]['ari']:.3f} / {c[rule][str(n)]['rand']:.3f}" for n in counts]
+            print(f"| {name} | " + " | ".join(cells) + " |")
+    if figure is None:
+        return
+    from graspnet_affordance.plots import plt, save
+
+    fig, axes = plt.subplots(1, len(rules), figsize=(4.8 * len(rules), 3.6), sharey=True, squeeze=False)
+    for ax, rule in zip(axes[0], rules, strict=True):
         for name, c in curves.items():
-            ax.plot(counts, [c[rule][n]["ari"] for n in counts], marker="o", ms=3, label=name)
+            ax.plot(counts, [c[rule][str(n)]["ari"] for n in counts], marker="o", ms=3, label=name)
         ax.set(xlabel="training folds", title=rule, ylim=(0.0, 1.03))
         ax.grid(alpha=0.3)
-    axes[0].set_ylabel("adjusted Rand index")
-    axes[0].legend(fontsize=7)
+    axes[0, 0].set_ylabel("adjusted Rand index")
+    axes[0, 0].legend(fontsize=7)
     fig.tight_layout()
-    save(fig, a.out / "panel_folds.png")
-    print(f"wrote {a.out / 'panel_folds.json'} and {a.out / 'panel_folds.png'}")
+    save(fig, figure)
+    print(f"\nwrote {figure}")
 
 
 if __name__ == "__main__":

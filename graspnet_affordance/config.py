@@ -118,13 +118,14 @@ class ScreenConfig:
 class CategorizeConfig:
     edge_rule: str = "ratio"  # seed, relative, ratio, gap, ratio_auto (categorize.edges; docs/categorize.md)
     # The rule's threshold (ratio: a share in [0, 1); seed, relative, gap: nats per sample); None: the rule's own
-    # default (categorize.edges.DEFAULT_THRESHOLDS: ratio 0.65, seed and relative 0, gap 2)
+    # default (categorize.edges.TYPE_THRESHOLDS with similarity=type: ratio 0.68; DEFAULT_THRESHOLDS on L: ratio
+    # 0.65; seed and relative 0, gap 2)
     threshold: Optional[float] = None
-    # object: the rule reads Eq. 5.2's L; type: the per-type L~, every grasp type (proto-grasp component) of an
-    # object explained, not the average (categorize.per_type; docs/categorize.md)
-    similarity: str = "object"
+    # type: the rule reads the per-type L~, every grasp type (proto-grasp component) of an object explained, not
+    # the average (categorize.per_type); object: Eq. 5.2's L (docs/categorize.md: chosen on the panel)
+    similarity: str = "type"
     # an object HCS leaves without an edge joins the category it relates to one way (docs/categorize.md)
-    attach_singletons: bool = False
+    attach_singletons: bool = True
     n_starts: int = 32  # rotation-grid starts per pair (Algorithm 2)
     explore_steps: int = 20
     keep: int = 4

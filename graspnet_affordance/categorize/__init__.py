@@ -66,6 +66,7 @@ __all__ = [
     "Categories",
     "cluster_objects",
     "SIMILARITIES",
+    "TYPE_THRESHOLDS",
     "TypeScores",
     "aligned_sample_log_density",
     "attach_singletons",

@@ -50,6 +50,7 @@ __all__ = [
     "Categories",
     "DEFAULT_THRESHOLDS",
     "EDGE_RULES",
+    "TYPE_THRESHOLDS",
     "cluster_objects",
     "SIMILARITIES",
     "EdgeRule",
@@ -69,13 +70,17 @@ SIMILARITIES = ("object", "type")
 # Each rule's own default threshold (the panel of docs/categorize.md): a rule chosen without a threshold never
 # inherits another rule's, whose unit differs.
 DEFAULT_THRESHOLDS = {"seed": 0.0, "relative": 0.0, "ratio": 0.65, "gap": 2.0, "ratio_auto": 0.0}
+# With the per-type similarity (the panel's second calibration, docs/categorize.md: the middle of the widest run
+# of ratio thresholds at which the most panel sets reach ARI 0.95); the others as on L.
+TYPE_THRESHOLDS = {**DEFAULT_THRESHOLDS, "ratio": 0.68}
 
 
 @dataclass(frozen=True)
 class EdgeRule:
     """One edge rule: ``name`` in ``EDGE_RULES``, its threshold t (see the module's table; None: the rule's
-    default, ``DEFAULT_THRESHOLDS``) and the similarity it reads, ``object`` (L) or ``type`` (the per-type L~,
-    ``categorize.per_type``)."""
+    default, ``DEFAULT_THRESHOLDS``, with similarity ``type`` ``TYPE_THRESHOLDS``) and the similarity it reads,
+    ``object`` (L) or ``type`` (the per-type L~, ``categorize.per_type``). The record's own default is the
+    object-level ratio rule; the categorisation task's default is the config's (``categorize.similarity``)."""
 
     name: str = "ratio"
     threshold: float | None = None
@@ -87,7 +92,8 @@ class EdgeRule:
         if self.similarity not in SIMILARITIES:
             raise ValueError(f"similarity: expected one of {SIMILARITIES}, got {self.similarity!r}")
         if self.threshold is None:
-            object.__setattr__(self, "threshold", DEFAULT_THRESHOLDS[self.name])
+            table = TYPE_THRESHOLDS if self.similarity == "type" else DEFAULT_THRESHOLDS
+            object.__setattr__(self, "threshold", table[self.name])
         object.__setattr__(self, "threshold", float(self.threshold))
         if self.name == "ratio" and not 0.0 <= self.threshold < 1.0:
             raise ValueError(f"edge rule 'ratio': threshold must be in [0, 1), got {self.threshold}")
