@@ -1,19 +1,32 @@
-"""Categorisation on a panel of harder generated data sets, for every edge rule (docs/categorize.md).
+"""Categorisation on a panel of harder generated data sets, for every edge rule and similarity (docs/categorize.md).
 
 The default data set cannot tell edge rules apart (every rule gives ARI 1.000 there). The panel's
 data sets are generated with the options that make categorisation hard (``data.synthetic.*``):
 nested categories (jar's grasp types are a subset of jug's, mug's of jug's), categories that share
 one grasp type (mug and kettle: the top), sizes beyond the alignment's scale range, 30 demonstrations
-per type, more pose noise, more objects per category. Each is categorised once by the CLI
+per type, more pose noise, more objects per category; and sets built to break a similarity per grasp type:
+a subset whose missing type lies beside one of its own (jar and pitcher), the superset's extra type at a
+tenth of its samples, the adjacent pair with more noise, and one object per category that differs from the
+rest by a type the demonstrator skipped or showed on it alone. Each is categorised once by the CLI
 (``task=categorize``, poses only, fold 0, 9 training folds); every edge rule then reclusters the same
 L (HCS only), so the rules compare on identical alignments:
 
     python experiments/categorize_panel.py --out outputs/panel            # runs what is not finished yet
     python experiments/categorize_panel.py --out outputs/panel --default outputs/DATE/TIME
+    python experiments/categorize_panel.py --out outputs/panel --train-folds 1 3 6 \
+        --fold-sets default:1,2,3,4,5,6,7,8 adjacent:1,2,3,4,5,6,7,8 nested few noisy_types skip
+    python experiments/categorize_panel.py --report docs/figures/categorize_panel.json \
+        docs/figures/categorize_panel_folds.json                           # tables and figures of the records
 
 ``--default`` adds a finished run on the default data set as a row (``--sets default`` generates and
-runs one instead). Prints a Markdown table (ARI per data set and rule) and writes ``panel.json`` and
-``panel.png`` (ARI against the ratio threshold).
+runs one instead). Writes ``panel.json`` (every rule variant's ARI per set, the threshold each rule family
+chooses and each set's margin, ``selection``) and ``panel.png`` (ARI against the ratio threshold per set);
+with ``--train-folds`` also ``panel_folds.json`` and ``panel_folds.png`` (Fig. 6.17: the old and the new
+default rule against the number of training folds, and the choice over every case). ``--report`` prints the
+Markdown tables of finished records and writes their figures beside them.
+
+Each rule variant reclusters the same L: the per-type similarity comes from the same alignments (saved by
+the run, or computed from its ``alignments.pt``, proto-grasps and samples), so no variant searches again.
 """
 
 from __future__ import annotations
@@ -171,6 +184,8 @@ def run_inputs(run: Path):
     p, q, mask = pad_samples([a for a, _ in parts], [b for _, b in parts])
     if "reference" not in saved:  # runs from before the reference was stored
         saved["reference"] = reference_log_density(p.double(), mask)
+    labels = {o: len(set(data.grasp_label[data.object_id == o])) for o in saved["objects"]}
+    saved["grasp_labels"] = [labels[o] for o in saved["objects"]]
     if "type_log_likelihood" in saved:
         types = TypeScores(saved["type_log_likelihood"], saved["type_reference"], saved["type_share"])
     else:
@@ -182,35 +197,51 @@ def run_inputs(run: Path):
     return saved, truth, types
 
 
-def variants() -> list[tuple[str, EdgeRule, bool]]:
-    """(key, rule, attach) of every rule scored: each rule of ``RULES`` on either similarity, with and without
-    the singleton attachment."""
+# The rule families compared on the ratio grid: (similarity, attach, strict). "strict": the per-type minimum
+# without the share weight (every component's shortfall counted in full), scored by giving every component
+# of an object the share 1 (then min(1, K_j pi_jk) = 1).
+FAMILIES = (("object", False, False), ("object", True, False), ("type", False, False), ("type", True, False),
+            ("type", True, True))
+
+
+def variants() -> list[tuple[str, EdgeRule, bool, bool]]:
+    """(key, rule, attach, strict) of every rule scored: each rule of ``RULES`` on either similarity, with and
+    without the singleton attachment; the ratio rules per type also strict, with the attachment."""
     out = []
     for sim in SIMILARITIES:
         for rule in RULES:
             r = EdgeRule(rule.name, rule.threshold, sim)
             for attach in (False, True):
-                out.append((str(r) + (" +attach" if attach else ""), r, attach))
+                out.append((str(r) + (" +attach" if attach else ""), r, attach, False))
+            if sim == "type" and rule.name == "ratio":
+                out.append((str(r) + " strict +attach", r, True, True))
     return out
 
 
 def rule_scores(run: Path) -> dict:
-    """ARI, Rand index and cluster count of every rule variant on one finished run's L (HCS only)."""
+    """ARI, Rand index and cluster count of every rule variant on one finished run's L (HCS only), and each
+    category's proto-grasp components and grasp labels per object."""
     saved, truth, types = run_inputs(run)
+    strict = TypeScores(types.log_likelihood, types.reference, (types.share > 0).to(types.share.dtype))
     scores = {}
-    for key, rule, attach in variants():
-        labels = cluster_objects(saved["L"], saved["reference"], rule, types, attach).labels
+    for key, rule, attach, harsh in variants():
+        labels = cluster_objects(saved["L"], saved["reference"], rule, strict if harsh else types, attach).labels
         scores[key] = {"ari": adjusted_rand_index(truth, labels), "rand": rand_index(truth, labels),
                        "clusters": int(labels.max() + 1)}
-    return {"objects": len(truth), "categories": len(set(truth)), "rules": scores}
+    components = (types.share > 0).sum(-1).tolist()
+    fits = {c: {"components": [components[i] for i in np.flatnonzero(truth == c)],
+                "grasp_labels": [saved["grasp_labels"][i] for i in np.flatnonzero(truth == c)]}
+            for c in dict.fromkeys(truth.tolist())}
+    return {"objects": len(truth), "categories": len(set(truth)), "rules": scores, "fits": fits}
 
 
-def family(similarity: str, attach: bool) -> str:
-    return ("per type" if similarity == "type" else "object") + (" +attach" if attach else "")
+def family(similarity: str, attach: bool, strict: bool = False) -> str:
+    return ("per type" if similarity == "type" else "object") + (" strict" if strict else "") + \
+        (" +attach" if attach else "")
 
 
-def _key(t: float, similarity: str, attach: bool) -> str:
-    return str(EdgeRule("ratio", float(t), similarity)) + (" +attach" if attach else "")
+def _key(t: float, similarity: str, attach: bool, strict: bool = False) -> str:
+    return str(EdgeRule("ratio", float(t), similarity)) + (" strict" if strict else "") + (" +attach" if attach else "")
 
 
 def selection(results: dict, goal: float = GOAL) -> dict:
@@ -224,27 +255,27 @@ def selection(results: dict, goal: float = GOAL) -> dict:
     set's ARI falls below ``goal`` (None: none on the grid; a set below ``goal`` at t has margins 0)."""
     out = {}
     grid = RATIO_GRID[RATIO_GRID > 0]
-    for sim in SIMILARITIES:
-        for attach in (False, True):
-            table = np.array([[r["rules"][_key(t, sim, attach)]["ari"] for r in results.values()] for t in grid])
-            passed = (table >= goal).sum(1)
-            best = np.flatnonzero(passed == passed.max())
-            runs = np.split(best, np.flatnonzero(np.diff(best) > 1) + 1)
-            widest = max(runs, key=len)
-            k = int(widest[(len(widest) - 1) // 2])
-            t = float(grid[k])
-            margins = {}
-            for col, name in enumerate(results):
-                ari = float(table[k, col])
-                fail = grid[table[:, col] < goal]
-                below, above = fail[fail < t], fail[fail > t]
-                low = round(t - float(below.max()), 4) if len(below) else None
-                high = round(float(above.min()) - t, 4) if len(above) else None
-                margins[name] = {"ari": ari, "below": 0.0 if ari < goal else low, "above": 0.0 if ari < goal else high}
-            out[family(sim, attach)] = {"threshold": t, "worst_ari": float(table[k].min()),
-                                        "worst_set": list(results)[int(table[k].argmin())],
-                                        "sets_at_goal": int(passed[k]), "margins": margins,
-                                        "worst_by_threshold": dict(zip(map(float, grid), map(float, table.min(1))))}
+    for sim, attach, strict in FAMILIES:
+        table = np.array([[r["rules"][_key(t, sim, attach, strict)]["ari"] for r in results.values()]
+                          for t in grid])
+        passed = (table >= goal).sum(1)
+        best = np.flatnonzero(passed == passed.max())
+        runs = np.split(best, np.flatnonzero(np.diff(best) > 1) + 1)
+        widest = max(runs, key=len)
+        k = int(widest[(len(widest) - 1) // 2])
+        t = float(grid[k])
+        margins = {}
+        for col, name in enumerate(results):
+            ari = float(table[k, col])
+            fail = grid[table[:, col] < goal]
+            below, above = fail[fail < t], fail[fail > t]
+            low = round(t - float(below.max()), 4) if len(below) else None
+            high = round(float(above.min()) - t, 4) if len(above) else None
+            margins[name] = {"ari": ari, "below": 0.0 if ari < goal else low, "above": 0.0 if ari < goal else high}
+        out[family(sim, attach, strict)] = {
+            "threshold": t, "worst_ari": float(table[k].min()), "worst_set": list(results)[int(table[k].argmin())],
+            "sets_at_goal": int(passed[k]), "margins": margins,
+            "worst_by_threshold": dict(zip(map(float, grid), map(float, table.min(1))))}
     return out
 
 
@@ -252,18 +283,18 @@ def windows(results: dict, goal: float = GOAL) -> dict:
     """Per family and set, the grid thresholds where ARI >= ``goal``: [lowest, highest] and their count."""
     grid = RATIO_GRID[RATIO_GRID > 0]
     out = {}
-    for sim in SIMILARITIES:
-        for attach in (False, True):
-            fam = out.setdefault(family(sim, attach), {})
-            for name, r in results.items():
-                ok = [float(t) for t in grid if r["rules"][_key(t, sim, attach)]["ari"] >= goal]
-                fam[name] = {"from": min(ok) if ok else None, "to": max(ok) if ok else None, "count": len(ok)}
+    for sim, attach, strict in FAMILIES:
+        fam = out.setdefault(family(sim, attach, strict), {})
+        for name, r in results.items():
+            ok = [float(t) for t in grid if r["rules"][_key(t, sim, attach, strict)]["ari"] >= goal]
+            fam[name] = {"from": min(ok) if ok else None, "to": max(ok) if ok else None, "count": len(ok)}
     return out
 
 
 def _figure(results: dict, path: Path) -> None:
-    """ARI against the ratio threshold, one panel per data set: the object-level rule (the old default's
-    family) and the per-type rule with the singleton attachment (the new default's)."""
+    """ARI against the ratio threshold, one panel per data set: the old default's family (object-level, no
+    attachment; its threshold 0.65 dashed) and the new default's (per type with the attachment; its threshold
+    solid), the other families dotted."""
     from graspnet_affordance.plots import plt, save
 
     grid = RATIO_GRID[RATIO_GRID > 0]
@@ -271,13 +302,15 @@ def _figure(results: dict, path: Path) -> None:
     cols = 4
     rows = -(-len(names) // cols)
     fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.4 * rows), sharex=True, sharey=True, squeeze=False)
+    styles = {("object", False, False): dict(color="C0", lw=1.6), ("type", True, False): dict(color="C3", lw=1.6),
+              ("object", True, False): dict(color="C0", lw=0.9, ls=":"), ("type", False, False):
+              dict(color="C3", lw=0.9, ls=":"), ("type", True, True): dict(color="C2", lw=0.9, ls=":")}
     for ax, name in zip(axes.flat, names, strict=False):
         r = results[name]
-        for sim, attach, style in (("object", False, "-"), ("type", True, "-"), ("type", False, ":"),
-                                   ("object", True, ":")):
-            ax.plot(grid, [r["rules"][_key(t, sim, attach)]["ari"] for t in grid], ls=style, lw=1.2,
-                    label=family(sim, attach))
-        ax.axvline(EdgeRule().threshold, color="k", lw=0.7, ls="--")
+        for fam in FAMILIES:
+            ax.plot(grid, [r["rules"][_key(t, *fam)]["ari"] for t in grid], label=family(*fam), **styles[fam])
+        ax.axvline(0.65, color="C0", lw=0.7, ls="--")
+        ax.axvline(DEFAULT_RULE[1], color="C3", lw=0.7)
         ax.axhline(GOAL, color="grey", lw=0.6, ls=":")
         ax.set_title(f"{name} ({r['objects']} objects)", fontsize=8)
         ax.grid(alpha=0.3)
@@ -293,8 +326,9 @@ def _figure(results: dict, path: Path) -> None:
     save(fig, path)
 
 
-SHOWN = ["ratio 0.65", "ratio 0.8", "ratio 0.65 per type", "ratio 0.65 per type +attach", "ratio 0.65 +attach",
-         "relative 0", "relative 0 per type +attach", "gap 2", "gap 2 per type +attach"]
+SHOWN = ["seed 0", "relative 0", "ratio 0.65", "ratio 0.82 +attach", "gap 2", "ratio_auto 0", "ratio 0.68 per type",
+         "ratio 0.68 per type strict +attach", "ratio 0.68 per type +attach", "relative 0 per type +attach",
+         "gap 2 per type +attach"]
 
 
 def report(panel: dict, figure: Path | None = None) -> None:
@@ -329,6 +363,12 @@ def report(panel: dict, figure: Path | None = None) -> None:
     for fam, w in panel["windows"].items():
         cells = ["none" if w[n]["from"] is None else f"{w[n]['from']:.2f}-{w[n]['to']:.2f}" for n in results]
         print(f"| {fam} | " + " | ".join(cells) + " |")
+    print("\nProto-grasp fits with fewer or more components than the object has grasp labels (components per "
+          "object, in object order; labels):\n")
+    for name, r in results.items():
+        odd = [f"{c} {','.join(map(str, f['components']))} ({','.join(map(str, f['grasp_labels']))})"
+               for c, f in r["fits"].items() if f["components"] != f["grasp_labels"]]
+        print(f"* {name}: " + ("; ".join(odd) if odd else "every fit has one component per grasp label"))
     if figure is not None:
         _figure(results, figure)
         print(f"\nwrote {figure}")
@@ -341,8 +381,8 @@ def main() -> None:
     ap.add_argument("--default", type=Path, help="a finished run (categorize stage) on the default data set")
     ap.add_argument("--train-folds", nargs="*", type=int, default=[],
                     help="Fig. 6.17 on the panel: also categorise with these numbers of training folds (1 to 8)")
-    ap.add_argument("--fold-sets", nargs="*", choices=list(PANEL),
-                    help="the sets of --train-folds (default: --sets)")
+    ap.add_argument("--fold-sets", nargs="*",
+                    help="the sets of --train-folds (default: --sets); NAME:N,N,... gives a set its own counts")
     ap.add_argument("--report", nargs="+", type=Path, metavar="JSON",
                     help="only print the tables of finished records (panel.json, panel_folds.json) and write their "
                          "figures beside them (same name, .png): no runs")
@@ -366,13 +406,18 @@ def main() -> None:
 def _folds(a, results: dict) -> None:
     """Rand index and ARI of the old and the new default rule against the number of training folds, per set."""
     old, new = "ratio 0.65", _key(*DEFAULT_RULE[1:])
-    counts = sorted(set(a.train_folds) | {9})
-    sets = a.fold_sets or a.sets
+    wanted = {}
+    for entry in a.fold_sets or a.sets:  # NAME, or NAME:N,N,... for its own counts
+        name, _, own = entry.partition(":")
+        wanted[name] = sorted({int(n) for n in own.split(",")} if own else set(a.train_folds)) + [9]
+    counts = sorted({n for ns in wanted.values() for n in ns})
     scores = {name: {n: (results[name] if n == 9 and name in results else
-                         rule_scores(run_set(name, PANEL[name], a.out, n)))["rules"] for n in counts}
-              for name in sets}
-    curves = {name: {rule: {str(n): c[n][rule] for n in counts} for rule in (old, new)} for name, c in scores.items()}
-    record = {"counts": counts, "rules": [old, new], "curves": curves}
+                         rule_scores(run_set(name, PANEL[name], a.out, n)))["rules"] for n in ns}
+              for name, ns in wanted.items()}
+    curves = {name: {rule: {str(n): c[n][rule] for n in c} for rule in (old, new)} for name, c in scores.items()}
+    # Every case (set and count of training folds) with all its rule variants, for the choice over all of them.
+    cases = {f"{name} {n}": {"rules": c[n]} for name, c in scores.items() for n in c}
+    record = {"counts": counts, "rules": [old, new], "curves": curves, "cases": cases}
     atomic_write_json(a.out / "panel_folds.json", record)
     folds_report(record, a.out / "panel_folds.png")
 
@@ -385,8 +430,21 @@ def folds_report(record: dict, figure: Path | None = None) -> None:
         print(f"\n| data set ({rule}) | " + " | ".join(f"{n} folds" for n in counts) + " |")
         print("|---|" + "---|" * len(counts))
         for name, c in curves.items():
-            cells = [f"{c[rule][str(n)]['ari']:.3f} / {c[rule][str(n)]['rand']:.3f}" for n in counts]
+            cells = [f"{c[rule][str(n)]['ari']:.3f} / {c[rule][str(n)]['rand']:.3f}" if str(n) in c[rule] else "-"
+                     for n in counts]
             print(f"| {name} | " + " | ".join(cells) + " |")
+    cases = record["cases"]
+    chosen = selection(cases)
+    print(f"\nEvery case ({len(cases)}: set and training folds), each family at its threshold by the same choice "
+          f"(the most cases at ARI >= {GOAL}, then the widest run):\n")
+    print("| rule family | t | cases >= goal | worst ARI (case) |")
+    print("|---|---|---|---|")
+    for fam, c in chosen.items():
+        print(f"| {fam} | {c['threshold']:.2f} | {c['sets_at_goal']} of {len(cases)} | {c['worst_ari']:.3f} "
+              f"({c['worst_set']}) |")
+    for rule in rules:
+        at = [k for k, c in cases.items() if c["rules"][rule]["ari"] >= GOAL]
+        print(f"\n{rule}: {len(at)} of {len(cases)} cases at ARI >= {GOAL}")
     if figure is None:
         return
     from graspnet_affordance.plots import plt, save
@@ -394,7 +452,8 @@ def folds_report(record: dict, figure: Path | None = None) -> None:
     fig, axes = plt.subplots(1, len(rules), figsize=(4.8 * len(rules), 3.6), sharey=True, squeeze=False)
     for ax, rule in zip(axes[0], rules, strict=True):
         for name, c in curves.items():
-            ax.plot(counts, [c[rule][str(n)]["ari"] for n in counts], marker="o", ms=3, label=name)
+            ns = [n for n in counts if str(n) in c[rule]]
+            ax.plot(ns, [c[rule][str(n)]["ari"] for n in ns], marker="o", ms=3, label=name)
         ax.set(xlabel="training folds", title=rule, ylim=(0.0, 1.03))
         ax.grid(alpha=0.3)
     axes[0, 0].set_ylabel("adjusted Rand index")

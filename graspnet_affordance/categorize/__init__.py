@@ -25,6 +25,7 @@ from .edges import (
     DEFAULT_THRESHOLDS,
     EDGE_RULES,
     SIMILARITIES,
+    TYPE_THRESHOLDS,
     Categories,
     EdgeRule,
     cluster_objects,

@@ -28,8 +28,8 @@ shortfall,
 (Proto-grasp fits of one category differ in how finely they split small types: an object whose fit merged a
 small type into a neighbour's component has a broader model there, which explains another object's tight
 component of that type at about half its self-fit. Counted in full, that shortfall splits the category; a
-type missing altogether, as across a nested pair, falls far below 0 and stays below any threshold after the
-discount. docs/categorize.md, the panel's ``few`` set.)
+type missing altogether, as across a nested pair, falls far below 0, and after the discount still well below
+the shortfall of a coarse fit. docs/categorize.md, the panel's ``few`` set.)
 
 The pair's ratio is the smallest over object j's components (the worst explained grasp type), and the
 per-type log-likelihood is the object-level L at which object j's self-fit share equals it, capped at L:
@@ -38,10 +38,10 @@ per-type log-likelihood is the object-level L at which object j's self-fit share
 
 Every edge rule then applies to L~ unchanged (``EdgeRule(similarity="type")``), and since L~ <= L, an
 edge under the per-type similarity is an edge under the object-level one: ``edge_levels`` (from the
-self-fits alone) stay necessary conditions. The object-level L is a weighted mean of the component
-ratios (weights pi_k (L_jj^k - B_j^k)), so min_k rho^k <= its ratio whenever every component beats the
-blob; a component that does not (L_jj^k <= B_j^k: no better than the blob under its own model) carries
-no type to miss and is left out of the minimum.
+self-fits alone) stay necessary conditions. (The object-level ratio (L_ij - R_j) / (L_jj - R_j) is the mean
+of the rho_ij^k weighted by pi_k (L_jj^k - B_j^k), so without the share discount the cap binds only where a
+component is left out.) A component that is no better than the blob under its own model (L_jj^k <= B_j^k)
+carries no type to miss and is left out of the minimum; an object with no other component keeps L.
 """
 
 from __future__ import annotations
