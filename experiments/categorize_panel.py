@@ -58,7 +58,7 @@ from graspnet_affordance.categorize import (
 from graspnet_affordance.config import CategorizeConfig
 from graspnet_affordance.data.datamodule import GraspDataModule
 from graspnet_affordance.data.format import read_dataset
-from graspnet_affordance.io import atomic_write_json
+from graspnet_affordance.io import atomic_write_text
 from graspnet_affordance.tasks.protograsps import load_models
 
 PANEL = {
@@ -101,7 +101,13 @@ GOAL = 0.95  # the ARI every panel set should reach
 # The default rule (name, threshold, similarity, attach): config.CategorizeConfig's edge_rule, threshold,
 # similarity and attach_singletons.
 _C = CategorizeConfig()
-DEFAULT_RULE = (_C.edge_rule, EdgeRule(_C.edge_rule, _C.threshold).threshold, _C.similarity, _C.attach_singletons)
+DEFAULT_RULE = (_C.edge_rule, EdgeRule(_C.edge_rule, _C.threshold, _C.similarity).threshold, _C.similarity,
+                _C.attach_singletons)
+
+
+def _write_json(path: Path, record: dict) -> None:
+    """A record as compact JSON (one line: the panel's records hold thousands of numbers)."""
+    atomic_write_text(path, json.dumps(record, separators=(",", ":")) + "\n")
 
 
 def thinned(options: dict, folder: Path) -> Path:
@@ -397,7 +403,7 @@ def main() -> None:
         results["default (given run)"] = rule_scores(a.default)
     panel = {"sets": results, "selection": selection(results), "windows": windows(results),
              "default_rule": _key(*DEFAULT_RULE[1:]), "goal": GOAL}
-    atomic_write_json(a.out / "panel.json", panel)
+    _write_json(a.out / "panel.json", panel)
     report(panel, a.out / "panel.png")
     if a.train_folds:
         _folds(a, results)
@@ -415,10 +421,12 @@ def _folds(a, results: dict) -> None:
                          rule_scores(run_set(name, PANEL[name], a.out, n)))["rules"] for n in ns}
               for name, ns in wanted.items()}
     curves = {name: {rule: {str(n): c[n][rule] for n in c} for rule in (old, new)} for name, c in scores.items()}
-    # Every case (set and count of training folds) with all its rule variants, for the choice over all of them.
-    cases = {f"{name} {n}": {"rules": c[n]} for name, c in scores.items() for n in c}
-    record = {"counts": counts, "rules": [old, new], "curves": curves, "cases": cases}
-    atomic_write_json(a.out / "panel_folds.json", record)
+    # Every case (set and count of training folds): each ratio family's ARI on the grid, for the choice over all.
+    grid = [float(t) for t in RATIO_GRID[RATIO_GRID > 0]]
+    cases = {f"{name} {n}": {family(*fam): [c[n][_key(t, *fam)]["ari"] for t in grid] for fam in FAMILIES}
+             for name, c in scores.items() for n in c}
+    record = {"counts": counts, "rules": [old, new], "curves": curves, "grid": grid, "cases": cases}
+    _write_json(a.out / "panel_folds.json", record)
     folds_report(record, a.out / "panel_folds.png")
 
 
@@ -433,7 +441,9 @@ def folds_report(record: dict, figure: Path | None = None) -> None:
             cells = [f"{c[rule][str(n)]['ari']:.3f} / {c[rule][str(n)]['rand']:.3f}" if str(n) in c[rule] else "-"
                      for n in counts]
             print(f"| {name} | " + " | ".join(cells) + " |")
-    cases = record["cases"]
+    cases = {case: {"rules": {_key(t, *fam): {"ari": ari} for fam in FAMILIES
+                              for t, ari in zip(record["grid"], c[family(*fam)], strict=True)}}
+             for case, c in record["cases"].items()}
     chosen = selection(cases)
     print(f"\nEvery case ({len(cases)}: set and training folds), each family at its threshold by the same choice "
           f"(the most cases at ARI >= {GOAL}, then the widest run):\n")
@@ -443,7 +453,7 @@ def folds_report(record: dict, figure: Path | None = None) -> None:
         print(f"| {fam} | {c['threshold']:.2f} | {c['sets_at_goal']} of {len(cases)} | {c['worst_ari']:.3f} "
               f"({c['worst_set']}) |")
     for rule in rules:
-        at = [k for k, c in cases.items() if c["rules"][rule]["ari"] >= GOAL]
+        at = [k for k in record["cases"] if curves[k.rsplit(" ", 1)[0]][rule][k.rsplit(" ", 1)[1]]["ari"] >= GOAL]
         print(f"\n{rule}: {len(at)} of {len(cases)} cases at ARI >= {GOAL}")
     if figure is None:
         return

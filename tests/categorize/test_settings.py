@@ -57,3 +57,23 @@ def test_a_bad_search_setting_is_a_user_error_naming_it(key, value, named):
             screen_search(node)
     with pytest.raises(ValueError):
         AlignSearch(**{key: tuple(value) if isinstance(value, list) else value})
+
+
+def test_the_default_rule_is_the_one_the_committed_panel_chose():
+    """categorize.similarity, attach_singletons and the ratio rule's per-type threshold are the panel's choice
+    (docs/figures/categorize_panel.json, written by experiments/categorize_panel.py): rerunning the panel to a
+    different choice fails here until the defaults follow it."""
+    import json
+    from pathlib import Path
+
+    from graspnet_affordance.categorize import TYPE_THRESHOLDS, EdgeRule
+    from graspnet_affordance.tasks.categorize import edge_rule
+
+    panel = json.loads((Path(__file__).parents[2] / "docs" / "figures" / "categorize_panel.json").read_text())
+    chosen = panel["selection"]["per type +attach"]
+    cfg = OmegaConf.structured(CategorizeConfig)
+    assert edge_rule(cfg) == EdgeRule("ratio", chosen["threshold"], "type") and cfg.attach_singletons
+    assert TYPE_THRESHOLDS["ratio"] == chosen["threshold"]
+    assert panel["default_rule"] == f"ratio {chosen['threshold']:g} per type +attach"
+    # The family chosen reaches the goal on more panel sets than any other at its threshold.
+    assert chosen["sets_at_goal"] == max(c["sets_at_goal"] for c in panel["selection"].values())
