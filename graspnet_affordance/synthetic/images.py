@@ -340,7 +340,7 @@ def add_images(data: GraspDataset, root: str | os.PathLike, views_per_type: int 
     """Render image triplets for a synthetic data set into ``root/images`` (PNG, atomic writes).
 
     Args:
-        data: a data set from ``data.synthetic.generate`` (needs ``meta["synthetic"]["objects"]``,
+        data: a data set from ``synthetic.generator.generate`` (needs ``meta["synthetic"]["objects"]``,
             object poses and the stereo rig).
         root: the data set directory; images go to ``root/images/...``.
         views_per_type: protocol views imaged per (object, grasp type).

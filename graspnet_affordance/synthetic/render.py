@@ -3,7 +3,7 @@
 Every grasp sample of the OUGD comes with three stereo pairs: the background,
 the object alone and the object grasped by the hand. This module draws them
 from the calibrated rig of a data set: the category geometry of
-``data.objects`` tessellated into triangle meshes with per-object colours and
+``synthetic.objects`` tessellated into triangle meshes with per-object colours and
 texture (stripes, a label), a table with clutter as background, and a
 skin-coloured hand and forearm at the sample's hand pose. Shading is
 Lambertian with one directional light; object and hand cast shadows on the
@@ -132,7 +132,7 @@ def _tube(centre, radius: float, tube: float, normal, arc, seg: int):
 
 
 def object_mesh(parts: list[dict], segments: int = 32) -> Mesh:
-    """Tessellate an object's solids (canonical frame, see ``data.objects``) into one mesh.
+    """Tessellate an object's solids (canonical frame, see ``synthetic.objects``) into one mesh.
 
     Returns a :class:`Mesh` with ``part`` the index of each face's solid in ``parts``
     and ``local`` the canonical coordinates.
