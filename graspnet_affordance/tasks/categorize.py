@@ -27,10 +27,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import pytorch_lightning as pl
 import torch
 from torch import Tensor
-from torch.utils.data import DataLoader
 
 from graspnet_affordance.categorize import (
     SCREEN_SEARCH,
@@ -60,7 +58,7 @@ from graspnet_affordance.data.datamodule import GraspDataModule
 from graspnet_affordance.errors import UserError
 from graspnet_affordance.io import atomic_torch_save, atomic_write_json, atomic_write_text
 from graspnet_affordance.mixtures import PoseMixture
-from graspnet_affordance.tasks.base import RunContext, log
+from graspnet_affordance.tasks.base import RunContext, log, progress
 from graspnet_affordance.tasks.protograsps import component_records, load_models
 
 STAGE = "categorize"
@@ -350,26 +348,17 @@ def _pairwise(ctx: RunContext, models, parts, objects, only: set[int] | None = N
     return PairMatrix(L.double(), reference, alignment, time.time() - t0)
 
 
-class PairBlockTask(pl.LightningModule):
-    """The pair matrix's blocks through a Lightning ``Trainer.predict``: one block index per step (a DataLoader
-    over the blocks to compute), so the Trainer's progress bar counts blocks and its accelerator is the one the
-    search tensors live on. ``compute(k)`` computes block k, or reads it where a finished one is on disk, and
-    returns its record (CPU tensors)."""
-
-    def __init__(self, compute: Callable[[int], PairBlock]):
-        super().__init__()
-        self.compute = compute
-
-    def predict_step(self, batch, batch_idx):
-        return self.compute(int(batch))
-
-
 def _run_blocks(ctx: RunContext, todo: list[int], compute: Callable[[int], PairBlock]) -> dict[int, PairBlock]:
-    """``compute`` over the block indices ``todo`` by a :class:`PairBlockTask` and the run's Trainer."""
-    if not todo:
-        return {}
-    results = ctx.trainer("categorize: pair blocks").predict(PairBlockTask(compute), DataLoader(todo, batch_size=None))
-    return dict(zip(todo, results, strict=True))
+    """``compute`` over the block indices ``todo``, in order, with one progress bar. A plain loop: the search's
+    tensors are on the run's device from the start (:class:`SearchInputs`), so a Trainer would have nothing to
+    move, and each block is written as it finishes (the unit of resume and of shards)."""
+    bar = progress(None, "categorize: pair blocks", bool(ctx.cfg.progress), total=len(todo))
+    out = {}
+    for k in todo:
+        out[k] = compute(k)
+        bar.update(1)
+    bar.close()
+    return out
 
 
 def _cpu(record):
