@@ -40,19 +40,6 @@ class ObjectSamples:
         return self.p[idx], self.q[idx]
 
 
-class _Objects(Dataset):
-    def __init__(self, objects: list[ObjectSamples], part: str):
-        self.objects, self.part = objects, part
-
-    def __len__(self):
-        return len(self.objects)
-
-    def __getitem__(self, i):
-        o = self.objects[i]
-        p, q = o.part(self.part)
-        return {"object_id": o.object_id, "p": p, "q": q}
-
-
 class _ObjectSplits(Dataset):
     """Every split of each object at once: what a per-object model fit needs."""
 
@@ -80,9 +67,9 @@ class GraspDataModule(pl.LightningDataModule):
         test_object: the leave-one-object-out experiment index (Ch. 8).
         split_seed: seed of every split.
         dtype: dtype of the pose tensors.
-    Batches: one object per batch, ``{"object_id", "p": (S, 3), "q": (S, 4)}``; the train
-    loader serves the EM training half, val the ICL quarter, test the held-out fold; the
-    predict loader serves every split of an object in one batch (``p_em_train``, ``q_em_val``, ...).
+    Batches (the predict loader, what the proto-grasp stage's Trainer runs): one object per batch, every split of
+    its poses in one dict (``object_id``, ``p_em_train`` (S, 3), ``q_em_train`` (S, 4), ``p_em_val``, ...,
+    ``p_train``, ``p_test``), so the Trainer moves them to the stage's device.
     """
 
     def __init__(self, load: Callable[[], GraspDataset], fold: int = 0, n_train_folds: int = 9, n_folds: int = 10,
@@ -124,15 +111,6 @@ class GraspDataModule(pl.LightningDataModule):
 
     def leave_one_object_out(self) -> ObjectSplit:
         return leave_one_object_out(self.categories(), self.test_object)
-
-    def train_dataloader(self):
-        return DataLoader(_Objects(self.objects, "em_train"), batch_size=None, shuffle=False)
-
-    def val_dataloader(self):
-        return DataLoader(_Objects(self.objects, "em_val"), batch_size=None, shuffle=False)
-
-    def test_dataloader(self):
-        return DataLoader(_Objects(self.objects, "test"), batch_size=None, shuffle=False)
 
     def predict_dataloader(self):
         return DataLoader(_ObjectSplits(self.objects), batch_size=None, shuffle=False)

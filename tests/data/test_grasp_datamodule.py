@@ -19,7 +19,9 @@ def test_datamodule_serves_splits():
         assert sum(map(len, parts)) == len(o.train)
         assert len(np.unique(np.concatenate(parts + [o.test]))) == len(o.train) + len(o.test)
         np.testing.assert_array_equal(o.p.numpy(), data.hand_p[o.rows])
-    batch = next(iter(dm.train_dataloader()))
-    assert batch["p"].shape == (len(dm.objects[0].em_train), 3) and batch["q"].dtype == torch.float64
+    batch = next(iter(dm.predict_dataloader()))
+    assert batch["object_id"] == dm.objects[0].object_id
+    assert batch["p_em_train"].shape == (len(dm.objects[0].em_train), 3) and batch["q_em_val"].dtype == torch.float64
+    torch.testing.assert_close(batch["p_test"], dm.objects[0].p[dm.objects[0].test], rtol=0, atol=0)
     loo = dm.leave_one_object_out()
     assert loo["mug"].test == ("mug_1",) and loo["mug"].val == ("mug_2",) and loo["mug"].train == ("mug_3",)
