@@ -152,7 +152,7 @@ def aligned_sample_log_density(
     Returns:
         (P, N) log-densities in the models' dtype, 0 at padding.
     """
-    dtype = models.mean.dtype
+    dtype = models.component_means.dtype
     P, N = rows.shape[0], p.shape[-2]
     out = p.new_zeros((P, N), dtype=dtype)
     chunk = max(1, max_elements // max(1, N * 4 * models.log_weights.shape[-1]))  # the (P, N, 4K) features
@@ -186,7 +186,7 @@ def type_scores(
         TypeScores with log_likelihood (n, n, K), reference and share (n, K), in the models' dtype.
     """
     n = models.log_weights.shape[0]
-    dtype = models.mean.dtype
+    dtype = models.component_means.dtype
     p, q = p.to(dtype), q.to(dtype)
     if mask is not None:  # padding at the centroid, as in the search: the models never see garbage
         w = mask.to(dtype).unsqueeze(-1)

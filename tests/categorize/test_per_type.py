@@ -54,7 +54,7 @@ def log_density(m: PoseMixture, p: np.ndarray, q: np.ndarray) -> np.ndarray:
     for k in range(len(m.log_weights)):
         c = p + R @ m.offset[k].numpy()
         cov = (m.scale_tril[k] @ m.scale_tril[k].T).numpy()
-        lp = multivariate_normal(m.mean[k].numpy(), cov).logpdf(c)
+        lp = multivariate_normal(m.component_means[k].numpy(), cov).logpdf(c)
         kap, a = float(m.kappa[k]), m.axes[k].numpy()
         if bool(m.girdle[k]):
             s, norm = (q @ a[:, 0]) ** 2 + (q @ a[:, 1]) ** 2, math.log(math.expm1(kap) / kap)
@@ -291,7 +291,7 @@ def rigid_copy(m, rng):
     R = Rotation.random(random_state=rng)
     t = rng.uniform(-0.2, 0.2, 3)
     Rm = torch.tensor(R.as_matrix())
-    mean = (m.mean - torch.tensor(t)) @ Rm  # x_obj = R^T (x - t)
+    mean = (m.component_means - torch.tensor(t)) @ Rm  # x_obj = R^T (x - t)
     tril = torch.linalg.cholesky(Rm.T @ m.scale_tril @ m.scale_tril.mT @ Rm)
     conj = R.inv()
     axes = torch.stack([torch.tensor((conj * Rotation.from_quat(m.axes[:, :, c].numpy(), scalar_first=True))
