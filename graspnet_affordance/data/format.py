@@ -135,7 +135,7 @@ def _fail(file, message, row=None, column=None):
 
 def _show(value, limit: int = 60) -> str:
     """``repr`` of a value for an error message: one line, at most ``limit`` characters."""
-    text = repr(value)
+    text = repr(str(value)) if isinstance(value, str) else repr(value)  # numpy's str_ prints as np.str_('...')
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 

@@ -267,7 +267,7 @@ def _image_ref(choice: str, col: str, row: int, both: bool) -> Corruption:
             rel = "../outside.png"
         elif choice == "absolute":
             rel = str(root.parent / "outside.png")
-        elif choice == "symlink out":
+        elif choice == "symlink out":  # a link to a file that is not there (a link to a readable image is fine)
             os.symlink(root.parent / "outside.png", images / "link.png")
             rel = "images/link.png"
         elif choice == "nul":
@@ -303,8 +303,7 @@ def _image_ref(choice: str, col: str, row: int, both: bool) -> Corruption:
         write_rows(root, fn(read_rows(root)))
 
     imaged = row in IMAGED_ROWS
-    if choice in ("jpeg", "symlink out"):  # a JPEG of the camera's size is an image like any other, and a link
-        # inside the root to a readable image anywhere is that image (linked image folders)
+    if choice == "jpeg":  # a JPEG of the camera's size is an image like any other
         return Corruption("samples.csv", f"image {choice}", apply, must_load=imaged or both,
                           must_fail=not (imaged or both))
     if choice == "empty reference":  # fine where the row has no images or both of the pair go

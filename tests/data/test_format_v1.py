@@ -174,6 +174,33 @@ def test_image_escape_rejected(written, tmp_path):
         read_dataset(written)
 
 
+def test_a_linked_image_folder_is_that_folder(written, tmp_path):
+    """A symbolic link inside the root may point anywhere (a large image folder linked in), as long as it resolves
+    to readable files; a path that climbs out with .. or is absolute stays refused, and so does a dangling link."""
+    import os
+    import shutil
+
+    with_images(written)
+    shutil.move(written / "images", tmp_path / "elsewhere")
+    os.symlink(tmp_path / "elsewhere", written / "images")
+    got = read_dataset(written)
+    assert got.image_path("img_obj_right", 0).resolve() == (tmp_path / "elsewhere" / "r.png").resolve()
+    os.symlink(tmp_path / "gone.png", tmp_path / "elsewhere" / "dangling.png")
+    edit_csv(written, lambda rows: [rows[0]] + [r[:-1] + ["images/dangling.png"] for r in rows[1:]])
+    with pytest.raises(DatasetFormatError, match="image file does not exist: 'images/dangling.png'"):
+        read_dataset(written)
+    for bad in ("images/../../elsewhere/r.png", str(tmp_path / "elsewhere" / "r.png")):
+        edit_csv(written, lambda rows, bad=bad: [rows[0]] + [r[:-1] + [bad] for r in rows[1:]])
+        with pytest.raises(DatasetFormatError, match="escapes the data root|must be relative"):
+            read_dataset(written)
+
+
+def test_a_file_as_the_data_root_is_not_a_directory(tmp_path):
+    (tmp_path / "file").write_text("x\n")
+    with pytest.raises(DatasetFormatError, match="is not a directory"):
+        read_dataset(tmp_path / "file")
+
+
 def test_stereo_sizes_disagree(written):
     with_images(written, right_size=(400, 240))
     with pytest.raises(DatasetFormatError, match=r"row sample_id='s0', column 'img_obj_right': stereo pair sizes"):
