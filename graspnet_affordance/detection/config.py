@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import torch
 
+from graspnet_affordance.detection.orientation import HAND_ORIENTATIONS
 from graspnet_affordance.evaluation.assessment import AssessmentConfig
 from graspnet_affordance.matching.stereo import EPIPOLAR_WEIGHT
 from graspnet_affordance.matching.tps_rpm import SEEDED
@@ -138,8 +139,14 @@ class DetectionConfig:
     w_distance: float = 1.0
     w_affine: float = 1.0
     w_bending: float = 1.0
+    # the hand orientations a match recommends (seed §7.4; Algorithm 11 averages its error over them): model: the
+    # model's training orientations as learned; match: those turned about the camera's viewing axis by the
+    # match's in-image rotation (detection.orientation); step II's labels and the proposer use the same
+    hand_orientation: str = "model"
 
     def __post_init__(self) -> None:
+        if self.hand_orientation not in HAND_ORIENTATIONS:
+            raise ValueError(f"hand_orientation: one of {HAND_ORIENTATIONS}, got {self.hand_orientation!r}")
         if self.hypotheses not in ("hough", "window"):
             raise ValueError(f"hypotheses: hough or window, got {self.hypotheses!r}")
         if not (self.window_step > 0 and self.window_scale_step > 1 and 0 < self.window_scale_min

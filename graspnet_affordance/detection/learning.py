@@ -17,6 +17,7 @@ from torch import Tensor
 from graspnet_affordance.detection.bank import ShapeModelBank
 from graspnet_affordance.detection.config import AssessmentConfig, DetectionConfig, FilterConfig, LearningConfig
 from graspnet_affordance.detection.match import match_bank
+from graspnet_affordance.detection.orientation import match_hand_orientations
 from graspnet_affordance.evaluation.assessment import CORRECT, WRONG, assess_against
 from graspnet_affordance.vision.codebook import PASCodebook, learn_codebook
 from graspnet_affordance.vision.filtering import ThresholdSweep, energy_filter, sweep_thresholds
@@ -125,8 +126,10 @@ def validation_matches(bank: ShapeModelBank, candidates: Tensor, rows: dict[str,
             if step is not None:
                 step()
             match = match_bank(sub, contours(r), detection)
-            # labelled against evaluation's ground truth (girdle types by their circle, balls by IoU only)
-            verdict = assess_against(truth(r), match.box.cpu().numpy(), sub.hand_q.cpu().numpy(),
+            # labelled against evaluation's ground truth (girdle types by their circle, balls by IoU only), with
+            # the hand orientations the proposer would recommend for these matches
+            hands = match_hand_orientations(sub.hand_q, match.affine, (detection or bank.detection).hand_orientation)
+            verdict = assess_against(truth(r), match.box.cpu().numpy(), hands.cpu().numpy(),
                                      sub.hand_mask.cpu().numpy(),
                                      iou_threshold=assessment.iou_threshold,
                                      hoe_threshold_deg=assessment.hoe_threshold_deg)

@@ -41,7 +41,10 @@ class BankMatch(NamedTuple):
     (M, K, 2), and the seed it came from: centre (M, 2) and scale (M,) pixels (a model without any Hough
     peak keeps its first seed's placement, unmatched, with score -inf). ``seed_boxes`` (M, H, 4):
     the model's region box at every seed's placement before matching, NaN for invalid seeds (what the
-    hypotheses alone would propose; for diagnosing the seeding step). All float64."""
+    hypotheses alone would propose; for diagnosing the seeding step); ``seed_box`` (M, 4) that box at the
+    seed TPS-RPM kept (the one the match came from; NaN without a valid seed); ``affine`` (M, 3, 2) the affine
+    part of the match's TPS in image coordinates, ``x -> affine[0] + x affine[1:]`` for row vectors x (the
+    identity without a match). All float64."""
 
     score: Tensor
     box: Tensor
@@ -49,6 +52,8 @@ class BankMatch(NamedTuple):
     seed_centre: Tensor
     seed_scale: Tensor
     seed_boxes: Tensor
+    seed_box: Tensor
+    affine: Tensor
 
 
 class SeedScenes(NamedTuple):
@@ -291,14 +296,21 @@ def region_boxes(bank: ShapeModelBank, hyp: HoughHypotheses, res: _Annealed, kep
     box = torch.cat([mid - half, mid + half], 1)
     seed_boxes = torch.cat([seed_mid - seed_half, seed_mid + seed_half], 1).view(M, H, 4)
     seed_boxes = torch.where(hyp.valid.view(M, H, 1), seed_boxes, torch.full_like(seed_boxes, float("nan")))
-    out = (score.gather(1, j[:, None]).squeeze(1), box, res.warped[rb], centre[b], scale[b], seed_boxes)
+    out = (score.gather(1, j[:, None]).squeeze(1), box, res.warped[rb], centre[b], scale[b], seed_boxes,
+           seed_boxes.view(M * H, 4)[b], A)
     return BankMatch(*(x.to(torch.float64) for x in out))
 
 
 def _no_match(bank: ShapeModelBank, dtype: torch.dtype) -> BankMatch:
     M, on = len(bank), dict(dtype=torch.float64, device=bank.device)
     return BankMatch(torch.full((M,), -np.inf, **on), torch.zeros(M, 4, **on), bank.points.to(dtype).to(**on),
-                     torch.zeros(M, 2, **on), torch.ones(M, **on), torch.full((M, 0, 4), np.nan, **on))
+                     torch.zeros(M, 2, **on), torch.ones(M, **on), torch.full((M, 0, 4), np.nan, **on),
+                     torch.full((M, 4), np.nan, **on), _identity_affine(M, **on))
+
+
+def _identity_affine(M: int, dtype: torch.dtype, device) -> Tensor:
+    """(M, 3, 2) the identity map ``x -> 0 + x I``."""
+    return torch.eye(3, dtype=dtype, device=device)[:, 1:].expand(M, 3, 2).clone()
 
 
 def _checked_codebook(bank: ShapeModelBank, codebook: PASCodebook | None, caller: str) -> PASCodebook:
