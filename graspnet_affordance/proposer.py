@@ -23,11 +23,13 @@ matches of the validation views) are kept, and each becomes a :class:`GraspHypot
   (left camera frame, the data set's units); a right match whose centre does not reproject
   with the left one within ``epipolar_tolerance`` pixels (it breaks the stereo constraint) is
   dropped, and the hypothesis has no right box and no location;
-* the hand orientation in the left camera frame: for a unidirectional (Watson) type
-  the mean of the orientations the model was learned from (principal axis of their
-  scatter, sign-free); for a rotationally symmetric (girdle) type the circle spanned
-  by the two principal axes, reported as its member nearest to a given current hand
-  orientation (its first axis without one) together with the axes.
+* the hand orientation in the left camera frame: the orientations the model was learned
+  from (``hand_set``), with ``detection.hand_orientation=match`` turned about the camera's
+  viewing axis by the match's in-image rotation (seed §7.4); for a unidirectional (Watson)
+  type their mean (principal axis of their scatter, sign-free); for a rotationally
+  symmetric (girdle) type the circle spanned by the two principal axes, reported as its
+  member nearest to a given current hand orientation (its first axis without one)
+  together with the axes.
 
 Usage::
 
@@ -57,11 +59,12 @@ from graspnet_affordance.detection import (
     match_bank,
     match_bank_stereo,
 )
+from graspnet_affordance.detection.orientation import in_image_rotation, match_hand_orientations, turn_about_view_axis
 from graspnet_affordance.evaluation.assessment import project_to_girdle
 from graspnet_affordance.geometry import mean_orientation
 from graspnet_affordance.vision.contact import read_rgb
 
-__all__ = ["GraspHypothesis", "GraspProposer", "ModelMatches", "mean_orientation", "read_rgb", "run_chain",
+__all__ = ["GraspHypothesis", "GraspProposer", "ModelMatches", "Proposals", "mean_orientation", "read_rgb", "run_chain",
            "run_camera"]
 
 
@@ -69,7 +72,10 @@ __all__ = ["GraspHypothesis", "GraspProposer", "ModelMatches", "mean_orientation
 class GraspHypothesis:
     """One proposed grasp. Boxes are [x0, y0, x1, y1] pixels; location (3,) in the left camera frame;
     orientation (4,) unit quaternion (w, x, y, z) in the left camera frame; ``axes`` (2, 4) for girdle types;
-    ``outline_left`` (K, 2) the model's points as TPS-RPM warped them onto the left image (pixels)."""
+    ``outline_left`` (K, 2) the model's points as TPS-RPM warped them onto the left image (pixels); ``hand_set``
+    (S, 4) the hand orientations the match recommends, those of the model's training samples (turned by
+    ``rotation_deg``, the match's in-image rotation, with ``detection.hand_orientation=match``): ``orientation``
+    is their mean or the nearest member of their girdle, and Algorithm 11 averages its error over them."""
 
     group: str
     category: str
@@ -86,17 +92,33 @@ class GraspHypothesis:
     right_score: float = float("nan")
     left_score: float = float("nan")
     outline_left: np.ndarray | None = None
+    hand_set: np.ndarray | None = None
+    rotation_deg: float = 0.0
     extra: dict = field(default_factory=dict)
 
 
 class ModelMatches(NamedTuple):
     """The matches of a bank's models in a stereo pair (on the CPU): ``ids`` (M,) model indices; ``score`` (M, 3)
     left, right (-inf: no hypothesis, or not matched in the right image) and the ranking score; ``box`` (M, 2, 4)
-    left and right boxes (NaN where not matched in the right image)."""
+    left and right boxes (NaN where not matched in the right image). Of the left image's matching, where the
+    models started: ``seed_boxes`` (M, H, 4) each model's grasp-region box at every seed TPS-RPM started from
+    (NaN: no seed), ``seed_box`` (M, 4) that box at the seed its match came from; and ``affine`` (M, 3, 2) the
+    match's affine part (:class:`~graspnet_affordance.detection.BankMatch`)."""
 
     ids: torch.Tensor
     score: torch.Tensor
     box: torch.Tensor
+    seed_boxes: torch.Tensor
+    seed_box: torch.Tensor
+    affine: torch.Tensor
+
+
+class Proposals(NamedTuple):
+    """What :meth:`GraspProposer.proposals` gives: the ranked ``hypotheses`` (as :meth:`GraspProposer.propose`)
+    and the ``matches`` of every model they were chosen from (:class:`ModelMatches`)."""
+
+    hypotheses: list
+    matches: ModelMatches
 
 
 class _WarpedMatches(NamedTuple):
@@ -104,6 +126,44 @@ class _WarpedMatches(NamedTuple):
 
     matches: ModelMatches
     outlines: list
+
+
+class _Hands(NamedTuple):
+    """The hand orientations of n hypotheses (left camera frame): ``hand_set`` (n, S, 4) the training samples'
+    orientations as the match recommends them, ``mean`` (n, 4) their sign-free mean, ``axes`` (n, 2, 4) the girdle
+    they span, ``nearest`` (n, 4) its member nearest the current hand (its first axis without one), and
+    ``rotation_deg`` (n,) the in-image rotation they were turned by."""
+
+    hand_set: torch.Tensor
+    mean: torch.Tensor
+    axes: torch.Tensor
+    nearest: torch.Tensor
+    rotation_deg: torch.Tensor
+
+
+class _CategoryMatch(NamedTuple):
+    """One category's models matched: ``score`` (M, 3), ``box`` (M, 2, 4) as :class:`ModelMatches`, and the left
+    image's :class:`~graspnet_affordance.detection.BankMatch`."""
+
+    score: torch.Tensor
+    box: torch.Tensor
+    left: object
+
+
+def _stack_matches(ids: list[int], parts: list[_CategoryMatch]) -> ModelMatches:
+    """The categories' matches as one :class:`ModelMatches` on the CPU (seed lists padded with NaN to the longest)."""
+    cpu = torch.device("cpu")
+    f64 = dict(dtype=torch.float64, device=cpu)
+    if not ids:
+        return ModelMatches(torch.zeros(0, dtype=torch.long, device=cpu), torch.zeros(0, 3, **f64),
+                            torch.zeros(0, 2, 4, **f64), torch.zeros(0, 0, 4, **f64), torch.zeros(0, 4, **f64),
+                            torch.zeros(0, 3, 2, **f64))
+    H = max(p.left.seed_boxes.shape[1] for p in parts)
+    seeds = [torch.nn.functional.pad(p.left.seed_boxes.to(cpu), (0, 0, 0, H - p.left.seed_boxes.shape[1]),
+                                     value=float("nan")) for p in parts]
+    cat = lambda f: torch.cat([f(p).to(cpu) for p in parts])  # noqa: E731
+    return ModelMatches(torch.tensor(ids, device=cpu), cat(lambda p: p.score), cat(lambda p: p.box), torch.cat(seeds),
+                        cat(lambda p: p.left.seed_box), cat(lambda p: p.left.affine))
 
 
 def _check_image(image, name: str, like: np.ndarray | None = None) -> np.ndarray:
@@ -290,26 +350,19 @@ class GraspProposer:
         if joint and shifts is None:
             raise ValueError("stereo=joint pairs left and right hypotheses along horizontal epipolar lines: it needs "
                              "the camera of a rectified rig (or stereo=independent)")
-        ids, scores, boxes, outlines = [], [], [], []
+        ids, parts, outlines = [], [], []
         for c in cats:
             idx = self._by_category[c]
             sub = self.bank.select(idx)
             if joint:
-                score, box, warped = self._match_joint(sub, left, right, shifts)
+                part = self._match_joint(sub, left, right, shifts)
             else:
-                score, box, warped = self._match_independent(sub, left, right, shifts, threshold)
+                part = self._match_independent(sub, left, right, shifts, threshold)
             ids += idx
-            scores.append(score)
-            boxes.append(box)
+            parts.append(part)
             mask = sub.point_mask.cpu()
-            outlines += [w[m].numpy() for w, m in zip(warped.cpu(), mask, strict=True)]
-        cpu = torch.device("cpu")
-        if not ids:
-            return _WarpedMatches(ModelMatches(torch.zeros(0, dtype=torch.long, device=cpu),
-                                               torch.zeros(0, 3, dtype=torch.float64, device=cpu),
-                                               torch.zeros(0, 2, 4, dtype=torch.float64, device=cpu)), [])
-        return _WarpedMatches(ModelMatches(torch.tensor(ids, device=cpu), torch.cat(scores).to(cpu),
-                                           torch.cat(boxes).to(cpu)), outlines)
+            outlines += [w[m].numpy() for w, m in zip(part.left.warped.cpu(), mask, strict=True)]
+        return _WarpedMatches(_stack_matches(ids, parts), outlines)
 
     def _match_independent(self, sub: ShapeModelBank, left, right, shifts, threshold):
         """The left image alone, then the right one from seeds on the left match's epipolar line."""
@@ -330,7 +383,7 @@ class GraspProposer:
                 rm = match_bank(sel, right, self.detection,
                                 seeds=(centre, lm.seed_scale[go, None].expand(-1, len(shifts))))
             r_score[go], r_box[go] = rm.score, rm.box
-        return torch.stack([lm.score, r_score, lm.score], 1), torch.stack([lm.box, r_box], 1), lm.warped
+        return _CategoryMatch(torch.stack([lm.score, r_score, lm.score], 1), torch.stack([lm.box, r_box], 1), lm)
 
     def _match_joint(self, sub: ShapeModelBank, left, right, shifts):
         """Both images' hypotheses paired by Eq. 7.3, each pair matched by Algorithm 8."""
@@ -343,8 +396,8 @@ class GraspProposer:
         ok = torch.isfinite(sm.score)
         r_box = torch.where(ok[:, None], sm.right.box, torch.full_like(sm.right.box, np.nan))
         r_score = torch.where(ok, sm.right.score, torch.full_like(sm.right.score, -np.inf))
-        return (torch.stack([sm.left.score, r_score, sm.score], 1), torch.stack([sm.left.box, r_box], 1),
-                sm.left.warped)
+        return _CategoryMatch(torch.stack([sm.left.score, r_score, sm.score], 1), torch.stack([sm.left.box, r_box], 1),
+                              sm.left)
 
     def propose(self, left, right, background_left=None, background_right=None, category: str | None = None,
                 current_q=None, threshold: float | None = None) -> list[GraspHypothesis]:
@@ -359,25 +412,31 @@ class GraspProposer:
                 girdle type's circle nearest to it.
             threshold: one threshold for every model instead of each model's own t*.
         """
-        (ids, score, box), outlines = self._match_images(left, right, background_left, background_right, category,
-                                                         "model" if threshold is None else threshold)
-        if len(ids) == 0:
+        return self.proposals(left, right, background_left, background_right, category, current_q,
+                              threshold).hypotheses
+
+    def proposals(self, left, right, background_left=None, background_right=None, category: str | None = None,
+                  current_q=None, threshold: float | None = None) -> Proposals:
+        """:meth:`propose`'s hypotheses together with the matches of every model they were chosen from (scores,
+        boxes, the seeds the left matches started from): :class:`Proposals`."""
+        warped = self._match_images(left, right, background_left, background_right, category,
+                                    "model" if threshold is None else threshold)
+        return Proposals(self._hypotheses(warped, current_q, threshold), warped.matches)
+
+    def _hypotheses(self, warped: _WarpedMatches, current_q, threshold: float | None) -> list[GraspHypothesis]:
+        """The matches above their thresholds as hypotheses, ranked by the ranking score."""
+        m, outlines = warped
+        if len(m.ids) == 0:
             return []
-        row_of = {int(i): k for k, i in enumerate(ids.tolist())}  # model id -> its row (and outline)
-        t = (self._threshold[ids].to(score.dtype) if threshold is None
-             else torch.full((len(ids),), threshold, dtype=score.dtype, device=score.device))
-        keep = torch.isfinite(score[:, 0]) & (score[:, 0] > t)
-        ids, score, box = ids[keep], score[keep], box[keep]
-        order = torch.argsort(score[:, 2], descending=True)
-        ids, score, box = ids[order], score[order], box[order]
+        row_of = {int(i): k for k, i in enumerate(m.ids.tolist())}  # model id -> its row (and outline)
+        score = m.score
+        t = (self._threshold[m.ids].to(score.dtype) if threshold is None
+             else torch.full((len(m.ids),), threshold, dtype=score.dtype, device=score.device))
+        keep = torch.nonzero(torch.isfinite(score[:, 0]) & (score[:, 0] > t)).squeeze(1)
+        keep = keep[torch.argsort(score[keep, 2], descending=True)]
+        ids, score, box = m.ids[keep], score[keep], m.box[keep]
         location, stereo_ok = self._locate(box, torch.isfinite(score[:, 1]))
-        q = self.mean_q[ids]
-        axes = self.girdle_axes[ids]
-        if current_q is not None:
-            cur = torch.as_tensor(np.asarray(current_q, float), dtype=torch.float64, device=q.device).expand_as(q)
-            q_near = G.quat_canonical(project_to_girdle(cur, axes))
-        else:
-            q_near = axes[:, 0]
+        hands = self._hands(ids, m.affine[keep], current_q)
         b = self.bank
         out = []
         for k, i in enumerate(ids.tolist()):  # packaging the (few) hypotheses; the matching above is batched
@@ -387,10 +446,29 @@ class GraspProposer:
                 aspect=int(b.cluster[i]), model=i, score=float(score[k, 2]), box_left=box[k, 0].numpy(),
                 box_right=box[k, 1].numpy() if right_ok else None,
                 location=location[k].numpy() if location is not None and right_ok else None,
-                orientation=(q_near[k] if girdle else q[k]).numpy(), girdle=girdle,
-                axes=axes[k].numpy() if girdle else None, right_score=float(score[k, 1]),
-                left_score=float(score[k, 0]), outline_left=outlines[row_of[i]]))
+                orientation=(hands.nearest[k] if girdle else hands.mean[k]).numpy(), girdle=girdle,
+                axes=hands.axes[k].numpy() if girdle else None, right_score=float(score[k, 1]),
+                left_score=float(score[k, 0]), outline_left=outlines[row_of[i]],
+                hand_set=hands.hand_set[k][self.hand_mask[i]].numpy(), rotation_deg=float(hands.rotation_deg[k])))
         return out
+
+    def _hands(self, ids: torch.Tensor, affine: torch.Tensor, current_q) -> _Hands:
+        """The hand orientations of n hypotheses of models ``ids`` (n,) whose left matches have ``affine`` (n, 3, 2)
+        parts: the training orientations, turned by each match's in-image rotation where
+        ``detection.hand_orientation`` is ``match`` (:mod:`~graspnet_affordance.detection.orientation`)."""
+        if self.detection.hand_orientation == "match":
+            angle = in_image_rotation(affine.to(self.hand_q.dtype))
+        else:
+            angle = torch.zeros(len(ids), dtype=self.hand_q.dtype, device=self.hand_q.device)
+        hand_set = match_hand_orientations(self.hand_q[ids], affine, self.detection.hand_orientation)
+        mean = G.quat_canonical(turn_about_view_axis(self.mean_q[ids, None], angle)[:, 0])
+        axes = turn_about_view_axis(self.girdle_axes[ids], angle)
+        if current_q is not None:
+            cur = torch.as_tensor(np.asarray(current_q, float), dtype=torch.float64, device=mean.device)
+            nearest = G.quat_canonical(project_to_girdle(cur.expand_as(mean), axes))
+        else:
+            nearest = axes[:, 0]
+        return _Hands(hand_set, mean, axes, nearest, torch.rad2deg(angle))
 
     def _locate(self, box: torch.Tensor, stereo_ok: torch.Tensor):
         """3-D grasp locations (n, 3) of (n, 2, 4) box pairs, and which pairs keep the stereo constraint: the

@@ -195,12 +195,7 @@ class ImageDataModule(pl.LightningDataModule):
             r = rows[key == k]
             self.clusters.append(AspectCluster(str(self.vocabulary[gidx[r[0]]]), int(self.aspect_cluster[r[0]]), r,
                                                self.region_boxes[r, 0]))
-        imaged = np.flatnonzero(d.images["img_obj_left"] != "")
-        test = imaged if self._test_rows is None else np.asarray(self._test_rows)
-        # One policy for an image that cannot be read: region extraction skipped its sample with a warning that
-        # counts them, and no validation or test view is taken from it either
-        unreadable = {p.sample_id for p in table.problems if p.kind in ("missing file", "unreadable")}
-        self.test_rows = test[~np.isin(d.sample_id[test].astype(str), list(unreadable))] if unreadable else test
+        self.test_rows = self._readable_test_rows(table.problems)
         cats = np.array([v.partition("/")[0] for v in self.vocabulary])
         labs = np.array([v.partition("/")[2] for v in self.vocabulary])
         P = np.stack([d.camera.P_left, d.camera.P_right])
@@ -210,6 +205,16 @@ class ImageDataModule(pl.LightningDataModule):
                                partners=shared_partners(cats, labs, list(self.vocabulary)),
                                config=BoxSynthesis(alpha_deg=self.alpha_deg, beta_deg=self.beta_deg))
         self.gt_boxes, self.gt_neighbour = syn.boxes, syn.neighbour
+
+    def _readable_test_rows(self, problems) -> np.ndarray:
+        """The test rows (every imaged row by default) less those whose images cannot be read: one policy for such
+        an image, region extraction skipped its sample with a warning that counts them, and no validation or test
+        view is taken from it either."""
+        d = self.data
+        imaged = np.flatnonzero(d.images["img_obj_left"] != "")
+        test = imaged if self._test_rows is None else np.asarray(self._test_rows)
+        unreadable = {p.sample_id for p in problems if p.kind in ("missing file", "unreadable")}
+        return test[~np.isin(d.sample_id[test].astype(str), list(unreadable))] if unreadable else test
 
     def ground_truth(self, k: int):
         """Ground truth of test image ``k`` (an index into ``test_rows``) per grasp type of the vocabulary (G):
