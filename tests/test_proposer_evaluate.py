@@ -1,6 +1,7 @@
 """GraspProposer and the Ch. 8 measures: hand-made cases, then the task on a tiny imaged set."""
 
 import csv
+import dataclasses
 import json
 import math
 import time
@@ -124,11 +125,10 @@ def test_evaluate_on_a_tiny_imaged_set(tmp_path):
     run_generate(ctx)  # the data set in the run directory, as the pipeline has it
     ctx._dataset = None
     cfg.data.source, cfg.data.root = "directory", str(tmp_path / "dataset")
-    from graspnet_affordance.tasks.categorize import run_categorize
-    from graspnet_affordance.tasks.pipeline import headline_metrics, log_hparams
+    from graspnet_affordance.tasks.pipeline import headline_metrics, log_hparams, run_stage
 
-    run_categorize(ctx)  # runs the proto-grasps first (visual learning needs neither on a labelled set)
-    metrics = run_evaluate(ctx)  # runs visual learning first
+    run_stage(ctx, "categorize")  # runs the proto-grasps first (visual learning needs neither on a labelled set)
+    metrics = run_stage(ctx, "evaluate")  # runs visual learning first
 
     log_hparams(ctx)
     ctx.close()
@@ -184,7 +184,22 @@ def test_evaluate_on_a_tiny_imaged_set(tmp_path):
     assert len({m[k]["tp"] + m[k]["fp"] for k in ("top1", "top2", "top3", "top_all")}) == 1
     with open(tmp_path / "evaluate" / "images.csv") as fh:
         assert len(list(csv.DictReader(fh))) == metrics["images"] > 0
-    assert "| mug |" in (tmp_path / "evaluate" / "report.md").read_text()
+    report = (tmp_path / "evaluate" / "report.md").read_text()
+    assert "| mug |" in report and "Where the test views are lost" in report
+    # the waterfall: in metrics.json, per category and pooled, its counts those of images.csv's columns
+    from graspnet_affordance.evaluation.waterfall import POOLED, WATERFALL
+
+    w = metrics["waterfall"]
+    assert set(w) == {"mug", POOLED} and w[POOLED] == w["mug"] and w["mug"]["views"] == metrics["images"]
+    assert w["mug"]["covered"] == sum(r["hypotheses"] != "0" for r in rows)
+    assert w["mug"]["top1_correct"] == m["top1"]["tp"] and w["mug"]["correct_any"] == m["top_all"]["tp"]
+    assert w["mug"]["seed_on_region"] == sum(r["seed_hit"] == "1" for r in rows) >= w["mug"]["kept_seed_on_region"]
+    assert w["mug"]["location_any"] >= w["mug"]["correct_any"] and w["mug"]["top1_location"] >= w["mug"]["top1_correct"]
+    waterfall_tb = mux.Scalars(".", "evaluate/waterfall")
+    assert [e.step for e in waterfall_tb] == list(range(len(WATERFALL)))
+    assert [e.value for e in waterfall_tb] == [w[POOLED][r] for r in WATERFALL]
+    assert "evaluate/waterfall_figure" in images and "evaluate/hand_orientation_error" in images
+    assert all((tmp_path / "evaluate" / f).is_file() for f in ("waterfall.png", "hand_orientation.png"))
     # the grasp types with a ground-truth box in each view and those whose box is the view's own region: at most
     # its demonstrated type, where its region was found (else a neighbour's box, or none); the others synthesised
     d = ctx.dataset()
@@ -262,14 +277,16 @@ def test_evaluate_on_a_tiny_imaged_set(tmp_path):
     kept_ids = torch.nonzero(kept).flatten().tolist()  # models=kept numbers its models among the kept ones
     # scores: another batch of models rounds differently in every TPS-RPM iteration (float32, BLAS blocking by
     # batch size), and the annealing amplifies it; 1e3 eps of float32 relative bounds that with room (seen: 7 eps)
-    scores = ("left_score", "right_score", "score")
+    scores = ("left_score", "right_score", "score", "rotation_deg", "hoe_deg",
+              *(f"{s}_{c}" for s in ("left", "right") for c in ("x0", "y0", "x1", "y1")))
     strip = lambda m: {k: v for k, v in m.items() if k not in ("rank", "model", *scores)}  # noqa: E731
     mine = [m for m in everyone if m["model_kept"] == "1"]
     assert [strip(m) for m in mine] == [strip(m) for m in subset]
     eps = float(torch.finfo(torch.float32).eps)
     for a, b in zip(mine, subset, strict=True):
-        for k in scores:
-            assert float(a[k]) == pytest.approx(float(b[k]), rel=1e3 * eps, abs=1e3 * eps)
+        for k in scores:  # boxes in pixels: the same round-off on a few hundred
+            tol = 1e3 * eps * (300 if k[-2:] in ("x0", "y0", "x1", "y1") else 1)
+            assert float(a[k]) == pytest.approx(float(b[k]), rel=1e3 * eps, abs=tol, nan_ok=True)
     assert [kept_ids[int(m["model"])] for m in subset] == [int(m["model"]) for m in mine]
     for m in everyone:
         i = int(m["model"])
@@ -306,11 +323,11 @@ def test_evaluate_on_a_tiny_imaged_set(tmp_path):
             assert np.abs(px - centre).max() <= 6.0  # the epipolar tolerance
     # the right image is matched only for the models above the threshold (propose keeps no other)
     args = (img["left"], img["right"], bg["left"], bg["right"], "mug")
-    ids, every, box_every = proposer.match(*args)
+    ids, every, box_every = proposer.match(*args)[:3]
     finite = torch.sort(every[:, 0][torch.isfinite(every[:, 0])]).values
     assert len(finite) >= 1 and len(every) >= 2
     cut = float((finite[-1] + finite[-2]) / 2) if len(finite) >= 2 else float(finite[-1]) - 1.0  # between two
-    _, some, box_some = proposer.match(*args, threshold=cut)
+    _, some, box_some = proposer.match(*args, threshold=cut)[:3]
     above = every[:, 0] > cut
     assert above.any() and (~above).any()
     torch.testing.assert_close(some[:, 0], every[:, 0])
@@ -337,7 +354,6 @@ def test_learned_grasp_types_on_a_set_without_labels_or_generator_metadata(tmp_p
 
     from graspnet_affordance.tasks import RunContext
     from graspnet_affordance.tasks.dataset import run_generate
-    from graspnet_affordance.tasks.evaluate import run_evaluate
 
     small = ["data.synthetic.categories=[mug]", "data.synthetic.objects_per_category=3",
              "data.synthetic.views_per_type=8", "data.synthetic.samples_per_type=60", "progress=false",
@@ -361,7 +377,9 @@ def test_learned_grasp_types_on_a_set_without_labels_or_generator_metadata(tmp_p
         w.writerows(rows)
     ctx = RunContext(config([*small, "data=directory", f"data.root={root}"]), tmp_path / "run")
     assert ctx.dataset().grasp_label is None
-    metrics = run_evaluate(ctx)  # runs protograsps, categorize and visual learning first
+    from graspnet_affordance.tasks.pipeline import run_stage
+
+    metrics = run_stage(ctx, "evaluate")  # runs protograsps, categorize and visual learning first
     ctx.close()
     bank = json.loads((tmp_path / "run" / "visual_learning" / "bank.json").read_text())
     assert bank["grasp_types"] == "learned"
@@ -382,7 +400,6 @@ def test_sliding_window_seeds_and_joint_stereo_through_the_cli_settings(tmp_path
     from graspnet_affordance.proposer import GraspProposer
     from graspnet_affordance.tasks import RunContext
     from graspnet_affordance.tasks.dataset import run_generate
-    from graspnet_affordance.tasks.evaluate import run_evaluate
     from graspnet_affordance.vision.contact import read_rgb
 
     cfg = config(["data.synthetic.categories=[mug,glass]", "data.synthetic.objects_per_category=3",
@@ -395,7 +412,9 @@ def test_sliding_window_seeds_and_joint_stereo_through_the_cli_settings(tmp_path
     run_generate(ctx)
     ctx._dataset = None
     cfg.data.source, cfg.data.root = "directory", str(tmp_path / "dataset")
-    metrics = run_evaluate(ctx)
+    from graspnet_affordance.tasks.pipeline import run_stage
+
+    metrics = run_stage(ctx, "evaluate")  # runs visual learning first
     ctx.close()
     assert metrics["settings"]["hypotheses"] == "window" and metrics["settings"]["proposer"]["stereo"] == "joint"
     assert metrics["images"] > 0 and metrics["seconds_per_view"] > 0
@@ -426,6 +445,7 @@ def test_evaluate_view_matches_within_the_category_or_against_all(monkeypatch):
 
     import graspnet_affordance.tasks.evaluate as ev
     from graspnet_affordance.detection import AssessmentConfig
+    from graspnet_affordance.proposer import Proposals
 
     monkeypatch.setattr(ev, "read_view", lambda d, col, r: np.zeros((4, 4, 3), np.uint8))
     calls, backgrounds = [], []
@@ -440,11 +460,11 @@ def test_evaluate_view_matches_within_the_category_or_against_all(monkeypatch):
         def __len__(self):
             return 3
 
-        def propose(self, *images, category=None, threshold=None):
+        def proposals(self, *images, category=None, threshold=None):
             calls.append((len(images), category))
             backgrounds.append(images[2:])
             thresholds.append(threshold)
-            return []
+            return Proposals([], None)
 
     d = SimpleNamespace(category=np.array(["glass", "mug"]), sample_id=np.array(["s0", "s1"]), obj_p=None, obj_q=None)
     args = (None, None, 1, None, AssessmentConfig())
@@ -505,3 +525,50 @@ def test_test_views_of_named_categories():
     assert test_views(d, dm, split, 1, ["ball"]) == [0]
     with pytest.raises(UserError, match=r"\['bowl'\] not among .*'ball', 'glass', 'mug'"):
         test_views(d, dm, split, 0, ["bowl", "ball"])
+
+
+@pytest.mark.parametrize("mode", ["match", "model"])
+def test_proposals_turn_the_hands_by_the_matchs_in_image_rotation(monkeypatch, mode):
+    """The proposer packages a match whose affine part turns the model by 25 degrees in the image: with
+    ``hand_orientation=match`` its hand set and orientation are the training ones turned about the camera's z axis
+    (scipy's rotations as the reference), with ``model`` they are the training ones; the matches it returns carry
+    the seeds and the affine part."""
+    import sys
+    from pathlib import Path
+
+    from scipy.spatial.transform import Rotation
+
+    import graspnet_affordance.proposer as prop
+    from graspnet_affordance.detection import DetectionConfig
+    from graspnet_affordance.detection.match import BankMatch
+    from graspnet_affordance.proposer import GraspProposer
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from drawn_shapes import drawn_bank, drawn_model
+
+    _, book, model = drawn_model()
+    hands = G.axis_angle_to_quat(torch.tensor([[0.3, 0.2, -0.1], [0.35, 0.2, -0.05]], dtype=torch.float64))
+    bank = drawn_bank([model], book)
+    bank = dataclasses.replace(bank, hand_q=hands[None], hand_mask=torch.ones(1, 2, dtype=torch.bool))
+    a = np.radians(25.0)
+    lin = 1.3 * torch.tensor([[np.cos(a), np.sin(a)], [-np.sin(a), np.cos(a)]], dtype=torch.float64)  # x -> x L
+    affine = torch.cat([torch.tensor([[4.0, -2.0]], dtype=torch.float64), lin])[None]
+    seeds = torch.tensor([[[10.0, 10, 30, 30], [50, 50, 70, 70]]], dtype=torch.float64)
+    planted = BankMatch(torch.tensor([2.0], dtype=torch.float64), torch.tensor([[40.0, 40, 60, 60]]),
+                        bank.points.double(), torch.tensor([[50.0, 50]]), torch.tensor([60.0]), seeds, seeds[:, 1],
+                        affine)
+    monkeypatch.setattr(prop, "match_bank", lambda *args, **kw: planted)
+    proposer = GraspProposer(bank, detection=DetectionConfig(hand_orientation=mode))
+    out = proposer.proposals(np.zeros((240, 320, 3), np.uint8), None, threshold=-1e9)
+    (h,) = out.hypotheses
+    torch.testing.assert_close(out.matches.seed_boxes, seeds)
+    torch.testing.assert_close(out.matches.seed_box, seeds[:, 1])
+    torch.testing.assert_close(out.matches.affine, affine)
+    turn = Rotation.from_rotvec([0, 0, a if mode == "match" else 0.0])
+    assert h.rotation_deg == pytest.approx(25.0 if mode == "match" else 0.0)
+    for got, ref in zip(h.hand_set, hands.numpy(), strict=True):
+        np.testing.assert_allclose(Rotation.from_quat(got, scalar_first=True).as_matrix(),
+                                   (turn * Rotation.from_quat(ref, scalar_first=True)).as_matrix(), atol=1e-12)
+    mean = Rotation.from_quat(hands.numpy(), scalar_first=True).mean()  # the chordal mean of the two rotations
+    np.testing.assert_allclose(Rotation.from_quat(h.orientation, scalar_first=True).as_matrix(),
+                               (turn * mean).as_matrix(), atol=1e-6)

@@ -35,6 +35,8 @@ from graspnet_affordance.data.images import read_view
 from graspnet_affordance.detection import AssessmentConfig, ProposerConfig
 from graspnet_affordance.errors import UserError
 from graspnet_affordance.evaluation.assessment import CORRECT
+from graspnet_affordance.evaluation.boxes import box_hits
+from graspnet_affordance.evaluation.hand_errors import HOE_BINS, hoe_figure, hoe_histogram, location_hoe
 from graspnet_affordance.evaluation.measures import (
     BASELINES,
     detection_measures,
@@ -44,6 +46,7 @@ from graspnet_affordance.evaluation.measures import (
     top_n,
 )
 from graspnet_affordance.evaluation.settings import EvaluateSettings
+from graspnet_affordance.evaluation.waterfall import log_waterfall, waterfall, waterfall_figure, waterfall_markdown
 from graspnet_affordance.io import atomic_write_json, atomic_write_text
 from graspnet_affordance.records import plain, record_or_error
 from graspnet_affordance.tasks.base import RunContext, log, progress
@@ -93,7 +96,8 @@ def view_direction(d, r: int) -> dict:
 class MatchRecord:
     """One hypothesis of a test view, a row of ``matches.csv``: its model, scores (left, right, the ranking
     score), the model's t*, whether it was kept (above t*, a kept model), Algorithm 9's verdict in both images,
-    the verdict of the boxes alone (``location``), and the model's step II state."""
+    the verdict of the boxes alone (``location``), the model's step II state, the hand-orientation error where the
+    boxes are right, the in-image rotation, whether its seed was on a grasp region, and its boxes."""
 
     row: int
     rank: int
@@ -108,6 +112,17 @@ class MatchRecord:
     location: int
     model_kept: int
     kappa: float
+    hoe_deg: float = float("nan")  # Algorithm 11 against the types its boxes get right (NaN: none, or balls only)
+    rotation_deg: float = 0.0  # the left match's in-image rotation (what its hand orientations were turned by)
+    seed_hit: int = 0  # the seed the left match came from put the model's region box on a grasp region
+    left_x0: float = float("nan")  # the boxes, pixels
+    left_y0: float = float("nan")
+    left_x1: float = float("nan")
+    left_y1: float = float("nan")
+    right_x0: float = float("nan")
+    right_y0: float = float("nan")
+    right_x1: float = float("nan")
+    right_y1: float = float("nan")
 
 
 @dataclass(frozen=True)
@@ -131,38 +146,71 @@ class ViewOutcome:
     top: list[Detection] = field(default_factory=list)
 
 
-def _hypotheses(proposer, d, r: int, within: bool, background: bool, matches: str) -> tuple[list, float]:
-    """The stereo hypotheses of view ``r`` with a right box (the proposer's order), and the seconds they took."""
+def _hypotheses(proposer, d, r: int, within: bool, background: bool, matches: str):
+    """The stereo hypotheses of view ``r`` with a right box (the proposer's order), the matches they came from
+    (:class:`~graspnet_affordance.proposer.ModelMatches`; None without a model to match) and the seconds they
+    took."""
     img = {s: read_view(d, f"img_obj_{s}", r) for s in ("left", "right")}
     bg = {s: read_view(d, f"img_bg_{s}", r) if background else None for s in ("left", "right")}
     cat = str(d.category[r])
     threshold = -np.inf if matches == "all" else None  # None: each model's own t*
     started = time.perf_counter()
-    if not within:
-        hyps = proposer.propose(img["left"], img["right"], bg["left"], bg["right"], threshold=threshold) \
-            if len(proposer) else []
-    else:  # a category without models: no match
-        hyps = proposer.propose(img["left"], img["right"], bg["left"], bg["right"], category=cat,
-                                threshold=threshold) if cat in proposer.categories else []
-    return [h for h in hyps if h.box_right is not None], time.perf_counter() - started
+    found = None
+    if not within and len(proposer):
+        found = proposer.proposals(img["left"], img["right"], bg["left"], bg["right"], threshold=threshold)
+    elif within and cat in proposer.categories:  # a category without models: no match
+        found = proposer.proposals(img["left"], img["right"], bg["left"], bg["right"], category=cat,
+                                   threshold=threshold)
+    seconds = time.perf_counter() - started
+    if found is None:
+        return [], None, seconds
+    return [h for h in found.hypotheses if h.box_right is not None], found.matches, seconds
 
 
-def _assessed(proposer, hyps: list, r: int, gt, assessment: AssessmentConfig):
-    """Every hypothesis of view ``r`` assessed: the match records, which are kept, their verdicts, boxes (H, 2, 4)
-    and the training hand orientations (H, S, 4) with their mask (H, S)."""
+def seed_hits(proposer, matches, gt) -> dict:
+    """Whether some seed of the view's kept models put its region box on a ground-truth grasp region in the left
+    image (``seed_hit``), and whether some model's match came from such a seed (``kept_seed_hit``); 0/1 each."""
+    if matches is None or not len(matches.ids):
+        return {"seed_hit": 0, "kept_seed_hit": 0}
+    truth = np.asarray(gt.box, float)[:, 0]  # (G, 4) left boxes
+    truth = truth[np.isfinite(truth).all(-1)]
+    kept = proposer.bank.kept.cpu().numpy()[matches.ids.numpy()]
+    if not len(truth) or not kept.any():
+        return {"seed_hit": 0, "kept_seed_hit": 0}
+    every = box_hits(matches.seed_boxes.numpy()[kept], truth)  # (M, H)
+    chosen = box_hits(matches.seed_box.numpy()[kept], truth)  # (M,)
+    return {"seed_hit": int(every.any()), "kept_seed_hit": int(chosen.any())}
+
+
+def _hand_sets(proposer, hyps: list) -> tuple[np.ndarray, np.ndarray]:
+    """(H, S, 4) the hand orientations each hypothesis recommends, padded, with their mask (H, S)."""
+    S = max([len(h.hand_set) for h in hyps] + [1])
+    q = np.zeros((len(hyps), S, 4))
+    mask = np.zeros((len(hyps), S), bool)
+    for k, h in enumerate(hyps):  # ragged sets into one padded array
+        q[k, : len(h.hand_set)], mask[k, : len(h.hand_set)] = h.hand_set, True
+    return q, mask
+
+
+def _assessed(proposer, hyps: list, r: int, gt, assessment: AssessmentConfig, seed_hit: np.ndarray):
+    """Every hypothesis of view ``r`` assessed: the match records, which are kept, their verdicts, boxes (H, 2, 4),
+    the hand orientations they recommend (H, S, 4) with their mask (H, S), and the verdicts of their boxes alone;
+    ``seed_hit`` (H,) whether each one's seed was on a grasp region."""
     # t* as the proposer compares it: in the matching's dtype
     t_star = proposer.bank.threshold.to(proposer.detection.torch_dtype).double().cpu().numpy()
     model_kept, kappa = proposer.bank.kept.cpu().numpy(), proposer.bank.kappa.double().cpu().numpy()
     kept = np.array([h.left_score > t_star[h.model] and model_kept[h.model] for h in hyps], bool)
     boxes = np.stack([np.stack([h.box_left, h.box_right]) for h in hyps])
-    q_est = proposer.hand_q[[h.model for h in hyps]].numpy()
-    q_mask = proposer.hand_mask[[h.model for h in hyps]].numpy()
+    q_est, q_mask = _hand_sets(proposer, hyps)
     verdicts = stereo_verdicts(boxes, q_est, q_mask, gt, assessment)
     location = location_verdicts(boxes, q_est, q_mask, gt, assessment)
+    hoe = location_hoe(boxes, q_est, q_mask, gt, assessment)
     records = [MatchRecord(r, k, h.model, h.group, h.left_score, h.right_score, h.score, float(t_star[h.model]),
-                           int(kp), int(x), int(loc), int(model_kept[h.model]), float(kappa[h.model]))
-               for k, (h, kp, x, loc) in enumerate(zip(hyps, kept, verdicts, location, strict=True))]
-    return records, kept, verdicts, boxes, (q_est, q_mask)
+                           int(kp), int(x), int(loc), int(model_kept[h.model]), float(kappa[h.model]), float(e),
+                           float(h.rotation_deg), int(sh), *map(float, b.reshape(-1)))
+               for k, (h, kp, x, loc, e, sh, b) in enumerate(zip(hyps, kept, verdicts, location, hoe, seed_hit, boxes,
+                                                                 strict=True))]
+    return records, kept, verdicts, boxes, (q_est, q_mask), location
 
 
 def evaluate_view(proposer, d, gt, r: int, rng, draws: int, disparity, assessment: AssessmentConfig,
@@ -180,18 +228,21 @@ def evaluate_view(proposer, d, gt, r: int, rng, draws: int, disparity, assessmen
     records hold the others too, with each model's kappa and ``model_kept``. That Top N can differ from the
     kept-only run's on a rare view: a model's Hough seeds do not depend on the models beside it, but float32
     rounds differently in another batch (1 of 408 views of the main job's fold 0)."""
-    hyps, seconds = _hypotheses(proposer, d, r, within, background, matches)
+    hyps, found, seconds = _hypotheses(proposer, d, r, within, background, matches)
     out = ViewOutcome({"row": r, "sample_id": str(d.sample_id[r]), "category": str(d.category[r]), "group": group,
-                       "hypotheses": 0, "seconds": round(seconds, 4), **view_direction(d, r)})
+                       "hypotheses": 0, "seconds": round(seconds, 4), **view_direction(d, r),
+                       **seed_hits(proposer, found, gt)})
     if not hyps:
         return out
-    out.matches, kept, verdicts, boxes, (q_est, q_mask) = _assessed(proposer, hyps, r, gt, assessment)
+    out.matches, kept, verdicts, boxes, (q_est, q_mask), location = _assessed(
+        proposer, hyps, r, gt, assessment, _hypothesis_seed_hits(found, hyps, gt))
     out.record["hypotheses"] = int(kept.sum())
-    hyps, v = [h for h, kp in zip(hyps, kept, strict=True) if kp], verdicts[kept]
+    hyps, v, loc = [h for h, kp in zip(hyps, kept, strict=True) if kp], verdicts[kept], location[kept]
     if not hyps:
         return out
     for name, n in zip(TOP, (1, 2, 3, len(hyps)), strict=True):
         out.record[name] = top_n(v, n)
+    out.record["location_any"], out.record["top1_location"] = int((loc == CORRECT).any()), int(loc[0] == CORRECT)
     out.top = [Detection(h.box_left.tolist(), h.group, int(x), None if h.outline_left is None
                          else h.outline_left.tolist()) for h, x in zip(hyps[:5], v[:5], strict=True)]
     out.record["top1_group"] = hyps[0].group
@@ -199,6 +250,16 @@ def evaluate_view(proposer, d, gt, r: int, rng, draws: int, disparity, assessmen
     out.record.update(random_baselines(boxes[kept][0], (q_est[kept], q_mask[kept]), gt, (W, H), disparity, draws,
                                        rng, assessment))
     return out
+
+
+def _hypothesis_seed_hits(found, hyps: list, gt) -> np.ndarray:
+    """(H,) whether the seed each hypothesis's left match came from put its region box on a grasp region."""
+    truth = np.asarray(gt.box, float)[:, 0]
+    truth = truth[np.isfinite(truth).all(-1)]
+    if found is None or not len(truth) or not hyps:
+        return np.zeros(len(hyps), bool)
+    row = {int(i): k for k, i in enumerate(found.ids.tolist())}
+    return box_hits(found.seed_box.numpy()[[row[h.model] for h in hyps]], truth)
 
 
 def log_outcomes(writer, outcomes: list[ViewOutcome]) -> dict[str, float]:
@@ -306,6 +367,8 @@ def run_evaluate(ctx: RunContext) -> dict:
                "seconds_per_view": float(np.mean([r["seconds"] for r in per_image])) if per_image else float("nan")}
     matched = [m["top1"]["precision"] for m in metrics["categories"].values() if m["top1"]["tp"] + m["top1"]["fp"]]
     metrics["mean_top1_precision"] = float(np.mean(matched)) if matched else float("nan")
+    metrics["waterfall"] = waterfall(per_image)
+    metrics["hand_orientation"] = hand_orientation_record(outcomes)
     _write(ctx, metrics, outcomes)
     _detection_figures(ctx, d, dm, index, outcomes)
     log.info("evaluate: %d images, report %s", len(per_image), ctx.run_dir / STAGE / "report.md")
@@ -318,7 +381,8 @@ def _write(ctx: RunContext, metrics: dict, outcomes: list[ViewOutcome]) -> None:
 
     out = ctx.run_dir / STAGE
     columns = ["row", "sample_id", "category", "group", "hypotheses", "top1_group", *TOP, *BASELINES, "seconds",
-              "view_elevation_deg", "view_azimuth_deg", "gt_types", "gt_own"]
+               "view_elevation_deg", "view_azimuth_deg", "gt_types", "gt_own", "seed_hit", "kept_seed_hit",
+               "location_any", "top1_location"]
     atomic_write_text(out / "images.csv", _csv_text(columns, [o.record for o in outcomes]))
     atomic_write_text(out / "matches.csv", _csv_text(MATCH_FIELDS, [asdict(m) for o in outcomes for m in o.matches]))
     atomic_write_json(out / "metrics.json", metrics)
@@ -335,6 +399,12 @@ def _write(ctx: RunContext, metrics: dict, outcomes: list[ViewOutcome]) -> None:
         ctx.writer.add_scalar("evaluate_coverage/top1", m["top1"]["coverage"], k)
     ctx.writer.add_text("evaluate/categories", "\n".join(f"    {k}: {c}" for k, c in enumerate(metrics["categories"])))
     ctx.writer.add_text("evaluate/report", report)
+    log_waterfall(ctx.writer, metrics["waterfall"])
+    plots.save(waterfall_figure(metrics["waterfall"]), out / "waterfall.png")
+    hist = metrics["hand_orientation"]
+    fig = hoe_figure(hist["kept"], np.asarray(hist["bins"]), metrics["settings"]["assessment"]["hoe_threshold_deg"])
+    ctx.writer.add_figure("evaluate/hand_orientation_error", fig, 0, close=False)
+    plots.save(fig, out / "hand_orientation.png")
 
 
 MATCH_FIELDS = [f.name for f in fields(MatchRecord)]
@@ -369,8 +439,24 @@ def _detection_figures(ctx: RunContext, d, dm, index: dict, outcomes: list[ViewO
         plots.save(fig, ctx.run_dir / STAGE / f"detections_{rec['category']}.png")
 
 
+def hand_orientation_record(outcomes: list[ViewOutcome]) -> dict:
+    """metrics.json's ``hand_orientation``: the hand-orientation errors (degrees) of the kept hypotheses whose boxes
+    are right, binned per model grasp type (``kept``; ``top1`` the top-1 ones), and per grasp type the share of
+    the top-1 hypotheses right by location that Algorithm 9 also calls right (the orientation test passed)."""
+    rows = [m for o in outcomes for m in o.matches if m.kept]
+    top = [next(m for m in o.matches if m.kept) for o in outcomes if any(m.kept for m in o.matches)]
+    share: dict = {}
+    for m in top:
+        if m.location == CORRECT:
+            n, k = share.get(m.model_group, (0, 0))
+            share[m.model_group] = (n + 1, k + int(m.verdict == CORRECT))
+    return {"bins": HOE_BINS.tolist(), "kept": hoe_histogram([m.hoe_deg for m in rows], [m.model_group for m in rows]),
+            "top1": hoe_histogram([m.hoe_deg for m in top], [m.model_group for m in top]),
+            "top1_location_right": {g: {"views": n, "orientation_right": k} for g, (n, k) in sorted(share.items())}}
+
+
 def _report(metrics: dict) -> str:
-    """report.md: the headline table."""
+    """report.md: the headline table, the waterfall and the orientation test on the top-1 hypotheses placed right."""
     names = [*BASELINES, *TOP]
     lines = ["# Evaluation on the held-out object", "",
              f"Test objects: {', '.join(sorted(o for s in metrics['split'].values() for o in s['test']))}; "
@@ -382,7 +468,13 @@ def _report(metrics: dict) -> str:
         lines.append(f"| {c} | {m['top1']['images']} | {fmt(m['top1']['coverage'])} | "
                      + " | ".join(fmt(m[n]["precision"]) for n in names) + f" | {fmt(m['top1']['success'])} |")
     lines += ["", "Precision = TP / (TP + FP) over the images with a match above its model threshold; the random "
-              "baselines replace the top-1 match's hand orientation or boxes (seed §8.3).", ""]
+              "baselines replace the top-1 match's hand orientation or boxes (seed §8.3).", "",
+              waterfall_markdown(metrics["waterfall"]), ""]
+    right = metrics["hand_orientation"]["top1_location_right"]
+    n, k = sum(v["views"] for v in right.values()), sum(v["orientation_right"] for v in right.values())
+    lines += [f"Top-1 hypotheses right by location whose hand orientation passes too: {k} of {n}"
+              + (f" ({100 * k / n:.0f} %)" if n else "") + "; per model grasp type: "
+              + ", ".join(f"{g} {v['orientation_right']}/{v['views']}" for g, v in right.items()), ""]
     return "\n".join(lines) + "\n"
 
 

@@ -21,6 +21,12 @@ from graspnet_affordance.artefacts import load_json
 from graspnet_affordance.errors import UserError
 from graspnet_affordance.evaluation.runs import read_fold_metrics
 from graspnet_affordance.evaluation.summary import evaluation_markdown, summarise_folds
+from graspnet_affordance.evaluation.waterfall import (
+    add_waterfalls,
+    log_waterfall,
+    waterfall_figure,
+    waterfall_markdown,
+)
 from graspnet_affordance.io import atomic_write_json, atomic_write_text
 from graspnet_affordance.tasks.base import RunContext, log
 
@@ -67,11 +73,42 @@ def summarise_evaluation(sweep_dir: Path) -> dict | None:
         return None
     summary = summarise_folds(folds, TOP, BASELINES)
     out = summary.record()
-    atomic_write_json(Path(sweep_dir) / "evaluation.json", out)
+    waterfalls = fold_waterfalls(sweep_dir)
     text = evaluation_markdown(summary, TOP, BASELINES)
+    if waterfalls:
+        out["waterfall"] = add_waterfalls(waterfalls)
+        out["waterfall_folds"] = len(waterfalls)
+        out["orientation_of_location_right_top1"] = orientation_share(sweep_dir)
+        text += "\n\n" + waterfall_markdown(out["waterfall"], f"Where the test views are lost, {len(waterfalls)} folds")
+        from graspnet_affordance.plots import save
+
+        save(waterfall_figure(out["waterfall"], f"where the test views are lost ({len(waterfalls)} folds)"),
+             Path(sweep_dir) / "waterfall.png")
+    atomic_write_json(Path(sweep_dir) / "evaluation.json", out)
     atomic_write_text(Path(sweep_dir) / "evaluation.md", text + "\n")
     log.info("%s", text)
     return out
+
+
+def _fold_metrics(sweep_dir: Path) -> list[dict]:
+    return [load_json(p, "evaluate") for p in sorted(Path(sweep_dir).glob("*/evaluate/metrics.json"))]
+
+
+def fold_waterfalls(sweep_dir: Path) -> list[dict]:
+    """The waterfall of every fold's ``evaluate/metrics.json`` that has one (folds evaluated before it: none)."""
+    return [m["waterfall"] for m in _fold_metrics(sweep_dir) if "waterfall" in m]
+
+
+def orientation_share(sweep_dir: Path) -> dict:
+    """Over the folds: the top-1 hypotheses right by location, and those of them whose hand orientation passes too,
+    per model grasp type and pooled (``all``)."""
+    out: dict = {}
+    for m in _fold_metrics(sweep_dir):
+        for g, v in (m.get("hand_orientation") or {}).get("top1_location_right", {}).items():
+            for key in (g, "all"):
+                n, k = out.get(key, (0, 0))
+                out[key] = (n + v["views"], k + v["orientation_right"])
+    return {g: {"views": n, "orientation_right": k, "share": k / n if n else None} for g, (n, k) in sorted(out.items())}
 
 
 def run_summarize(ctx: RunContext) -> dict:
@@ -84,6 +121,8 @@ def run_summarize(ctx: RunContext) -> dict:
     if not jobs and evaluation is None:
         raise UserError(f"{sweep}: no */categorize/metrics.json or */evaluate/metrics.json found "
                         "(is it a multirun of task=categorize or task=evaluate?)")
+    if evaluation is not None and "waterfall" in evaluation:
+        log_waterfall(ctx.writer, evaluation["waterfall"], "summary/waterfall")
     if not jobs:
         return {"evaluation": evaluation}
     summary = summarise_jobs(jobs)
