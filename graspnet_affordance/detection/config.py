@@ -132,9 +132,10 @@ class DetectionConfig:
     window_scale_min: float = 0.8  # ... from this to window_scale_max x the model's training window
     window_scale_max: float = 2.5
     window_nms: float = 0.5  # a window overlapping a better one by more IoU is no hypothesis of its own
-    # The matching score's weights (matching.score): matched fraction, distance / r^2, affine deviation,
-    # bending / r^2. Table 8.1's Wnomp 0.1, Werr 10, Waff 1, Wtps 1 weigh unnormalised terms (a count of points,
-    # an error in pixels); docs/matching.md compares them with these on the same fold.
+    # The matching score's weights (matching.score): matched points, distance / r^2, affine deviation, bending / r^2
+    # (seed §2.4.2: distance and bending normalised by r^2, the matched points a count; Table 8.1: Wnomp 0.1,
+    # Werr 10, Waff 1, Wtps 1). matched_term: count (the seed's) or fraction (matched / K)
+    matched_term: str = "fraction"
     w_matched: float = 1.0
     w_distance: float = 1.0
     w_affine: float = 1.0
@@ -147,6 +148,8 @@ class DetectionConfig:
     def __post_init__(self) -> None:
         if self.hand_orientation not in HAND_ORIENTATIONS:
             raise ValueError(f"hand_orientation: one of {HAND_ORIENTATIONS}, got {self.hand_orientation!r}")
+        if self.matched_term not in ("count", "fraction"):
+            raise ValueError(f"matched_term: count or fraction, got {self.matched_term!r}")
         if self.hypotheses not in ("hough", "window"):
             raise ValueError(f"hypotheses: hough or window, got {self.hypotheses!r}")
         if not (self.window_step > 0 and self.window_scale_step > 1 and 0 < self.window_scale_min

@@ -211,10 +211,19 @@ def _anneal_rows(bank: ShapeModelBank, sets: list[_ProblemSet], rows: Tensor, co
                   deformation=(cat(lambda p: p.deformation[0][r]), cat(lambda p: p.deformation[1][r])), steps=steps,
                   state=st, system=scaled_system(systems, mm, cat(lambda p: p.scale[r])), stereo=n_sets == 2,
                   **config.annealing())
-    out.score[batch] = res.score
+    out.score[batch] = _score(res, config)
     for x, y in zip((*out[1:3], *out.state), (res.affine, res.warped, *res.state), strict=True):
         x[batch, : y.shape[1]] = y  # g (B, n) fills the first n columns; the rest stay 0 (masked points)
     return out
+
+
+def _score(res, config: DetectionConfig) -> Tensor:
+    """(B,) the matching score of TPS-RPM results: TPS-RPM's own (``w_matched`` x the matched fraction, the seed's
+    normalised terms) or, with ``config.matched_term="count"``, ``w_matched`` x the number of matched points (the
+    seed's §2.4.2, which weighs the count by Table 8.1's Wnomp)."""
+    if config.matched_term == "fraction":
+        return res.score
+    return res.score + config.w_matched * (res.terms["matched"] - res.terms["matched_fraction"])
 
 
 def _pair_rank(res: _Annealed, n_sets: int, epipolar_weight: float, mask: Tensor) -> tuple[Tensor, Tensor]:
