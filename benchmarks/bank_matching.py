@@ -83,8 +83,8 @@ def main() -> None:
     if torch.device(args.device).type != "cpu":  # results come back to the CPU, so the timings are synchronised
         on_cpu = proposer(rep, device="cpu")
         times["propose_cpu"] = median_seconds(lambda: on_cpu.match_contours(left, right, cat, "model"), args.repeats)
-    _, s_full, _ = full.match_contours(left, right, cat)
-    _, s_prop, _ = pruned.match_contours(left, right, cat, "model")
+    s_full = full.match_contours(left, right, cat).score
+    s_prop = pruned.match_contours(left, right, cat, "model").score
     t_star = rep.threshold
     print(f"bank: {len(base)} {'' if args.all_models else 'kept '}{cat} models repeated to {args.models}; K up to "
           f"{base.points.shape[1]} points; {det.initial_matches} seeds per model; pruning after "
@@ -112,7 +112,7 @@ def sweep(args, d, rep, cat, views) -> None:
         left, right = (view_contours(d, f"img_obj_{s}", r, rep.pas, shadow) for s in ("left", "right"))
         t = median_seconds(lambda left=left, right=right: prop.match_contours(left, right, cat, "model"),
                            args.repeats)
-        _, sc, _ = prop.match_contours(left, right, cat, "model")
+        sc = prop.match_contours(left, right, cat, "model").score
         times.append(t)
         print(f"| {r} | {d.sample_id[r]} | {len(left.segments.back) * 4} | {int((sc[:, 0] > t_star).sum())} | "
               f"{t:.2f} |", flush=True)
