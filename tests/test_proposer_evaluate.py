@@ -518,7 +518,9 @@ def test_test_views_of_named_categories():
     boxes = np.ones((6, 2, 4))
     boxes[3] = nan  # m0's second view has no ground truth
     dm = SimpleNamespace(test_rows=np.arange(6), gt_boxes=boxes[:, None])  # (views, G=1, 2, 4)
-    split = {"ball": {"test": ["b0"]}, "mug": {"test": ["m0"]}, "glass": {"test": ["g0"]}}
+    from graspnet_affordance.data.folds import ObjectRoles, ObjectSplit
+
+    split = ObjectSplit({c: ObjectRoles((o,), (), ()) for c, o in (("ball", "b0"), ("mug", "m0"), ("glass", "g0"))})
     assert test_views(d, dm, split, 0) == [0, 1, 4, 5]
     assert test_views(d, dm, split, 0, ["ball"]) == [0, 4]
     assert test_views(d, dm, split, 0, ["mug", "glass"]) == [1, 5]
