@@ -3,8 +3,9 @@
 For a stereo pair (left, right images; optionally their background images, which
 suppresses everything but the object as the seed assumes the foreground is known,
 and a category restriction, the seed's match-within-class), every shape model of the
-bank is matched (Hough or sliding-window seeds and TPS-RPM; all models sharing a
-codebook in one batched call) in one of two ways (``ProposerConfig.stereo``):
+bank is matched (Hough or sliding-window seeds, each category's with its codebook, and
+TPS-RPM; all the models asked for in one batched call) in one of two ways
+(``ProposerConfig.stereo``):
 
 * ``independent``: in the left image, then in the right image from seeds on the left
   match's epipolar line at the disparities of the workspace's depth range (a rectified
@@ -350,19 +351,16 @@ class GraspProposer:
         if joint and shifts is None:
             raise ValueError("stereo=joint pairs left and right hypotheses along horizontal epipolar lines: it needs "
                              "the camera of a rectified rig (or stereo=independent)")
-        ids, parts, outlines = [], [], []
-        for c in cats:
-            idx = self._by_category[c]
-            sub = self.bank.select(idx)
-            if joint:
-                part = self._match_joint(sub, left, right, shifts)
-            else:
-                part = self._match_independent(sub, left, right, shifts, threshold)
-            ids += idx
-            parts.append(part)
-            mask = sub.point_mask.cpu()
-            outlines += [w[m].numpy() for w, m in zip(part.left.warped.cpu(), mask, strict=True)]
-        return _WarpedMatches(_stack_matches(ids, parts), outlines)
+        # every category asked for in one batch (each category's models seeded with its own codebook)
+        ids = [i for c in cats for i in self._by_category[c]]
+        sub = self.bank.select(ids)
+        if joint:
+            part = self._match_joint(sub, left, right, shifts)
+        else:
+            part = self._match_independent(sub, left, right, shifts, threshold)
+        mask = sub.point_mask.cpu()
+        outlines = [w[m].numpy() for w, m in zip(part.left.warped.cpu(), mask, strict=True)]
+        return _WarpedMatches(_stack_matches(ids, [part]), outlines)
 
     def _match_independent(self, sub: ShapeModelBank, left, right, shifts, threshold):
         """The left image alone, then the right one from seeds on the left match's epipolar line."""

@@ -32,7 +32,8 @@ from graspnet_affordance.vision.contact import ColourModel, suppress_background
 from graspnet_affordance.vision.pas import ImageContours, PASImage, extract_pas
 from graspnet_affordance.vision.shape_model import deformation_at_scale, sample_segments
 
-__all__ = ["BankMatch", "StereoBankMatch", "SeedScenes", "image_pas", "seed_hypotheses", "seed_scenes", "anneal_seeds",
+__all__ = ["BankMatch", "StereoBankMatch", "SeedScenes", "image_pas", "seed_hypotheses", "bank_hypotheses",
+           "seed_scenes", "anneal_seeds",
            "region_boxes", "match_bank", "stereo_pairs", "match_bank_stereo"]
 
 
@@ -322,15 +323,33 @@ def _identity_affine(M: int, dtype: torch.dtype, device) -> Tensor:
     return torch.eye(3, dtype=dtype, device=device)[:, 1:].expand(M, 3, 2).clone()
 
 
-def _checked_codebook(bank: ShapeModelBank, codebook: PASCodebook | None, caller: str) -> PASCodebook:
-    """The codebook a bank is matched with: the given one, else that of the bank's one category."""
+def _checked_codebook(bank: ShapeModelBank, codebook: PASCodebook | None, caller: str) -> PASCodebook | None:
+    """The codebook a bank is matched with: the given one, else that of the bank's one category (None: the bank's
+    categories each vote with their own, :func:`bank_hypotheses`)."""
     if not len(bank):
         raise ValueError(f"{caller}: the bank has no models")
-    if codebook is None:
-        if len(bank.categories) != 1:
-            raise ValueError(f"{caller}: models of {bank.categories} share no codebook; select one category")
+    if codebook is None and len(bank.categories) == 1:
         codebook = bank.codebook(bank.categories[0])
     return codebook
+
+
+def bank_hypotheses(bank: ShapeModelBank, contours: ImageContours | PASImage, codebook: PASCodebook | None,
+                    config: DetectionConfig, seeds: tuple[Tensor, Tensor] | None = None) -> HoughHypotheses:
+    """Step 1 for a bank of one or several categories: :func:`seed_hypotheses` with ``codebook``, or (None) each
+    category's models with its own codebook, the hypotheses (M, H) back in the bank's model order. A model's
+    hypotheses do not depend on the other models (nor categories) beside it."""
+    if seeds is not None or codebook is not None:
+        return seed_hypotheses(bank, contours, codebook, config, seeds)
+    parts = []
+    for c in bank.categories:  # one vote per category codebook; the annealing after it is one batch
+        idx = torch.tensor([i for i, x in enumerate(bank.category) if x == c], device=bank.device)
+        parts.append((idx, seed_hypotheses(bank.select(idx), contours, bank.codebook(c), config)))
+    H = max(h.scale.shape[1] for _, h in parts)
+    out = [torch.zeros(len(bank), H, *x.shape[2:], dtype=x.dtype, device=x.device) for x in parts[0][1]]
+    for idx, h in parts:
+        for o, x in zip(out, h, strict=True):
+            o[idx, : x.shape[1]] = x  # fewer hypotheses: the rest stay invalid (valid False)
+    return HoughHypotheses(*out)
 
 
 def match_bank(bank: ShapeModelBank, contours: ImageContours | PASImage, config: DetectionConfig | None = None,
@@ -338,13 +357,14 @@ def match_bank(bank: ShapeModelBank, contours: ImageContours | PASImage, config:
     """Best match of every model of ``bank`` in one image (steps 1-4 above).
 
     Args:
-        bank: models sharing one PAS codebook (one category: ``bank.select(category=...)``).
+        bank: the models; those of one category share its PAS codebook, and with several categories each votes
+            with its own (its seeds as if matched alone), all annealed in one batch.
         contours: the image's :class:`~graspnet_affordance.vision.pas.ImageContours` or its
             :meth:`~graspnet_affordance.vision.pas.ImageContours.light` form (segments, PAS and image size
             are all that is read), e.g. from :func:`image_pas`.
         config: the detection settings (default: the bank's own, those its thresholds were chosen under).
         seeds: ``(centre (M, H, 2), scale (M, H))`` placements to match from instead of Hough voting.
-        codebook: the models' codebook (default: the bank's codebook of its one category).
+        codebook: one codebook for every model (default: each category's own).
     Returns:
         :class:`BankMatch`.
     """
@@ -352,7 +372,7 @@ def match_bank(bank: ShapeModelBank, contours: ImageContours | PASImage, config:
     codebook = _checked_codebook(bank, codebook, "match_bank")
     if len(contours.segments.back) == 0 or (len(contours.pas) == 0 and seeds is None):
         return _no_match(bank, config.torch_dtype)
-    hyp = seed_hypotheses(bank, contours, codebook, config, seeds)
+    hyp = bank_hypotheses(bank, contours, codebook, config, seeds)
     scenes = seed_scenes(contours, hyp, config)
     res, kept = anneal_seeds(bank, hyp, scenes, config)
     return region_boxes(bank, hyp, res, kept, config)
@@ -431,7 +451,7 @@ def match_bank_stereo(bank: ShapeModelBank, left: ImageContours | PASImage, righ
     if any(len(c.segments.back) == 0 or len(c.pas) == 0 for c in (left, right)):
         none = _no_match(bank, config.torch_dtype)
         return StereoBankMatch(none, none, torch.zeros_like(none.score), none.score.clone())
-    hl, hr = (seed_hypotheses(bank, c, codebook, config) for c in (left, right))
+    hl, hr = (bank_hypotheses(bank, c, codebook, config) for c in (left, right))
     pl, pr = stereo_pairs(hl, hr, config.initial_matches, pair_sigma, disparity)
     res, kept = anneal_seeds(bank, [pl, pr], [seed_scenes(left, pl, config), seed_scenes(right, pr, config)], config,
                              epipolar_weight)
