@@ -197,7 +197,7 @@ class DetectionConfig:
 class FilterConfig:
     """Model filtering (seed §7.2, §8.4.2): step I by mean energy, step II by kappa (or KSD) on validation."""
 
-    max_validation_images: int = 40  # per category
+    max_validation_images: int = 40  # per category, evenly spread over its validation views (every type and aspect)
     measure: str = "kappa"  # kappa | ksd: step II's criterion
     kappa_threshold: float = 0.1  # step II drops models whose best criterion is below this
 

@@ -24,7 +24,7 @@ from graspnet_affordance.vision.filtering import ThresholdSweep, energy_filter, 
 from graspnet_affordance.vision.shape_model import Fragment, ShapeModel, ShapeModelParams, learn_shape_models
 
 __all__ = ["LearnedModels", "learn_models", "group_index", "step_one", "ValidationMatches", "validation_matches",
-           "step_two", "label_verdicts"]
+           "validation_rows", "step_two", "label_verdicts"]
 
 
 class LearnedModels(NamedTuple):
@@ -136,6 +136,17 @@ def validation_matches(bank: ShapeModelBank, candidates: Tensor, rows: dict[str,
             score[ids, v] = match.score.cpu()
             label[ids, v] = label_verdicts(verdict)
     return ValidationMatches(score, label)
+
+
+def validation_rows(rows: Sequence[int], max_images: int) -> list[int]:
+    """Step II's validation images of one category: at most ``max_images`` of its validation object's ``rows``
+    (0: all), evenly spaced over them, so that every grasp type and aspect has its share (the seed's validation set
+    is drawn from all aspects, §7.2; the rows come type after type, and their first ``max_images`` left whole
+    grasp types without a validation view of their own)."""
+    rows = list(rows)
+    if not max_images or len(rows) <= max_images:
+        return rows
+    return [rows[i] for i in np.linspace(0, len(rows) - 1, int(max_images)).round().astype(int)]
 
 
 def step_two(matches: ValidationMatches, candidates: Tensor, config: FilterConfig) -> tuple[ThresholdSweep, Tensor]:

@@ -31,7 +31,14 @@ from graspnet_affordance.detection import (
     train_window_classifiers,
 )
 from graspnet_affordance.detection.images import view_contours
-from graspnet_affordance.detection.learning import group_index, learn_models, step_one, step_two, validation_matches
+from graspnet_affordance.detection.learning import (
+    group_index,
+    learn_models,
+    step_one,
+    step_two,
+    validation_matches,
+    validation_rows,
+)
 from graspnet_affordance.detection.settings import VisualSettings
 from graspnet_affordance.errors import UserError
 from graspnet_affordance.io import atomic_write_json
@@ -226,8 +233,8 @@ def filter_bank(ctx: RunContext, dm, views: ViewSource, bank: ShapeModelBank, va
     d = views.d
     keep1 = step_one(bank)
     test_index = {int(r): k for k, r in enumerate(dm.test_rows)}
-    rows = {cat: [int(r) for r in dm.test_rows if d.object_id[r] in val and str(d.category[r]) == cat]
-            [: s.filtering.max_validation_images] for cat in bank.categories}
+    rows = {cat: validation_rows([int(r) for r in dm.test_rows if d.object_id[r] in val and str(d.category[r]) == cat],
+                                 s.filtering.max_validation_images) for cat in bank.categories}
     bar = progress(None, "visual_learning: validation images", bool(ctx.cfg.progress),
                    total=sum(len(v) for v in rows.values()))
     matches = validation_matches(bank.to(ctx.device), keep1, rows, lambda r: views.contours("img_obj_left", r),

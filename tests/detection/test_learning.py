@@ -62,3 +62,17 @@ def test_step_one_is_the_energy_filter_per_grasp_type():
     ref = energy_filter(bank.mean_energy, torch.zeros(12, dtype=torch.long), bank.girdle)
     assert keep.tolist() == ref.tolist() and int(keep.sum()) == 10  # k = min(12, max(ceil(9.6), 10))
     assert not bool(keep[:2].any())  # the two highest energies go
+
+
+def test_validation_rows_are_spread_over_every_grasp_type():
+    # The validation object's views come type after type (12 each); step II's 40 must include every type's views,
+    # about evenly, not the first 40 (three types and a third).
+    from graspnet_affordance.detection.learning import validation_rows
+
+    types = np.repeat(np.arange(7), 12)  # 84 views of 7 types
+    rows = list(range(1000, 1084))
+    got = validation_rows(rows, 40)
+    assert len(got) == 40 == len(set(got)) and got == sorted(got) and set(got) <= set(rows)
+    per_type = np.bincount(types[np.array(got) - 1000], minlength=7)
+    assert per_type.min() >= 5 and per_type.max() <= 6
+    assert validation_rows(rows[:30], 40) == rows[:30] and validation_rows(rows, 0) == rows
