@@ -40,16 +40,22 @@ from graspnet_affordance.evaluation.hand_errors import HOE_BINS, hoe_figure, hoe
 from graspnet_affordance.evaluation.runs import read_csv
 from graspnet_affordance.io import atomic_write_json, atomic_write_text
 from graspnet_affordance.plots import save
+from graspnet_affordance.proposer import run_chain
 
 VARIANTS = ("model", "match", "model_mean", "match_mean", "oracle")
 
 
+def stage_of(run: Path, stage: str) -> Path:
+    """The run's finished ``stage`` directory, or that of the run it took the stage from (``from_run``)."""
+    return next((r / stage for r in run_chain(run) if (r / stage / "done.json").is_file()), run / stage)
+
+
 def groups_of(run: Path, d) -> np.ndarray | None:
     """The visual stages' grasp type per sample: the labels (None) or the run's learned types."""
-    bank = json.loads((run / "visual_learning" / "bank.json").read_text())
+    bank = json.loads((stage_of(run, "visual_learning") / "bank.json").read_text())
     if bank.get("grasp_types", "labels") == "labels":
         return None
-    with open(run / "categorize" / "grasp_types.csv", newline="") as fh:
+    with open(stage_of(run, "categorize") / "grasp_types.csv", newline="") as fh:
         found = {r["sample_id"]: (r["category"], r["grasp_type"]) for r in csv.DictReader(fh)}
     return np.array([f"{c}/type{found[str(s)][0]}.{found[str(s)][1]}" for c, s in zip(d.category, d.sample_id,
                                                                                       strict=True)])
@@ -83,7 +89,7 @@ def _errors(sets: torch.Tensor, mask: torch.Tensor, gt, ok: np.ndarray) -> np.nd
 
 def analyse_fold(run: Path, dm, index: dict) -> list[dict]:
     """One fold's location-right hypotheses with every variant's error and the causes."""
-    bank, _ = load_bank(run / "visual_learning")
+    bank, _ = load_bank(stage_of(run, "visual_learning"))
     bank = bank.select(kept=True)
     rows = rows_of(run)
     if not rows:
@@ -159,7 +165,7 @@ def main(argv=None) -> None:
     sweep = Path(args.sweep)
     runs = sorted(p.parent for p in sweep.glob("*/evaluate")) or [sweep]
     d = read_dataset(args.data)
-    st = json.loads((runs[0] / "visual_learning" / "bank.json").read_text())["settings"]
+    st = json.loads((stage_of(runs[0], "visual_learning") / "bank.json").read_text())["settings"]
     dm = ImageDataModule(d, groups=groups_of(runs[0], d), workers=min(8, os.cpu_count() or 1),
                          bandwidth_unidirectional=st["aspects"]["bandwidth_unidirectional"],
                          bandwidth_symmetric=st["aspects"]["bandwidth_symmetric"],

@@ -75,7 +75,7 @@ class GraspHypothesis:
     orientation (4,) unit quaternion (w, x, y, z) in the left camera frame; ``axes`` (2, 4) for girdle types;
     ``outline_left`` (K, 2) the model's points as TPS-RPM warped them onto the left image (pixels); ``hand_set``
     (S, 4) the hand orientations the match recommends, those of the model's training samples (turned by
-    ``rotation_deg``, the match's in-image rotation, with ``detection.hand_orientation=match``): ``orientation``
+    ``rotation_deg``, the match's in-image rotation, where ``detection.hand_orientation=match``): ``orientation``
     is their mean or the nearest member of their girdle, and Algorithm 11 averages its error over them."""
 
     group: str
@@ -133,7 +133,7 @@ class _Hands(NamedTuple):
     """The hand orientations of n hypotheses (left camera frame): ``hand_set`` (n, S, 4) the training samples'
     orientations as the match recommends them, ``mean`` (n, 4) their sign-free mean, ``axes`` (n, 2, 4) the girdle
     they span, ``nearest`` (n, 4) its member nearest the current hand (its first axis without one), and
-    ``rotation_deg`` (n,) the in-image rotation they were turned by."""
+    ``rotation_deg`` (n,) the match's in-image rotation (what they are turned by with ``hand_orientation=match``)."""
 
     hand_set: torch.Tensor
     mean: torch.Tensor
@@ -454,10 +454,8 @@ class GraspProposer:
         """The hand orientations of n hypotheses of models ``ids`` (n,) whose left matches have ``affine`` (n, 3, 2)
         parts: the training orientations, turned by each match's in-image rotation where
         ``detection.hand_orientation`` is ``match`` (:mod:`~graspnet_affordance.detection.orientation`)."""
-        if self.detection.hand_orientation == "match":
-            angle = in_image_rotation(affine.to(self.hand_q.dtype))
-        else:
-            angle = torch.zeros(len(ids), dtype=self.hand_q.dtype, device=self.hand_q.device)
+        rotation = in_image_rotation(affine.to(self.hand_q.dtype))
+        angle = rotation if self.detection.hand_orientation == "match" else torch.zeros_like(rotation)
         hand_set = match_hand_orientations(self.hand_q[ids], affine, self.detection.hand_orientation)
         mean = G.quat_canonical(turn_about_view_axis(self.mean_q[ids, None], angle)[:, 0])
         axes = turn_about_view_axis(self.girdle_axes[ids], angle)
@@ -466,7 +464,7 @@ class GraspProposer:
             nearest = G.quat_canonical(project_to_girdle(cur.expand_as(mean), axes))
         else:
             nearest = axes[:, 0]
-        return _Hands(hand_set, mean, axes, nearest, torch.rad2deg(angle))
+        return _Hands(hand_set, mean, axes, nearest, torch.rad2deg(rotation))
 
     def _locate(self, box: torch.Tensor, stereo_ok: torch.Tensor):
         """3-D grasp locations (n, 3) of (n, 2, 4) box pairs, and which pairs keep the stereo constraint: the

@@ -567,7 +567,7 @@ def test_proposals_turn_the_hands_by_the_matchs_in_image_rotation(monkeypatch, m
     torch.testing.assert_close(out.matches.seed_box, seeds[:, 1])
     torch.testing.assert_close(out.matches.affine, affine)
     turn = Rotation.from_rotvec([0, 0, a if mode == "match" else 0.0])
-    assert h.rotation_deg == pytest.approx(25.0 if mode == "match" else 0.0)
+    assert h.rotation_deg == pytest.approx(25.0)  # the match's rotation, whether the hands are turned by it or not
     for got, ref in zip(h.hand_set, hands.numpy(), strict=True):
         np.testing.assert_allclose(Rotation.from_quat(got, scalar_first=True).as_matrix(),
                                    (turn * Rotation.from_quat(ref, scalar_first=True)).as_matrix(), atol=1e-12)

@@ -113,7 +113,7 @@ class MatchRecord:
     model_kept: int
     kappa: float
     hoe_deg: float = float("nan")  # Algorithm 11 against the types its boxes get right (NaN: none, or balls only)
-    rotation_deg: float = 0.0  # the left match's in-image rotation (what its hand orientations were turned by)
+    rotation_deg: float = 0.0  # the left match's in-image rotation (hands turned by it: hand_orientation=match)
     seed_hit: int = 0  # the seed the left match came from put the model's region box on a grasp region
     left_x0: float = float("nan")  # the boxes, pixels
     left_y0: float = float("nan")
