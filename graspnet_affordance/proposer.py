@@ -24,13 +24,14 @@ matches of the validation views) are kept, and each becomes a :class:`GraspHypot
   (left camera frame, the data set's units); a right match whose centre does not reproject
   with the left one within ``epipolar_tolerance`` pixels (it breaks the stereo constraint) is
   dropped, and the hypothesis has no right box and no location;
-* the hand orientation in the left camera frame: the orientations the model was learned
-  from (``hand_set``), with ``detection.hand_orientation=match`` turned about the camera's
-  viewing axis by the match's in-image rotation (seed §7.4); for a unidirectional (Watson)
-  type their mean (principal axis of their scatter, sign-free); for a rotationally
-  symmetric (girdle) type the circle spanned by the two principal axes, reported as its
-  member nearest to a given current hand orientation (its first axis without one)
-  together with the axes.
+* the hand orientation in the left camera frame, from the orientations the model was
+  learned from: for a unidirectional (Watson) type their mean (principal axis of their
+  scatter, sign-free); for a rotationally symmetric (girdle) type the circle spanned by the
+  two principal axes, reported as its member nearest to a given current hand orientation
+  (its first axis without one) together with the axes. ``hand_set`` is what the hypothesis
+  recommends (``detection.hand_orientation``): that mean (the default, seed §7.4), every
+  training orientation (``model``), or those turned about the camera's viewing axis by the
+  match's in-image rotation (``match``).
 
 Usage::
 
@@ -447,8 +448,13 @@ class GraspProposer:
                 orientation=(hands.nearest[k] if girdle else hands.mean[k]).numpy(), girdle=girdle,
                 axes=hands.axes[k].numpy() if girdle else None, right_score=float(score[k, 1]),
                 left_score=float(score[k, 0]), outline_left=outlines[row_of[i]],
-                hand_set=hands.hand_set[k][self.hand_mask[i]].numpy(), rotation_deg=float(hands.rotation_deg[k])))
+                hand_set=self._hand_set(hands.hand_set[k], i), rotation_deg=float(hands.rotation_deg[k])))
         return out
+
+    def _hand_set(self, hand_set: torch.Tensor, model: int) -> np.ndarray:
+        """(S_i, 4) a hypothesis's hand set, its model's real samples; the one mean with ``hand_orientation=mean``."""
+        real = hand_set[self.hand_mask[model]]
+        return (real[:1] if self.detection.hand_orientation == "mean" else real).numpy()
 
     def _hands(self, ids: torch.Tensor, affine: torch.Tensor, current_q) -> _Hands:
         """The hand orientations of n hypotheses of models ``ids`` (n,) whose left matches have ``affine`` (n, 3, 2)
@@ -456,7 +462,8 @@ class GraspProposer:
         ``detection.hand_orientation`` is ``match`` (:mod:`~graspnet_affordance.detection.orientation`)."""
         rotation = in_image_rotation(affine.to(self.hand_q.dtype))
         angle = rotation if self.detection.hand_orientation == "match" else torch.zeros_like(rotation)
-        hand_set = match_hand_orientations(self.hand_q[ids], affine, self.detection.hand_orientation)
+        hand_set = match_hand_orientations(self.hand_q[ids], affine, self.detection.hand_orientation,
+                                           self.hand_mask[ids])
         mean = G.quat_canonical(turn_about_view_axis(self.mean_q[ids, None], angle)[:, 0])
         axes = turn_about_view_axis(self.girdle_axes[ids], angle)
         if current_q is not None:

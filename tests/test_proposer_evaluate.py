@@ -529,12 +529,12 @@ def test_test_views_of_named_categories():
         test_views(d, dm, split, 0, ["bowl", "ball"])
 
 
-@pytest.mark.parametrize("mode", ["match", "model"])
+@pytest.mark.parametrize("mode", ["match", "model", "mean"])
 def test_proposals_turn_the_hands_by_the_matchs_in_image_rotation(monkeypatch, mode):
     """The proposer packages a match whose affine part turns the model by 25 degrees in the image: with
     ``hand_orientation=match`` its hand set and orientation are the training ones turned about the camera's z axis
-    (scipy's rotations as the reference), with ``model`` they are the training ones; the matches it returns carry
-    the seeds and the affine part."""
+    (scipy's rotations as the reference), with ``model`` they are the training ones, with ``mean`` their mean
+    alone; the matches it returns carry the seeds and the affine part."""
     import sys
     from pathlib import Path
 
@@ -568,9 +568,14 @@ def test_proposals_turn_the_hands_by_the_matchs_in_image_rotation(monkeypatch, m
     torch.testing.assert_close(out.matches.affine, affine)
     turn = Rotation.from_rotvec([0, 0, a if mode == "match" else 0.0])
     assert h.rotation_deg == pytest.approx(25.0)  # the match's rotation, whether the hands are turned by it or not
-    for got, ref in zip(h.hand_set, hands.numpy(), strict=True):
-        np.testing.assert_allclose(Rotation.from_quat(got, scalar_first=True).as_matrix(),
-                                   (turn * Rotation.from_quat(ref, scalar_first=True)).as_matrix(), atol=1e-12)
     mean = Rotation.from_quat(hands.numpy(), scalar_first=True).mean()  # the chordal mean of the two rotations
+    if mode == "mean":
+        (got,) = h.hand_set
+        np.testing.assert_allclose(Rotation.from_quat(got, scalar_first=True).as_matrix(), mean.as_matrix(),
+                                   atol=1e-6)
+    else:
+        for got, ref in zip(h.hand_set, hands.numpy(), strict=True):
+            np.testing.assert_allclose(Rotation.from_quat(got, scalar_first=True).as_matrix(),
+                                       (turn * Rotation.from_quat(ref, scalar_first=True)).as_matrix(), atol=1e-12)
     np.testing.assert_allclose(Rotation.from_quat(h.orientation, scalar_first=True).as_matrix(),
                                (turn * mean).as_matrix(), atol=1e-6)

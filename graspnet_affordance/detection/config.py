@@ -140,10 +140,12 @@ class DetectionConfig:
     w_distance: float = 1.0
     w_affine: float = 1.0
     w_bending: float = 1.0
-    # the hand orientations a match recommends (seed §7.4; Algorithm 11 averages its error over them): model: the
-    # model's training orientations as learned; match: those turned about the camera's viewing axis by the
-    # match's in-image rotation (detection.orientation); step II's labels and the proposer use the same
-    hand_orientation: str = "model"
+    # the hand orientations a match recommends (seed §7.4; Algorithm 11 averages its error over them): mean: their
+    # sign-free mean, one orientation (§7.4: "the robot can simply select the mean orientation"; §8.3 compares it
+    # with the ground truth); model: the model's training orientations, each; match: those turned about the
+    # camera's viewing axis by the match's in-image rotation (detection.orientation). Step II's labels and the
+    # proposer use the same. docs/detector.md measures the three.
+    hand_orientation: str = "mean"
 
     def __post_init__(self) -> None:
         if self.hand_orientation not in HAND_ORIENTATIONS:

@@ -128,7 +128,8 @@ def validation_matches(bank: ShapeModelBank, candidates: Tensor, rows: dict[str,
             match = match_bank(sub, contours(r), detection)
             # labelled against evaluation's ground truth (girdle types by their circle, balls by IoU only), with
             # the hand orientations the proposer would recommend for these matches
-            hands = match_hand_orientations(sub.hand_q, match.affine, (detection or bank.detection).hand_orientation)
+            hands = match_hand_orientations(sub.hand_q, match.affine, (detection or bank.detection).hand_orientation,
+                                            sub.hand_mask)
             verdict = assess_against(truth(r), match.box.cpu().numpy(), hands.cpu().numpy(),
                                      sub.hand_mask.cpu().numpy(),
                                      iou_threshold=assessment.iou_threshold,

@@ -6,8 +6,9 @@ in the camera frame. A match of the model in a new image is placed by TPS-RPM, w
 model in the image plane. The seed (§7.4) notes that then "the estimated hand orientation should be adjusted by
 the rotation of the best matched shape model in the image plane". :func:`in_image_rotation` is that rotation
 (the rotation nearest to the affine part's linear map), :func:`turn_about_view_axis` applies it to the
-orientations about the camera's viewing axis, and :func:`match_hand_orientations` does both for a bank's
-matches (``DetectionConfig.hand_orientation``: ``match`` turns them, ``model`` keeps the learned ones).
+orientations about the camera's viewing axis, and :func:`match_hand_orientations` gives what a bank's matches
+recommend (``DetectionConfig.hand_orientation``: ``mean`` the training orientations' mean, the seed's §7.4
+choice; ``model`` the learned ones, each; ``match`` those turned by the in-image rotation).
 
 Image coordinates are (u right, v down) and the camera frame (x right, y down, z forward), so an image rotation
 by ``a`` from u toward v is the rotation by ``a`` about the camera's z axis. Pure torch, batched over leading
@@ -19,9 +20,11 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from graspnet_affordance.geometry import mean_orientation
+
 __all__ = ["HAND_ORIENTATIONS", "in_image_rotation", "turn_about_view_axis", "match_hand_orientations"]
 
-HAND_ORIENTATIONS = ("match", "model")
+HAND_ORIENTATIONS = ("mean", "model", "match")
 
 
 def in_image_rotation(affine: Tensor) -> Tensor:
@@ -56,13 +59,16 @@ def turn_about_view_axis(q: Tensor, angle: Tensor) -> Tensor:
     return torch.stack([c * w - s * z, c * x - s * y, c * y + s * x, c * z + s * w], -1)
 
 
-def match_hand_orientations(hand_q: Tensor, affine: Tensor, mode: str) -> Tensor:
+def match_hand_orientations(hand_q: Tensor, affine: Tensor, mode: str, mask: Tensor | None = None) -> Tensor:
     """The hand orientations each of M matches recommends.
 
     Args:
         hand_q: (M, S, 4) the models' training hand orientations (camera frame); affine: (M, 3, 2) each match's
             affine part in image coordinates (:attr:`~graspnet_affordance.detection.match.BankMatch.affine`).
-        mode: ``match`` turns them by the match's in-image rotation, ``model`` returns them as learned.
+        mode: ``mean``: their sign-free mean in every slot (the one orientation the seed's §7.4 recommends, which
+            its §8.3 compares with the ground truth); ``model``: as learned (Algorithm 11 then averages the error
+            over them); ``match``: turned by the match's in-image rotation.
+        mask: (M, S) the real samples (default all), for the mean.
     Returns:
         (M, S, 4), in ``hand_q``'s dtype and device.
     """
@@ -70,4 +76,6 @@ def match_hand_orientations(hand_q: Tensor, affine: Tensor, mode: str) -> Tensor
         raise ValueError(f"hand orientation: one of {HAND_ORIENTATIONS}, got {mode!r}")
     if mode == "model":
         return hand_q
+    if mode == "mean":
+        return mean_orientation(hand_q, mask)[0].unsqueeze(-2).expand_as(hand_q)
     return turn_about_view_axis(hand_q, in_image_rotation(affine.to(hand_q)))

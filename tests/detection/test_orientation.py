@@ -94,3 +94,19 @@ def test_a_model_matched_in_a_rotated_view_turns_its_hands_with_the_view():
         assert err_turned < 8.0 and err_kept > 17.0, (deg, err_turned, err_kept)
     with pytest.raises(ValueError, match="hand orientation"):
         match_hand_orientations(hands[None], m.affine, "nearest")
+
+
+def test_the_mean_mode_recommends_the_sign_free_mean_of_the_real_samples():
+    # scipy's chordal mean of the real samples (the padded one, far off, is left out), whatever their signs
+    g = torch.Generator().manual_seed(3)
+    q = G.random_quaternion((2, 4), generator=g, dtype=torch.float64)
+    q = G.quat_multiply(q[:, :1], G.axis_angle_to_quat(0.2 * torch.randn(2, 4, 3, generator=g, dtype=torch.float64)))
+    q = q * torch.tensor([1.0, -1.0, 1.0, -1.0], dtype=torch.float64)[None, :, None]  # signs: the same rotations
+    mask = torch.tensor([[True, True, True, False], [True, True, True, True]])
+    got = match_hand_orientations(q, torch.zeros(2, 3, 2, dtype=torch.float64), "mean", mask)
+    assert got.shape == q.shape
+    for i in range(2):
+        ref = Rotation.from_quat(q[i][mask[i]].numpy(), scalar_first=True).mean().as_matrix()
+        for s in range(4):
+            np.testing.assert_allclose(Rotation.from_quat(got[i, s].numpy(), scalar_first=True).as_matrix(), ref,
+                                       atol=1e-9)
