@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import torch
 
+from graspnet_affordance.detection.orientation import HAND_ORIENTATIONS
 from graspnet_affordance.evaluation.assessment import AssessmentConfig
 from graspnet_affordance.matching.stereo import EPIPOLAR_WEIGHT
 from graspnet_affordance.matching.tps_rpm import SEEDED
@@ -112,15 +113,26 @@ class DetectionConfig:
     window_scale_min: float = 0.8  # ... from this to window_scale_max x the model's training window
     window_scale_max: float = 2.5
     window_nms: float = 0.5  # a window overlapping a better one by more IoU is no hypothesis of its own
-    # The matching score's weights (matching.score): matched fraction, distance / r^2, affine deviation,
-    # bending / r^2. Table 8.1's Wnomp 0.1, Werr 10, Waff 1, Wtps 1 weigh unnormalised terms (a count of points,
-    # an error in pixels); docs/matching.md compares them with these on the same fold.
+    # The matching score's weights (matching.score): matched points, distance / r^2, affine deviation, bending / r^2
+    # (seed §2.4.2: distance and bending normalised by r^2, the matched points a count; Table 8.1: Wnomp 0.1,
+    # Werr 10, Waff 1, Wtps 1). matched_term: count (the seed's) or fraction (matched / K)
+    matched_term: str = "fraction"
     w_matched: float = 1.0
     w_distance: float = 1.0
     w_affine: float = 1.0
     w_bending: float = 1.0
+    # the hand orientations a match recommends (seed §7.4; Algorithm 11 averages its error over them): mean: their
+    # sign-free mean, one orientation (§7.4: "the robot can simply select the mean orientation"; §8.3 compares it
+    # with the ground truth); model: the model's training orientations, each; match: those turned about the
+    # camera's viewing axis by the match's in-image rotation (detection.orientation). Step II's labels and the
+    # proposer use the same. docs/detector.md measures the three.
+    hand_orientation: str = "mean"
 
     def __post_init__(self) -> None:
+        if self.hand_orientation not in HAND_ORIENTATIONS:
+            raise ValueError(f"hand_orientation: one of {HAND_ORIENTATIONS}, got {self.hand_orientation!r}")
+        if self.matched_term not in ("count", "fraction"):
+            raise ValueError(f"matched_term: count or fraction, got {self.matched_term!r}")
         if self.hypotheses not in ("hough", "window"):
             raise ValueError(f"hypotheses: hough or window, got {self.hypotheses!r}")
         if not (self.window_step > 0 and self.window_scale_step > 1 and 0 < self.window_scale_min
@@ -168,7 +180,7 @@ class DetectionConfig:
 class FilterConfig:
     """Model filtering (seed §7.2, §8.4.2): step I by mean energy, step II by kappa (or KSD) on validation."""
 
-    max_validation_images: int = 40  # per category
+    max_validation_images: int = 40  # per category, evenly spread over its validation views (every type and aspect)
     measure: str = "kappa"  # kappa | ksd: step II's criterion
     kappa_threshold: float = 0.1  # step II drops models whose best criterion is below this
 

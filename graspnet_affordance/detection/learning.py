@@ -17,13 +17,14 @@ from torch import Tensor
 from graspnet_affordance.detection.bank import ShapeModelBank
 from graspnet_affordance.detection.config import AssessmentConfig, DetectionConfig, FilterConfig, LearningConfig
 from graspnet_affordance.detection.match import match_bank
+from graspnet_affordance.detection.orientation import match_hand_orientations
 from graspnet_affordance.evaluation.assessment import CORRECT, WRONG, assess_against
 from graspnet_affordance.vision.codebook import PASCodebook, learn_codebook
 from graspnet_affordance.vision.filtering import ThresholdSweep, energy_filter, sweep_thresholds
 from graspnet_affordance.vision.shape_model import Fragment, ShapeModel, ShapeModelParams, learn_shape_models
 
 __all__ = ["LearnedModels", "learn_models", "group_index", "step_one", "ValidationMatches", "validation_matches",
-           "step_two", "label_verdicts"]
+           "validation_rows", "step_two", "label_verdicts"]
 
 
 class LearnedModels(NamedTuple):
@@ -125,14 +126,28 @@ def validation_matches(bank: ShapeModelBank, candidates: Tensor, rows: dict[str,
             if step is not None:
                 step()
             match = match_bank(sub, contours(r), detection)
-            # labelled against evaluation's ground truth (girdle types by their circle, balls by IoU only)
-            verdict = assess_against(truth(r), match.box.cpu().numpy(), sub.hand_q.cpu().numpy(),
+            # labelled against evaluation's ground truth (girdle types by their circle, balls by IoU only), with
+            # the hand orientations the proposer would recommend for these matches
+            hands = match_hand_orientations(sub.hand_q, match.affine, (detection or bank.detection).hand_orientation,
+                                            sub.hand_mask)
+            verdict = assess_against(truth(r), match.box.cpu().numpy(), hands.cpu().numpy(),
                                      sub.hand_mask.cpu().numpy(),
                                      iou_threshold=assessment.iou_threshold,
                                      hoe_threshold_deg=assessment.hoe_threshold_deg)
             score[ids, v] = match.score.cpu()
             label[ids, v] = label_verdicts(verdict)
     return ValidationMatches(score, label)
+
+
+def validation_rows(rows: Sequence[int], max_images: int) -> list[int]:
+    """Step II's validation images of one category: at most ``max_images`` of its validation object's ``rows``
+    (0: all), evenly spaced over them, so that every grasp type and aspect has its share (the seed's validation set
+    is drawn from all aspects, §7.2; the rows come type after type, and their first ``max_images`` left whole
+    grasp types without a validation view of their own)."""
+    rows = list(rows)
+    if not max_images or len(rows) <= max_images:
+        return rows
+    return [rows[i] for i in np.linspace(0, len(rows) - 1, int(max_images)).round().astype(int)]
 
 
 def step_two(matches: ValidationMatches, candidates: Tensor, config: FilterConfig) -> tuple[ThresholdSweep, Tensor]:

@@ -32,7 +32,8 @@ from graspnet_affordance.vision.contact import ColourModel, suppress_background
 from graspnet_affordance.vision.pas import ImageContours, PASImage, extract_pas
 from graspnet_affordance.vision.shape_model import deformation_at_scale, sample_segments
 
-__all__ = ["BankMatch", "StereoBankMatch", "SeedScenes", "image_pas", "seed_hypotheses", "seed_scenes", "anneal_seeds",
+__all__ = ["BankMatch", "StereoBankMatch", "SeedScenes", "image_pas", "seed_hypotheses", "bank_hypotheses",
+           "seed_scenes", "anneal_seeds",
            "region_boxes", "match_bank", "stereo_pairs", "match_bank_stereo"]
 
 
@@ -41,7 +42,10 @@ class BankMatch(NamedTuple):
     (M, K, 2), and the seed it came from: centre (M, 2) and scale (M,) pixels (a model without any Hough
     peak keeps its first seed's placement, unmatched, with score -inf). ``seed_boxes`` (M, H, 4):
     the model's region box at every seed's placement before matching, NaN for invalid seeds (what the
-    hypotheses alone would propose; for diagnosing the seeding step). All float64."""
+    hypotheses alone would propose; for diagnosing the seeding step); ``seed_box`` (M, 4) that box at the
+    seed TPS-RPM kept (the one the match came from; NaN without a valid seed); ``affine`` (M, 3, 2) the affine
+    part of the match's TPS in image coordinates, ``x -> affine[0] + x affine[1:]`` for row vectors x (the
+    identity without a match). All float64."""
 
     score: Tensor
     box: Tensor
@@ -49,6 +53,8 @@ class BankMatch(NamedTuple):
     seed_centre: Tensor
     seed_scale: Tensor
     seed_boxes: Tensor
+    seed_box: Tensor
+    affine: Tensor
 
 
 class SeedScenes(NamedTuple):
@@ -206,10 +212,19 @@ def _anneal_rows(bank: ShapeModelBank, sets: list[_ProblemSet], rows: Tensor, co
                   deformation=(cat(lambda p: p.deformation[0][r]), cat(lambda p: p.deformation[1][r])), steps=steps,
                   state=st, system=scaled_system(systems, mm, cat(lambda p: p.scale[r])), stereo=n_sets == 2,
                   **config.annealing())
-    out.score[batch] = res.score
+    out.score[batch] = _score(res, config)
     for x, y in zip((*out[1:3], *out.state), (res.affine, res.warped, *res.state), strict=True):
         x[batch, : y.shape[1]] = y  # g (B, n) fills the first n columns; the rest stay 0 (masked points)
     return out
+
+
+def _score(res, config: DetectionConfig) -> Tensor:
+    """(B,) the matching score of TPS-RPM results: TPS-RPM's own (``w_matched`` x the matched fraction, the seed's
+    normalised terms) or, with ``config.matched_term="count"``, ``w_matched`` x the number of matched points (the
+    seed's §2.4.2, which weighs the count by Table 8.1's Wnomp)."""
+    if config.matched_term == "fraction":
+        return res.score
+    return res.score + config.w_matched * (res.terms["matched"] - res.terms["matched_fraction"])
 
 
 def _pair_rank(res: _Annealed, n_sets: int, epipolar_weight: float, mask: Tensor) -> tuple[Tensor, Tensor]:
@@ -291,25 +306,50 @@ def region_boxes(bank: ShapeModelBank, hyp: HoughHypotheses, res: _Annealed, kep
     box = torch.cat([mid - half, mid + half], 1)
     seed_boxes = torch.cat([seed_mid - seed_half, seed_mid + seed_half], 1).view(M, H, 4)
     seed_boxes = torch.where(hyp.valid.view(M, H, 1), seed_boxes, torch.full_like(seed_boxes, float("nan")))
-    out = (score.gather(1, j[:, None]).squeeze(1), box, res.warped[rb], centre[b], scale[b], seed_boxes)
+    out = (score.gather(1, j[:, None]).squeeze(1), box, res.warped[rb], centre[b], scale[b], seed_boxes,
+           seed_boxes.view(M * H, 4)[b], A)
     return BankMatch(*(x.to(torch.float64) for x in out))
 
 
 def _no_match(bank: ShapeModelBank, dtype: torch.dtype) -> BankMatch:
     M, on = len(bank), dict(dtype=torch.float64, device=bank.device)
     return BankMatch(torch.full((M,), -np.inf, **on), torch.zeros(M, 4, **on), bank.points.to(dtype).to(**on),
-                     torch.zeros(M, 2, **on), torch.ones(M, **on), torch.full((M, 0, 4), np.nan, **on))
+                     torch.zeros(M, 2, **on), torch.ones(M, **on), torch.full((M, 0, 4), np.nan, **on),
+                     torch.full((M, 4), np.nan, **on), _identity_affine(M, **on))
 
 
-def _checked_codebook(bank: ShapeModelBank, codebook: PASCodebook | None, caller: str) -> PASCodebook:
-    """The codebook a bank is matched with: the given one, else that of the bank's one category."""
+def _identity_affine(M: int, dtype: torch.dtype, device) -> Tensor:
+    """(M, 3, 2) the identity map ``x -> 0 + x I``."""
+    return torch.eye(3, dtype=dtype, device=device)[:, 1:].expand(M, 3, 2).clone()
+
+
+def _checked_codebook(bank: ShapeModelBank, codebook: PASCodebook | None, caller: str) -> PASCodebook | None:
+    """The codebook a bank is matched with: the given one, else that of the bank's one category (None: the bank's
+    categories each vote with their own, :func:`bank_hypotheses`)."""
     if not len(bank):
         raise ValueError(f"{caller}: the bank has no models")
-    if codebook is None:
-        if len(bank.categories) != 1:
-            raise ValueError(f"{caller}: models of {bank.categories} share no codebook; select one category")
+    if codebook is None and len(bank.categories) == 1:
         codebook = bank.codebook(bank.categories[0])
     return codebook
+
+
+def bank_hypotheses(bank: ShapeModelBank, contours: ImageContours | PASImage, codebook: PASCodebook | None,
+                    config: DetectionConfig, seeds: tuple[Tensor, Tensor] | None = None) -> HoughHypotheses:
+    """Step 1 for a bank of one or several categories: :func:`seed_hypotheses` with ``codebook``, or (None) each
+    category's models with its own codebook, the hypotheses (M, H) back in the bank's model order. A model's
+    hypotheses do not depend on the other models (nor categories) beside it."""
+    if seeds is not None or codebook is not None:
+        return seed_hypotheses(bank, contours, codebook, config, seeds)
+    parts = []
+    for c in bank.categories:  # one vote per category codebook; the annealing after it is one batch
+        idx = torch.tensor([i for i, x in enumerate(bank.category) if x == c], device=bank.device)
+        parts.append((idx, seed_hypotheses(bank.select(idx), contours, bank.codebook(c), config)))
+    H = max(h.scale.shape[1] for _, h in parts)
+    out = [torch.zeros(len(bank), H, *x.shape[2:], dtype=x.dtype, device=x.device) for x in parts[0][1]]
+    for idx, h in parts:
+        for o, x in zip(out, h, strict=True):
+            o[idx, : x.shape[1]] = x  # fewer hypotheses: the rest stay invalid (valid False)
+    return HoughHypotheses(*out)
 
 
 def match_bank(bank: ShapeModelBank, contours: ImageContours | PASImage, config: DetectionConfig | None = None,
@@ -317,13 +357,14 @@ def match_bank(bank: ShapeModelBank, contours: ImageContours | PASImage, config:
     """Best match of every model of ``bank`` in one image (steps 1-4 above).
 
     Args:
-        bank: models sharing one PAS codebook (one category: ``bank.select(category=...)``).
+        bank: the models; those of one category share its PAS codebook, and with several categories each votes
+            with its own (its seeds as if matched alone), all annealed in one batch.
         contours: the image's :class:`~graspnet_affordance.vision.pas.ImageContours` or its
             :meth:`~graspnet_affordance.vision.pas.ImageContours.light` form (segments, PAS and image size
             are all that is read), e.g. from :func:`image_pas`.
         config: the detection settings (default: the bank's own, those its thresholds were chosen under).
         seeds: ``(centre (M, H, 2), scale (M, H))`` placements to match from instead of Hough voting.
-        codebook: the models' codebook (default: the bank's codebook of its one category).
+        codebook: one codebook for every model (default: each category's own).
     Returns:
         :class:`BankMatch`.
     """
@@ -331,7 +372,7 @@ def match_bank(bank: ShapeModelBank, contours: ImageContours | PASImage, config:
     codebook = _checked_codebook(bank, codebook, "match_bank")
     if len(contours.segments.back) == 0 or (len(contours.pas) == 0 and seeds is None):
         return _no_match(bank, config.torch_dtype)
-    hyp = seed_hypotheses(bank, contours, codebook, config, seeds)
+    hyp = bank_hypotheses(bank, contours, codebook, config, seeds)
     scenes = seed_scenes(contours, hyp, config)
     res, kept = anneal_seeds(bank, hyp, scenes, config)
     return region_boxes(bank, hyp, res, kept, config)
@@ -410,7 +451,7 @@ def match_bank_stereo(bank: ShapeModelBank, left: ImageContours | PASImage, righ
     if any(len(c.segments.back) == 0 or len(c.pas) == 0 for c in (left, right)):
         none = _no_match(bank, config.torch_dtype)
         return StereoBankMatch(none, none, torch.zeros_like(none.score), none.score.clone())
-    hl, hr = (seed_hypotheses(bank, c, codebook, config) for c in (left, right))
+    hl, hr = (bank_hypotheses(bank, c, codebook, config) for c in (left, right))
     pl, pr = stereo_pairs(hl, hr, config.initial_matches, pair_sigma, disparity)
     res, kept = anneal_seeds(bank, [pl, pr], [seed_scenes(left, pl, config), seed_scenes(right, pr, config)], config,
                              epipolar_weight)
