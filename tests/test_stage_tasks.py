@@ -283,7 +283,10 @@ def test_pruned_categorisation_keeps_the_exhaustive_edges_and_categories(tmp_pat
     carried by Adam's normalised steps, bounded as in test_pair_log_likelihood...: (lr / 100)^2 x the largest
     |L| per sample); every pruned direction is justified by the rule's level; a sharded pruned run gives
     the unsharded pruned run's files byte for byte."""
-    from graspnet_affordance.categorize import EdgeRule, edge_levels, edge_weights
+    import dataclasses
+
+    from graspnet_affordance.categorize import edge_levels, edge_weights
+    from graspnet_affordance.tasks.categorize import edge_rule
 
     small = ["data.synthetic.categories=[mug,hammer,ball]", *THREE_PER_CATEGORY, "categorize.block_size=3"]
     run_protograsps(RunContext(config(small), tmp_path / "pose"))
@@ -294,7 +297,8 @@ def test_pruned_categorisation_keeps_the_exhaustive_edges_and_categories(tmp_pat
     assert pruned["pairs_pruned"] > 0 and pruned["pairs_aligned"] + pruned["pairs_pruned"] == 81
     a = torch.load(tmp_path / "whole" / "categorize" / "alignments.pt", weights_only=True)
     b = torch.load(tmp_path / "pruned" / "categorize" / "alignments.pt", weights_only=True)
-    rule = EdgeRule()
+    # the screen's rule: the configured one on Eq. 5.2's L (a per-type edge needs the object-level one)
+    rule = dataclasses.replace(edge_rule(config(base).categorize), similarity="object")
     edges = edge_weights(a["L"], a["reference"], rule) > 0
     assert torch.equal(edges, edge_weights(b["L"], b["reference"], rule) > 0) and edges.sum() > 0
     for name in ("categories.csv", "grasp_types.csv"):
@@ -342,7 +346,8 @@ def test_a_pair_the_screen_misses_inside_a_category_is_repaired(tmp_path, monkey
     base = [*small, f"from_run={tmp_path / 'pose'}"]
     run_categorize(RunContext(config(base), tmp_path / "whole"))
     a = torch.load(tmp_path / "whole" / "categorize" / "alignments.pt", weights_only=True)
-    rule = EdgeRule()
+    # the screen's rule: the configured one on Eq. 5.2's L (a per-type edge needs the object-level one)
+    rule = dataclasses.replace(edge_rule(config(base).categorize), similarity="object")
     edges = edge_weights(a["L"], a["reference"], rule) > 0
     with open(tmp_path / "whole" / "categorize" / "categories.csv") as fh:
         names = [r["object_id"] for r in csv.DictReader(fh)]
@@ -390,8 +395,10 @@ def test_trainer_precision_sets_the_dtype_em_and_the_alignment_compute_in(tmp_pa
     the pair search (its alignments); the default keeps EM in float64 and the search in float32."""
     tiny = ["data.synthetic.categories=[mug]", "data.synthetic.objects_per_category=2",
             "data.synthetic.samples_per_type=40", "protograsps.restarts=6", "protograsps.max_components=3",
-            "protograsps.figures=false", "categorize.n_starts=8", "categorize.steps=20", "progress=false",
+            "protograsps.figures=false", "categorize.n_starts=8", "categorize.steps=60", "progress=false",
             "data.synthetic.views_per_type=0", f"trainer.precision={precision}"]
+    # 60 steps: the two mugs' worst-explained grasp type keeps about 0.73 of its self-fit advantage, clear of the
+    # per-type edge ratio 0.68 in either precision (at 20 steps it is 0.69, and float32 round-off decides)
     ctx = RunContext(config(tiny), tmp_path)
     metrics = run_categorize(ctx)  # runs protograsps first
     ctx.close()
