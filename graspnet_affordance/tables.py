@@ -69,9 +69,131 @@ def folds_table(root: Path) -> str:
     return _table(["training folds"] + [f"ARI, {s}" for s in sets], rows)
 
 
+def _objects(values: list) -> str:
+    return ", ".join(str(v) for v in values)
+
+
+def protograsps_table(root: Path) -> str:
+    """Proto-grasps on the synthetic default: per category the grasp types demonstrated on each object against the
+    mixture components ICL chose for it, and on how many objects the two agree (``docs/figures/categorize_panel.json``:
+    ``sets.default.fits``, one fit per object at fold 0, 9 training folds)."""
+    fits = _load(root, "categorize_panel.json")["sets"]["default"]["fits"]
+    rows, agree, total = [], 0, 0
+    for c, v in fits.items():
+        same = sum(a == b for a, b in zip(v["components"], v["grasp_labels"]))
+        agree, total = agree + same, total + len(v["components"])
+        rows.append([c.replace("_", " "), _objects(v["grasp_labels"]), _objects(v["components"]),
+                     f"{same} of {len(v['components'])}"])
+    rows.append(["all", "", "", f"{agree} of {total}"])
+    return _table(["category", "grasp types demonstrated (per object)", "components chosen (per object)",
+                   "objects where they agree"], rows)
+
+
+def training_folds_table(root: Path) -> str:
+    """Categorisation against the number of training folds (Fig. 6.17's axis, fold 0) with the default edge rule, on
+    the synthetic default and the panel's harder sets: adjusted Rand index (clusters found). The rule is the panel's
+    choice (``categorize_panel.json``: ``default_rule``); the curves are ``categorize_panel_folds.json``: ``curves``.
+    The columns are the training-fold counts every set was run at."""
+    panel = _load(root, "categorize_panel.json")
+    rule = panel["default_rule"]
+    curves = _load(root, "categorize_panel_folds.json")["curves"]
+    per_set = {s: c[rule] for s, c in curves.items() if rule in c}
+    if not per_set:
+        raise KeyError(f"categorize_panel_folds.json has no curve of the default rule {rule!r}")
+    counts = sorted(set.intersection(*({int(k) for k in c} for c in per_set.values())))
+    rows = []
+    for s, c in per_set.items():
+        cats = panel["sets"].get(s, {}).get("categories")
+        rows.append([s, "-" if cats is None else str(cats)]
+                    + [f"{_f(c[str(n)]['ari'], 3)} ({c[str(n)]['clusters']})" for n in counts])
+    return _table(["data set", "categories"] + [f"{n} training fold{'' if n == 1 else 's'}" for n in counts], rows)
+
+
+DETECTOR = "detector/loo_detector.json"
+
+
+def _detector_sweeps(data: dict) -> tuple[str, str | None]:
+    """The baseline sweep's name and the one set beside it: the record's ``default`` where that names another
+    sweep, else the first sweep after the baseline, else None (a record of the baseline alone)."""
+    base = data["baseline"]
+    if base not in data["sweeps"]:
+        raise KeyError(f"{DETECTOR}: the baseline {base!r} is not among its sweeps {list(data['sweeps'])}")
+    other = data.get("default")
+    if other not in data["sweeps"] or other == base:
+        other = next((n for n in data["sweeps"] if n != base), None)
+    return base, other
+
+
+def _count(n: int, of: int) -> str:
+    return f"{n:,} ({_f(n / of) if of else '-'})"
+
+
+def detector_waterfall_table(root: Path) -> str:
+    """Where the test views are lost, pooled over the categories and summed over the folds, for the baseline sweep
+    and the one beside it (:func:`_detector_sweeps`): each stage's views (share of the test views), the location-right
+    top-1 hypotheses whose hand orientation passes too, and the mean top-1 precision over the categories
+    (``docs/figures/detector/loo_detector.json``, written by ``experiments/detector_report.py``)."""
+    from graspnet_affordance.evaluation.waterfall import LABELS, POOLED, WATERFALL
+
+    data = _load(root, DETECTOR)
+    base, other = _detector_sweeps(data)
+    names = [base] + ([other] if other else [])
+    recs = [data["sweeps"][n] for n in names]
+    rows = []
+    for r in WATERFALL:
+        rows.append([LABELS[r]] + [f"{x['waterfall'][POOLED][r]:,}" if r == "views" else
+                                   _count(x["waterfall"][POOLED][r], x["waterfall"][POOLED]["views"]) for x in recs])
+    share = []
+    for x in recs:
+        o = x.get("orientation_of_location_right_top1", {}).get(POOLED)
+        share.append("-" if not o else f"{o['orientation_right']:,} of {o['views']:,} ({_f(o['share'])})")
+    rows.append(["top 1 right by location whose hand orientation passes too"] + share)
+    rows.append(["mean top-1 precision over the categories"] + [_f(x["mean_top1_precision"]) for x in recs])
+    header = [f"`{n}` ({'baseline, ' if n == base else ''}{x['folds']} folds)" for n, x in zip(names, recs)]
+    return _table(["views that reach the stage"] + header, rows)
+
+
+def detector_categories_table(root: Path) -> str:
+    """Per category, for one sweep (the record's ``default`` where it names a sweep, else its baseline): test views,
+    top-1 precision (mean ± SD over the folds), rate of coverage (mean over the folds), and whether top 1 is above
+    all of the random baselines (paired one-sided t-test over the folds, Bonferroni over the category's
+    comparisons, the seed's §8.3.2); the last row has the mean top-1 precision over the categories and how many
+    are above all baselines. Rows by top-1 precision, highest first (``docs/figures/detector/loo_detector.json``)."""
+    data = _load(root, DETECTOR)
+    name = data.get("default") if data.get("default") in data["sweeps"] else data["baseline"]
+    rec = data["sweeps"][name]
+    cats = rec["categories"]
+
+    def key(c):
+        p = cats[c]["top1_precision"]
+        return (p != p, -p if p == p else 0.0)
+
+    rows, above = [], 0
+    for c in sorted(cats, key=key):
+        v = cats[c]
+        tests = v.get("top1_above_baselines", {})
+        failed = [b.replace("_", " ") for b, ok in tests.items() if not ok]
+        if not tests:
+            verdict = "-"
+        elif failed:
+            verdict = "no (" + ", ".join(failed) + ")"
+        else:
+            verdict, above = "yes", above + 1
+        views = rec.get("waterfall", {}).get(c, {}).get("views")
+        rows.append([c.replace("_", " "), "-" if views is None else f"{views:,}",
+                     f"{_f(v['top1_precision'])} ± {_f(v['top1_precision_sd'])}", _f(v["coverage"]), verdict])
+    rows.append(["mean over the categories", "", _f(rec["mean_top1_precision"]), "", f"{above} of {len(cats)}"])
+    return _table([f"category (`{name}`, {rec['folds']} folds)", "test views", "top-1 precision", "coverage",
+                   "top 1 above all random baselines (those it is not above)"], rows)
+
+
 TABLES: dict[str, Callable[[Path], str]] = {
     "scale": scale_table,
     "categorize-folds": folds_table,
+    "protograsps": protograsps_table,
+    "categorize-training-folds": training_folds_table,
+    "detector-waterfall": detector_waterfall_table,
+    "detector-categories": detector_categories_table,
 }
 
 

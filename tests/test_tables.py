@@ -1,5 +1,6 @@
 """Every generated table in README.md, BENCHMARKS.md and docs/ is what its committed artefact gives."""
 
+import json
 from pathlib import Path
 
 import pytest
@@ -27,3 +28,136 @@ def test_a_stale_table_is_found_and_rewritten(tmp_path):
     assert sync(doc, ROOT, write=False) == ["scale"]
     assert sync(doc, ROOT, write=True) == ["scale"] and sync(doc, ROOT, write=False) == []
     assert doc.read_text().startswith("text\n<!-- table: scale -->\n| objects |") and doc.read_text().endswith("more\n")
+
+
+# Each renderer against a small planted record: the expected cells are computed here from the planted values.
+
+def _plant(root: Path, rel: str, data) -> None:
+    path = root / "docs" / "figures" / rel
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(data))
+
+
+def _cells(md: str) -> tuple[list[str], list[list[str]]]:
+    """A rendered table as its header and body rows of cells."""
+    lines = md.strip().splitlines()
+    split = [[c.strip() for c in ln.strip().strip("|").split("|")] for ln in lines]
+    assert set(lines[1].replace("|", "")) == {"-"}
+    return split[0], split[2:]
+
+
+def test_the_protograsps_table_counts_the_objects_whose_components_match_their_grasp_types(tmp_path):
+    fits = {"mug": {"components": [2, 3, 2], "grasp_labels": [2, 2, 2]},
+            "hand_drill": {"components": [1, 4], "grasp_labels": [4, 4]},
+            "ball": {"components": [1], "grasp_labels": [1]}}
+    _plant(tmp_path, "categorize_panel.json", {"sets": {"default": {"fits": fits}}})
+    header, rows = _cells(render("protograsps", tmp_path))
+    assert len(header) == 4 and len(rows) == len(fits) + 1
+    for (c, v), row in zip(fits.items(), rows):
+        same = sum(a == b for a, b in zip(v["components"], v["grasp_labels"]))
+        assert row == [c.replace("_", " "), ", ".join(map(str, v["grasp_labels"])),
+                       ", ".join(map(str, v["components"])), f"{same} of {len(v['components'])}"]
+    agree = sum(a == b for v in fits.values() for a, b in zip(v["components"], v["grasp_labels"]))
+    assert rows[-1] == ["all", "", "", f"{agree} of {sum(len(v['components']) for v in fits.values())}"]
+    assert rows[-1][-1] == "4 of 6"
+
+
+def test_the_training_folds_table_shows_the_default_rule_at_the_counts_every_set_has(tmp_path):
+    rule, other = "ratio 0.7 per type", "ratio 0.5"
+    curves = {"default": {rule: {str(n): {"ari": 0.1 * n, "rand": 0.5, "clusters": 10 + n} for n in (1, 2, 3, 9)},
+                          other: {str(n): {"ari": 0.123456, "rand": 0.5, "clusters": 99} for n in (1, 2, 3, 9)}},
+              "hard": {rule: {str(n): {"ari": 1 - 0.05 * n, "rand": 0.5, "clusters": n} for n in (1, 3, 9)},
+                       other: {str(n): {"ari": 0.123456, "rand": 0.5, "clusters": 99} for n in (1, 3, 9)}}}
+    _plant(tmp_path, "categorize_panel.json",
+           {"default_rule": rule, "sets": {"default": {"categories": 10}, "hard": {"categories": 5}}})
+    _plant(tmp_path, "categorize_panel_folds.json", {"curves": curves})
+    header, rows = _cells(render("categorize-training-folds", tmp_path))
+    common = sorted(set(curves["default"][rule]) & set(curves["hard"][rule]), key=int)
+    assert common == ["1", "3", "9"]
+    assert header[2:] == ["1 training fold", "3 training folds", "9 training folds"]
+    for (s, cats), row in zip([("default", 10), ("hard", 5)], rows):
+        c = curves[s][rule]
+        assert row == [s, str(cats)] + [f"{round(c[n]['ari'], 3):.3f} ({c[n]['clusters']})" for n in common]
+    assert "0.123" not in render("categorize-training-folds", tmp_path)  # the other rule is not shown
+
+
+def _sweep(views: int, seed: int, folds: int = 5) -> dict:
+    from graspnet_affordance.evaluation.waterfall import POOLED, WATERFALL
+
+    pooled = {r: max(views - 7 * i - seed, 0) if i else views for i, r in enumerate(WATERFALL)}
+    cats = {"mug": {"top1_precision": 0.1 + 0.01 * seed, "top1_precision_sd": 0.02, "coverage": 0.4,
+                    "top1_above_baselines": {"random_orientation": True, "random_boxes": True}},
+            "ball": {"top1_precision": 0.5, "top1_precision_sd": 0.1, "coverage": 0.6,
+                     "top1_above_baselines": {"random_orientation": False, "random_boxes": True}},
+            "glass": {"top1_precision": 0.3, "top1_precision_sd": 0.2, "coverage": 0.25,
+                      "top1_above_baselines": {"random_orientation": True, "random_boxes": False}}}
+    prec = [v["top1_precision"] for v in cats.values()]
+    return {"folds": folds, "waterfall": {POOLED: pooled, "mug": {"views": views - 3}},
+            "orientation_of_location_right_top1": {POOLED: {"views": 40 + seed, "orientation_right": 10 + seed,
+                                                            "share": (10 + seed) / (40 + seed)}},
+            "mean_top1_precision": sum(prec) / len(prec), "categories": cats}
+
+
+def test_the_detector_waterfall_sets_the_baseline_beside_one_other_sweep(tmp_path):
+    from graspnet_affordance.evaluation.waterfall import LABELS, POOLED, WATERFALL
+
+    def expect(rows, col, rec):
+        pooled = rec["waterfall"][POOLED]
+        for r, row in zip(WATERFALL, rows):
+            n = pooled[r]
+            assert row[0] == LABELS[r]
+            assert row[col] == (f"{n:,}" if r == "views" else f"{n:,} ({n / pooled['views']:.2f})")
+        o = rec["orientation_of_location_right_top1"][POOLED]
+        assert rows[len(WATERFALL)][col] == f"{o['orientation_right']} of {o['views']} ({o['share']:.2f})"
+        prec = [v["top1_precision"] for v in rec["categories"].values()]
+        assert rows[len(WATERFALL) + 1][col] == f"{sum(prec) / len(prec):.2f}"
+
+    sweeps = {"old": _sweep(1200, 1), "new": _sweep(1200, 4, folds=4)}
+    _plant(tmp_path, "detector/loo_detector.json", {"baseline": "old", "sweeps": {"old": sweeps["old"]}})
+    header, rows = _cells(render("detector-waterfall", tmp_path))  # the baseline alone
+    assert header[1:] == ["`old` (baseline, 5 folds)"] and len(rows) == len(WATERFALL) + 2
+    expect(rows, 1, sweeps["old"])
+    assert rows[0][1] == "1,200"
+
+    _plant(tmp_path, "detector/loo_detector.json", {"baseline": "old", "sweeps": sweeps})
+    header, rows = _cells(render("detector-waterfall", tmp_path))
+    assert header[1:] == ["`old` (baseline, 5 folds)", "`new` (4 folds)"]
+    expect(rows, 1, sweeps["old"])
+    expect(rows, 2, sweeps["new"])
+
+    three = {"old": sweeps["old"], "other": _sweep(900, 2), "new": sweeps["new"]}
+    _plant(tmp_path, "detector/loo_detector.json", {"baseline": "old", "default": "new", "sweeps": three})
+    header, rows = _cells(render("detector-waterfall", tmp_path))  # `default` names the sweep beside the baseline
+    assert header[1:] == ["`old` (baseline, 5 folds)", "`new` (4 folds)"]
+    expect(rows, 2, three["new"])
+
+
+def test_the_detector_categories_rank_by_top1_precision_and_count_those_above_every_baseline(tmp_path):
+    def expect(name, rec):
+        header, rows = _cells(render("detector-categories", tmp_path))
+        assert header[0] == f"category (`{name}`, {rec['folds']} folds)"
+        cats = rec["categories"]
+        order = sorted(cats, key=lambda c: -cats[c]["top1_precision"])
+        assert [r[0] for r in rows[:-1]] == order
+        for c, row in zip(order, rows):
+            v, tests = cats[c], cats[c]["top1_above_baselines"]
+            failed = [b.replace("_", " ") for b in tests if not tests[b]]
+            views = rec["waterfall"].get(c, {}).get("views")
+            assert row[1] == ("-" if views is None else f"{views:,}")
+            assert row[2] == f"{v['top1_precision']:.2f} ± {v['top1_precision_sd']:.2f}"
+            assert row[3] == f"{v['coverage']:.2f}"
+            assert row[4] == ("yes" if not failed else f"no ({', '.join(failed)})")
+        above = sum(all(v["top1_above_baselines"].values()) for v in cats.values())
+        prec = [v["top1_precision"] for v in cats.values()]
+        assert rows[-1] == ["mean over the categories", "", f"{sum(prec) / len(prec):.2f}", "",
+                            f"{above} of {len(cats)}"]
+        return rows
+
+    base, new = _sweep(1000, 1), _sweep(1000, 50, folds=3)
+    _plant(tmp_path, "detector/loo_detector.json", {"baseline": "base", "sweeps": {"base": base, "new": new}})
+    rows = expect("base", base)  # no `default`: the baseline
+    assert [r[0] for r in rows[:3]] == ["ball", "glass", "mug"] and rows[-1][-1] == "1 of 3"
+    _plant(tmp_path, "detector/loo_detector.json",
+           {"baseline": "base", "default": "new", "sweeps": {"base": base, "new": new}})
+    rows = expect("new", new)
+    assert rows[0][0] == "mug"  # 0.60 now leads
