@@ -70,43 +70,40 @@ def folds_table(root: Path) -> str:
 
 
 def _objects(values: list) -> str:
-    return ", ".join(str(v) for v in values)
+    """One value per object: the value once where every object has it, else each object's."""
+    return str(values[0]) if len(set(values)) == 1 else ", ".join(str(v) for v in values)
 
 
 def protograsps_table(root: Path) -> str:
-    """Proto-grasps on the synthetic default: per category the grasp types demonstrated on each object against the
-    mixture components ICL chose for it, and on how many objects the two agree (``docs/figures/categorize_panel.json``:
-    ``sets.default.fits``, one fit per object at fold 0, 9 training folds)."""
+    """Proto-grasps on the synthetic default, one column per category: the grasp types demonstrated on each object,
+    the mixture components ICL chose for it, and on how many objects the two agree; the last column sums the
+    agreement (``docs/figures/categorize_panel.json``: ``sets.default.fits``, one fit per object)."""
     fits = _load(root, "categorize_panel.json")["sets"]["default"]["fits"]
-    rows, agree, total = [], 0, 0
-    for c, v in fits.items():
-        same = sum(a == b for a, b in zip(v["components"], v["grasp_labels"]))
-        agree, total = agree + same, total + len(v["components"])
-        rows.append([c.replace("_", " "), _objects(v["grasp_labels"]), _objects(v["components"]),
-                     f"{same} of {len(v['components'])}"])
-    rows.append(["all", "", "", f"{agree} of {total}"])
-    return _table(["category", "grasp types demonstrated (per object)", "components chosen (per object)",
-                   "objects where they agree"], rows)
+    same = {c: sum(a == b for a, b in zip(v["components"], v["grasp_labels"])) for c, v in fits.items()}
+    total = sum(len(v["components"]) for v in fits.values())
+    rows = [["grasp types demonstrated"] + [_objects(v["grasp_labels"]) for v in fits.values()] + [""],
+            ["components chosen"] + [_objects(v["components"]) for v in fits.values()] + [""],
+            ["objects where they agree"] + [f"{same[c]} of {len(v['components'])}" for c, v in fits.items()]
+            + [f"{sum(same.values())} of {total}"]]
+    return _table(["per object"] + [c.replace("_", " ") for c in fits] + ["all"], rows)
 
 
 def training_folds_table(root: Path) -> str:
-    """Categorisation against the number of training folds (Fig. 6.17's axis, fold 0) with the default edge rule, on
-    the synthetic default and the panel's harder sets: adjusted Rand index (clusters found). The rule is the panel's
-    choice (``categorize_panel.json``: ``default_rule``); the curves are ``categorize_panel_folds.json``: ``curves``.
-    The columns are the training-fold counts every set was run at."""
+    """Categorisation of the synthetic default against the number of training folds (Fig. 6.17's axis, fold 0) with
+    the default edge rule: adjusted Rand index, Rand index and clusters found, one column per count. The rule is the
+    panel's choice (``categorize_panel.json``: ``default_rule``), the curve ``categorize_panel_folds.json``:
+    ``curves.default.<rule>``; the panel's harder sets are in docs/categorize.md."""
     panel = _load(root, "categorize_panel.json")
     rule = panel["default_rule"]
-    curves = _load(root, "categorize_panel_folds.json")["curves"]
-    per_set = {s: c[rule] for s, c in curves.items() if rule in c}
-    if not per_set:
-        raise KeyError(f"categorize_panel_folds.json has no curve of the default rule {rule!r}")
-    counts = sorted(set.intersection(*({int(k) for k in c} for c in per_set.values())))
-    rows = []
-    for s, c in per_set.items():
-        cats = panel["sets"].get(s, {}).get("categories")
-        rows.append([s, "-" if cats is None else str(cats)]
-                    + [f"{_f(c[str(n)]['ari'], 3)} ({c[str(n)]['clusters']})" for n in counts])
-    return _table(["data set", "categories"] + [f"{n} training fold{'' if n == 1 else 's'}" for n in counts], rows)
+    curve = _load(root, "categorize_panel_folds.json")["curves"]["default"].get(rule)
+    if curve is None:
+        raise KeyError(f"categorize_panel_folds.json has no curve of the default rule {rule!r} on the default set")
+    counts = sorted(curve, key=int)
+    cats = panel["sets"]["default"].get("categories", "-")
+    rows = [["adjusted Rand index"] + [_f(curve[n]["ari"], 3) for n in counts],
+            ["Rand index"] + [_f(curve[n]["rand"], 3) for n in counts],
+            [f"clusters found ({cats} categories)"] + [str(curve[n]["clusters"]) for n in counts]]
+    return _table(["training folds"] + counts, rows)
 
 
 DETECTOR = "detector/loo_detector.json"
@@ -230,7 +227,9 @@ def marked_files(root: Path) -> list[Path]:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description="Write or check the generated tables of README.md and docs/")
     ap.add_argument("--root", type=Path, default=Path("."))
-    ap.add_argument("--write", action="store_true", help="rewrite the tables in place (default: check only)")
+    mode = ap.add_mutually_exclusive_group()
+    mode.add_argument("--write", action="store_true", help="rewrite the tables in place")
+    mode.add_argument("--check", action="store_true", help="only check them (the default)")
     args = ap.parse_args(argv)
     bad = {str(p): s for p in marked_files(args.root) if (s := sync(p, args.root, args.write))}
     for path, names in bad.items():

@@ -52,33 +52,35 @@ def test_the_protograsps_table_counts_the_objects_whose_components_match_their_g
             "ball": {"components": [1], "grasp_labels": [1]}}
     _plant(tmp_path, "categorize_panel.json", {"sets": {"default": {"fits": fits}}})
     header, rows = _cells(render("protograsps", tmp_path))
-    assert len(header) == 4 and len(rows) == len(fits) + 1
-    for (c, v), row in zip(fits.items(), rows):
+    assert header == ["per object", "mug", "hand drill", "ball", "all"] and len(rows) == 3
+
+    def once(values):  # every object alike: the value once
+        return str(values[0]) if len(set(values)) == 1 else ", ".join(map(str, values))
+
+    for k, (c, v) in enumerate(fits.items(), start=1):
         same = sum(a == b for a, b in zip(v["components"], v["grasp_labels"]))
-        assert row == [c.replace("_", " "), ", ".join(map(str, v["grasp_labels"])),
-                       ", ".join(map(str, v["components"])), f"{same} of {len(v['components'])}"]
+        assert [rows[0][k], rows[1][k], rows[2][k]] == [once(v["grasp_labels"]), once(v["components"]),
+                                                         f"{same} of {len(v['components'])}"]
     agree = sum(a == b for v in fits.values() for a, b in zip(v["components"], v["grasp_labels"]))
-    assert rows[-1] == ["all", "", "", f"{agree} of {sum(len(v['components']) for v in fits.values())}"]
-    assert rows[-1][-1] == "4 of 6"
+    assert rows[2][-1] == f"{agree} of {sum(len(v['components']) for v in fits.values())}" == "4 of 6"
+    assert rows[1][1:3] == ["2, 3, 2", "1, 4"] and rows[0][1:3] == ["2", "4"]
 
 
-def test_the_training_folds_table_shows_the_default_rule_at_the_counts_every_set_has(tmp_path):
+def test_the_training_folds_table_shows_the_default_rule_on_the_default_set(tmp_path):
     rule, other = "ratio 0.7 per type", "ratio 0.5"
-    curves = {"default": {rule: {str(n): {"ari": 0.1 * n, "rand": 0.5, "clusters": 10 + n} for n in (1, 2, 3, 9)},
-                          other: {str(n): {"ari": 0.123456, "rand": 0.5, "clusters": 99} for n in (1, 2, 3, 9)}},
-              "hard": {rule: {str(n): {"ari": 1 - 0.05 * n, "rand": 0.5, "clusters": n} for n in (1, 3, 9)},
-                       other: {str(n): {"ari": 0.123456, "rand": 0.5, "clusters": 99} for n in (1, 3, 9)}}}
-    _plant(tmp_path, "categorize_panel.json",
-           {"default_rule": rule, "sets": {"default": {"categories": 10}, "hard": {"categories": 5}}})
+    curve = {str(n): {"ari": 0.1 * n, "rand": 0.5 + 0.05 * n, "clusters": 10 + n} for n in (9, 1, 3)}
+    curves = {"default": {rule: curve, other: {n: {"ari": 0.123456, "rand": 0.123456, "clusters": 99} for n in curve}},
+              "hard": {rule: {"1": {"ari": 0.987654, "rand": 0.5, "clusters": 98}}}}
+    _plant(tmp_path, "categorize_panel.json", {"default_rule": rule, "sets": {"default": {"categories": 7}}})
     _plant(tmp_path, "categorize_panel_folds.json", {"curves": curves})
-    header, rows = _cells(render("categorize-training-folds", tmp_path))
-    common = sorted(set(curves["default"][rule]) & set(curves["hard"][rule]), key=int)
-    assert common == ["1", "3", "9"]
-    assert header[2:] == ["1 training fold", "3 training folds", "9 training folds"]
-    for (s, cats), row in zip([("default", 10), ("hard", 5)], rows):
-        c = curves[s][rule]
-        assert row == [s, str(cats)] + [f"{round(c[n]['ari'], 3):.3f} ({c[n]['clusters']})" for n in common]
-    assert "0.123" not in render("categorize-training-folds", tmp_path)  # the other rule is not shown
+    md = render("categorize-training-folds", tmp_path)
+    header, rows = _cells(md)
+    counts = sorted(curve, key=int)
+    assert header == ["training folds"] + counts == ["training folds", "1", "3", "9"]
+    assert rows[0] == ["adjusted Rand index"] + [f"{curve[n]['ari']:.3f}" for n in counts]
+    assert rows[1] == ["Rand index"] + [f"{curve[n]['rand']:.3f}" for n in counts]
+    assert rows[2] == ["clusters found (7 categories)"] + [str(curve[n]["clusters"]) for n in counts]
+    assert "0.123" not in md and "0.988" not in md and "98" not in md  # neither the other rule nor another set
 
 
 def _sweep(views: int, seed: int, folds: int = 5) -> dict:
