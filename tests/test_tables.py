@@ -59,6 +59,7 @@ def test_the_protograsps_table_counts_the_objects_whose_components_match_their_g
 
     for k, (c, v) in enumerate(fits.items(), start=1):
         same = sum(a == b for a, b in zip(v["components"], v["grasp_labels"]))
+        assert header[k] == c.replace("_", " ")
         assert [rows[0][k], rows[1][k], rows[2][k]] == [once(v["grasp_labels"]), once(v["components"]),
                                                          f"{same} of {len(v['components'])}"]
     agree = sum(a == b for v in fits.values() for a, b in zip(v["components"], v["grasp_labels"]))
