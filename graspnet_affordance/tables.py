@@ -69,9 +69,128 @@ def folds_table(root: Path) -> str:
     return _table(["training folds"] + [f"ARI, {s}" for s in sets], rows)
 
 
+def _objects(values: list) -> str:
+    """One value per object: the value once where every object has it, else each object's."""
+    return str(values[0]) if len(set(values)) == 1 else ", ".join(str(v) for v in values)
+
+
+def protograsps_table(root: Path) -> str:
+    """Proto-grasps on the synthetic default, one column per category: the grasp types demonstrated on each object,
+    the mixture components ICL chose for it, and on how many objects the two agree; the last column sums the
+    agreement (``docs/figures/categorize_panel.json``: ``sets.default.fits``, one fit per object)."""
+    fits = _load(root, "categorize_panel.json")["sets"]["default"]["fits"]
+    same = {c: sum(a == b for a, b in zip(v["components"], v["grasp_labels"])) for c, v in fits.items()}
+    total = sum(len(v["components"]) for v in fits.values())
+    rows = [["grasp types demonstrated"] + [_objects(v["grasp_labels"]) for v in fits.values()] + [""],
+            ["components chosen"] + [_objects(v["components"]) for v in fits.values()] + [""],
+            ["objects where they agree"] + [f"{same[c]} of {len(v['components'])}" for c, v in fits.items()]
+            + [f"{sum(same.values())} of {total}"]]
+    return _table(["per object"] + [c.replace("_", " ") for c in fits] + ["all"], rows)
+
+
+def training_folds_table(root: Path) -> str:
+    """Categorisation of the synthetic default against the number of training folds (Fig. 6.17's axis, fold 0) with
+    the default edge rule: adjusted Rand index, Rand index and clusters found, one column per count. The rule is the
+    panel's choice (``categorize_panel.json``: ``default_rule``), the curve ``categorize_panel_folds.json``:
+    ``curves.default.<rule>``; the panel's harder sets are in docs/categorize.md."""
+    panel = _load(root, "categorize_panel.json")
+    rule = panel["default_rule"]
+    curve = _load(root, "categorize_panel_folds.json")["curves"]["default"].get(rule)
+    if curve is None:
+        raise KeyError(f"categorize_panel_folds.json has no curve of the default rule {rule!r} on the default set")
+    counts = sorted(curve, key=int)
+    cats = panel["sets"]["default"].get("categories", "-")
+    rows = [["adjusted Rand index"] + [_f(curve[n]["ari"], 3) for n in counts],
+            ["Rand index"] + [_f(curve[n]["rand"], 3) for n in counts],
+            [f"clusters found ({cats} categories)"] + [str(curve[n]["clusters"]) for n in counts]]
+    return _table(["training folds"] + counts, rows)
+
+
+DETECTOR = "detector/loo_detector.json"
+
+
+def _detector_sweeps(data: dict) -> tuple[str, str | None]:
+    """The baseline sweep's name and the one set beside it: the record's ``default`` where that names another
+    sweep, else the first sweep after the baseline, else None (a record of the baseline alone)."""
+    base = data["baseline"]
+    if base not in data["sweeps"]:
+        raise KeyError(f"{DETECTOR}: the baseline {base!r} is not among its sweeps {list(data['sweeps'])}")
+    other = data.get("default")
+    if other not in data["sweeps"] or other == base:
+        other = next((n for n in data["sweeps"] if n != base), None)
+    return base, other
+
+
+def _count(n: int, of: int) -> str:
+    return f"{n:,} ({_f(n / of) if of else '-'})"
+
+
+def detector_waterfall_table(root: Path) -> str:
+    """Where the test views are lost, pooled over the categories and summed over the folds, for the baseline sweep
+    and the one beside it (:func:`_detector_sweeps`): each stage's views (share of the test views), the location-right
+    top-1 hypotheses whose hand orientation passes too, and the mean top-1 precision over the categories
+    (``docs/figures/detector/loo_detector.json``, written by ``experiments/detector_report.py``)."""
+    from graspnet_affordance.evaluation.waterfall import LABELS, POOLED, WATERFALL
+
+    data = _load(root, DETECTOR)
+    base, other = _detector_sweeps(data)
+    names = [base] + ([other] if other else [])
+    recs = [data["sweeps"][n] for n in names]
+    rows = []
+    for r in WATERFALL:
+        rows.append([LABELS[r]] + [f"{x['waterfall'][POOLED][r]:,}" if r == "views" else
+                                   _count(x["waterfall"][POOLED][r], x["waterfall"][POOLED]["views"]) for x in recs])
+    share = []
+    for x in recs:
+        o = x.get("orientation_of_location_right_top1", {}).get(POOLED)
+        share.append("-" if not o else f"{o['orientation_right']:,} of {o['views']:,} ({_f(o['share'])})")
+    rows.append(["top 1 right by location whose hand orientation passes too"] + share)
+    rows.append(["mean top-1 precision over the categories"] + [_f(x["mean_top1_precision"]) for x in recs])
+    header = [f"`{n}` ({'baseline, ' if n == base else ''}{x['folds']} folds)" for n, x in zip(names, recs)]
+    return _table(["views that reach the stage"] + header, rows)
+
+
+def detector_categories_table(root: Path) -> str:
+    """Per category, for one sweep (the record's ``default`` where it names a sweep, else its baseline): test views,
+    top-1 precision (mean ± SD over the folds), rate of coverage (mean over the folds), and whether top 1 is above
+    all of the random baselines (paired one-sided t-test over the folds, Bonferroni over the category's
+    comparisons, the seed's §8.3.2); the last row has the mean top-1 precision over the categories and how many
+    are above all baselines. Rows by top-1 precision, highest first (``docs/figures/detector/loo_detector.json``)."""
+    data = _load(root, DETECTOR)
+    name = data.get("default") if data.get("default") in data["sweeps"] else data["baseline"]
+    rec = data["sweeps"][name]
+    cats = rec["categories"]
+
+    def key(c):
+        p = cats[c]["top1_precision"]
+        return (p != p, -p if p == p else 0.0)
+
+    rows, above = [], 0
+    for c in sorted(cats, key=key):
+        v = cats[c]
+        tests = v.get("top1_above_baselines", {})
+        failed = [b.replace("_", " ") for b, ok in tests.items() if not ok]
+        if not tests:
+            verdict = "-"
+        elif failed:
+            verdict = "no (" + ", ".join(failed) + ")"
+        else:
+            verdict, above = "yes", above + 1
+        views = rec.get("waterfall", {}).get(c, {}).get("views")
+        rows.append([c.replace("_", " "), "-" if views is None else f"{views:,}",
+                     f"{_f(v['top1_precision'])} ± {_f(v['top1_precision_sd'])}", _f(v["coverage"]), verdict])
+    rows.append(["mean over the categories", "", _f(rec["mean_top1_precision"]), "", f"{above} of {len(cats)}"])
+    return _table([f"category (`{name}`, {rec['folds']} folds)", "test views", "top-1 precision", "coverage",
+                   "top 1 above all random baselines (those it is not above)"], rows)
+
+
 TABLES: dict[str, Callable[[Path], str]] = {
     "scale": scale_table,
     "categorize-folds": folds_table,
+    "protograsps": protograsps_table,
+    "categorize-training-folds": training_folds_table,
+    "detector-waterfall": detector_waterfall_table,
+    "detector-categories": detector_categories_table,
 }
 
 
@@ -108,7 +227,9 @@ def marked_files(root: Path) -> list[Path]:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description="Write or check the generated tables of README.md and docs/")
     ap.add_argument("--root", type=Path, default=Path("."))
-    ap.add_argument("--write", action="store_true", help="rewrite the tables in place (default: check only)")
+    mode = ap.add_mutually_exclusive_group()
+    mode.add_argument("--write", action="store_true", help="rewrite the tables in place")
+    mode.add_argument("--check", action="store_true", help="only check them (the default)")
     args = ap.parse_args(argv)
     bad = {str(p): s for p in marked_files(args.root) if (s := sync(p, args.root, args.write))}
     for path, names in bad.items():
