@@ -10,8 +10,11 @@ On the default data set's cache entry (generated first if absent; ``GRASPNET_CAC
   them);
 * faults: a copy of the entry with ``--faults`` files damaged in the ways a disk or a careless edit damages them
   (four bytes flipped in place, a byte appended, a file removed, a stray file added), each on its own, checked
-  at both depths: how many each depth detects; and one damaged entry generated again by ``load_or_generate``
-  (its time, and that the result is the original byte for byte).
+  at both depths: how many each depth detects (the damaged files drawn apart from the sample's own draw);
+* the dataset stage of a run that finds the entry (``task=generate``, the whole process, median of 3), of which
+  each check's cost is given as a share;
+* with ``--regenerate``, one damaged entry generated again by ``load_or_generate`` (its time, and that the
+  result is the original byte for byte).
 """
 
 from __future__ import annotations
@@ -20,6 +23,8 @@ import argparse
 import os
 import random
 import shutil
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -27,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from graspnet_affordance.io import atomic_write_json
-from graspnet_affordance.synthetic.cache import CacheMismatch, copy_entry, verify_entry
+from graspnet_affordance.synthetic.cache import SAMPLED_IMAGES, SMALL_FILES, CacheMismatch, copy_entry, verify_entry
 from graspnet_affordance.synthetic.generator import SyntheticSpec, default_cache_dir, load_or_generate
 
 
@@ -83,8 +88,8 @@ def costs(entry: Path, scratch: Path) -> dict:
     return out
 
 
-def faults(entry: Path, scratch: Path, n: int, seed: int = 0) -> dict:
-    rng = random.Random(seed)
+def faults(entry: Path, scratch: Path, n: int, seed: int = 1) -> dict:
+    rng = random.Random(f"faults {seed}")  # not the verification's draw (verify_entry's seed 0)
     rels = sorted(p.relative_to(entry).as_posix() for p in entry.rglob("*.png"))
     cases = [("flip", "samples.csv"), ("flip", "dataset.yaml")]
     cases += [(rng.choice(["flip", "flip", "append", "remove"]), rng.choice(rels)) for _ in range(n - 3)]
@@ -97,8 +102,25 @@ def faults(entry: Path, scratch: Path, n: int, seed: int = 0) -> dict:
         _damage(copy, rel, kind)
         rows.append({"damage": kind, "file": rel, "detected_sample": _detected(copy, "sample"),
                      "detected_full": _detected(copy, "full")})
+    sampled = sum(r["damage"] == "flip" and r["file"] not in SMALL_FILES for r in rows)
     return {"cases": rows, "detected_sample": sum(r["detected_sample"] for r in rows),
-            "detected_full": sum(r["detected_full"] for r in rows), "damaged": len(rows)}
+            "detected_full": sum(r["detected_full"] for r in rows), "damaged": len(rows),
+            "images_flipped_in_place": sampled,
+            "sample_detection_chance_per_flipped_image": round(SAMPLED_IMAGES / max(len(rels), 1), 5)}
+
+
+def dataset_stage(cache: Path, scratch: Path) -> float:
+    """Seconds of a run's dataset stage that finds the default entry in its cache (``task=generate``: the
+    verification at the default depth, the copy, reading it back), the whole process, median of 3."""
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+
+    def run():
+        target = scratch / "stage"
+        shutil.rmtree(target, ignore_errors=True)
+        subprocess.run([sys.executable, "-m", "graspnet_affordance.cli", "task=generate", "progress=false",
+                        f"hydra.run.dir={target}", f"data.synthetic.cache_dir={cache}"], env=env, check=True,
+                       capture_output=True)
+    return _median(run)
 
 
 def regeneration(spec: SyntheticSpec, cache: Path) -> dict:
@@ -125,18 +147,24 @@ def main(argv=None) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         scratch = Path(tmp)
         result = {"entry": spec.digest(), "costs": costs(entry, scratch), "faults": faults(entry, scratch, args.faults)}
+        c = result["costs"]
+        c["dataset_stage_s"] = round(dataset_stage(default_cache_dir(), scratch), 2)
+        for depth in ("sample", "full"):
+            c[f"verify_{depth}_share_of_stage"] = round(c[f"verify_{depth}_s"] / c["dataset_stage_s"], 3)
         if args.regenerate:
             shutil.copytree(entry, scratch / "cache" / spec.digest())
             result["regeneration"] = regeneration(spec, scratch / "cache")
     atomic_write_json(args.out, result)
     c, f = result["costs"], result["faults"]
     print(f"entry {spec.digest()}: {c['files']} files, {c['megabytes']} MB")
-    print("| check | seconds | share of the run's copy |\n|---|---|---|")
+    print("| check | seconds | share of the run's copy | share of the dataset stage |\n|---|---|---|---|")
     for depth in ("sample", "full"):
-        print(f"| {depth} | {c[f'verify_{depth}_s']} | {c[f'verify_{depth}_share_of_copy']:.1%} |")
-    print(f"| the run's copy | {c['copy_s']} | |")
-    print(f"\nfaults: {f['damaged']} damaged entries; detected by sample {f['detected_sample']}, "
-          f"by full {f['detected_full']}")
+        print(f"| {depth} | {c[f'verify_{depth}_s']} | {c[f'verify_{depth}_share_of_copy']:.1%} | "
+              f"{c[f'verify_{depth}_share_of_stage']:.1%} |")
+    print(f"| the run's copy | {c['copy_s']} | | |\n| the dataset stage (task=generate) | {c['dataset_stage_s']} | | |")
+    print(f"\nfaults: {f['damaged']} damaged entries ({f['images_flipped_in_place']} images flipped in place, each "
+          f"found by the sample with chance {f['sample_detection_chance_per_flipped_image']}); detected by sample "
+          f"{f['detected_sample']}, by full {f['detected_full']}")
     if "regeneration" in result:
         print(f"regenerated in {result['regeneration']['regenerated_s']} s, identical: "
               f"{result['regeneration']['identical_after']}")

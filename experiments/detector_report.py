@@ -2,7 +2,7 @@
 baseline on the same folds (exact McNemar test of the views' top 1, paired t-test of the category-folds).
 
     python experiments/detector_report.py --sweep NAME=SWEEP_DIR [--sweep NAME=SWEEP_DIR ...] --baseline NAME \\
-        --out docs/figures/detector
+        [--default NAME] --out docs/figures/detector
 
 Each SWEEP_DIR is a leave-one-object-out sweep (the README's command; its jobs' ``evaluate/metrics.json`` and
 ``images.csv``). Writes into ``--out``:
@@ -18,6 +18,7 @@ Each SWEEP_DIR is a leave-one-object-out sweep (the README's command; its jobs' 
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 from pathlib import Path
 
@@ -55,7 +56,19 @@ def sweep_record(sweep: Path) -> dict:
     return {"sweep": str(sweep), "folds": len(runs), "runs": [str(r) for r in runs], "waterfall": w,
             "orientation_of_location_right_top1": orientation_share(sweep),
             "mean_top1_precision": float(np.mean(prec)) if prec else float("nan"), "categories": cats,
-            "seconds_per_view": float(np.mean([m["seconds_per_view"] for m in metrics]))}
+            "seconds_per_view": float(np.mean([m["seconds_per_view"] for m in metrics])),
+            **view_seconds(runs)}
+
+
+def view_seconds(runs: list[Path]) -> dict:
+    """The evaluation's matching seconds per test view (``images.csv``'s ``seconds``) over every fold's views:
+    median and worst case."""
+    t = []
+    for r in runs:
+        with open(r / "evaluate" / "images.csv", newline="") as f:
+            t += [float(row["seconds"]) for row in csv.DictReader(f)]
+    return {"seconds_per_view_median": float(np.median(t)) if t else float("nan"),
+            "seconds_per_view_max": float(np.max(t)) if t else float("nan")}
 
 
 def _f(x) -> str:
@@ -73,8 +86,9 @@ def markdown(records: dict, baseline: str) -> str:
         f"{v.get('orientation_right', 0)} / {v.get('views', 0)} ({_f(v.get('share'))})" for v in o.values()) + " |")
     lines.append("| mean top-1 precision over the categories | "
                  + " | ".join(_f(records[n]["mean_top1_precision"]) for n in names) + " |")
-    lines.append("| seconds per view (evaluation) | " + " | ".join(_f(records[n]["seconds_per_view"]) for n in names)
-                 + " |")
+    lines.append("| seconds per view (evaluation: mean, median, worst) | " + " | ".join(
+        f"{_f(records[n]['seconds_per_view'])}, {_f(records[n]['seconds_per_view_median'])}, "
+        f"{_f(records[n]['seconds_per_view_max'])}" for n in names) + " |")
     for n in names:
         rec = records[n]
         lines += ["", f"{n} ({rec['folds']} folds, {rec['sweep']}): per category", "",
@@ -100,6 +114,7 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--sweep", action="append", required=True, help="NAME=SWEEP_DIR")
     ap.add_argument("--baseline", required=True)
+    ap.add_argument("--default", help="the sweep that ran the default detector (the README's per-category table)")
     ap.add_argument("--out", type=Path, required=True)
     args = ap.parse_args(argv)
     sweeps = dict(s.split("=", 1) for s in args.sweep)
@@ -112,7 +127,10 @@ def main(argv=None) -> None:
     for n, rec in records.items():
         save(waterfall_figure(rec["waterfall"], f"where the test views are lost: {n} ({rec['folds']} folds)"),
              args.out / f"waterfall_{n}.png")
-    atomic_write_json(args.out / "detector.json", {"baseline": args.baseline, "sweeps": records})
+    if args.default is not None and args.default not in records:
+        ap.error(f"--default {args.default}: not one of the sweeps {list(records)}")
+    head = {"baseline": args.baseline, **({"default": args.default} if args.default else {})}
+    atomic_write_json(args.out / "detector.json", {**head, "sweeps": records})
     text = markdown(records, args.baseline)
     atomic_write_text(args.out / "detector.md", text + "\n")
     print(text)
