@@ -184,6 +184,31 @@ def detector_categories_table(root: Path) -> str:
                    "top 1 above all random baselines (those it is not above)"], rows)
 
 
+def detector_sweeps_table(root: Path) -> str:
+    """Every sweep of the detector record, one row each: folds, views whose top 1 is right (of the test views),
+    the mean top-1 precision over the categories, the location-right top 1 whose orientation passes, the
+    evaluation's matching seconds per view (median, worst), and against the baseline the views only one of
+    the two gets right with the exact McNemar p (``docs/figures/detector/loo_detector.json``)."""
+    from graspnet_affordance.evaluation.waterfall import POOLED
+
+    data = _load(root, DETECTOR)
+    base = data["baseline"]
+    rows = []
+    for name, rec in data["sweeps"].items():
+        w = rec["waterfall"][POOLED]
+        o = rec.get("orientation_of_location_right_top1", {}).get(POOLED)
+        cmp = rec.get("against_baseline", {}).get("all")
+        versus = "(baseline)" if name == base else "-" if not cmp else \
+            f"{cmp['only_b']} / {cmp['only_a']} (p = {cmp['mcnemar_p']:.2g})"
+        label = f"`{name}`" + (" (default)" if name == data.get("default") else "")
+        rows.append([label, str(rec["folds"]), _count(w["top1_correct"], w["views"]), _f(rec["mean_top1_precision"]),
+                     "-" if not o else f"{o['orientation_right']:,} of {o['views']:,} ({_f(o['share'])})",
+                     f"{_f(rec.get('seconds_per_view_median'))}, {_f(rec.get('seconds_per_view_max'))}", versus])
+    return _table(["sweep", "folds", "top 1 right (views)", "mean top-1 precision", "location-right top 1 whose "
+                   "orientation passes", "seconds per view (median, worst)", "views right only here / only in the "
+                   "baseline (McNemar)"], rows)
+
+
 TABLES: dict[str, Callable[[Path], str]] = {
     "scale": scale_table,
     "categorize-folds": folds_table,
@@ -191,6 +216,7 @@ TABLES: dict[str, Callable[[Path], str]] = {
     "categorize-training-folds": training_folds_table,
     "detector-waterfall": detector_waterfall_table,
     "detector-categories": detector_categories_table,
+    "detector-sweeps": detector_sweeps_table,
 }
 
 

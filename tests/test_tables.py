@@ -164,3 +164,25 @@ def test_the_detector_categories_rank_by_top1_precision_and_count_those_above_ev
            {"baseline": "base", "default": "new", "sweeps": {"base": base, "new": new}})
     rows = expect("new", new)
     assert rows[0][0] == "mug"  # 0.60 now leads
+
+
+def test_the_detector_sweeps_table_has_a_row_per_sweep_with_its_comparison_to_the_baseline(tmp_path):
+    from graspnet_affordance.evaluation.waterfall import POOLED
+
+    base, new = _sweep(1000, 1), _sweep(1000, 7, folds=4)
+    base.update(seconds_per_view_median=0.25, seconds_per_view_max=3.5)
+    new["against_baseline"] = {"all": {"only_a": 11, "only_b": 42, "mcnemar_p": 2.2e-5}}
+    _plant(tmp_path, "detector/loo_detector.json",
+           {"baseline": "base", "default": "new", "sweeps": {"base": base, "new": new}})
+    header, rows = _cells(render("detector-sweeps", tmp_path))
+    assert len(header) == 7 and [r[0] for r in rows] == ["`base`", "`new` (default)"]
+    for row, rec, folds in zip(rows, (base, new), ("5", "4")):
+        w = rec["waterfall"][POOLED]
+        o = rec["orientation_of_location_right_top1"][POOLED]
+        prec = [v["top1_precision"] for v in rec["categories"].values()]
+        assert row[1] == folds
+        assert row[2] == f"{w['top1_correct']:,} ({w['top1_correct'] / w['views']:.2f})"
+        assert row[3] == f"{sum(prec) / len(prec):.2f}"
+        assert row[4] == f"{o['orientation_right']} of {o['views']} ({o['share']:.2f})"
+    assert rows[0][5] == "0.25, 3.50" and rows[1][5] == "-, -"  # a record without the per-view seconds
+    assert rows[0][6] == "(baseline)" and rows[1][6] == "42 / 11 (p = 2.2e-05)"
