@@ -12,7 +12,8 @@ TPS-RPM; all the models asked for in one batched call) in one of two ways
   rig; otherwise the right image is matched on its own); ranked by the left score;
 * ``joint`` (seed §7.3.1, Algorithm 8): both images' seeds paired by Eq. 7.3, each pair
   matched in both images at once, ranked by the pair's score (left + right - Wepi x the
-  epipolar error of the matched model points).
+  epipolar error of the matched model points);
+* ``auto`` (the default): ``joint`` for a rectified rig, ``independent`` otherwise.
 
 Matches whose left score exceeds the model's threshold t* (chosen on single-image
 matches of the validation views) are kept, and each becomes a :class:`GraspHypothesis`:
@@ -302,9 +303,10 @@ class GraspProposer:
         Returns:
             :class:`ModelMatches` on the CPU: ``ids`` (M,) model indices; ``score`` (M, 3): left, right (-inf: no
             hypothesis, or not matched in the right image) and what hypotheses are ranked by (the left score;
-            with ``config.stereo="joint"`` the pair's score, left + right - Wepi x epipolar error); ``box``
-            (M, 2, 4) (NaN where not matched in the right image). With ``stereo="joint"`` every model is
-            matched in both images at once and ``threshold`` is not used.
+            when matched jointly, the pair's score, left + right - Wepi x epipolar error); ``box``
+            (M, 2, 4) (NaN where not matched in the right image). Matched jointly (``stereo="joint"``, or
+            ``"auto"`` with a rectified rig) every model is matched in both images at once and ``threshold``
+            is not used.
         """
         return self._match_images(left, right, background_left, background_right, category, threshold).matches
 
@@ -334,10 +336,12 @@ class GraspProposer:
         if isinstance(threshold, str) and threshold != "model":
             raise ValueError(f"threshold: a number, 'model' or None, got {threshold!r}")
         shifts = self._disparities()
-        joint = self.config.stereo == "joint" and right is not None
+        joint = self.config.stereo != "independent" and right is not None
         if joint and shifts is None:
-            raise ValueError("stereo=joint pairs left and right hypotheses along horizontal epipolar lines: it needs "
-                             "the camera of a rectified rig (or stereo=independent)")
+            if self.config.stereo == "joint":
+                raise ValueError("stereo=joint pairs left and right hypotheses along horizontal epipolar lines: it "
+                                 "needs the camera of a rectified rig (or stereo=independent or auto)")
+            joint = False  # auto: a rig that is not rectified matches the images independently
         # every category asked for in one batch (each category's models seeded with its own codebook)
         ids = [i for c in cats for i in self._by_category[c]]
         sub = self.bank.select(ids)

@@ -438,6 +438,14 @@ def test_sliding_window_seeds_and_joint_stereo_through_the_cli_settings(tmp_path
     with pytest.raises(ValueError, match="rectified rig"):
         GraspProposer(proposer.bank, None, ProposerConfig(stereo="joint")).propose(img["left"], img["right"],
                                                                                     category="mug")
+    # auto (the default): joint on a rectified rig, independent without one
+    auto = GraspProposer.from_run(tmp_path, only_kept=False, config=ProposerConfig(stereo="auto"))
+    again = auto.propose(img["left"], img["right"], bg["left"], bg["right"], category="mug", threshold=-1e9)
+    assert [(h.group, h.score) for h in again] == [(h.group, h.score) for h in hyps]
+    rigless = [GraspProposer(proposer.bank, None, ProposerConfig(stereo=m)).propose(img["left"], img["right"],
+                                                                                    category="mug", threshold=-1e9)
+               for m in ("auto", "independent")]
+    assert [(h.group, h.score) for h in rigless[0]] == [(h.group, h.score) for h in rigless[1]]
 
 
 def test_evaluate_view_matches_within_the_category_or_against_all(monkeypatch):

@@ -42,7 +42,7 @@ from torch import Tensor
 from graspnet_affordance.detection.config import DetectionConfig, PASConfig
 from graspnet_affordance.detection.windows import WindowClassifiers
 from graspnet_affordance.io import atomic_torch_save
-from graspnet_affordance.vision.codebook import PASCodebook
+from graspnet_affordance.vision.codebook import CODEBOOK_THRESHOLD, PASCodebook
 from graspnet_affordance.vision.contact import ColourModel
 from graspnet_affordance.vision.shape_model import ShapeModel
 
@@ -201,7 +201,8 @@ class ShapeModelBank:
             category=tuple(g.partition("/")[0] for g in group), cluster=tuple(int(c) for c in cluster),
             rows=tuple(tuple(int(r) for r in rs) for rs in rows),
             codebooks={c: b.types for c, b in codebooks.items()},
-            codebook_threshold=float(next(iter(codebooks.values())).threshold) if codebooks else 1.0, **settings)
+            codebook_threshold=float(next(iter(codebooks.values())).threshold) if codebooks else CODEBOOK_THRESHOLD,
+            **settings)
 
     def with_filters(self, kept_energy: Tensor, threshold: Tensor, kappa: Tensor, kept: Tensor) -> ShapeModelBank:
         """The bank with step I's and step II's results, each (M,)."""

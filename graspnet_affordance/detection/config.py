@@ -95,7 +95,7 @@ class DetectionConfig:
     """
 
     hypotheses: str = "hough"  # hough: Hough voting of the model's PAS parts; window: its sliding-window SVM
-    initial_matches: int = 5  # seeds per model and image (the seed's Table 8.1: 10)
+    initial_matches: int = 10  # seeds per model and image (the seed's Table 8.1)
     scale_low: float = 0.7  # Hough scales searched, relative to the model's training window diagonal
     scale_high: float = 1.4  # (scale_low = 0: search 8 to 400 pixels, for images of unknown scale)
     max_scene_points: int = 300
@@ -191,6 +191,9 @@ class FilterConfig:
             raise ValueError(f"max_validation_images must be >= 1, got {self.max_validation_images}")
 
 
+STEREO_MODES = ("auto", "joint", "independent")
+
+
 @dataclass(frozen=True)
 class ProposerConfig:
     """Stereo grasp proposals (seed §7.3.1, §7.4)."""
@@ -201,14 +204,16 @@ class ProposerConfig:
     disparity_steps: int = 5  # ... at this many disparities on the left match's epipolar line
     # independent: the left image matched alone, the right one from seeds on the left match's epipolar line,
     # ranked by the left score; joint: left and right hypotheses paired by Eq. 7.3 and each pair matched by
-    # Algorithm 8, ranked by the pair's score (left + right - epipolar_weight x epipolar error)
-    stereo: str = "independent"
+    # Algorithm 8, ranked by the pair's score (left + right - epipolar_weight x epipolar error); auto: joint for
+    # a rectified rig (horizontal epipolar lines), independent otherwise. Joint measured better over five folds
+    # (docs/detector.md)
+    stereo: str = "auto"
     pair_sigma: float = 16.0  # Eq. 7.3's epipolar tolerance, squared pixels
     epipolar_weight: float = EPIPOLAR_WEIGHT  # Table 8.1's Wepi
 
     def __post_init__(self) -> None:
-        if self.stereo not in ("independent", "joint"):
-            raise ValueError(f"stereo: independent or joint, got {self.stereo!r}")
+        if self.stereo not in STEREO_MODES:
+            raise ValueError(f"stereo: one of {STEREO_MODES}, got {self.stereo!r}")
         if not (self.pair_sigma > 0 and self.epipolar_weight >= 0):
             raise ValueError(f"need pair_sigma > 0 and epipolar_weight >= 0, got {self}")
         if not (0 < self.depth_near < self.depth_far < math.inf) or self.disparity_steps < 1:

@@ -33,9 +33,9 @@ from graspnet_affordance.vision.pas import pas_distance
 __all__ = ["PASCodebook", "learn_codebook", "cluster_medoids", "assign_types", "soft_assign", "CODEBOOK_THRESHOLD"]
 
 # D below which a PAS joins a cluster: learn_codebook's default and the visual stages'
-# (visual_learning.learning.codebook_threshold). The seed's 4.0 presumably refers to its own descriptor
-# scale; Ferrari's notes suggest 1-1.5; docs/reproduction.md compares 4.0 with this on detection.
-CODEBOOK_THRESHOLD = 1.0
+# (visual_learning.learning.codebook_threshold). The seed's Table 8.1 value; over five leave-one-object-out folds it
+# gets more views right than 1.0 (docs/detector.md, docs/history.md).
+CODEBOOK_THRESHOLD = 4.0
 
 
 @dataclass
@@ -251,7 +251,7 @@ def learn_codebook(
     Args:
         descriptors: (N, 6) PAS descriptors (float32 or float64, any device).
         strength: (N,) PAS strengths; stronger PAS lead clusters first (default: input order).
-        threshold: D below which a PAS joins a cluster (default :data:`CODEBOOK_THRESHOLD`; the seed used 4.0).
+        threshold: D below which a PAS joins a cluster (default :data:`CODEBOOK_THRESHOLD`, the seed's 4.0).
         iterations: medoid / reassignment rounds after the leader pass.
         min_size: smaller clusters are dropped.
         max_types: keep at most this many types, largest clusters first (the seed: 30).

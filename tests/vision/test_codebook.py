@@ -201,4 +201,4 @@ def test_the_codebook_threshold_has_one_default():
     from graspnet_affordance.vision.codebook import CODEBOOK_THRESHOLD
 
     assert inspect.signature(learn_codebook).parameters["threshold"].default == CODEBOOK_THRESHOLD
-    assert LearningConfig().codebook_threshold == CODEBOOK_THRESHOLD == 1.0  # the visual stages' value
+    assert LearningConfig().codebook_threshold == CODEBOOK_THRESHOLD == 4.0  # the visual stages' value (Table 8.1)
