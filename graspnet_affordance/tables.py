@@ -200,7 +200,7 @@ def detector_sweeps_table(root: Path) -> str:
         cmp = rec.get("against_baseline", {}).get("all")
         versus = "(baseline)" if name == base else "-" if not cmp else \
             f"{cmp['only_b']} / {cmp['only_a']} (p = {cmp['mcnemar_p']:.2g})"
-        label = f"`{name}`" + (" (default)" if name == data.get("default") else "")
+        label = f"`{name}`"
         rows.append([label, str(rec["folds"]), _count(w["top1_correct"], w["views"]), _f(rec["mean_top1_precision"]),
                      "-" if not o else f"{o['orientation_right']:,} of {o['views']:,} ({_f(o['share'])})",
                      f"{_f(rec.get('seconds_per_view_median'))}, {_f(rec.get('seconds_per_view_max'))}", versus])

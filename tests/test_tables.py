@@ -175,7 +175,7 @@ def test_the_detector_sweeps_table_has_a_row_per_sweep_with_its_comparison_to_th
     _plant(tmp_path, "detector/loo_detector.json",
            {"baseline": "base", "default": "new", "sweeps": {"base": base, "new": new}})
     header, rows = _cells(render("detector-sweeps", tmp_path))
-    assert len(header) == 7 and [r[0] for r in rows] == ["`base`", "`new` (default)"]
+    assert len(header) == 7 and [r[0] for r in rows] == ["`base`", "`new`"]
     for row, rec, folds in zip(rows, (base, new), ("5", "4")):
         w = rec["waterfall"][POOLED]
         o = rec["orientation_of_location_right_top1"][POOLED]
