@@ -106,6 +106,7 @@ def test_validation_labels_judge_girdle_types_by_their_circle_and_balls_by_iou()
 def test_evaluate_on_a_tiny_imaged_set(tmp_path):
     from test_stage_tasks import config
 
+    from graspnet_affordance.detection import ProposerConfig
     from graspnet_affordance.proposer import GraspProposer
     from graspnet_affordance.tasks import RunContext
     from graspnet_affordance.tasks.evaluate import run_evaluate
@@ -230,7 +231,14 @@ def test_evaluate_on_a_tiny_imaged_set(tmp_path):
     with open(tmp_path / "all" / "evaluate" / "matches.csv") as fh:
         every = list(csv.DictReader(fh))
     assert all(m["kept"] == "1" for m in kept_only) and len(kept_only) == sum(int(r["hypotheses"]) for r in rows)
-    assert len(every) >= len(kept_only) and [m for m in every if m["kept"] == "1"] == kept_only
+    # the kept hypotheses are the kept-only run's; their ranks count the view's hypotheses below t* too (joint
+    # stereo ranks by the pair's score, so one below its t* can rank first), in the same order
+    kept_all = [m for m in every if m["kept"] == "1"]
+    unranked = [[{k: v for k, v in m.items() if k != "rank"} for m in ms] for ms in (kept_all, kept_only)]
+    assert len(every) >= len(kept_only) and unranked[0] == unranked[1]
+    for view in {m["row"] for m in kept_only}:
+        ranks = [[int(m["rank"]) for m in ms if m["row"] == view] for ms in (kept_all, kept_only)]
+        assert ranks[1] == list(range(len(ranks[1]))) and ranks[0] == sorted(ranks[0])
     assert all((float(m["left_score"]) > float(m["threshold"])) == (m["kept"] == "1") for m in every)
     # the curve's rule (the best-ranked match above the threshold) on the margins over each model's t*, at 0, is
     # the evaluation's Top 1 (a - b > 0 exactly when a > b in IEEE arithmetic)
@@ -302,8 +310,9 @@ def test_evaluate_on_a_tiny_imaged_set(tmp_path):
     cam /= np.linalg.norm(cam)
     assert float(rows[0]["view_elevation_deg"]) == pytest.approx(np.degrees(np.arcsin(cam[2])), abs=1e-3)
     assert float(rows[0]["view_azimuth_deg"]) == pytest.approx(np.degrees(np.arctan2(cam[1], cam[0])), abs=1e-3)
-    # the proposer from the run: ranked, and its 3-D locations reproject onto the two box centres
-    proposer = GraspProposer.from_run(tmp_path, only_kept=False)
+    # the proposer from the run: ranked, and its 3-D locations reproject onto the two box centres (independent
+    # stereo: the right image matched from the left match, and only for the models above the threshold)
+    proposer = GraspProposer.from_run(tmp_path, only_kept=False, config=ProposerConfig(stereo="independent"))
     d = ctx.dataset()
     r = int(np.flatnonzero(d.images["img_obj_left"] != "")[0])
     img = {s: read_rgb(d.root / d.images[f"img_{k}_{s}"][r]) for s in ("left", "right") for k in ("obj",)}

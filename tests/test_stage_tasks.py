@@ -338,8 +338,11 @@ def test_a_pair_the_screen_misses_inside_a_category_is_repaired(tmp_path, monkey
     the edges are the exhaustive run's again (repair_common=1, the default). Without the repair
     (repair_common=0), or asking for two common neighbours, which a category of three cannot give, the edge
     is lost."""
+    import dataclasses
+
     import graspnet_affordance.tasks.categorize as task
     from graspnet_affordance.categorize import EdgeRule, edge_weights
+    from graspnet_affordance.tasks.categorize import edge_rule
 
     small = ["data.synthetic.categories=[mug,hammer]", *THREE_PER_CATEGORY, "categorize.block_size=0"]
     run_protograsps(RunContext(config(small), tmp_path / "pose"))
