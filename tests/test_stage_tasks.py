@@ -341,7 +341,7 @@ def test_a_pair_the_screen_misses_inside_a_category_is_repaired(tmp_path, monkey
     import dataclasses
 
     import graspnet_affordance.tasks.categorize as task
-    from graspnet_affordance.categorize import EdgeRule, edge_weights
+    from graspnet_affordance.categorize import edge_weights
     from graspnet_affordance.tasks.categorize import edge_rule
 
     small = ["data.synthetic.categories=[mug,hammer]", *THREE_PER_CATEGORY, "categorize.block_size=0"]

@@ -53,6 +53,7 @@ import torch
 from torch import Tensor, nn
 
 from .align import Alignment, mixture_log_prob_fn
+from .similarity import reference_blob
 
 __all__ = [
     "TypeScores",
@@ -115,13 +116,7 @@ def reference_sample_log_density(p: Tensor, mask: Tensor | None = None) -> Tenso
     Returns:
         (J, N) log-densities, 0 at padding.
     """
-    w = torch.ones(p.shape[:-1], dtype=p.dtype, device=p.device) if mask is None else mask.to(p.dtype)
-    n = w.sum(-1, keepdim=True).clamp_min(1.0)
-    c = (p * w.unsqueeze(-1)).sum(-2) / n
-    d = (p - c.unsqueeze(-2)) * w.unsqueeze(-1).sqrt()
-    cov = d.transpose(-1, -2) @ d / n.unsqueeze(-1)
-    eps = 1e-12 * cov.diagonal(dim1=-2, dim2=-1).sum(-1).clamp_min(1e-30)
-    cov = cov + eps[..., None, None] * torch.eye(3, dtype=p.dtype, device=p.device)
+    c, cov, w = reference_blob(p, mask)
     tril = torch.linalg.cholesky(cov)  # (J, 3, 3)
     z = torch.linalg.solve_triangular(tril.unsqueeze(-3), (p - c.unsqueeze(-2)).unsqueeze(-1), upper=False)
     maha = z.squeeze(-1).square().sum(-1)  # (J, N)

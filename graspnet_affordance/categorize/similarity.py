@@ -229,14 +229,26 @@ def reference_log_density(p: Tensor, mask: Tensor | None = None) -> Tensor:
     Returns:
         (J,) reference mean log-densities, in the units of L.
     """
+    _, cov, _ = reference_blob(p, mask)
+    return -0.5 * (3.0 * math.log(2.0 * math.pi) + torch.logdet(cov) + 3.0)
+
+
+def reference_blob(p: Tensor, mask: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor]:
+    """The reference blob: each object's maximum-likelihood Gaussian on its positions (the covariance
+    regularised by 1e-12 x its trace).
+
+    Args:
+        p: (J, N, 3) positions; mask: optional (J, N).
+    Returns:
+        centre (J, 3), covariance (J, 3, 3) and the sample weights (J, N) (the mask as p's dtype, ones without).
+    """
     w = torch.ones(p.shape[:-1], dtype=p.dtype, device=p.device) if mask is None else mask.to(p.dtype)
     n = w.sum(-1, keepdim=True).clamp_min(1.0)
     c = (p * w.unsqueeze(-1)).sum(-2) / n
     d = (p - c.unsqueeze(-2)) * w.unsqueeze(-1).sqrt()
     cov = d.transpose(-1, -2) @ d / n.unsqueeze(-1)
     eps = 1e-12 * cov.diagonal(dim1=-2, dim2=-1).sum(-1).clamp_min(1e-30)
-    cov = cov + eps[..., None, None] * torch.eye(3, dtype=p.dtype, device=p.device)
-    return -0.5 * (3.0 * math.log(2.0 * math.pi) + torch.logdet(cov) + 3.0)
+    return c, cov + eps[..., None, None] * torch.eye(3, dtype=p.dtype, device=p.device), w
 
 
 def relative_log_likelihood(L: Tensor, reference: Tensor) -> Tensor:

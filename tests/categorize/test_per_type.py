@@ -10,6 +10,7 @@ import torch
 from scipy.spatial.transform import Rotation
 from scipy.special import hyp1f1, logsumexp
 from scipy.stats import multivariate_normal
+from test_similarity import rigid_copy  # the same exact change of frame
 
 from graspnet_affordance.categorize import (
     Alignment,
@@ -286,17 +287,6 @@ def test_an_object_that_skipped_a_type_joins_its_category():
     assert cluster_objects(L, ref, EdgeRule("ratio", 0.65), scores).labels.tolist() == [0] * 5
 
 
-def rigid_copy(m, rng):
-    """The same mixture in another frame (an exact rigid change of frame through scipy)."""
-    R = Rotation.random(random_state=rng)
-    t = rng.uniform(-0.2, 0.2, 3)
-    Rm = torch.tensor(R.as_matrix())
-    mean = (m.component_means - torch.tensor(t)) @ Rm  # x_obj = R^T (x - t)
-    tril = torch.linalg.cholesky(Rm.T @ m.scale_tril @ m.scale_tril.mT @ Rm)
-    conj = R.inv()
-    axes = torch.stack([torch.tensor((conj * Rotation.from_quat(m.axes[:, :, c].numpy(), scalar_first=True))
-                                     .as_quat(scalar_first=True)) for c in range(2)], -1)  # fmt: skip
-    return PoseMixture(m.log_weights, mean, tril, m.offset, m.girdle, axes, m.kappa)
 
 
 def nested_prototypes():
