@@ -28,6 +28,7 @@ def run_cli(args, env, cwd):
     (["from_run={empty}"], "no finished stage there"),
     (["data=directory", "data.root={file}"], "is not a directory"),
     (["visual_learning.detection.prune_after=2"], "visual_learning.detection"),
+    (["evaluate.test_images={empty}"], "evaluate.test_images"),
 ])
 def test_a_refused_start_is_one_line_and_leaves_no_run_directory(tmp_path, cli_env, args, named):
     (tmp_path / "empty").mkdir()

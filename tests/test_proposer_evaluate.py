@@ -596,3 +596,23 @@ def test_proposals_turn_the_hands_by_the_matchs_in_image_rotation(monkeypatch, m
                                        (turn * Rotation.from_quat(ref, scalar_first=True)).as_matrix(), atol=1e-12)
     np.testing.assert_allclose(Rotation.from_quat(h.orientation, scalar_first=True).as_matrix(),
                                (turn * mean).as_matrix(), atol=1e-6)
+
+
+def test_test_images_must_be_the_same_samples_recorded_again(tmp_path):
+    from dataclasses import replace
+
+    from graspnet_affordance.data.format import read_dataset, write_dataset
+    from graspnet_affordance.errors import UserError
+    from graspnet_affordance.synthetic.generator import SyntheticSpec, generate
+    from graspnet_affordance.tasks.evaluate import test_image_source
+
+    a = generate(SyntheticSpec(categories=["mug"], objects_per_category=1, samples_per_type=3, views_per_type=0))
+    write_dataset(a, tmp_path / "a")
+    write_dataset(replace(a, obj_p=a.obj_p + 0.01), tmp_path / "b")
+    d = read_dataset(tmp_path / "a")
+    assert test_image_source(d, "") is d
+    assert test_image_source(d, str(tmp_path / "a")).digest == d.digest
+    with pytest.raises(UserError, match=r"not this data set's samples recorded again: row 2 \(mug_1/top/000\)"):
+        test_image_source(d, str(tmp_path / "b"))
+    with pytest.raises(UserError, match="no dataset.yaml"):
+        test_image_source(d, str(tmp_path))

@@ -471,6 +471,32 @@ def _validate_images(data: GraspDataset, path: Path) -> None:
                           f"{expected[0]}x{expected[1]}", row=sid, column=col)
 
 
+def sample_mismatch(a: GraspDataset, b: GraspDataset) -> str | None:
+    """Why ``b`` is not ``a``'s samples recorded again (None where it is): the same sample ids and objects in
+    the same order, the same object poses in the camera (1e-9 m and 1e-9 in the quaternion, up to sign) and
+    the same rig; images, extra columns and metadata may differ (e.g. the same views rendered with clutter)."""
+    if len(a) != len(b):
+        return f"{len(b)} samples, not {len(a)}"
+    for name in ("sample_id", "object_id"):
+        diff = np.flatnonzero(np.asarray(getattr(a, name)) != np.asarray(getattr(b, name)))
+        if len(diff):
+            r = int(diff[0])
+            return f"row {r + 2}: {name} {str(getattr(b, name)[r])!r}, not {str(getattr(a, name)[r])!r}"
+    if (a.obj_p is None) != (b.obj_p is None):
+        return "object poses in one data set only"
+    if a.obj_p is not None:
+        both = np.isfinite(a.obj_p).all(1) & np.isfinite(b.obj_p).all(1)
+        dq = np.minimum(np.abs(a.obj_q - b.obj_q).max(1), np.abs(a.obj_q + b.obj_q).max(1))
+        far = np.flatnonzero(both & ((np.abs(a.obj_p - b.obj_p).max(1) > 1e-9) | (dq > 1e-9)))
+        if len(far):
+            return f"row {int(far[0]) + 2} ({a.sample_id[far[0]]}): another object pose in the camera"
+    if (a.camera is None) != (b.camera is None) or (a.camera is not None and not (
+            tuple(a.camera.image_size) == tuple(b.camera.image_size)
+            and np.allclose(a.camera.P_left, b.camera.P_left) and np.allclose(a.camera.P_right, b.camera.P_right))):
+        return "another camera"
+    return None
+
+
 def _fmt(v: float) -> str:
     return "" if not np.isfinite(v) else repr(float(v))
 

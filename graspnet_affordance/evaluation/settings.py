@@ -15,6 +15,10 @@ class EvaluateSettings:
     max_images: int = 0  # evaluate at most this many test views (0: all)
     match: str = "within"  # within: each view against its category's models (the seed's default); all: every model
     background: bool = True  # grey out what each test view's background image explains; false: match without it
+    # a data set directory holding this data set's samples recorded or rendered again (the same sample ids, object
+    # poses and rig), e.g. with clutter: the test views' images are read from it, their ground truth stays this
+    # data set's ("": this data set's own images)
+    test_images: str = ""
     # kept: match and record the hypotheses above each model's t*; all: also those below (matches.csv), for curves
     # over a uniform threshold (experiments/threshold_curves.py); the same Top N, slower
     matches: str = "kept"

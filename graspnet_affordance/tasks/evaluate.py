@@ -24,6 +24,7 @@ import os
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -31,6 +32,7 @@ import torch
 from graspnet_affordance import geometry as G
 from graspnet_affordance.artefacts import load_json
 from graspnet_affordance.data.folds import ObjectSplit
+from graspnet_affordance.data.format import read_dataset, sample_mismatch
 from graspnet_affordance.data.images import read_view
 from graspnet_affordance.detection import AssessmentConfig, ProposerConfig
 from graspnet_affordance.errors import UserError
@@ -214,7 +216,8 @@ def _assessed(proposer, hyps: list, r: int, gt, assessment: AssessmentConfig, se
 
 
 def evaluate_view(proposer, d, gt, r: int, rng, draws: int, disparity, assessment: AssessmentConfig,
-                  group: str, within: bool = True, background: bool = True, matches: str = "kept") -> ViewOutcome:
+                  group: str, within: bool = True, background: bool = True, matches: str = "kept",
+                  images=None) -> ViewOutcome:
     """One test view: its ranked stereo hypotheses assessed (Top N), and the random baselines of its top 1;
     ``group`` is the view's grasp type as the bank names them (``category/label`` or a learned type);
     ``within``: only the view's category's models (match-within-class), else every model (match-against-all,
@@ -227,8 +230,9 @@ def evaluate_view(proposer, d, gt, r: int, rng, draws: int, disparity, assessmen
     (``GraspProposer(only_kept=False)``) the Top N still ranks only the models that passed both filters; the
     records hold the others too, with each model's kappa and ``model_kept``. That Top N can differ from the
     kept-only run's on a rare view: a model's Hough seeds do not depend on the models beside it, but float32
-    rounds differently in another batch (1 of 408 views of the main job's fold 0)."""
-    hyps, found, seconds = _hypotheses(proposer, d, r, within, background, matches)
+    rounds differently in another batch (1 of 408 views of the main job's fold 0). ``images``: the data set
+    the view's images are read from (default ``d``; see :func:`test_image_source`)."""
+    hyps, found, seconds = _hypotheses(proposer, d if images is None else images, r, within, background, matches)
     out = ViewOutcome({"row": r, "sample_id": str(d.sample_id[r]), "category": str(d.category[r]), "group": group,
                        "hypotheses": 0, "seconds": round(seconds, 4), **view_direction(d, r),
                        **seed_hits(proposer, found, gt)})
@@ -316,6 +320,21 @@ def box_sources(dm, k: int, row: int) -> dict:
             "gt_own": ";".join(v for v, h in zip(names, mine, strict=True) if h)}
 
 
+def test_image_source(d, test_images: str):
+    """The data set the test views' images are read from: ``d``, or with ``evaluate.test_images`` that directory's
+    data set, which must hold ``d``'s samples (:func:`~graspnet_affordance.data.format.sample_mismatch`)."""
+    if not test_images:
+        return d
+    root = Path(test_images)
+    if not (root / "dataset.yaml").is_file():
+        raise UserError(f"evaluate.test_images={test_images}: no data set there (no dataset.yaml)")
+    other = read_dataset(root)
+    why = sample_mismatch(d, other)
+    if why is not None:
+        raise UserError(f"evaluate.test_images={test_images}: not this data set's samples recorded again: {why}")
+    return other
+
+
 def run_evaluate(ctx: RunContext) -> dict:
     """Assess the bank on the test object's images; returns the metrics (also in done.json)."""
     from graspnet_affordance.detection.images import ImageDataModule
@@ -326,6 +345,7 @@ def run_evaluate(ctx: RunContext) -> dict:
     started = time.time()
     ev, assessment, proposer_config = evaluate_settings(ctx.cfg)
     d = ctx.dataset()
+    images = test_image_source(d, ev.test_images)
     split = object_split(d, int(ctx.cfg.data.test_object))
     proposer = GraspProposer.from_run(ctx.stage_dir(VL).parent, camera=d.camera, config=proposer_config,
                                       device=ctx.device, only_kept=ev.models == "kept")
@@ -347,7 +367,7 @@ def run_evaluate(ctx: RunContext) -> dict:
 
     def view(r: int) -> ViewOutcome:
         out = evaluate_view(proposer, d, dm.ground_truth(index[r]), r, rng, ev.draws, disparity, assessment,
-                            str(names[r]), ev.match == "within", ev.background, ev.matches)
+                            str(names[r]), ev.match == "within", ev.background, ev.matches, images)
         out.record.update(box_sources(dm, index[r], r))
         return out
 
@@ -370,7 +390,7 @@ def run_evaluate(ctx: RunContext) -> dict:
     metrics["waterfall"] = waterfall(per_image)
     metrics["hand_orientation"] = hand_orientation_record(outcomes)
     _write(ctx, metrics, outcomes)
-    _detection_figures(ctx, d, dm, index, outcomes)
+    _detection_figures(ctx, images, dm, index, outcomes)
     log.info("evaluate: %d images, report %s", len(per_image), ctx.run_dir / STAGE / "report.md")
     ctx.mark_done(STAGE, {"images": len(per_image), "mean_top1_precision": metrics["mean_top1_precision"]}, started)
     return metrics

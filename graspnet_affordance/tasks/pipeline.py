@@ -322,4 +322,7 @@ def check_stages(cfg) -> None:
     if cfg.get("visual_learning") is not None:
         VisualSettings.from_config(cfg)
         check_grasp_types(cfg.visual_learning.grasp_types)
-    evaluate_settings(cfg)
+    ev = evaluate_settings(cfg)[0]
+    if ev.test_images and not (Path(ev.test_images) / "dataset.yaml").is_file():
+        raise UserError(f"evaluate.test_images={ev.test_images}: no data set there (no dataset.yaml); it names a "
+                        "data set directory holding this data set's samples recorded again")

@@ -317,3 +317,22 @@ def test_digest_follows_the_content(written, tmp_path):
     assert read_dataset(tmp_path / "copy").digest == a and len(a) == 64
     set_cell(written, 0, "note", "changed")
     assert read_dataset(written).digest != a
+
+
+def test_sample_mismatch_accepts_the_same_samples_and_names_the_first_difference():
+    from dataclasses import replace
+
+    from graspnet_affordance.data.format import sample_mismatch
+    from graspnet_affordance.synthetic.generator import SyntheticSpec, generate
+
+    a = generate(SyntheticSpec(categories=["mug"], objects_per_category=2, samples_per_type=3, views_per_type=0))
+    flipped = replace(a, obj_q=-a.obj_q, extra_columns={}, meta={})  # q and -q: one rotation; other columns free
+    assert sample_mismatch(a, flipped) is None
+    moved = a.obj_p.copy()
+    moved[4, 2] += 1e-6
+    assert sample_mismatch(a, replace(a, obj_p=moved)) == f"row 6 ({a.sample_id[4]}): another object pose in the camera"
+    ids = a.sample_id.copy()
+    ids[2] = "other"
+    assert sample_mismatch(a, replace(a, sample_id=ids)).startswith("row 4: sample_id 'other'")
+    assert sample_mismatch(a, replace(a, camera=stereo_rig(640, 480))) == "another camera"
+    assert sample_mismatch(a, replace(a, sample_id=a.sample_id[:-1])).endswith(f"not {len(a)}")
