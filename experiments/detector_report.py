@@ -2,7 +2,7 @@
 baseline on the same folds (exact McNemar test of the views' top 1, paired t-test of the category-folds).
 
     python experiments/detector_report.py --sweep NAME=SWEEP_DIR [--sweep NAME=SWEEP_DIR ...] --baseline NAME \\
-        [--default NAME] --out docs/figures/detector
+        [--default NAME] [--clutter NAME] --out docs/figures/detector
 
 Each SWEEP_DIR is a leave-one-object-out sweep (the README's command; its jobs' ``evaluate/metrics.json`` and
 ``images.csv``). Writes into ``--out``:
@@ -115,6 +115,8 @@ def main(argv=None) -> None:
     ap.add_argument("--sweep", action="append", required=True, help="NAME=SWEEP_DIR")
     ap.add_argument("--baseline", required=True)
     ap.add_argument("--default", help="the sweep that ran the default detector (the README's per-category table)")
+    ap.add_argument("--clutter", help="the sweep that evaluated the default banks on cluttered test views without "
+                    "background images (evaluate.test_images, evaluate.background=false): the README's third column")
     ap.add_argument("--out", type=Path, required=True)
     args = ap.parse_args(argv)
     sweeps = dict(s.split("=", 1) for s in args.sweep)
@@ -127,9 +129,11 @@ def main(argv=None) -> None:
     for n, rec in records.items():
         save(waterfall_figure(rec["waterfall"], f"where the test views are lost: {n} ({rec['folds']} folds)"),
              args.out / f"waterfall_{n}.png")
-    if args.default is not None and args.default not in records:
-        ap.error(f"--default {args.default}: not one of the sweeps {list(records)}")
-    head = {"baseline": args.baseline, **({"default": args.default} if args.default else {})}
+    for flag in ("default", "clutter"):
+        if getattr(args, flag) is not None and getattr(args, flag) not in records:
+            ap.error(f"--{flag} {getattr(args, flag)}: not one of the sweeps {list(records)}")
+    head = {"baseline": args.baseline, **({"default": args.default} if args.default else {}),
+            **({"clutter": args.clutter} if args.clutter else {})}
     atomic_write_json(args.out / "detector.json", {**head, "sweeps": records})
     text = markdown(records, args.baseline)
     atomic_write_text(args.out / "detector.md", text + "\n")

@@ -126,8 +126,9 @@ def _count(n: int, of: int) -> str:
 
 
 def detector_waterfall_table(root: Path) -> str:
-    """Where the test views are lost, pooled over the categories and summed over the folds, for the baseline sweep
-    and the one beside it (:func:`_detector_sweeps`): each stage's views (share of the test views), the location-right
+    """Where the test views are lost, pooled over the categories and summed over the folds, for the baseline sweep,
+    the one beside it (:func:`_detector_sweeps`) and the record's ``clutter`` sweep where it names one (the default
+    banks on the cluttered test views without background images): each stage's views (share of the test views), the location-right
     top-1 hypotheses whose hand orientation passes too, and the mean top-1 precision over the categories
     (``docs/figures/detector/loo_detector.json``, written by ``experiments/detector_report.py``)."""
     from graspnet_affordance.evaluation.waterfall import LABELS, POOLED, WATERFALL
@@ -135,6 +136,10 @@ def detector_waterfall_table(root: Path) -> str:
     data = _load(root, DETECTOR)
     base, other = _detector_sweeps(data)
     names = [base] + ([other] if other else [])
+    clutter = data.get("clutter")
+    if clutter is not None and clutter not in data["sweeps"]:
+        raise KeyError(f"{DETECTOR}: the clutter sweep {clutter!r} is not among its sweeps {list(data['sweeps'])}")
+    names += [clutter] if clutter and clutter not in names else []
     recs = [data["sweeps"][n] for n in names]
     rows = []
     for r in WATERFALL:
@@ -146,7 +151,8 @@ def detector_waterfall_table(root: Path) -> str:
         share.append("-" if not o else f"{o['orientation_right']:,} of {o['views']:,} ({_f(o['share'])})")
     rows.append(["top 1 right by location whose hand orientation passes too"] + share)
     rows.append(["mean top-1 precision over the categories"] + [_f(x["mean_top1_precision"]) for x in recs])
-    header = [f"`{n}` ({'baseline, ' if n == base else ''}{x['folds']} folds)" for n, x in zip(names, recs)]
+    header = [f"`{n}` ({'baseline, ' if n == base else 'cluttered, no background images, ' if n == clutter else ''}"
+              f"{x['folds']} folds)" for n, x in zip(names, recs)]
     return _table(["views that reach the stage"] + header, rows)
 
 

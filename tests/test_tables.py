@@ -134,6 +134,17 @@ def test_the_detector_waterfall_sets_the_baseline_beside_one_other_sweep(tmp_pat
     assert header[1:] == ["`old` (baseline, 5 folds)", "`new` (4 folds)"]
     expect(rows, 2, three["new"])
 
+    # `clutter` names a third column: the default banks on cluttered test views without background images
+    _plant(tmp_path, "detector/loo_detector.json", {"baseline": "old", "default": "new", "clutter": "other",
+                                                    "sweeps": three})
+    header, rows = _cells(render("detector-waterfall", tmp_path))
+    assert header[1:] == ["`old` (baseline, 5 folds)", "`new` (4 folds)",
+                          "`other` (cluttered, no background images, 5 folds)"]
+    expect(rows, 3, three["other"])
+    _plant(tmp_path, "detector/loo_detector.json", {"baseline": "old", "clutter": "gone", "sweeps": three})
+    with pytest.raises(KeyError, match="clutter sweep 'gone'"):
+        render("detector-waterfall", tmp_path)
+
 
 def test_the_detector_categories_rank_by_top1_precision_and_count_those_above_every_baseline(tmp_path):
     def expect(name, rec):
