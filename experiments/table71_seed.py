@@ -17,7 +17,8 @@ images (clutter, no mug). A match is right where its box has IoU > 0.5 with the 
 
 Writes ``table71_seed.json`` (per variant and model the images right of 82, the share, seconds per pair; the
 seed's table beside it), ``table71_seed.md`` and ``table71_seed.png`` (one test pair's best matches for each
-variant). ``--data DIR`` reads the mug set from DIR (written by an earlier run's ``--out``/mugs).
+variant). ``--data DIR`` reads the mug set from DIR (written by an earlier run's ``--out``/mugs); ``--background``
+tests with the background images (the clutter greyed out), a diagnosis: ``table71_seed_background.*``.
 """
 
 from __future__ import annotations
@@ -89,11 +90,13 @@ def learn(d, train: list[int], boxes: dict, pas: PASConfig, learning: LearningCo
     return with_boxed_windows(bank, training, negatives, learning, WindowConfig()), training
 
 
-def run(d, bank, test: list[int], boxes: dict, pas: PASConfig) -> tuple[dict, dict]:
+def run(d, bank, test: list[int], boxes: dict, pas: PASConfig, background: bool = False) -> tuple[dict, dict]:
     """Per variant and model the right images (of 2 x len(test)) and seconds per pair; and each variant's
-    boxes (M, T, 2, 4) for the figure."""
+    boxes (M, T, 2, 4) for the figure. ``background``: the test views' background images grey out the clutter."""
     disparity = disparity_range(d)
-    test_pas = {r: [image_pas(read_view(d, f"img_obj_{s}", r), None, pas) for s in ("left", "right")] for r in test}
+    bg = (lambda s, r: read_view(d, f"img_bg_{s}", r)) if background else (lambda s, r: None)
+    test_pas = {r: [image_pas(read_view(d, f"img_obj_{s}", r), bg(s, r), pas) for s in ("left", "right")]
+                for r in test}
     names = [g.partition("/")[2] for g in bank.group]
     table, found = {}, {}
     for hyp, mode in VARIANTS:
@@ -164,6 +167,8 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", required=True)
     ap.add_argument("--data", help="the mug data set written by an earlier run (default: OUT/mugs)")
+    ap.add_argument("--background", action="store_true", help="test with the views' background images (the clutter "
+                    "greyed out; a diagnosis, not the seed's protocol): writes table71_seed_background.*")
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -173,16 +178,17 @@ def main(argv: list[str] | None = None) -> None:
     boxes = {r: region_boxes(d, r)[0] for r in train + test}
     pas, learning = PASConfig(), LearningConfig()
     bank, training = learn(d, train, boxes, pas, learning)
-    table, found = run(d, bank, test, boxes, pas)
+    table, found = run(d, bank, test, boxes, pas, args.background)
     n_images = 2 * len(test)
     record = {"variants": table, "seed_table_7_1": SEED_TABLE, "spec": asdict(SPEC), "train_rows": train,
               "test_rows": test, "training_images": {MODELS[k]: len(v) for k, v in training.items()},
               "negative_images": N_NEGATIVE, "test_images": n_images, "criterion": f"box IoU > {IOU} with the "
               "region's ground-truth box in the image (synthetic.parts.region_boxes)",
-              "models": [MODELS[g.partition("/")[2]] for g in bank.group]}
-    atomic_write_text(out / "table71_seed.json", json.dumps(record, indent=1) + "\n")
-    atomic_write_text(out / "table71_seed.md", markdown(table, n_images))
-    figure(d, test, boxes, found, [g.partition("/")[2] for g in bank.group], out / "table71_seed.png")
+              "models": [MODELS[g.partition("/")[2]] for g in bank.group], "test_background_images": args.background}
+    name = "table71_seed_background" if args.background else "table71_seed"
+    atomic_write_text(out / f"{name}.json", json.dumps(record, indent=1) + "\n")
+    atomic_write_text(out / f"{name}.md", markdown(table, n_images))
+    figure(d, test, boxes, found, [g.partition("/")[2] for g in bank.group], out / f"{name}.png")
     print(markdown(table, n_images))
 
 

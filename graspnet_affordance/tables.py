@@ -215,7 +215,31 @@ def detector_sweeps_table(root: Path) -> str:
                    "baseline (McNemar)"], rows)
 
 
+TABLE71 = "world/table71_seed.json"
+TABLE71_BACKGROUND = "world/table71_seed_background.json"
+
+
+def table71_seed_table(root: Path, rel: str = TABLE71) -> str:
+    """The seed's Table 7.1 as it ran it: per seeding (Hough, sliding window) and model (mug, handle, top) the share
+    of the test images whose best match is right, single image and stereo, this project's beside the seed's, and
+    the images where some seed's box was already right (``docs/figures/world/table71_seed.json``, written by
+    ``experiments/table71_seed.py``; ``table71_seed_background.json`` by its ``--background``)."""
+    data = _load(root, rel)
+    var, seed, n = data["variants"], data["seed_table_7_1"], data["test_images"]
+    rows = []
+    for hyp, label in (("hough", "Hough"), ("window", "sliding window")):
+        for model in data["models"]:
+            a, b = var[f"{hyp}_single"][model], var[f"{hyp}_stereo"][model]
+            rows.append([label, model, f"{_f(a['share'])} ({a['right']})", f"{_f(b['share'])} ({b['right']})",
+                         _f(float(seed[hyp][model][0])), _f(float(seed[hyp][model][1])),
+                         f"{a['seed_right']} / {b['seed_right']}"])
+    return _table(["seeds", "model", f"single (of {n} images)", "stereo", "seed's single", "seed's stereo",
+                   "images with a seed box right (single / stereo)"], rows)
+
+
 TABLES: dict[str, Callable[[Path], str]] = {
+    "table71-seed": table71_seed_table,
+    "table71-seed-background": lambda root: table71_seed_table(root, TABLE71_BACKGROUND),
     "scale": scale_table,
     "categorize-folds": folds_table,
     "protograsps": protograsps_table,

@@ -197,3 +197,25 @@ def test_the_detector_sweeps_table_has_a_row_per_sweep_with_its_comparison_to_th
         assert row[4] == f"{o['orientation_right']} of {o['views']} ({o['share']:.2f})"
     assert rows[0][5] == "0.25, 3.50" and rows[1][5] == "-, -"  # a record without the per-view seconds
     assert rows[0][6] == "(baseline)" and rows[1][6] == "42 / 11 (p = 2.2e-05)"
+
+
+def test_table71_seed_sets_each_variant_beside_the_seeds(tmp_path):
+    def entry(share, seeded):
+        return {"right": round(82 * share), "images": 82, "share": share, "seed_right": seeded}
+
+    variants = {f"{h}_{m}": {model: entry(0.1 * (i + 1) + 0.01 * j + (0.3 if h == "window" else 0), 10 * i + j)
+                             for i, model in enumerate(("mug", "handle", "top"))}
+                for h in ("hough", "window") for j, m in enumerate(("single", "stereo"))}
+    seed = {"hough": {"mug": [0.78, 0.8], "handle": [0.28, 0.22], "top": [0.11, 0.24]},
+            "window": {"mug": [0.73, 0.76], "handle": [0.4, 0.7], "top": [0.48, 0.74]}}
+    _plant(tmp_path, "world/table71_seed.json", {"variants": variants, "seed_table_7_1": seed, "test_images": 82,
+                                                 "models": ["mug", "handle", "top"]})
+    header, rows = _cells(render("table71-seed", tmp_path))
+    assert header[2] == "single (of 82 images)" and len(rows) == 6
+    for row in rows:
+        h = "hough" if row[0] == "Hough" else "window"
+        a, b = variants[f"{h}_single"][row[1]], variants[f"{h}_stereo"][row[1]]
+        assert row[2:] == [f"{a['share']:.2f} ({a['right']})", f"{b['share']:.2f} ({b['right']})",
+                           f"{seed[h][row[1]][0]:.2f}", f"{seed[h][row[1]][1]:.2f}",
+                           f"{a['seed_right']} / {b['seed_right']}"]
+    assert [r[1] for r in rows] == ["mug", "handle", "top"] * 2
