@@ -60,6 +60,13 @@ def test_directory_and_chained_runs_give_the_proposer_its_camera(tmp_path, bank)
     p2 = GraspProposer.from_run(tmp_path / "run2", only_kept=False)
     np.testing.assert_array_equal(p2.camera.P_left, data.camera.P_left)
     torch.testing.assert_close(p2.bank.points, bank.points, rtol=0, atol=0)
+    # a run taking its stages from run2 finds visual learning two links up (run2 recorded run1), and learns nothing
+    ctx2.dataset()
+    ctx3 = RunContext(_config(["data=directory", f"data.root={root}", f"from_run={tmp_path / 'run2'}"]),
+                      tmp_path / "run3")
+    assert ctx3.is_done("visual_learning")
+    assert ctx3.stage_dir("visual_learning") == tmp_path / "run1" / "visual_learning"
+    assert not (tmp_path / "run3" / "visual_learning").exists()
 
 
 def test_a_synthetic_run_without_its_own_copy_records_the_cached_set(tmp_path, bank):

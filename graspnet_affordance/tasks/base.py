@@ -22,7 +22,7 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
-from graspnet_affordance.artefacts import check_finished, stage_record
+from graspnet_affordance.artefacts import check_finished, run_chain, stage_record
 from graspnet_affordance.data.format import GraspDataset, read_dataset
 from graspnet_affordance.errors import UserError
 from graspnet_affordance.io import atomic_write_json
@@ -44,6 +44,8 @@ class RunContext:
         self.run_dir = Path(run_dir)
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.from_run = Path(cfg.from_run) if cfg.get("from_run") else None
+        # from_run and the runs it took its own finished stages from, nearest first
+        self.sources = run_chain(self.from_run) if self.from_run is not None else []
         self._logger = None
         self._dataset: GraspDataset | None = None
 
@@ -109,12 +111,14 @@ class RunContext:
 
     # --- stages ------------------------------------------------------------------------
     def stage_dir(self, stage: str) -> Path:
-        """Where a finished stage's artefacts are: this run, else ``from_run``; else a new dir here."""
+        """Where a finished stage's artefacts are: this run, else ``from_run`` or a run it took finished stages
+        from (nearest first); else a new dir here."""
         here = self.run_dir / stage
         if self.is_done_in(here, stage):
             return here
-        if self.from_run is not None and self.is_done_in(self.from_run / stage, stage):
-            return self.from_run / stage
+        for source in self.sources:
+            if self.is_done_in(source / stage, stage):
+                return source / stage
         here.mkdir(parents=True, exist_ok=True)
         return here
 
@@ -124,8 +128,7 @@ class RunContext:
         Raises :class:`~graspnet_affordance.artefacts.ArtefactError` where a marker is found whose
         artefacts are missing or changed, or whose data set is not this run's.
         """
-        dirs = [self.run_dir] + ([self.from_run] if self.from_run is not None else [])
-        return any(self.is_done_in(d / stage, stage) for d in dirs)
+        return any(self.is_done_in(d / stage, stage) for d in [self.run_dir, *self.sources])
 
     def is_done_in(self, stage_dir: Path, stage: str) -> bool:
         """Whether ``stage_dir`` holds the stage finished (checked as for :meth:`is_done`)."""
