@@ -128,8 +128,9 @@ def _count(n: int, of: int) -> str:
 def detector_waterfall_table(root: Path) -> str:
     """Where the test views are lost, pooled over the categories and summed over the folds, for the baseline sweep,
     the one beside it (:func:`_detector_sweeps`) and the record's ``clutter`` sweep where it names one (the default
-    banks on the cluttered test views without background images): each stage's views (share of the test views), the location-right
-    top-1 hypotheses whose hand orientation passes too, and the mean top-1 precision over the categories
+    banks on the cluttered test views without background images): each stage's views (share of the test views),
+    the location-right top-1 hypotheses whose hand orientation passes too, and the mean top-1 precision over the
+    categories
     (``docs/figures/detector/loo_detector.json``, written by ``experiments/detector_report.py``)."""
     from graspnet_affordance.evaluation.waterfall import LABELS, POOLED, WATERFALL
 
