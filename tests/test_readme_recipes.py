@@ -89,3 +89,25 @@ def test_leave_one_object_out_recipe(tmp_path, env):
     evaluation = json.loads((sweep / "evaluation.json").read_text())
     assert (sweep / "evaluation.md").is_file() and evaluation["folds"] == 2
     assert set(evaluation["precision"]) == {"mug", "hammer"}
+    # the cluttered condition: the same samples rendered with distractors, the folds' banks (from_run per fold),
+    # the test views' images from the cluttered set, no background images
+    clutter_line = recipe(r"task\.stages=\[dataset\].*distractors")[0]
+    clutter = tmp_path / "clutter"
+    run([f"hydra.run.dir={clutter}" if a.startswith("hydra.run.dir=") else a for a in clutter_line]
+        + ["data.synthetic.views_per_type=4", *POSES], tmp_path, env)
+    eval_line = recipe(r"evaluate\.test_images=")[0]
+    swap = {"data.root=DATASET": f"data.root={gen / 'dataset'}",
+            "evaluate.test_images=outputs/clutter/dataset": f"evaluate.test_images={clutter / 'dataset'}",
+            "from_run=outputs/loo/${data.test_object}": f"from_run={sweep}/${{data.test_object}}"}
+    args = [swap.get(a, a) for a in eval_line]
+    assert all(v in args for v in swap.values())
+    cluttered = tmp_path / "loo_clutter"
+    run(shorten(args, cluttered, "0,1") + IMAGED + POSES[3:], tmp_path, env)
+    for k in (0, 1):
+        job = cluttered / str(k)
+        assert not (job / "visual_learning").exists()  # the fold's bank, not a new one
+        metrics = json.loads((job / "evaluate" / "metrics.json").read_text())
+        plain = json.loads((sweep / str(k) / "evaluate" / "metrics.json").read_text())
+        assert metrics["settings"]["evaluate"]["test_images"] == str(clutter / "dataset")
+        assert metrics["settings"]["evaluate"]["background"] is False
+        assert metrics["images"] == plain["images"] and metrics["split"] == plain["split"]
