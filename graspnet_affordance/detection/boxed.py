@@ -120,7 +120,7 @@ def best_boxes(bank: ShapeModelBank, left, right, mode: str, hypotheses: str,
     score = torch.stack([m.score for m in ms], 1)
     box = torch.where(torch.isfinite(score)[..., None], box, torch.full_like(box, float("nan")))
     H = max(m.seed_boxes.shape[1] for m in ms)
-    seeds = torch.full((len(bank), 2, H, 4), float("nan"), dtype=box.dtype)
+    seeds = torch.full((len(bank), 2, H, 4), float("nan"), dtype=box.dtype, device=box.device)
     for v, m in enumerate(ms):
-        seeds[:, v, : m.seed_boxes.shape[1]] = m.seed_boxes.to(box.dtype).cpu()
+        seeds[:, v, : m.seed_boxes.shape[1]] = m.seed_boxes.to(box)
     return BoxedMatch(box, score, seeds)
