@@ -18,12 +18,15 @@ images (clutter, no mug). A match is right where its box has IoU > 0.5 with the 
 Writes ``table71_seed.json`` (per variant and model the images right of 82, the share, seconds per pair; the
 seed's table beside it), ``table71_seed.md`` and ``table71_seed.png`` (one test pair's best matches for each
 variant). ``--data DIR`` reads the mug set from DIR (written by an earlier run's ``--out``/mugs); ``--background``
-tests with the background images (the clutter greyed out), a diagnosis: ``table71_seed_background.*``.
+tests with the background images (the clutter greyed out), a diagnosis: ``table71_seed_background.*``;
+``--size WxH`` renders and tests at another image size (the resolution curve; files named ``_WxH``), and
+``--hypotheses hough`` runs the Hough variants only (files named ``_hough``).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 from dataclasses import asdict
@@ -51,14 +54,17 @@ MODELS = {"whole": "mug", "handle": "handle", "top": "top"}  # region -> the see
 VARIANTS = [(h, m) for h in ("hough", "window") for m in ("single", "stereo")]
 
 
-def mug_set(out: Path, data: str | None):
-    """The mug data set: ``data`` if given (its manifest must be SPEC's), else written once into ``out/mugs``."""
-    root = Path(data) if data else out / "mugs"
+def mug_set(out: Path, data: str | None, spec: SyntheticSpec = SPEC):
+    """The mug data set: ``data`` if given (its manifest must be ``spec``'s), else written once into ``out/mugs``
+    (``out/mugs_WxH`` at another image size than SPEC's)."""
+    size = (spec.image_width, spec.image_height)
+    default = size == (SPEC.image_width, SPEC.image_height)
+    root = Path(data) if data else out / ("mugs" if default else f"mugs_{size[0]}x{size[1]}")
     if not (root / "manifest.json").is_file():
-        write_synthetic(SPEC, root, progress=True)
+        write_synthetic(spec, root, progress=True)
     manifest = json.loads((root / "manifest.json").read_text())
-    if manifest["digest"] != SPEC.digest():
-        raise SystemExit(f"{root}: another synthetic spec ({manifest['digest']}, want {SPEC.digest()})")
+    if manifest["digest"] != spec.digest():
+        raise SystemExit(f"{root}: another synthetic spec ({manifest['digest']}, want {spec.digest()})")
     return read_dataset(root)
 
 
@@ -79,18 +85,21 @@ def disparity_range(d) -> tuple[float, float]:
     return float(disp[0]) - 1.0, float(disp[1]) + 1.0
 
 
-def learn(d, train: list[int], boxes: dict, pas: PASConfig, learning: LearningConfig):
-    """The three-model bank with its window classifiers, from the training mugs' left images."""
+def learn(d, train: list[int], boxes: dict, pas: PASConfig, learning: LearningConfig, windows: bool = True):
+    """The three-model bank with (``windows``) its window classifiers, from the training mugs' left images."""
     contours = {r: image_pas(read_view(d, "img_obj_left", r), read_view(d, "img_bg_left", r), pas) for r in train}
     training = {name: [BoxedImage(contours[r], boxes[r][k, 0]) for r in train if np.isfinite(boxes[r][k, 0]).all()]
                 for k, name in enumerate(REGIONS)}
     bank = learn_boxed_bank(training, "mug", learning, DetectionConfig(), pas, tuple(d.camera.image_size))
+    if not windows:
+        return bank, training
     noclip = PASConfig(**{**asdict(pas), "suppress_background": False, "suppress_shadow": False})
     negatives = [image_pas(read_view(d, "img_bg_left", r), None, noclip) for r in train[:N_NEGATIVE]]
     return with_boxed_windows(bank, training, negatives, learning, WindowConfig()), training
 
 
-def run(d, bank, test: list[int], boxes: dict, pas: PASConfig, background: bool = False) -> tuple[dict, dict]:
+def run(d, bank, test: list[int], boxes: dict, pas: PASConfig, background: bool = False,
+        variants=VARIANTS) -> tuple[dict, dict]:
     """Per variant and model the right images (of 2 x len(test)) and seconds per pair; and each variant's
     boxes (M, T, 2, 4) for the figure. ``background``: the test views' background images grey out the clutter."""
     disparity = disparity_range(d)
@@ -99,7 +108,7 @@ def run(d, bank, test: list[int], boxes: dict, pas: PASConfig, background: bool 
                 for r in test}
     names = [g.partition("/")[2] for g in bank.group]
     table, found = {}, {}
-    for hyp, mode in VARIANTS:
+    for hyp, mode in variants:
         right = np.zeros((len(names), len(test), 2), bool)
         seeded = np.zeros_like(right)  # some seed's box already right (IoU > 0.5)
         got = np.full((len(names), len(test), 2, 4), np.nan)
@@ -126,7 +135,7 @@ def run(d, bank, test: list[int], boxes: dict, pas: PASConfig, background: bool 
 def markdown(table: dict, n_images: int) -> str:
     lines = ["| seeds | model | single | stereo | the seed's single | the seed's stereo | images with a seed box "
              "right (single / stereo) |", "|---|---|---|---|---|---|---|"]
-    for hyp in ("hough", "window"):
+    for hyp in [h for h in ("hough", "window") if f"{h}_single" in table]:
         for model in MODELS.values():
             s, st = table[f"{hyp}_single"][model], table[f"{hyp}_stereo"][model]
             seed = SEED_TABLE[hyp][model]
@@ -169,26 +178,36 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--data", help="the mug data set written by an earlier run (default: OUT/mugs)")
     ap.add_argument("--background", action="store_true", help="test with the views' background images (the clutter "
                     "greyed out; a diagnosis, not the seed's protocol): writes table71_seed_background.*")
+    ap.add_argument("--size", default=f"{SPEC.image_width}x{SPEC.image_height}",
+                    help="image size WxH (the resolution curve; another size than 640x480 names its files _WxH)")
+    ap.add_argument("--hypotheses", nargs="+", default=["hough", "window"], choices=["hough", "window"])
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(0)
-    d = mug_set(out, args.data)
+    w, h = (int(v) for v in args.size.lower().split("x"))
+    spec = dataclasses.replace(SPEC, image_width=w, image_height=h)
+    d = mug_set(out, args.data, spec)
     train, test = chosen_rows(d)
     boxes = {r: region_boxes(d, r)[0] for r in train + test}
     pas, learning = PASConfig(), LearningConfig()
-    bank, training = learn(d, train, boxes, pas, learning)
-    table, found = run(d, bank, test, boxes, pas, args.background)
+    bank, training = learn(d, train, boxes, pas, learning, "window" in args.hypotheses)
+    table, found = run(d, bank, test, boxes, pas, args.background, [v for v in VARIANTS if v[0] in args.hypotheses])
     n_images = 2 * len(test)
-    record = {"variants": table, "seed_table_7_1": SEED_TABLE, "spec": asdict(SPEC), "train_rows": train,
+    mug_px = np.array([boxes[r][REGIONS.index("whole"), 0, 3] - boxes[r][REGIONS.index("whole"), 0, 1] for r in test])
+    record = {"variants": table, "seed_table_7_1": SEED_TABLE, "spec": asdict(spec), "train_rows": train,
+              "mug_height_px_median": float(np.nanmedian(mug_px)),
               "test_rows": test, "training_images": {MODELS[k]: len(v) for k, v in training.items()},
               "negative_images": N_NEGATIVE, "test_images": n_images, "criterion": f"box IoU > {IOU} with the "
               "region's ground-truth box in the image (synthetic.parts.region_boxes)",
               "models": [MODELS[g.partition("/")[2]] for g in bank.group], "test_background_images": args.background}
     name = "table71_seed_background" if args.background else "table71_seed"
+    name += "" if set(args.hypotheses) == {"hough", "window"} else "_" + "_".join(sorted(set(args.hypotheses)))
+    name += "" if (w, h) == (SPEC.image_width, SPEC.image_height) else f"_{w}x{h}"
     atomic_write_text(out / f"{name}.json", json.dumps(record, indent=1) + "\n")
     atomic_write_text(out / f"{name}.md", markdown(table, n_images))
-    figure(d, test, boxes, found, [g.partition("/")[2] for g in bank.group], out / f"{name}.png")
+    if len(found) == len(VARIANTS):
+        figure(d, test, boxes, found, [g.partition("/")[2] for g in bank.group], out / f"{name}.png")
     print(markdown(table, n_images))
 
 

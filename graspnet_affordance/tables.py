@@ -238,7 +238,33 @@ def table71_seed_table(root: Path, rel: str = TABLE71) -> str:
                    "images with a seed box right (single / stereo)"], rows)
 
 
+def table71_resolution_table(root: Path) -> str:
+    """The resolution curve on Table 7.1's set-up: per image size (and with or without the test views' background
+    images) the mug's median height in pixels, the Hough variants' share of the test images right per model, and
+    the matching seconds per pair (``docs/figures/world/table71_seed_hough*.json``, written by
+    ``experiments/table71_seed.py --hypotheses hough [--size WxH] [--background]``)."""
+    files = sorted((root / "docs" / "figures" / "world").glob("table71_seed*_hough*.json"))
+    if not files:
+        raise FileNotFoundError(f"{root / 'docs/figures/world'}: no table71_seed*_hough*.json (see the section's "
+                                "command)")
+    recs = [json.loads(f.read_text()) for f in files]
+    recs.sort(key=lambda r: (r["test_background_images"], r["spec"]["image_width"]))
+    rows = []
+    for r in recs:
+        v = r["variants"]
+        rows.append([f"{r['spec']['image_width']} x {r['spec']['image_height']}", _f(r["mug_height_px_median"], 0),
+                     "yes" if r["test_background_images"] else "no",
+                     *[" / ".join(_f(v[f"hough_{m}"][model]["share"]) for m in ("single", "stereo"))
+                       for model in r["models"]],
+                     " / ".join(_f(v[f"hough_{m}"]["seconds_per_pair"]) for m in ("single", "stereo"))])
+    models = recs[0]["models"]
+    return _table(["image size", "mug height (px, median)", "background images", *[f"{m} (single / stereo)"
+                                                                                 for m in models],
+                   "seconds per pair (single / stereo)"], rows)
+
+
 TABLES: dict[str, Callable[[Path], str]] = {
+    "table71-resolution": table71_resolution_table,
     "table71-seed": table71_seed_table,
     "table71-seed-background": lambda root: table71_seed_table(root, TABLE71_BACKGROUND),
     "scale": scale_table,

@@ -219,3 +219,25 @@ def test_table71_seed_sets_each_variant_beside_the_seeds(tmp_path):
                            f"{seed[h][row[1]][0]:.2f}", f"{seed[h][row[1]][1]:.2f}",
                            f"{a['seed_right']} / {b['seed_right']}"]
     assert [r[1] for r in rows] == ["mug", "handle", "top"] * 2
+
+
+def test_the_resolution_curve_has_one_row_per_size_and_condition(tmp_path):
+    def rec(w, h, px, bg, base):
+        variants = {f"hough_{m}": {**{model: {"share": base + 0.1 * k + (0.05 if m == "stereo" else 0)}
+                                      for k, model in enumerate(("mug", "handle", "top"))},
+                                   "seconds_per_pair": w / 1000 + (0.5 if m == "stereo" else 0)}
+                    for m in ("single", "stereo")}
+        return {"spec": {"image_width": w, "image_height": h}, "mug_height_px_median": px,
+                "test_background_images": bg, "variants": variants, "models": ["mug", "handle", "top"]}
+
+    planted = {"table71_seed_hough_1280x960": rec(1280, 960, 170.0, False, 0.3),
+               "table71_seed_hough": rec(640, 480, 85.0, False, 0.2),
+               "table71_seed_background_hough_320x240": rec(320, 240, 42.0, True, 0.1)}
+    for name, r in planted.items():
+        _plant(tmp_path, f"world/{name}.json", r)
+    _plant(tmp_path, "world/table71_seed.json", rec(640, 480, 85.0, False, 0.9))  # not a curve file
+    header, rows = _cells(render("table71-resolution", tmp_path))
+    assert header[:3] == ["image size", "mug height (px, median)", "background images"]
+    assert [r[:3] for r in rows] == [["640 x 480", "85", "no"], ["1280 x 960", "170", "no"], ["320 x 240", "42", "yes"]]
+    assert rows[1][3:] == ["0.30 / 0.35", "0.40 / 0.45", "0.50 / 0.55", "1.28 / 1.78"]
+    assert "0.90" not in " ".join(c for r in rows for c in r)
