@@ -38,6 +38,7 @@ from graspnet_affordance.synthetic import photo as PH
 from graspnet_affordance.synthetic import render as R
 from graspnet_affordance.synthetic import textures as T
 from graspnet_affordance.synthetic.objects import WORLDS
+from graspnet_affordance.synthetic.parts import object_in_camera
 from graspnet_affordance.vision.aspects import camera_in_object, farthest_point_sampling, pad_groups
 from graspnet_affordance.vision.contact import (
     fit_colour_model,
@@ -126,13 +127,8 @@ def _safe_path(sample_id: str) -> str:
 def _object_poses(data: GraspDataset, rows: np.ndarray, objects_meta: dict):
     """Per row: canonical-object pose and hand pose in the left camera frame, as (R, t) arrays."""
     t = lambda a: torch.as_tensor(np.asarray(a, float))  # noqa: E731
-    sp = t([objects_meta[o]["sensor_in_canonical"]["p"] for o in data.object_id[rows]])
-    sq = t([objects_meta[o]["sensor_in_canonical"]["q"] for o in data.object_id[rows]])
-    op, oq = t(data.obj_p[rows]), t(data.obj_q[rows])
-    ip, iq = G.se3_inverse(sp, sq)  # canonical in sensor
-    cp, cq = G.se3_compose(op, oq, ip, iq)
-    hp, hq = G.se3_compose(op, oq, t(data.hand_p[rows]), t(data.hand_q[rows]))
-    return (G.quat_to_matrix(cq).numpy(), cp.numpy()), (G.quat_to_matrix(hq).numpy(), hp.numpy())
+    hp, hq = G.se3_compose(t(data.obj_p[rows]), t(data.obj_q[rows]), t(data.hand_p[rows]), t(data.hand_q[rows]))
+    return object_in_camera(data, rows, objects_meta), (G.quat_to_matrix(hq).numpy(), hp.numpy())
 
 
 _WORKER: dict = {}

@@ -31,11 +31,12 @@ REGIONS = ("whole", "handle", "top")
 TOP_BAND = 0.15  # share of the body's height that counts as its top
 
 
-def object_in_camera(data: GraspDataset, rows) -> tuple[np.ndarray, np.ndarray]:
+def object_in_camera(data: GraspDataset, rows, objects: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The canonical object frame in the left camera frame for ``rows`` (N,): rotations (N, 3, 3) and
-    translations (N, 3), from the row's sensor pose and the object's ``sensor_in_canonical``."""
+    translations (N, 3), from the row's sensor pose and the object's ``sensor_in_canonical`` (in ``objects``,
+    default the data set's ``meta["synthetic"]["objects"]``)."""
     rows = np.atleast_1d(np.asarray(rows))
-    objects = data.meta["synthetic"]["objects"]
+    objects = data.meta["synthetic"]["objects"] if objects is None else objects
     t = lambda a: torch.as_tensor(np.asarray(a, float))  # noqa: E731
     sp = t([objects[o]["sensor_in_canonical"]["p"] for o in data.object_id[rows]])
     sq = t([objects[o]["sensor_in_canonical"]["q"] for o in data.object_id[rows]])
