@@ -59,3 +59,21 @@ def drawn_bank(models, book, **detection):
     return ShapeModelBank.from_models(list(models), ["drawn/cup"] * n, list(range(n)), [[0]] * n,
                                       [torch.tensor([[1.0, 0, 0, 0]], dtype=torch.float64)] * n, [False] * n,
                                       {"drawn": book}, detection=DetectionConfig(**detection))
+
+
+def scene(centre, seed, diag=120.0, size=(320, 240), shape=True):
+    """A grey image with the cup outline at ``centre`` (optional) and clutter strokes; its box (4,)."""
+    rng = np.random.default_rng(seed)
+    img = np.full((size[1], size[0]), 40, np.uint8)
+    if shape:
+        cv2.polylines(img, [(np.asarray(centre) + SHAPE * diag).round().astype(np.int32)], True, 220, 2)
+    for _ in range(4):
+        a = rng.uniform([0, 0], size)
+        b = a + rng.normal(0, 25, 2)
+        cv2.line(img, tuple(a.astype(int)), tuple(b.astype(int)), int(rng.integers(120, 255)), 2)
+    if not shape:  # something else with corners: a triangle
+        c = rng.uniform([60, 60], np.asarray(size) - 60)
+        tri = (c + rng.normal(0, 30, (3, 2))).round().astype(np.int32)
+        cv2.polylines(img, [tri], True, 220, 2)
+    half = np.array([0.8, 0.6]) * diag / np.hypot(0.8, 0.6) / 2
+    return img, np.concatenate([np.asarray(centre) - half, np.asarray(centre) + half])

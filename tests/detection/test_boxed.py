@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from drawn_shapes import SHAPE, fragments
+from drawn_shapes import fragments, scene
 
 from graspnet_affordance.detection import DetectionConfig, LearningConfig, PASConfig, WindowConfig
 from graspnet_affordance.detection.boxed import (
@@ -19,35 +19,11 @@ from graspnet_affordance.vision.shape_model import fragment_window
 LEARNING = LearningConfig(context=0.0, min_window=0.0)  # fragments framed by their boxes
 
 
-def _scene(centre, seed, diag=120.0, size=(320, 240)):
-    import cv2
-
-    rng = np.random.default_rng(seed)
-    img = np.full((size[1], size[0]), 40, np.uint8)
-    cv2.polylines(img, [(np.asarray(centre) + SHAPE * diag).round().astype(np.int32)], True, 220, 2)
-    for _ in range(4):
-        a = rng.uniform([0, 0], size)
-        cv2.line(img, tuple(a.astype(int)), tuple((a + rng.normal(0, 25, 2)).astype(int)), 200, 2)
-    half = np.array([0.8, 0.6]) * diag / np.hypot(0.8, 0.6) / 2
-    return img, np.concatenate([np.asarray(centre) - half, np.asarray(centre) + half])
-
-
-def _clutter(seed, size=(320, 240)):
-    import cv2
-
-    rng = np.random.default_rng(seed)
-    img = np.full((size[1], size[0]), 40, np.uint8)
-    for _ in range(8):
-        a = rng.uniform([0, 0], size)
-        cv2.line(img, tuple(a.astype(int)), tuple((a + rng.normal(0, 30, 2)).astype(int)), 200, 2)
-    return img
-
-
 @pytest.fixture(scope="module")
 def boxed():
     training = {"cup": [BoxedImage(extract_pas(img), box) for img, box in fragments(12, 0)]}
     bank = learn_boxed_bank(training, "drawn", LEARNING, DetectionConfig(), PASConfig(), (320, 240))
-    negatives = [extract_pas(_clutter(50 + k)) for k in range(6)]
+    negatives = [extract_pas(scene((0, 0), 50 + k, shape=False)[0]) for k in range(6)]
     return with_boxed_windows(bank, training, negatives, LEARNING, WindowConfig(negative_images=6))
 
 
@@ -64,8 +40,8 @@ def test_a_bank_of_one_model_per_region(boxed):
 @pytest.mark.parametrize("mode", ["single", "stereo"])
 def test_best_boxes_find_the_planted_pair(boxed, hypotheses, mode):
     # the shape at (170, 120) in the left image and 30 pixels to the left in the right (a rectified rig)
-    left, truth_l = _scene((170.0, 120.0), 11)
-    right, truth_r = _scene((140.0, 120.0), 12)
+    left, truth_l = scene((170.0, 120.0), 11)
+    right, truth_r = scene((140.0, 120.0), 12)
     box, score, seeds = best_boxes(boxed, extract_pas(left), extract_pas(right), mode, hypotheses,
                                    disparity=(20.0, 40.0))
     assert box.shape == (1, 2, 4) and score.shape == (1, 2) and np.isfinite(score.numpy()).all()

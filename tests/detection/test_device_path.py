@@ -18,8 +18,8 @@ import dataclasses
 import numpy as np
 import pytest
 import torch
-from drawn_shapes import drawn_bank, drawn_model
-from test_windows_and_stereo import _scene, window_bank  # noqa: F401  (the module-scoped fixture)
+from drawn_shapes import drawn_bank, drawn_model, scene
+from test_windows_and_stereo import window_bank  # noqa: F401  (the module-scoped fixture)
 
 from graspnet_affordance.data.format import Camera
 from graspnet_affordance.detection import ProposerConfig, match_bank, match_bank_stereo
@@ -45,7 +45,7 @@ def default_device(device):
 
 @pytest.fixture(scope="module")
 def images():
-    left, right = _scene((170.0, 120.0), 11)[0], _scene((140.0, 120.0), 12)[0]
+    left, right = scene((170.0, 120.0), 11)[0], scene((140.0, 120.0), 12)[0]
     return left, right, extract_pas(left), extract_pas(right)
 
 

@@ -1,10 +1,9 @@
 """The seed's detector on drawn images: sliding-window SVM seeds (§7.3.2) and joint stereo matching (§7.3.1)."""
 
-import cv2
 import numpy as np
 import pytest
 import torch
-from drawn_shapes import SHAPE, drawn_bank, drawn_model, fragments
+from drawn_shapes import drawn_bank, drawn_model, fragments, scene
 
 from graspnet_affordance.detection import (
     DetectionConfig,
@@ -23,30 +22,12 @@ from graspnet_affordance.vision.codebook import soft_assign
 from graspnet_affordance.vision.pas import extract_pas
 
 
-def _scene(centre, seed, diag=120.0, size=(320, 240), shape=True):
-    """A grey image with the cup outline at ``centre`` (optional) and clutter strokes; its box (4,)."""
-    rng = np.random.default_rng(seed)
-    img = np.full((size[1], size[0]), 40, np.uint8)
-    if shape:
-        cv2.polylines(img, [(np.asarray(centre) + SHAPE * diag).round().astype(np.int32)], True, 220, 2)
-    for _ in range(4):
-        a = rng.uniform([0, 0], size)
-        b = a + rng.normal(0, 25, 2)
-        cv2.line(img, tuple(a.astype(int)), tuple(b.astype(int)), int(rng.integers(120, 255)), 2)
-    if not shape:  # something else with corners: a triangle
-        c = rng.uniform([60, 60], np.asarray(size) - 60)
-        tri = (c + rng.normal(0, 30, (3, 2))).round().astype(np.int32)
-        cv2.polylines(img, [tri], True, 220, 2)
-    half = np.array([0.8, 0.6]) * diag / np.hypot(0.8, 0.6) / 2
-    return img, np.concatenate([np.asarray(centre) - half, np.asarray(centre) + half])
-
-
 @pytest.fixture(scope="module")
 def window_bank():
     _, book, model = drawn_model()
     bank = drawn_bank([model], book, hypotheses="window")
     positives = [[(extract_pas(img), box) for img, box in fragments(12, 0)]]
-    negatives = [[extract_pas(_scene((0, 0), 100 + k, shape=False)[0]) for k in range(30)]]
+    negatives = [[extract_pas(scene((0, 0), 100 + k, shape=False)[0]) for k in range(30)]]
     clf = train_window_classifiers(bank, positives, negatives, config=WindowConfig(negative_images=30))
     return bank.with_windows(clf)
 
@@ -56,7 +37,7 @@ def test_window_seeds_find_the_planted_shape_and_score_as_the_classifier_does(wi
     assert len(bank.windows) == 1 and bool((bank.windows.dual != 0).any())
     config = bank.detection
     for k, centre in enumerate(((200.0, 120.0), (120.0, 140.0))):
-        img, truth = _scene(centre, k)
+        img, truth = scene(centre, k)
         c = extract_pas(img)
         hyp = window_seeds(bank, c, bank.codebook("drawn"), config)
         assert hyp.valid[0, 0] and bool((hyp.score[0, :-1] >= hyp.score[0, 1:]).all())
@@ -75,7 +56,7 @@ def test_window_seeds_find_the_planted_shape_and_score_as_the_classifier_does(wi
         tol = 4 * 10 * eps * (float(bank.windows.dual.abs().sum()) * 2**10 + float(bank.windows.intercept.abs()))
         assert abs(float(hyp.score[0, 0]) - float(ref[0])) <= tol
     # a view without the shape scores below the views with it
-    empty = window_seeds(bank, extract_pas(_scene((0, 0), 7, shape=False)[0]), bank.codebook("drawn"), config)
+    empty = window_seeds(bank, extract_pas(scene((0, 0), 7, shape=False)[0]), bank.codebook("drawn"), config)
     assert float(empty.score[0, 0]) < float(hyp.score[0, 0])
     # and the seeds drive TPS-RPM to the shape
     m = match_bank(bank, c)
@@ -97,7 +78,7 @@ def test_window_classifiers_survive_save_load_and_select(window_bank, tmp_path):
     x = torch.rand(7, bank.windows.support.shape[-1], dtype=torch.float64)
     torch.testing.assert_close(sub.windows.svm.decision(x[None]), bank.windows.svm.decision(x[None]))
     with pytest.raises(ValueError, match="no window classifiers"):
-        window_seeds(drawn_bank([drawn_model()[2]], bank.codebook("drawn")), extract_pas(_scene((150, 120), 0)[0]),
+        window_seeds(drawn_bank([drawn_model()[2]], bank.codebook("drawn")), extract_pas(scene((150, 120), 0)[0]),
                      bank.codebook("drawn"), DetectionConfig(hypotheses="window"))
     with pytest.raises(ValueError, match="hypotheses"):
         DetectionConfig(hypotheses="sliding")
@@ -140,8 +121,8 @@ def test_joint_stereo_match_finds_the_planted_pair(window_bank, hypotheses):
         _, book, model = drawn_model()
         bank = drawn_bank([model], book)
     disparity = 30.0
-    left, truth_l = _scene((170.0, 120.0), 11)
-    right, truth_r = _scene((170.0 - disparity, 120.0), 12)
+    left, truth_l = scene((170.0, 120.0), 11)
+    right, truth_r = scene((170.0 - disparity, 120.0), 12)
     cl, cr = extract_pas(left), extract_pas(right)
     sm = match_bank_stereo(bank, cl, cr, disparity=(20.0, 40.0), pair_sigma=16.0, epipolar_weight=0.01)
     assert torch.isfinite(sm.score).all()
@@ -180,7 +161,7 @@ def test_a_bank_scans_each_model_as_it_would_alone(window_bank):
     _, book, model = drawn_model()
     small = train_window_classifiers(drawn_bank([model], book, hypotheses="window"),
                                      [[(extract_pas(img), box) for img, box in fragments(4, 1)]],
-                                     [[extract_pas(_scene((0, 0), 200 + k, shape=False)[0]) for k in range(5)]],
+                                     [[extract_pas(scene((0, 0), 200 + k, shape=False)[0]) for k in range(5)]],
                                      config=WindowConfig(negative_images=5, windows_per_image=3))
     big = window_bank.windows
     V = max(big.support.shape[1], small.support.shape[1])
@@ -192,7 +173,7 @@ def test_a_bank_scans_each_model_as_it_would_alone(window_bank):
     n = (both.dual != 0).sum(1)
     assert int(n.max()) > 2 * int(n.min())  # two groups
     bank = drawn_bank([model, model], book, hypotheses="window").with_windows(both)
-    c = extract_pas(_scene((170.0, 120.0), 3)[0])
+    c = extract_pas(scene((170.0, 120.0), 3)[0])
     together = window_seeds(bank, c, book, bank.detection)
     for m in range(2):
         alone = window_seeds(bank.select([m]), c, book, bank.detection)
