@@ -35,7 +35,6 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from graspnet_affordance import geometry as G
 from graspnet_affordance.data.format import read_dataset
 from graspnet_affordance.data.images import read_view
 from graspnet_affordance.detection import DetectionConfig, LearningConfig, PASConfig, ProposerConfig, WindowConfig
@@ -43,6 +42,7 @@ from graspnet_affordance.detection.boxed import BoxedImage, best_boxes, learn_bo
 from graspnet_affordance.detection.match import image_pas
 from graspnet_affordance.evaluation.variants import SEED_TABLE
 from graspnet_affordance.io import atomic_write_text
+from graspnet_affordance.proposer import workspace_disparity
 from graspnet_affordance.synthetic.generator import SyntheticSpec, write_synthetic
 from graspnet_affordance.synthetic.parts import REGIONS, region_boxes
 from graspnet_affordance.vision.boxes import box_iou
@@ -79,10 +79,9 @@ def chosen_rows(d) -> tuple[list[int], list[int]]:
 
 
 def disparity_range(d) -> tuple[float, float]:
-    c = ProposerConfig()
-    disp = G.rectified_disparity(torch.as_tensor(d.camera.P_left), torch.as_tensor(d.camera.P_right),
-                                 torch.tensor([c.depth_far, c.depth_near], dtype=torch.float64))
-    return float(disp[0]) - 1.0, float(disp[1]) + 1.0
+    """The workspace's disparities (the proposer's depth range) widened by a pixel."""
+    lo, hi = workspace_disparity(d.camera, ProposerConfig())
+    return lo - 1.0, hi + 1.0
 
 
 def learn(d, train: list[int], boxes: dict, pas: PASConfig, learning: LearningConfig, windows: bool = True):

@@ -69,7 +69,7 @@ from graspnet_affordance.geometry import mean_orientation
 from graspnet_affordance.vision.contact import read_rgb
 
 __all__ = ["GraspHypothesis", "GraspProposer", "ModelMatches", "Proposals", "mean_orientation", "read_rgb", "run_chain",
-           "run_camera"]
+           "run_camera", "workspace_disparity"]
 
 
 @dataclass
@@ -199,6 +199,18 @@ def run_camera(run_dir: str | Path) -> Camera | None:
     return None
 
 
+def workspace_disparity(camera: Camera | None, config: ProposerConfig | None = None) -> tuple[float, float] | None:
+    """The horizontal disparities ``x_left - x_right`` (pixels) of the workspace's far and near ends
+    (``config.depth_far``, ``config.depth_near``), lowest first, for a rectified rig; None without a camera or
+    for a rig that is not rectified (:func:`~graspnet_affordance.geometry.rectified_disparity`)."""
+    if camera is None:
+        return None
+    c = config or ProposerConfig()
+    d = G.rectified_disparity(camera.P_left, camera.P_right,
+                              torch.tensor([c.depth_far, c.depth_near], dtype=torch.float64))
+    return None if d is None else (float(d[0]), float(d[1]))
+
+
 class GraspProposer:
     """Ranked grasp hypotheses from a :class:`~graspnet_affordance.detection.ShapeModelBank`.
 
@@ -267,13 +279,9 @@ class GraspProposer:
 
     def _disparities(self) -> torch.Tensor | None:
         """Horizontal disparities (pixels) of a rectified rig over the workspace's depths, on the device."""
-        if self.camera is None:
-            return None
-        c = self.config
-        depth = torch.tensor([c.depth_far, c.depth_near], dtype=torch.float64, device="cpu")
-        d = G.rectified_disparity(self.camera.P_left, self.camera.P_right, depth)
-        return None if d is None else torch.linspace(float(d[0]), float(d[1]), c.disparity_steps,
-                                                     dtype=torch.float64, device=self.device)
+        d = workspace_disparity(self.camera, self.config)
+        return None if d is None else torch.linspace(*d, self.config.disparity_steps, dtype=torch.float64,
+                                                     device=self.device)
 
     def contours(self, image: np.ndarray, background: np.ndarray | None = None):
         """The PAS of an RGB image, extracted as the bank's training images were."""

@@ -63,3 +63,24 @@ def test_rectified_disparity_is_what_the_two_cameras_see():
     turned[:, :3] = turned[:, :3] @ G.quat_to_matrix(G.axis_angle_to_quat(torch.tensor([0.0, 0.1, 0.0],
                                                                                          dtype=torch.float64)))
     assert G.rectified_disparity(P[0], turned, X[:, 2]) is None
+
+
+def test_workspace_disparity_is_the_projected_far_and_near_ends():
+    import dataclasses as dc
+
+    from graspnet_affordance.proposer import workspace_disparity
+    from graspnet_affordance.synthetic.generator import stereo_rig
+
+    cam = stereo_rig(320, 240)
+    config = D.ProposerConfig(depth_near=0.4, depth_far=1.5)
+    P = torch.as_tensor(cam.P_left), torch.as_tensor(cam.P_right)
+    X = torch.tensor([[0.0, 0.0, 1.5], [0.0, 0.0, 0.4]], dtype=torch.float64)  # far, then near
+    shift = G.project(P[0], X)[:, 0] - G.project(P[1], X)[:, 0]
+    lo, hi = workspace_disparity(cam, config)
+    eps = torch.finfo(torch.float64).eps
+    assert lo < hi
+    torch.testing.assert_close(torch.tensor([lo, hi], dtype=torch.float64), shift, rtol=64 * eps, atol=0)
+    assert workspace_disparity(None, config) is None
+    turned = cam.P_right.copy()
+    turned[0, 1] += 1e-3 * abs(turned[0, 0])  # no longer the left camera's K R
+    assert workspace_disparity(dc.replace(cam, P_right=turned), config) is None
