@@ -45,6 +45,7 @@ Usage::
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import NamedTuple
@@ -252,12 +253,15 @@ class GraspProposer:
 
     @classmethod
     def from_run(cls, run_dir: str | Path, only_kept: bool = True, camera: Camera | None = None,
-                 config: ProposerConfig | None = None, device: torch.device | str | None = None) -> GraspProposer:
+                 config: ProposerConfig | None = None, device: torch.device | str | None = None,
+                 detection: DetectionConfig | Callable[[DetectionConfig], DetectionConfig] | None = None
+                 ) -> GraspProposer:
         """The bank of a run and the camera of its data set (unless ``camera`` is given).
 
         The bank is ``<run>/visual_learning/bank.pt``, or that of the run the run took its finished stages
         from (``from_run=``, followed along a chain); the camera is that of the run's data set: its copy in
-        ``<run>/dataset`` or the record of the data set it read (``<run>/dataset/source.json``).
+        ``<run>/dataset`` or the record of the data set it read (``<run>/dataset/source.json``). ``detection``:
+        as for the constructor, or a function of the bank's settings that returns them.
         """
         from graspnet_affordance.artefacts import load_bank, run_chain
 
@@ -267,7 +271,9 @@ class GraspProposer:
         bank, _ = load_bank(stage)  # one-line errors naming the file and the stage to rerun
         if camera is None:
             camera = next((c for c in map(run_camera, runs) if c is not None), None)
-        return cls(bank, camera, config, only_kept=only_kept, device=device)
+        if callable(detection):
+            detection = detection(bank.detection)
+        return cls(bank, camera, config, detection, only_kept=only_kept, device=device)
 
     def __len__(self) -> int:
         return len(self.bank)

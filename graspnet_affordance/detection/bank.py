@@ -49,6 +49,9 @@ from graspnet_affordance.vision.shape_model import ShapeModel
 __all__ = ["ShapeModelBank", "BANK_FORMAT"]
 
 BANK_FORMAT = "graspnet_affordance.ShapeModelBank/1"
+# Detection settings a bank saved before they were fields holds their value of that time, not today's default
+# (the rule its thresholds were chosen under): the region box's size factor was limited to [0.5, 2].
+_BEFORE_FIELDS = {"max_box_scale": 2.0}
 
 # Per-model tensors, and the padded dimension of each one that select() trims: (dimension, what sets it).
 _PADDED = {
@@ -321,7 +324,7 @@ class ShapeModelBank:
                        rows=tuple(tuple(int(r) for r in rs) for rs in state["rows"]),
                        codebooks=dict(state["codebooks"]), codebook_threshold=float(state["codebook_threshold"]),
                        pas=PASConfig(**state["pas"]), shadow_model=state["shadow_model"],
-                       detection=DetectionConfig(**state["detection"]),
+                       detection=DetectionConfig(**{**_BEFORE_FIELDS, **state["detection"]}),
                        image_size=None if state.get("image_size") is None else tuple(state["image_size"]),
                        windows=None if state.get("windows") is None
                        else WindowClassifiers.from_state_dict(state["windows"]))

@@ -91,7 +91,8 @@ class DetectionConfig:
     problems are annealed together from ``t_init`` to ``t_final`` relative to the model's squared radius;
     with ``prune_after`` > 0 all seeds run over that fraction of the temperatures and only each model's
     ``keep_seeds`` best go on. The match's grasp region is the model's region box carried by the fit's
-    affine part, at most ``max_box_shift`` x the seed's scale from where the seed put it.
+    affine part, at most ``max_box_shift`` x the seed's scale from where the seed put it and scaled by at most
+    ``max_box_scale`` (or 1 / ``max_box_scale``).
     """
 
     hypotheses: str = "hough"  # hough: Hough voting of the model's PAS parts; window: its sliding-window SVM
@@ -106,7 +107,8 @@ class DetectionConfig:
     max_anisotropy: float = 0.0  # keep each match's linear part near a similarity (singular-value ratio; 0: off)
     prune_after: float = 0.2  # all seeds annealed over this fraction of the temperatures (0: no pruning) ...
     keep_seeds: int = 1  # ... then only each model's best this many to the end
-    max_box_shift: float = 0.1  # a match's region box stays within this x seed scale of its seed (inf: free)
+    max_box_shift: float = 0.05  # a match's region box stays within this x seed scale of its seed (inf: free)
+    max_box_scale: float = 1.25  # ... and its size within this factor of the seed's (the fit's sqrt |det A|)
     dtype: str = "float32"  # of the matching; about half the time of float64 for the same best matches
     window_step: float = 5.0  # sliding windows (hypotheses=window): centres every this many pixels ...
     window_scale_step: float = 1.189207115002721  # ... sizes a factor 2^(1/4) apart ...
@@ -147,6 +149,9 @@ class DetectionConfig:
                              f"{self.keep_seeds}")
         if not self.max_box_shift >= 0:
             raise ValueError(f"max_box_shift: expected >= 0 (a fraction of the seed scale), got {self.max_box_shift}")
+        if not self.max_box_scale >= 1:
+            raise ValueError(f"max_box_scale: expected >= 1 (a factor on the seed's box size; 1: the seed's size), "
+                             f"got {self.max_box_scale}")
         if self.scale_low != 0 and not 0 < self.scale_low < self.scale_high:
             raise ValueError(f"need 0 < scale_low < scale_high (or scale_low = 0), got {self.scale_low}, "
                              f"{self.scale_high}")

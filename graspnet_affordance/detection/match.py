@@ -279,7 +279,8 @@ def region_boxes(bank: ShapeModelBank, hyp: HoughHypotheses, res: _Annealed, kep
 
     The region is the model's region box placed by the seed, then moved and scaled by the affine part of
     the fitted TPS (its centre through the affine map, at most ``config.max_box_shift`` x the seed's scale
-    from where the seed put it; its size by sqrt |det A|). The warp is left out: the region's corners can
+    from where the seed put it; its size by sqrt |det A|, within a factor ``config.max_box_scale`` of the
+    seed's). The warp is left out: the region's corners can
     lie away from the model's points, where a TPS extrapolates badly; on held-out views the seed's
     placement hit the region more often than the freely fitted box (docs/shape_models.md).
     ``rank`` (rows of ``res``): what picks each model's best problem (default its score; a stereo pair's
@@ -302,7 +303,8 @@ def region_boxes(bank: ShapeModelBank, hyp: HoughHypotheses, res: _Annealed, kep
         move = mid - seed_mid[b]
         limit = config.max_box_shift * scale[b]
         mid = seed_mid[b] + move * (limit / move.norm(dim=1).clamp_min(1e-12)).clamp_max(1.0)[:, None]
-    half = seed_half[b] * torch.linalg.det(A[:, 1:]).abs().sqrt().clamp(0.5, 2.0)[:, None]
+    grow = config.max_box_scale
+    half = seed_half[b] * torch.linalg.det(A[:, 1:]).abs().sqrt().clamp(1 / grow, grow)[:, None]
     box = torch.cat([mid - half, mid + half], 1)
     seed_boxes = torch.cat([seed_mid - seed_half, seed_mid + seed_half], 1).view(M, H, 4)
     seed_boxes = torch.where(hyp.valid.view(M, H, 1), seed_boxes, torch.full_like(seed_boxes, float("nan")))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Optional
 
 __all__ = ["EvaluateSettings"]
 
@@ -27,6 +28,11 @@ class EvaluateSettings:
     # only), so curves over step II's kappa threshold come from the records (Figs. 8.71-8.80)
     models: str = "kept"
     categories: tuple[str, ...] = ()  # only these categories' test views (empty: all)
+    # the region-box rule the matches are boxed with (detection.DetectionConfig's max_box_shift, max_box_scale):
+    # None keeps the bank's own, the rule its thresholds t* were chosen under; a number evaluates a bank learned
+    # under another rule with this one
+    max_box_shift: Optional[float] = None  # noqa: UP045 (Hydra's structured configs read typing.Optional)
+    max_box_scale: Optional[float] = None  # noqa: UP045
 
     def __post_init__(self) -> None:
         if self.draws < 0 or self.max_images < 0:
@@ -43,3 +49,14 @@ class EvaluateSettings:
         if self.models not in ("kept", "all"):
             raise ValueError(f"models: kept (the models that passed both filters) or all (every learned model "
                              f"matched and recorded too, for curves over the kappa threshold), got {self.models!r}")
+        if self.max_box_shift is not None and not self.max_box_shift >= 0:
+            raise ValueError(f"max_box_shift: None (the bank's) or >= 0, got {self.max_box_shift}")
+        if self.max_box_scale is not None and not self.max_box_scale >= 1:
+            raise ValueError(f"max_box_scale: None (the bank's) or >= 1, got {self.max_box_scale}")
+
+    def detection(self, bank_detection):
+        """The bank's matching settings (``detection.DetectionConfig``) with this evaluation's region-box rule."""
+        from dataclasses import replace
+
+        box = {k: v for k in ("max_box_shift", "max_box_scale") if (v := getattr(self, k)) is not None}
+        return replace(bank_detection, **box) if box else bank_detection

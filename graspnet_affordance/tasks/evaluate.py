@@ -348,7 +348,7 @@ def run_evaluate(ctx: RunContext) -> dict:
     images = test_image_source(d, ev.test_images)
     split = object_split(d, int(ctx.cfg.data.test_object))
     proposer = GraspProposer.from_run(ctx.stage_dir(VL).parent, camera=d.camera, config=proposer_config,
-                                      device=ctx.device, only_kept=ev.models == "kept")
+                                      device=ctx.device, only_kept=ev.models == "kept", detection=ev.detection)
     # The grasp types the bank was learned with (older banks: the data set's labels).
     mode = load_json(ctx.stage_dir(VL) / "bank.json", VL).get("grasp_types", "labels")
     groups, _ = grasp_groups(ctx, d, mode)
