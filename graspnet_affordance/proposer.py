@@ -208,7 +208,7 @@ def workspace_disparity(camera: Camera | None, config: ProposerConfig | None = N
         return None
     c = config or ProposerConfig()
     d = G.rectified_disparity(camera.P_left, camera.P_right,
-                              torch.tensor([c.depth_far, c.depth_near], dtype=torch.float64))
+                              torch.tensor([c.depth_far, c.depth_near], dtype=torch.float64, device="cpu"))
     return None if d is None else (float(d[0]), float(d[1]))
 
 

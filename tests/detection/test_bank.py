@@ -139,3 +139,20 @@ def test_an_empty_bank_has_its_shapes_and_round_trips(tmp_path):
     assert len(empty) == 0 and empty.points.shape == (0, 0, 2) and empty.hand_q.shape == (0, 0, 4)
     empty.save(tmp_path / "bank.pt")
     assert len(ShapeModelBank.load(tmp_path / "bank.pt")) == 0
+
+
+def test_a_bank_saved_before_the_box_size_bound_keeps_the_rule_it_was_learned_under():
+    import dataclasses
+
+    bank, _, _ = _bank()
+    state = bank.state_dict()
+    del state["detection"]["max_box_scale"]  # as written before the field existed: the size factor in [0.5, 2]
+    assert ShapeModelBank.from_state_dict(state, "old").detection.max_box_scale == 2.0
+    assert bank.detection.max_box_scale == DetectionConfig().max_box_scale  # a new bank: today's default
+    assert ShapeModelBank.from_state_dict(bank.state_dict(), "new").detection == bank.detection
+
+    from graspnet_affordance.evaluation.settings import EvaluateSettings
+
+    assert EvaluateSettings().detection(bank.detection) is bank.detection  # None: the bank's own rule
+    other = EvaluateSettings(max_box_shift=0.2, max_box_scale=3.0).detection(bank.detection)
+    assert other == dataclasses.replace(bank.detection, max_box_shift=0.2, max_box_scale=3.0)
