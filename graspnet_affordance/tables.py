@@ -263,7 +263,30 @@ def table71_resolution_table(root: Path) -> str:
                    "seconds per pair (single / stereo)"], rows)
 
 
+BOX_RULE_EARLIER = "world/box_rule_2026_12_24"
+
+
+def table71_box_rule_table(root: Path) -> str:
+    """Table 7.1 as the seed ran it under the earlier region-box rule (the box's centre within 0.1 x the seed
+    scale, its size factor in [0.5, 2]; ``docs/figures/world/box_rule_2026_12_24/``) and the current one
+    (``detection.DetectionConfig``'s ``max_box_shift``, ``max_box_scale``; ``docs/figures/world/``): images right
+    of the test images per variant and model, without and with the test views' background images."""
+    recs = [_load(root, f"{d}/{f}") for f in ("table71_seed.json", "table71_seed_background.json")
+            for d in (BOX_RULE_EARLIER, "world")]
+    n = recs[0]["test_images"]
+    rows = []
+    for key in recs[0]["variants"]:
+        hyp, _, mode = key.partition("_")
+        for model in recs[0]["models"]:
+            rows.append([f"{'Hough' if hyp == 'hough' else 'sliding window'}, {mode}", model,
+                         *[f"{r['variants'][key][model]['right']} ({_f(r['variants'][key][model]['share'])})"
+                           for r in recs]])
+    return _table(["seeds, images", "model", f"earlier rule, clutter (of {n})", "current rule, clutter",
+                   "earlier rule, background images", "current rule, background images"], rows)
+
+
 TABLES: dict[str, Callable[[Path], str]] = {
+    "table71-box-rule": table71_box_rule_table,
     "table71-resolution": table71_resolution_table,
     "table71-seed": table71_seed_table,
     "table71-seed-background": lambda root: table71_seed_table(root, TABLE71_BACKGROUND),

@@ -241,3 +241,24 @@ def test_the_resolution_curve_has_one_row_per_size_and_condition(tmp_path):
     assert [r[:3] for r in rows] == [["640 x 480", "85", "no"], ["1280 x 960", "170", "no"], ["320 x 240", "42", "yes"]]
     assert rows[1][3:] == ["0.30 / 0.35", "0.40 / 0.45", "0.50 / 0.55", "1.28 / 1.78"]
     assert "0.90" not in " ".join(c for r in rows for c in r)
+
+
+def test_the_box_rule_table_sets_the_earlier_rule_beside_the_current_one(tmp_path):
+    models = ["mug", "handle", "top"]
+    keys = [f"{h}_{m}" for h in ("hough", "window") for m in ("single", "stereo")]
+
+    def rec(offset):  # every (variant, model) its own count: offset + 10 x variant + model
+        return {"test_images": 82, "models": models,
+                "variants": {k: {m: {"right": offset + 10 * i + j, "share": (offset + 10 * i + j) / 82}
+                                 for j, m in enumerate(models)} for i, k in enumerate(keys)}}
+
+    files = {"world/box_rule_2026_12_24/table71_seed.json": 0, "world/table71_seed.json": 1,
+             "world/box_rule_2026_12_24/table71_seed_background.json": 2, "world/table71_seed_background.json": 3}
+    for rel, offset in files.items():
+        _plant(tmp_path, rel, rec(offset))
+    header, rows = _cells(render("table71-box-rule", tmp_path))
+    assert header[2] == "earlier rule, clutter (of 82)" and len(rows) == 12
+    assert rows[0][:2] == ["Hough, single", "mug"] and rows[-1][:2] == ["sliding window, stereo", "top"]
+    for i, row in enumerate(rows):
+        base = 10 * (i // 3) + i % 3
+        assert row[2:] == [f"{base + o} ({(base + o) / 82:.2f})" for o in range(4)]
