@@ -2,8 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Optional
+from dataclasses import dataclass, replace
 
 __all__ = ["EvaluateSettings"]
 
@@ -31,8 +30,8 @@ class EvaluateSettings:
     # the region-box rule the matches are boxed with (detection.DetectionConfig's max_box_shift, max_box_scale):
     # None keeps the bank's own, the rule its thresholds t* were chosen under; a number evaluates a bank learned
     # under another rule with this one
-    max_box_shift: Optional[float] = None  # noqa: UP045 (Hydra's structured configs read typing.Optional)
-    max_box_scale: Optional[float] = None  # noqa: UP045
+    max_box_shift: float | None = None
+    max_box_scale: float | None = None
 
     def __post_init__(self) -> None:
         if self.draws < 0 or self.max_images < 0:
@@ -56,7 +55,5 @@ class EvaluateSettings:
 
     def detection(self, bank_detection):
         """The bank's matching settings (``detection.DetectionConfig``) with this evaluation's region-box rule."""
-        from dataclasses import replace
-
         box = {k: v for k in ("max_box_shift", "max_box_scale") if (v := getattr(self, k)) is not None}
         return replace(bank_detection, **box) if box else bank_detection

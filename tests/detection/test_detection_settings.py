@@ -84,3 +84,15 @@ def test_workspace_disparity_is_the_projected_far_and_near_ends():
     turned = cam.P_right.copy()
     turned[0, 1] += 1e-3 * abs(turned[0, 0])  # no longer the left camera's K R
     assert workspace_disparity(dc.replace(cam, P_right=turned), config) is None
+
+
+def test_evaluate_box_rule_overrides_reach_the_settings_and_bad_values_are_refused():
+    from graspnet_affordance.errors import UserError
+    from graspnet_affordance.tasks.evaluate import evaluate_settings
+
+    ev = evaluate_settings(_compose(["evaluate.max_box_shift=0.05", "evaluate.max_box_scale=1.5"]))[0]
+    bank_rule = D.DetectionConfig(max_box_shift=0.1, max_box_scale=2.0)
+    assert ev.detection(bank_rule) == dataclasses.replace(bank_rule, max_box_shift=0.05, max_box_scale=1.5)
+    assert evaluate_settings(_compose())[0].detection(bank_rule) is bank_rule  # unset: the bank's own rule
+    with pytest.raises(UserError, match="evaluate.max_box_scale"):
+        evaluate_settings(_compose(["evaluate.max_box_scale=0.5"]))

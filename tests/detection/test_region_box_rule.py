@@ -19,7 +19,8 @@ def _case(affine_scale: float, shift: tuple[float, float]):
     """One model (region box [-0.25, -0.1, 0.25, 0.3] in model units), two seeds; the second scores best. Its
     fit scales by ``affine_scale`` about the image origin and then moves by ``shift`` pixels."""
     bank = SimpleNamespace(region=torch.tensor([[-0.25, -0.1, 0.25, 0.3]], dtype=F64))
-    hyp = HoughHypotheses(torch.tensor([[[50.0, 40.0], [120.0, 90.0]]], dtype=F64), torch.tensor([[40.0, 80.0]], dtype=F64),
+    hyp = HoughHypotheses(torch.tensor([[[50.0, 40.0], [120.0, 90.0]]], dtype=F64),
+                          torch.tensor([[40.0, 80.0]], dtype=F64),
                           torch.zeros(1, 2, dtype=F64), torch.ones(1, 2, dtype=F64), torch.ones(1, 2, dtype=torch.bool))
     A = torch.zeros(2, 3, 2, dtype=F64)
     A[:, 1:] = torch.eye(2, dtype=F64)
